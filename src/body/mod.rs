@@ -1,0 +1,10 @@
+//! Bodies: the skeleton, its skin, and rigged models (mesh + skeleton + weights).
+
+pub mod model;
+pub mod pose;
+pub mod skeleton;
+pub mod skin;
+
+pub use model::{Model, Rig};
+pub use skeleton::{Joint, JointLimits, Skeleton};
+pub use skin::SkinWeights;

@@ -1,0 +1,6 @@
+//! Shared geometry: cameras and rigid transforms, in the frames of `docs/formats.md`.
+
+pub mod camera;
+pub mod transform;
+
+pub use camera::{Calibration, Intrinsics};

@@ -1,0 +1,17 @@
+//! File formats, one module per format. Every reader treats its input as hostile: errors name the
+//! file and the problem, counts are checked against the bytes that are there before allocating.
+
+pub mod atomic;
+pub mod bvh;
+pub mod bytes;
+pub mod calib;
+pub mod depth;
+pub mod glb;
+pub mod ground_truth;
+pub mod model;
+pub mod obj;
+pub mod openpose;
+pub mod ply;
+pub mod sequence;
+pub mod tracker_csv;
+pub mod tri;

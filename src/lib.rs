@@ -1,0 +1,8 @@
+//! `avatar`: personalized, rigged body models from one RGBD camera, and 3D pose tracking with
+//! them. See `docs/architecture.md` for the pipeline and the module map.
+
+pub mod body;
+pub mod cli;
+pub mod geom;
+pub mod io;
+pub mod mesh;

@@ -1,0 +1,6 @@
+//! Integration tests of the file formats (`src/io/`): round trips and hostile input.
+
+mod binary_models;
+mod glb_obj;
+mod sequence;
+mod text_formats;
