@@ -1,1 +1,30 @@
-//! Subcommands: one thin file each.
+//! Subcommands: one thin file each, turning flags into library calls and results into text.
+
+pub mod convert;
+pub mod info;
+
+use clap::{Parser, Subcommand};
+
+/// Personalized rigged body models from one RGBD camera, and 3D pose tracking with them.
+#[derive(Debug, Parser)]
+#[command(name = "avatar", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Say what a file or folder is and what it holds.
+    Info(info::Args),
+    /// Convert a model between .ply, .obj, .glb and .tri (by extension).
+    Convert(convert::Args),
+}
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Info(args) => info::run(&args),
+        Command::Convert(args) => convert::run(&args),
+    }
+}
