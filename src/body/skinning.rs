@@ -1,0 +1,126 @@
+//! Skinning: linear blend (LBS) and dual-quaternion blend (DQS, Kavan et al. 2008; the method's
+//! choice against LBS's candy-wrapper collapse at twisted joints).
+
+use super::Rig;
+use super::skin::MAX_INFLUENCES;
+use nalgebra::{Matrix3, Matrix4, Point3, Quaternion, Rotation3, UnitQuaternion, Vector3};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Blend {
+    Linear,
+    #[default]
+    DualQuaternion,
+}
+
+/// A rigid transform as a unit dual quaternion: real part the rotation, dual part half the
+/// translation times the rotation.
+#[derive(Debug, Clone, Copy)]
+struct DualQuat {
+    real: Quaternion<f32>,
+    dual: Quaternion<f32>,
+}
+
+impl DualQuat {
+    fn from_matrix(m: &Matrix4<f32>) -> Self {
+        let r: Matrix3<f32> = m.fixed_view::<3, 3>(0, 0).into_owned();
+        let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+        let t = Quaternion::from_imag(Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]));
+        let real = *rot.quaternion();
+        DualQuat {
+            real,
+            dual: t * real * 0.5,
+        }
+    }
+}
+
+/// Reusable scratch for skinning many poses of one rig without allocating per pose.
+#[derive(Debug, Default, Clone)]
+pub struct Skinner {
+    matrices: Vec<Matrix4<f32>>,
+    duals: Vec<DualQuat>,
+}
+
+impl Skinner {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Skins the rig's rest positions under joint `globals` (posed global transforms, one per
+    /// joint) into `out`.
+    pub fn skin(
+        &mut self,
+        rig: &Rig,
+        rest: &[Point3<f32>],
+        globals: &[Matrix4<f32>],
+        blend: Blend,
+        out: &mut Vec<Point3<f32>>,
+    ) {
+        self.matrices.clear();
+        self.matrices.extend(
+            globals
+                .iter()
+                .zip(&rig.inverse_bind)
+                .map(|(g, ib)| g * ib),
+        );
+        out.clear();
+        out.reserve(rest.len());
+        match blend {
+            Blend::Linear => {
+                for (v, (js, ws)) in rest.iter().zip(rig.skin.joints.iter().zip(&rig.skin.weights))
+                {
+                    let mut m = Matrix4::zeros();
+                    for k in 0..MAX_INFLUENCES {
+                        if ws[k] > 0.0 {
+                            m += self.matrices[js[k] as usize] * ws[k];
+                        }
+                    }
+                    out.push(m.transform_point(v));
+                }
+            }
+            Blend::DualQuaternion => {
+                self.duals.clear();
+                self.duals
+                    .extend(self.matrices.iter().map(DualQuat::from_matrix));
+                for (v, (js, ws)) in rest.iter().zip(rig.skin.joints.iter().zip(&rig.skin.weights))
+                {
+                    out.push(blend_dual(&self.duals, js, ws).transform(v));
+                }
+            }
+        }
+    }
+}
+
+fn blend_dual(duals: &[DualQuat], js: &[u16; MAX_INFLUENCES], ws: &[f32; MAX_INFLUENCES]) -> Blended {
+    let pivot = duals[js[0] as usize].real;
+    let mut real = Quaternion::new(0.0, 0.0, 0.0, 0.0);
+    let mut dual = Quaternion::new(0.0, 0.0, 0.0, 0.0);
+    for k in 0..MAX_INFLUENCES {
+        if ws[k] <= 0.0 {
+            continue;
+        }
+        let d = duals[js[k] as usize];
+        // Antipodal quaternions are the same rotation: blend on the pivot's hemisphere.
+        let w = if d.real.dot(&pivot) < 0.0 { -ws[k] } else { ws[k] };
+        real += d.real * w;
+        dual += d.dual * w;
+    }
+    let n = real.norm();
+    Blended {
+        real: real / n,
+        dual: dual / n,
+    }
+}
+
+struct Blended {
+    real: Quaternion<f32>,
+    dual: Quaternion<f32>,
+}
+
+impl Blended {
+    fn transform(&self, v: &Point3<f32>) -> Point3<f32> {
+        let rot = UnitQuaternion::new_unchecked(self.real);
+        // Translation of a unit dual quaternion: 2 * dual * conj(real).
+        let t = (self.dual * self.real.conjugate()).imag() * 2.0;
+        rot.transform_point(v) + t
+    }
+}
