@@ -3,6 +3,7 @@
 
 pub mod body;
 pub mod cli;
+pub mod decimate;
 pub mod geom;
 pub mod io;
 pub mod mesh;

@@ -1,6 +1,6 @@
 //! Skeleton, pose vector and skinning conventions (`docs/skeleton.md`).
 
-use avatar::body::human::{self, PoseMap, Pose, JOINT_NAMES};
+use avatar::body::human::{self, JOINT_NAMES, Pose, PoseMap};
 use avatar::body::pose::{ANGLE_LIMITS, ANGLE_NAMES};
 use avatar::body::skinning::{Blend, Skinner};
 use avatar::body::{Joint, Rig, Skeleton, SkinWeights};
@@ -71,8 +71,15 @@ fn rest_pose_reproduces_the_rest_mesh() {
     let mut out = Vec::new();
     for blend in [Blend::Linear, Blend::DualQuaternion] {
         Skinner::new().skin(&rig, &pts, &g, blend, &mut out);
-        let worst = pts.iter().zip(&out).map(|(a, b)| (a - b).norm()).fold(0.0, f32::max);
-        assert!(worst < 1e-3, "{blend:?}: rest pose moved a vertex by {worst} mm");
+        let worst = pts
+            .iter()
+            .zip(&out)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, f32::max);
+        assert!(
+            worst < 1e-3,
+            "{blend:?}: rest pose moved a vertex by {worst} mm"
+        );
     }
 }
 
@@ -98,7 +105,10 @@ fn elbow_bend_of_90_degrees_keeps_forearm_rigid() {
         assert!(worst < 0.01, "{blend:?}: forearm deformed by {worst} mm");
         // The wrist ring ends up in front of the elbow: the forearm points along +Z.
         let wrist = out[out.len() - 8];
-        assert!((wrist.z - 300.0).abs() < 41.0 && (wrist.x - 300.0).abs() < 41.0, "{wrist}");
+        assert!(
+            (wrist.z - 300.0).abs() < 41.0 && (wrist.x - 300.0).abs() < 41.0,
+            "{wrist}"
+        );
     }
 }
 
@@ -128,8 +138,16 @@ fn dqs_keeps_wrist_area_at_150_degrees_twist_where_lbs_shrinks() {
     let dqs = ring_area(&out, seg, 30);
     Skinner::new().skin(&rig, &pts, &g, Blend::Linear, &mut out);
     let lbs = ring_area(&out, seg, 30);
-    assert!((dqs / rest_area - 1.0).abs() < 0.10, "DQS area ratio {}", dqs / rest_area);
-    assert!(lbs / rest_area < 0.5, "LBS area ratio {} should collapse", lbs / rest_area);
+    assert!(
+        (dqs / rest_area - 1.0).abs() < 0.10,
+        "DQS area ratio {}",
+        dqs / rest_area
+    );
+    assert!(
+        lbs / rest_area < 0.5,
+        "LBS area ratio {} should collapse",
+        lbs / rest_area
+    );
 }
 
 fn t_pose_skeleton() -> Skeleton {
@@ -202,7 +220,10 @@ fn angle_signs_follow_anatomy() {
     let d = moved("r_elbow_yaw", 1.57, "r_wrist");
     assert!(d.z > 240.0 && d.x > 240.0, "right elbow: {d}");
     // Shoulder pitch +1.57 puts each arm down at the side.
-    for (a, j) in [("l_shoulder_pitch", "l_wrist"), ("r_shoulder_pitch", "r_wrist")] {
+    for (a, j) in [
+        ("l_shoulder_pitch", "l_wrist"),
+        ("r_shoulder_pitch", "r_wrist"),
+    ] {
         let d = moved(a, 1.57, j);
         assert!(d.y < -540.0, "{a}: {d}");
     }
@@ -233,7 +254,10 @@ fn root_position_and_orientation_place_the_pelvis() {
     let pelvis = joint_position(&map, &sk, &pose, "pelvis");
     assert!((pelvis - Point3::new(10.0, 200.0, 3000.0)).norm() < 1e-3);
     let neck = joint_position(&map, &sk, &pose, "neck");
-    assert!((neck - Point3::new(10.0, -300.0, 3000.0)).norm() < 1e-2, "{neck}");
+    assert!(
+        (neck - Point3::new(10.0, -300.0, 3000.0)).norm() < 1e-2,
+        "{neck}"
+    );
 }
 
 #[test]

@@ -93,35 +93,35 @@ const fn dof(joint: &'static str, axis: Axis, sign: f32) -> Dof {
 
 /// The 29 angles in pose-vector order (matching `pose::ANGLE_NAMES`).
 pub const DOFS: [Dof; ANGLE_COUNT] = [
-    dof("neck", Axis::Z, 1.0),      // neck_roll: tilt towards the left shoulder
-    dof("neck", Axis::X, 1.0),      // neck_pitch: + nods forward
-    dof("spine", Axis::Z, 1.0),     // spine_roll: side bend
-    dof("spine", Axis::X, 1.0),     // spine_pitch: + bends forward (0.5), - backward (0.2)
-    dof("spine", Axis::Y, 1.0),     // spine_yaw: twist
-    dof("l_collar", Axis::Z, 1.0),  // l_collar_roll: + shrugs up
-    dof("l_collar", Axis::Y, 1.0),  // l_collar_yaw: - brings the shoulder forward
+    dof("neck", Axis::Z, 1.0),  // neck_roll: + tilts towards the right shoulder
+    dof("neck", Axis::X, 1.0),  // neck_pitch: + nods forward
+    dof("spine", Axis::Z, 1.0), // spine_roll: side bend
+    dof("spine", Axis::X, 1.0), // spine_pitch: + bends forward (0.5), - backward (0.2)
+    dof("spine", Axis::Y, 1.0), // spine_yaw: twist
+    dof("l_collar", Axis::Z, 1.0), // l_collar_roll: + shrugs up
+    dof("l_collar", Axis::Y, 1.0), // l_collar_yaw: - brings the shoulder forward
     dof("r_collar", Axis::Z, -1.0), // r_collar_roll: + shrugs up
-    dof("r_collar", Axis::Y, 1.0),  // r_collar_yaw: + brings the shoulder forward
+    dof("r_collar", Axis::Y, 1.0), // r_collar_yaw: + brings the shoulder forward
     dof("l_shoulder", Axis::X, 1.0), // l_shoulder_roll: twist about the arm
     dof("l_shoulder", Axis::Z, -1.0), // l_shoulder_pitch: + lowers the arm (1.57 = at the side)
     dof("l_shoulder", Axis::Y, 1.0), // l_shoulder_yaw: - swings the arm forward
     dof("r_shoulder", Axis::X, -1.0), // r_shoulder_roll: twist about the arm (mirrored)
     dof("r_shoulder", Axis::Z, 1.0), // r_shoulder_pitch: + lowers the arm
     dof("r_shoulder", Axis::Y, 1.0), // r_shoulder_yaw: + swings the arm forward
-    dof("l_elbow", Axis::Y, 1.0),   // l_elbow_yaw: - bends the forearm forward
-    dof("r_elbow", Axis::Y, 1.0),   // r_elbow_yaw: + bends the forearm forward
-    dof("l_hip", Axis::Y, 1.0),     // l_hip_roll: twist about the thigh
-    dof("l_hip", Axis::X, -1.0),    // l_hip_pitch: + raises the thigh forward (flexion)
-    dof("l_hip", Axis::Z, -1.0),    // l_hip_yaw: - moves the leg outwards (abduction)
-    dof("r_hip", Axis::Y, -1.0),    // r_hip_roll: twist about the thigh (mirrored)
-    dof("r_hip", Axis::X, -1.0),    // r_hip_pitch: + raises the thigh forward
-    dof("r_hip", Axis::Z, -1.0),    // r_hip_yaw: + moves the leg outwards
-    dof("l_knee", Axis::X, -1.0),   // l_knee_pitch: - bends the knee (shin goes back)
-    dof("r_knee", Axis::X, -1.0),   // r_knee_pitch: - bends the knee
-    dof("l_ankle", Axis::X, -1.0),  // l_ankle_pitch: + lifts the toes (dorsiflexion)
-    dof("l_ankle", Axis::Y, 1.0),   // l_ankle_yaw: turns the toes
-    dof("r_ankle", Axis::X, -1.0),  // r_ankle_pitch: + lifts the toes
-    dof("r_ankle", Axis::Y, -1.0),  // r_ankle_yaw: turns the toes (mirrored)
+    dof("l_elbow", Axis::Y, 1.0), // l_elbow_yaw: - bends the forearm forward
+    dof("r_elbow", Axis::Y, 1.0), // r_elbow_yaw: + bends the forearm forward
+    dof("l_hip", Axis::Y, 1.0), // l_hip_roll: twist about the thigh
+    dof("l_hip", Axis::X, -1.0), // l_hip_pitch: + raises the thigh forward (flexion)
+    dof("l_hip", Axis::Z, -1.0), // l_hip_yaw: - moves the leg outwards (abduction)
+    dof("r_hip", Axis::Y, -1.0), // r_hip_roll: twist about the thigh (mirrored)
+    dof("r_hip", Axis::X, -1.0), // r_hip_pitch: + raises the thigh forward
+    dof("r_hip", Axis::Z, -1.0), // r_hip_yaw: + moves the leg outwards
+    dof("l_knee", Axis::X, -1.0), // l_knee_pitch: - bends the knee (shin goes back)
+    dof("r_knee", Axis::X, -1.0), // r_knee_pitch: - bends the knee
+    dof("l_ankle", Axis::X, -1.0), // l_ankle_pitch: + lifts the toes (dorsiflexion)
+    dof("l_ankle", Axis::Y, 1.0), // l_ankle_yaw: turns the toes
+    dof("r_ankle", Axis::X, -1.0), // r_ankle_pitch: + lifts the toes
+    dof("r_ankle", Axis::Y, -1.0), // r_ankle_yaw: turns the toes (mirrored)
 ];
 
 /// A pose of the tracker skeleton: where the avatar frame sits in the camera frame and the 29
@@ -215,7 +215,7 @@ impl PoseMap {
         };
         let root = find("pelvis");
         let dof_joint = DOFS.map(|d| find(d.joint));
-        let eval_joints = EVAL_JOINTS.map(|name| find(name));
+        let eval_joints = EVAL_JOINTS.map(&mut find);
         if !missing.is_empty() {
             bail!(
                 "the skeleton lacks joints the tracker needs: {}",

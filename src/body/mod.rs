@@ -1,11 +1,14 @@
 //! Bodies: the skeleton, its skin, and rigged models (mesh + skeleton + weights).
 
+pub mod builtin;
 pub mod human;
 pub mod model;
+pub mod motion;
 pub mod pose;
+pub mod sdf;
 pub mod skeleton;
-pub mod skinning;
 pub mod skin;
+pub mod skinning;
 
 pub use model::{Model, Rig};
 pub use skeleton::{Joint, JointLimits, Skeleton};

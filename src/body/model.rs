@@ -56,7 +56,11 @@ impl Model {
                     rig.skeleton.len()
                 );
             }
-            if rig.inverse_bind.iter().any(|m| !m.iter().all(|v| v.is_finite())) {
+            if rig
+                .inverse_bind
+                .iter()
+                .any(|m| !m.iter().all(|v| v.is_finite()))
+            {
                 bail!("an inverse bind matrix is not finite");
             }
             rig.skin

@@ -31,13 +31,11 @@ impl Skeleton {
     /// Checks the order invariant and that names are unique.
     pub fn new(joints: Vec<Joint>) -> Result<Self> {
         for (i, j) in joints.iter().enumerate() {
-            if let Some(p) = j.parent {
-                if p >= i {
-                    bail!(
-                        "joint {i} ({}) has parent {p}: parents must come before their children",
-                        j.name
-                    );
-                }
+            if let Some(p) = j.parent.filter(|&p| p >= i) {
+                bail!(
+                    "joint {i} ({}) has parent {p}: parents must come before their children",
+                    j.name
+                );
             }
             if !j.rest_local.iter().all(|v| v.is_finite()) {
                 bail!("joint {i} ({}) has a non-finite rest transform", j.name);
@@ -55,10 +53,11 @@ impl Skeleton {
     pub fn from_unordered(joints: Vec<Joint>) -> Result<(Self, Vec<usize>)> {
         let n = joints.len();
         for (i, j) in joints.iter().enumerate() {
-            if let Some(p) = j.parent {
-                if p >= n {
-                    bail!("joint {i} ({}) has parent id {p}, but there are {n} joints", j.name);
-                }
+            if let Some(p) = j.parent.filter(|&p| p >= n) {
+                bail!(
+                    "joint {i} ({}) has parent id {p}, but there are {n} joints",
+                    j.name
+                );
             }
         }
         // Depth-first from the roots; anything unvisited afterwards lies on a cycle.

@@ -56,17 +56,15 @@ impl Skinner {
         out: &mut Vec<Point3<f32>>,
     ) {
         self.matrices.clear();
-        self.matrices.extend(
-            globals
-                .iter()
-                .zip(&rig.inverse_bind)
-                .map(|(g, ib)| g * ib),
-        );
+        self.matrices
+            .extend(globals.iter().zip(&rig.inverse_bind).map(|(g, ib)| g * ib));
         out.clear();
         out.reserve(rest.len());
         match blend {
             Blend::Linear => {
-                for (v, (js, ws)) in rest.iter().zip(rig.skin.joints.iter().zip(&rig.skin.weights))
+                for (v, (js, ws)) in rest
+                    .iter()
+                    .zip(rig.skin.joints.iter().zip(&rig.skin.weights))
                 {
                     let mut m = Matrix4::zeros();
                     for k in 0..MAX_INFLUENCES {
@@ -81,7 +79,9 @@ impl Skinner {
                 self.duals.clear();
                 self.duals
                     .extend(self.matrices.iter().map(DualQuat::from_matrix));
-                for (v, (js, ws)) in rest.iter().zip(rig.skin.joints.iter().zip(&rig.skin.weights))
+                for (v, (js, ws)) in rest
+                    .iter()
+                    .zip(rig.skin.joints.iter().zip(&rig.skin.weights))
                 {
                     out.push(blend_dual(&self.duals, js, ws).transform(v));
                 }
@@ -90,7 +90,11 @@ impl Skinner {
     }
 }
 
-fn blend_dual(duals: &[DualQuat], js: &[u16; MAX_INFLUENCES], ws: &[f32; MAX_INFLUENCES]) -> Blended {
+fn blend_dual(
+    duals: &[DualQuat],
+    js: &[u16; MAX_INFLUENCES],
+    ws: &[f32; MAX_INFLUENCES],
+) -> Blended {
     let pivot = duals[js[0] as usize].real;
     let mut real = Quaternion::new(0.0, 0.0, 0.0, 0.0);
     let mut dual = Quaternion::new(0.0, 0.0, 0.0, 0.0);
@@ -100,7 +104,11 @@ fn blend_dual(duals: &[DualQuat], js: &[u16; MAX_INFLUENCES], ws: &[f32; MAX_INF
         }
         let d = duals[js[k] as usize];
         // Antipodal quaternions are the same rotation: blend on the pivot's hemisphere.
-        let w = if d.real.dot(&pivot) < 0.0 { -ws[k] } else { ws[k] };
+        let w = if d.real.dot(&pivot) < 0.0 {
+            -ws[k]
+        } else {
+            ws[k]
+        };
         real += d.real * w;
         dual += d.dual * w;
     }

@@ -5,7 +5,9 @@ use anyhow::Result;
 use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Examples:\n  avatar convert person.ply person.tri\n  avatar convert person.tri person.glb")]
+#[command(
+    after_help = "Examples:\n  avatar convert person.ply person.tri\n  avatar convert person.tri person.glb"
+)]
 pub struct Args {
     /// Model to read (.ply, .obj, .glb, .tri).
     pub input: PathBuf,

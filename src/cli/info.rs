@@ -7,7 +7,9 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Examples:\n  avatar info person.tri\n  avatar info recordings/seq01\n  avatar info motions/walk.bvh")]
+#[command(
+    after_help = "Examples:\n  avatar info person.tri\n  avatar info recordings/seq01\n  avatar info motions/walk.bvh"
+)]
 pub struct Args {
     /// A model (.ply .obj .glb .tri), a motion (.bvh), a calibration (.calib), detections (.json),
     /// a CSV of joints or poses, a depth or colour image, an RGBD sequence or a scan folder.
@@ -118,7 +120,11 @@ pub fn write_model(s: &mut String, model: &Model) {
             let _ = writeln!(
                 s,
                 "  skin weights: {} (largest deviation of a vertex's sum from 1: {err:.2e})",
-                if err < 1e-4 { "sum to 1 on every vertex" } else { "do NOT sum to 1" }
+                if err < 1e-4 {
+                    "sum to 1 on every vertex"
+                } else {
+                    "do NOT sum to 1"
+                }
             );
             let limited = sk.joints().iter().filter(|j| j.limits.is_some()).count();
             let _ = writeln!(s, "  joints with rotation limits: {limited}");
@@ -131,7 +137,12 @@ pub fn write_model(s: &mut String, model: &Model) {
 fn describe_motion(path: &Path) -> Result<String> {
     let m = io::bvh::read(path)?;
     let mut s = format!("{}: BVH motion\n", path.display());
-    let _ = writeln!(s, "  joints: {} ({} channels)", m.joints.len(), m.channel_count());
+    let _ = writeln!(
+        s,
+        "  joints: {} ({} channels)",
+        m.joints.len(),
+        m.channel_count()
+    );
     let _ = writeln!(
         s,
         "  frames: {} at {:.2} fps ({:.2} s)",
@@ -171,7 +182,11 @@ fn write_calib(s: &mut String, c: &crate::geom::Calibration) {
     let _ = writeln!(
         s,
         "  extrinsics: {}",
-        if c.camera_from_world.is_some() { "yes" } else { "none (reference camera)" }
+        if c.camera_from_world.is_some() {
+            "yes"
+        } else {
+            "none (reference camera)"
+        }
     );
     let _ = writeln!(
         s,
@@ -190,7 +205,11 @@ fn describe_detections(path: &Path) -> Result<String> {
     );
     for (i, p) in d.people.iter().enumerate() {
         let seen = p.keypoints.iter().filter(|k| k.confidence > 0.0).count();
-        let _ = writeln!(s, "  person {i}: {seen} of {} joints detected", p.keypoints.len());
+        let _ = writeln!(
+            s,
+            "  person {i}: {seen} of {} joints detected",
+            p.keypoints.len()
+        );
     }
     Ok(s)
 }
@@ -234,11 +253,12 @@ fn describe_csv(path: &Path) -> Result<String> {
 fn describe_image(path: &Path) -> Result<String> {
     if let Ok(d) = io::depth::read(path, 1.0) {
         let valid = d.valid_count();
-        let (lo, hi) = d
-            .mm
-            .iter()
-            .filter(|&&v| v > 0.0)
-            .fold((f32::INFINITY, 0.0f32), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+        let (lo, hi) =
+            d.mm.iter()
+                .filter(|&&v| v > 0.0)
+                .fold((f32::INFINITY, 0.0f32), |(lo, hi), &v| {
+                    (lo.min(v), hi.max(v))
+                });
         let range = if valid > 0 {
             format!(", {lo:.0}..{hi:.0} mm")
         } else {
@@ -265,11 +285,14 @@ fn describe_sequence(path: &Path) -> Result<String> {
     let seq = io::sequence::Sequence::open(path)?;
     let mut s = format!("{}: RGBD sequence\n", path.display());
     let _ = writeln!(s, "  frames: {}", seq.len());
-    if let Some((w, h)) = seq.frame_size()? {
-        let _ = writeln!(s, "  depth size: {w}x{h}");
-    }
+    let (w, h) = seq.frame_size()?;
+    let _ = writeln!(s, "  depth size: {w}x{h}");
     write_calib(&mut s, seq.calibration());
-    let _ = writeln!(s, "  colour frames: {}", if seq.has_color() { "yes" } else { "no" });
+    let _ = writeln!(
+        s,
+        "  colour frames: {}",
+        if seq.has_color() { "yes" } else { "no" }
+    );
     let _ = writeln!(s, "  detections: {} frames", seq.detections_count());
     let _ = writeln!(
         s,
@@ -293,7 +316,11 @@ fn describe_scan(path: &Path) -> Result<String> {
     let _ = writeln!(
         s,
         "  ground-truth surface: {}",
-        if scan.ground_truth_ply().is_some() { "yes" } else { "no" }
+        if scan.ground_truth_ply().is_some() {
+            "yes"
+        } else {
+            "no"
+        }
     );
     Ok(s)
 }

@@ -16,7 +16,8 @@ pub fn rodrigues_from_rotation(m: &Matrix3<f64>) -> Vector3<f64> {
 pub fn is_rigid(m: &Matrix4<f64>, tol: f64) -> bool {
     let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
     let ortho = (r.transpose() * r - Matrix3::identity()).abs().max() < tol;
-    let last = (m[(3, 0)].abs() + m[(3, 1)].abs() + m[(3, 2)].abs() + (m[(3, 3)] - 1.0).abs()) < tol;
+    let last =
+        (m[(3, 0)].abs() + m[(3, 1)].abs() + m[(3, 2)].abs() + (m[(3, 3)] - 1.0).abs()) < tol;
     ortho && last && (r.determinant() - 1.0).abs() < tol
 }
 

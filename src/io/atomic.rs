@@ -23,7 +23,8 @@ where
     F: FnOnce(&mut BufWriter<File>) -> Result<()>,
 {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
+        fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create folder {}", dir.display()))?;
     }
     let tmp = temporary_name(path);
     let result = (|| -> Result<()> {

@@ -92,9 +92,11 @@ pub fn load(path: &Path) -> Result<Model> {
 pub fn save(path: &Path, model: &Model) -> Result<Vec<String>> {
     let format = ModelFormat::from_path(path)?;
     match format {
-        ModelFormat::Ply => {
-            super::ply::write(path, &model.mesh, super::ply::PlyEncoding::BinaryLittleEndian)?
-        }
+        ModelFormat::Ply => super::ply::write(
+            path,
+            &model.mesh,
+            super::ply::PlyEncoding::BinaryLittleEndian,
+        )?,
         ModelFormat::Obj => super::obj::write(path, &model.mesh)?,
         ModelFormat::Glb => super::glb::write(path, model)?,
         ModelFormat::Tri => super::tri::write(path, model)?,

@@ -1,1 +1,680 @@
-//! (being written)
+//! RGBD sequences (`color/`, `depth/`, `dnnOut/`, calibrations, `groundTruth.csv`) and scan
+//! folders (`view0/`..`viewN/` sharing one calibration), read lazily one frame at a time so a
+//! long run can report a bad frame and go on; and writers that build such folders beside the
+//! target and rename them into place only when complete.
+
+use crate::geom::camera::Calibration;
+use crate::io::depth::DepthFrame;
+use crate::io::ground_truth::{self, JointSet, JointTrack};
+use crate::io::openpose::{self, Detections};
+use crate::io::{atomic, calib, depth};
+use anyhow::{Context, Result, bail};
+use image::RgbImage;
+use nalgebra::Point3;
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+/// One frame of a sequence, as read from its files.
+#[derive(Debug, Clone)]
+pub struct RgbdFrame {
+    /// Position in the sequence's frame order.
+    pub index: usize,
+    pub stem: String,
+    /// `None` when the frame has no colour file.
+    pub color: Option<RgbImage>,
+    pub depth: DepthFrame,
+    /// `None` when the frame has no `dnnOut/` file.
+    pub detections: Option<Detections>,
+    /// `None` without `groundTruth.csv`, or when it has no row for this frame.
+    pub ground_truth: Option<JointSet>,
+}
+
+/// An RGBD recording folder. Opening lists the files; `frame` reads one frame's files.
+#[derive(Debug)]
+pub struct Sequence {
+    dir: PathBuf,
+    calibration: Calibration,
+    stems: Vec<String>,
+    depth_paths: Vec<PathBuf>,
+    color_paths: Vec<Option<PathBuf>>,
+    detection_paths: Vec<Option<PathBuf>>,
+    ground_truth: Option<JointTrack>,
+    warnings: Vec<String>,
+    frame_size: OnceLock<(u32, u32)>,
+}
+
+/// Files of one folder by stem, keeping those whose extension (lowercase) is in `exts`; hidden
+/// files (temporaries of atomic writes) are skipped. Two files for one stem are an error.
+fn list_by_stem(dir: &Path, exts: &[&str]) -> Result<BTreeMap<String, PathBuf>> {
+    let mut out: BTreeMap<String, PathBuf> = BTreeMap::new();
+    let entries = fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))?;
+    for entry in entries {
+        let entry = entry.with_context(|| format!("cannot list {}", dir.display()))?;
+        let path = entry.path();
+        if !path.is_file() {
+            continue;
+        }
+        let (Some(stem), Some(ext)) = (path.file_stem(), path.extension()) else {
+            continue;
+        };
+        let stem = stem.to_string_lossy().into_owned();
+        let ext = ext.to_string_lossy().to_ascii_lowercase();
+        if stem.starts_with('.') || !exts.contains(&ext.as_str()) {
+            continue;
+        }
+        if let Some(other) = out.get(&stem) {
+            let (a, b) = if *other < path {
+                (other.clone(), path)
+            } else {
+                (path, other.clone())
+            };
+            bail!(
+                "frame '{stem}' has two files: {} and {}",
+                a.display(),
+                b.display()
+            );
+        }
+        out.insert(stem, path);
+    }
+    Ok(out)
+}
+
+/// Frame order: numeric when every stem is a number, else lexicographic.
+fn sort_stems(stems: &mut [String]) {
+    let numbers: Option<Vec<u64>> = stems.iter().map(|s| s.parse().ok()).collect();
+    if numbers.is_some() {
+        stems.sort_by_key(|s| (s.parse::<u64>().unwrap_or(u64::MAX), s.clone()));
+    } else {
+        stems.sort();
+    }
+}
+
+impl Sequence {
+    /// Opens a recording folder with its own calibration (`depth.calib`/`color.calib`, or the
+    /// default sensor, with a warning).
+    pub fn open(dir: &Path) -> Result<Sequence> {
+        if !dir.is_dir() {
+            bail!("{}: no such folder", dir.display());
+        }
+        let (calibration, warning) = calib::load_or_default(dir)?;
+        let mut seq = Sequence::open_with_calibration(dir, calibration)?;
+        seq.warnings.splice(0..0, warning);
+        Ok(seq)
+    }
+
+    /// Opens a recording folder with a calibration given by the caller (the views of a scan
+    /// share the scan's top-level calibration).
+    pub fn open_with_calibration(dir: &Path, calibration: Calibration) -> Result<Sequence> {
+        let depth_dir = dir.join("depth");
+        if !depth_dir.is_dir() {
+            bail!(
+                "{}: no such folder (depth frames expected there)",
+                depth_dir.display()
+            );
+        }
+        let depth_files = list_by_stem(&depth_dir, &["png", "exr"])?;
+        if depth_files.is_empty() {
+            bail!(
+                "{}: holds no .png or .exr depth frames",
+                depth_dir.display()
+            );
+        }
+        let optional = |name: &str, exts: &[&str]| -> Result<BTreeMap<String, PathBuf>> {
+            let d = dir.join(name);
+            if d.is_dir() {
+                list_by_stem(&d, exts)
+            } else {
+                Ok(BTreeMap::new())
+            }
+        };
+        let mut color_files = optional("color", &["png", "jpg", "jpeg"])?;
+        let mut detection_files = optional("dnnOut", &["json"])?;
+
+        let mut stems: Vec<String> = depth_files.keys().cloned().collect();
+        sort_stems(&mut stems);
+        let mut depth_paths = Vec::with_capacity(stems.len());
+        let mut color_paths = Vec::with_capacity(stems.len());
+        let mut detection_paths = Vec::with_capacity(stems.len());
+        for stem in &stems {
+            depth_paths.push(depth_files.get(stem).cloned().unwrap_or_default());
+            color_paths.push(color_files.remove(stem));
+            detection_paths.push(detection_files.remove(stem));
+        }
+
+        let mut warnings = Vec::new();
+        for (what, left) in [("colour", &color_files), ("detection", &detection_files)] {
+            if let Some(first) = left.values().next() {
+                warnings.push(format!(
+                    "{} {what} file(s) have no depth frame and are ignored (e.g. {})",
+                    left.len(),
+                    first.display()
+                ));
+            }
+        }
+
+        // Evaluation only: a broken ground truth must not stop tracking, so it is a warning.
+        let gt_path = dir.join("groundTruth.csv");
+        let ground_truth = if gt_path.is_file() {
+            match ground_truth::read(&gt_path) {
+                Ok(t) => Some(t),
+                Err(e) => {
+                    warnings.push(format!("{e:#}; ground truth ignored"));
+                    None
+                }
+            }
+        } else {
+            None
+        };
+
+        Ok(Sequence {
+            dir: dir.to_path_buf(),
+            calibration,
+            stems,
+            depth_paths,
+            color_paths,
+            detection_paths,
+            ground_truth,
+            warnings,
+            frame_size: OnceLock::new(),
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn len(&self) -> usize {
+        self.stems.len()
+    }
+
+    /// Always false for an opened sequence (opening refuses an empty `depth/`).
+    pub fn is_empty(&self) -> bool {
+        self.stems.is_empty()
+    }
+
+    pub fn calibration(&self) -> &Calibration {
+        &self.calibration
+    }
+
+    /// Frame stems in frame order.
+    pub fn stems(&self) -> &[String] {
+        &self.stems
+    }
+
+    /// Things the user should be told: default calibration used, colour and depth not
+    /// registered, files without a depth frame, an unreadable ground truth.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    /// Whether any frame has a colour file.
+    pub fn has_color(&self) -> bool {
+        self.color_paths.iter().any(Option::is_some)
+    }
+
+    /// Number of frames with a detections file.
+    pub fn detections_count(&self) -> usize {
+        self.detection_paths.iter().filter(|p| p.is_some()).count()
+    }
+
+    pub fn has_ground_truth(&self) -> bool {
+        self.ground_truth.is_some()
+    }
+
+    pub fn ground_truth(&self) -> Option<&JointTrack> {
+        self.ground_truth.as_ref()
+    }
+
+    pub fn depth_path(&self, i: usize) -> Option<&Path> {
+        self.depth_paths.get(i).map(PathBuf::as_path)
+    }
+
+    pub fn color_path(&self, i: usize) -> Option<&Path> {
+        self.color_paths.get(i).and_then(|p| p.as_deref())
+    }
+
+    pub fn detections_path(&self, i: usize) -> Option<&Path> {
+        self.detection_paths.get(i).and_then(|p| p.as_deref())
+    }
+
+    /// Width and height of the first depth frame, from its header (read once).
+    pub fn frame_size(&self) -> Result<(u32, u32)> {
+        if let Some(size) = self.frame_size.get() {
+            return Ok(*size);
+        }
+        let path = self.depth_paths.first().context("sequence has no frames")?;
+        let size = depth::read_size(path)?;
+        Ok(*self.frame_size.get_or_init(|| size))
+    }
+
+    /// Reads frame `i` (depth, and colour, detections and ground truth where they exist).
+    /// Errors name the file; a depth frame of another size than the calibration is an error.
+    pub fn frame(&self, i: usize) -> Result<RgbdFrame> {
+        let (Some(stem), Some(depth_path)) = (self.stems.get(i), self.depth_paths.get(i)) else {
+            bail!(
+                "{}: frame {i} out of range ({} frames)",
+                self.dir.display(),
+                self.len()
+            );
+        };
+        let depth = depth::read(depth_path, self.calibration.depth_unit_mm)?;
+        let k = &self.calibration.intrinsics;
+        if (depth.width, depth.height) != (k.width, k.height) {
+            bail!(
+                "{}: depth frame is {}x{} but the calibration says {}x{}",
+                depth_path.display(),
+                depth.width,
+                depth.height,
+                k.width,
+                k.height
+            );
+        }
+        let color = self
+            .color_paths
+            .get(i)
+            .and_then(|p| p.as_deref())
+            .map(depth::read_color)
+            .transpose()?;
+        let detections = match self.detection_paths.get(i).and_then(|p| p.as_deref()) {
+            Some(p) => Some(openpose::read(p)?),
+            None => None,
+        };
+        let ground_truth = match (&self.ground_truth, stem.parse::<u64>()) {
+            (Some(track), Ok(n)) => track.get(n).copied(),
+            _ => None,
+        };
+        Ok(RgbdFrame {
+            index: i,
+            stem: stem.clone(),
+            color,
+            depth,
+            detections,
+            ground_truth,
+        })
+    }
+
+    /// All frames in order, read lazily: one frame in memory at a time, and a bad frame is an
+    /// `Err` item the caller can report and skip.
+    pub fn frames(&self) -> impl Iterator<Item = Result<RgbdFrame>> + '_ {
+        (0..self.len()).map(move |i| self.frame(i))
+    }
+}
+
+/// Joints by name, camera frame of view0, mm (`groundTruthJoints.csv`).
+pub type NamedJoints = Vec<(String, Point3<f32>)>;
+
+/// A scan recording: views `view0`..`viewN` of a static subject, one calibration for all.
+#[derive(Debug)]
+pub struct ScanFolder {
+    pub dir: PathBuf,
+    pub calibration: Calibration,
+    pub views: Vec<Sequence>,
+    /// As for `Sequence::warnings`, for the top-level calibration and every view.
+    pub warnings: Vec<String>,
+}
+
+impl ScanFolder {
+    /// Opens a scan folder; the views must be `view0`, `view1`, ... without gaps.
+    pub fn open(dir: &Path) -> Result<ScanFolder> {
+        if !dir.is_dir() {
+            bail!("{}: no such folder", dir.display());
+        }
+        let (calibration, warning) = calib::load_or_default(dir)?;
+        let mut warnings: Vec<String> = warning.into_iter().collect();
+        let mut numbers = Vec::new();
+        let entries =
+            fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))?;
+        for entry in entries {
+            let entry = entry.with_context(|| format!("cannot list {}", dir.display()))?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if let Some(n) = name
+                .strip_prefix("view")
+                .and_then(|n| n.parse::<usize>().ok())
+                && name == format!("view{n}")
+                && entry.path().is_dir()
+            {
+                numbers.push(n);
+            }
+        }
+        numbers.sort_unstable();
+        if numbers.is_empty() {
+            bail!(
+                "{}: no view0 folder (a scan needs view0, view1, ...)",
+                dir.display()
+            );
+        }
+        if let Some(gap) = (0..numbers.len()).find(|&i| numbers[i] != i) {
+            bail!(
+                "{}: view{gap} is missing (views must be view0, view1, ... without gaps; found {})",
+                dir.display(),
+                numbers
+                    .iter()
+                    .map(|n| format!("view{n}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+        let mut views = Vec::with_capacity(numbers.len());
+        for n in numbers {
+            let view = Sequence::open_with_calibration(
+                &dir.join(format!("view{n}")),
+                calibration.clone(),
+            )?;
+            warnings.extend(view.warnings().iter().cloned());
+            views.push(view);
+        }
+        Ok(ScanFolder {
+            dir: dir.to_path_buf(),
+            calibration,
+            views,
+            warnings,
+        })
+    }
+
+    /// `groundTruth.ply` (evaluation only), when there is one.
+    pub fn ground_truth_ply(&self) -> Option<PathBuf> {
+        let p = self.dir.join("groundTruth.ply");
+        p.is_file().then_some(p)
+    }
+
+    /// `groundTruthJoints.csv` (evaluation only), when there is one.
+    pub fn ground_truth_joints(&self) -> Result<Option<NamedJoints>> {
+        let p = self.dir.join("groundTruthJoints.csv");
+        if !p.is_file() {
+            return Ok(None);
+        }
+        Ok(Some(ground_truth::read_named_joints(&p)?))
+    }
+}
+
+/// A folder built under a temporary name beside its target and renamed into place on
+/// `commit`; removed if dropped before that. Shared by the sequence and scan writers.
+#[derive(Debug)]
+struct AtomicFolder {
+    target: PathBuf,
+    tmp: PathBuf,
+    overwrite: bool,
+    committed: bool,
+}
+
+impl AtomicFolder {
+    fn create(target: &Path, overwrite: bool) -> Result<AtomicFolder> {
+        if target.exists() && !overwrite {
+            bail!(
+                "{} already exists; refusing to overwrite it",
+                target.display()
+            );
+        }
+        let tmp = atomic::temporary_name(target);
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp)
+                .with_context(|| format!("cannot remove stale {}", tmp.display()))?;
+        }
+        fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        Ok(AtomicFolder {
+            target: target.to_path_buf(),
+            tmp,
+            overwrite,
+            committed: false,
+        })
+    }
+
+    fn path(&self, relative: impl AsRef<Path>) -> PathBuf {
+        self.tmp.join(relative)
+    }
+
+    /// Renames the finished folder onto the target; an existing target is removed only now,
+    /// and only when the folder was created to overwrite.
+    fn commit(&mut self) -> Result<PathBuf> {
+        if self.target.exists() {
+            if !self.overwrite {
+                bail!(
+                    "{} already exists; refusing to overwrite it",
+                    self.target.display()
+                );
+            }
+            let removed = if self.target.is_dir() {
+                fs::remove_dir_all(&self.target)
+            } else {
+                fs::remove_file(&self.target)
+            };
+            removed.with_context(|| format!("cannot remove old {}", self.target.display()))?;
+        }
+        fs::rename(&self.tmp, &self.target).with_context(|| {
+            format!(
+                "cannot rename {} to {}",
+                self.tmp.display(),
+                self.target.display()
+            )
+        })?;
+        self.committed = true;
+        Ok(self.target.clone())
+    }
+}
+
+impl Drop for AtomicFolder {
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = fs::remove_dir_all(&self.tmp);
+        }
+    }
+}
+
+fn stem(index: usize) -> String {
+    format!("{index:06}")
+}
+
+fn check_frame_size(calibration: &Calibration, depth: &DepthFrame) -> Result<()> {
+    let k = &calibration.intrinsics;
+    if (depth.width, depth.height) != (k.width, k.height) {
+        bail!(
+            "depth frame is {}x{} but the calibration says {}x{}",
+            depth.width,
+            depth.height,
+            k.width,
+            k.height
+        );
+    }
+    Ok(())
+}
+
+/// Writes one frame's depth PNG and colour PNG under `base` (a sequence or a view folder).
+fn write_images(
+    base: &Path,
+    calibration: &Calibration,
+    index: usize,
+    color: Option<&RgbImage>,
+    depth: &DepthFrame,
+) -> Result<()> {
+    check_frame_size(calibration, depth)?;
+    let s = stem(index);
+    depth::write_png(
+        &base.join("depth").join(format!("{s}.png")),
+        depth,
+        calibration.depth_unit_mm,
+    )?;
+    if let Some(c) = color {
+        depth::write_color_png(&base.join("color").join(format!("{s}.png")), c)?;
+    }
+    Ok(())
+}
+
+fn write_calibrations(folder: &AtomicFolder, calibration: &Calibration) -> Result<()> {
+    calib::write(&folder.path("depth.calib"), calibration)?;
+    calib::write(&folder.path("color.calib"), calibration)
+}
+
+/// Writes an RGBD sequence folder; nothing appears at the target until `finish`.
+#[derive(Debug)]
+pub struct SequenceWriter {
+    folder: AtomicFolder,
+    calibration: Calibration,
+    frames: usize,
+}
+
+impl SequenceWriter {
+    /// Refuses a target that already exists (now, and again at `finish`).
+    pub fn create(dir: &Path, calibration: &Calibration) -> Result<SequenceWriter> {
+        Self::new(dir, calibration, false)
+    }
+
+    /// Replaces an existing target, removing it only at the moment of the final rename.
+    pub fn create_overwrite(dir: &Path, calibration: &Calibration) -> Result<SequenceWriter> {
+        Self::new(dir, calibration, true)
+    }
+
+    fn new(dir: &Path, calibration: &Calibration, overwrite: bool) -> Result<SequenceWriter> {
+        let folder = AtomicFolder::create(dir, overwrite)?;
+        fs::create_dir_all(folder.path("depth"))
+            .with_context(|| format!("cannot create {}", folder.path("depth").display()))?;
+        Ok(SequenceWriter {
+            folder,
+            calibration: calibration.clone(),
+            frames: 0,
+        })
+    }
+
+    /// Writes frame `index` (stem `{index:06}`): depth PNG, colour PNG, OpenPose JSON.
+    pub fn write_frame(
+        &mut self,
+        index: usize,
+        color: Option<&RgbImage>,
+        depth: &DepthFrame,
+        detections: Option<&Detections>,
+    ) -> Result<()> {
+        write_images(&self.folder.tmp, &self.calibration, index, color, depth)
+            .with_context(|| format!("frame {index} of {}", self.folder.target.display()))?;
+        if let Some(d) = detections {
+            let path = self
+                .folder
+                .path("dnnOut")
+                .join(format!("{}.json", stem(index)));
+            openpose::write(&path, d)?;
+        }
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// Writes the calibrations and ground truth, then moves the folder into place.
+    pub fn finish(mut self, ground_truth: Option<&JointTrack>) -> Result<PathBuf> {
+        if self.frames == 0 {
+            bail!("{}: no frames written", self.folder.target.display());
+        }
+        write_calibrations(&self.folder, &self.calibration)?;
+        if let Some(gt) = ground_truth {
+            ground_truth::write(&self.folder.path("groundTruth.csv"), gt)?;
+        }
+        self.folder.commit()
+    }
+}
+
+/// Writes a scan folder (`view0`..`viewN`, one calibration); nothing appears until `finish`.
+#[derive(Debug)]
+pub struct ScanWriter {
+    folder: AtomicFolder,
+    calibration: Calibration,
+    /// Frames written per view.
+    views: BTreeMap<usize, usize>,
+}
+
+impl ScanWriter {
+    /// Refuses a target that already exists (now, and again at `finish`).
+    pub fn create(dir: &Path, calibration: &Calibration) -> Result<ScanWriter> {
+        Self::new(dir, calibration, false)
+    }
+
+    /// Replaces an existing target, removing it only at the moment of the final rename.
+    pub fn create_overwrite(dir: &Path, calibration: &Calibration) -> Result<ScanWriter> {
+        Self::new(dir, calibration, true)
+    }
+
+    fn new(dir: &Path, calibration: &Calibration, overwrite: bool) -> Result<ScanWriter> {
+        Ok(ScanWriter {
+            folder: AtomicFolder::create(dir, overwrite)?,
+            calibration: calibration.clone(),
+            views: BTreeMap::new(),
+        })
+    }
+
+    /// Writes frame `index` of view `view` (`view{view}/depth/{index:06}.png`, colour alike).
+    pub fn write_frame(
+        &mut self,
+        view: usize,
+        index: usize,
+        color: Option<&RgbImage>,
+        depth: &DepthFrame,
+    ) -> Result<()> {
+        let base = self.folder.path(format!("view{view}"));
+        write_images(&base, &self.calibration, index, color, depth).with_context(|| {
+            format!(
+                "view {view} frame {index} of {}",
+                self.folder.target.display()
+            )
+        })?;
+        *self.views.entry(view).or_default() += 1;
+        Ok(())
+    }
+
+    /// Writes the calibrations and the optional ground truth (PLY bytes as given; joints as
+    /// `joint;x;y;z`), then moves the folder into place. Views must be 0..N without gaps.
+    pub fn finish(
+        mut self,
+        ground_truth_ply_bytes: Option<&[u8]>,
+        joints: Option<&[(String, Point3<f32>)]>,
+    ) -> Result<PathBuf> {
+        let target = self.folder.target.display().to_string();
+        if self.views.is_empty() {
+            bail!("{target}: no frames written");
+        }
+        if let Some(gap) = self
+            .views
+            .keys()
+            .enumerate()
+            .find(|(i, v)| i != *v)
+            .map(|(i, _)| i)
+        {
+            bail!("{target}: view{gap} has no frames (views must be 0..N without gaps)");
+        }
+        write_calibrations(&self.folder, &self.calibration)?;
+        if let Some(bytes) = ground_truth_ply_bytes {
+            atomic::write_bytes(&self.folder.path("groundTruth.ply"), bytes)?;
+        }
+        if let Some(joints) = joints {
+            check_joint_names(joints)?;
+            ground_truth::write_named_joints(&self.folder.path("groundTruthJoints.csv"), joints)?;
+        }
+        self.folder.commit()
+    }
+}
+
+/// Joint names that the `joint;x;y;z` reader reads back: non-empty, no separator or line break,
+/// each once.
+fn check_joint_names(joints: &[(String, Point3<f32>)]) -> Result<()> {
+    let mut seen = std::collections::HashSet::new();
+    for (name, _) in joints {
+        if name.trim().is_empty() || name.contains([';', '\n', '\r']) {
+            bail!("joint name {name:?} cannot be written to a ';' separated file");
+        }
+        if !seen.insert(name.as_str()) {
+            bail!("joint name {name:?} appears twice");
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stems_sort_numerically_only_when_all_are_numbers() {
+        let mut a: Vec<String> = ["10", "9", "100", "0"].map(String::from).to_vec();
+        sort_stems(&mut a);
+        assert_eq!(a, ["0", "9", "10", "100"]);
+        let mut b: Vec<String> = ["10", "9", "x"].map(String::from).to_vec();
+        sort_stems(&mut b);
+        assert_eq!(b, ["10", "9", "x"]);
+    }
+}

@@ -1,5 +1,7 @@
 //! Triangle meshes in millimetres, with the optional per-vertex attributes the formats carry.
 
+pub mod iso;
+
 use anyhow::{Result, bail};
 use nalgebra::{Point3, Vector3};
 use std::collections::HashMap;
@@ -80,7 +82,10 @@ impl Mesh {
             .iter()
             .position(|p| !p.coords.iter().all(|c| c.is_finite()))
         {
-            bail!("vertex {i} has a non-finite position {:?}", self.positions[i]);
+            bail!(
+                "vertex {i} has a non-finite position {:?}",
+                self.positions[i]
+            );
         }
         let check = |name: &str, len: Option<usize>| -> Result<()> {
             match len {
@@ -91,13 +96,13 @@ impl Mesh {
         check("normals", self.normals.as_ref().map(Vec::len))?;
         check("colours", self.colors.as_ref().map(Vec::len))?;
         check("texture coordinates", self.uvs.as_ref().map(Vec::len))?;
-        if let Some(normals) = &self.normals {
-            if let Some(i) = normals
-                .iter()
-                .position(|v| !v.iter().all(|c| c.is_finite()))
-            {
-                bail!("vertex {i} has a non-finite normal");
-            }
+        if let Some(i) = self
+            .normals
+            .iter()
+            .flatten()
+            .position(|v| !v.iter().all(|c| c.is_finite()))
+        {
+            bail!("vertex {i} has a non-finite normal");
         }
         for (t, tri) in self.triangles.iter().enumerate() {
             if let Some(&i) = tri.iter().find(|&&i| i as usize >= n) {
@@ -206,7 +211,11 @@ mod tests {
     fn cuboid_is_closed_and_outward() {
         let m = Mesh::cuboid(Point3::new(1.0, 2.0, 3.0), Vector3::new(10.0, 20.0, 30.0));
         assert!(m.topology().is_watertight_manifold(), "{:?}", m.topology());
-        assert!((m.signed_volume() - 6000.0).abs() < 1e-6, "{}", m.signed_volume());
+        assert!(
+            (m.signed_volume() - 6000.0).abs() < 1e-6,
+            "{}",
+            m.signed_volume()
+        );
         m.validate().unwrap();
     }
 

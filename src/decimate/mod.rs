@@ -1,0 +1,274 @@
+//! Mesh simplification by quadric edge collapse (Garland-Heckbert), in the spirit of
+//! meshoptimizer's `meshopt_simplify`: one call, plain data in and out, the achieved error
+//! reported back.
+//!
+//! Each vertex carries the area-weighted sum of its faces' plane quadrics, plus penalty planes
+//! along boundary edges so that outlines stay put. Edges are collapsed cheapest first from a
+//! lazily updated heap; a collapse that would make the surface non-manifold, close a hole, fold
+//! or sliver a face is skipped. Attributes (normals, colours, uvs, skin weights) are blended at
+//! the placed vertex by its parameter along the collapsed edge.
+
+mod collapse;
+mod quadric;
+
+use crate::body::{Model, Rig, SkinWeights};
+use crate::mesh::Mesh;
+use anyhow::{Context, Result, bail};
+use collapse::{Attributes, Work};
+use nalgebra::{Point3, Vector3};
+
+/// How far to simplify.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Target {
+    /// Stop once at most this many triangles remain (an interior collapse removes two, so the
+    /// result may be one below).
+    Triangles(usize),
+    /// Fraction of the input's triangles to keep, 0..1.
+    Ratio(f32),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Options {
+    pub target: Target,
+    /// Stop before the first collapse whose error (square root of the area-normalised quadric
+    /// error, mm) exceeds this.
+    pub max_error_mm: Option<f32>,
+    /// Weight of the planes that hold boundary edges in place, relative to the surface planes
+    /// (times the edge length squared, so it is scale free).
+    pub boundary_weight: f32,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            target: Target::Ratio(0.1),
+            max_error_mm: None,
+            boundary_weight: 1000.0,
+        }
+    }
+}
+
+/// What `simplify` achieved, for the CLI to print and tests to assert.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Report {
+    pub input_triangles: usize,
+    pub output_triangles: usize,
+    pub collapses: usize,
+    /// Largest error of an accepted collapse: square root of the quadric error normalised by the
+    /// area behind it, so roughly an RMS distance to the original surface (mm). Boundary
+    /// penalties inflate it where an outline had to move.
+    pub max_error_mm: f32,
+    /// Collapses skipped because a remaining face would flip, degenerate or become a sliver.
+    pub rejected_flips: usize,
+    /// Collapses skipped by the link condition (would create a non-manifold edge, close a hole or
+    /// flatten a tetrahedron).
+    pub rejected_topology: usize,
+    /// Edges of the input used by three or more triangles; their vertices were left alone.
+    pub input_non_manifold_edges: usize,
+    pub notes: Vec<String>,
+}
+
+impl Target {
+    fn triangles(self, input: usize) -> Result<usize> {
+        match self {
+            Target::Triangles(n) => Ok(n),
+            Target::Ratio(r) => {
+                if !(r.is_finite() && r >= 0.0) {
+                    bail!("target ratio {r} is not a non-negative number");
+                }
+                Ok((f64::from(r) * input as f64).round() as usize)
+            }
+        }
+    }
+}
+
+/// Simplifies `model` towards `options.target`, keeping a watertight manifold watertight and
+/// manifold, boundaries in place and the rig valid. Deterministic: the same input gives the same
+/// output. Errors on an invalid model (non-finite values, indices out of range), an empty mesh
+/// or nonsensical options.
+pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
+    let t0 = std::time::Instant::now();
+    model
+        .validate()
+        .context("cannot simplify an invalid model")?;
+    eprintln!("T validate {:?}", t0.elapsed());
+    let mesh = &model.mesh;
+    let input = mesh.triangle_count();
+    if input == 0 {
+        bail!("cannot simplify an empty mesh: it has no triangles");
+    }
+    let target = options.target.triangles(input)?;
+    if let Some(e) = options.max_error_mm {
+        if !(e.is_finite() && e >= 0.0) {
+            bail!("max_error_mm {e} is not a non-negative number");
+        }
+    }
+    let bw = options.boundary_weight;
+    if !(bw.is_finite() && bw >= 0.0) {
+        bail!("boundary_weight {bw} is not a non-negative number");
+    }
+    let mut report = Report {
+        input_triangles: input,
+        ..Report::default()
+    };
+    if target >= input {
+        report.output_triangles = input;
+        report.input_non_manifold_edges = mesh.topology().non_manifold_edges;
+        report.notes.push(format!(
+            "target of {target} triangles is not below the input's {input}: returned unchanged"
+        ));
+        return Ok((model.clone(), report));
+    }
+
+    let tris: Vec<[u32; 3]> = mesh
+        .triangles
+        .iter()
+        .copied()
+        .filter(|t| t[0] != t[1] && t[1] != t[2] && t[2] != t[0])
+        .collect();
+    if tris.len() < input {
+        report.notes.push(format!(
+            "dropped {} triangles that repeat a vertex",
+            input - tris.len()
+        ));
+    }
+    // Work relative to the centre so that the quadrics' constant terms stay small.
+    let centre = mesh
+        .bounds()
+        .map(|b| nalgebra::center(&b.min, &b.max).cast::<f64>())
+        .unwrap_or_else(Point3::origin);
+    let pos: Vec<[f64; 3]> = mesh
+        .positions
+        .iter()
+        .map(|p| {
+            let d = p.cast::<f64>() - centre;
+            [d.x, d.y, d.z]
+        })
+        .collect();
+    let attrs = Attributes {
+        normals: mesh
+            .normals
+            .as_ref()
+            .map(|n| n.iter().map(|v| [v.x, v.y, v.z]).collect()),
+        colors: mesh.colors.clone(),
+        uvs: mesh.uvs.clone(),
+        skin: model
+            .rig
+            .as_ref()
+            .map(|r| (r.skin.joints.clone(), r.skin.weights.clone())),
+    };
+    eprintln!("T prep {:?}", t0.elapsed());
+    let (mut work, stats) = Work::new(pos, tris, attrs, f64::from(bw));
+    eprintln!("T work new {:?}", t0.elapsed());
+    report.input_non_manifold_edges = stats.non_manifold_edges;
+    if stats.non_manifold_edges > 0 {
+        report.notes.push(format!(
+            "the input is not manifold: {} edges are shared by three or more triangles; their \
+             vertices were kept in place",
+            stats.non_manifold_edges
+        ));
+    }
+
+    let max_error_sq = options.max_error_mm.map(|e| f64::from(e) * f64::from(e));
+    let outcome = work.run(target, max_error_sq);
+    eprintln!("T run {:?}", t0.elapsed());
+    report.collapses = outcome.collapses;
+    report.max_error_mm = outcome.max_error_sq.sqrt() as f32;
+    report.rejected_flips = outcome.rejected_flips;
+    report.rejected_topology = outcome.rejected_topology;
+    report.output_triangles = work.live_tris;
+    if outcome.stopped_by_error {
+        report.notes.push(format!(
+            "stopped at {} triangles (target {target}): the next collapse would exceed the \
+             maximum error of {} mm",
+            work.live_tris,
+            options.max_error_mm.unwrap_or(0.0)
+        ));
+    } else if work.live_tris > target {
+        report.notes.push(format!(
+            "stopped at {} triangles (target {target}): no remaining collapse keeps the surface \
+             manifold and unfolded",
+            work.live_tris
+        ));
+    }
+
+    let out = compact(&work, centre, model.rig.as_ref());
+    eprintln!("T out {:?}", t0.elapsed());
+    Ok((out, report))
+}
+
+/// The live part of the working mesh with vertices renumbered in their original order.
+fn compact(work: &Work, centre: Point3<f64>, rig: Option<&Rig>) -> Model {
+    let n = work.pos.len();
+    let mut used = vec![false; n];
+    for (t, &alive) in work.tris.iter().zip(&work.tri_alive) {
+        if alive {
+            for &v in t {
+                used[v as usize] = true;
+            }
+        }
+    }
+    let mut new_index = vec![u32::MAX; n];
+    let mut kept = Vec::new();
+    for v in 0..n {
+        if used[v] && work.alive[v] {
+            new_index[v] = kept.len() as u32;
+            kept.push(v);
+        }
+    }
+    let triangles = work
+        .tris
+        .iter()
+        .zip(&work.tri_alive)
+        .filter(|(_, a)| **a)
+        .map(|(t, _)| t.map(|v| new_index[v as usize]))
+        .collect();
+    let positions = kept
+        .iter()
+        .map(|&v| {
+            let p = work.pos[v];
+            Point3::new(p[0] + centre.x, p[1] + centre.y, p[2] + centre.z).cast::<f32>()
+        })
+        .collect();
+    let attrs = &work.attrs;
+    let pick = |v: &Vec<[f32; 3]>| kept.iter().map(|&k| v[k]).collect::<Vec<_>>();
+    let mesh = Mesh {
+        positions,
+        normals: attrs.normals.as_ref().map(|nrm| {
+            pick(nrm)
+                .into_iter()
+                .map(|[x, y, z]| Vector3::new(x, y, z))
+                .collect()
+        }),
+        colors: attrs.colors.as_ref().map(pick),
+        uvs: attrs
+            .uvs
+            .as_ref()
+            .map(|uv| kept.iter().map(|&k| uv[k]).collect()),
+        triangles,
+    };
+    let rig = rig.map(|r| {
+        let skin = match &attrs.skin {
+            Some((joints, weights)) => {
+                let lists: Vec<Vec<(usize, f32)>> = kept
+                    .iter()
+                    .map(|&k| {
+                        joints[k]
+                            .iter()
+                            .zip(&weights[k])
+                            .map(|(&j, &w)| (usize::from(j), w))
+                            .collect()
+                    })
+                    .collect();
+                SkinWeights::from_lists(&lists, 0)
+            }
+            None => SkinWeights::default(),
+        };
+        Rig {
+            skeleton: r.skeleton.clone(),
+            skin,
+            inverse_bind: r.inverse_bind.clone(),
+        }
+    });
+    Model { mesh, rig }
+}

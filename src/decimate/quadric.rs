@@ -1,0 +1,141 @@
+//! Garland-Heckbert error quadrics: the sum of squared distances to a set of planes, as a
+//! symmetric 4x4 form, in f64 because the error is a small difference of large terms.
+
+use std::ops::{Add, AddAssign};
+
+/// `x^T A x + 2 b.x + c` with `A` symmetric (upper triangle stored), plus the area behind the
+/// surface planes so that errors can be normalised to a mean squared distance (mm^2).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Quadric {
+    a00: f64,
+    a01: f64,
+    a02: f64,
+    a11: f64,
+    a12: f64,
+    a22: f64,
+    b0: f64,
+    b1: f64,
+    b2: f64,
+    c: f64,
+    /// Sum of the surface areas (mm^2) of the face planes; penalty planes add none.
+    pub area_mm2: f64,
+}
+
+impl Quadric {
+    /// `weight * (n.x + d)^2` for a unit normal `n`; `area_mm2` is what it adds to the
+    /// normalisation (the face area for surface planes, zero for boundary penalties).
+    pub fn plane(n: [f64; 3], d: f64, weight: f64, area_mm2: f64) -> Self {
+        let [x, y, z] = n;
+        Quadric {
+            a00: weight * x * x,
+            a01: weight * x * y,
+            a02: weight * x * z,
+            a11: weight * y * y,
+            a12: weight * y * z,
+            a22: weight * z * z,
+            b0: weight * x * d,
+            b1: weight * y * d,
+            b2: weight * z * d,
+            c: weight * d * d,
+            area_mm2,
+        }
+    }
+
+    /// Weighted sum of squared plane distances at `p` (clamped at zero against round-off).
+    pub fn error(&self, p: [f64; 3]) -> f64 {
+        let [x, y, z] = p;
+        let e = x * (self.a00 * x + 2.0 * (self.a01 * y + self.a02 * z + self.b0))
+            + y * (self.a11 * y + 2.0 * (self.a12 * z + self.b1))
+            + z * (self.a22 * z + 2.0 * self.b2)
+            + self.c;
+        e.max(0.0)
+    }
+
+    /// `error` divided by the surface area: a mean squared distance in mm^2 (boundary penalties
+    /// inflate it on purpose).
+    pub fn normalised_error(&self, p: [f64; 3]) -> f64 {
+        let e = self.error(p);
+        if self.area_mm2 > 0.0 {
+            e / self.area_mm2
+        } else {
+            e
+        }
+    }
+
+    /// The point of least error, when `A` is well enough conditioned for it to mean something.
+    /// `det / trace^3` bounds the ratio of the smallest to the largest eigenvalue from above,
+    /// so a tiny value flags a (numerically) flat or straight neighbourhood.
+    pub fn minimiser(&self) -> Option<[f64; 3]> {
+        let (a00, a01, a02, a11, a12, a22) =
+            (self.a00, self.a01, self.a02, self.a11, self.a12, self.a22);
+        let c00 = a11 * a22 - a12 * a12;
+        let c01 = a02 * a12 - a01 * a22;
+        let c02 = a01 * a12 - a02 * a11;
+        let det = a00 * c00 + a01 * c01 + a02 * c02;
+        let trace = a00 + a11 + a22;
+        if !(trace > 0.0) || !(det.abs() > 1e-10 * trace * trace * trace) {
+            return None;
+        }
+        let c11 = a00 * a22 - a02 * a02;
+        let c12 = a01 * a02 - a00 * a12;
+        let c22 = a00 * a11 - a01 * a01;
+        let inv = 1.0 / det;
+        let (b0, b1, b2) = (-self.b0, -self.b1, -self.b2);
+        let x = [
+            (c00 * b0 + c01 * b1 + c02 * b2) * inv,
+            (c01 * b0 + c11 * b1 + c12 * b2) * inv,
+            (c02 * b0 + c12 * b1 + c22 * b2) * inv,
+        ];
+        x.iter().all(|v| v.is_finite()).then_some(x)
+    }
+}
+
+impl AddAssign for Quadric {
+    fn add_assign(&mut self, o: Quadric) {
+        self.a00 += o.a00;
+        self.a01 += o.a01;
+        self.a02 += o.a02;
+        self.a11 += o.a11;
+        self.a12 += o.a12;
+        self.a22 += o.a22;
+        self.b0 += o.b0;
+        self.b1 += o.b1;
+        self.b2 += o.b2;
+        self.c += o.c;
+        self.area_mm2 += o.area_mm2;
+    }
+}
+
+impl Add for Quadric {
+    type Output = Quadric;
+    fn add(mut self, o: Quadric) -> Quadric {
+        self += o;
+        self
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn three_planes_meet_at_their_corner() {
+        // x = 1, y = 2, z = 3.
+        let q = Quadric::plane([1.0, 0.0, 0.0], -1.0, 1.0, 1.0)
+            + Quadric::plane([0.0, 1.0, 0.0], -2.0, 2.0, 1.0)
+            + Quadric::plane([0.0, 0.0, 1.0], -3.0, 3.0, 1.0);
+        let p = q.minimiser().unwrap();
+        for (a, b) in p.iter().zip([1.0, 2.0, 3.0]) {
+            assert!((a - b).abs() < 1e-12, "{p:?}");
+        }
+        assert!(q.error(p) < 1e-12);
+        // One mm off along z costs weight 3, normalised by the area 3.
+        assert!((q.normalised_error([1.0, 2.0, 4.0]) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_single_plane_has_no_minimiser() {
+        let q = Quadric::plane([0.0, 0.0, 1.0], 0.0, 5.0, 5.0);
+        assert!(q.minimiser().is_none());
+    }
+}

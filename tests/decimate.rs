@@ -1,0 +1,597 @@
+//! Quadric edge collapse (`src/decimate/`): shape kept, topology kept, attributes and skin
+//! carried, bad input refused.
+
+use avatar::body::{Joint, Model, Rig, Skeleton, SkinWeights};
+use avatar::decimate::{Options, Report, Target, simplify};
+use avatar::mesh::Mesh;
+use nalgebra::{Point3, Translation3, Vector3};
+use std::collections::HashMap;
+use std::time::Instant;
+
+const RADIUS_MM: f32 = 1000.0;
+
+/// A geodesic sphere: every icosahedron face split into `freq^2` triangles (20 freq^2 in all),
+/// vertices pushed out to `RADIUS_MM` (times `1 + noise * (pseudo-random in -1..1)`).
+fn geodesic_sphere(freq: u16, noise: f32) -> Mesh {
+    let t = (1.0 + 5f64.sqrt()) / 2.0;
+    let corners: [[f64; 3]; 12] = [
+        [-1.0, t, 0.0],
+        [1.0, t, 0.0],
+        [-1.0, -t, 0.0],
+        [1.0, -t, 0.0],
+        [0.0, -1.0, t],
+        [0.0, 1.0, t],
+        [0.0, -1.0, -t],
+        [0.0, 1.0, -t],
+        [t, 0.0, -1.0],
+        [t, 0.0, 1.0],
+        [-t, 0.0, -1.0],
+        [-t, 0.0, 1.0],
+    ];
+    let faces: [[u16; 3]; 20] = [
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    let mut index: HashMap<[(u16, u16); 3], u32> = HashMap::new();
+    let mut positions = Vec::new();
+    let mut rng = 12345u64;
+    let n = freq;
+    // A point by its integer barycentric weights on the corners, keyed canonically so that
+    // faces sharing an edge share its vertices.
+    let mut vertex = |bary: [(u16, u16); 3], positions: &mut Vec<Point3<f32>>| -> u32 {
+        let mut key = bary.map(|(c, w)| if w == 0 { (u16::MAX, 0) } else { (c, w) });
+        key.sort();
+        *index.entry(key).or_insert_with(|| {
+            let mut p = [0f64; 3];
+            for &(c, w) in key.iter().filter(|k| k.1 > 0) {
+                for (k, pk) in p.iter_mut().enumerate() {
+                    *pk += corners[c as usize][k] * f64::from(w) / f64::from(n);
+                }
+            }
+            let len = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let u = ((rng >> 33) as f64 / (1u64 << 31) as f64) * 2.0 - 1.0;
+            let r = f64::from(RADIUS_MM) * (1.0 + f64::from(noise) * u);
+            positions.push(Point3::new(p[0], p[1], p[2]).map(|c| (c / len * r) as f32));
+            (positions.len() - 1) as u32
+        })
+    };
+    let mut triangles = Vec::new();
+    for [a, b, c] in faces {
+        let mut id = |i: u16, j: u16, positions: &mut Vec<Point3<f32>>| {
+            vertex([(a, n - i - j), (b, i), (c, j)], positions)
+        };
+        for i in 0..n {
+            for j in 0..n - i {
+                let p00 = id(i, j, &mut positions);
+                let p10 = id(i + 1, j, &mut positions);
+                let p01 = id(i, j + 1, &mut positions);
+                triangles.push([p00, p10, p01]);
+                if i + j + 1 < n {
+                    let p11 = id(i + 1, j + 1, &mut positions);
+                    triangles.push([p10, p11, p01]);
+                }
+            }
+        }
+    }
+    Mesh {
+        positions,
+        triangles,
+        ..Mesh::default()
+    }
+}
+
+/// Splits every triangle into four at its edge midpoints (flat: the shape is unchanged).
+fn subdivide(mesh: &Mesh) -> Mesh {
+    let mut positions = mesh.positions.clone();
+    let mut mids: HashMap<(u32, u32), u32> = HashMap::new();
+    let mut triangles = Vec::new();
+    for &[a, b, c] in &mesh.triangles {
+        let mut mid = |x: u32, y: u32| {
+            *mids.entry((x.min(y), x.max(y))).or_insert_with(|| {
+                let p = nalgebra::center(&positions[x as usize], &positions[y as usize]);
+                positions.push(p);
+                (positions.len() - 1) as u32
+            })
+        };
+        let (ab, bc, ca) = (mid(a, b), mid(b, c), mid(c, a));
+        triangles.extend([[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]]);
+    }
+    Mesh {
+        positions,
+        triangles,
+        ..Mesh::default()
+    }
+}
+
+/// A flat `nx` by `ny` grid of 10 mm squares at z = 0, two triangles each, facing +z.
+fn grid(nx: u32, ny: u32) -> Mesh {
+    let positions = (0..=ny)
+        .flat_map(|y| (0..=nx).map(move |x| Point3::new(x as f32 * 10.0, y as f32 * 10.0, 0.0)))
+        .collect();
+    let id = |x: u32, y: u32| y * (nx + 1) + x;
+    let mut triangles = Vec::new();
+    for y in 0..ny {
+        for x in 0..nx {
+            triangles.push([id(x, y), id(x + 1, y), id(x + 1, y + 1)]);
+            triangles.push([id(x, y), id(x + 1, y + 1), id(x, y + 1)]);
+        }
+    }
+    Mesh {
+        positions,
+        triangles,
+        ..Mesh::default()
+    }
+}
+
+const CYL_RADIUS_MM: f32 = 50.0;
+const CYL_LENGTH_MM: f32 = 400.0;
+
+/// An open tube along +y (a leg), radius 50 mm, rings every 10 mm, with normals, uvs and
+/// colours; joint 0 at y = 0, joint 1 at y = 200; weights blend from one to the other over
+/// y = 150..250.
+fn skinned_cylinder(segments: u32) -> Model {
+    let rings = (CYL_LENGTH_MM / 10.0) as u32 + 1;
+    let mut mesh = Mesh::default();
+    let (mut normals, mut uvs, mut colors, mut lists) = (vec![], vec![], vec![], vec![]);
+    for r in 0..rings {
+        let y = r as f32 * 10.0;
+        for s in 0..segments {
+            let a = s as f32 / segments as f32 * std::f32::consts::TAU;
+            let (x, z) = (a.cos(), a.sin());
+            mesh.positions
+                .push(Point3::new(CYL_RADIUS_MM * x, y, CYL_RADIUS_MM * z));
+            normals.push(Vector3::new(x, 0.0, z));
+            uvs.push([s as f32 / segments as f32, y / CYL_LENGTH_MM]);
+            colors.push([y / CYL_LENGTH_MM, 0.5, 1.0 - y / CYL_LENGTH_MM]);
+            let w1 = ((y - 150.0) / 100.0).clamp(0.0, 1.0);
+            lists.push(vec![(0, 1.0 - w1), (1, w1)]);
+        }
+    }
+    for r in 0..rings - 1 {
+        for s in 0..segments {
+            let a = r * segments + s;
+            let b = r * segments + (s + 1) % segments;
+            let (c, d) = (a + segments, b + segments);
+            // Counter-clockwise seen from outside (normals point away from the axis).
+            mesh.triangles.push([a, c, b]);
+            mesh.triangles.push([b, c, d]);
+        }
+    }
+    mesh.normals = Some(normals);
+    mesh.uvs = Some(uvs);
+    mesh.colors = Some(colors);
+    let joint = |name: &str, parent, y| Joint {
+        name: name.into(),
+        parent,
+        rest_local: Translation3::new(0.0, y, 0.0).to_homogeneous(),
+        limits: None,
+    };
+    let skeleton = Skeleton::new(vec![joint("hip", None, 0.0), joint("knee", Some(0), 200.0)])
+        .expect("valid skeleton");
+    let skin = SkinWeights::from_lists(&lists, 0);
+    Model {
+        mesh,
+        rig: Some(Rig::from_rest(skeleton, skin)),
+    }
+}
+
+fn run(mesh: Mesh, target: Target, max_error_mm: Option<f32>) -> (Model, Report) {
+    let options = Options {
+        target,
+        max_error_mm,
+        ..Options::default()
+    };
+    simplify(&Model::unrigged(mesh), &options).expect("simplify")
+}
+
+fn area(mesh: &Mesh) -> f64 {
+    mesh.triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize].cast::<f64>());
+            (b - a).cross(&(c - a)).norm() / 2.0
+        })
+        .sum()
+}
+
+/// Vertices on edges used by a single triangle.
+fn boundary_vertices(mesh: &Mesh) -> Vec<u32> {
+    let mut count: HashMap<(u32, u32), u32> = HashMap::new();
+    for t in &mesh.triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *count.entry((a.min(b), a.max(b))).or_default() += 1;
+        }
+    }
+    let mut v: Vec<u32> = count
+        .iter()
+        .filter(|(_, c)| **c == 1)
+        .flat_map(|(&(a, b), _)| [a, b])
+        .collect();
+    v.sort();
+    v.dedup();
+    v
+}
+
+#[test]
+fn sphere_200k_to_2k_stays_a_watertight_sphere() {
+    let sphere = geodesic_sphere(100, 0.0);
+    assert_eq!(sphere.triangle_count(), 200_000);
+    assert!(sphere.topology().is_watertight_manifold());
+    let t0 = Instant::now();
+    let (out, report) = run(sphere, Target::Triangles(2000), None);
+    let seconds = t0.elapsed().as_secs_f64();
+    let m = &out.mesh;
+    let worst_mm = m
+        .positions
+        .iter()
+        .map(|p| (p.coords.norm() - RADIUS_MM).abs())
+        .fold(0.0, f32::max);
+    let volume = 4.0 / 3.0 * std::f64::consts::PI * f64::from(RADIUS_MM).powi(3);
+    let volume_error = (m.signed_volume() - volume).abs() / volume;
+    eprintln!(
+        "sphere 200k -> {} triangles in {seconds:.3} s: worst vertex {worst_mm:.2} mm off the \
+         sphere, volume off by {:.3} %, {report:?}",
+        m.triangle_count(),
+        volume_error * 100.0
+    );
+    assert!(m.topology().is_watertight_manifold(), "{:?}", m.topology());
+    assert!(
+        (1998..=2000).contains(&m.triangle_count()),
+        "{}",
+        m.triangle_count()
+    );
+    assert_eq!(report.output_triangles, m.triangle_count());
+    assert_eq!(
+        m.vertex_count(),
+        m.triangle_count() / 2 + 2,
+        "compacted, genus 0"
+    );
+    // The chord sagitta of a ~120 mm edge on this sphere is ~1.8 mm: vertices sit within a few.
+    assert!(worst_mm < 4.0, "{worst_mm} mm");
+    assert!(volume_error < 0.01, "{volume_error}");
+    assert!(m.signed_volume() > 0.0, "orientation kept");
+    assert!(report.max_error_mm < 4.0, "{}", report.max_error_mm);
+    assert_eq!(report.input_non_manifold_edges, 0);
+    m.validate().unwrap();
+}
+
+#[test]
+fn subdivided_box_goes_back_to_its_corners() {
+    let mut m = Mesh::cuboid(
+        Point3::new(5.0, -3.0, 2.0),
+        Vector3::new(300.0, 200.0, 100.0),
+    );
+    for _ in 0..4 {
+        m = subdivide(&m);
+    }
+    assert_eq!(m.triangle_count(), 12 * 256);
+    let volume = 300.0 * 200.0 * 100.0;
+    let (out, report) = run(m, Target::Triangles(12), Some(0.01));
+    let m = &out.mesh;
+    eprintln!("box: {report:?}");
+    assert!(m.topology().is_watertight_manifold(), "{:?}", m.topology());
+    assert!(m.triangle_count() <= 16, "{}", m.triangle_count());
+    assert!(
+        (m.signed_volume() - volume).abs() < 1e-3 * volume,
+        "{}",
+        m.signed_volume()
+    );
+    assert!(report.max_error_mm < 0.01, "{}", report.max_error_mm);
+    // Every box corner survives.
+    for i in 0..8 {
+        let s = |bit: u32| if i & bit != 0 { 1.0 } else { -1.0 };
+        let c = Point3::new(5.0 + 150.0 * s(1), -3.0 + 100.0 * s(2), 2.0 + 50.0 * s(4));
+        assert!(
+            m.positions.iter().any(|p| (p - c).norm() < 1e-3),
+            "corner {c} lost"
+        );
+    }
+}
+
+#[test]
+fn a_box_cannot_collapse_below_a_closed_solid() {
+    let m = Mesh::cuboid(Point3::origin(), Vector3::new(100.0, 100.0, 100.0));
+    let (out, report) = run(m, Target::Triangles(0), None);
+    let m = &out.mesh;
+    assert!(m.topology().is_watertight_manifold(), "{:?}", m.topology());
+    assert!(m.triangle_count() >= 4, "{}", m.triangle_count());
+    assert!(m.signed_volume() > 0.0);
+    assert!(report.rejected_topology > 0, "{report:?}");
+    assert!(
+        report
+            .notes
+            .iter()
+            .any(|n| n.contains("no remaining collapse")),
+        "{:?}",
+        report.notes
+    );
+}
+
+#[test]
+fn flat_grid_decimates_to_a_few_triangles_and_keeps_its_outline() {
+    let (w, h) = (400.0, 300.0);
+    let input = grid(40, 30);
+    let (out, report) = run(input, Target::Triangles(2), Some(0.01));
+    let m = &out.mesh;
+    eprintln!("grid 2400 -> {}: {report:?}", m.triangle_count());
+    assert!(m.triangle_count() <= 8, "{} triangles", m.triangle_count());
+    assert!(report.max_error_mm < 1e-3, "{}", report.max_error_mm);
+    let topo = m.topology();
+    assert_eq!(
+        topo.non_manifold_edges + topo.misoriented_edges,
+        0,
+        "{topo:?}"
+    );
+    assert!(m.positions.iter().all(|p| p.z.abs() < 1e-3));
+    assert!((area(m) - w * h).abs() < 1e-3 * w * h, "area {}", area(m));
+    for v in boundary_vertices(m) {
+        let p = m.positions[v as usize];
+        let off =
+            p.x.abs()
+                .min((p.x - w as f32).abs())
+                .min(p.y.abs())
+                .min((p.y - h as f32).abs());
+        assert!(
+            off < 1e-3,
+            "boundary vertex {p} is {off} mm off the outline"
+        );
+    }
+    for c in [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]] {
+        let c = Point3::new(c[0] as f32, c[1] as f32, 0.0);
+        assert!(
+            m.positions.iter().any(|p| (p - c).norm() < 1e-3),
+            "corner {c} lost"
+        );
+    }
+    // Every triangle still faces +z.
+    for t in &m.triangles {
+        let [a, b, c] = t.map(|i| m.positions[i as usize]);
+        assert!((b - a).cross(&(c - a)).z > 0.0);
+    }
+}
+
+#[test]
+fn skinned_cylinder_keeps_normalised_weights_and_the_rig() {
+    let model = skinned_cylinder(32);
+    model.validate().unwrap();
+    let input_tris = model.mesh.triangle_count();
+    let options = Options {
+        target: Target::Ratio(0.1),
+        ..Options::default()
+    };
+    let (out, report) = simplify(&model, &options).unwrap();
+    eprintln!(
+        "cylinder {input_tris} -> {}: {report:?}",
+        out.mesh.triangle_count()
+    );
+    out.validate().unwrap();
+    let m = &out.mesh;
+    let target = input_tris / 10;
+    assert!(m.triangle_count() <= target && m.triangle_count() + 2 >= target);
+    let rig = out.rig.as_ref().unwrap();
+    let rig_in = model.rig.as_ref().unwrap();
+    assert_eq!(rig.skeleton, rig_in.skeleton);
+    assert_eq!(rig.inverse_bind, rig_in.inverse_bind);
+    assert_eq!(rig.skin.len(), m.vertex_count());
+    assert!(
+        rig.skin.max_sum_error() < 1e-5,
+        "{}",
+        rig.skin.max_sum_error()
+    );
+    let weight_of = |v: usize, joint: u16| -> f32 {
+        (0..4)
+            .filter(|&k| rig.skin.joints[v][k] == joint)
+            .map(|k| rig.skin.weights[v][k])
+            .sum()
+    };
+    // The vertices nearest the middle of each bone stay fully on that bone.
+    for (y, joint) in [(100.0, 0), (320.0, 1)] {
+        let centre = Point3::new(CYL_RADIUS_MM, y, 0.0);
+        let v = (0..m.vertex_count())
+            .min_by(|&a, &b| {
+                let d = |i: usize| (m.positions[i] - centre).norm();
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap();
+        assert!(
+            weight_of(v, joint) > 0.99,
+            "vertex {} weight {}",
+            m.positions[v],
+            weight_of(v, joint)
+        );
+    }
+    // Rims stay at the ends; the tube stays round.
+    for v in boundary_vertices(m) {
+        let y = m.positions[v as usize].y;
+        assert!(
+            y.abs() < 1e-3 || (y - CYL_LENGTH_MM).abs() < 1e-3,
+            "rim vertex at y = {y}"
+        );
+    }
+    let normals = m.normals.as_ref().unwrap();
+    for (p, n) in m.positions.iter().zip(normals) {
+        let r = (p.x * p.x + p.z * p.z).sqrt();
+        assert!((r - CYL_RADIUS_MM).abs() < 2.0, "vertex {p} at radius {r}");
+        assert!((n.norm() - 1.0).abs() < 1e-4);
+        let radial = Vector3::new(p.x, 0.0, p.z) / r;
+        assert!(n.dot(&radial) > 0.9, "normal {n} at {p}");
+    }
+    let uvs = m.uvs.as_ref().unwrap();
+    let colors = m.colors.as_ref().unwrap();
+    assert_eq!(
+        (uvs.len(), colors.len()),
+        (m.vertex_count(), m.vertex_count())
+    );
+    for ((p, uv), c) in m.positions.iter().zip(uvs).zip(colors) {
+        // v and the red channel both follow y along the edges they were blended on.
+        assert!(
+            (uv[1] * CYL_LENGTH_MM - p.y).abs() < 1.0,
+            "uv {uv:?} at {p}"
+        );
+        assert!(
+            (c[0] * CYL_LENGTH_MM - p.y).abs() < 1.0,
+            "colour {c:?} at {p}"
+        );
+    }
+}
+
+#[test]
+fn same_input_gives_the_same_output() {
+    let sphere = geodesic_sphere(20, 0.002);
+    let model = skinned_cylinder(24);
+    for input in [Model::unrigged(sphere), model] {
+        let options = Options {
+            target: Target::Ratio(0.05),
+            ..Options::default()
+        };
+        let a = simplify(&input, &options).unwrap();
+        let b = simplify(&input, &options).unwrap();
+        assert_eq!(a, b);
+        assert!(a.1.collapses > 0);
+    }
+}
+
+#[test]
+fn noisy_sphere_stays_watertight() {
+    let sphere = geodesic_sphere(30, 0.01);
+    let (out, report) = run(sphere, Target::Triangles(300), None);
+    eprintln!("noisy sphere: {report:?}");
+    assert!(out.mesh.topology().is_watertight_manifold());
+    assert!(out.mesh.triangle_count() <= 300 && out.mesh.triangle_count() >= 298);
+}
+
+#[test]
+fn max_error_stops_early_and_says_so() {
+    let sphere = geodesic_sphere(20, 0.0);
+    let (out, report) = run(sphere, Target::Triangles(20), Some(1.0));
+    assert!(out.mesh.triangle_count() > 20);
+    assert!(report.max_error_mm <= 1.0, "{}", report.max_error_mm);
+    assert!(
+        report.notes.iter().any(|n| n.contains("maximum error")),
+        "{:?}",
+        report.notes
+    );
+    assert!(out.mesh.topology().is_watertight_manifold());
+}
+
+#[test]
+fn empty_mesh_is_an_error() {
+    let e = simplify(&Model::default(), &Options::default()).unwrap_err();
+    assert!(format!("{e:#}").contains("empty mesh"), "{e:#}");
+}
+
+#[test]
+fn invalid_models_and_options_are_errors() {
+    let mut m = Mesh::cuboid(Point3::origin(), Vector3::new(1.0, 1.0, 1.0));
+    m.positions[2].y = f32::NAN;
+    let e = simplify(&Model::unrigged(m), &Options::default()).unwrap_err();
+    assert!(format!("{e:#}").contains("non-finite"), "{e:#}");
+
+    let mut m = Mesh::cuboid(Point3::origin(), Vector3::new(1.0, 1.0, 1.0));
+    m.triangles[5][0] = 99;
+    let e = simplify(&Model::unrigged(m), &Options::default()).unwrap_err();
+    assert!(
+        format!("{e:#}").contains("triangle 5 uses vertex 99"),
+        "{e:#}"
+    );
+
+    let m = Model::unrigged(Mesh::cuboid(Point3::origin(), Vector3::new(1.0, 1.0, 1.0)));
+    let bad = |options: Options, what: &str| {
+        let e = simplify(&m, &options).unwrap_err();
+        assert!(format!("{e:#}").contains(what), "{e:#}");
+    };
+    bad(
+        Options {
+            target: Target::Ratio(f32::NAN),
+            ..Options::default()
+        },
+        "ratio",
+    );
+    bad(
+        Options {
+            max_error_mm: Some(-1.0),
+            ..Options::default()
+        },
+        "max_error_mm",
+    );
+    bad(
+        Options {
+            boundary_weight: f32::INFINITY,
+            ..Options::default()
+        },
+        "boundary_weight",
+    );
+}
+
+#[test]
+fn target_not_below_input_returns_it_unchanged() {
+    let model = skinned_cylinder(8);
+    let n = model.mesh.triangle_count();
+    for target in [
+        Target::Triangles(n),
+        Target::Triangles(n + 100),
+        Target::Ratio(1.0),
+    ] {
+        let options = Options {
+            target,
+            ..Options::default()
+        };
+        let (out, report) = simplify(&model, &options).unwrap();
+        assert_eq!(out, model);
+        assert_eq!((report.input_triangles, report.output_triangles), (n, n));
+        assert_eq!(report.collapses, 0);
+        assert!(
+            report.notes.iter().any(|n| n.contains("unchanged")),
+            "{:?}",
+            report.notes
+        );
+    }
+}
+
+#[test]
+fn non_manifold_input_is_decimated_with_a_note() {
+    let mut m = grid(20, 20);
+    // A fin on the interior edge (10,10)-(11,11): that edge now has three triangles.
+    let (a, b) = (10 * 21 + 10, 11 * 21 + 11);
+    m.positions.push(Point3::new(105.0, 105.0, 50.0));
+    m.triangles.push([a, b, m.positions.len() as u32 - 1]);
+    assert_eq!(m.topology().non_manifold_edges, 1);
+    let (out, report) = run(m, Target::Triangles(50), None);
+    assert_eq!(report.input_non_manifold_edges, 1);
+    assert!(
+        report.notes.iter().any(|n| n.contains("not manifold")),
+        "{:?}",
+        report.notes
+    );
+    assert!(
+        out.mesh.triangle_count() <= 60,
+        "{}",
+        out.mesh.triangle_count()
+    );
+    // The fin's vertices were not moved.
+    let fin = Point3::new(105.0, 105.0, 50.0);
+    assert!(out.mesh.positions.iter().any(|p| (p - fin).norm() < 1e-4));
+    assert_eq!(out.mesh.topology().non_manifold_edges, 1);
+}
