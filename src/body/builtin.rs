@@ -38,6 +38,10 @@ pub struct Shape {
     pub head_scale: f32,
     /// Forward protrusion of the bust beyond the chest ellipse (0 for none).
     pub bust_mm: f32,
+    /// Arm length relative to the average proportion for the height (1 = average).
+    pub arm_scale: f32,
+    /// Leg length (hip height) relative to the average proportion for the height.
+    pub leg_scale: f32,
 }
 
 /// The method's four subjects (Section 6.1): two men and two women of low and high BMI.
@@ -96,11 +100,13 @@ impl Preset {
                 neck_girth_mm: mm(41.0),
                 head_scale: 1.0,
                 bust_mm: 0.0,
+                arm_scale: 1.0,
+                leg_scale: 1.0,
             },
             Preset::F1 => Shape {
                 height_mm: 1580.0,
-                shoulder_width_mm: mm(33.5),
-                hip_width_mm: mm(30.5),
+                shoulder_width_mm: mm(32.5),
+                hip_width_mm: mm(32.0),
                 chest_girth_mm: mm(79.0),
                 waist_girth_mm: mm(61.0),
                 belly_girth_mm: mm(66.0),
@@ -111,11 +117,13 @@ impl Preset {
                 neck_girth_mm: mm(29.5),
                 head_scale: 1.04,
                 bust_mm: 18.0,
+                arm_scale: 0.95,
+                leg_scale: 0.97,
             },
             Preset::M2 => Shape {
                 height_mm: 1900.0,
-                shoulder_width_mm: mm(44.0),
-                hip_width_mm: mm(34.5),
+                shoulder_width_mm: mm(45.5),
+                hip_width_mm: mm(33.5),
                 chest_girth_mm: mm(97.0),
                 waist_girth_mm: mm(81.0),
                 belly_girth_mm: mm(84.0),
@@ -126,6 +134,8 @@ impl Preset {
                 neck_girth_mm: mm(38.0),
                 head_scale: 0.97,
                 bust_mm: 0.0,
+                arm_scale: 1.04,
+                leg_scale: 1.03,
             },
             Preset::F2 => Shape {
                 height_mm: 1710.0,
@@ -141,6 +151,8 @@ impl Preset {
                 neck_girth_mm: mm(33.0),
                 head_scale: 1.0,
                 bust_mm: 32.0,
+                arm_scale: 0.97,
+                leg_scale: 0.985,
             },
         }
     }
@@ -159,16 +171,36 @@ pub enum Style {
 pub struct BuildOptions {
     /// Grid step of the iso-surface extraction, mm.
     pub grid_mm: f32,
-    pub style: Style,
+    /// Triangles of the final mesh (quadric edge collapse from the fine extraction); `None`
+    /// keeps the extraction as it is.
+    pub triangles: Option<usize>,
 }
 
 impl Default for BuildOptions {
     fn default() -> Self {
         BuildOptions {
-            grid_mm: 9.0,
-            style: Style::Smooth,
+            grid_mm: 8.0,
+            triangles: Some(DEFAULT_TRIANGLES),
         }
     }
+}
+
+/// Triangles of a built-in body unless asked otherwise: enough for hands, feet and face to read
+/// at 640x480 from 3 m, few enough to render thousands of times a frame.
+pub const DEFAULT_TRIANGLES: usize = 16_000;
+
+/// A built-in body by name: `M1`, `F1`, `M2`, `F2`, or `P` (the primitives model, sized like M1)
+/// and `P:<preset>` (the primitives model sized like that preset).
+pub fn by_name(name: &str) -> Result<Model> {
+    let (style, preset) = match name.split_once(':') {
+        Some((p, who)) if p.eq_ignore_ascii_case("P") => (Style::Primitives, who),
+        None if name.eq_ignore_ascii_case("P") => (Style::Primitives, "M1"),
+        _ => (Style::Smooth, name),
+    };
+    let Some(preset) = Preset::parse(preset) else {
+        bail!("no built-in body {name:?}: expected M1, F1, M2, F2, P or P:<M1|F1|M2|F2>");
+    };
+    BodyField::new(&preset.shape(), style)?.build(&BuildOptions::default())
 }
 
 /// Which colour region a part paints.
@@ -259,6 +291,8 @@ impl Shape {
             self.calf_girth_mm,
             self.neck_girth_mm,
             self.head_scale,
+            self.arm_scale,
+            self.leg_scale,
         ];
         if vals.iter().any(|v| !v.is_finite() || *v <= 0.0) || !self.bust_mm.is_finite() {
             bail!("body shape has a non-positive or non-finite measurement: {self:?}");
@@ -276,16 +310,17 @@ impl Shape {
         let p = Point3::new;
         let sh_x = self.shoulder_width_mm / 2.0 - 0.012 * h;
         let sh_y = 0.808 * h;
-        let el_x = sh_x + 0.172 * h;
-        let wr_x = el_x + 0.135 * h;
+        let el_x = sh_x + 0.172 * h * self.arm_scale;
+        let wr_x = el_x + 0.135 * h * self.arm_scale;
         let hip_x = 0.26 * self.hip_width_mm;
-        let hip_y = 0.50 * h;
+        let hip_y = 0.50 * h * self.leg_scale;
         // Feet a little apart, as people stand to be scanned.
         let knee_x = hip_x + 0.022 * h;
         let ankle_x = hip_x + 0.042 * h;
         let ankle_y = 0.043 * h;
+        let knee_y = ankle_y + (hip_y - ankle_y) * 0.528;
         [
-            p(0.0, 0.53 * h, 0.0),              // pelvis
+            p(0.0, hip_y + 0.03 * h, 0.0),      // pelvis
             p(0.0, 0.60 * h, -0.004 * h),       // spine
             p(0.0, 0.70 * h, -0.004 * h),       // chest
             p(0.0, 0.818 * h, -0.010 * h),      // neck
@@ -299,11 +334,11 @@ impl Shape {
             p(-el_x, sh_y, -0.004 * h),
             p(-wr_x, sh_y, -0.004 * h),
             p(hip_x, hip_y, 0.0),                        // l_hip
-            p(knee_x, 0.285 * h, 0.0),                   // l_knee
+            p(knee_x, knee_y, 0.0),                      // l_knee
             p(ankle_x, ankle_y, -0.006 * h),             // l_ankle
             p(ankle_x + 0.01 * h, 0.012 * h, 0.092 * h), // l_toe
             p(-hip_x, hip_y, 0.0),
-            p(-knee_x, 0.285 * h, 0.0),
+            p(-knee_x, knee_y, 0.0),
             p(-ankle_x, ankle_y, -0.006 * h),
             p(-ankle_x - 0.01 * h, 0.012 * h, 0.092 * h),
         ]
@@ -327,13 +362,13 @@ impl BodyField {
         let top_a = (shape.shoulder_width_mm / 2.0 - 0.03 * h).max(chest_a * 0.8);
         let sections = vec![
             Section {
-                y: 0.455 * h,
+                y: j[13].y - 0.045 * h,
                 a: hip_a * 0.80,
                 b: hip_a * 0.55,
                 z: -0.004 * h,
             },
             Section {
-                y: 0.50 * h,
+                y: j[13].y,
                 a: hip_a,
                 b: hip_a * 0.70,
                 z: -0.008 * h,
@@ -570,7 +605,7 @@ impl BodyField {
                     part(
                         Primitive::RoundCone {
                             a: calf_max,
-                            b: ankle,
+                            b: ankle + Vector3::new(0.0, 0.3 * ca, 0.0),
                             ra: ca,
                             rb: ca * 0.55,
                         },
@@ -662,8 +697,16 @@ impl BodyField {
         s[s.len() - 1]
     }
 
-    /// Distance to the torso: an elliptic loft capped top and bottom, rounded at the caps.
+    /// Distance to the torso: an elliptic loft capped top and bottom, rounded at the caps; for
+    /// the primitives model, three ellipsoids (pelvis, abdomen, chest) through the same sections.
     fn torso(&self, p: &Point3<f32>) -> f32 {
+        if self.style == Style::Primitives {
+            return self
+                .torso_primitives()
+                .iter()
+                .map(|e| e.distance(p))
+                .fold(f32::INFINITY, f32::min);
+        }
         let bottom = self.sections[0].y;
         let top = self.sections[self.sections.len() - 1].y;
         let s = self.section_at(p.y.clamp(bottom, top));
@@ -681,6 +724,23 @@ impl BodyField {
         let dx = d_xz + round;
         let outside = nalgebra::Vector2::new(dx.max(0.0), d_y.max(0.0)).norm();
         outside + dx.max(d_y).min(0.0) - round
+    }
+
+    fn torso_primitives(&self) -> [Primitive; 3] {
+        let s = &self.sections;
+        let ell = |lo: &Section, hi: &Section, w: &Section| {
+            let half_h = (hi.y - lo.y) / 2.0;
+            Primitive::ellipsoid(
+                Point3::new(0.0, (lo.y + hi.y) / 2.0, w.z),
+                Vector3::new(w.a, half_h * 1.15, w.b),
+            )
+        };
+        // Pelvis: crotch to belly; abdomen: hips to chest; chest: waist to shoulders.
+        [
+            ell(&s[0], &s[2], &s[1]),
+            ell(&s[1], &s[4], &s[3]),
+            ell(&s[3], &s[6], &s[4]),
+        ]
     }
 
     /// Signed distance (approximately; exact far from the blends) to the body surface, mm.
@@ -812,6 +872,16 @@ impl BodyField {
         let grid = Grid::sample(origin, step, dims, |p| self.distance(&p));
         let mut mesh = extract(&grid, 0.0);
         self.project_to_surface(&mut mesh);
+        if let Some(n) = options.triangles.filter(|&n| n < mesh.triangle_count()) {
+            let opts = crate::decimate::Options {
+                target: crate::decimate::Target::Triangles(n),
+                ..Default::default()
+            };
+            mesh = crate::decimate::simplify(&Model::unrigged(mesh), &opts)?
+                .0
+                .mesh;
+            mesh.normals = None;
+        }
         Ok(self.rig_mesh(mesh))
     }
 

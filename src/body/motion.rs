@@ -85,7 +85,7 @@ pub fn retarget(motion: &Motion, skeleton: &Skeleton) -> Result<(PoseSequence, R
     let mut bvh_of = [usize::MAX; 21];
     let mut missing = Vec::new();
     for (j, name) in JOINT_NAMES.iter().enumerate() {
-        let found = candidates(name).iter().find_map(|c| {
+        let found = std::iter::once(name).chain(candidates(name)).find_map(|c| {
             motion
                 .joints
                 .iter()
@@ -141,13 +141,9 @@ pub fn retarget(motion: &Motion, skeleton: &Skeleton) -> Result<(PoseSequence, R
             rotation_of(&g[b]) * rotation_of(&rest_bvh[b]).transpose()
         };
         let root_rot = target(0);
+        // BVH worlds stand on y = 0 (CMU's hip Yposition is its height above the floor).
         let hip = g[bvh_of[0]];
-        let floor = lowest_rest_point(motion, &rest_bvh);
-        let root_mm = Vector3::new(
-            hip[(0, 3)] * root_scale,
-            (hip[(1, 3)] - floor) * root_scale,
-            hip[(2, 3)] * root_scale,
-        );
+        let root_mm = Vector3::new(hip[(0, 3)], hip[(1, 3)], hip[(2, 3)]) * root_scale;
         let mut pose = Pose::rest(
             root_mm,
             UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(root_rot)),
@@ -169,15 +165,18 @@ pub fn retarget(motion: &Motion, skeleton: &Skeleton) -> Result<(PoseSequence, R
             achieved[j] = achieved[parent] * local_rotation(j, &pose.angles);
         }
         let before = pose.angles;
-        let n = pose.clamp_to_limits();
+        pose.clamp_to_limits();
+        // Report only real excursions, not the fit's rounding at a limit.
+        let mut n = 0;
+        for k in 0..ANGLE_COUNT {
+            if (before[k] - pose.angles[k]).abs() > 1e-3 {
+                clamped_count[k] += 1;
+                n += 1;
+            }
+        }
         if n > 0 {
             report.clamped_frames += 1;
             report.clamped_angles += n;
-            for k in 0..ANGLE_COUNT {
-                if before[k] != pose.angles[k] {
-                    clamped_count[k] += 1;
-                }
-            }
         }
         poses.push(pose);
     }
@@ -407,12 +406,17 @@ pub fn to_bvh(skeleton: &Skeleton, seq: &PoseSequence) -> Result<Motion> {
                     [Channel::Xposition, Channel::Yposition, Channel::Zposition],
                 );
             }
+            // Toes end on the floor, so a reader can tell the skeleton's height above it.
+            let end_site = j
+                .name
+                .ends_with("_toe")
+                .then(|| Vector3::new(0.0, -rest[i].y, 0.0));
             BvhJoint {
                 name: j.name.clone(),
                 parent: j.parent,
                 offset,
                 channels,
-                end_site: None,
+                end_site,
             }
         })
         .collect();
@@ -435,8 +439,6 @@ pub fn to_bvh(skeleton: &Skeleton, seq: &PoseSequence) -> Result<Motion> {
         }
         frames.push(row);
     }
-    // BVH root positions include the rest offset: the root's rest translation is its position.
-    let _ = &rest;
     Ok(Motion {
         joints,
         frame_time_s: 1.0 / seq.fps,
@@ -505,6 +507,12 @@ impl Procedural {
                 .position(|n| *n == name)
                 .expect("angle name")
         };
+        let ankles = [
+            map_joint(skeleton, "l_ankle")?,
+            map_joint(skeleton, "r_ankle")?,
+        ];
+        let rest_ankle_y = skeleton.rest_positions()[ankles[0]].y;
+        let mut globals = Vec::new();
         let poses = (0..frames)
             .map(|i| {
                 let t = i as f32 / fps;
@@ -513,6 +521,7 @@ impl Procedural {
                 let relax = 1.0;
                 p.angles[a("l_shoulder_pitch")] = relax;
                 p.angles[a("r_shoulder_pitch")] = relax;
+                let mut hop = 0.0;
                 let cycle = |period: f32| (std::f32::consts::TAU * t / period).sin();
                 let half = |period: f32| 0.5 - 0.5 * (std::f32::consts::TAU * t / period).cos();
                 match self {
@@ -535,8 +544,6 @@ impl Procedural {
                         p.angles[a("spine_pitch")] = 0.35 * s;
                         p.angles[a("l_shoulder_yaw")] = -1.2 * s;
                         p.angles[a("r_shoulder_yaw")] = 1.2 * s;
-                        // Lower the pelvis with the knees so the feet stay near the floor.
-                        p.root_mm.y -= pelvis.y * 0.32 * s;
                         p.root_mm.z -= 60.0 * s;
                     }
                     Procedural::TurnInPlace => {
@@ -553,7 +560,7 @@ impl Procedural {
                         p.angles[a("r_shoulder_pitch")] = relax + 0.5 - 2.8 * s;
                         p.angles[a("l_hip_yaw")] = -0.35 * s;
                         p.angles[a("r_hip_yaw")] = 0.35 * s;
-                        p.root_mm.y += 60.0 * (std::f32::consts::TAU * t / 0.6).sin().abs() * s;
+                        hop = 60.0 * (std::f32::consts::TAU * t / 0.6).sin().abs() * s;
                     }
                     Procedural::WalkInPlace => {
                         let c = cycle(1.1);
@@ -569,11 +576,24 @@ impl Procedural {
                     }
                 }
                 p.clamp_to_limits();
+                // Stand on the lower foot: its ankle at its rest height (plus any hop).
+                map.globals_into(skeleton, &p, &mut globals);
+                let low = ankles
+                    .iter()
+                    .map(|&j| globals[j][(1, 3)])
+                    .fold(f32::INFINITY, f32::min);
+                p.root_mm.y += rest_ankle_y - low + hop;
                 p
             })
             .collect();
         Ok(PoseSequence { fps, poses })
     }
+}
+
+fn map_joint(skeleton: &Skeleton, name: &str) -> Result<usize> {
+    skeleton
+        .find(name)
+        .ok_or_else(|| anyhow::anyhow!("the skeleton has no joint {name}"))
 }
 
 /// Limits in order, for documentation and tests.

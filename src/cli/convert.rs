@@ -9,14 +9,15 @@ use std::path::PathBuf;
     after_help = "Examples:\n  avatar convert person.ply person.tri\n  avatar convert person.tri person.glb"
 )]
 pub struct Args {
-    /// Model to read (.ply, .obj, .glb, .tri).
-    pub input: PathBuf,
+    /// Model to read (.ply, .obj, .glb, .tri), or a built-in body (builtin:M1, builtin:F1,
+    /// builtin:M2, builtin:F2, builtin:P, builtin:P:F2).
+    pub input: String,
     /// Model to write; the extension picks the format.
     pub output: PathBuf,
 }
 
 pub fn run(args: &Args) -> Result<()> {
-    let m = model::load(&args.input)?;
+    let m = model::load_spec(&args.input)?;
     let dropped = model::save(&args.output, &m)?;
     println!(
         "wrote {} ({} vertices, {} triangles{})",

@@ -11,14 +11,36 @@ use std::path::{Path, PathBuf};
     after_help = "Examples:\n  avatar info person.tri\n  avatar info recordings/seq01\n  avatar info motions/walk.bvh"
 )]
 pub struct Args {
-    /// A model (.ply .obj .glb .tri), a motion (.bvh), a calibration (.calib), detections (.json),
-    /// a CSV of joints or poses, a depth or colour image, an RGBD sequence or a scan folder.
+    /// A model (.ply .obj .glb .tri, or builtin:M1 .. builtin:F2, builtin:P), a motion (.bvh), a
+    /// calibration (.calib), detections (.json), a CSV of joints or poses, a depth or colour
+    /// image, an RGBD sequence or a scan folder.
     pub path: PathBuf,
 }
 
 pub fn run(args: &Args) -> Result<()> {
-    print!("{}", describe(&args.path)?);
+    let text = match args.path.to_str().and_then(|s| s.strip_prefix("builtin:")) {
+        Some(name) => describe_builtin(name)?,
+        None => describe(&args.path)?,
+    };
+    print!("{text}");
     Ok(())
+}
+
+fn describe_builtin(name: &str) -> Result<String> {
+    let model = crate::body::builtin::by_name(name)?;
+    let mut s = format!("builtin:{name}: built-in parametric body\n");
+    let b = model.mesh.bounds();
+    if let Some(b) = b {
+        let _ = writeln!(s, "  height: {:.1} mm", b.max.y - b.min.y);
+    }
+    let litres = model.mesh.signed_volume() / 1e6;
+    let _ = writeln!(
+        s,
+        "  volume: {litres:.1} L (about {:.1} kg at 1.01 kg/L)",
+        litres * 1.01
+    );
+    write_model(&mut s, &model);
+    Ok(s)
 }
 
 /// The text `avatar info` prints for `path`.

@@ -74,6 +74,15 @@ impl ModelFormat {
     }
 }
 
+/// A model by what a command line names: a file (`.ply`, `.obj`, `.glb`, `.tri`) or a built-in
+/// body (`builtin:M1`, `builtin:F1`, `builtin:M2`, `builtin:F2`, `builtin:P`, `builtin:P:F2`).
+pub fn load_spec(spec: &str) -> Result<Model> {
+    match spec.strip_prefix("builtin:") {
+        Some(name) => crate::body::builtin::by_name(name),
+        None => load(Path::new(spec)),
+    }
+}
+
 /// Reads a model file of any supported format, validated.
 pub fn load(path: &Path) -> Result<Model> {
     let model = match ModelFormat::from_path(path)? {
