@@ -7,3 +7,4 @@ pub mod decimate;
 pub mod geom;
 pub mod io;
 pub mod mesh;
+pub mod synth;

@@ -17,6 +17,8 @@ pub struct Args {
 }
 
 pub fn run(args: &Args) -> Result<()> {
+    // Refuse an unknown output format before any work.
+    model::ModelFormat::from_path(&args.output)?;
     let m = model::load_spec(&args.input)?;
     let dropped = model::save(&args.output, &m)?;
     println!(
