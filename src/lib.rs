@@ -7,4 +7,5 @@ pub mod decimate;
 pub mod geom;
 pub mod io;
 pub mod mesh;
+pub mod render;
 pub mod synth;

@@ -248,11 +248,19 @@ fn sphere_200k_to_2k_stays_a_watertight_sphere() {
         .iter()
         .map(|p| (p.coords.norm() - RADIUS_MM).abs())
         .fold(0.0, f32::max);
+    let worst_centroid_mm = m
+        .triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| m.positions[i as usize].coords);
+            ((a + b + c) / 3.0).norm() - RADIUS_MM
+        })
+        .fold(0.0, |w: f32, d| w.max(d.abs()));
     let volume = 4.0 / 3.0 * std::f64::consts::PI * f64::from(RADIUS_MM).powi(3);
     let volume_error = (m.signed_volume() - volume).abs() / volume;
     eprintln!(
-        "sphere 200k -> {} triangles in {seconds:.3} s: worst vertex {worst_mm:.2} mm off the \
-         sphere, volume off by {:.3} %, {report:?}",
+        "sphere 200k -> {} triangles in {seconds:.3} s: worst vertex {worst_mm:.2} mm, worst \
+         face centre {worst_centroid_mm:.2} mm off the sphere, volume off by {:.3} %, {report:?}",
         m.triangle_count(),
         volume_error * 100.0
     );
@@ -268,11 +276,19 @@ fn sphere_200k_to_2k_stays_a_watertight_sphere() {
         m.triangle_count() / 2 + 2,
         "compacted, genus 0"
     );
-    // The chord sagitta of a ~120 mm edge on this sphere is ~1.8 mm: vertices sit within a few.
-    assert!(worst_mm < 4.0, "{worst_mm} mm");
+    // 2000 triangles on this sphere have ~120 mm edges, whose chords sag ~1.8 mm below it: the
+    // optimal placement splits that error (vertices a little outside, face centres a little
+    // inside, ~2.4 mm for an ideal equilateral tiling).
+    assert!(worst_mm < 3.0, "{worst_mm} mm");
+    assert!(worst_centroid_mm < 4.0, "{worst_centroid_mm} mm");
     assert!(volume_error < 0.01, "{volume_error}");
     assert!(m.signed_volume() > 0.0, "orientation kept");
-    assert!(report.max_error_mm < 4.0, "{}", report.max_error_mm);
+    assert!(report.max_error_mm < 3.0, "{}", report.max_error_mm);
+    // The benchmark asks for 0.3 s on two cores; this only catches gross regressions on a
+    // shared machine.
+    if !cfg!(debug_assertions) {
+        assert!(seconds < 2.0, "{seconds} s");
+    }
     assert_eq!(report.input_non_manifold_edges, 0);
     m.validate().unwrap();
 }
@@ -594,4 +610,64 @@ fn non_manifold_input_is_decimated_with_a_note() {
     let fin = Point3::new(105.0, 105.0, 50.0);
     assert!(out.mesh.positions.iter().any(|p| (p - fin).norm() < 1e-4));
     assert_eq!(out.mesh.topology().non_manifold_edges, 1);
+}
+
+#[test]
+fn tiny_meshes_decimate_without_falling_apart() {
+    let tri = Mesh {
+        positions: vec![
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(10.0, 0.0, 0.0),
+            Point3::new(0.0, 10.0, 0.0),
+        ],
+        triangles: vec![[0, 1, 2]],
+        ..Mesh::default()
+    };
+    let (out, report) = run(tri.clone(), Target::Triangles(0), None);
+    assert_eq!(out.mesh, tri, "a lone triangle cannot lose an edge");
+    assert_eq!(report.collapses, 0);
+
+    let mut quad = tri;
+    quad.positions.push(Point3::new(10.0, 10.0, 0.0));
+    quad.triangles.push([1, 3, 2]);
+    let (out, report) = run(quad, Target::Triangles(0), None);
+    assert_eq!(out.mesh.triangle_count(), 1, "{report:?}");
+    assert_eq!(out.mesh.vertex_count(), 3);
+    out.mesh.validate().unwrap();
+}
+
+#[test]
+fn triangles_repeating_a_vertex_are_dropped_with_a_note() {
+    let mut m = grid(4, 4);
+    m.triangles.push([0, 0, 1]);
+    let (out, report) = run(m, Target::Triangles(10), None);
+    assert!(
+        report.notes.iter().any(|n| n.contains("repeat a vertex")),
+        "{:?}",
+        report.notes
+    );
+    assert!(
+        out.mesh
+            .triangles
+            .iter()
+            .all(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2])
+    );
+
+    let only_degenerate = Mesh {
+        positions: vec![Point3::origin(), Point3::new(1.0, 0.0, 0.0)],
+        triangles: vec![[0, 1, 1], [0, 0, 0]],
+        ..Mesh::default()
+    };
+    let e = simplify(
+        &Model::unrigged(only_degenerate),
+        &Options {
+            target: Target::Triangles(1),
+            ..Options::default()
+        },
+    )
+    .unwrap_err();
+    assert!(
+        format!("{e:#}").contains("three distinct vertices"),
+        "{e:#}"
+    );
 }

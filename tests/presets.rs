@@ -239,7 +239,6 @@ fn glb_export_poses_correctly_in_the_gltf_crate() {
     let mut world: Vec<Option<Matrix4<f32>>> = vec![None; nodes.len()];
     fn global(
         i: usize,
-        nodes: &[gltf::Node],
         parent: &[Option<usize>],
         local: &dyn Fn(usize) -> Matrix4<f32>,
         memo: &mut Vec<Option<Matrix4<f32>>>,
@@ -249,7 +248,7 @@ fn glb_export_poses_correctly_in_the_gltf_crate() {
         }
         let l = local(i);
         let g = match parent[i] {
-            Some(p) => global(p, nodes, parent, local, memo) * l,
+            Some(p) => global(p, parent, local, memo) * l,
             None => l,
         };
         memo[i] = Some(g);
@@ -276,7 +275,7 @@ fn glb_export_poses_correctly_in_the_gltf_crate() {
     };
     let mut skin_m = Vec::new();
     for (k, &node) in joint_nodes.iter().enumerate() {
-        let g = global(node, &nodes, &parent, &local, &mut world);
+        let g = global(node, &parent, &local, &mut world);
         skin_m.push(g * Matrix4::from(ibms[k]));
     }
     let theirs: Vec<Point3<f32>> = positions

@@ -90,3 +90,230 @@ fn noise_drops_readings_at_depth_edges_and_grazing_angles() {
     );
     assert!(kept(420..430) > 0.95, "facing rows kept {}", kept(420..430));
 }
+
+mod scenes {
+    use avatar::body::builtin;
+    use avatar::geom::Calibration;
+    use avatar::io;
+    use avatar::mesh::distance::{SurfaceIndex, summary};
+    use avatar::synth::scan::{ScanOptions, write_scan};
+    use avatar::synth::scene::CameraPlacement;
+    use avatar::synth::seq::{MotionSource, SeqOptions, motion_poses, write_sequence};
+    use nalgebra::{Point3, Rotation3, Vector3};
+    use std::path::Path;
+
+    fn no_progress(_: usize, _: usize) {}
+
+    /// View k's clean depth, turned back by k x 90 degrees about the person's vertical axis,
+    /// lies on view 0's true surface.
+    #[test]
+    fn scan_views_turned_back_overlay_view0_ground_truth_within_2mm() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("scan");
+        let model = builtin::by_name("F1").unwrap();
+        let calib = Calibration::default();
+        let opts = ScanOptions {
+            frames_per_view: 1,
+            clean: true,
+            ..ScanOptions::default()
+        };
+        let report = write_scan(&model, &out, &calib, &opts, &no_progress).unwrap();
+        let cam = CameraPlacement {
+            height_mm: opts.camera_height_mm,
+            distance_mm: report.distance_mm,
+            pitch_deg: report.pitch_deg,
+        };
+        let c_from_w = cam.camera_from_world();
+        let w_from_c = c_from_w.try_inverse().unwrap();
+        let gt = io::ply::read(&out.join("groundTruth.ply")).unwrap();
+        let index = SurfaceIndex::new(&gt);
+        let k = calib.intrinsics;
+        for view in 0..4 {
+            let depth =
+                io::depth::read(&out.join(format!("view{view}/depth/000000.png")), 1.0).unwrap();
+            let turn_back = Rotation3::from_axis_angle(
+                &Vector3::y_axis(),
+                -(view as f32) * std::f32::consts::FRAC_PI_2,
+            )
+            .to_homogeneous();
+            let to_view0 = c_from_w * turn_back * w_from_c;
+            let mut pts = Vec::new();
+            for v in 0..k.height {
+                for u in 0..k.width {
+                    let z = depth.at(u, v);
+                    if z <= 0.0 {
+                        continue;
+                    }
+                    let p = k.backproject(u as f32, v as f32, z);
+                    let w = w_from_c.transform_point(&p);
+                    // The person: above the floor, in front of the wall, near the turn axis.
+                    if w.y > 15.0 && w.z > -1000.0 && w.x.abs() < 1100.0 && w.z.abs() < 1000.0 {
+                        pts.push(to_view0.transform_point(&p));
+                    }
+                }
+            }
+            assert!(
+                pts.len() > 10_000,
+                "view {view}: {} person pixels",
+                pts.len()
+            );
+            let (mean, p95) = summary(index.distances(&pts));
+            // The depth PNG rounds to whole millimetres: 0.25 mm of the error is quantisation.
+            assert!(
+                mean < 2.0,
+                "view {view}: mean {mean:.3} mm, p95 {p95:.3} mm"
+            );
+        }
+    }
+
+    fn joint_depth_check(
+        depth: &io::depth::DepthFrame,
+        k: &avatar::geom::Intrinsics,
+        joint: &Point3<f32>,
+    ) -> bool {
+        let Some(px) = k.project(joint) else {
+            return false;
+        };
+        let z = depth.at(px.x.round() as u32, px.y.round() as u32);
+        // On the body (not the room behind) and at most 15 cm in front of the joint.
+        z > 0.0 && joint.z - z > 0.0 && joint.z - z <= 150.0
+    }
+
+    #[test]
+    fn scan_joints_project_inside_the_body_at_most_15cm_behind_its_surface() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("scan");
+        for person in ["M1", "F2", "P"] {
+            let model = builtin::by_name(person).unwrap();
+            let opts = ScanOptions {
+                frames_per_view: 1,
+                clean: true,
+                overwrite: true,
+                ..ScanOptions::default()
+            };
+            write_scan(&model, &out, &Calibration::default(), &opts, &no_progress).unwrap();
+            let depth = io::depth::read(&out.join("view0/depth/000000.png"), 1.0).unwrap();
+            let joints =
+                io::ground_truth::read_named_joints(&out.join("groundTruthJoints.csv")).unwrap();
+            assert_eq!(joints.len(), 13);
+            for (name, p) in &joints {
+                assert!(
+                    joint_depth_check(&depth, &Calibration::default().intrinsics, p),
+                    "{person} {name} at {p}"
+                );
+            }
+        }
+    }
+
+    fn walk(dir: &Path, seed: u64, frames: usize) -> avatar::synth::seq::SeqReport {
+        let model = builtin::by_name("M2").unwrap();
+        let opts = SeqOptions {
+            frames: Some(frames),
+            seed,
+            overwrite: true,
+            ..SeqOptions::default()
+        };
+        let (motion, _) =
+            motion_poses(&model, &MotionSource::parse("walk").unwrap(), &opts).unwrap();
+        write_sequence(
+            &model,
+            &motion,
+            dir,
+            &Calibration::default(),
+            &opts,
+            &no_progress,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn sequence_joints_lie_inside_the_rendered_body() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("seq");
+        let model = builtin::by_name("F1").unwrap();
+        let opts = SeqOptions {
+            frames: Some(40),
+            clean: true,
+            ..SeqOptions::default()
+        };
+        let (motion, _) =
+            motion_poses(&model, &MotionSource::parse("jumping-jack").unwrap(), &opts).unwrap();
+        let report = write_sequence(
+            &model,
+            &motion,
+            &out,
+            &Calibration::default(),
+            &opts,
+            &no_progress,
+        )
+        .unwrap();
+        assert!(
+            report.distance_range_mm.0 > 2500.0 && report.distance_range_mm.1 < 3500.0,
+            "{:?}",
+            report.distance_range_mm
+        );
+        let seq = io::sequence::Sequence::open(&out).unwrap();
+        let k = seq.calibration().intrinsics;
+        let (mut ok, mut all) = (0, 0);
+        for f in seq.frames() {
+            let f = f.unwrap();
+            for p in f.ground_truth.unwrap().iter().flatten() {
+                all += 1;
+                ok += joint_depth_check(&f.depth, &k, p) as usize;
+            }
+        }
+        // Arms may pass in front of the body; nearly every joint is seen through its own limb.
+        assert!(ok as f32 >= 0.97 * all as f32, "{ok} of {all}");
+    }
+
+    #[test]
+    fn the_same_seed_gives_byte_identical_output() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b, c) = (
+            dir.path().join("a"),
+            dir.path().join("b"),
+            dir.path().join("c"),
+        );
+        walk(&a, 5, 6);
+        walk(&b, 5, 6);
+        walk(&c, 6, 6);
+        let files = |d: &Path| {
+            let mut v: Vec<_> = walkdir(d)
+                .into_iter()
+                .map(|p| {
+                    (
+                        p.strip_prefix(d).unwrap().to_path_buf(),
+                        std::fs::read(&p).unwrap(),
+                    )
+                })
+                .collect();
+            v.sort();
+            v
+        };
+        let (fa, fb, fc) = (files(&a), files(&b), files(&c));
+        assert!(fa.len() > 20, "{}", fa.len());
+        assert!(fa == fb, "same seed, different bytes");
+        assert!(fa != fc, "a different seed changes the noise");
+        // Every file the generator writes is one `avatar info` understands.
+        for (rel, _) in &fa {
+            let p = a.join(rel);
+            if let Err(e) = avatar::cli::info::describe(&p) {
+                panic!("info cannot read {}: {e:#}", p.display());
+            }
+        }
+        avatar::cli::info::describe(&a).unwrap();
+    }
+
+    fn walkdir(d: &Path) -> Vec<std::path::PathBuf> {
+        let mut out = Vec::new();
+        for e in std::fs::read_dir(d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                out.extend(walkdir(&p))
+            } else {
+                out.push(p)
+            }
+        }
+        out
+    }
+}

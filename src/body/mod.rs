@@ -2,6 +2,7 @@
 
 pub mod builtin;
 pub mod human;
+pub mod makehuman;
 pub mod model;
 pub mod motion;
 pub mod pose;

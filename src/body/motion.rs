@@ -374,10 +374,7 @@ impl PoseSequence {
 }
 
 pub fn interpolate(a: &Pose, b: &Pose, u: f32) -> Pose {
-    let mut angles = [0.0; ANGLE_COUNT];
-    for k in 0..ANGLE_COUNT {
-        angles[k] = a.angles[k] + (b.angles[k] - a.angles[k]) * u;
-    }
+    let angles = std::array::from_fn(|k| a.angles[k] + (b.angles[k] - a.angles[k]) * u);
     Pose {
         root_mm: a.root_mm + (b.root_mm - a.root_mm) * u,
         orientation: a.orientation.slerp(&b.orientation, u),
@@ -566,8 +563,8 @@ impl Procedural {
                         let c = cycle(1.1);
                         p.angles[a("l_hip_pitch")] = 0.6 * c.max(0.0);
                         p.angles[a("r_hip_pitch")] = 0.6 * (-c).max(0.0);
-                        p.angles[a("l_knee_pitch")] = -1.0 * c.max(0.0);
-                        p.angles[a("r_knee_pitch")] = -1.0 * (-c).max(0.0);
+                        p.angles[a("l_knee_pitch")] = -c.max(0.0);
+                        p.angles[a("r_knee_pitch")] = -(-c).max(0.0);
                         p.angles[a("l_shoulder_yaw")] = 0.35 * c;
                         p.angles[a("r_shoulder_yaw")] = 0.35 * c;
                         p.angles[a("l_elbow_yaw")] = -0.5;

@@ -9,8 +9,9 @@ use std::path::PathBuf;
     after_help = "Examples:\n  avatar convert person.ply person.tri\n  avatar convert person.tri person.glb"
 )]
 pub struct Args {
-    /// Model to read (.ply, .obj, .glb, .tri), or a built-in body (builtin:M1, builtin:F1,
-    /// builtin:M2, builtin:F2, builtin:P, builtin:P:F2).
+    /// Model to read (.ply, .obj, .glb, .tri), a built-in body (builtin:M1, builtin:F1,
+    /// builtin:M2, builtin:F2, builtin:P, builtin:P:F2) or a MakeHuman body
+    /// (makehuman:female,weight=0.7; needs pipeline/fetch-makehuman).
     pub input: String,
     /// Model to write; the extension picks the format.
     pub output: PathBuf,

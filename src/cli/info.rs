@@ -18,9 +18,16 @@ pub struct Args {
 }
 
 pub fn run(args: &Args) -> Result<()> {
-    let text = match args.path.to_str().and_then(|s| s.strip_prefix("builtin:")) {
-        Some(name) => describe_builtin(name)?,
-        None => describe(&args.path)?,
+    let spec = args.path.to_str().unwrap_or("");
+    let text = if let Some(name) = spec.strip_prefix("builtin:") {
+        describe_builtin(name)?
+    } else if spec.starts_with("makehuman:") {
+        let model = crate::io::model::load_spec(spec)?;
+        let mut s = format!("{spec}: MakeHuman body\n");
+        write_model(&mut s, &model);
+        s
+    } else {
+        describe(&args.path)?
     };
     print!("{text}");
     Ok(())

@@ -2,6 +2,7 @@
 
 pub mod convert;
 pub mod info;
+pub mod synth;
 
 use clap::{Parser, Subcommand};
 
@@ -19,6 +20,8 @@ pub enum Command {
     Info(info::Args),
     /// Convert a model between .ply, .obj, .glb and .tri (by extension).
     Convert(convert::Args),
+    /// Make synthetic scans and RGBD sequences of the built-in bodies, with exact ground truth.
+    Synth(synth::Args),
 }
 
 /// Runs the parsed command line.
@@ -26,5 +29,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Info(args) => info::run(&args),
         Command::Convert(args) => convert::run(&args),
+        Command::Synth(args) => synth::run(&args),
     }
 }

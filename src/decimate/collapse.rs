@@ -2,7 +2,7 @@
 //! queue of edges, and the checks that keep the surface a manifold that does not fold.
 
 use super::quadric::Quadric;
-use std::cmp::Ordering;
+use rayon::prelude::*;
 use std::collections::BinaryHeap;
 
 /// Cosine of the largest rotation a remaining face may take in one collapse: beyond it the
@@ -16,13 +16,16 @@ const MIN_QUALITY: f64 = 0.02;
 const MAX_PASSES: usize = 8;
 const TWO_SQRT3: f64 = 3.464_101_615_137_754_6;
 
+/// Joints and weights per vertex, as in `SkinWeights`.
+pub(super) type Skin = (Vec<[u16; 4]>, Vec<[f32; 4]>);
+
 /// Per-vertex attributes that ride along with the collapses.
 #[derive(Debug, Default)]
 pub(super) struct Attributes {
     pub normals: Option<Vec<[f32; 3]>>,
     pub colors: Option<Vec<[f32; 3]>>,
     pub uvs: Option<Vec<[f32; 2]>>,
-    pub skin: Option<(Vec<[u16; 4]>, Vec<[f32; 4]>)>,
+    pub skin: Option<Skin>,
 }
 
 /// What the input's edges looked like.
@@ -43,45 +46,97 @@ pub(super) struct Outcome {
     pub passes: usize,
 }
 
-/// A candidate collapse of edge `a < b` into `a`, valid while both versions are current.
-#[derive(Debug, Clone, Copy)]
-struct Entry {
-    cost: f64,
-    a: u32,
-    b: u32,
-    va: u32,
-    vb: u32,
-}
+/// A candidate collapse of edge `a < b` into `a`, queued at collapse count `time`: valid while
+/// neither endpoint has changed since. Packed as `!(cost bits, a, b, time)` in one integer so that
+/// the max-heap pops the cheapest edge first (ties to the lowest indices) with branch-free
+/// comparisons on the hot path. Non-negative f32 bits order like the values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+struct Entry(u128);
 
-impl Ord for Entry {
-    /// Reversed so that the max-heap pops the cheapest edge, ties going to the lowest indices.
-    fn cmp(&self, o: &Self) -> Ordering {
-        o.cost
-            .total_cmp(&self.cost)
-            .then_with(|| o.a.cmp(&self.a))
-            .then_with(|| o.b.cmp(&self.b))
-            .then_with(|| o.va.cmp(&self.va))
-            .then_with(|| o.vb.cmp(&self.vb))
+impl Entry {
+    fn new(cost: f64, a: u32, b: u32, time: u32) -> Self {
+        let bits = (cost.max(0.0) as f32).to_bits();
+        let key = (u128::from(bits) << 96)
+            | (u128::from(a) << 64)
+            | (u128::from(b) << 32)
+            | u128::from(time);
+        Entry(!key)
+    }
+
+    fn a(&self) -> u32 {
+        (!self.0 >> 64) as u32
+    }
+
+    fn b(&self) -> u32 {
+        (!self.0 >> 32) as u32
+    }
+
+    fn time(&self) -> u32 {
+        !self.0 as u32
     }
 }
 
-impl PartialOrd for Entry {
-    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-        Some(self.cmp(o))
-    }
+/// A priority queue of collapse candidates: a binary heap holding every entry at or above a
+/// threshold (the cheapest few tens of thousands) and an unsorted reservoir holding the rest.
+/// Pops are exact (the heap's best is the global best), but the heap stays small enough for the
+/// cache, which matters because a pop walks the heap from root to leaf.
+struct Queue {
+    heap: BinaryHeap<Entry>,
+    reservoir: Vec<Entry>,
+    /// Entries `>= threshold` (cheaper or as cheap) live in the heap.
+    threshold: Entry,
 }
 
-impl PartialEq for Entry {
-    fn eq(&self, o: &Self) -> bool {
-        self.cmp(o) == Ordering::Equal
+impl Queue {
+    /// Entries moved into the heap per refill.
+    const BATCH: usize = 32 * 1024;
+
+    fn new(entries: Vec<Entry>) -> Self {
+        Queue {
+            heap: BinaryHeap::new(),
+            reservoir: entries,
+            threshold: Entry(u128::MAX),
+        }
+    }
+
+    fn push(&mut self, e: Entry) {
+        if e >= self.threshold {
+            self.heap.push(e);
+        } else {
+            self.reservoir.push(e);
+        }
+    }
+
+    /// The best entry; `current` tells stale entries, which a refill drops from the reservoir.
+    fn pop(&mut self, current: impl Fn(Entry) -> bool) -> Option<Entry> {
+        loop {
+            if let Some(e) = self.heap.pop() {
+                return Some(e);
+            }
+            self.reservoir.retain(|&e| current(e));
+            if self.reservoir.is_empty() {
+                return None;
+            }
+            let mut front = std::mem::take(&mut self.heap).into_vec();
+            if self.reservoir.len() <= Self::BATCH {
+                front.append(&mut self.reservoir);
+                self.threshold = Entry(0);
+            } else {
+                // Largest entries (cheapest edges) first.
+                let k = Self::BATCH;
+                self.reservoir
+                    .select_nth_unstable_by(k - 1, |x, y| y.cmp(x));
+                self.threshold = self.reservoir[k - 1];
+                front.extend(self.reservoir.drain(..k));
+            }
+            self.heap = BinaryHeap::from(front);
+        }
     }
 }
-
-impl Eq for Entry {}
 
 enum Verdict {
     Ok,
-    /// The edge no longer exists (a stale entry that the versions could not catch).
+    /// The edge no longer exists (a stale entry that the time stamps could not catch).
     Gone,
     Topology,
 }
@@ -99,7 +154,10 @@ pub(super) struct Work {
     locked: Vec<bool>,
     /// On a boundary edge; stays true through collapses since no hole may close.
     boundary: Vec<bool>,
-    version: Vec<u32>,
+    /// Collapse count when each vertex last moved or grew.
+    modified_at: Vec<u32>,
+    /// Collapses so far.
+    clock: u32,
     mark: Vec<u32>,
     stamp: u32,
     pub attrs: Attributes,
@@ -157,7 +215,7 @@ pub(super) fn blend_skin(
         .zip(wa.iter().map(|w| w * (1.0 - t)))
         .chain(jb.iter().zip(wb.iter().map(|w| w * t)));
     for (&j, w) in sources {
-        if !(w > 0.0) {
+        if w.is_nan() || w <= 0.0 {
             continue;
         }
         match js[..n].iter().position(|&k| k == j) {
@@ -180,7 +238,7 @@ pub(super) fn blend_skin(
     }
     let kept = n.min(4);
     let total: f32 = ws[..kept].iter().sum();
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return (ja, wa);
     }
     let mut j = [0u16; 4];
@@ -219,63 +277,87 @@ impl Work {
         }
         let alive: Vec<bool> = degree.iter().map(|&d| d > 0).collect();
 
-        let mut quad = vec![Quadric::default(); n];
-        let mut face_normal = Vec::with_capacity(tris.len());
-        for t in &tris {
-            let [p0, p1, p2] = t.map(|v| pos[v as usize]);
-            let (nrm, len, _) = normal_and_quality(p0, p1, p2);
-            if len > 0.0 {
-                let u = [nrm[0] / len, nrm[1] / len, nrm[2] / len];
-                let area = 0.5 * len;
-                let q = Quadric::plane(u, -dot(u, p0), area, area);
-                for &v in t {
-                    quad[v as usize] += q;
+        // Face planes in parallel; each vertex then sums its own faces in list order, so the
+        // result does not depend on the thread count.
+        // Unit normal, offset and area per face; zero area for a degenerate face.
+        let face_planes: Vec<[f64; 5]> = tris
+            .par_iter()
+            .map(|t| {
+                let [p0, p1, p2] = t.map(|v| pos[v as usize]);
+                let (nrm, len, _) = normal_and_quality(p0, p1, p2);
+                if len > 0.0 {
+                    let u = [nrm[0] / len, nrm[1] / len, nrm[2] / len];
+                    [u[0], u[1], u[2], -dot(u, p0), 0.5 * len]
+                } else {
+                    [0.0; 5]
                 }
-                face_normal.push(Some(u));
-            } else {
-                face_normal.push(None);
-            }
-        }
+            })
+            .collect();
+        let mut quad: Vec<Quadric> = adj
+            .par_iter()
+            .map(|faces| {
+                let mut q = Quadric::default();
+                for &f in faces {
+                    let [x, y, z, d, area] = face_planes[f as usize];
+                    if area > 0.0 {
+                        q += Quadric::plane([x, y, z], d, area, area);
+                    }
+                }
+                q
+            })
+            .collect();
 
-        // Each undirected edge once, from its lower vertex, in index order.
+        // Boundary and non-manifold edges (a < b, a face, its face count), in index order.
+        let special: Vec<(usize, usize, u32, usize)> = (0..n)
+            .into_par_iter()
+            .flat_map_iter(|a| {
+                let faces = &adj[a];
+                let mut found = Vec::new();
+                for (i, &f) in faces.iter().enumerate() {
+                    for &b in &tris[f as usize] {
+                        if (b as usize) <= a {
+                            continue;
+                        }
+                        let has_b = |g: &u32| tris[*g as usize].contains(&b);
+                        if faces[..i].iter().any(has_b) {
+                            continue;
+                        }
+                        let count = faces[i..].iter().filter(|g| has_b(g)).count();
+                        if count != 2 {
+                            found.push((a, b as usize, f, count));
+                        }
+                    }
+                }
+                found
+            })
+            .collect();
         let mut stats = EdgeStats::default();
         let mut locked = vec![false; n];
         let mut boundary = vec![false; n];
-        for a in 0..n {
-            let faces = &adj[a];
-            for (i, &f) in faces.iter().enumerate() {
-                for &b in &tris[f as usize] {
-                    if (b as usize) <= a {
-                        continue;
-                    }
-                    let has_b = |g: &u32| tris[*g as usize].contains(&b);
-                    if faces[..i].iter().any(has_b) {
-                        continue;
-                    }
-                    let count = faces[i..].iter().filter(|g| has_b(g)).count();
-                    if count >= 3 {
-                        stats.non_manifold_edges += 1;
-                        locked[a] = true;
-                        locked[b as usize] = true;
-                    } else if count == 1 {
-                        stats.boundary_edges += 1;
-                        boundary[a] = true;
-                        boundary[b as usize] = true;
-                        // A plane through the edge, perpendicular to its face.
-                        if let Some(nf) = face_normal[f as usize] {
-                            let (pa, pb) = (pos[a], pos[b as usize]);
-                            let e = sub(pb, pa);
-                            let m = cross(e, nf);
-                            let len = dot(m, m).sqrt();
-                            if len > 0.0 {
-                                let m = [m[0] / len, m[1] / len, m[2] / len];
-                                let w = boundary_weight * dot(e, e);
-                                let q = Quadric::plane(m, -dot(m, pa), w, 0.0);
-                                quad[a] += q;
-                                quad[b as usize] += q;
-                            }
-                        }
-                    }
+        for (a, b, f, count) in special {
+            if count >= 3 {
+                stats.non_manifold_edges += 1;
+                locked[a] = true;
+                locked[b] = true;
+                continue;
+            }
+            stats.boundary_edges += 1;
+            boundary[a] = true;
+            boundary[b] = true;
+            // A plane through the edge, perpendicular to its face.
+            let [x, y, z, _, area] = face_planes[f as usize];
+            if area > 0.0 {
+                let nf = [x, y, z];
+                let (pa, pb) = (pos[a], pos[b]);
+                let e = sub(pb, pa);
+                let m = cross(e, nf);
+                let len = dot(m, m).sqrt();
+                if len > 0.0 {
+                    let m = [m[0] / len, m[1] / len, m[2] / len];
+                    let w = boundary_weight * dot(e, e);
+                    let q = Quadric::plane(m, -dot(m, pa), w, 0.0);
+                    quad[a] += q;
+                    quad[b] += q;
                 }
             }
         }
@@ -290,7 +372,8 @@ impl Work {
             alive,
             locked,
             boundary,
-            version: vec![0; n],
+            modified_at: vec![0; n],
+            clock: 0,
             mark: vec![0; n],
             stamp: 0,
             attrs,
@@ -315,24 +398,27 @@ impl Work {
     fn evaluate(&self, a: u32, b: u32) -> (f64, [f64; 3], f64) {
         let q = self.quad[a as usize] + self.quad[b as usize];
         let (pa, pb) = (self.pos[a as usize], self.pos[b as usize]);
-        let mut best = (q.normalised_error(pa), pa);
-        let consider = |best: &mut (f64, [f64; 3]), p: [f64; 3]| {
-            let e = q.normalised_error(p);
-            if e < best.0 {
-                *best = (e, p);
-            }
-        };
-        consider(&mut best, pb);
         let edge = sub(pb, pa);
         let len2 = dot(edge, edge);
         let mid = lerp(pa, pb, 0.5);
-        if let Some(x) = q.minimiser() {
+        // The minimiser beats any other point, so when it is usable nothing else is tried.
+        let near = q.minimiser().filter(|&x| {
             let off = sub(x, mid);
-            if dot(off, off) <= len2 {
-                consider(&mut best, x);
+            dot(off, off) <= len2
+        });
+        let best = match near {
+            Some(x) => (q.normalised_error(x), x),
+            None => {
+                let mut best = (q.normalised_error(pa), pa);
+                for p in [pb, mid] {
+                    let e = q.normalised_error(p);
+                    if e < best.0 {
+                        best = (e, p);
+                    }
+                }
+                best
             }
-        }
-        consider(&mut best, mid);
+        };
         let t = if len2 > 0.0 {
             (dot(sub(best.1, pa), edge) / len2).clamp(0.0, 1.0)
         } else {
@@ -343,39 +429,36 @@ impl Work {
 
     fn entry(&self, a: u32, b: u32) -> Entry {
         let (a, b) = if a < b { (a, b) } else { (b, a) };
-        Entry {
-            cost: self.evaluate(a, b).0,
-            a,
-            b,
-            va: self.version[a as usize],
-            vb: self.version[b as usize],
-        }
+        Entry::new(self.evaluate(a, b).0, a, b, self.clock)
     }
 
-    /// Every live edge between movable vertices, once.
+    /// Every live edge between movable vertices, once, in index order.
     fn all_edges(&self) -> Vec<Entry> {
-        let mut out = Vec::with_capacity(self.live_tris * 3 / 2 + 16);
-        for a in 0..self.pos.len() as u32 {
-            if !self.alive[a as usize] || self.locked[a as usize] {
-                continue;
-            }
-            let faces = &self.adj[a as usize];
-            for (i, &f) in faces.iter().enumerate() {
-                for &b in &self.tris[f as usize] {
-                    if b <= a || self.locked[b as usize] {
-                        continue;
-                    }
-                    if faces[..i]
-                        .iter()
-                        .any(|g| self.tris[*g as usize].contains(&b))
-                    {
-                        continue;
-                    }
-                    out.push(self.entry(a, b));
+        (0..self.pos.len() as u32)
+            .into_par_iter()
+            .flat_map_iter(|a| {
+                let mut out = Vec::new();
+                if !self.alive[a as usize] || self.locked[a as usize] {
+                    return out;
                 }
-            }
-        }
-        out
+                let faces = &self.adj[a as usize];
+                for (i, &f) in faces.iter().enumerate() {
+                    for &b in &self.tris[f as usize] {
+                        if b <= a || self.locked[b as usize] {
+                            continue;
+                        }
+                        if faces[..i]
+                            .iter()
+                            .any(|g| self.tris[*g as usize].contains(&b))
+                        {
+                            continue;
+                        }
+                        out.push(self.entry(a, b));
+                    }
+                }
+                out
+            })
+            .collect()
     }
 
     /// Link condition (with the boundary coned off to a virtual vertex) and the tetrahedron test.
@@ -500,7 +583,8 @@ impl Work {
         self.quad[au] += qb;
         self.boundary[au] |= self.boundary[bu];
         self.alive[bu] = false;
-        self.version[au] = self.version[au].wrapping_add(1);
+        self.clock += 1;
+        self.modified_at[au] = self.clock;
         self.blend_attributes(au, bu, t as f32);
     }
 
@@ -530,8 +614,8 @@ impl Work {
         }
     }
 
-    /// Queues every edge around `a` with fresh versions.
-    fn push_ring(&mut self, a: u32, heap: &mut BinaryHeap<Entry>) {
+    /// Queues every edge around `a`, stamped now.
+    fn push_ring(&mut self, a: u32, queue: &mut Queue) {
         let s = self.next_stamp();
         let mut ring = std::mem::take(&mut self.ring);
         ring.clear();
@@ -546,7 +630,7 @@ impl Work {
         }
         for &w in &ring {
             if !self.locked[w as usize] {
-                heap.push(self.entry(a, w));
+                queue.push(self.entry(a, w));
             }
         }
         self.ring = ring;
@@ -559,15 +643,17 @@ impl Work {
             passes: 1,
             ..Outcome::default()
         };
-        let mut heap = BinaryHeap::from(self.all_edges());
+        let mut queue = Queue::new(self.all_edges());
         let (mut rejected_in_pass, mut collapsed_in_pass) = (0usize, 0usize);
-        let (mut pops, mut maxlen) = (0usize, 0usize);
         while self.live_tris > target {
-            pops += 1;
-            maxlen = maxlen.max(heap.len());
-            let Some(e) = heap.pop() else {
+            let (alive, modified_at) = (&self.alive, &self.modified_at);
+            let popped = queue.pop(|e| {
+                let (a, b) = (e.a() as usize, e.b() as usize);
+                alive[a] && alive[b] && modified_at[a] <= e.time() && modified_at[b] <= e.time()
+            });
+            let Some(e) = popped else {
                 if rejected_in_pass > 0 && collapsed_in_pass > 0 && out.passes < MAX_PASSES {
-                    heap = BinaryHeap::from(self.all_edges());
+                    queue = Queue::new(self.all_edges());
                     out.passes += 1;
                     rejected_in_pass = 0;
                     collapsed_in_pass = 0;
@@ -575,15 +661,16 @@ impl Work {
                 }
                 break;
             };
-            let (a, b) = (e.a, e.b);
+            let (a, b) = (e.a(), e.b());
             if !self.alive[a as usize]
                 || !self.alive[b as usize]
-                || self.version[a as usize] != e.va
-                || self.version[b as usize] != e.vb
+                || self.modified_at[a as usize] > e.time()
+                || self.modified_at[b as usize] > e.time()
             {
                 continue;
             }
-            if max_error_sq.is_some_and(|m| e.cost > m) {
+            let (cost, p, t) = self.evaluate(a, b);
+            if max_error_sq.is_some_and(|m| cost > m) {
                 out.stopped_by_error = true;
                 break;
             }
@@ -596,7 +683,6 @@ impl Work {
                     continue;
                 }
             }
-            let (cost, p, t) = self.evaluate(a, b);
             if self.folds(a, b, p) {
                 out.rejected_flips += 1;
                 rejected_in_pass += 1;
@@ -606,9 +692,8 @@ impl Work {
             out.collapses += 1;
             collapsed_in_pass += 1;
             out.max_error_sq = out.max_error_sq.max(cost);
-            self.push_ring(a, &mut heap);
+            self.push_ring(a, &mut queue);
         }
-        eprintln!("T pops {pops} maxlen {maxlen} left {}", heap.len());
         out
     }
 }
@@ -636,16 +721,10 @@ mod tests {
 
     #[test]
     fn heap_pops_cheapest_then_lowest_index() {
-        let e = |cost, a, b| Entry {
-            cost,
-            a,
-            b,
-            va: 0,
-            vb: 0,
-        };
-        let mut h = BinaryHeap::from(vec![e(1.0, 0, 1), e(0.5, 3, 4), e(0.5, 2, 9)]);
-        assert_eq!(h.pop().map(|x| x.a), Some(2));
-        assert_eq!(h.pop().map(|x| x.a), Some(3));
-        assert_eq!(h.pop().map(|x| x.a), Some(0));
+        let e = |cost, a, b| Entry::new(cost, a, b, 0);
+        let mut h = BinaryHeap::from(vec![e(1.0, 0, 1), e(0.5, 3, 4), e(0.5, 2, 9), e(0.5, 2, 7)]);
+        let order: Vec<(u32, u32)> =
+            std::iter::from_fn(|| h.pop().map(|x| (x.a(), x.b()))).collect();
+        assert_eq!(order, [(2, 7), (2, 9), (3, 4), (0, 1)]);
     }
 }

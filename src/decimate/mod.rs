@@ -87,21 +87,19 @@ impl Target {
 /// output. Errors on an invalid model (non-finite values, indices out of range), an empty mesh
 /// or nonsensical options.
 pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
-    let t0 = std::time::Instant::now();
     model
         .validate()
         .context("cannot simplify an invalid model")?;
-    eprintln!("T validate {:?}", t0.elapsed());
     let mesh = &model.mesh;
     let input = mesh.triangle_count();
     if input == 0 {
         bail!("cannot simplify an empty mesh: it has no triangles");
     }
     let target = options.target.triangles(input)?;
-    if let Some(e) = options.max_error_mm {
-        if !(e.is_finite() && e >= 0.0) {
-            bail!("max_error_mm {e} is not a non-negative number");
-        }
+    if let Some(e) = options.max_error_mm
+        && !(e.is_finite() && e >= 0.0)
+    {
+        bail!("max_error_mm {e} is not a non-negative number");
     }
     let bw = options.boundary_weight;
     if !(bw.is_finite() && bw >= 0.0) {
@@ -126,6 +124,9 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
         .copied()
         .filter(|t| t[0] != t[1] && t[1] != t[2] && t[2] != t[0])
         .collect();
+    if tris.is_empty() {
+        bail!("cannot simplify: none of the {input} triangles has three distinct vertices");
+    }
     if tris.len() < input {
         report.notes.push(format!(
             "dropped {} triangles that repeat a vertex",
@@ -157,9 +158,7 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
             .as_ref()
             .map(|r| (r.skin.joints.clone(), r.skin.weights.clone())),
     };
-    eprintln!("T prep {:?}", t0.elapsed());
     let (mut work, stats) = Work::new(pos, tris, attrs, f64::from(bw));
-    eprintln!("T work new {:?}", t0.elapsed());
     report.input_non_manifold_edges = stats.non_manifold_edges;
     if stats.non_manifold_edges > 0 {
         report.notes.push(format!(
@@ -171,7 +170,6 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
 
     let max_error_sq = options.max_error_mm.map(|e| f64::from(e) * f64::from(e));
     let outcome = work.run(target, max_error_sq);
-    eprintln!("T run {:?}", t0.elapsed());
     report.collapses = outcome.collapses;
     report.max_error_mm = outcome.max_error_sq.sqrt() as f32;
     report.rejected_flips = outcome.rejected_flips;
@@ -193,7 +191,6 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
     }
 
     let out = compact(&work, centre, model.rig.as_ref());
-    eprintln!("T out {:?}", t0.elapsed());
     Ok((out, report))
 }
 

@@ -73,7 +73,8 @@ impl Quadric {
         let c02 = a01 * a12 - a02 * a11;
         let det = a00 * c00 + a01 * c01 + a02 * c02;
         let trace = a00 + a11 + a22;
-        if !(trace > 0.0) || !(det.abs() > 1e-10 * trace * trace * trace) {
+        let conditioned = trace > 0.0 && det.abs() > 1e-10 * trace * trace * trace;
+        if !conditioned {
             return None;
         }
         let c11 = a00 * a22 - a02 * a02;

@@ -3,3 +3,21 @@
 
 pub mod detector;
 pub mod noise;
+pub mod scan;
+pub mod scene;
+pub mod seq;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// A generator for one stream (view, frame, purpose) of a seeded run: independent of how the
+/// work is split over threads, so the same seed gives byte-identical output.
+pub fn stream_rng(seed: u64, stream: u64, index: u64) -> ChaCha8Rng {
+    // SplitMix64 of the three, so neighbouring streams are unrelated.
+    let mut z = seed
+        .wrapping_add(stream.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        .wrapping_add(index.wrapping_mul(0xD1B5_4A32_D192_ED03));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    ChaCha8Rng::seed_from_u64(z ^ (z >> 31))
+}

@@ -1,0 +1,1008 @@
+//! Optional bodies from MakeHuman's MPFB2 assets (CC0): the `hm08` base mesh shaped by the macro
+//! sliders (gender, age, muscle, weight, height), rigged to the tracker skeleton, in a T-pose.
+//!
+//! The assets are not part of the tool: `pipeline/fetch-makehuman` puts them in a cache
+//! (`$AVATAR_MAKEHUMAN_DIR`, else `$HOME/.cache/avatar/makehuman`). Everything here works on
+//! that folder: `3dobjs/base.obj` (skin and `joint-*` helper cubes), `targets/macrodetails/`
+//! (morph targets and `macro.json`), `rigs/standard/rig.default.json` and
+//! `weights.default.json`. See `docs/makehuman.md` for the frames, the joint and weight mapping
+//! and the slider mixing.
+//!
+//! Every file is read as hostile input: bad numbers, indices out of range, wrong JSON shapes or a
+//! bone hierarchy with a cycle give an error naming the file, never a panic.
+
+use super::human::{self, JOINT_NAMES};
+use super::skinning::{Blend, Skinner};
+use super::{Model, Rig, SkinWeights};
+use crate::mesh::Mesh;
+use anyhow::{Context, Result, bail};
+use nalgebra::{Matrix4, Point3, Translation3, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use serde::Deserialize;
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+/// Environment variable that overrides where the assets are cached.
+pub const ENV_DIR: &str = "AVATAR_MAKEHUMAN_DIR";
+
+/// The MPFB2 rig whose skin weights are used (`rigs/standard/{rig,weights}.default.json`).
+pub const RIG: &str = "default";
+
+/// MakeHuman's unit is the decimetre; ours the millimetre.
+const MM_PER_UNIT: f32 = 100.0;
+
+/// Weights below this are dropped from the target mix, as MPFB does (its `cutoff`).
+const MIX_CUTOFF: f32 = 0.01;
+
+/// No asset file comes near this; a larger one is refused before it is read.
+const MAX_FILE_BYTES: u64 = 256 << 20;
+
+/// MakeHuman's macro sliders, each 0..1 as in MakeHuman and MPFB (0.5 everywhere is the neutral
+/// default human: half male, 25 years, average muscle, weight and height).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sliders {
+    /// 0 female, 1 male.
+    pub gender: f32,
+    /// 0 = 1 year, 0.1875 = 11 years, 0.5 = 25 years, 1 = 90 years (linear in between).
+    pub age: f32,
+    /// 0 minimal, 0.5 average, 1 maximal muscle tone.
+    pub muscle: f32,
+    /// 0 minimal, 0.5 average, 1 maximal body mass for the height.
+    pub weight: f32,
+    /// 0 shortest, 0.5 average for the gender and age, 1 tallest (MakeHuman's range is wide:
+    /// about 1.30 m to 2.37 m for the neutral body).
+    pub height: f32,
+}
+
+impl Default for Sliders {
+    fn default() -> Self {
+        Sliders::NEUTRAL
+    }
+}
+
+/// Slider names as `parse_spec` accepts them.
+pub const SLIDER_NAMES: [&str; 5] = ["gender", "age", "muscle", "weight", "height"];
+
+/// Named slider settings `parse_spec` accepts (`default` is another name for `neutral`).
+pub const PRESET_NAMES: [&str; 4] = ["neutral", "default", "male", "female"];
+
+impl Sliders {
+    pub const NEUTRAL: Sliders = Sliders {
+        gender: 0.5,
+        age: 0.5,
+        muscle: 0.5,
+        weight: 0.5,
+        height: 0.5,
+    };
+
+    /// A named setting: `neutral`/`default`, `male` (gender 1), `female` (gender 0).
+    pub fn preset(name: &str) -> Option<Sliders> {
+        let n = name.to_ascii_lowercase();
+        let gender = match n.as_str() {
+            "neutral" | "default" => 0.5,
+            "male" => 1.0,
+            "female" => 0.0,
+            _ => return None,
+        };
+        Some(Sliders {
+            gender,
+            ..Sliders::NEUTRAL
+        })
+    }
+
+    fn values(&self) -> [f32; 5] {
+        [self.gender, self.age, self.muscle, self.weight, self.height]
+    }
+
+    fn slot(&mut self, name: &str) -> Option<&mut f32> {
+        Some(match name {
+            "gender" => &mut self.gender,
+            "age" => &mut self.age,
+            "muscle" => &mut self.muscle,
+            "weight" => &mut self.weight,
+            "height" => &mut self.height,
+            _ => return None,
+        })
+    }
+
+    /// Every slider must be a finite number in 0..1.
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in SLIDER_NAMES.iter().zip(self.values()) {
+            if !(0.0..=1.0).contains(&v) {
+                bail!("MakeHuman slider {name} = {v} is outside 0..1");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Parses slider settings such as `gender=1,age=0.5,weight=0.7`, `female`, or
+/// `male,weight=0.8` (a preset first, then overrides). Empty means neutral.
+pub fn parse_spec(spec: &str) -> Result<Sliders> {
+    let mut s = Sliders::NEUTRAL;
+    let mut given: Vec<&str> = Vec::new();
+    for item in spec.split(',').map(str::trim).filter(|i| !i.is_empty()) {
+        match item.split_once('=') {
+            Some((key, value)) => {
+                let key = key.trim();
+                let lower = key.to_ascii_lowercase();
+                let Some(slot) = s.slot(&lower) else {
+                    bail!(
+                        "unknown MakeHuman slider {key:?} (expected {})",
+                        SLIDER_NAMES.join(", ")
+                    );
+                };
+                let value = value.trim();
+                let v: f32 = value.parse().map_err(|_| {
+                    anyhow::anyhow!("MakeHuman slider {key}: {value:?} is not a number")
+                })?;
+                if !(0.0..=1.0).contains(&v) {
+                    bail!("MakeHuman slider {key} = {value} is outside 0..1");
+                }
+                if given.iter().any(|g| g.eq_ignore_ascii_case(key)) {
+                    bail!("MakeHuman slider {key} is given twice");
+                }
+                given.push(key);
+                *slot = v;
+            }
+            None => {
+                if !given.is_empty() {
+                    bail!("MakeHuman preset {item:?} must come before the key=value sliders");
+                }
+                let Some(p) = Sliders::preset(item) else {
+                    bail!(
+                        "unknown MakeHuman preset {item:?} (expected {} or key=value with keys {})",
+                        PRESET_NAMES.join(", "),
+                        SLIDER_NAMES.join(", ")
+                    );
+                };
+                s = p;
+            }
+        }
+    }
+    Ok(s)
+}
+
+/// Where the cache is or would be: `$AVATAR_MAKEHUMAN_DIR` when set and not empty, else
+/// `$HOME/.cache/avatar/makehuman`; `None` when neither variable is set.
+pub fn default_dir() -> Option<PathBuf> {
+    match std::env::var_os(ENV_DIR) {
+        Some(d) if !d.is_empty() => Some(PathBuf::from(d)),
+        _ => std::env::var_os("HOME")
+            .filter(|h| !h.is_empty())
+            .map(|h| PathBuf::from(h).join(".cache/avatar/makehuman")),
+    }
+}
+
+/// The cache folder when it holds the assets (its `3dobjs/base.obj` exists).
+pub fn cache_dir() -> Option<PathBuf> {
+    default_dir().filter(|d| d.join("3dobjs/base.obj").is_file())
+}
+
+/// A body from what follows `makehuman:` in a model spec (see [`parse_spec`]), built from the
+/// cache ([`default_dir`]).
+pub fn by_spec(spec: &str) -> Result<Model> {
+    match default_dir() {
+        Some(dir) => build_spec(&dir, spec),
+        None => {
+            parse_spec(spec)?;
+            bail!(
+                "the MakeHuman assets cannot be found: neither ${ENV_DIR} nor $HOME is set (run \
+                 pipeline/fetch-makehuman, or set {ENV_DIR} to where they are)"
+            )
+        }
+    }
+}
+
+/// [`by_spec`] with the assets in `dir`; a folder without them gives the error that says how to
+/// fetch them.
+pub fn build_spec(dir: &Path, spec: &str) -> Result<Model> {
+    let sliders = parse_spec(spec)?;
+    if !dir.join("3dobjs/base.obj").is_file() {
+        bail!(
+            "the MakeHuman assets are not in {}: run pipeline/fetch-makehuman (or set {ENV_DIR} \
+             to where they are)",
+            dir.display()
+        );
+    }
+    build(dir, &sliders).with_context(|| format!("MakeHuman body from {}", dir.display()))
+}
+
+// ---------------------------------------------------------------------------------------------
+// The base mesh.
+
+/// `base.obj` as MakeHuman indexes it: every `v` in file order (targets and weights use these
+/// 0-based indices), and each group's polygons.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BaseMesh {
+    /// In the file's unit (decimetres for MakeHuman).
+    pub positions: Vec<Point3<f32>>,
+    pub groups: Vec<BaseGroup>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct BaseGroup {
+    pub name: String,
+    /// Polygons as 0-based indices into [`BaseMesh::positions`].
+    pub faces: Vec<Vec<u32>>,
+}
+
+impl BaseMesh {
+    pub fn group(&self, name: &str) -> Option<&BaseGroup> {
+        self.groups.iter().find(|g| g.name == name)
+    }
+
+    /// Mean of the distinct vertices of a group under `positions` (which may be morphed).
+    fn centroid(&self, name: &str, positions: &[Point3<f32>]) -> Result<Point3<f32>> {
+        let Some(g) = self.group(name) else {
+            bail!("base.obj has no group {name:?}");
+        };
+        let mut idx: Vec<u32> = g.faces.iter().flatten().copied().collect();
+        idx.sort_unstable();
+        idx.dedup();
+        let mut sum = Vector3::<f64>::zeros();
+        for &i in &idx {
+            let Some(p) = positions.get(i as usize) else {
+                bail!("group {name:?} uses vertex {i}, past the end");
+            };
+            sum += p.coords.cast::<f64>();
+        }
+        if idx.is_empty() {
+            bail!("group {name:?} has no vertices");
+        }
+        Ok(Point3::from(sum / idx.len() as f64).cast::<f32>())
+    }
+}
+
+/// Reads `base.obj` (see [`parse_base_obj`]).
+pub fn read_base_obj(path: &Path) -> Result<BaseMesh> {
+    let bytes = read_capped(path)?;
+    parse_base_obj(&bytes).with_context(|| format!("{}", path.display()))
+}
+
+/// Parses OBJ text keeping the file's vertex numbering (unlike `io::obj`, which renumbers per
+/// group and splits vertices at texture seams). Only `v`, `g`/`o` and `f` matter; faces before
+/// any group belong to `default`. Negative (relative) indices are resolved; texture and normal
+/// indices are ignored.
+pub fn parse_base_obj(text: &[u8]) -> Result<BaseMesh> {
+    let text = String::from_utf8_lossy(text);
+    let mut positions: Vec<Point3<f32>> = Vec::new();
+    let mut groups: Vec<BaseGroup> = Vec::new();
+    let mut current: Option<usize> = None;
+    for (n, line) in text.lines().enumerate() {
+        let lineno = n + 1;
+        let mut words = line.split_whitespace();
+        match words.next() {
+            Some("v") => {
+                let mut c = [0f32; 3];
+                for (k, slot) in c.iter_mut().enumerate() {
+                    let Some(w) = words.next() else {
+                        bail!("line {lineno}: vertex has {k} coordinates, expected 3");
+                    };
+                    *slot = parse_finite(w).with_context(|| format!("line {lineno}"))?;
+                }
+                positions.push(Point3::from(c));
+            }
+            Some(kind @ ("g" | "o")) => {
+                let name = words.collect::<Vec<_>>().join(" ");
+                if name.is_empty() {
+                    bail!("line {lineno}: `{kind}` without a name");
+                }
+                current = Some(group_slot(&mut groups, &name));
+            }
+            Some("f") => {
+                let mut face = Vec::new();
+                for w in words {
+                    let first = w.split('/').next().unwrap_or("");
+                    let i: i64 = first.parse().map_err(|_| {
+                        anyhow::anyhow!("line {lineno}: face index {w:?} is not an integer")
+                    })?;
+                    let count = positions.len() as i64;
+                    let resolved = match i {
+                        0 => bail!("line {lineno}: face index 0 (OBJ counts from 1)"),
+                        i if i > 0 => i - 1,
+                        i => count + i,
+                    };
+                    if resolved < 0 || resolved >= count {
+                        bail!(
+                            "line {lineno}: face uses vertex {i}, but only {count} vertices are \
+                             defined so far"
+                        );
+                    }
+                    face.push(resolved as u32);
+                }
+                if face.len() < 3 {
+                    bail!(
+                        "line {lineno}: face has {} vertices, expected 3 or more",
+                        face.len()
+                    );
+                }
+                let g = match current {
+                    Some(g) => g,
+                    None => {
+                        let g = group_slot(&mut groups, "default");
+                        current = Some(g);
+                        g
+                    }
+                };
+                groups[g].faces.push(face);
+            }
+            _ => {}
+        }
+    }
+    if positions.is_empty() {
+        bail!("no vertices");
+    }
+    if u32::try_from(positions.len()).is_err() {
+        bail!(
+            "{} vertices are more than 32-bit indices hold",
+            positions.len()
+        );
+    }
+    Ok(BaseMesh { positions, groups })
+}
+
+fn group_slot(groups: &mut Vec<BaseGroup>, name: &str) -> usize {
+    match groups.iter().position(|g| g.name == name) {
+        Some(i) => i,
+        None => {
+            groups.push(BaseGroup {
+                name: name.to_owned(),
+                faces: Vec::new(),
+            });
+            groups.len() - 1
+        }
+    }
+}
+
+fn parse_finite(w: &str) -> Result<f32> {
+    let v: f32 = w
+        .parse()
+        .map_err(|_| anyhow::anyhow!("{w:?} is not a number"))?;
+    if !v.is_finite() {
+        bail!("{w:?} is not a finite number");
+    }
+    Ok(v)
+}
+
+fn read_capped(path: &Path) -> Result<Vec<u8>> {
+    let meta =
+        std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if meta.len() > MAX_FILE_BYTES {
+        bail!(
+            "{}: {} bytes is more than any MakeHuman asset ({MAX_FILE_BYTES} at most)",
+            path.display(),
+            meta.len()
+        );
+    }
+    std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Targets and their mixing.
+
+/// One morph target: per-vertex offsets in the base mesh's frame and unit.
+pub type Target = Vec<(u32, Vector3<f32>)>;
+
+/// Parses a `.target` file: lines `vertex dx dy dz` (0-based vertex), `#` comments; every vertex
+/// must be below `vertex_count`.
+pub fn parse_target(text: &[u8], vertex_count: usize) -> Result<Target> {
+    let text = String::from_utf8_lossy(text);
+    let mut out = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let lineno = n + 1;
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') || line.starts_with('"') {
+            continue;
+        }
+        let mut words = line.split_whitespace();
+        let first = words.next().unwrap_or("");
+        let i: u32 = first.parse().map_err(|_| {
+            anyhow::anyhow!("line {lineno}: vertex index {first:?} is not a non-negative integer")
+        })?;
+        if i as usize >= vertex_count {
+            bail!("line {lineno}: vertex {i} is out of range (the base mesh has {vertex_count})");
+        }
+        let mut d = [0f32; 3];
+        for (k, slot) in d.iter_mut().enumerate() {
+            let Some(w) = words.next() else {
+                bail!("line {lineno}: offset has {k} components, expected 3");
+            };
+            *slot = parse_finite(w).with_context(|| format!("line {lineno}"))?;
+        }
+        out.push((i, Vector3::from(d)));
+    }
+    Ok(out)
+}
+
+/// `macro.json`: for each macro slider, the parts of its range and the target name fragments at
+/// either end of each part.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct MacroConfig {
+    pub macrotargets: BTreeMap<String, MacroSlider>,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct MacroSlider {
+    pub parts: Vec<MacroPart>,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct MacroPart {
+    pub lowest: f32,
+    pub highest: f32,
+    /// Target name fragment at `lowest` ("" for none: the base shape).
+    pub low: String,
+    pub high: String,
+}
+
+/// Parses `macro.json`; the five sliders must be there with sane parts.
+pub fn parse_macro_config(text: &[u8]) -> Result<MacroConfig> {
+    let c: MacroConfig = serde_json::from_slice(text).context("macro.json")?;
+    for name in SLIDER_NAMES {
+        let Some(s) = c.macrotargets.get(name) else {
+            bail!("macro.json has no macro target {name:?}");
+        };
+        if s.parts.is_empty() {
+            bail!("macro.json: {name} has no parts");
+        }
+        for p in &s.parts {
+            if !(p.lowest.is_finite() && p.highest.is_finite() && p.highest > p.lowest) {
+                bail!(
+                    "macro.json: {name} has a part with range {}..{}",
+                    p.lowest,
+                    p.highest
+                );
+            }
+            let safe = |f: &str| f.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+            if !safe(&p.low) || !safe(&p.high) {
+                bail!(
+                    "macro.json: {name} names targets {:?}/{:?}, expected plain words",
+                    p.low,
+                    p.high
+                );
+            }
+        }
+    }
+    Ok(c)
+}
+
+/// The target fragments a slider value selects and their weights, as MPFB interpolates them:
+/// inside a part's open range `lowest..highest`, `high` gets the relative position and `low` the
+/// rest (rounded to 4 decimals); empty fragments (the base shape) are left out.
+pub fn slider_components(slider: &MacroSlider, value: f32) -> Vec<(String, f32)> {
+    let mut out = Vec::new();
+    for p in &slider.parts {
+        if value > p.lowest && value < p.highest {
+            let pct = (value - p.lowest) / (p.highest - p.lowest);
+            let round4 = |x: f32| (x * 10_000.0).round() / 10_000.0;
+            if !p.low.is_empty() {
+                out.push((p.low.clone(), round4(1.0 - pct)));
+            }
+            if !p.high.is_empty() {
+                out.push((p.high.clone(), round4(pct)));
+            }
+        }
+    }
+    out
+}
+
+/// Which targets (paths under `targets/` without `.target`) to add with which weights, following
+/// MPFB's `calculate_target_stack_from_macro_info_dict`: race-gender-age (each of the three races
+/// at 1/3), universal-gender-age-muscle-weight, and height/gender-age-muscle-weight-height, each a
+/// product of the slider components, kept when above 0.01. Proportions, cup size and firmness stay
+/// at MakeHuman's defaults, which add nothing.
+pub fn target_stack(config: &MacroConfig, sliders: &Sliders) -> Result<Vec<(String, f32)>> {
+    sliders.validate()?;
+    let comp = |name: &str, v: f32| -> Result<Vec<(String, f32)>> {
+        let Some(s) = config.macrotargets.get(name) else {
+            bail!("macro.json has no macro target {name:?}");
+        };
+        Ok(slider_components(s, v))
+    };
+    let gender = comp("gender", sliders.gender)?;
+    let age = comp("age", sliders.age)?;
+    let muscle = comp("muscle", sliders.muscle)?;
+    let weight = comp("weight", sliders.weight)?;
+    let height = comp("height", sliders.height)?;
+    let mut stack = Vec::new();
+    let mut push = |name: String, w: f32| {
+        if w > MIX_CUTOFF {
+            stack.push((name, w));
+        }
+    };
+    for race in ["african", "asian", "caucasian"] {
+        for (a, aw) in &age {
+            for (g, gw) in &gender {
+                push(format!("macrodetails/{race}-{g}-{a}"), gw * aw / 3.0);
+            }
+        }
+    }
+    for (g, gw) in &gender {
+        for (a, aw) in &age {
+            for (m, mw) in &muscle {
+                for (wt, ww) in &weight {
+                    let w = gw * aw * mw * ww;
+                    push(format!("macrodetails/universal-{g}-{a}-{m}-{wt}"), w);
+                    for (h, hw) in &height {
+                        push(format!("macrodetails/height/{g}-{a}-{m}-{wt}-{h}"), w * hw);
+                    }
+                }
+            }
+        }
+    }
+    Ok(stack)
+}
+
+fn read_target(targets_dir: &Path, name: &str, vertex_count: usize) -> Result<Target> {
+    let path = targets_dir.join(format!("{name}.target"));
+    if !path.is_file() {
+        let gz = targets_dir.join(format!("{name}.target.gz"));
+        if gz.is_file() {
+            bail!(
+                "{}: only the gzip file is there (pipeline/fetch-makehuman decompresses the \
+                 targets: run it again with --force)",
+                path.display()
+            );
+        }
+        bail!("{}: no such target", path.display());
+    }
+    let bytes = read_capped(&path)?;
+    parse_target(&bytes, vertex_count).with_context(|| format!("{}", path.display()))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Rig and weights.
+
+/// One MPFB2 bone: its parent and the helper cube its head sits in (when placed by a cube).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bone {
+    pub name: String,
+    pub parent: Option<String>,
+    pub head_cube: Option<String>,
+}
+
+#[derive(Deserialize)]
+struct RawBone {
+    #[serde(default)]
+    parent: Option<String>,
+    head: RawEnd,
+}
+
+#[derive(Deserialize)]
+struct RawEnd {
+    #[serde(default)]
+    cube_name: Option<String>,
+    #[serde(default)]
+    strategy: Option<String>,
+}
+
+/// Parses `rig.<name>.json` (bones by name; `parent` "" for the root). Checks that every parent
+/// is a bone.
+pub fn parse_rig(text: &[u8]) -> Result<Vec<Bone>> {
+    let raw: BTreeMap<String, RawBone> = serde_json::from_slice(text).context("rig JSON")?;
+    if raw.is_empty() {
+        bail!("the rig has no bones");
+    }
+    let bones: Vec<Bone> = raw
+        .into_iter()
+        .map(|(name, b)| Bone {
+            name,
+            parent: b.parent.filter(|p| !p.is_empty()),
+            head_cube: match b.head.strategy.as_deref() {
+                Some("CUBE") | None => b.head.cube_name,
+                Some(_) => None,
+            },
+        })
+        .collect();
+    for b in &bones {
+        if let Some(p) = &b.parent
+            && !bones.iter().any(|o| &o.name == p)
+        {
+            bail!(
+                "bone {:?} has parent {p:?}, which is not a bone of the rig",
+                b.name
+            );
+        }
+    }
+    Ok(bones)
+}
+
+#[derive(Deserialize)]
+struct RawWeights {
+    weights: BTreeMap<String, Vec<(u32, f32)>>,
+}
+
+/// Per bone, its `(vertex, weight)` pairs.
+pub type BoneWeights = Vec<(String, Vec<(u32, f32)>)>;
+
+/// Parses `weights.<name>.json`: per bone, `[vertex, weight]` pairs (0-based vertices below
+/// `vertex_count`, finite non-negative weights).
+pub fn parse_weights(text: &[u8], vertex_count: usize) -> Result<BoneWeights> {
+    let raw: RawWeights = serde_json::from_slice(text).context("weights JSON")?;
+    for (bone, list) in &raw.weights {
+        for &(v, w) in list {
+            if v as usize >= vertex_count {
+                bail!(
+                    "bone {bone:?} weights vertex {v}, but the base mesh has {vertex_count} vertices"
+                );
+            }
+            if !w.is_finite() || w < 0.0 {
+                bail!("bone {bone:?} has weight {w} on vertex {v}");
+            }
+        }
+    }
+    Ok(raw.weights.into_iter().collect())
+}
+
+/// The tracker joints and the MPFB2 bones that start them: the joint sits at the bones' head
+/// cube (the mean when several, as for the toes) and owns their weights and those of their
+/// descendants down to the next such bone.
+pub const JOINT_BONES: [(&str, &[&str]); 21] = [
+    ("pelvis", &["spine05"]),
+    ("spine", &["spine03"]),
+    ("chest", &["spine01"]),
+    ("neck", &["neck01"]),
+    ("head", &["head"]),
+    ("l_collar", &["clavicle.L"]),
+    ("l_shoulder", &["upperarm01.L"]),
+    ("l_elbow", &["lowerarm01.L"]),
+    ("l_wrist", &["wrist.L"]),
+    ("r_collar", &["clavicle.R"]),
+    ("r_shoulder", &["upperarm01.R"]),
+    ("r_elbow", &["lowerarm01.R"]),
+    ("r_wrist", &["wrist.R"]),
+    ("l_hip", &["upperleg01.L"]),
+    ("l_knee", &["lowerleg01.L"]),
+    ("l_ankle", &["foot.L"]),
+    (
+        "l_toe",
+        &["toe1-1.L", "toe2-1.L", "toe3-1.L", "toe4-1.L", "toe5-1.L"],
+    ),
+    ("r_hip", &["upperleg01.R"]),
+    ("r_knee", &["lowerleg01.R"]),
+    ("r_ankle", &["foot.R"]),
+    (
+        "r_toe",
+        &["toe1-1.R", "toe2-1.R", "toe3-1.R", "toe4-1.R", "toe5-1.R"],
+    ),
+];
+
+/// For each bone, the tracker joint (index into `JOINT_NAMES`) that moves it: its own when it is
+/// in [`JOINT_BONES`], else its nearest ancestor's; bones under no such ancestor (the root) go to
+/// the pelvis. Refuses a parent cycle.
+pub fn tracker_joint_of_bones(bones: &[Bone]) -> Result<Vec<usize>> {
+    let index: HashMap<&str, usize> = bones
+        .iter()
+        .enumerate()
+        .map(|(i, b)| (b.name.as_str(), i))
+        .collect();
+    let own = |name: &str| JOINT_BONES.iter().position(|(_, bs)| bs.contains(&name));
+    let mut out = Vec::with_capacity(bones.len());
+    for b in bones {
+        let mut cur = b;
+        let mut steps = 0;
+        let joint = loop {
+            if let Some(j) = own(&cur.name) {
+                break j;
+            }
+            let Some(parent) = &cur.parent else {
+                break 0;
+            };
+            let Some(&p) = index.get(parent.as_str()) else {
+                bail!(
+                    "bone {:?} has parent {parent:?}, which is not a bone",
+                    cur.name
+                );
+            };
+            cur = &bones[p];
+            steps += 1;
+            if steps > bones.len() {
+                bail!("the rig's bone hierarchy has a cycle through {:?}", b.name);
+            }
+        };
+        out.push(joint);
+    }
+    Ok(out)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Building the body.
+
+/// Builds the body for `sliders` from the assets in `dir` (see the module docs).
+pub fn build(dir: &Path, sliders: &Sliders) -> Result<Model> {
+    sliders.validate()?;
+    let base = read_base_obj(&dir.join("3dobjs/base.obj"))?;
+    let n = base.positions.len();
+    let targets_dir = dir.join("targets");
+    let macro_path = targets_dir.join("macrodetails/macro.json");
+    let config = parse_macro_config(&read_capped(&macro_path)?)
+        .with_context(|| format!("{}", macro_path.display()))?;
+    let stack = target_stack(&config, sliders)?;
+    let rig_dir = dir.join("rigs/standard");
+    let rig_path = rig_dir.join(format!("rig.{RIG}.json"));
+    let bones =
+        parse_rig(&read_capped(&rig_path)?).with_context(|| format!("{}", rig_path.display()))?;
+    let weights_path = rig_dir.join(format!("weights.{RIG}.json"));
+    let bone_weights = parse_weights(&read_capped(&weights_path)?, n)
+        .with_context(|| format!("{}", weights_path.display()))?;
+
+    // Targets are independent files: read them in parallel, add them in stack order.
+    let targets: Vec<Target> = stack
+        .par_iter()
+        .map(|(name, _)| read_target(&targets_dir, name, n))
+        .collect::<Result<_>>()?;
+    let mut positions = base.positions.clone();
+    for (target, (_, w)) in targets.iter().zip(&stack) {
+        for (i, d) in target {
+            if let Some(p) = positions.get_mut(*i as usize) {
+                *p += d * *w;
+            }
+        }
+    }
+    shape_to_model(&base, &positions, &bones, &bone_weights)
+}
+
+/// The rigged T-pose model from the morphed base mesh (file unit and frame).
+fn shape_to_model(
+    base: &BaseMesh,
+    positions: &[Point3<f32>],
+    bones: &[Bone],
+    bone_weights: &BoneWeights,
+) -> Result<Model> {
+    // Joints: each tracker joint at its bones' head cubes, after the targets moved them.
+    let mut joints_a = [Point3::origin(); 21];
+    for (k, (joint, names)) in JOINT_BONES.iter().enumerate() {
+        let mut sum = Vector3::zeros();
+        for name in names.iter() {
+            let Some(b) = bones.iter().find(|b| b.name == *name) else {
+                bail!("the rig has no bone {name:?} (for the tracker joint {joint})");
+            };
+            let Some(cube) = &b.head_cube else {
+                bail!("bone {name:?} is not placed by a joint cube");
+            };
+            sum += base.centroid(cube, positions)?.coords;
+        }
+        joints_a[k] = Point3::from(sum / names.len() as f32);
+    }
+
+    // The skin: the `body` group, its vertices renumbered in file order.
+    let Some(body) = base.group("body") else {
+        bail!("base.obj has no `body` group");
+    };
+    let mut new_index = vec![u32::MAX; positions.len()];
+    let mut used: Vec<u32> = body.faces.iter().flatten().copied().collect();
+    used.sort_unstable();
+    used.dedup();
+    for (k, &i) in used.iter().enumerate() {
+        new_index[i as usize] = k as u32;
+    }
+    let mut mesh = Mesh {
+        positions: used.iter().map(|&i| positions[i as usize]).collect(),
+        ..Mesh::default()
+    };
+    for f in &body.faces {
+        let f: Vec<u32> = f.iter().map(|&i| new_index[i as usize]).collect();
+        triangulate(&mesh.positions, &f, &mut mesh.triangles);
+    }
+
+    // Frame: MakeHuman's is already ours in direction (+Y up, facing +Z, +X the subject's left);
+    // check it, then scale to mm and put the feet on y = 0, the pelvis at x = z = 0.
+    check_orientation(&joints_a)?;
+    let min_y = mesh
+        .positions
+        .iter()
+        .map(|p| p.y)
+        .fold(f32::INFINITY, f32::min);
+    let origin = Vector3::new(joints_a[0].x, min_y, joints_a[0].z);
+    let to_mm = |p: &Point3<f32>| Point3::from((p.coords - origin) * MM_PER_UNIT);
+    for p in &mut mesh.positions {
+        *p = to_mm(p);
+    }
+    let joints_a = joints_a.map(|p| to_mm(&p));
+    if mesh.signed_volume() < 0.0 {
+        for t in &mut mesh.triangles {
+            t.swap(1, 2);
+        }
+    }
+
+    // Weights: each bone's weights summed into the tracker joint that moves it.
+    let joint_of = tracker_joint_of_bones(bones)?;
+    let mut lists: Vec<Vec<(usize, f32)>> = vec![Vec::new(); used.len()];
+    for (bone, list) in bone_weights {
+        let Some(b) = bones.iter().position(|x| &x.name == bone) else {
+            bail!("the weights name bone {bone:?}, which the rig lacks");
+        };
+        for &(v, w) in list {
+            if let Some(&k) = new_index.get(v as usize)
+                && k != u32::MAX
+            {
+                lists[k as usize].push((joint_of[b], w));
+            }
+        }
+    }
+    let skin = SkinWeights::from_lists(&lists, 0);
+
+    // A-pose to T-pose: skin the mesh with the A-pose rig to the T-pose, then rest the rig there.
+    let (globals, joints_t) = t_pose_globals(&joints_a);
+    let rig_a = Rig::from_rest(human::skeleton_from_positions(&joints_a), skin);
+    let mut posed = Vec::new();
+    Skinner::new().skin(
+        &rig_a,
+        &mesh.positions,
+        &globals,
+        Blend::DualQuaternion,
+        &mut posed,
+    );
+    mesh.positions = posed;
+    let Rig { skin, .. } = rig_a;
+    let rig = Rig::from_rest(human::skeleton_from_positions(&joints_t), skin);
+    mesh.compute_normals();
+    let model = Model {
+        mesh,
+        rig: Some(rig),
+    };
+    model.validate().context("the built MakeHuman model")?;
+    Ok(model)
+}
+
+/// Quads split along their shorter diagonal; larger polygons as fans.
+fn triangulate(pos: &[Point3<f32>], f: &[u32], out: &mut Vec<[u32; 3]>) {
+    let p = |i: u32| pos[i as usize];
+    if let [a, b, c, d] = *f {
+        if (p(a) - p(c)).norm_squared() <= (p(b) - p(d)).norm_squared() {
+            out.extend([[a, b, c], [a, c, d]]);
+        } else {
+            out.extend([[a, b, d], [b, c, d]]);
+        }
+        return;
+    }
+    for k in 1..f.len().saturating_sub(1) {
+        out.push([f[0], f[k], f[k + 1]]);
+    }
+}
+
+fn joint_index(name: &str) -> usize {
+    JOINT_NAMES.iter().position(|n| *n == name).unwrap_or(0)
+}
+
+/// The assets must be upright, facing +Z, with the subject's left at +X (as MakeHuman's are).
+fn check_orientation(j: &[Point3<f32>; 21]) -> Result<()> {
+    let at = |n: &str| j[joint_index(n)];
+    let ok_up = at("head").y > at("pelvis").y && at("pelvis").y > at("l_ankle").y;
+    let ok_left = at("l_shoulder").x > at("r_shoulder").x && at("l_hip").x > at("r_hip").x;
+    let ok_front = at("l_toe").z > at("l_ankle").z && at("r_toe").z > at("r_ankle").z;
+    if !(ok_up && ok_left && ok_front) {
+        bail!(
+            "the joint cubes are not upright (+Y), left at +X and facing +Z as MakeHuman's are \
+             (up {ok_up}, left {ok_left}, front {ok_front})"
+        );
+    }
+    Ok(())
+}
+
+/// How much of the arm's lift into the T-pose turns at the collar rather than at the shoulder.
+/// Lifting at the shoulder alone creases the skin at the base of the neck (MakeHuman's weights
+/// there mix the upper arm with the neck and chest); a quarter at the collar, as the shoulder
+/// girdle does, keeps it smooth at the cost of a slight shrug.
+const COLLAR_SHARE: f32 = 0.25;
+
+/// Globals of the tracker skeleton (rest = `a`, pure translations) for the pose that lifts each
+/// arm horizontal and straightens the elbow (upper arm and forearm along +-X), and the joint
+/// positions in that pose.
+fn t_pose_globals(a: &[Point3<f32>; 21]) -> (Vec<Matrix4<f32>>, [Point3<f32>; 21]) {
+    let mut local = [UnitQuaternion::<f32>::identity(); 21];
+    for (side, sign) in [("l", 1.0f32), ("r", -1.0)] {
+        let sh = joint_index(&format!("{side}_shoulder"));
+        let el = joint_index(&format!("{side}_elbow"));
+        let wr = joint_index(&format!("{side}_wrist"));
+        let out = Vector3::x() * sign;
+        let cl = joint_index(&format!("{side}_collar"));
+        let upper = rotation_onto(&(a[el] - a[sh]), &out);
+        let fore = rotation_onto(&(a[wr] - a[el]), &out);
+        let lift = UnitQuaternion::identity().slerp(&upper, COLLAR_SHARE);
+        local[cl] = lift;
+        local[sh] = lift.inverse() * upper;
+        local[el] = upper.inverse() * fore;
+    }
+    let mut rot = [UnitQuaternion::<f32>::identity(); 21];
+    let mut pos = *a;
+    let mut globals = Vec::with_capacity(21);
+    for (i, parent) in human::JOINT_PARENTS.iter().enumerate() {
+        if let Some(p) = *parent {
+            pos[i] = pos[p] + rot[p] * (a[i] - a[p]);
+            rot[i] = rot[p] * local[i];
+        } else {
+            rot[i] = local[i];
+        }
+        globals.push(Translation3::from(pos[i].coords).to_homogeneous() * rot[i].to_homogeneous());
+    }
+    (globals, pos)
+}
+
+/// The shortest rotation taking direction `from` onto `to` (identity for a degenerate `from`).
+fn rotation_onto(from: &Vector3<f32>, to: &Vector3<f32>) -> UnitQuaternion<f32> {
+    UnitQuaternion::rotation_between(from, to).unwrap_or_else(|| {
+        if from.dot(to) < 0.0 {
+            // Opposite: half a turn about Y keeps the arm in the horizontal plane.
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f32::consts::PI)
+        } else {
+            UnitQuaternion::identity()
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spec_parsing() {
+        assert_eq!(parse_spec("").unwrap(), Sliders::NEUTRAL);
+        assert_eq!(parse_spec("default").unwrap(), Sliders::NEUTRAL);
+        let s = parse_spec("male, weight=0.8").unwrap();
+        assert_eq!((s.gender, s.weight, s.age), (1.0, 0.8, 0.5));
+        let e = parse_spec("girth=1").unwrap_err().to_string();
+        assert!(e.contains("\"girth\""), "{e}");
+        let e = parse_spec("age=1.5").unwrap_err().to_string();
+        assert!(e.contains("outside 0..1"), "{e}");
+        let e = parse_spec("age=x").unwrap_err().to_string();
+        assert!(e.contains("not a number"), "{e}");
+        let e = parse_spec("age=0.1,age=0.2").unwrap_err().to_string();
+        assert!(e.contains("twice"), "{e}");
+        let e = parse_spec("giant").unwrap_err().to_string();
+        assert!(e.contains("unknown MakeHuman preset"), "{e}");
+    }
+
+    #[test]
+    fn mpfb_interpolation() {
+        let s = MacroSlider {
+            parts: vec![
+                MacroPart {
+                    lowest: -0.01,
+                    highest: 0.49998,
+                    low: "minweight".into(),
+                    high: "averageweight".into(),
+                },
+                MacroPart {
+                    lowest: 0.49999,
+                    highest: 1.01,
+                    low: "averageweight".into(),
+                    high: "maxweight".into(),
+                },
+            ],
+        };
+        let c = slider_components(&s, 0.5);
+        assert_eq!(
+            c,
+            vec![("averageweight".into(), 1.0), ("maxweight".into(), 0.0)]
+        );
+        let c = slider_components(&s, 0.0);
+        assert_eq!(c[0].0, "minweight");
+        assert!((c[0].1 - 0.98).abs() < 1e-3, "{c:?}");
+    }
+
+    #[test]
+    fn arms_go_horizontal() {
+        let mut a = [Point3::origin(); 21];
+        for (i, p) in a.iter_mut().enumerate() {
+            *p = Point3::new(0.0, 1000.0 + i as f32, 0.0);
+        }
+        a[joint_index("l_shoulder")] = Point3::new(170.0, 1340.0, 0.0);
+        a[joint_index("l_elbow")] = Point3::new(310.0, 1170.0, 0.0);
+        a[joint_index("l_wrist")] = Point3::new(430.0, 1060.0, 160.0);
+        let (_, t) = t_pose_globals(&a);
+        let (s, e, w) = (
+            t[joint_index("l_shoulder")],
+            t[joint_index("l_elbow")],
+            t[joint_index("l_wrist")],
+        );
+        assert!(
+            (e.y - s.y).abs() < 1e-3 && (w.y - s.y).abs() < 1e-3,
+            "{s} {e} {w}"
+        );
+        assert!(w.x > e.x && e.x > s.x);
+        let upper = (a[joint_index("l_elbow")] - a[joint_index("l_shoulder")]).norm();
+        assert!(((e - s).norm() - upper).abs() < 1e-2);
+    }
+}

@@ -1,0 +1,274 @@
+//! `avatar synth seq`: an RGBD sequence of a body performing a motion in a room, filmed by a
+//! Kinect-like sensor, with 2D detections from the simulated detector and the true joints.
+
+use super::detector::{DetectorModel, body25_points};
+use super::noise::SensorNoise;
+use super::scene::{CameraPlacement, Occluder, Room, Studio, StudioScratch, pose_in_camera};
+use super::stream_rng;
+use crate::body::Model;
+use crate::body::human::Pose;
+use crate::body::motion::{self, PoseSequence, Procedural};
+use crate::geom::Calibration;
+use crate::io::depth::DepthFrame;
+use crate::io::ground_truth::{JointSet, JointTrack};
+use crate::io::openpose::Detections;
+use crate::io::sequence::SequenceWriter;
+use crate::io::tracker_csv::PoseRow;
+use anyhow::{Context, Result, bail};
+use image::RgbImage;
+use nalgebra::{UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// Where the motion comes from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MotionSource {
+    Procedural(Procedural),
+    Bvh(PathBuf),
+}
+
+impl MotionSource {
+    /// A procedural motion's name (`walk`, `squat`, ...) or a BVH file's path.
+    pub fn parse(s: &str) -> Result<Self> {
+        if let Some(p) = Procedural::parse(s) {
+            return Ok(MotionSource::Procedural(p));
+        }
+        let path = PathBuf::from(s);
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("bvh"))
+        {
+            return Ok(MotionSource::Bvh(path));
+        }
+        let names: Vec<&str> = Procedural::ALL.iter().map(|m| m.name()).collect();
+        bail!(
+            "motion {s:?} is neither a .bvh file nor one of {}",
+            names.join(", ")
+        )
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct SeqOptions {
+    /// Frames to render; `None` renders the whole motion (from `start`).
+    pub frames: Option<usize>,
+    pub fps: f32,
+    pub start: usize,
+    pub seed: u64,
+    pub clean: bool,
+    pub noise: SensorNoise,
+    pub detector: DetectorModel,
+    /// Distance from the camera to the motion's centre.
+    pub distance_mm: f32,
+    pub camera_height_mm: f32,
+    /// A box between the camera and the person, covering part of the body.
+    pub occluder: bool,
+    /// Turn the motion so the person faces the camera on average.
+    pub face_camera: bool,
+    pub overwrite: bool,
+}
+
+impl Default for SeqOptions {
+    fn default() -> Self {
+        SeqOptions {
+            frames: None,
+            fps: 30.0,
+            start: 0,
+            seed: 1,
+            clean: false,
+            noise: SensorNoise::default(),
+            detector: DetectorModel::default(),
+            distance_mm: 3000.0,
+            camera_height_mm: 1100.0,
+            occluder: false,
+            face_camera: true,
+            overwrite: false,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct SeqReport {
+    pub dir: PathBuf,
+    pub frames: usize,
+    /// Nearest and farthest pelvis distance from the camera over the sequence (mm).
+    pub distance_range_mm: (f32, f32),
+    /// Notes from retargeting (clamped angles).
+    pub notes: Vec<String>,
+}
+
+/// The motion as world-frame poses of `model`'s skeleton: retargeted (BVH) or generated,
+/// resampled to `fps`, windowed, centred over the origin and turned to face the camera.
+pub fn motion_poses(
+    model: &Model,
+    source: &MotionSource,
+    options: &SeqOptions,
+) -> Result<(PoseSequence, Vec<String>)> {
+    let Some(rig) = &model.rig else {
+        bail!("the person's model has no rig")
+    };
+    let mut notes = Vec::new();
+    let seq = match source {
+        MotionSource::Procedural(p) => {
+            let n = options.start + options.frames.unwrap_or(300);
+            p.generate(&rig.skeleton, n)?
+        }
+        MotionSource::Bvh(path) => {
+            let m = crate::io::bvh::read(path)?;
+            let (seq, report) = motion::retarget(&m, &rig.skeleton)
+                .with_context(|| format!("{}", path.display()))?;
+            if report.clamped_angles > 0 {
+                let top: Vec<String> = report
+                    .clamped_by_angle
+                    .iter()
+                    .take(3)
+                    .map(|(n, c)| format!("{n} {c}x"))
+                    .collect();
+                notes.push(format!(
+                    "{} joint angles clamped to the Table 5.1 limits in {} of {} frames ({})",
+                    report.clamped_angles,
+                    report.clamped_frames,
+                    seq.poses.len(),
+                    top.join(", ")
+                ));
+            }
+            seq
+        }
+    };
+    let seq = seq.resampled(options.fps)?;
+    let seq = seq.window(options.start, options.frames.unwrap_or(usize::MAX));
+    if seq.poses.is_empty() {
+        bail!("the motion has no frames from frame {}", options.start);
+    }
+    Ok((place(seq, options.face_camera), notes))
+}
+
+/// Centres the motion's root over the origin and turns it to face +Z on average.
+fn place(mut seq: PoseSequence, face_camera: bool) -> PoseSequence {
+    let n = seq.poses.len() as f32;
+    let centre = seq
+        .poses
+        .iter()
+        .fold(Vector3::zeros(), |a, p| a + p.root_mm)
+        / n;
+    let heading = seq
+        .poses
+        .iter()
+        .map(|p| p.orientation * Vector3::z())
+        .fold(Vector3::zeros(), |a, f| a + Vector3::new(f.x, 0.0, f.z));
+    let yaw = if face_camera && heading.norm() > 1e-3 {
+        -heading.x.atan2(heading.z)
+    } else {
+        0.0
+    };
+    let turn = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), yaw);
+    for p in &mut seq.poses {
+        let mut r = p.root_mm - Vector3::new(centre.x, 0.0, centre.z);
+        r = turn * r;
+        p.root_mm = r;
+        p.orientation = turn * p.orientation;
+    }
+    seq
+}
+
+struct Frame {
+    color: RgbImage,
+    depth: DepthFrame,
+    detections: Detections,
+    joints: JointSet,
+    pose: [f32; 36],
+}
+
+/// Renders and writes the sequence.
+pub fn write_sequence(
+    model: &Model,
+    motion: &PoseSequence,
+    dir: &Path,
+    calibration: &Calibration,
+    options: &SeqOptions,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SeqReport> {
+    let camera = CameraPlacement::aimed(options.camera_height_mm, options.distance_mm, 900.0);
+    let room = Room {
+        occluder: options.occluder.then_some(Occluder {
+            centre_x_mm: 300.0,
+            centre_z_mm: options.distance_mm * 0.3,
+            size_mm: Vector3::new(450.0, 700.0, 350.0),
+        }),
+        ..Room::default()
+    };
+    let studio = Studio::new(calibration.clone(), &camera, &room, model)?;
+    let rig = model.rig.as_ref().expect("checked by the studio");
+    let mut writer = if options.overwrite {
+        SequenceWriter::create_overwrite(dir, calibration)?
+    } else {
+        SequenceWriter::create(dir, calibration)?
+    };
+    let total = motion.poses.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let mut track = Vec::with_capacity(total);
+    let mut rows = Vec::with_capacity(total);
+    let mut range = (f32::INFINITY, 0.0f32);
+    // Chunks bound memory; within a chunk frames render in parallel, then write in order.
+    for chunk_start in (0..total).step_by(32) {
+        let chunk_end = (chunk_start + 32).min(total);
+        let frames: Vec<Frame> = (chunk_start..chunk_end)
+            .into_par_iter()
+            .map_init(StudioScratch::default, |scratch, i| {
+                let world: &Pose = &motion.poses[i];
+                let shot = studio.shoot(world, scratch);
+                let points = body25_points(
+                    &rig.skeleton,
+                    &shot.globals,
+                    &options.detector.hip_offset_mm,
+                )
+                .expect("the studio checked the skeleton");
+                let mut det_rng = stream_rng(options.seed, 100, i as u64);
+                let detections = options.detector.detect(
+                    &points,
+                    &calibration.intrinsics,
+                    Some(&shot.depth),
+                    &mut det_rng,
+                );
+                let mut depth = shot.depth;
+                if !options.clean {
+                    let mut rng = stream_rng(options.seed, 200, i as u64);
+                    options
+                        .noise
+                        .apply(&mut depth, &calibration.intrinsics, &mut rng);
+                }
+                let eval = studio.pose_map().eval_positions(&shot.globals);
+                let cam = pose_in_camera(&studio.camera_from_world, world);
+                let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                progress(n, total);
+                Frame {
+                    color: shot.color,
+                    depth,
+                    detections,
+                    joints: eval.map(Some),
+                    pose: cam.to_vector(),
+                }
+            })
+            .collect();
+        for (k, f) in frames.into_iter().enumerate() {
+            let i = chunk_start + k;
+            writer.write_frame(i, Some(&f.color), &f.depth, Some(&f.detections))?;
+            let z = f.pose[2];
+            range = (range.0.min(z), range.1.max(z));
+            track.push((i as u64, f.joints));
+            rows.push(PoseRow {
+                frame: i as u64,
+                values: f.pose,
+            });
+        }
+    }
+    let track = JointTrack::from_frames(track)?;
+    let dir = writer.finish(Some(&track))?;
+    crate::io::tracker_csv::write_poses(&dir.join("groundTruthPoses.csv"), &rows)?;
+    Ok(SeqReport {
+        dir,
+        frames: total,
+        distance_range_mm: range,
+        notes: Vec::new(),
+    })
+}
