@@ -2,6 +2,7 @@
 
 pub mod convert;
 pub mod info;
+pub mod scan;
 pub mod synth;
 
 use clap::{Parser, Subcommand};
@@ -20,6 +21,8 @@ pub enum Command {
     Info(info::Args),
     /// Convert a model between .ply, .obj, .glb and .tri (by extension).
     Convert(convert::Args),
+    /// Fuse four T-pose views of a person into one watertight, coloured surface.
+    Scan(scan::Args),
     /// Make synthetic scans and RGBD sequences of the built-in bodies, with exact ground truth.
     Synth(synth::Args),
 }
@@ -29,6 +32,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Info(args) => info::run(&args),
         Command::Convert(args) => convert::run(&args),
+        Command::Scan(args) => scan::run(&args),
         Command::Synth(args) => synth::run(&args),
     }
 }

@@ -1,0 +1,98 @@
+//! `avatar scan SCAN -o person.ply`.
+
+use crate::io::sequence::ScanFolder;
+use crate::scan::{self, ScanOptions};
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Writes the surface (binary PLY, avatar frame, mm: +Y up, facing +Z, origin on the floor\nbelow the pelvis) and beside it <name>.scan.json: the avatar->view0-camera transform, each\nview's turn and ICP residual, the voxel size and the timings.\n\nExample:\n  avatar synth scan --person F2 -o scans/f2 && avatar scan scans/f2 -o f2.ply"
+)]
+pub struct Args {
+    /// The scan folder (view0/ .. view3/, depth.calib, color.calib).
+    pub scan: PathBuf,
+    /// Output surface (.ply; .obj, .glb, .tri work too).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// TSDF voxel size (mm).
+    #[arg(long, default_value_t = 5.0)]
+    pub voxel: f32,
+    /// TSDF truncation distance (mm).
+    #[arg(long, default_value_t = 20.0)]
+    pub truncation: f32,
+    /// Nominal turn between views (degrees); both directions are tried.
+    #[arg(long, default_value_t = 90.0)]
+    pub turn: f32,
+    /// Simplify the surface to at most this many triangles (0 keeps the full extraction).
+    #[arg(long, default_value_t = 120_000)]
+    pub faces: usize,
+}
+
+pub fn run(args: &Args) -> Result<()> {
+    crate::io::model::ModelFormat::from_path(&args.output)?;
+    let folder = ScanFolder::open(&args.scan)?;
+    let options = ScanOptions {
+        voxel_mm: args.voxel,
+        truncation_mm: args.truncation,
+        turn_deg: args.turn,
+        max_triangles: (args.faces > 0).then_some(args.faces),
+        ..ScanOptions::default()
+    };
+    if !(options.voxel_mm.is_finite() && (1.0..=50.0).contains(&options.voxel_mm)) {
+        anyhow::bail!("--voxel {} mm is outside 1..50 mm", options.voxel_mm);
+    }
+    if !(options.truncation_mm.is_finite() && options.truncation_mm >= 2.0 * options.voxel_mm) {
+        anyhow::bail!("--truncation must be at least two voxels");
+    }
+    let spinner = ProgressBar::new_spinner();
+    spinner.set_style(
+        ProgressStyle::with_template("{spinner} {msg} ({elapsed})")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
+    spinner.enable_steady_tick(Duration::from_millis(120));
+    let (mesh, report) = scan::reconstruct(&folder, &options, &|stage| {
+        spinner.set_message(stage.to_string())
+    })
+    .with_context(|| format!("scanning {}", args.scan.display()))?;
+    spinner.finish_and_clear();
+    let model = crate::body::Model::unrigged(mesh);
+    crate::io::model::save(&args.output, &model)?;
+    let json_path = args.output.with_extension("scan.json");
+    let json = serde_json::to_string_pretty(&report)?;
+    crate::io::atomic::write_bytes(&json_path, json.as_bytes())?;
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    for v in &report.views {
+        println!(
+            "view{}: {} frames, turn {:.2} deg, ICP RMS {:.2} mm, {}",
+            v.view,
+            v.frames,
+            v.turn_deg,
+            v.icp_rms_mm,
+            if v.fused { "fused" } else { "NOT fused" }
+        );
+    }
+    let t = topology_words(&model.mesh);
+    println!(
+        "wrote {} ({} vertices, {} triangles, {t}, height {:.0} mm) and {} in {:.1} s",
+        args.output.display(),
+        report.vertices,
+        report.triangles,
+        report.height_mm,
+        json_path.display(),
+        report.timings_s.get("total").copied().unwrap_or(0.0)
+    );
+    Ok(())
+}
+
+fn topology_words(m: &crate::mesh::Mesh) -> &'static str {
+    if m.topology().is_watertight_manifold() {
+        "watertight"
+    } else {
+        "NOT watertight"
+    }
+}

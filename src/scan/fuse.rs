@@ -1,0 +1,173 @@
+//! Step 1: many frames of a still subject into one denoised depth map, then vertex and normal
+//! maps for registration.
+
+use crate::geom::Intrinsics;
+use crate::io::depth::DepthFrame;
+use anyhow::{Result, bail};
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+
+/// One view after fusion.
+#[derive(Debug, Clone)]
+pub struct FusedView {
+    pub depth: DepthFrame,
+    /// Per pixel: how far the readings strayed from their median (median absolute deviation,
+    /// mm; 0 where there was no reading).
+    pub spread_mm: Vec<f32>,
+    pub frames: usize,
+}
+
+/// Fuses frames by a per-pixel robust mean: the median of the valid readings, then the mean of
+/// those within 3 median-absolute-deviations (at least 2 mm) of it. A pixel needs readings in a
+/// third of the frames to count.
+pub fn fuse_frames(frames: &[DepthFrame]) -> Result<FusedView> {
+    let Some(first) = frames.first() else {
+        bail!("a view has no frames")
+    };
+    let (w, h) = (first.width, first.height);
+    if let Some((i, f)) = frames
+        .iter()
+        .enumerate()
+        .find(|(_, f)| (f.width, f.height) != (w, h))
+    {
+        bail!(
+            "frame {i} is {}x{}, but the view's first frame is {w}x{h}",
+            f.width,
+            f.height
+        );
+    }
+    let n = (w * h) as usize;
+    let min_count = frames.len().div_ceil(3).max(1);
+    let mut depth = vec![0.0f32; n];
+    let mut spread = vec![0.0f32; n];
+    depth
+        .par_chunks_mut(w as usize)
+        .zip(spread.par_chunks_mut(w as usize))
+        .enumerate()
+        .for_each(|(row, (d_row, s_row))| {
+            let mut vals: Vec<f32> = Vec::with_capacity(frames.len());
+            let mut dev: Vec<f32> = Vec::with_capacity(frames.len());
+            for u in 0..w as usize {
+                let i = row * w as usize + u;
+                vals.clear();
+                vals.extend(frames.iter().map(|f| f.mm[i]).filter(|v| *v > 0.0));
+                if vals.len() < min_count {
+                    continue;
+                }
+                let med = median(&mut vals);
+                dev.clear();
+                dev.extend(vals.iter().map(|v| (v - med).abs()));
+                let mad = median(&mut dev);
+                let band = (3.0 * 1.4826 * mad).max(2.0);
+                let (mut sum, mut cnt) = (0.0f64, 0usize);
+                for &v in &vals {
+                    if (v - med).abs() <= band {
+                        sum += v as f64;
+                        cnt += 1;
+                    }
+                }
+                d_row[u] = (sum / cnt.max(1) as f64) as f32;
+                s_row[u] = mad;
+            }
+        });
+    Ok(FusedView {
+        depth: DepthFrame {
+            width: w,
+            height: h,
+            mm: depth,
+        },
+        spread_mm: spread,
+        frames: frames.len(),
+    })
+}
+
+fn median(v: &mut [f32]) -> f32 {
+    let mid = v.len() / 2;
+    v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+    let hi = v[mid];
+    if v.len() % 2 == 1 {
+        hi
+    } else {
+        let lo = v[..mid].iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        (lo + hi) / 2.0
+    }
+}
+
+/// Per-pixel camera-frame points and normals of a depth map.
+pub type VertexNormalMaps = (Vec<Option<Point3<f32>>>, Vec<Option<Vector3<f32>>>);
+
+/// Camera-frame points and unit normals (pointing towards the camera) of a depth map;
+/// `None` where there is no reading or no normal. The depth is first smoothed by a bilateral
+/// filter (5x5, range sigma 2.5 sigma(z)) so the normals are not noise.
+pub fn vertex_normal_maps(depth: &DepthFrame, k: &Intrinsics) -> VertexNormalMaps {
+    let smooth = bilateral(depth);
+    let (w, h) = (depth.width as usize, depth.height as usize);
+    let points: Vec<Option<Point3<f32>>> = (0..w * h)
+        .map(|i| {
+            let z = smooth[i];
+            (z > 0.0).then(|| k.backproject((i % w) as f32, (i / w) as f32, z))
+        })
+        .collect();
+    let normals = (0..w * h)
+        .into_par_iter()
+        .map(|i| {
+            let (u, v) = (i % w, i / w);
+            if u + 1 >= w || v + 1 >= h || u == 0 || v == 0 {
+                return None;
+            }
+            let p = points[i]?;
+            let px = points[i + 1].or(points[i - 1].map(|q| p + (p - q)))?;
+            let py = points[i + w].or(points[i - w].map(|q| p + (p - q)))?;
+            let (dx, dy) = (px - p, py - p);
+            // Neighbours across a depth jump are another surface.
+            if dx.norm() > 30.0 || dy.norm() > 30.0 {
+                return None;
+            }
+            let n = dx.cross(&dy);
+            let len = n.norm();
+            if len < 1e-9 {
+                return None;
+            }
+            let mut n = n / len;
+            if n.dot(&p.coords) > 0.0 {
+                n = -n;
+            }
+            Some(n)
+        })
+        .collect();
+    (points, normals)
+}
+
+fn bilateral(depth: &DepthFrame) -> Vec<f32> {
+    let (w, h) = (depth.width as i64, depth.height as i64);
+    (0..(w * h) as usize)
+        .into_par_iter()
+        .map(|i| {
+            let z = depth.mm[i];
+            if z <= 0.0 {
+                return 0.0;
+            }
+            let (u, v) = (i as i64 % w, i as i64 / w);
+            let sigma = 2.5 * (1.2 + 1.9 * (z / 1000.0 - 0.4).powi(2));
+            let (mut sum, mut wsum) = (0.0f32, 0.0f32);
+            for dv in -2..=2 {
+                for du in -2..=2 {
+                    let (x, y) = (u + du, v + dv);
+                    if x < 0 || y < 0 || x >= w || y >= h {
+                        continue;
+                    }
+                    let zz = depth.mm[(y * w + x) as usize];
+                    if zz <= 0.0 {
+                        continue;
+                    }
+                    let r = (zz - z) / sigma;
+                    let s = (du * du + dv * dv) as f32 / 4.5;
+                    let wt = (-(r * r) / 2.0 - s / 2.0).exp();
+                    sum += wt * zz;
+                    wsum += wt;
+                }
+            }
+            sum / wsum
+        })
+        .collect()
+}

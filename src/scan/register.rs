@@ -1,0 +1,178 @@
+//! Step 4: projective point-to-plane ICP of a view against the model's raycast surface
+//! (KinectFusion), coarse to fine.
+
+use super::tsdf::{RaycastMap, Tsdf};
+use crate::geom::Intrinsics;
+use nalgebra::{Matrix4, Matrix6, Point3, Rotation3, Vector3, Vector6};
+use rayon::prelude::*;
+
+/// Knobs of the registration, one entry per pyramid level (coarse first).
+#[derive(Debug, Clone)]
+pub struct IcpCriteria {
+    /// Use every n-th source pixel.
+    pub pixel_step: Vec<usize>,
+    /// Correspondences farther apart than this are outliers (mm).
+    pub max_distance_mm: Vec<f32>,
+    pub iterations: Vec<usize>,
+    /// Normals must agree within this angle.
+    pub max_normal_deg: f32,
+    /// A converged registration explains at least this fraction of the view's points.
+    pub min_inlier_fraction: f32,
+    /// and leaves at most this RMS point-to-plane residual (mm).
+    pub max_rms_mm: f32,
+}
+
+impl Default for IcpCriteria {
+    fn default() -> Self {
+        IcpCriteria {
+            pixel_step: vec![4, 2, 1],
+            max_distance_mm: vec![80.0, 30.0, 12.0],
+            iterations: vec![12, 8, 5],
+            max_normal_deg: 35.0,
+            min_inlier_fraction: 0.05,
+            max_rms_mm: 6.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct IcpResult {
+    pub model_from_camera: Matrix4<f32>,
+    pub rms_mm: f32,
+    pub inlier_fraction: f32,
+    pub converged: bool,
+    pub iterations: usize,
+}
+
+/// Registers a view (camera-frame points and normals of its subject pixels) to the model,
+/// starting from `initial` (model_from_camera). The model is raycast from the current estimate
+/// at the start of each level.
+pub fn register(
+    points: &[Option<Point3<f32>>],
+    normals: &[Option<nalgebra::Vector3<f32>>],
+    width: usize,
+    k: &Intrinsics,
+    model: &Tsdf,
+    initial: &Matrix4<f32>,
+    criteria: &IcpCriteria,
+) -> IcpResult {
+    let mut t = *initial;
+    let (mut rms, mut frac, mut iters) = (f32::INFINITY, 0.0, 0);
+    let total = points.iter().filter(|p| p.is_some()).count().max(1);
+    for level in 0..criteria.pixel_step.len() {
+        let step = criteria.pixel_step[level];
+        let max_d = criteria.max_distance_mm[level];
+        let camera_from_model = t.try_inverse().unwrap_or_else(Matrix4::identity);
+        let map = model.raycast(k, &camera_from_model, 2);
+        let cos_n = criteria.max_normal_deg.to_radians().cos();
+        for _ in 0..criteria.iterations[level] {
+            iters += 1;
+            let (ata, atb, n, sq) = accumulate(
+                points,
+                normals,
+                width,
+                step,
+                &t,
+                &camera_from_model,
+                &map,
+                k,
+                max_d,
+                cos_n,
+            );
+            if n < 30 {
+                break;
+            }
+            rms = (sq / n as f64).sqrt() as f32;
+            frac = (n * step * step) as f32 / total as f32;
+            let Some(x) = ata.cholesky().map(|c| c.solve(&(-atb))) else {
+                break;
+            };
+            let omega = Vector3::new(x[0], x[1], x[2]).cast::<f32>();
+            let trans = Vector3::new(x[3], x[4], x[5]).cast::<f32>();
+            let r = Rotation3::new(omega).to_homogeneous();
+            let mut delta = r;
+            delta.fixed_view_mut::<3, 1>(0, 3).copy_from(&trans);
+            t = delta * t;
+            if omega.norm() < 1e-5 && trans.norm() < 0.01 {
+                break;
+            }
+        }
+    }
+    IcpResult {
+        model_from_camera: t,
+        rms_mm: rms,
+        inlier_fraction: frac,
+        converged: rms <= criteria.max_rms_mm && frac >= criteria.min_inlier_fraction,
+        iterations: iters,
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn accumulate(
+    points: &[Option<Point3<f32>>],
+    normals: &[Option<Vector3<f32>>],
+    width: usize,
+    step: usize,
+    model_from_camera: &Matrix4<f32>,
+    map_camera_from_model: &Matrix4<f32>,
+    map: &RaycastMap,
+    k: &Intrinsics,
+    max_d: f32,
+    cos_n: f32,
+) -> (Matrix6<f64>, Vector6<f64>, usize, f64) {
+    let height = points.len() / width.max(1);
+    let rows: Vec<usize> = (0..height).step_by(step).collect();
+    rows.par_iter()
+        .map(|&v| {
+            let mut ata = Matrix6::<f64>::zeros();
+            let mut atb = Vector6::<f64>::zeros();
+            let (mut n, mut sq) = (0usize, 0.0f64);
+            for u in (0..width).step_by(step) {
+                let i = v * width + u;
+                let (Some(p), Some(pn)) = (points[i], normals[i]) else {
+                    continue;
+                };
+                let q = model_from_camera.transform_point(&p);
+                let qn = model_from_camera.transform_vector(&pn);
+                let c = map_camera_from_model.transform_point(&q);
+                if c.z <= 0.0 {
+                    continue;
+                }
+                let mu = ((k.fx * c.x as f64 / c.z as f64 + k.cx) / map.step as f64).round();
+                let mv = ((k.fy * c.y as f64 / c.z as f64 + k.cy) / map.step as f64).round();
+                if mu < 0.0 || mv < 0.0 || mu >= map.width as f64 || mv >= map.height as f64 {
+                    continue;
+                }
+                let Some((m, mn)) = map.cells[mv as usize * map.width + mu as usize] else {
+                    continue;
+                };
+                // The view's normals face its camera; the model's point outwards: both outward here.
+                if qn.dot(&mn) < cos_n {
+                    continue;
+                }
+                let d = q - m;
+                if d.norm() > max_d {
+                    continue;
+                }
+                let r = d.dot(&mn) as f64;
+                let qc = q.coords.cross(&mn);
+                let j = Vector6::new(
+                    qc.x as f64,
+                    qc.y as f64,
+                    qc.z as f64,
+                    mn.x as f64,
+                    mn.y as f64,
+                    mn.z as f64,
+                );
+                ata += j * j.transpose();
+                atb += j * r;
+                n += 1;
+                sq += r * r;
+            }
+            (ata, atb, n, sq)
+        })
+        .reduce(
+            || (Matrix6::zeros(), Vector6::zeros(), 0, 0.0),
+            |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3),
+        )
+}

@@ -1,0 +1,167 @@
+//! Step 2: find the floor and the subject. The floor is the dominant plane below the subject
+//! (RANSAC); the subject is the nearest large connected surface once the floor is gone.
+
+use crate::geom::Intrinsics;
+use crate::io::depth::DepthFrame;
+use anyhow::{Result, bail};
+use nalgebra::{Point3, Vector3};
+use rand::{Rng, SeedableRng};
+
+/// A plane `normal . p + offset = 0` (mm), normal unit and pointing up (towards the camera's
+/// -Y side), so `signed_distance > 0` is above the floor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plane {
+    pub normal: Vector3<f32>,
+    pub offset: f32,
+}
+
+impl Plane {
+    pub fn signed_distance(&self, p: &Point3<f32>) -> f32 {
+        self.normal.dot(&p.coords) + self.offset
+    }
+}
+
+/// Fits the floor: RANSAC over planes whose normal is within 35 degrees of the camera's up
+/// (-Y), taking the one with most inliers within 15 mm, refined by least squares.
+pub fn fit_floor(points: &[Point3<f32>]) -> Result<Plane> {
+    if points.len() < 100 {
+        bail!(
+            "too few depth readings ({}) to find the floor",
+            points.len()
+        );
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x5EED);
+    let up = -Vector3::y();
+    let mut best: Option<(usize, Plane)> = None;
+    let sample: Vec<&Point3<f32>> = points
+        .iter()
+        .step_by((points.len() / 20_000).max(1))
+        .collect();
+    for _ in 0..400 {
+        let [a, b, c] = [0; 3].map(|_| sample[rng.random_range(0..sample.len())]);
+        let n = (b - a).cross(&(c - a));
+        let len = n.norm();
+        if len < 1e-6 {
+            continue;
+        }
+        let mut n = n / len;
+        if n.dot(&up) < 0.0 {
+            n = -n;
+        }
+        if n.dot(&up) < 35f32.to_radians().cos() {
+            continue;
+        }
+        let plane = Plane {
+            normal: n,
+            offset: -n.dot(&a.coords),
+        };
+        let inliers = sample
+            .iter()
+            .filter(|p| plane.signed_distance(p).abs() < 15.0)
+            .count();
+        // Prefer the lowest of similar planes: the floor is below everything else.
+        if best.is_none_or(|(k, _)| inliers > k) {
+            best = Some((inliers, plane));
+        }
+    }
+    let Some((count, plane)) = best else {
+        bail!("no floor plane found in the view")
+    };
+    if count < sample.len() / 20 {
+        bail!(
+            "no floor plane found: the best candidate holds only {count} of {} readings",
+            sample.len()
+        );
+    }
+    Ok(refine(points, plane))
+}
+
+fn refine(points: &[Point3<f32>], plane: Plane) -> Plane {
+    let inl: Vec<&Point3<f32>> = points
+        .iter()
+        .filter(|p| plane.signed_distance(p).abs() < 15.0)
+        .collect();
+    let c = inl
+        .iter()
+        .fold(Vector3::zeros(), |a, p| a + p.coords.cast::<f64>())
+        / inl.len() as f64;
+    let mut cov = nalgebra::Matrix3::<f64>::zeros();
+    for p in &inl {
+        let d = p.coords.cast::<f64>() - c;
+        cov += d * d.transpose();
+    }
+    let eig = cov.symmetric_eigen();
+    let i = eig.eigenvalues.imin();
+    let mut n: Vector3<f32> = eig.eigenvectors.column(i).into_owned().cast::<f32>();
+    if n.dot(&plane.normal) < 0.0 {
+        n = -n;
+    }
+    Plane {
+        normal: n,
+        offset: -n.dot(&c.cast::<f32>()),
+    }
+}
+
+/// Pixels of the subject: above the floor by more than 15 mm, in the largest depth-continuous
+/// region among the nearest ones (the back wall is large too, but farther).
+pub fn segment_subject(depth: &DepthFrame, k: &Intrinsics, floor: &Plane) -> Result<Vec<bool>> {
+    let (w, h) = (depth.width as usize, depth.height as usize);
+    let cand: Vec<bool> = depth
+        .mm
+        .iter()
+        .enumerate()
+        .map(|(i, &z)| {
+            z > 0.0
+                && floor.signed_distance(&k.backproject((i % w) as f32, (i / w) as f32, z)) > 15.0
+        })
+        .collect();
+    // Connected components with a depth-continuity rule.
+    let mut label = vec![u32::MAX; w * h];
+    let mut comps: Vec<(usize, f64)> = Vec::new(); // (size, sum of depth)
+    let mut stack = Vec::new();
+    for s in 0..w * h {
+        if !cand[s] || label[s] != u32::MAX {
+            continue;
+        }
+        let id = comps.len() as u32;
+        let (mut size, mut zsum) = (0usize, 0.0f64);
+        label[s] = id;
+        stack.push(s);
+        while let Some(i) = stack.pop() {
+            size += 1;
+            zsum += depth.mm[i] as f64;
+            let (u, v) = (i % w, i / w);
+            let z = depth.mm[i];
+            let mut visit = |j: usize| {
+                if cand[j] && label[j] == u32::MAX && (depth.mm[j] - z).abs() < 20.0 + z * 0.01 {
+                    label[j] = id;
+                    stack.push(j);
+                }
+            };
+            if u > 0 {
+                visit(i - 1)
+            }
+            if u + 1 < w {
+                visit(i + 1)
+            }
+            if v > 0 {
+                visit(i - w)
+            }
+            if v + 1 < h {
+                visit(i + w)
+            }
+        }
+        comps.push((size, zsum / size as f64));
+    }
+    let big = (w * h) / 200;
+    let subject = comps
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.0 >= big)
+        .min_by(|a, b| a.1.1.total_cmp(&b.1.1))
+        .map(|(i, _)| i as u32);
+    let Some(id) = subject else {
+        bail!("no subject in front of the camera (no region of {big} pixels above the floor)")
+    };
+    Ok(label.iter().map(|&l| l == id).collect())
+}

@@ -1,0 +1,261 @@
+//! Step 5: one watertight surface from the fused volume. The TSDF only knows a band around what
+//! the camera saw; the top of the head and the soles were never seen face-on and leave holes.
+//! A screened-Poisson-style fit closes them: the implicit function `f` minimises
+//! `sum_v lambda w_v (f_v - tsdf_v)^2 + sum_edges (f_a - f_b)^2` (data where observed, membrane
+//! smoothness everywhere), solved by red-black Gauss-Seidel on a multigrid pyramid, and its zero
+//! set is extracted by marching tetrahedra (closed and manifold by construction).
+
+use super::tsdf::Tsdf;
+use crate::mesh::Mesh;
+use crate::mesh::iso::{Grid, extract};
+use rayon::prelude::*;
+
+/// Knobs of the surface fit.
+#[derive(Debug, Clone, Copy)]
+pub struct SurfaceOptions {
+    /// Data weight per unit of TSDF weight against the smoothness term.
+    pub data_weight: f32,
+    /// Gauss-Seidel sweeps on the finest level (coarser levels get more).
+    pub fine_sweeps: usize,
+}
+
+impl Default for SurfaceOptions {
+    fn default() -> Self {
+        SurfaceOptions {
+            data_weight: 8.0,
+            fine_sweeps: 4,
+        }
+    }
+}
+
+struct Level {
+    dims: [usize; 3],
+    target: Vec<f32>,
+    weight: Vec<f32>,
+}
+
+fn downsample(l: &Level) -> Level {
+    let d = [
+        l.dims[0].div_ceil(2),
+        l.dims[1].div_ceil(2),
+        l.dims[2].div_ceil(2),
+    ];
+    let n = d[0] * d[1] * d[2];
+    let mut target = vec![0.0; n];
+    let mut weight = vec![0.0; n];
+    for k in 0..l.dims[2] {
+        for j in 0..l.dims[1] {
+            for i in 0..l.dims[0] {
+                let s = (k * l.dims[1] + j) * l.dims[0] + i;
+                let c = ((k / 2) * d[1] + j / 2) * d[0] + i / 2;
+                target[c] += l.target[s] * l.weight[s];
+                weight[c] += l.weight[s];
+            }
+        }
+    }
+    for c in 0..n {
+        if weight[c] > 0.0 {
+            target[c] /= weight[c];
+            weight[c] /= 8.0;
+        }
+    }
+    Level {
+        dims: d,
+        target,
+        weight,
+    }
+}
+
+/// Zebra Gauss-Seidel sweeps of the screened membrane equation: even z-slabs in parallel (in-slab
+/// updates use the newest values, the neighbouring odd slabs are read from a snapshot), then odd
+/// ones. Boundary voxels stay fixed.
+fn sweep(l: &Level, f: &mut [f32], lambda: f32, sweeps: usize) {
+    let [nx, ny, nz] = l.dims;
+    let slab = nx * ny;
+    let mut snapshot = f.to_vec();
+    for _ in 0..sweeps {
+        for parity in 0..2 {
+            snapshot.copy_from_slice(f);
+            let snap = &snapshot;
+            f.par_chunks_mut(slab)
+                .enumerate()
+                .filter(|(k, _)| k % 2 == parity && *k > 0 && *k + 1 < nz)
+                .for_each(|(k, cur)| {
+                    let below = &snap[(k - 1) * slab..k * slab];
+                    let above = &snap[(k + 1) * slab..(k + 2) * slab];
+                    for j in 1..ny - 1 {
+                        for i in 1..nx - 1 {
+                            let s = j * nx + i;
+                            let sum = cur[s - 1]
+                                + cur[s + 1]
+                                + cur[s - nx]
+                                + cur[s + nx]
+                                + below[s]
+                                + above[s];
+                            let idx = k * slab + s;
+                            let w = lambda * l.weight[idx];
+                            cur[s] = (w * l.target[idx] + sum) / (w + 6.0);
+                        }
+                    }
+                });
+        }
+    }
+}
+
+fn prolong(coarse: &[f32], cd: [usize; 3], fd: [usize; 3]) -> Vec<f32> {
+    let mut f = vec![0.0; fd[0] * fd[1] * fd[2]];
+    f.par_chunks_mut(fd[0] * fd[1])
+        .enumerate()
+        .for_each(|(k, slab)| {
+            for j in 0..fd[1] {
+                for i in 0..fd[0] {
+                    // Trilinear from the coarse grid (coarse voxel c covers fine 2c, 2c+1).
+                    let g = |x: usize, n: usize| {
+                        let t = (x as f32 - 0.5) / 2.0;
+                        let t = t.clamp(0.0, (n - 1) as f32);
+                        let a = (t.floor() as usize).min(n - 1);
+                        (a, (a + 1).min(n - 1), t - a as f32)
+                    };
+                    let (x0, x1, fx) = g(i, cd[0]);
+                    let (y0, y1, fy) = g(j, cd[1]);
+                    let (z0, z1, fz) = g(k, cd[2]);
+                    let at = |x: usize, y: usize, z: usize| coarse[(z * cd[1] + y) * cd[0] + x];
+                    let l = |z: usize| {
+                        let a = at(x0, y0, z) * (1.0 - fx) + at(x1, y0, z) * fx;
+                        let b = at(x0, y1, z) * (1.0 - fx) + at(x1, y1, z) * fx;
+                        a * (1.0 - fy) + b * fy
+                    };
+                    slab[j * fd[0] + i] = l(z0) * (1.0 - fz) + l(z1) * fz;
+                }
+            }
+        });
+    f
+}
+
+/// Fits the implicit function to the volume and extracts its zero set in the model frame.
+/// Voxels below `floor_y_mm` are pinned outside, so the soles close flat on the floor.
+pub fn extract_surface(tsdf: &Tsdf, floor_y_mm: f32, options: &SurfaceOptions) -> Mesh {
+    let [nx, ny, nz] = tsdf.dims;
+    let mut target = tsdf.value.clone();
+    let mut weight = tsdf.weight.clone();
+    for k in 0..nz {
+        for j in 0..ny {
+            let y = tsdf.origin.y + j as f32 * tsdf.voxel_mm;
+            for i in 0..nx {
+                let idx = (k * ny + j) * nx + i;
+                let border =
+                    i == 0 || j == 0 || k == 0 || i + 1 == nx || j + 1 == ny || k + 1 == nz;
+                if y < floor_y_mm || border {
+                    target[idx] = 1.0;
+                    weight[idx] = weight[idx].max(4.0);
+                }
+            }
+        }
+    }
+    let mut levels = vec![Level {
+        dims: tsdf.dims,
+        target,
+        weight,
+    }];
+    while levels.len() < 5
+        && levels
+            .last()
+            .is_some_and(|l| l.dims.iter().all(|&d| d > 12))
+    {
+        let next = downsample(levels.last().expect("non-empty"));
+        levels.push(next);
+    }
+    // Coarsest: start from the data (unknown voxels at 0) and iterate to convergence.
+    let coarsest = levels.last().expect("non-empty");
+    let mut f: Vec<f32> = coarsest
+        .target
+        .iter()
+        .zip(&coarsest.weight)
+        .map(|(t, w)| if *w > 0.0 { *t } else { 0.0 })
+        .collect();
+    sweep(coarsest, &mut f, options.data_weight, 300);
+    for li in (0..levels.len() - 1).rev() {
+        let fine = &levels[li];
+        let mut g = prolong(&f, levels[li + 1].dims, fine.dims);
+        // Borders keep their pinned value.
+        for (idx, v) in g.iter_mut().enumerate() {
+            if fine.weight[idx] >= 4.0 && fine.target[idx] == 1.0 {
+                let (i, j, k) = (
+                    idx % nx_of(fine),
+                    (idx / nx_of(fine)) % fine.dims[1],
+                    idx / (fine.dims[0] * fine.dims[1]),
+                );
+                if i == 0
+                    || j == 0
+                    || k == 0
+                    || i + 1 == fine.dims[0]
+                    || j + 1 == fine.dims[1]
+                    || k + 1 == fine.dims[2]
+                {
+                    *v = 1.0;
+                }
+            }
+        }
+        let sweeps = if li == 0 { options.fine_sweeps } else { 24 };
+        sweep(fine, &mut g, options.data_weight, sweeps);
+        f = g;
+    }
+    let grid = Grid {
+        origin: tsdf.origin,
+        step_mm: tsdf.voxel_mm,
+        dims: tsdf.dims,
+        values: f,
+    };
+    let mesh = extract(&grid, 0.0);
+    largest_component(mesh)
+}
+
+fn nx_of(l: &Level) -> usize {
+    l.dims[0]
+}
+
+/// Keeps the connected component with the most triangles (stray blobs of noise go).
+pub fn largest_component(mesh: Mesh) -> Mesh {
+    let n = mesh.positions.len();
+    let mut parent: Vec<u32> = (0..n as u32).collect();
+    fn find(p: &mut [u32], mut i: u32) -> u32 {
+        while p[i as usize] != i {
+            p[i as usize] = p[p[i as usize] as usize];
+            i = p[i as usize];
+        }
+        i
+    }
+    for t in &mesh.triangles {
+        let a = find(&mut parent, t[0]);
+        for &v in &t[1..] {
+            let b = find(&mut parent, v);
+            parent[b as usize] = a;
+        }
+    }
+    let mut count: std::collections::HashMap<u32, usize> = std::collections::HashMap::new();
+    for t in &mesh.triangles {
+        *count.entry(find(&mut parent, t[0])).or_default() += 1;
+    }
+    let Some((&best, _)) = count
+        .iter()
+        .max_by_key(|(r, c)| (**c, std::cmp::Reverse(**r)))
+    else {
+        return mesh;
+    };
+    let mut remap = vec![u32::MAX; n];
+    let mut out = Mesh::default();
+    for t in &mesh.triangles {
+        if find(&mut parent, t[0]) != best {
+            continue;
+        }
+        let nt = t.map(|v| {
+            if remap[v as usize] == u32::MAX {
+                remap[v as usize] = out.positions.len() as u32;
+                out.positions.push(mesh.positions[v as usize]);
+            }
+            remap[v as usize]
+        });
+        out.triangles.push(nt);
+    }
+    out
+}
