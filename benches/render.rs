@@ -56,20 +56,32 @@ fn body_viewport(r: &mut BatchRenderer, poses: &[Pose], calib: &Calibration) -> 
     Viewport::enclosing(lo, hi, 8.0).with_aspect(64, 64)
 }
 
-/// Renders per second over at least `seconds` of batches.
-fn measure(r: &mut BatchRenderer, poses: &[Pose], view: &View, seconds: f64) -> f64 {
+/// Renders per second over at least `seconds` of batches: the mean, and the best batch (robust
+/// to other load on a shared machine).
+fn measure(r: &mut BatchRenderer, poses: &[Pose], view: &View, seconds: f64) -> (f64, f64) {
     let mut out = vec![0.0f32; poses.len() * view.pixels()];
     for _ in 0..2 {
         r.render_depth_batch(poses, view, &mut out);
     }
     let start = Instant::now();
-    let mut batches = 0usize;
+    let (mut batches, mut best) = (0usize, f64::MAX);
     while start.elapsed() < Duration::from_secs_f64(seconds) {
+        let t = Instant::now();
         r.render_depth_batch(poses, view, &mut out);
+        best = best.min(t.elapsed().as_secs_f64());
         batches += 1;
     }
     std::hint::black_box(&out);
-    (batches * poses.len()) as f64 / start.elapsed().as_secs_f64()
+    let n = poses.len() as f64;
+    (batches as f64 * n / start.elapsed().as_secs_f64(), n / best)
+}
+
+/// The 1-minute load average (Linux), to tell a busy machine's figures apart.
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().map(str::to_string))
+        .unwrap_or_else(|| "?".into())
 }
 
 fn main() {
@@ -85,7 +97,8 @@ fn main() {
     let small = BodyField::new(&Preset::M1.shape(), Style::Smooth)
         .and_then(|f| {
             f.build(&BuildOptions {
-                grid_mm: 8.0,
+                // From the default 8 mm grid the decimator stalls near 2.4k triangles.
+                grid_mm: 12.0,
                 triangles: Some(1200),
             })
         })
@@ -99,11 +112,12 @@ fn main() {
         .build()
         .expect("a one-thread pool");
     println!(
-        "nproc {cores}, rayon threads {}, batch {BATCH} poses, DQS, {seconds} s a row",
-        rayon::current_num_threads()
+        "nproc {cores}, rayon threads {}, batch {BATCH} poses, DQS, {seconds} s a row, load {}",
+        rayon::current_num_threads(),
+        load_average()
     );
     println!(
-        "| body | triangles | tile | faces | renders/s all cores | renders/s one core | µs/render one core |"
+        "| body | triangles | tile | faces | renders/s all cores: mean, best batch | one core: mean, best batch | µs/render one core, best |"
     );
     println!("| --- | ---: | --- | --- | ---: | ---: | ---: |");
     let models: [(&str, &Model); 2] = [("M1 small", &small), ("M1", &large)];
@@ -124,12 +138,17 @@ fn main() {
                 let all = measure(&mut r, &poses, &view, seconds);
                 let single = one.install(|| measure(&mut r, &poses, &view, seconds));
                 println!(
-                    "| {name} | {} | {tile} | {} | {all:.0} | {single:.0} | {:.0} |",
+                    "| {name} | {} | {tile} | {} | {:.0}, {:.0} | {:.0}, {:.0} | {:.0} |",
                     model.mesh.triangle_count(),
                     if cull { "front" } else { "both" },
-                    1e6 / single
+                    all.0,
+                    all.1,
+                    single.0,
+                    single.1,
+                    1e6 / single.1
                 );
             }
         }
     }
+    println!("load at the end {}", load_average());
 }

@@ -671,3 +671,175 @@ fn triangles_repeating_a_vertex_are_dropped_with_a_note() {
         "{e:#}"
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// Benchmark inputs (pipeline/bench-decimate runs these ignored tests).
+
+/// Where the benchmark wants its files, or `None` (then the benchmark tests skip).
+fn bench_dir() -> Option<std::path::PathBuf> {
+    std::env::var_os("AVATAR_BENCH_OUT")
+        .filter(|d| !d.is_empty())
+        .map(std::path::PathBuf::from)
+}
+
+/// Writes the benchmark's inputs into `$AVATAR_BENCH_OUT`: the built-in body M1 tessellated to
+/// 200k triangles (`body200k.tri` rigged, `body200k.ply` the same mesh), and when the MakeHuman
+/// assets are installed, the female MakeHuman body after one Loop subdivision (`mh107k.*`).
+#[test]
+#[ignore = "benchmark input writer: AVATAR_BENCH_OUT=dir, run by pipeline/bench-decimate"]
+fn write_bench_inputs() {
+    use avatar::body::builtin::{BodyField, BuildOptions, Preset, Style};
+    let Some(dir) = bench_dir() else {
+        eprintln!("AVATAR_BENCH_OUT is not set: nothing written");
+        return;
+    };
+    std::fs::create_dir_all(&dir).unwrap();
+    let t0 = Instant::now();
+    let body = BodyField::new(&Preset::M1.shape(), Style::Smooth)
+        .unwrap()
+        .build(&BuildOptions {
+            grid_mm: 4.0,
+            triangles: Some(200_000),
+        })
+        .unwrap();
+    eprintln!(
+        "body: {} triangles in {:.1} s, {:?}",
+        body.mesh.triangle_count(),
+        t0.elapsed().as_secs_f64(),
+        body.mesh.topology()
+    );
+    let mut inputs = vec![("body200k", body)];
+    if avatar::body::makehuman::cache_dir().is_some() {
+        let mh = avatar::body::makehuman::by_spec("female").unwrap();
+        inputs.push(("mh107k", loop_subdivide(&mh)));
+    } else {
+        eprintln!("no MakeHuman cache (pipeline/fetch-makehuman): MakeHuman input skipped");
+    }
+    for (name, model) in &inputs {
+        model.validate().unwrap();
+        avatar::io::model::save(&dir.join(format!("{name}.tri")), model).unwrap();
+        avatar::io::model::save(&dir.join(format!("{name}.ply")), model).unwrap();
+        eprintln!("wrote {name}: {} triangles", model.mesh.triangle_count());
+    }
+}
+
+/// One step of Loop subdivision (smooth: a finer version of the same limit surface), with
+/// colours, uvs and skin weights averaged onto the new edge vertices and normals recomputed.
+fn loop_subdivide(model: &Model) -> Model {
+    let mesh = &model.mesh;
+    let n = mesh.vertex_count();
+    // Undirected edge -> (opposite vertices, new vertex index).
+    let mut edges: HashMap<(u32, u32), (Vec<u32>, u32)> = HashMap::new();
+    let mut order = Vec::new();
+    for t in &mesh.triangles {
+        for k in 0..3 {
+            let (a, b, c) = (t[k], t[(k + 1) % 3], t[(k + 2) % 3]);
+            let key = (a.min(b), a.max(b));
+            let next = (n + order.len()) as u32;
+            let e = edges.entry(key).or_insert_with(|| {
+                order.push(key);
+                (Vec::new(), next)
+            });
+            e.0.push(c);
+        }
+    }
+    let p = |i: u32| mesh.positions[i as usize].coords.cast::<f64>();
+    let mut ring: Vec<Vec<u32>> = vec![Vec::new(); n];
+    let mut rim: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for (&(a, b), (opp, _)) in &edges {
+        ring[a as usize].push(b);
+        ring[b as usize].push(a);
+        if opp.len() != 2 {
+            rim[a as usize].push(b);
+            rim[b as usize].push(a);
+        }
+    }
+    let mut positions: Vec<Point3<f32>> = (0..n)
+        .map(|v| {
+            let here = p(v as u32);
+            let out = if !rim[v].is_empty() {
+                if rim[v].len() == 2 {
+                    here * 0.75 + (p(rim[v][0]) + p(rim[v][1])) * 0.125
+                } else {
+                    here
+                }
+            } else if ring[v].is_empty() {
+                here
+            } else {
+                let k = ring[v].len() as f64;
+                let c = 0.375 + 0.25 * (std::f64::consts::TAU / k).cos();
+                let beta = (0.625 - c * c) / k;
+                let sum = ring[v].iter().fold(Vector3::zeros(), |s, &w| s + p(w));
+                here * (1.0 - k * beta) + sum * beta
+            };
+            Point3::from(out.cast::<f32>())
+        })
+        .collect();
+    for key in &order {
+        let (opp, _) = &edges[key];
+        let (a, b) = (p(key.0), p(key.1));
+        let q = if opp.len() == 2 {
+            (a + b) * 0.375 + (p(opp[0]) + p(opp[1])) * 0.125
+        } else {
+            (a + b) * 0.5
+        };
+        positions.push(Point3::from(q.cast::<f32>()));
+    }
+    let mid = |key: &(u32, u32)| edges[key].1;
+    let mut triangles = Vec::with_capacity(mesh.triangle_count() * 4);
+    for &[a, b, c] in &mesh.triangles {
+        let e = |x: u32, y: u32| mid(&(x.min(y), x.max(y)));
+        let (ab, bc, ca) = (e(a, b), e(b, c), e(c, a));
+        triangles.extend([[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]]);
+    }
+    let average = |v: &Vec<[f32; 3]>| {
+        let mut out = v.clone();
+        out.extend(order.iter().map(|&(a, b)| {
+            let (x, y) = (v[a as usize], v[b as usize]);
+            [0, 1, 2].map(|k| (x[k] + y[k]) / 2.0)
+        }));
+        out
+    };
+    let mut out = Mesh {
+        positions,
+        colors: mesh.colors.as_ref().map(average),
+        uvs: mesh.uvs.as_ref().map(|uv| {
+            let mut out = uv.clone();
+            out.extend(order.iter().map(|&(a, b)| {
+                let (x, y) = (uv[a as usize], uv[b as usize]);
+                [(x[0] + y[0]) / 2.0, (x[1] + y[1]) / 2.0]
+            }));
+            out
+        }),
+        triangles,
+        normals: None,
+    };
+    if mesh.normals.is_some() {
+        out.compute_normals();
+    }
+    let rig = model.rig.as_ref().map(|r| {
+        let list = |v: usize| -> Vec<(usize, f32)> {
+            (0..4)
+                .map(|k| (usize::from(r.skin.joints[v][k]), r.skin.weights[v][k]))
+                .filter(|&(_, w)| w > 0.0)
+                .collect()
+        };
+        let mut lists: Vec<Vec<(usize, f32)>> = (0..n).map(list).collect();
+        lists.extend(order.iter().map(|&(a, b)| {
+            let mut l: Vec<(usize, f32)> = Vec::new();
+            for (j, w) in list(a as usize).into_iter().chain(list(b as usize)) {
+                match l.iter_mut().find(|(k, _)| *k == j) {
+                    Some(e) => e.1 += w / 2.0,
+                    None => l.push((j, w / 2.0)),
+                }
+            }
+            l
+        }));
+        Rig {
+            skeleton: r.skeleton.clone(),
+            skin: SkinWeights::from_lists(&lists, 0),
+            inverse_bind: r.inverse_bind.clone(),
+        }
+    });
+    Model { mesh: out, rig }
+}

@@ -10,9 +10,59 @@ use avatar::render::{
     self, BatchRenderer, DepthTile, Headlight, Material, RgbdTile, Scratch, View, Viewport,
 };
 use nalgebra::{Point3, Rotation3, UnitQuaternion, Vector3};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::collections::HashMap;
 use std::f64::consts::PI;
 use std::sync::OnceLock;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// Counts heap allocations made on threads that opted in (so other tests running in parallel do
+/// not disturb the count).
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    static TRACKED: Cell<bool> = const { Cell::new(false) };
+}
+
+fn note_allocation() {
+    if TRACKED.try_with(Cell::get).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note_allocation();
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note_allocation();
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note_allocation();
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// Allocations `f` makes on this thread.
+fn allocations_of(f: impl FnOnce()) -> usize {
+    TRACKED.with(|t| t.set(true));
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    f();
+    let after = ALLOCATIONS.load(Ordering::SeqCst);
+    TRACKED.with(|t| t.set(false));
+    after - before
+}
 
 /// An off-centre principal point, so that nothing lines up by accident.
 const K: Intrinsics = Intrinsics {
@@ -581,6 +631,21 @@ fn the_far_plane_cuts_per_pixel() {
     );
     assert!(d.iter().filter(|&&z| z > 0.0).count() > 10_000);
     assert!(d.iter().any(|&z| z > 2950.0));
+    // One corner behind the camera, two beyond the far plane: the middle still shows.
+    let long = [
+        Point3::new(-50.0, -40.0, -500.0),
+        Point3::new(-300.0, 200.0, 6000.0),
+        Point3::new(300.0, 250.0, 6000.0),
+    ];
+    render::render_depth(&long, &[[0, 1, 2]], &view, &mut tile);
+    let shown: Vec<f32> = tile
+        .depth_mm()
+        .iter()
+        .copied()
+        .filter(|&z| z > 0.0)
+        .collect();
+    assert!(shown.len() > 1000, "{} px", shown.len());
+    assert!(shown.iter().all(|&z| (100.0..=3000.0).contains(&z)));
 }
 
 /// The zoomed tile samples the full image at the points `tile_to_image` names.
@@ -1021,4 +1086,42 @@ fn viewport_helpers_enclose_and_keep_pixels_square() {
     assert!((sq.x0 + sq.width / 2.0 - (vp.x0 + vp.width / 2.0)).abs() < 1e-9);
     let wide = vp.with_aspect(160, 120);
     assert!((wide.width / wide.height - 160.0 / 120.0).abs() < 1e-9);
+}
+
+#[test]
+fn renders_allocate_nothing_once_warm() {
+    let calib = Calibration::new(K);
+    let view = View::zoomed(&calib, Viewport::new(150.0, 60.0, 340.0, 340.0), 64, 64).unwrap();
+    let (ps, tris) = icosphere(3, Vector3::new(0.0, 0.0, 2000.0), 300.0);
+    let positions = to_f32(&ps);
+    let mut tile = DepthTile::new();
+    render::render_depth(&positions, &tris, &view, &mut tile);
+    let n = allocations_of(|| render::render_depth(&positions, &tris, &view, &mut tile));
+    assert_eq!(n, 0, "render_depth allocated");
+    let mut rgbd = RgbdTile::new();
+    let material = Material::default();
+    render::render_rgbd(&positions, &tris, &material, &view, &mut rgbd);
+    let n = allocations_of(|| render::render_rgbd(&positions, &tris, &material, &view, &mut rgbd));
+    assert_eq!(n, 0, "render_rgbd allocated");
+    // The batch, on worker threads that count.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .start_handler(|_| TRACKED.with(|t| t.set(true)))
+        .build()
+        .unwrap();
+    let mut r = BatchRenderer::new(m1()).unwrap();
+    let poses = random_poses(32, 21);
+    let mut out = vec![0.0; poses.len() * view.pixels()];
+    pool.install(|| r.render_depth_batch(&poses, &view, &mut out));
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    pool.install(|| r.render_depth_batch(&poses, &view, &mut out));
+    let n = ALLOCATIONS.load(Ordering::SeqCst) - before;
+    eprintln!("batch of {}: {n} allocations", poses.len());
+    // Skinning and rasterizing allocate nothing; `PoseMap::globals_into` still collects the rest
+    // skeleton twice per pose (2 small vectors), and rayon's queues may grow once in a while.
+    assert!(
+        n <= 2 * poses.len() + 4,
+        "{n} allocations for {} poses",
+        poses.len()
+    );
 }

@@ -1,5 +1,11 @@
 //! The edge-collapse loop: working mesh with per-vertex face lists, a lazily updated priority
 //! queue of edges, and the checks that keep the surface a manifold that does not fold.
+//!
+//! The loop is bound by memory latency (every collapse lands somewhere else on the mesh), so the
+//! data a collapse touches is packed: positions densely (neighbours share cache lines), one small
+//! record per vertex with its flags, time stamp and face-list slot, and all face lists in one
+//! pool. Attributes are not touched in the loop at all: the collapses are logged and replayed
+//! onto them afterwards, one attribute per thread.
 
 use super::quadric::Quadric;
 use rayon::prelude::*;
@@ -9,12 +15,24 @@ use std::collections::BinaryHeap;
 /// collapse is treated as a fold (about 78 degrees).
 const MIN_FACE_COS: f64 = 0.2;
 /// Triangle quality `4 sqrt(3) area / sum of squared edge lengths` (1 for equilateral) below
-/// which a collapse may not make a face worse: it would be a sliver.
-const MIN_QUALITY: f64 = 0.02;
+/// which a collapse that makes a face worse costs more, in inverse proportion (MeshLab's
+/// default threshold): slivers are made last, not never, so a mesh with a few needles in it
+/// still decimates to its target.
+const QUALITY_THRESHOLD: f64 = 0.3;
+/// Quality below which a collapse may not push a face: a needle this thin has no usable normal.
+const MIN_QUALITY: f64 = 1e-3;
 /// Refills of the queue with every live edge, to retry collapses that an earlier neighbourhood
 /// rejected.
 const MAX_PASSES: usize = 8;
 const TWO_SQRT3: f64 = 3.464_101_615_137_754_6;
+/// Marks a removed triangle.
+pub(super) const DEAD: u32 = u32::MAX;
+
+const ALIVE: u8 = 1;
+/// On a non-manifold edge: never moved, never removed.
+const LOCKED: u8 = 2;
+/// On a boundary edge; stays set through collapses since no hole may close.
+const BOUNDARY: u8 = 4;
 
 /// Joints and weights per vertex, as in `SkinWeights`.
 pub(super) type Skin = (Vec<[u16; 4]>, Vec<[f32; 4]>);
@@ -46,21 +64,28 @@ pub(super) struct Outcome {
     pub passes: usize,
 }
 
-/// A candidate collapse of edge `a < b` into `a`, queued at collapse count `time`: valid while
-/// neither endpoint has changed since. Packed as `!(cost bits, a, b, time)` in one integer so that
-/// the max-heap pops the cheapest edge first (ties to the lowest indices) with branch-free
+/// A candidate collapse of edge `a < b`, queued at collapse count `time`: valid while neither
+/// endpoint has changed since. Packed as `!(cost bits, a, b, time)` in one integer so that the
+/// max-heap pops the cheapest edge first (ties to the lowest indices) with branch-free
 /// comparisons on the hot path. Non-negative f32 bits order like the values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 struct Entry(u128);
 
 impl Entry {
     fn new(cost: f64, a: u32, b: u32, time: u32) -> Self {
-        let bits = (cost.max(0.0) as f32).to_bits();
+        Self::from_bits(cost_bits(cost), a, b, time)
+    }
+
+    fn from_bits(bits: u32, a: u32, b: u32, time: u32) -> Self {
         let key = (u128::from(bits) << 96)
             | (u128::from(a) << 64)
             | (u128::from(b) << 32)
             | u128::from(time);
         Entry(!key)
+    }
+
+    fn cost_bits(&self) -> u32 {
+        (!self.0 >> 96) as u32
     }
 
     fn a(&self) -> u32 {
@@ -74,6 +99,11 @@ impl Entry {
     fn time(&self) -> u32 {
         !self.0 as u32
     }
+}
+
+/// A cost as the heap orders it (f32, NaN and negatives as zero, overflow as infinity).
+fn cost_bits(cost: f64) -> u32 {
+    (cost.max(0.0) as f32).to_bits()
 }
 
 /// A priority queue of collapse candidates: a binary heap holding every entry at or above a
@@ -141,28 +171,32 @@ enum Verdict {
     Topology,
 }
 
+/// A vertex's flags, time stamp and face list (`pool[start..start + len]`, room for `cap`).
+#[derive(Debug, Clone, Copy, Default)]
+struct State {
+    /// Collapse count when the vertex last moved or grew.
+    time: u32,
+    start: u32,
+    len: u32,
+    cap: u32,
+    flags: u8,
+}
+
 pub(super) struct Work {
-    /// Positions relative to the input's bounds centre, mm.
-    pub pos: Vec<[f64; 3]>,
+    /// Relative to the input's bounds centre, mm.
+    pos: Vec<[f64; 3]>,
     quad: Vec<Quadric>,
+    state: Vec<State>,
+    /// Every vertex's live faces, in slots.
+    pool: Vec<u32>,
+    /// `[DEAD; 3]` once removed.
     pub tris: Vec<[u32; 3]>,
-    pub tri_alive: Vec<bool>,
-    /// Live faces around each vertex.
-    adj: Vec<Vec<u32>>,
-    pub alive: Vec<bool>,
-    /// On a non-manifold edge: never moved, never removed.
-    locked: Vec<bool>,
-    /// On a boundary edge; stays true through collapses since no hole may close.
-    boundary: Vec<bool>,
-    /// Collapse count when each vertex last moved or grew.
-    modified_at: Vec<u32>,
     /// Collapses so far.
     clock: u32,
-    mark: Vec<u32>,
-    stamp: u32,
-    pub attrs: Attributes,
     pub live_tris: usize,
-    ring: Vec<u32>,
+    /// Every collapse in order: `b` merged into `a`, placed at parameter `t` from `a` to `b`.
+    log: Vec<(u32, u32, f32)>,
+    scratch: [Vec<u32>; 2],
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -189,7 +223,7 @@ fn lerp(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
     ]
 }
 
-/// Twice the area vector and the quality of a triangle.
+/// Twice the area vector, its length and the quality of a triangle.
 fn normal_and_quality(p0: [f64; 3], p1: [f64; 3], p2: [f64; 3]) -> ([f64; 3], f64, f64) {
     let (e0, e1, e2) = (sub(p1, p0), sub(p2, p1), sub(p0, p2));
     let n = cross(e0, sub(p2, p0));
@@ -197,6 +231,24 @@ fn normal_and_quality(p0: [f64; 3], p1: [f64; 3], p2: [f64; 3]) -> ([f64; 3], f6
     let l2 = dot(e0, e0) + dot(e1, e1) + dot(e2, e2);
     let q = if l2 > 0.0 { TWO_SQRT3 * len / l2 } else { 0.0 };
     (n, len, q)
+}
+
+/// Sorts a short list and drops repeats (insertion sort: the lists are a one-ring long).
+fn sort_dedup(v: &mut Vec<u32>) {
+    if v.len() > 32 {
+        v.sort_unstable();
+    } else {
+        for i in 1..v.len() {
+            let x = v[i];
+            let mut k = i;
+            while k > 0 && v[k - 1] > x {
+                v[k] = v[k - 1];
+                k -= 1;
+            }
+            v[k] = x;
+        }
+    }
+    v.dedup();
 }
 
 /// `(1 - t) a + t b` merged by joint, strongest four kept (ties to the lower joint), renormalised.
@@ -250,32 +302,86 @@ pub(super) fn blend_skin(
     (j, w)
 }
 
+/// Applies the logged collapses to the attributes, in order, one attribute per thread: each
+/// surviving vertex ends with the blend its collapses made.
+pub(super) fn replay(log: &[(u32, u32, f32)], attrs: &mut Attributes) {
+    fn mix<const N: usize>(values: &mut [[f32; N]], log: &[(u32, u32, f32)]) {
+        for &(a, b, t) in log {
+            let (x, y) = (values[a as usize], values[b as usize]);
+            values[a as usize] = std::array::from_fn(|k| x[k] + (y[k] - x[k]) * t);
+        }
+    }
+    let Attributes {
+        normals,
+        colors,
+        uvs,
+        skin,
+    } = attrs;
+    rayon::scope(|s| {
+        if let Some(n) = normals {
+            s.spawn(move |_| {
+                for &(a, b, t) in log {
+                    let (na, nb) = (n[a as usize], n[b as usize]);
+                    let m: [f32; 3] = std::array::from_fn(|k| na[k] + (nb[k] - na[k]) * t);
+                    let len = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+                    // Opposite normals cancel: keep the surviving vertex's.
+                    if len > 1e-6 {
+                        n[a as usize] = m.map(|c| c / len);
+                    }
+                }
+            });
+        }
+        if let Some(c) = colors {
+            s.spawn(move |_| mix(c, log));
+        }
+        if let Some(uv) = uvs {
+            s.spawn(move |_| mix(uv, log));
+        }
+        if let Some((j, w)) = skin {
+            s.spawn(move |_| {
+                for &(a, b, t) in log {
+                    let (a, b) = (a as usize, b as usize);
+                    (j[a], w[a]) = blend_skin(j[a], w[a], j[b], w[b], t);
+                }
+            });
+        }
+    });
+}
+
 impl Work {
     /// Builds face lists, finds boundary and non-manifold edges, and sums the face and boundary
     /// quadrics. `tris` must hold no triangle that repeats a vertex.
-    pub fn new(
-        pos: Vec<[f64; 3]>,
-        tris: Vec<[u32; 3]>,
-        attrs: Attributes,
-        boundary_weight: f64,
-    ) -> (Work, EdgeStats) {
+    pub fn new(pos: Vec<[f64; 3]>, tris: Vec<[u32; 3]>, boundary_weight: f64) -> (Work, EdgeStats) {
         let n = pos.len();
-        let mut degree = vec![0u32; n];
+        // Face lists with two slots to spare, so that a first merge usually fits in place.
+        let mut state = vec![State::default(); n];
         for t in &tris {
             for &v in t {
-                degree[v as usize] += 1;
+                state[v as usize].len += 1;
             }
         }
-        let mut adj: Vec<Vec<u32>> = degree
-            .iter()
-            .map(|&d| Vec::with_capacity(d as usize + 4))
-            .collect();
+        let mut next = 0u32;
+        for s in &mut state {
+            s.start = next;
+            s.cap = s.len + 2;
+            next += s.cap;
+            if s.len > 0 {
+                s.flags = ALIVE;
+            }
+            s.len = 0;
+        }
+        let mut pool = vec![0u32; next as usize];
         for (f, t) in tris.iter().enumerate() {
             for &v in t {
-                adj[v as usize].push(f as u32);
+                let s = &mut state[v as usize];
+                pool[(s.start + s.len) as usize] = f as u32;
+                s.len += 1;
             }
         }
-        let alive: Vec<bool> = degree.iter().map(|&d| d > 0).collect();
+        let faces = |v: usize| {
+            let s = &state[v];
+            &pool[s.start as usize..(s.start + s.len) as usize]
+        };
 
         // Face planes in parallel; each vertex then sums its own faces in list order, so the
         // result does not depend on the thread count.
@@ -293,11 +399,11 @@ impl Work {
                 }
             })
             .collect();
-        let mut quad: Vec<Quadric> = adj
-            .par_iter()
-            .map(|faces| {
+        let mut quad: Vec<Quadric> = (0..n)
+            .into_par_iter()
+            .map(|v| {
                 let mut q = Quadric::default();
-                for &f in faces {
+                for &f in faces(v) {
                     let [x, y, z, d, area] = face_planes[f as usize];
                     if area > 0.0 {
                         q += Quadric::plane([x, y, z], d, area, area);
@@ -311,39 +417,40 @@ impl Work {
         let special: Vec<(usize, usize, u32, usize)> = (0..n)
             .into_par_iter()
             .flat_map_iter(|a| {
-                let faces = &adj[a];
-                let mut found = Vec::new();
-                for (i, &f) in faces.iter().enumerate() {
+                // (other vertex, face) for every edge of a, grouped by the other vertex.
+                let mut pairs: Vec<(u32, u32)> = Vec::new();
+                for &f in faces(a) {
                     for &b in &tris[f as usize] {
-                        if (b as usize) <= a {
-                            continue;
-                        }
-                        let has_b = |g: &u32| tris[*g as usize].contains(&b);
-                        if faces[..i].iter().any(has_b) {
-                            continue;
-                        }
-                        let count = faces[i..].iter().filter(|g| has_b(g)).count();
-                        if count != 2 {
-                            found.push((a, b as usize, f, count));
+                        if b as usize > a {
+                            pairs.push((b, f));
                         }
                     }
+                }
+                pairs.sort_unstable();
+                let mut found = Vec::new();
+                let mut i = 0;
+                while i < pairs.len() {
+                    let b = pairs[i].0;
+                    let k = pairs[i..].iter().take_while(|p| p.0 == b).count();
+                    if k != 2 {
+                        found.push((a, b as usize, pairs[i].1, k));
+                    }
+                    i += k;
                 }
                 found
             })
             .collect();
         let mut stats = EdgeStats::default();
-        let mut locked = vec![false; n];
-        let mut boundary = vec![false; n];
         for (a, b, f, count) in special {
             if count >= 3 {
                 stats.non_manifold_edges += 1;
-                locked[a] = true;
-                locked[b] = true;
+                state[a].flags |= LOCKED;
+                state[b].flags |= LOCKED;
                 continue;
             }
             stats.boundary_edges += 1;
-            boundary[a] = true;
-            boundary[b] = true;
+            state[a].flags |= BOUNDARY;
+            state[b].flags |= BOUNDARY;
             // A plane through the edge, perpendicular to its face.
             let [x, y, z, _, area] = face_planes[f as usize];
             if area > 0.0 {
@@ -366,35 +473,48 @@ impl Work {
         let work = Work {
             pos,
             quad,
-            tri_alive: vec![true; tris.len()],
+            state,
+            pool,
             tris,
-            adj,
-            alive,
-            locked,
-            boundary,
-            modified_at: vec![0; n],
             clock: 0,
-            mark: vec![0; n],
-            stamp: 0,
-            attrs,
             live_tris,
-            ring: Vec::with_capacity(32),
+            log: Vec::new(),
+            scratch: [Vec::with_capacity(64), Vec::with_capacity(64)],
         };
         (work, stats)
     }
 
-    fn next_stamp(&mut self) -> u32 {
-        if self.stamp == u32::MAX {
-            self.mark.fill(0);
-            self.stamp = 0;
-        }
-        self.stamp += 1;
-        self.stamp
+    pub fn vertex_count(&self) -> usize {
+        self.pos.len()
+    }
+
+    /// Whether `v` is still part of the mesh.
+    pub fn alive(&self, v: usize) -> bool {
+        self.state[v].flags & ALIVE != 0
+    }
+
+    /// Where `v` is now, relative to the bounds centre.
+    pub fn position(&self, v: usize) -> [f64; 3] {
+        self.pos[v]
+    }
+
+    pub fn log(&self) -> &[(u32, u32, f32)] {
+        &self.log
+    }
+
+    fn faces(&self, v: u32) -> &[u32] {
+        let s = &self.state[v as usize];
+        &self.pool[s.start as usize..(s.start + s.len) as usize]
+    }
+
+    fn flags(&self, v: u32) -> u8 {
+        self.state[v as usize].flags
     }
 
     /// Cheapest placement for collapsing `a`-`b`: the quadric minimiser when it is well defined
     /// and near the edge, else the best of the endpoints and the midpoint. Returns the normalised
     /// error (mm^2), the position and its parameter along the edge.
+    #[inline]
     fn evaluate(&self, a: u32, b: u32) -> (f64, [f64; 3], f64) {
         let q = self.quad[a as usize] + self.quad[b as usize];
         let (pa, pb) = (self.pos[a as usize], self.pos[b as usize]);
@@ -432,41 +552,41 @@ impl Work {
         Entry::new(self.evaluate(a, b).0, a, b, self.clock)
     }
 
-    /// Every live edge between movable vertices, once, in index order.
+    /// Every live edge between movable vertices, once.
     fn all_edges(&self) -> Vec<Entry> {
         (0..self.pos.len() as u32)
             .into_par_iter()
-            .flat_map_iter(|a| {
-                let mut out = Vec::new();
-                if !self.alive[a as usize] || self.locked[a as usize] {
-                    return out;
-                }
-                let faces = &self.adj[a as usize];
-                for (i, &f) in faces.iter().enumerate() {
-                    for &b in &self.tris[f as usize] {
-                        if b <= a || self.locked[b as usize] {
-                            continue;
-                        }
-                        if faces[..i]
-                            .iter()
-                            .any(|g| self.tris[*g as usize].contains(&b))
-                        {
-                            continue;
-                        }
-                        out.push(self.entry(a, b));
+            .fold(
+                || (Vec::new(), Vec::new()),
+                |(mut out, mut ring): (Vec<Entry>, Vec<u32>), a| {
+                    if self.flags(a) & (ALIVE | LOCKED) != ALIVE {
+                        return (out, ring);
                     }
-                }
-                out
+                    ring.clear();
+                    for &f in self.faces(a) {
+                        ring.extend(self.tris[f as usize].iter().filter(|&&b| b > a));
+                    }
+                    sort_dedup(&mut ring);
+                    for &b in &ring {
+                        if self.flags(b) & LOCKED == 0 {
+                            out.push(self.entry(a, b));
+                        }
+                    }
+                    (out, ring)
+                },
+            )
+            .map(|(out, _)| out)
+            .reduce(Vec::new, |mut x, mut y| {
+                x.append(&mut y);
+                x
             })
-            .collect()
     }
 
     /// Link condition (with the boundary coned off to a virtual vertex) and the tetrahedron test.
     fn check_topology(&mut self, a: u32, b: u32) -> Verdict {
-        let (au, bu) = (a as usize, b as usize);
         let mut opp = [u32::MAX; 2];
         let mut count = 0;
-        for &f in &self.adj[au] {
+        for &f in self.faces(a) {
             let t = self.tris[f as usize];
             if t.contains(&b) {
                 if count < 2 {
@@ -480,37 +600,43 @@ impl Work {
             1 | 2 => {}
             _ => return Verdict::Topology,
         }
-        if count == 2 && (opp[0] == opp[1] || (self.boundary[au] && self.boundary[bu])) {
+        let both_boundary = self.flags(a) & self.flags(b) & BOUNDARY != 0;
+        if count == 2 && (opp[0] == opp[1] || both_boundary) {
             return Verdict::Topology;
         }
         // Neighbours of both endpoints must be exactly the opposite vertices.
-        let s1 = self.next_stamp();
-        for &f in &self.adj[au] {
-            for &w in &self.tris[f as usize] {
-                self.mark[w as usize] = s1;
+        let [mut na, mut nb] = std::mem::take(&mut self.scratch);
+        for (v, list) in [(a, &mut na), (b, &mut nb)] {
+            list.clear();
+            for &f in self.faces(v) {
+                list.extend(self.tris[f as usize].iter().filter(|&&w| w != a && w != b));
             }
+            sort_dedup(list);
         }
-        let s2 = self.next_stamp();
-        let mut shared = 0;
-        for &f in &self.adj[bu] {
-            for &w in &self.tris[f as usize] {
-                if w != a && w != b && self.mark[w as usize] == s1 {
-                    self.mark[w as usize] = s2;
+        let (mut i, mut k, mut shared) = (0, 0, 0);
+        while i < na.len() && k < nb.len() {
+            match na[i].cmp(&nb[k]) {
+                std::cmp::Ordering::Less => i += 1,
+                std::cmp::Ordering::Greater => k += 1,
+                std::cmp::Ordering::Equal => {
                     shared += 1;
+                    i += 1;
+                    k += 1;
                 }
             }
         }
+        self.scratch = [na, nb];
         if shared != count {
             return Verdict::Topology;
         }
         let has_face = |v: u32, x: u32, y: u32| {
-            self.adj[v as usize].iter().any(|&f| {
+            self.faces(v).iter().any(|&f| {
                 let t = &self.tris[f as usize];
                 t.contains(&x) && t.contains(&y)
             })
         };
         let faces_on = |v: u32, x: u32| {
-            self.adj[v as usize]
+            self.faces(v)
                 .iter()
                 .filter(|&&f| self.tris[f as usize].contains(&x))
                 .count()
@@ -527,10 +653,13 @@ impl Work {
         Verdict::Ok
     }
 
-    /// Whether moving `a` and `b` to `p` folds, degenerates or slivers a remaining face.
-    fn folds(&self, a: u32, b: u32, p: [f64; 3]) -> bool {
+    /// Moving `a` and `b` to `p`: `None` when a remaining face would fold or become a needle,
+    /// else the lowest quality among the faces the move makes worse (`QUALITY_THRESHOLD` when it
+    /// makes none worse than that).
+    fn shape_after(&self, a: u32, b: u32, p: [f64; 3]) -> Option<f64> {
+        let mut worst = QUALITY_THRESHOLD;
         for (v, other) in [(a, b), (b, a)] {
-            for &f in &self.adj[v as usize] {
+            for &f in self.faces(v) {
                 let t = self.tris[f as usize];
                 if t.contains(&other) {
                     continue;
@@ -540,118 +669,126 @@ impl Work {
                 let (n0, l0, q0) = normal_and_quality(old[0], old[1], old[2]);
                 let (n1, l1, q1) = normal_and_quality(new[0], new[1], new[2]);
                 if l0 > 0.0 && dot(n0, n1) < MIN_FACE_COS * l0 * l1 {
-                    return true;
+                    return None;
                 }
-                if q1 < MIN_QUALITY && q1 < q0 {
-                    return true;
+                if q1 < q0 {
+                    if q1 < MIN_QUALITY {
+                        return None;
+                    }
+                    worst = worst.min(q1);
                 }
             }
         }
-        false
+        Some(worst)
     }
 
     /// Merges `b` into `a`, which moves to `p` (parameter `t` from `a` to `b`).
     fn apply(&mut self, a: u32, b: u32, p: [f64; 3], t: f64) {
         let (au, bu) = (a as usize, b as usize);
-        let faces = std::mem::take(&mut self.adj[bu]);
-        for &f in &faces {
-            let fu = f as usize;
-            let tri = &mut self.tris[fu];
-            if tri.contains(&a) {
-                self.tri_alive[fu] = false;
-                self.live_tris -= 1;
-                if let Some(w) = tri.iter().copied().find(|&w| w != a && w != b) {
-                    let list = &mut self.adj[w as usize];
-                    if let Some(k) = list.iter().position(|&g| g == f) {
-                        list.remove(k);
-                    }
+        let mut merged = std::mem::take(&mut self.scratch[0]);
+        merged.clear();
+        let (sa, sb) = (self.state[au], self.state[bu]);
+        for k in sa.start..sa.start + sa.len {
+            let f = self.pool[k as usize];
+            let tri = self.tris[f as usize];
+            if !tri.contains(&b) {
+                merged.push(f);
+                continue;
+            }
+            // A face on the edge: gone, and gone from its third vertex's list.
+            self.tris[f as usize] = [DEAD; 3];
+            self.live_tris -= 1;
+            if let Some(w) = tri.iter().copied().find(|&w| w != a && w != b) {
+                let sw = &mut self.state[w as usize];
+                let list = &mut self.pool[sw.start as usize..(sw.start + sw.len) as usize];
+                if let Some(i) = list.iter().position(|&g| g == f) {
+                    let last = list.len() - 1;
+                    list.swap(i, last);
+                    sw.len -= 1;
                 }
-            } else {
-                for w in tri.iter_mut() {
-                    if *w == b {
-                        *w = a;
-                    }
-                }
-                self.adj[au].push(f);
             }
         }
-        let tri_alive = &self.tri_alive;
-        self.adj[au].retain(|&f| tri_alive[f as usize]);
+        for k in sb.start..sb.start + sb.len {
+            let f = self.pool[k as usize];
+            let tri = &mut self.tris[f as usize];
+            if tri[0] == DEAD {
+                continue;
+            }
+            for w in tri.iter_mut() {
+                if *w == b {
+                    *w = a;
+                }
+            }
+            merged.push(f);
+        }
+        // The merged list goes where it fits: a's slot, b's, or a new one at the end.
+        let len = merged.len() as u32;
+        let (start, cap) = if len <= sa.cap {
+            (sa.start, sa.cap)
+        } else if len <= sb.cap {
+            (sb.start, sb.cap)
+        } else {
+            let cap = len + len / 2 + 2;
+            let start = self.pool.len() as u32;
+            self.pool.resize(self.pool.len() + cap as usize, 0);
+            (start, cap)
+        };
+        self.pool[start as usize..(start + len) as usize].copy_from_slice(&merged);
+        self.scratch[0] = merged;
 
-        self.pos[au] = p;
+        self.clock += 1;
+        let boundary = self.state[bu].flags & BOUNDARY;
+        let s = &mut self.state[au];
+        (s.start, s.len, s.cap, s.time) = (start, len, cap, self.clock);
+        s.flags |= boundary;
+        let s = &mut self.state[bu];
+        s.len = 0;
+        s.flags &= !ALIVE;
         let qb = self.quad[bu];
         self.quad[au] += qb;
-        self.boundary[au] |= self.boundary[bu];
-        self.alive[bu] = false;
-        self.clock += 1;
-        self.modified_at[au] = self.clock;
-        self.blend_attributes(au, bu, t as f32);
-    }
-
-    fn blend_attributes(&mut self, a: usize, b: usize, t: f32) {
-        let mix = |x: f32, y: f32| x + (y - x) * t;
-        if let Some(n) = &mut self.attrs.normals {
-            let (na, nb) = (n[a], n[b]);
-            let m = [mix(na[0], nb[0]), mix(na[1], nb[1]), mix(na[2], nb[2])];
-            let len = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
-            // Opposite normals cancel: keep the surviving vertex's.
-            if len > 1e-6 {
-                n[a] = [m[0] / len, m[1] / len, m[2] / len];
-            }
-        }
-        if let Some(c) = &mut self.attrs.colors {
-            let (ca, cb) = (c[a], c[b]);
-            c[a] = [mix(ca[0], cb[0]), mix(ca[1], cb[1]), mix(ca[2], cb[2])];
-        }
-        if let Some(uv) = &mut self.attrs.uvs {
-            let (ua, ub) = (uv[a], uv[b]);
-            uv[a] = [mix(ua[0], ub[0]), mix(ua[1], ub[1])];
-        }
-        if let Some((j, w)) = &mut self.attrs.skin {
-            let (nj, nw) = blend_skin(j[a], w[a], j[b], w[b], t);
-            j[a] = nj;
-            w[a] = nw;
-        }
+        self.pos[au] = p;
+        self.log.push((a, b, t as f32));
     }
 
     /// Queues every edge around `a`, stamped now.
     fn push_ring(&mut self, a: u32, queue: &mut Queue) {
-        let s = self.next_stamp();
-        let mut ring = std::mem::take(&mut self.ring);
+        let mut ring = std::mem::take(&mut self.scratch[0]);
         ring.clear();
-        self.mark[a as usize] = s;
-        for &f in &self.adj[a as usize] {
-            for &w in &self.tris[f as usize] {
-                if self.mark[w as usize] != s {
-                    self.mark[w as usize] = s;
-                    ring.push(w);
-                }
-            }
+        for &f in self.faces(a) {
+            ring.extend(self.tris[f as usize].iter().filter(|&&w| w != a));
         }
+        sort_dedup(&mut ring);
         for &w in &ring {
-            if !self.locked[w as usize] {
+            if self.flags(w) & LOCKED == 0 {
                 queue.push(self.entry(a, w));
             }
         }
-        self.ring = ring;
+        self.scratch[0] = ring;
+    }
+
+    /// Whether an entry still describes the edge as it is.
+    fn current(&self, e: Entry) -> bool {
+        let (sa, sb) = (&self.state[e.a() as usize], &self.state[e.b() as usize]);
+        sa.flags & sb.flags & ALIVE != 0 && sa.time <= e.time() && sb.time <= e.time()
     }
 
     /// Collapses the cheapest valid edges until `target` triangles remain, the next error
     /// passes `max_error_sq` (normalised, mm^2), or nothing more can go.
+    ///
+    /// The queue orders edges by their quadric error; a collapse that would make a face a
+    /// sliver costs more (`QUALITY_THRESHOLD / quality` times), found when it is popped and
+    /// queued again at its true cost. Since that cost is never below the queued one, the edges
+    /// still go exactly cheapest first.
     pub fn run(&mut self, target: usize, max_error_sq: Option<f64>) -> Outcome {
         let mut out = Outcome {
             passes: 1,
             ..Outcome::default()
         };
+        self.log.reserve(self.live_tris.saturating_sub(target) / 2);
         let mut queue = Queue::new(self.all_edges());
         let (mut rejected_in_pass, mut collapsed_in_pass) = (0usize, 0usize);
         while self.live_tris > target {
-            let (alive, modified_at) = (&self.alive, &self.modified_at);
-            let popped = queue.pop(|e| {
-                let (a, b) = (e.a() as usize, e.b() as usize);
-                alive[a] && alive[b] && modified_at[a] <= e.time() && modified_at[b] <= e.time()
-            });
-            let Some(e) = popped else {
+            let Some(e) = queue.pop(|e| self.current(e)) else {
                 if rejected_in_pass > 0 && collapsed_in_pass > 0 && out.passes < MAX_PASSES {
                     queue = Queue::new(self.all_edges());
                     out.passes += 1;
@@ -661,14 +798,10 @@ impl Work {
                 }
                 break;
             };
-            let (a, b) = (e.a(), e.b());
-            if !self.alive[a as usize]
-                || !self.alive[b as usize]
-                || self.modified_at[a as usize] > e.time()
-                || self.modified_at[b as usize] > e.time()
-            {
+            if !self.current(e) {
                 continue;
             }
+            let (a, b) = (e.a(), e.b());
             let (cost, p, t) = self.evaluate(a, b);
             if max_error_sq.is_some_and(|m| cost > m) {
                 out.stopped_by_error = true;
@@ -683,10 +816,17 @@ impl Work {
                     continue;
                 }
             }
-            if self.folds(a, b, p) {
+            let Some(quality) = self.shape_after(a, b, p) else {
                 out.rejected_flips += 1;
                 rejected_in_pass += 1;
                 continue;
+            };
+            if quality < QUALITY_THRESHOLD {
+                let bits = cost_bits(cost * QUALITY_THRESHOLD / quality);
+                if bits > e.cost_bits() {
+                    queue.push(Entry::from_bits(bits, a, b, e.time()));
+                    continue;
+                }
             }
             self.apply(a, b, p, t);
             out.collapses += 1;
@@ -726,5 +866,23 @@ mod tests {
         let order: Vec<(u32, u32)> =
             std::iter::from_fn(|| h.pop().map(|x| (x.a(), x.b()))).collect();
         assert_eq!(order, [(2, 7), (2, 9), (3, 4), (0, 1)]);
+    }
+
+    #[test]
+    fn replay_blends_in_collapse_order() {
+        let mut attrs = Attributes {
+            colors: Some(vec![[0.0; 3], [1.0; 3], [0.5; 3]]),
+            uvs: Some(vec![[0.0, 0.0], [1.0, 1.0], [0.0, 1.0]]),
+            ..Attributes::default()
+        };
+        // 1 into 0 halfway, then 2 into 0 a quarter of the way.
+        replay(&[(0, 1, 0.5), (0, 2, 0.25)], &mut attrs);
+        let c = attrs.colors.unwrap()[0];
+        assert!((c[0] - 0.5).abs() < 1e-6, "{c:?}");
+        let uv = attrs.uvs.unwrap()[0];
+        assert!(
+            (uv[0] - 0.375).abs() < 1e-6 && (uv[1] - 0.625).abs() < 1e-6,
+            "{uv:?}"
+        );
     }
 }

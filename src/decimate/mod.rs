@@ -146,19 +146,7 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
             [d.x, d.y, d.z]
         })
         .collect();
-    let attrs = Attributes {
-        normals: mesh
-            .normals
-            .as_ref()
-            .map(|n| n.iter().map(|v| [v.x, v.y, v.z]).collect()),
-        colors: mesh.colors.clone(),
-        uvs: mesh.uvs.clone(),
-        skin: model
-            .rig
-            .as_ref()
-            .map(|r| (r.skin.joints.clone(), r.skin.weights.clone())),
-    };
-    let (mut work, stats) = Work::new(pos, tris, attrs, f64::from(bw));
+    let (mut work, stats) = Work::new(pos, tris, f64::from(bw));
     report.input_non_manifold_edges = stats.non_manifold_edges;
     if stats.non_manifold_edges > 0 {
         report.notes.push(format!(
@@ -190,44 +178,49 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
         ));
     }
 
-    let out = compact(&work, centre, model.rig.as_ref());
+    let mut attrs = Attributes {
+        normals: mesh
+            .normals
+            .as_ref()
+            .map(|n| n.iter().map(|v| [v.x, v.y, v.z]).collect()),
+        colors: mesh.colors.clone(),
+        uvs: mesh.uvs.clone(),
+        skin: model
+            .rig
+            .as_ref()
+            .map(|r| (r.skin.joints.clone(), r.skin.weights.clone())),
+    };
+    collapse::replay(work.log(), &mut attrs);
+    let out = compact(&work, &attrs, centre, model.rig.as_ref());
     Ok((out, report))
 }
 
 /// The live part of the working mesh with vertices renumbered in their original order.
-fn compact(work: &Work, centre: Point3<f64>, rig: Option<&Rig>) -> Model {
-    let n = work.pos.len();
+fn compact(work: &Work, attrs: &Attributes, centre: Point3<f64>, rig: Option<&Rig>) -> Model {
+    let n = work.vertex_count();
+    let live = || work.tris.iter().filter(|t| t[0] != collapse::DEAD);
     let mut used = vec![false; n];
-    for (t, &alive) in work.tris.iter().zip(&work.tri_alive) {
-        if alive {
-            for &v in t {
-                used[v as usize] = true;
-            }
+    for t in live() {
+        for &v in t {
+            used[v as usize] = true;
         }
     }
     let mut new_index = vec![u32::MAX; n];
     let mut kept = Vec::new();
     for v in 0..n {
-        if used[v] && work.alive[v] {
+        if used[v] && work.alive(v) {
             new_index[v] = kept.len() as u32;
             kept.push(v);
         }
     }
-    let triangles = work
-        .tris
-        .iter()
-        .zip(&work.tri_alive)
-        .filter(|(_, a)| **a)
-        .map(|(t, _)| t.map(|v| new_index[v as usize]))
-        .collect();
+    let triangles = live().map(|t| t.map(|v| new_index[v as usize])).collect();
     let positions = kept
         .iter()
         .map(|&v| {
-            let p = work.pos[v];
+            let p = work.position(v);
             Point3::new(p[0] + centre.x, p[1] + centre.y, p[2] + centre.z).cast::<f32>()
         })
         .collect();
-    let attrs = &work.attrs;
     let pick = |v: &Vec<[f32; 3]>| kept.iter().map(|&k| v[k]).collect::<Vec<_>>();
     let mesh = Mesh {
         positions,

@@ -25,7 +25,7 @@ const BAD: u8 = 4;
 
 #[derive(Debug, Clone, Copy, Default)]
 struct Proj {
-    /// Tile coordinates in 1/256 px.
+    /// Tile coordinates in 1/4096 px.
     x: i32,
     y: i32,
     inv_z: f32,
@@ -61,6 +61,7 @@ struct Camera {
     cx: f32,
     cy: f32,
     near: f32,
+    far: f32,
     inv_far: f32,
     w: i64,
     h: i64,
@@ -76,6 +77,7 @@ impl Camera {
             cx: k.cx as f32,
             cy: k.cy as f32,
             near: view.near_mm(),
+            far: view.far_mm(),
             inv_far: 1.0 / view.far_mm(),
             w: k.width as i64,
             h: k.height as i64,
@@ -102,25 +104,20 @@ impl Camera {
         (s + 0.5f32.copysign(s)) as i32
     }
 
+    /// Every vertex of every render goes through here: flags instead of early returns.
+    #[inline(always)]
     fn vertex(&self, p: &Point3<f32>) -> Proj {
-        if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
-            return Proj {
-                flags: BAD,
-                ..Proj::default()
-            };
-        }
-        if p.z < self.near {
-            return Proj {
-                flags: CLIP,
-                ..Proj::default()
-            };
-        }
         let (x, y, inv_z) = self.project(&[p.x, p.y, p.z]);
+        let finite = p.x.is_finite() & p.y.is_finite() & p.z.is_finite();
+        let outside = !(x.abs() <= GUARD_PX && y.abs() <= GUARD_PX);
         let mut flags = 0;
-        if !(x.abs() <= GUARD_PX && y.abs() <= GUARD_PX) {
+        if !finite {
+            flags |= BAD;
+        }
+        if p.z < self.near || outside {
             flags |= CLIP;
         }
-        if inv_z < self.inv_far {
+        if p.z > self.far {
             flags |= FAR;
         }
         Proj {

@@ -411,8 +411,7 @@ pub fn reconstruct(
 /// `z` the horizontal depth: view 0 spans x in [a - right, a + left] and view 2 (half a turn)
 /// [a - left, a + right], so the axis's x is the mean of their centres; view 0's nearest point
 /// lies `front` before the axis, view 2's `back` before it, and view 1 (a quarter turn) is
-/// `front + back` wide, so the axis's depth is (near0 + near2 + width1) / 2. Robust
-/// percentiles stand in for extremes.
+/// `front + back` wide, so the axis's depth is (near0 + near2 + width1) / 2.
 fn estimate_axis(
     fused: &[fuse::FusedView],
     masks: &[Vec<bool>],
@@ -435,9 +434,10 @@ fn estimate_axis(
         let mut zs: Vec<f32> = pts.iter().map(|p| p.coords.dot(&z_dir)).collect();
         xs.sort_by(|a, b| a.total_cmp(b));
         zs.sort_by(|a, b| a.total_cmp(b));
-        let q = |v: &[f32], f: f32| v[((v.len() - 1) as f32 * f) as usize];
+        // Extremes matter (a toe tip is a few pixels): skip only a handful of stray readings.
+        let skip = 10.min(pts.len() / 100);
         let mean = pts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / pts.len() as f32;
-        Some((q(&xs, 0.002), q(&xs, 0.998), q(&zs, 0.002), mean))
+        Some((xs[skip], xs[xs.len() - 1 - skip], zs[skip], mean))
     };
     let (x0a, x0b, z0, mean0) = stats(0)?;
     let (x1a, x1b, _, _) = stats(1)?;

@@ -102,8 +102,8 @@ fn refine(points: &[Point3<f32>], plane: Plane) -> Plane {
     }
 }
 
-/// Pixels of the subject: above the floor by more than 15 mm, in the largest depth-continuous
-/// region among the nearest ones (the back wall is large too, but farther).
+/// Pixels of the subject: above the floor by more than 15 mm, in depth-continuous regions no
+/// farther than a band behind the nearest large one (the back wall is large too, but farther).
 pub fn segment_subject(depth: &DepthFrame, k: &Intrinsics, floor: &Plane) -> Result<Vec<bool>> {
     let (w, h) = (depth.width as usize, depth.height as usize);
     let cand: Vec<bool> = depth
@@ -154,14 +154,24 @@ pub fn segment_subject(depth: &DepthFrame, k: &Intrinsics, floor: &Plane) -> Res
         comps.push((size, zsum / size as f64));
     }
     let big = (w * h) / 200;
-    let subject = comps
+    let seed = comps
         .iter()
-        .enumerate()
-        .filter(|(_, c)| c.0 >= big)
-        .min_by(|a, b| a.1.1.total_cmp(&b.1.1))
-        .map(|(i, _)| i as u32);
-    let Some(id) = subject else {
+        .filter(|c| c.0 >= big)
+        .map(|c| c.1)
+        .min_by(|a, b| a.total_cmp(b));
+    let Some(seed_depth) = seed else {
         bail!("no subject in front of the camera (no region of {big} pixels above the floor)")
     };
-    Ok(label.iter().map(|&l| l == id).collect())
+    // A limb in front of the body splits the subject into several regions in the image: keep
+    // every region within a depth band around the nearest large one (the wall lies beyond it).
+    let band = seed_depth + SUBJECT_BAND_MM as f64;
+    let keep: Vec<bool> = comps.iter().map(|c| c.0 >= 20 && c.1 < band).collect();
+    Ok(label
+        .iter()
+        .map(|&l| l != u32::MAX && keep[l as usize])
+        .collect())
 }
+
+/// How far behind the nearest large region the subject may still reach (mm): a T-pose turned
+/// sideways is about an arm's length deep; the wall behind stands farther.
+pub const SUBJECT_BAND_MM: f32 = 900.0;

@@ -1,0 +1,523 @@
+//! `avatar scan`, step by step on small synthetic inputs (a sphere and a box on a floor), and end
+//! to end on a synthetic person.
+
+use avatar::geom::{Calibration, Intrinsics};
+use avatar::io::depth::DepthFrame;
+use avatar::mesh::Mesh;
+use avatar::render::{DepthTile, View, render_depth};
+use avatar::scan::{self, fuse, segment, surface, tsdf::Tsdf};
+use avatar::synth::noise::SensorNoise;
+use avatar::synth::scene::CameraPlacement;
+use nalgebra::{Point3, Rotation3, Vector3};
+use rand::SeedableRng;
+
+fn icosphere(centre: Point3<f32>, r: f32, levels: usize) -> Mesh {
+    let t = (1.0 + 5f32.sqrt()) / 2.0;
+    let mut p: Vec<Vector3<f32>> = [
+        (-1.0, t, 0.0),
+        (1.0, t, 0.0),
+        (-1.0, -t, 0.0),
+        (1.0, -t, 0.0),
+        (0.0, -1.0, t),
+        (0.0, 1.0, t),
+        (0.0, -1.0, -t),
+        (0.0, 1.0, -t),
+        (t, 0.0, -1.0),
+        (t, 0.0, 1.0),
+        (-t, 0.0, -1.0),
+        (-t, 0.0, 1.0),
+    ]
+    .iter()
+    .map(|&(x, y, z)| Vector3::new(x, y, z).normalize())
+    .collect();
+    let mut f: Vec<[u32; 3]> = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    for _ in 0..levels {
+        let mut mid = std::collections::HashMap::new();
+        let mut nf = Vec::new();
+        for t in &f {
+            let mut m = |a: u32, b: u32| {
+                *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
+                    p.push(((p[a as usize] + p[b as usize]) / 2.0).normalize());
+                    (p.len() - 1) as u32
+                })
+            };
+            let (ab, bc, ca) = (m(t[0], t[1]), m(t[1], t[2]), m(t[2], t[0]));
+            nf.extend([[t[0], ab, ca], [t[1], bc, ab], [t[2], ca, bc], [ab, bc, ca]]);
+        }
+        f = nf;
+    }
+    Mesh {
+        positions: p.iter().map(|v| centre + v * r).collect(),
+        triangles: f,
+        ..Mesh::default()
+    }
+}
+
+fn append(a: &mut Mesh, b: &Mesh) {
+    let base = a.positions.len() as u32;
+    a.positions.extend(&b.positions);
+    a.triangles
+        .extend(b.triangles.iter().map(|t| t.map(|i| i + base)));
+}
+
+/// A box (400 x 500 x 300 mm) on the floor, turned 30 degrees so each face shows in two views,
+/// with a sphere (r 180) on it, off-centre so that turning matters.
+fn object() -> Mesh {
+    let mut m = Mesh::cuboid(
+        Point3::new(0.0, 250.0, 0.0),
+        Vector3::new(400.0, 500.0, 300.0),
+    );
+    let r = box_turn();
+    for p in &mut m.positions {
+        *p = r * *p;
+    }
+    append(&mut m, &icosphere(Point3::new(60.0, 650.0, 20.0), 180.0, 4));
+    m
+}
+
+fn box_turn() -> Rotation3<f32> {
+    Rotation3::from_axis_angle(&Vector3::y_axis(), 30f32.to_radians())
+}
+
+fn object_distance(p: &Point3<f32>) -> f32 {
+    let local = box_turn().inverse() * p;
+    let q = (local - Point3::new(0.0, 250.0, 0.0)).abs() - Vector3::new(200.0, 250.0, 150.0);
+    let b = q.sup(&Vector3::zeros()).norm() + q.x.max(q.y).max(q.z).min(0.0);
+    let s = (p - Point3::new(60.0, 650.0, 20.0)).norm() - 180.0;
+    b.min(s)
+}
+
+/// Depth of the object turned by `turn_deg` on a floor with a wall, seen from `camera`.
+fn view_depth(camera: &CameraPlacement, turn_deg: f32, calib: &Calibration) -> DepthFrame {
+    let mut scene = Mesh::default();
+    let rot = Rotation3::from_axis_angle(&Vector3::y_axis(), turn_deg.to_radians());
+    let mut obj = object();
+    for p in &mut obj.positions {
+        *p = rot * *p;
+    }
+    append(&mut scene, &obj);
+    // Floor and back wall, as two big quads each split into a grid.
+    let mut room = Mesh::default();
+    for (o, u, v) in [
+        (
+            Point3::new(-3000.0, 0.0, -1500.0),
+            Vector3::new(6000.0, 0.0, 0.0),
+            Vector3::new(0.0, 0.0, 4500.0),
+        ),
+        (
+            Point3::new(-3000.0, 0.0, -1500.0),
+            Vector3::new(6000.0, 0.0, 0.0),
+            Vector3::new(0.0, 3000.0, 0.0),
+        ),
+    ] {
+        let base = room.positions.len() as u32;
+        let n = 12;
+        for j in 0..=n {
+            for i in 0..=n {
+                room.positions
+                    .push(o + u * (i as f32 / n as f32) + v * (j as f32 / n as f32));
+            }
+        }
+        for j in 0..n {
+            for i in 0..n {
+                let a = base + j * (n + 1) + i;
+                room.triangles
+                    .extend([[a, a + 1, a + n + 2], [a, a + n + 2, a + n + 1]]);
+            }
+        }
+    }
+    append(&mut scene, &room);
+    let cw = camera.camera_from_world();
+    for p in &mut scene.positions {
+        *p = cw.transform_point(p);
+    }
+    let mut tile = DepthTile::new();
+    render_depth(
+        &scene.positions,
+        &scene.triangles,
+        &View::full(calib).unwrap(),
+        &mut tile,
+    );
+    tile.to_frame()
+}
+
+fn camera() -> CameraPlacement {
+    CameraPlacement::aimed(1100.0, 1800.0, 450.0)
+}
+
+#[test]
+fn fusing_noisy_frames_averages_the_noise_away_and_flags_motion() {
+    let calib = Calibration::default();
+    let clean = view_depth(&camera(), 0.0, &calib);
+    let noise = SensorNoise {
+        edge_dropout: 0.0,
+        ..SensorNoise::default()
+    };
+    let frames: Vec<DepthFrame> = (0..20)
+        .map(|i| {
+            let mut d = clean.clone();
+            noise.apply(
+                &mut d,
+                &calib.intrinsics,
+                &mut rand_chacha::ChaCha8Rng::seed_from_u64(i),
+            );
+            d
+        })
+        .collect();
+    let fused = fuse::fuse_frames(&frames).unwrap();
+    // The object, 1.6-2.1 m away: one frame has sigma ~4-6 mm there; twenty average to ~1.1-1.4
+    // mm (a mean absolute error of ~0.9-1.1 mm).
+    let errs: Vec<f32> = clean
+        .mm
+        .iter()
+        .zip(&fused.depth.mm)
+        .filter(|(c, f)| **c > 0.0 && **c < 2100.0 && **f > 0.0)
+        .map(|(c, f)| (c - f).abs())
+        .collect();
+    let mean = errs.iter().sum::<f32>() / errs.len() as f32;
+    assert!(
+        errs.len() > 20_000 && mean < 1.3,
+        "mean fused error {mean} mm over {}",
+        errs.len()
+    );
+    assert!(fuse::fuse_frames(&[]).is_err());
+    let small = DepthFrame::zeros(10, 10);
+    let e = fuse::fuse_frames(&[clean.clone(), small])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("frame 1 is 10x10"), "{e}");
+}
+
+#[test]
+fn floor_and_subject_are_found() {
+    let calib = Calibration::default();
+    let k = calib.intrinsics;
+    let depth = view_depth(&camera(), 0.0, &calib);
+    let pts: Vec<Point3<f32>> = (0..depth.mm.len())
+        .filter(|&i| depth.mm[i] > 0.0)
+        .map(|i| k.backproject((i % 640) as f32, (i / 640) as f32, depth.mm[i]))
+        .collect();
+    let floor = segment::fit_floor(&pts).unwrap();
+    // The true floor in the camera frame: world y = 0.
+    let cw = camera().camera_from_world();
+    let true_up = cw.transform_vector(&Vector3::y());
+    assert!(
+        floor.normal.angle(&true_up).to_degrees() < 0.5,
+        "{}",
+        floor.normal
+    );
+    let origin_cam = cw.transform_point(&Point3::origin());
+    assert!(floor.signed_distance(&origin_cam).abs() < 3.0);
+    let mask = segment::segment_subject(&depth, &k, &floor).unwrap();
+    let w_from_c = cw.try_inverse().unwrap();
+    let (mut tp, mut fp, mut fneg) = (0, 0, 0);
+    for (i, (&masked, &z)) in mask.iter().zip(&depth.mm).enumerate() {
+        if z <= 0.0 {
+            continue;
+        }
+        let p = w_from_c.transform_point(&k.backproject((i % 640) as f32, (i / 640) as f32, z));
+        let on_object = object_distance(&p).abs() < 5.0 && p.y > 16.0;
+        match (masked, on_object) {
+            (true, true) => tp += 1,
+            (true, false) => fp += 1,
+            (false, true) => fneg += 1,
+            _ => {}
+        }
+    }
+    assert!(fp * 100 < tp && fneg * 50 < tp, "tp {tp} fp {fp} fn {fneg}");
+}
+
+#[test]
+fn tsdf_raycast_reproduces_the_integrated_depth() {
+    let calib = Calibration::default();
+    let k = calib.intrinsics;
+    let depth = view_depth(&camera(), 0.0, &calib);
+    let cw = camera().camera_from_world();
+    let mut vol = Tsdf::new(
+        Point3::new(-400.0, -20.0, -400.0),
+        Point3::new(400.0, 900.0, 400.0),
+        5.0,
+        20.0,
+    );
+    vol.integrate(&depth, &depth, &k, &cw);
+    let map = vol.raycast(&k, &cw, 1);
+    let (mut n, mut sum) = (0, 0.0f32);
+    let mut errs = Vec::new();
+    for (i, c) in map.cells.iter().enumerate() {
+        let Some((p, _)) = c else { continue };
+        let z = cw.transform_point(p).z;
+        let d = depth.mm[i];
+        if d > 0.0
+            && object_distance(&cw.try_inverse().unwrap().transform_point(&k.backproject(
+                (i % 640) as f32,
+                (i / 640) as f32,
+                d,
+            )))
+            .abs()
+                < 2.0
+        {
+            let e = (z - d).abs();
+            errs.push(e);
+            sum += e;
+            n += 1;
+        }
+    }
+    assert!(n > 10_000, "{n} object pixels raycast");
+    assert!(sum / (n as f32) < 0.5, "mean {} mm", sum / n as f32);
+    errs.sort_by(|a, b| a.total_cmp(b));
+    let p99 = errs[errs.len() * 99 / 100];
+    assert!(
+        p99 < 3.0,
+        "99th percentile {p99} mm (grazing silhouette pixels are the rest)"
+    );
+}
+
+fn write_scan(dir: &std::path::Path, noisy: bool, frames: usize) {
+    let calib = Calibration::default();
+    let mut w = avatar::io::sequence::ScanWriter::create(dir, &calib).unwrap();
+    for view in 0..4 {
+        let clean = view_depth(&camera(), 90.0 * view as f32, &calib);
+        for f in 0..frames {
+            let mut d = clean.clone();
+            if noisy {
+                SensorNoise::default().apply(
+                    &mut d,
+                    &calib.intrinsics,
+                    &mut rand_chacha::ChaCha8Rng::seed_from_u64((view * 100 + f) as u64),
+                );
+            }
+            w.write_frame(
+                view,
+                f,
+                Some(&image::RgbImage::from_pixel(
+                    640,
+                    480,
+                    image::Rgb([200, 100, 50]),
+                )),
+                &d,
+            )
+            .unwrap();
+        }
+    }
+    w.finish(None, None).unwrap();
+}
+
+#[test]
+fn four_views_of_a_box_and_sphere_register_and_close_into_one_surface() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan_dir = dir.path().join("scan");
+    write_scan(&scan_dir, true, 8);
+    let folder = avatar::io::sequence::ScanFolder::open(&scan_dir).unwrap();
+    let (mesh, report) =
+        scan::reconstruct(&folder, &scan::ScanOptions::default(), &|_| {}).unwrap();
+    for (v, want) in report.views.iter().zip([0.0, 90.0, 180.0, 270.0]) {
+        assert!(v.fused, "view {} not fused: {v:?}", v.view);
+        assert!(
+            (v.turn_deg - want).abs() < 0.5,
+            "view {} turn {} deg",
+            v.view,
+            v.turn_deg
+        );
+    }
+    assert!(
+        mesh.topology().is_watertight_manifold(),
+        "{:?}",
+        mesh.topology()
+    );
+    // Back into the world frame of the object (turn axis at the origin) through view 0's camera.
+    let a2c = nalgebra::Matrix4::from_row_slice(&report.avatar_to_view0_camera);
+    let w_from_c = camera().camera_from_world().try_inverse().unwrap();
+    let mut d: Vec<f32> = mesh
+        .positions
+        .iter()
+        .map(|p| object_distance(&(w_from_c * a2c).transform_point(p)).abs())
+        .collect();
+    d.sort_by(|a, b| a.total_cmp(b));
+    let mean = d.iter().sum::<f32>() / d.len() as f32;
+    let p95 = d[d.len() * 95 / 100];
+    // Noise is ~1 mm after fusion; the box's sharp edges round off by a voxel or two.
+    assert!(
+        mean < 3.0 && p95 < 7.0,
+        "distance to the true object: mean {mean:.2} mm, p95 {p95:.2} mm"
+    );
+}
+
+#[test]
+fn one_view_still_gives_a_closed_surface() {
+    let calib = Calibration::default();
+    let k = calib.intrinsics;
+    let depth = view_depth(&camera(), 0.0, &calib);
+    let cw = camera().camera_from_world();
+    let mut vol = Tsdf::new(
+        Point3::new(-400.0, -20.0, -400.0),
+        Point3::new(400.0, 900.0, 400.0),
+        5.0,
+        20.0,
+    );
+    let pts: Vec<Point3<f32>> = (0..depth.mm.len())
+        .filter(|&i| depth.mm[i] > 0.0)
+        .map(|i| k.backproject((i % 640) as f32, (i / 640) as f32, depth.mm[i]))
+        .collect();
+    let floor = segment::fit_floor(&pts).unwrap();
+    let mask = segment::segment_subject(&depth, &k, &floor).unwrap();
+    let mut subject = depth.clone();
+    for (v, m) in subject.mm.iter_mut().zip(&mask) {
+        if !m {
+            *v = 0.0;
+        }
+    }
+    vol.integrate(&subject, &depth, &k, &cw);
+    let mesh = surface::extract_surface(&vol, 0.0, &surface::SurfaceOptions::default());
+    assert!(
+        mesh.topology().is_watertight_manifold(),
+        "{:?}",
+        mesh.topology()
+    );
+    // Where the camera saw the object, the surface lies on it.
+    let seen: Vec<f32> = mesh
+        .positions
+        .iter()
+        .filter(|p| {
+            let c = cw.transform_point(p);
+            k.project(&c).is_some_and(|px| {
+                let d = subject.at(px.x.round() as u32, px.y.round() as u32);
+                d > 0.0 && (d - c.z).abs() < 5.0
+            })
+        })
+        .map(|p| object_distance(p).abs())
+        .collect();
+    let mean = seen.iter().sum::<f32>() / seen.len().max(1) as f32;
+    assert!(
+        seen.len() > 5000 && mean < 1.0,
+        "seen surface: {} vertices, mean {mean:.2} mm",
+        seen.len()
+    );
+}
+
+#[test]
+fn bad_scans_fail_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    // An empty room: no subject.
+    let calib = Calibration::default();
+    let mut w =
+        avatar::io::sequence::ScanWriter::create(&dir.path().join("empty"), &calib).unwrap();
+    let k: Intrinsics = calib.intrinsics;
+    let mut floor_only = DepthFrame::zeros(640, 480);
+    let cw = camera().camera_from_world();
+    let wc = cw.try_inverse().unwrap();
+    for v in 0..480u32 {
+        for u in 0..640u32 {
+            // Ray-floor intersection.
+            let ray = wc.transform_vector(&k.backproject(u as f32, v as f32, 1.0).coords);
+            let eye = wc.transform_point(&Point3::origin());
+            if ray.y < -1e-3 {
+                let t = -eye.y / ray.y;
+                let z = cw.transform_point(&(eye + ray * t)).z;
+                if z < 6000.0 {
+                    floor_only.mm[(v * 640 + u) as usize] = z;
+                }
+            }
+        }
+    }
+    for view in 0..4 {
+        w.write_frame(view, 0, None, &floor_only).unwrap();
+    }
+    w.finish(None, None).unwrap();
+    let folder = avatar::io::sequence::ScanFolder::open(&dir.path().join("empty")).unwrap();
+    let e = scan::reconstruct(&folder, &scan::ScanOptions::default(), &|_| {}).unwrap_err();
+    assert!(format!("{e:#}").contains("no subject"), "{e:#}");
+}
+
+/// `avatar synth scan` then `avatar scan`, through the binary: a watertight surface within the
+/// issue's accuracy bounds, turns within half a degree.
+#[test]
+fn scan_runs_end_to_end_on_a_synthetic_person() {
+    use avatar::mesh::distance::{SurfaceIndex, sample_surface, summary};
+    let dir = tempfile::tempdir().unwrap();
+    let (scan_dir, out) = (dir.path().join("f1"), dir.path().join("f1.ply"));
+    let bin = env!("CARGO_BIN_EXE_avatar");
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(bin).args(args).output().unwrap();
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    run(&[
+        "synth",
+        "scan",
+        "--person",
+        "F1",
+        "--frames",
+        "4",
+        "-o",
+        scan_dir.to_str().unwrap(),
+    ]);
+    let said = run(&[
+        "scan",
+        scan_dir.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        said.contains("watertight") && !said.contains("NOT"),
+        "{said}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("f1.scan.json")).unwrap())
+            .unwrap();
+    for (v, want) in json["views"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip([0.0, 90.0, 180.0, 270.0])
+    {
+        let turn = v["turn_deg"].as_f64().unwrap();
+        assert!((turn - want).abs() < 0.5, "turn {turn} vs {want}");
+    }
+    let m: Vec<f32> = json["avatar_to_view0_camera"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
+    let a2c = nalgebra::Matrix4::from_row_slice(&m);
+    let mut ours = avatar::io::ply::read(&out).unwrap();
+    assert!(ours.topology().is_watertight_manifold());
+    assert!(ours.colors.is_some());
+    for p in &mut ours.positions {
+        *p = a2c.transform_point(p);
+    }
+    let gt = avatar::io::ply::read(&scan_dir.join("groundTruth.ply")).unwrap();
+    let mut d = SurfaceIndex::new(&gt).distances(&sample_surface(&ours, 4.0));
+    d.extend(SurfaceIndex::new(&ours).distances(&sample_surface(&gt, 4.0)));
+    let (mean, p95) = summary(d);
+    // Four frames a view is noisier than the benchmark's thirty: the bounds still hold.
+    assert!(
+        mean < 2.5 && p95 < 9.0,
+        "Chamfer mean {mean:.2} mm, p95 {p95:.2} mm"
+    );
+}
