@@ -143,7 +143,9 @@ pub fn motion_poses(
     Ok((place(seq, options.face_camera), notes))
 }
 
-/// Centres the motion's root over the origin and turns it to face +Z on average.
+/// Centres the motion's root over the origin and turns it to face +Z on average, unless the
+/// motion travels more than a metre: then its main direction of travel is turned across the
+/// view, so the person stays 2.5-3.5 m from the camera.
 fn place(mut seq: PoseSequence, face_camera: bool) -> PoseSequence {
     let n = seq.poses.len() as f32;
     let centre = seq
@@ -156,16 +158,34 @@ fn place(mut seq: PoseSequence, face_camera: bool) -> PoseSequence {
         .iter()
         .map(|p| p.orientation * Vector3::z())
         .fold(Vector3::zeros(), |a, f| a + Vector3::new(f.x, 0.0, f.z));
-    let yaw = if face_camera && heading.norm() > 1e-3 {
+    // Principal horizontal direction of the root's travel.
+    let (mut sxx, mut sxz, mut szz) = (0.0f32, 0.0f32, 0.0f32);
+    for p in &seq.poses {
+        let (x, z) = (p.root_mm.x - centre.x, p.root_mm.z - centre.z);
+        sxx += x * x;
+        sxz += x * z;
+        szz += z * z;
+    }
+    let t = 0.5 * (2.0 * sxz).atan2(sxx - szz);
+    let dir = Vector3::new(t.cos(), 0.0, t.sin());
+    let (lo, hi) = seq
+        .poses
+        .iter()
+        .map(|p| (p.root_mm - centre).dot(&dir))
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    let yaw = if face_camera && hi - lo > 1000.0 {
+        dir.z.atan2(dir.x)
+    } else if face_camera && heading.norm() > 1e-3 {
         -heading.x.atan2(heading.z)
     } else {
         0.0
     };
     let turn = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), yaw);
     for p in &mut seq.poses {
-        let mut r = p.root_mm - Vector3::new(centre.x, 0.0, centre.z);
-        r = turn * r;
-        p.root_mm = r;
+        let r = p.root_mm - Vector3::new(centre.x, 0.0, centre.z);
+        p.root_mm = turn * r;
         p.orientation = turn * p.orientation;
     }
     seq
