@@ -94,28 +94,45 @@ pub fn reconstruct(
     let mut fused = Vec::new();
     let mut colours = Vec::new();
     for (vi, view) in scan.views.iter().enumerate() {
+        // Depth of every frame (decoded in parallel); colour only from the first, which is all
+        // the colouring step uses.
+        use rayon::prelude::*;
+        let unit = scan.calibration.depth_unit_mm;
+        let read: Vec<Result<crate::io::depth::DepthFrame>> = (0..view.len())
+            .into_par_iter()
+            .map(|fi| {
+                let path = view.depth_path(fi).context("missing depth path")?;
+                crate::io::depth::read(path, unit)
+            })
+            .collect();
         let mut frames = Vec::new();
-        let mut colour = None;
-        for (fi, f) in view.frames().enumerate() {
+        for (fi, f) in read.into_iter().enumerate() {
             match f {
-                Ok(f) => {
-                    if (f.depth.width, f.depth.height) != (k.width, k.height) {
+                Ok(d) => {
+                    if (d.width, d.height) != (k.width, k.height) {
                         bail!(
                             "view{vi} frame {fi} is {}x{}, but the calibration says {}x{}",
-                            f.depth.width,
-                            f.depth.height,
+                            d.width,
+                            d.height,
                             k.width,
                             k.height
                         );
                     }
-                    if colour.is_none() {
-                        colour = f.color;
-                    }
-                    frames.push(f.depth);
+                    frames.push(d);
                 }
                 Err(e) => warnings.push(format!("view{vi}: skipped a frame: {e:#}")),
             }
         }
+        let colour = match view.color_path(0) {
+            Some(p) => match crate::io::depth::read_color(p) {
+                Ok(c) => Some(c),
+                Err(e) => {
+                    warnings.push(format!("view{vi}: no colour: {e:#}"));
+                    None
+                }
+            },
+            None => None,
+        };
         let fv = fuse::fuse_frames(&frames).with_context(|| format!("{}", view.dir().display()))?;
         fused.push(fv);
         colours.push(colour);
@@ -167,14 +184,14 @@ pub fn reconstruct(
     let subject0: Vec<Point3<f32>> = masked_points(&fused[0].depth, &masks[0], &k);
     let centroid =
         subject0.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / subject0.len().max(1) as f32;
-    let axis_guess =
-        estimate_axis(&fused, &masks, &k, &up, options.turn_deg).unwrap_or_else(|| {
-            // One view only: the axis stands about a half torso depth behind the front surface.
-            let mut depths: Vec<f32> = subject0.iter().map(|p| p.z).collect();
-            depths.sort_by(|a, b| a.total_cmp(b));
-            let front = depths.get(depths.len() / 4).copied().unwrap_or(centroid.z);
-            Point3::new(centroid.x, centroid.y, front + 110.0)
-        });
+    let estimate = estimate_axis(&fused, &masks, &k, &up, options.turn_deg);
+    let axis_guess = estimate.map(|e| e.0).unwrap_or_else(|| {
+        // One view only: the axis stands about a half torso depth behind the front surface.
+        let mut depths: Vec<f32> = subject0.iter().map(|p| p.z).collect();
+        depths.sort_by(|a, b| a.total_cmp(b));
+        let front = depths.get(depths.len() / 4).copied().unwrap_or(centroid.z);
+        Point3::new(centroid.x, centroid.y, front + 110.0)
+    });
     let origin = axis_guess - up * floor.signed_distance(&axis_guess);
     let to_camera = -origin.coords;
     let z_axis = (to_camera - up * up.dot(&to_camera)).normalize();
@@ -207,9 +224,13 @@ pub fn reconstruct(
         bail!("view0: no subject pixels");
     }
     let height = hi.y.max(100.0);
-    let half_depth = 450.0f32.max(0.25 * height);
-    let lo = Point3::new(lo.x - 80.0, -30.0, -half_depth);
-    let hi = Point3::new(hi.x + 80.0, height + 80.0, half_depth);
+    // Depth: what views 0 and 2 say lies before and behind the axis, with a margin; without
+    // them, a generous slab.
+    let (front, back) = estimate
+        .map(|e| (e.1 + 80.0, e.2 + 80.0))
+        .unwrap_or((450.0f32.max(0.25 * height), 450.0f32.max(0.25 * height)));
+    let lo = Point3::new(lo.x - 80.0, -30.0, -back);
+    let hi = Point3::new(hi.x + 80.0, height + 80.0, front);
     let mut volume = tsdf::Tsdf::new(lo, hi, options.voxel_mm, options.truncation_mm);
     let t = Instant::now();
     progress("integrating view 0");
@@ -418,7 +439,7 @@ fn estimate_axis(
     k: &Intrinsics,
     up: &Vector3<f32>,
     turn_deg: f32,
-) -> Option<Point3<f32>> {
+) -> Option<(Point3<f32>, f32, f32)> {
     if fused.len() < 3 || (turn_deg - 90.0).abs() > 1e-3 {
         return None;
     }
@@ -446,7 +467,11 @@ fn estimate_axis(
     let az = (z0 + z2 + (x1b - x1a)) / 2.0;
     // Height along `up` does not matter (the axis is vertical): keep view 0's mean.
     let h = mean0.dot(up);
-    Some(Point3::from(x_dir * ax + z_dir * az + up * h))
+    let (front, back) = (az - z0, az - z2);
+    if !(front > 0.0 && back > 0.0 && front < 2000.0 && back < 2000.0) {
+        return None;
+    }
+    Some((Point3::from(x_dir * ax + z_dir * az + up * h), front, back))
 }
 
 fn masked_depth(d: &crate::io::depth::DepthFrame, mask: &[bool]) -> crate::io::depth::DepthFrame {

@@ -157,10 +157,10 @@ pub fn extract_surface(tsdf: &Tsdf, floor_y_mm: f32, options: &SurfaceOptions) -
         target,
         weight,
     }];
-    while levels.len() < 5
+    while levels.len() < 6
         && levels
             .last()
-            .is_some_and(|l| l.dims.iter().all(|&d| d > 12))
+            .is_some_and(|l| l.dims.iter().all(|&d| d > 6) && l.dims.iter().any(|&d| d > 24))
     {
         let next = downsample(levels.last().expect("non-empty"));
         levels.push(next);
