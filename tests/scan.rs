@@ -521,3 +521,41 @@ fn scan_runs_end_to_end_on_a_synthetic_person() {
         "Chamfer mean {mean:.2} mm, p95 {p95:.2} mm"
     );
 }
+
+/// A subject that moves during a view is reported (the per-pixel spread gives it away).
+#[test]
+fn a_subject_that_moved_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan_dir = dir.path().join("moved");
+    let calib = Calibration::default();
+    let mut w = avatar::io::sequence::ScanWriter::create(&scan_dir, &calib).unwrap();
+    for view in 0..4 {
+        for f in 0..6 {
+            // View 0 wobbles by 8 degrees between frames.
+            let wobble = if view == 0 && f % 2 == 1 { 8.0 } else { 0.0 };
+            let d = view_depth(&camera(), 90.0 * view as f32 + wobble, &calib);
+            w.write_frame(view, f, None, &d).unwrap();
+        }
+    }
+    w.finish(None, None).unwrap();
+    let folder = avatar::io::sequence::ScanFolder::open(&scan_dir).unwrap();
+    let (_, report) = scan::reconstruct(&folder, &scan::ScanOptions::default(), &|_| {}).unwrap();
+    assert!(
+        report.views[0].moving_fraction > 0.03,
+        "{:?}",
+        report.views[0]
+    );
+    assert!(
+        report.views[1].moving_fraction < 0.01,
+        "{:?}",
+        report.views[1]
+    );
+    assert!(
+        report
+            .warnings
+            .iter()
+            .any(|w| w.contains("view0") && w.contains("move")),
+        "{:?}",
+        report.warnings
+    );
+}

@@ -26,8 +26,10 @@ pub struct Args {
     /// Nominal turn between views (degrees); both directions are tried.
     #[arg(long, default_value_t = 90.0)]
     pub turn: f32,
-    /// Simplify the surface to at most this many triangles (0 keeps the full extraction).
-    #[arg(long, default_value_t = 120_000)]
+    /// Simplify the surface to at most this many triangles (quadric edge collapse); 0, the
+    /// default, keeps the full 5 mm extraction (about 700k triangles for an adult; `avatar
+    /// decimate` makes the compact tracking model from it).
+    #[arg(long, default_value_t = 0)]
     pub faces: usize,
 }
 

@@ -40,7 +40,7 @@ impl Default for ScanOptions {
             turn_deg: 90.0,
             icp: IcpCriteria::default(),
             surface: surface::SurfaceOptions::default(),
-            max_triangles: Some(120_000),
+            max_triangles: None,
         }
     }
 }
@@ -166,13 +166,13 @@ pub fn reconstruct(
             if on {
                 n += 1;
                 let sigma = 1.2 + 1.9 * (z / 1000.0 - 0.4).powi(2);
-                if fv.frames > 2 && spread > 4.0 * sigma {
+                if fv.frames > 2 && spread > 2.5 * sigma {
                     bad += 1;
                 }
             }
         }
         let frac = bad as f32 / n.max(1) as f32;
-        if frac > 0.05 {
+        if frac > 0.03 {
             warnings.push(format!("view{vi}: {:.0}% of the subject's pixels changed between frames: did the subject move?", frac * 100.0));
         }
         moving.push(frac);

@@ -148,6 +148,11 @@ pub fn extract_surface(tsdf: &Tsdf, floor_y_mm: f32, options: &SurfaceOptions) -
                 if y < floor_y_mm || border {
                     target[idx] = 1.0;
                     weight[idx] = weight[idx].max(4.0);
+                } else if weight[idx] == 0.0 && tsdf.views > 0 && tsdf.behind[idx] == tsdf.views {
+                    // Behind the surface in every view: inside the visual hull, a weak vote
+                    // for inside, so wide unseen interiors do not cave in from the floor.
+                    target[idx] = -1.0;
+                    weight[idx] = 0.25;
                 }
             }
         }
@@ -157,10 +162,10 @@ pub fn extract_surface(tsdf: &Tsdf, floor_y_mm: f32, options: &SurfaceOptions) -
         target,
         weight,
     }];
-    while levels.len() < 6
+    while levels.len() < 5
         && levels
             .last()
-            .is_some_and(|l| l.dims.iter().all(|&d| d > 6) && l.dims.iter().any(|&d| d > 24))
+            .is_some_and(|l| l.dims.iter().all(|&d| d > 12))
     {
         let next = downsample(levels.last().expect("non-empty"));
         levels.push(next);

@@ -16,6 +16,11 @@ pub struct Tsdf {
     pub dims: [usize; 3],
     pub value: Vec<f32>,
     pub weight: Vec<f32>,
+    /// Per voxel: how many integrated views saw it behind the subject's surface (beyond the
+    /// truncation band). A voxel behind the surface in every view lies inside the visual hull.
+    pub behind: Vec<u8>,
+    /// Views integrated so far.
+    pub views: u8,
 }
 
 impl Tsdf {
@@ -34,6 +39,8 @@ impl Tsdf {
             dims,
             value: vec![1.0; n],
             weight: vec![0.0; n],
+            behind: vec![0; n],
+            views: 0,
         }
     }
 
@@ -59,11 +66,13 @@ impl Tsdf {
         let trunc = self.truncation_mm;
         let (origin, voxel) = (self.origin, self.voxel_mm);
         let (w, h) = (surface.width as i64, surface.height as i64);
+        self.views = self.views.saturating_add(1);
         self.value
             .par_chunks_mut(nx * ny)
             .zip(self.weight.par_chunks_mut(nx * ny))
+            .zip(self.behind.par_chunks_mut(nx * ny))
             .enumerate()
-            .for_each(|(kz, (vals, wts))| {
+            .for_each(|(kz, ((vals, wts), behind))| {
                 for j in 0..ny {
                     for i in 0..nx {
                         let p = origin + Vector3::new(i as f32, j as f32, kz as f32) * voxel;
@@ -82,6 +91,7 @@ impl Tsdf {
                         if d > 0.0 {
                             let sdf = d - c.z;
                             if sdf < -trunc {
+                                behind[idx] = behind[idx].saturating_add(1);
                                 continue;
                             }
                             let t = (sdf / trunc).min(1.0);
