@@ -6,6 +6,27 @@
 use super::Mesh;
 use nalgebra::{Point3, Vector3};
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+
+/// A multiplicative hash for the edge keys: SipHash's DoS resistance buys nothing here and costs
+/// a third of the extraction time.
+#[derive(Default)]
+struct EdgeHasher(u64);
+
+impl Hasher for EdgeHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ b as u64).wrapping_mul(0x100_0000_01B3);
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (v ^ (v >> 29)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        self.0 ^= self.0 >> 32;
+    }
+}
 
 /// Samples of a scalar field on a regular grid, x fastest, then y, then z. Negative is inside.
 #[derive(Debug, Clone)]
@@ -91,11 +112,11 @@ pub fn extract(grid: &Grid, iso: f32) -> Mesh {
         let v = grid.values[idx] - iso;
         if v.abs() < eps { eps } else { v }
     };
-    let mut edge_vertex: HashMap<(u32, u32), u32> = HashMap::new();
+    let mut edge_vertex: HashMap<u64, u32, BuildHasherDefault<EdgeHasher>> = HashMap::default();
     let mut positions: Vec<Point3<f32>> = Vec::new();
     let mut triangles: Vec<[u32; 3]> = Vec::new();
     let mut vertex_on = |a: usize, b: usize, va: f32, vb: f32, positions: &mut Vec<Point3<f32>>| {
-        let key = (a.min(b) as u32, a.max(b) as u32);
+        let key = ((a.min(b) as u64) << 32) | a.max(b) as u64;
         *edge_vertex.entry(key).or_insert_with(|| {
             let t = va / (va - vb);
             let p = grid.point(a) + (grid.point(b) - grid.point(a)) * t;
