@@ -1,6 +1,7 @@
 //! Subcommands: one thin file each, turning flags into library calls and results into text.
 
 pub mod convert;
+pub mod decimate;
 pub mod info;
 pub mod scan;
 pub mod synth;
@@ -21,6 +22,8 @@ pub enum Command {
     Info(info::Args),
     /// Convert a model between .ply, .obj, .glb and .tri (by extension).
     Convert(convert::Args),
+    /// Simplify a model by quadric edge collapse into a compact .tri (rig carried).
+    Decimate(decimate::Args),
     /// Fuse four T-pose views of a person into one watertight, coloured surface.
     Scan(scan::Args),
     /// Make synthetic scans and RGBD sequences of the built-in bodies, with exact ground truth.
@@ -32,6 +35,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Info(args) => info::run(&args),
         Command::Convert(args) => convert::run(&args),
+        Command::Decimate(args) => decimate::run(&args),
         Command::Scan(args) => scan::run(&args),
         Command::Synth(args) => synth::run(&args),
     }
