@@ -682,9 +682,11 @@ fn bench_dir() -> Option<std::path::PathBuf> {
         .map(std::path::PathBuf::from)
 }
 
-/// Writes the benchmark's inputs into `$AVATAR_BENCH_OUT`: the built-in body M1 tessellated to
-/// 200k triangles (`body200k.tri` rigged, `body200k.ply` the same mesh), and when the MakeHuman
-/// assets are installed, the female MakeHuman body after one Loop subdivision (`mh107k.*`).
+/// Writes the benchmark's inputs into `$AVATAR_BENCH_OUT`: the built-in body M1 as extracted on a
+/// 9.3 mm grid (about 200k triangles, not decimated: marching tetrahedra's slivers included;
+/// `$AVATAR_BENCH_GRID_MM` changes the step), as `body200k.tri` (rigged) and `body200k.ply`, and
+/// when the MakeHuman assets are installed, the female MakeHuman body after one Loop subdivision
+/// (`mh107k.*`).
 #[test]
 #[ignore = "benchmark input writer: AVATAR_BENCH_OUT=dir, run by pipeline/bench-decimate"]
 fn write_bench_inputs() {
@@ -698,8 +700,11 @@ fn write_bench_inputs() {
     let body = BodyField::new(&Preset::M1.shape(), Style::Smooth)
         .unwrap()
         .build(&BuildOptions {
-            grid_mm: 4.0,
-            triangles: Some(200_000),
+            grid_mm: std::env::var("AVATAR_BENCH_GRID_MM")
+                .ok()
+                .and_then(|g| g.parse().ok())
+                .unwrap_or(9.3),
+            triangles: None,
         })
         .unwrap();
     eprintln!(
@@ -842,4 +847,376 @@ fn loop_subdivide(model: &Model) -> Model {
         }
     });
     Model { mesh: out, rig }
+}
+
+/// One direction of a Hausdorff distance: mean over area-uniform samples of `from`, max over
+/// those and `from`'s vertices, of the exact distance to `to`'s surface (mm).
+fn one_way(from: &Mesh, to: &Mesh, spacing_mm: f32) -> (f64, f64) {
+    use avatar::mesh::distance::{SurfaceIndex, sample_surface};
+    let index = SurfaceIndex::new(to);
+    let samples = sample_surface(from, spacing_mm);
+    let d = index.distances(&samples);
+    let mean = d.iter().map(|&x| f64::from(x)).sum::<f64>() / d.len().max(1) as f64;
+    let max = d
+        .iter()
+        .chain(&index.distances(&from.positions))
+        .fold(0.0f64, |m, &x| m.max(f64::from(x)));
+    (mean, max)
+}
+
+/// Symmetric Hausdorff distance between two surfaces, sampled both ways.
+#[derive(Debug, Clone, Copy)]
+struct Hausdorff {
+    /// Mean of the two one-way means, mm.
+    mean_mm: f64,
+    /// Largest distance either way, mm.
+    max_mm: f64,
+    /// From `a` to `b` and from `b` to `a`: (mean, max).
+    ab: (f64, f64),
+    ba: (f64, f64),
+}
+
+fn hausdorff(a: &Mesh, b: &Mesh, spacing_mm: f32) -> Hausdorff {
+    let (ab, ba) = rayon::join(|| one_way(a, b, spacing_mm), || one_way(b, a, spacing_mm));
+    Hausdorff {
+        mean_mm: (ab.0 + ba.0) / 2.0,
+        max_mm: ab.1.max(ba.1),
+        ab,
+        ba,
+    }
+}
+
+/// Sample spacing that puts about `n` samples on `mesh`.
+fn spacing_for(mesh: &Mesh, n: f64) -> f32 {
+    (area(mesh) / n).sqrt() as f32
+}
+
+/// Measures the pairs listed in `$AVATAR_BENCH_OUT/measure.txt` (lines `reference candidate`)
+/// into `measure.json`: the benchmark's one error measurement, the same for every simplifier.
+#[test]
+#[ignore = "benchmark measurement: AVATAR_BENCH_OUT=dir, run by pipeline/bench-decimate"]
+fn bench_measure() {
+    let Some(dir) = bench_dir() else {
+        eprintln!("AVATAR_BENCH_OUT is not set: nothing measured");
+        return;
+    };
+    let list = std::fs::read_to_string(dir.join("measure.txt")).unwrap();
+    let mut results = Vec::new();
+    let mut meshes: HashMap<String, Mesh> = HashMap::new();
+    let mut load = |p: &str| -> Mesh {
+        meshes
+            .entry(p.to_string())
+            .or_insert_with(|| {
+                avatar::io::model::load(std::path::Path::new(p))
+                    .unwrap()
+                    .mesh
+            })
+            .clone()
+    };
+    for line in list.lines().filter(|l| !l.trim().is_empty()) {
+        let (r, c) = line.trim().split_once(' ').unwrap();
+        let (reference, candidate) = (load(r), load(c));
+        let samples: f64 = std::env::var("AVATAR_BENCH_SAMPLES")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(5.0e5);
+        let spacing = spacing_for(&reference, samples);
+        let h = hausdorff(&reference, &candidate, spacing);
+        eprintln!("{c}: mean {:.3} max {:.3} mm", h.mean_mm, h.max_mm);
+        results.push(serde_json::json!({
+            "reference": r, "candidate": c,
+            "triangles": candidate.triangle_count(),
+            "mean_mm": h.mean_mm, "max_mm": h.max_mm,
+            "in_to_out": [h.ab.0, h.ab.1], "out_to_in": [h.ba.0, h.ba.1],
+            "spacing_mm": spacing,
+            "watertight_manifold": candidate.topology().is_watertight_manifold(),
+        }));
+    }
+    let text = serde_json::to_string_pretty(&results).unwrap();
+    std::fs::write(dir.join("measure.json"), text).unwrap();
+}
+
+// ---------------------------------------------------------------------------------------------
+// Skinning survives decimation.
+
+/// `n` poses with every angle uniform within its Table 5.1 limits, from a seeded generator.
+fn seeded_poses(n: usize, seed: u64) -> Vec<avatar::body::human::Pose> {
+    use avatar::body::human::Pose;
+    use avatar::body::pose::ANGLE_LIMITS;
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let mut p = Pose::rest(Vector3::zeros(), nalgebra::UnitQuaternion::identity());
+            for (a, &(lo, hi)) in p.angles.iter_mut().zip(&ANGLE_LIMITS) {
+                *a = rng.random_range(lo..=hi);
+            }
+            p
+        })
+        .collect()
+}
+
+/// The model's mesh skinned into `pose` (dual quaternions, as the tracker renders it).
+fn posed(model: &Model, pose: &avatar::body::human::Pose) -> Mesh {
+    use avatar::body::human::PoseMap;
+    use avatar::body::skinning::{Blend, Skinner};
+    let rig = model.rig.as_ref().expect("a rigged model");
+    let map = PoseMap::new(&rig.skeleton).unwrap();
+    let mut globals = Vec::new();
+    map.globals_into(&rig.skeleton, pose, &mut globals);
+    let mut positions = Vec::new();
+    Skinner::new().skin(
+        rig,
+        &model.mesh.positions,
+        &globals,
+        Blend::DualQuaternion,
+        &mut positions,
+    );
+    Mesh {
+        positions,
+        triangles: model.mesh.triangles.clone(),
+        ..Mesh::default()
+    }
+}
+
+/// How a decimated model skins against the full one: symmetric Hausdorff distances at rest and
+/// per pose, how far the decimated vertices land from the posed full surface, and, for scale,
+/// the distance of the posed full surface to its own decimation to the same face count (the
+/// best a single mesh could do in that pose).
+struct SkinningFigures {
+    rest: Hausdorff,
+    posed: Vec<Hausdorff>,
+    /// Per pose: the largest distance of a posed decimated vertex to the posed full surface.
+    vertex_max_mm: Vec<f64>,
+    /// Per pose: the mean figure of the posed full mesh decimated directly.
+    direct_mean_mm: Vec<f64>,
+}
+
+impl SkinningFigures {
+    fn mean_of(v: impl Iterator<Item = f64>) -> f64 {
+        let v: Vec<f64> = v.collect();
+        v.iter().sum::<f64>() / v.len().max(1) as f64
+    }
+
+    fn posed_mean_mm(&self) -> f64 {
+        Self::mean_of(self.posed.iter().map(|h| h.mean_mm))
+    }
+
+    fn worst_posed_mean_mm(&self) -> f64 {
+        self.posed.iter().map(|h| h.mean_mm).fold(0.0, f64::max)
+    }
+
+    fn worst_posed_max_mm(&self) -> f64 {
+        self.posed.iter().map(|h| h.max_mm).fold(0.0, f64::max)
+    }
+
+    fn worst_vertex_mm(&self) -> f64 {
+        self.vertex_max_mm.iter().copied().fold(0.0, f64::max)
+    }
+
+    fn direct_mean_mm(&self) -> f64 {
+        Self::mean_of(self.direct_mean_mm.iter().copied())
+    }
+}
+
+fn skinning_figures(
+    full: &Model,
+    small: &Model,
+    poses: &[avatar::body::human::Pose],
+    samples: f64,
+) -> SkinningFigures {
+    use avatar::mesh::distance::SurfaceIndex;
+    let spacing = spacing_for(&full.mesh, samples);
+    let rest = hausdorff(&full.mesh, &small.mesh, spacing);
+    let target = Options {
+        target: Target::Triangles(small.mesh.triangle_count()),
+        ..Options::default()
+    };
+    let mut figures = SkinningFigures {
+        rest,
+        posed: Vec::new(),
+        vertex_max_mm: Vec::new(),
+        direct_mean_mm: Vec::new(),
+    };
+    for pose in poses {
+        let (big, little) = (posed(full, pose), posed(small, pose));
+        figures.posed.push(hausdorff(&big, &little, spacing));
+        let off = SurfaceIndex::new(&big).distances(&little.positions);
+        figures
+            .vertex_max_mm
+            .push(off.iter().fold(0.0f64, |m, &d| m.max(f64::from(d))));
+        let direct = simplify(&Model::unrigged(big.clone()), &target).unwrap().0;
+        figures
+            .direct_mean_mm
+            .push(hausdorff(&big, &direct.mesh, spacing).mean_mm);
+    }
+    figures
+}
+
+#[test]
+fn skinning_survives_decimation_of_the_builtin_body() {
+    let full = avatar::body::builtin::by_name("M1").unwrap();
+    assert_eq!(full.mesh.triangle_count(), 16_000);
+    let options = Options {
+        target: Target::Triangles(1200),
+        ..Options::default()
+    };
+    let (small, report) = simplify(&full, &options).unwrap();
+    assert_eq!(report.output_triangles, 1200);
+    small.validate().unwrap();
+    let rig = small.rig.as_ref().unwrap();
+    assert!(
+        rig.skin.max_sum_error() < 1e-5,
+        "{}",
+        rig.skin.max_sum_error()
+    );
+    let f = skinning_figures(&full, &small, &seeded_poses(20, 7), 5.0e3);
+    eprintln!(
+        "M1 16k -> 1.2k: rest mean {:.3} max {:.2} mm; 20 poses: mean {:.3} (worst {:.3}), worst \
+         max {:.2}, decimated vertices at most {:.2} mm off; the posed meshes decimated directly: \
+         mean {:.3} mm",
+        f.rest.mean_mm,
+        f.rest.max_mm,
+        f.posed_mean_mm(),
+        f.worst_posed_mean_mm(),
+        f.worst_posed_max_mm(),
+        f.worst_vertex_mm(),
+        f.direct_mean_mm()
+    );
+    // No vertex leaves the posed surface: a dropped or misassigned weight would put it tens of
+    // centimetres away in some pose.
+    assert!(
+        f.worst_vertex_mm() < 2.0 * f.rest.max_mm,
+        "a posed vertex is {} mm off (rest max {} mm)",
+        f.worst_vertex_mm(),
+        f.rest.max_mm
+    );
+    // No limb tears away: the posed surfaces stay within a small multiple of the rest figure.
+    // (Not within it: 1200 flat triangles cannot bend at a shoulder turned by 4 radians the way
+    // 16000 do; docs/decimate.md has the figures.)
+    assert!(
+        f.posed_mean_mm() < 3.0 * f.rest.mean_mm && f.worst_posed_mean_mm() < 4.0 * f.rest.mean_mm,
+        "posed mean {} mm (worst {}) against {} mm at rest",
+        f.posed_mean_mm(),
+        f.worst_posed_mean_mm(),
+        f.rest.mean_mm
+    );
+    assert!(
+        f.posed_mean_mm() < 2.5 * f.direct_mean_mm(),
+        "skinned {} mm against {} mm decimating each pose",
+        f.posed_mean_mm(),
+        f.direct_mean_mm()
+    );
+}
+
+#[test]
+fn builtin_bodies_stay_watertight_with_weights_summing_to_one() {
+    for name in ["F2", "P"] {
+        let full = avatar::body::builtin::by_name(name).unwrap();
+        assert!(full.mesh.topology().is_watertight_manifold());
+        for n in [4000, 1200, 300] {
+            let options = Options {
+                target: Target::Triangles(n),
+                ..Options::default()
+            };
+            let (out, report) = simplify(&full, &options).unwrap();
+            out.validate().unwrap();
+            let m = &out.mesh;
+            assert!(
+                m.topology().is_watertight_manifold(),
+                "{name} at {n}: {:?}",
+                m.topology()
+            );
+            assert!(m.signed_volume() > 0.0, "{name} at {n}: turned inside out");
+            assert!(
+                (n - 1..=n).contains(&m.triangle_count()),
+                "{name}: {} triangles for {n}",
+                m.triangle_count()
+            );
+            let skin = &out.rig.as_ref().unwrap().skin;
+            for (v, w) in skin.weights.iter().enumerate() {
+                let sum: f32 = w.iter().sum();
+                assert!(
+                    (sum - 1.0).abs() < 1e-5,
+                    "{name} at {n}: vertex {v} sums to {sum}"
+                );
+            }
+            assert!(report.notes.is_empty(), "{name} at {n}: {:?}", report.notes);
+        }
+    }
+}
+
+#[test]
+fn halves_on_two_threads_give_the_same_result_as_on_one() {
+    // Large enough to be decimated in halves.
+    let sphere = Model::unrigged(geodesic_sphere(40, 0.003));
+    assert!(sphere.mesh.triangle_count() >= 30_000);
+    let options = Options {
+        target: Target::Triangles(1000),
+        ..Options::default()
+    };
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| simplify(&sphere, &options).unwrap());
+    let four = rayon::ThreadPoolBuilder::new()
+        .num_threads(4)
+        .build()
+        .unwrap()
+        .install(|| simplify(&sphere, &options).unwrap());
+    assert_eq!(one, four);
+    let m = &one.0.mesh;
+    assert!(m.topology().is_watertight_manifold());
+    assert!((999..=1000).contains(&m.triangle_count()));
+    let worst = m
+        .positions
+        .iter()
+        .map(|p| (p.coords.norm() - RADIUS_MM).abs())
+        .fold(0.0, f32::max);
+    assert!(worst < 20.0, "{worst} mm off the sphere");
+}
+
+/// Poses the benchmark's inputs and our decimations of them (`$AVATAR_BENCH_OUT/skinning.txt`,
+/// lines `full.tri decimated.tri`) with the 20 seeded poses; writes `skinning.json`.
+#[test]
+#[ignore = "benchmark skinning figures: AVATAR_BENCH_OUT=dir, run by pipeline/bench-decimate"]
+fn bench_skinning() {
+    let Some(dir) = bench_dir() else {
+        eprintln!("AVATAR_BENCH_OUT is not set: nothing measured");
+        return;
+    };
+    let list = std::fs::read_to_string(dir.join("skinning.txt")).unwrap();
+    let poses = seeded_poses(20, 7);
+    let mut results = Vec::new();
+    let mut cache: HashMap<String, Model> = HashMap::new();
+    for line in list.lines().filter(|l| !l.trim().is_empty()) {
+        let (f, d) = line.trim().split_once(' ').unwrap();
+        let full = cache
+            .entry(f.to_string())
+            .or_insert_with(|| avatar::io::model::load(std::path::Path::new(f)).unwrap())
+            .clone();
+        let small = avatar::io::model::load(std::path::Path::new(d)).unwrap();
+        let fig = skinning_figures(&full, &small, &poses, 5.0e4);
+        eprintln!(
+            "{d}: rest {:.3} mm, posed {:.3} mm (worst {:.3}), direct {:.3} mm",
+            fig.rest.mean_mm,
+            fig.posed_mean_mm(),
+            fig.worst_posed_mean_mm(),
+            fig.direct_mean_mm()
+        );
+        results.push(serde_json::json!({
+            "full": f, "decimated": d,
+            "triangles": small.mesh.triangle_count(),
+            "rest_mean_mm": fig.rest.mean_mm, "rest_max_mm": fig.rest.max_mm,
+            "posed_mean_mm": fig.posed_mean_mm(),
+            "worst_posed_mean_mm": fig.worst_posed_mean_mm(),
+            "worst_posed_max_mm": fig.worst_posed_max_mm(),
+            "worst_vertex_mm": fig.worst_vertex_mm(),
+            "direct_mean_mm": fig.direct_mean_mm(),
+            "weights_max_sum_error": small.rig.as_ref().map(|r| r.skin.max_sum_error()),
+        }));
+    }
+    let text = serde_json::to_string_pretty(&results).unwrap();
+    std::fs::write(dir.join("skinning.json"), text).unwrap();
 }

@@ -89,11 +89,16 @@ pub fn run(args: &Args) -> Result<()> {
     // Refuse an unknown output format before any work.
     let format = model::ModelFormat::from_path(&output)?;
     let input = model::load_spec(&args.input)?;
-    println!("read {}: {}", args.input, describe(&input.mesh));
     let t0 = Instant::now();
-    let (out, report) = decimate::simplify(&input, &options)
-        .with_context(|| format!("cannot decimate {}", args.input))?;
+    let (out, report) = decimate::simplify(&input, &options).with_context(|| args.input.clone())?;
     let simplify_s = t0.elapsed().as_secs_f64();
+    println!(
+        "read {}: {} vertices, {} triangles ({})",
+        args.input,
+        input.mesh.vertex_count(),
+        input.mesh.triangle_count(),
+        input_surface(&report)
+    );
     let dropped = model::save(&output, &out)?;
     print_report(&report, simplify_s);
     println!(
@@ -134,6 +139,16 @@ fn print_report(r: &Report, seconds: f64) {
     }
     for note in &r.notes {
         println!("note: {note}");
+    }
+}
+
+/// The input's edges as the simplifier counted them.
+fn input_surface(r: &Report) -> String {
+    match (r.input_boundary_edges, r.input_non_manifold_edges) {
+        (0, 0) => "closed, manifold".into(),
+        (b, 0) => format!("{b} boundary edges"),
+        (0, n) => format!("{n} non-manifold edges"),
+        (b, n) => format!("{b} boundary edges, {n} non-manifold edges"),
     }
 }
 

@@ -15,16 +15,23 @@ use std::collections::BinaryHeap;
 /// collapse is treated as a fold (about 78 degrees).
 const MIN_FACE_COS: f64 = 0.2;
 /// Triangle quality `4 sqrt(3) area / sum of squared edge lengths` (1 for equilateral) below
-/// which a collapse that makes a face worse costs more, in inverse proportion (MeshLab's
-/// default threshold): slivers are made last, not never, so a mesh with a few needles in it
-/// still decimates to its target.
-const QUALITY_THRESHOLD: f64 = 0.3;
-/// Quality below which a collapse may not push a face: a needle this thin has no usable normal.
+/// which a collapse may not push a face: a needle this thin has no usable normal. Kept low on
+/// purpose: a higher bar (0.02) stalls on the needles that marching tetrahedra leave in a mesh,
+/// and measured no better.
 const MIN_QUALITY: f64 = 1e-3;
 /// Refills of the queue with every live edge, to retry collapses that an earlier neighbourhood
 /// rejected.
 const MAX_PASSES: usize = 8;
 const TWO_SQRT3: f64 = 3.464_101_615_137_754_6;
+/// Inputs at least this large are decimated in two halves at once (see `Work::run_split`).
+const SPLIT_MIN_TRIANGLES: usize = 20_000;
+/// How many times its share of the target each half keeps before the halves are joined and
+/// decimated as one: room for one half to need more triangles than its share.
+const SPLIT_MARGIN: usize = 2;
+/// Each half also keeps at least this fraction of its triangles: stopping the halves much
+/// coarser leaves fans of slivers on the frozen cut that the joint pass cannot undo (measured:
+/// 1.2k triangles of a 107k body then had twice the error).
+const SPLIT_MIN_KEEP: usize = 10;
 /// Marks a removed triangle.
 pub(super) const DEAD: u32 = u32::MAX;
 
@@ -73,19 +80,12 @@ struct Entry(u128);
 
 impl Entry {
     fn new(cost: f64, a: u32, b: u32, time: u32) -> Self {
-        Self::from_bits(cost_bits(cost), a, b, time)
-    }
-
-    fn from_bits(bits: u32, a: u32, b: u32, time: u32) -> Self {
+        let bits = (cost.max(0.0) as f32).to_bits();
         let key = (u128::from(bits) << 96)
             | (u128::from(a) << 64)
             | (u128::from(b) << 32)
             | u128::from(time);
         Entry(!key)
-    }
-
-    fn cost_bits(&self) -> u32 {
-        (!self.0 >> 96) as u32
     }
 
     fn a(&self) -> u32 {
@@ -99,11 +99,6 @@ impl Entry {
     fn time(&self) -> u32 {
         !self.0 as u32
     }
-}
-
-/// A cost as the heap orders it (f32, NaN and negatives as zero, overflow as infinity).
-fn cost_bits(cost: f64) -> u32 {
-    (cost.max(0.0) as f32).to_bits()
 }
 
 /// A priority queue of collapse candidates: a binary heap holding every entry at or above a
@@ -233,6 +228,20 @@ fn normal_and_quality(p0: [f64; 3], p1: [f64; 3], p2: [f64; 3]) -> ([f64; 3], f6
     (n, len, q)
 }
 
+/// Asks for the cache line holding `x` ahead of its use: the collapse loop's time goes to
+/// waiting on memory, and the next edge to pop is usually known a collapse in advance.
+#[inline(always)]
+fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        // SAFETY: a prefetch is a hint; it never faults, and `x` is a valid reference.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>((x as *const T).cast::<i8>()) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
+}
+
 /// Sorts a short list and drops repeats (insertion sort: the lists are a one-ring long).
 fn sort_dedup(v: &mut Vec<u32>) {
     if v.len() > 32 {
@@ -349,35 +358,69 @@ pub(super) fn replay(log: &[(u32, u32, f32)], attrs: &mut Attributes) {
 }
 
 impl Work {
-    /// Builds face lists, finds boundary and non-manifold edges, and sums the face and boundary
-    /// quadrics. `tris` must hold no triangle that repeats a vertex.
-    pub fn new(pos: Vec<[f64; 3]>, tris: Vec<[u32; 3]>, boundary_weight: f64) -> (Work, EdgeStats) {
+    /// Face lists for `tris` (removed ones skipped) over vertices with the given quadrics and
+    /// flags; a vertex is alive while a triangle uses it.
+    fn from_parts(
+        pos: Vec<[f64; 3]>,
+        quad: Vec<Quadric>,
+        flags: &[u8],
+        tris: Vec<[u32; 3]>,
+    ) -> Work {
         let n = pos.len();
         // Face lists with two slots to spare, so that a first merge usually fits in place.
         let mut state = vec![State::default(); n];
-        for t in &tris {
+        let mut live_tris = 0;
+        for t in tris.iter().filter(|t| t[0] != DEAD) {
+            live_tris += 1;
             for &v in t {
                 state[v as usize].len += 1;
             }
         }
         let mut next = 0u32;
-        for s in &mut state {
+        for (s, &f) in state.iter_mut().zip(flags) {
             s.start = next;
             s.cap = s.len + 2;
             next += s.cap;
+            s.flags = f & !ALIVE;
             if s.len > 0 {
-                s.flags = ALIVE;
+                s.flags |= ALIVE;
             }
             s.len = 0;
         }
         let mut pool = vec![0u32; next as usize];
-        for (f, t) in tris.iter().enumerate() {
+        for (f, t) in tris.iter().enumerate().filter(|(_, t)| t[0] != DEAD) {
             for &v in t {
                 let s = &mut state[v as usize];
                 pool[(s.start + s.len) as usize] = f as u32;
                 s.len += 1;
             }
         }
+        Work {
+            pos,
+            quad,
+            state,
+            pool,
+            tris,
+            clock: 0,
+            live_tris,
+            log: Vec::new(),
+            scratch: [Vec::with_capacity(64), Vec::with_capacity(64)],
+        }
+    }
+
+    /// Builds face lists, finds boundary and non-manifold edges, and sums the face and boundary
+    /// quadrics. `tris` must hold no triangle that repeats a vertex.
+    pub fn new(pos: Vec<[f64; 3]>, tris: Vec<[u32; 3]>, boundary_weight: f64) -> (Work, EdgeStats) {
+        let n = pos.len();
+        let mut work = Work::from_parts(pos, Vec::new(), &vec![0; n], tris);
+        let Work {
+            pos,
+            state,
+            pool,
+            tris,
+            ..
+        } = &mut work;
+        let (pos, tris) = (&*pos, &*tris);
         let faces = |v: usize| {
             let s = &state[v];
             &pool[s.start as usize..(s.start + s.len) as usize]
@@ -469,18 +512,7 @@ impl Work {
             }
         }
 
-        let live_tris = tris.len();
-        let work = Work {
-            pos,
-            quad,
-            state,
-            pool,
-            tris,
-            clock: 0,
-            live_tris,
-            log: Vec::new(),
-            scratch: [Vec::with_capacity(64), Vec::with_capacity(64)],
-        };
+        work.quad = quad;
         (work, stats)
     }
 
@@ -498,10 +530,6 @@ impl Work {
         self.pos[v]
     }
 
-    pub fn log(&self) -> &[(u32, u32, f32)] {
-        &self.log
-    }
-
     fn faces(&self, v: u32) -> &[u32] {
         let s = &self.state[v as usize];
         &self.pool[s.start as usize..(s.start + s.len) as usize]
@@ -512,8 +540,10 @@ impl Work {
     }
 
     /// Cheapest placement for collapsing `a`-`b`: the quadric minimiser when it is well defined
-    /// and near the edge, else the best of the endpoints and the midpoint. Returns the normalised
-    /// error (mm^2), the position and its parameter along the edge.
+    /// and near the edge, else the best of the endpoints and the midpoint. Returns the error
+    /// normalised by the area behind it (mm^2: a mean squared distance, so that a small part
+    /// such as a finger costs as much to flatten as a large one), the position and its parameter
+    /// along the edge.
     #[inline]
     fn evaluate(&self, a: u32, b: u32) -> (f64, [f64; 3], f64) {
         let q = self.quad[a as usize] + self.quad[b as usize];
@@ -526,12 +556,12 @@ impl Work {
             let off = sub(x, mid);
             dot(off, off) <= len2
         });
-        let best = match near {
-            Some(x) => (q.normalised_error(x), x),
+        let (error, pos) = match near {
+            Some(x) => (q.error(x), x),
             None => {
-                let mut best = (q.normalised_error(pa), pa);
+                let mut best = (q.error(pa), pa);
                 for p in [pb, mid] {
-                    let e = q.normalised_error(p);
+                    let e = q.error(p);
                     if e < best.0 {
                         best = (e, p);
                     }
@@ -540,11 +570,16 @@ impl Work {
             }
         };
         let t = if len2 > 0.0 {
-            (dot(sub(best.1, pa), edge) / len2).clamp(0.0, 1.0)
+            (dot(sub(pos, pa), edge) / len2).clamp(0.0, 1.0)
         } else {
             0.0
         };
-        (best.0, best.1, t)
+        let normalised = if q.area_mm2 > 0.0 {
+            error / q.area_mm2
+        } else {
+            error
+        };
+        (normalised, pos, t)
     }
 
     fn entry(&self, a: u32, b: u32) -> Entry {
@@ -653,11 +688,9 @@ impl Work {
         Verdict::Ok
     }
 
-    /// Moving `a` and `b` to `p`: `None` when a remaining face would fold or become a needle,
-    /// else the lowest quality among the faces the move makes worse (`QUALITY_THRESHOLD` when it
-    /// makes none worse than that).
-    fn shape_after(&self, a: u32, b: u32, p: [f64; 3]) -> Option<f64> {
-        let mut worst = QUALITY_THRESHOLD;
+    /// Whether moving `a` and `b` to `p` folds a remaining face (turns it by more than about 78
+    /// degrees) or makes a needle of it.
+    fn folds(&self, a: u32, b: u32, p: [f64; 3]) -> bool {
         for (v, other) in [(a, b), (b, a)] {
             for &f in self.faces(v) {
                 let t = self.tris[f as usize];
@@ -669,17 +702,14 @@ impl Work {
                 let (n0, l0, q0) = normal_and_quality(old[0], old[1], old[2]);
                 let (n1, l1, q1) = normal_and_quality(new[0], new[1], new[2]);
                 if l0 > 0.0 && dot(n0, n1) < MIN_FACE_COS * l0 * l1 {
-                    return None;
+                    return true;
                 }
-                if q1 < q0 {
-                    if q1 < MIN_QUALITY {
-                        return None;
-                    }
-                    worst = worst.min(q1);
+                if q1 < MIN_QUALITY && q1 < q0 {
+                    return true;
                 }
             }
         }
-        Some(worst)
+        false
     }
 
     /// Merges `b` into `a`, which moves to `p` (parameter `t` from `a` to `b`).
@@ -766,19 +796,218 @@ impl Work {
         self.scratch[0] = ring;
     }
 
+    /// Starts loading what a collapse of `a`-`b` reads first.
+    fn prefetch_edge(&self, a: u32, b: u32) {
+        for v in [a as usize, b as usize] {
+            if let (Some(s), Some(p), Some(q)) =
+                (self.state.get(v), self.pos.get(v), self.quad.get(v))
+            {
+                prefetch(s);
+                prefetch(p);
+                prefetch(q);
+                if let Some(f) = self.pool.get(s.start as usize) {
+                    prefetch(f);
+                }
+            }
+        }
+    }
+
     /// Whether an entry still describes the edge as it is.
     fn current(&self, e: Entry) -> bool {
         let (sa, sb) = (&self.state[e.a() as usize], &self.state[e.b() as usize]);
         sa.flags & sb.flags & ALIVE != 0 && sa.time <= e.time() && sb.time <= e.time()
     }
 
+    /// `run`, with most of the work done on two halves of the mesh in parallel.
+    ///
+    /// The vertices are split at the median across the longest side of their bounds. Each half
+    /// is decimated on its own (its vertices on triangles that cross the cut frozen) until it
+    /// keeps `SPLIT_MARGIN` times its share of the target, or a tenth of its triangles; then the
+    /// whole mesh, cut included, goes on as one to the target. Within each half the collapses go cheapest first as
+    /// before, and the result depends on the input only, not on the number of threads.
+    ///
+    /// The collapses are replayed onto `attrs` before it returns, those of the halves while the
+    /// whole goes on.
+    pub fn run_split(
+        &mut self,
+        target: usize,
+        max_error_sq: Option<f64>,
+        attrs: &mut Attributes,
+    ) -> Outcome {
+        let live = self.live_tris;
+        let keep = target
+            .saturating_mul(SPLIT_MARGIN)
+            .max(live / SPLIT_MIN_KEEP);
+        let whole = |w: &mut Work, attrs: &mut Attributes| {
+            let out = w.run(target, max_error_sq);
+            replay(&w.log, attrs);
+            out
+        };
+        if live < SPLIT_MIN_TRIANGLES || keep >= live / 2 {
+            return whole(self, attrs);
+        }
+        let n = self.pos.len();
+        let Some(side) = self.halves() else {
+            return whole(self, attrs);
+        };
+        // Per half: its triangles (ids here), and its vertices (ids here) in order.
+        let mut faces: [Vec<u32>; 2] = [Vec::new(), Vec::new()];
+        let mut frozen = vec![false; n];
+        for (f, t) in self.tris.iter().enumerate() {
+            if t[0] == DEAD {
+                continue;
+            }
+            let h = side[t[0] as usize];
+            if t.iter().all(|&v| side[v as usize] == h) {
+                faces[usize::from(h)].push(f as u32);
+            } else {
+                for &v in t {
+                    frozen[v as usize] = true;
+                }
+            }
+        }
+        // A vertex is in the half of the triangles that use it (all on its side).
+        let mut used = vec![false; n];
+        for &f in faces.iter().flatten() {
+            for &v in &self.tris[f as usize] {
+                used[v as usize] = true;
+            }
+        }
+        let mut local = vec![u32::MAX; n];
+        let mut verts: [Vec<u32>; 2] = [Vec::new(), Vec::new()];
+        for v in (0..n).filter(|&v| used[v]) {
+            let list = &mut verts[usize::from(side[v])];
+            local[v] = list.len() as u32;
+            list.push(v as u32);
+        }
+        let part = |h: usize| -> (Work, usize) {
+            let vs = &verts[h];
+            let flags: Vec<u8> = vs
+                .iter()
+                .map(|&v| {
+                    let f = self.state[v as usize].flags;
+                    if frozen[v as usize] { f | LOCKED } else { f }
+                })
+                .collect();
+            let tris = faces[h]
+                .iter()
+                .map(|&f| self.tris[f as usize].map(|v| local[v as usize]))
+                .collect();
+            let work = Work::from_parts(
+                vs.iter().map(|&v| self.pos[v as usize]).collect(),
+                vs.iter().map(|&v| self.quad[v as usize]).collect(),
+                &flags,
+                tris,
+            );
+            // Its share of `keep`, by triangle count.
+            let share = (keep as u128 * faces[h].len() as u128).div_ceil(live as u128) as usize;
+            (work, share)
+        };
+        let run_part = |h: usize| {
+            let (mut w, share) = part(h);
+            let out = w.run(share, max_error_sq);
+            (w, out)
+        };
+        let ((w0, o0), (w1, o1)) = rayon::join(|| run_part(0), || run_part(1));
+
+        // Back into one mesh.
+        let mut out = Outcome::default();
+        for (h, (w, o)) in [(w0, o0), (w1, o1)].into_iter().enumerate() {
+            let vs = &verts[h];
+            for (i, &v) in vs.iter().enumerate() {
+                let v = v as usize;
+                self.pos[v] = w.pos[i];
+                self.quad[v] = w.quad[i];
+                let keep_flags = w.state[i].flags & (ALIVE | BOUNDARY);
+                let s = &mut self.state[v];
+                s.flags = (s.flags & !(ALIVE | BOUNDARY)) | keep_flags;
+            }
+            for (k, &f) in faces[h].iter().enumerate() {
+                self.tris[f as usize] = match w.tris[k] {
+                    t if t[0] == DEAD => [DEAD; 3],
+                    t => t.map(|v| vs[v as usize]),
+                };
+            }
+            self.log.extend(
+                w.log
+                    .iter()
+                    .map(|&(a, b, t)| (vs[a as usize], vs[b as usize], t)),
+            );
+            out.collapses += o.collapses;
+            out.max_error_sq = out.max_error_sq.max(o.max_error_sq);
+            out.rejected_flips += o.rejected_flips;
+            out.rejected_topology += o.rejected_topology;
+            out.stopped_by_error |= o.stopped_by_error;
+        }
+        let flags: Vec<u8> = self.state.iter().map(|s| s.flags).collect();
+        let log = std::mem::take(&mut self.log);
+        *self = Work::from_parts(
+            std::mem::take(&mut self.pos),
+            std::mem::take(&mut self.quad),
+            &flags,
+            std::mem::take(&mut self.tris),
+        );
+        self.log = log;
+        // Whole again: on to the target (at once when a half already stopped on the error).
+        let halves_log = std::mem::take(&mut self.log);
+        let rest = if out.stopped_by_error {
+            replay(&halves_log, attrs);
+            Outcome {
+                stopped_by_error: true,
+                passes: 1,
+                ..Outcome::default()
+            }
+        } else {
+            rayon::join(
+                || self.run(target, max_error_sq),
+                || replay(&halves_log, attrs),
+            )
+            .0
+        };
+        // The whole's collapses come after the halves' in the log, as they happened.
+        replay(&self.log, attrs);
+        let mut log = halves_log;
+        log.append(&mut self.log);
+        self.log = log;
+        out.collapses += rest.collapses;
+        out.max_error_sq = out.max_error_sq.max(rest.max_error_sq);
+        out.rejected_flips += rest.rejected_flips;
+        out.rejected_topology += rest.rejected_topology;
+        out.stopped_by_error |= rest.stopped_by_error;
+        out.passes = rest.passes;
+        out
+    }
+
+    /// Which half each vertex is in (`true` above the median of the longest side of the live
+    /// vertices' bounds), or `None` when the live vertices span nothing.
+    fn halves(&self) -> Option<Vec<bool>> {
+        let live: Vec<usize> = (0..self.pos.len()).filter(|&v| self.alive(v)).collect();
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for &v in &live {
+            for k in 0..3 {
+                lo[k] = lo[k].min(self.pos[v][k]);
+                hi[k] = hi[k].max(self.pos[v][k]);
+            }
+        }
+        let axis = (0..3).max_by(|&i, &j| (hi[i] - lo[i]).total_cmp(&(hi[j] - lo[j])))?;
+        // Positions are finite (validated), so only an empty or single-point set fails this.
+        if hi[axis] <= lo[axis] {
+            return None;
+        }
+        let mut keys: Vec<(f64, usize)> = live.iter().map(|&v| (self.pos[v][axis], v)).collect();
+        let mid = keys.len() / 2;
+        let order = |x: &(f64, usize), y: &(f64, usize)| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1));
+        let (_, median, _) = keys.select_nth_unstable_by(mid, order);
+        let median = *median;
+        let mut side = vec![false; self.pos.len()];
+        for (key, v) in live.iter().map(|&v| ((self.pos[v][axis], v), v)) {
+            side[v] = order(&key, &median) != std::cmp::Ordering::Less;
+        }
+        Some(side)
+    }
+
     /// Collapses the cheapest valid edges until `target` triangles remain, the next error
     /// passes `max_error_sq` (normalised, mm^2), or nothing more can go.
-    ///
-    /// The queue orders edges by their quadric error; a collapse that would make a face a
-    /// sliver costs more (`QUALITY_THRESHOLD / quality` times), found when it is popped and
-    /// queued again at its true cost. Since that cost is never below the queued one, the edges
-    /// still go exactly cheapest first.
     pub fn run(&mut self, target: usize, max_error_sq: Option<f64>) -> Outcome {
         let mut out = Outcome {
             passes: 1,
@@ -798,6 +1027,9 @@ impl Work {
                 }
                 break;
             };
+            if let Some(next) = queue.heap.peek() {
+                self.prefetch_edge(next.a(), next.b());
+            }
             if !self.current(e) {
                 continue;
             }
@@ -816,17 +1048,10 @@ impl Work {
                     continue;
                 }
             }
-            let Some(quality) = self.shape_after(a, b, p) else {
+            if self.folds(a, b, p) {
                 out.rejected_flips += 1;
                 rejected_in_pass += 1;
                 continue;
-            };
-            if quality < QUALITY_THRESHOLD {
-                let bits = cost_bits(cost * QUALITY_THRESHOLD / quality);
-                if bits > e.cost_bits() {
-                    queue.push(Entry::from_bits(bits, a, b, e.time()));
-                    continue;
-                }
             }
             self.apply(a, b, p, t);
             out.collapses += 1;

@@ -3,10 +3,13 @@
 //! reported back.
 //!
 //! Each vertex carries the area-weighted sum of its faces' plane quadrics, plus penalty planes
-//! along boundary edges so that outlines stay put. Edges are collapsed cheapest first from a
-//! lazily updated heap; a collapse that would make the surface non-manifold, close a hole, fold
-//! or sliver a face is skipped. Attributes (normals, colours, uvs, skin weights) are blended at
-//! the placed vertex by its parameter along the collapsed edge.
+//! along boundary edges so that outlines stay put. Edges are collapsed cheapest first (error
+//! per unit area at the optimal placement) from a lazily updated heap; a collapse that would
+//! make the surface non-manifold, close a hole, fold or make a needle of a face is skipped.
+//! Large meshes are decimated in two halves on two threads first, then as one (see
+//! `collapse::Work::run_split`). Attributes (normals, colours, uvs, skin weights) are blended at
+//! the placed vertex by its parameter along the collapsed edge, replayed from the collapse log
+//! after the geometry is done. `docs/decimate.md` has the figures.
 
 mod collapse;
 mod quadric;
@@ -16,6 +19,9 @@ use crate::mesh::Mesh;
 use anyhow::{Context, Result, bail};
 use collapse::{Attributes, Work};
 use nalgebra::{Point3, Vector3};
+
+/// Largest input `simplify` takes (the working mesh indexes its face lists in 32 bits).
+pub const MAX_TRIANGLES: usize = 1 << 28;
 
 /// How far to simplify.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -65,6 +71,8 @@ pub struct Report {
     pub rejected_topology: usize,
     /// Edges of the input used by three or more triangles; their vertices were left alone.
     pub input_non_manifold_edges: usize,
+    /// Edges of the input used by one triangle (zero for a closed surface).
+    pub input_boundary_edges: usize,
     pub notes: Vec<String>,
 }
 
@@ -111,7 +119,9 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
     };
     if target >= input {
         report.output_triangles = input;
-        report.input_non_manifold_edges = mesh.topology().non_manifold_edges;
+        let topology = mesh.topology();
+        report.input_non_manifold_edges = topology.non_manifold_edges;
+        report.input_boundary_edges = topology.boundary_edges;
         report.notes.push(format!(
             "target of {target} triangles is not below the input's {input}: returned unchanged"
         ));
@@ -126,6 +136,13 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
         .collect();
     if tris.is_empty() {
         bail!("cannot simplify: none of the {input} triangles has three distinct vertices");
+    }
+    // Face lists and queue entries index in u32 with room to grow.
+    if tris.len() > MAX_TRIANGLES {
+        bail!(
+            "cannot simplify {} triangles: at most {MAX_TRIANGLES} fit",
+            tris.len()
+        );
     }
     if tris.len() < input {
         report.notes.push(format!(
@@ -148,6 +165,7 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
         .collect();
     let (mut work, stats) = Work::new(pos, tris, f64::from(bw));
     report.input_non_manifold_edges = stats.non_manifold_edges;
+    report.input_boundary_edges = stats.boundary_edges;
     if stats.non_manifold_edges > 0 {
         report.notes.push(format!(
             "the input is not manifold: {} edges are shared by three or more triangles; their \
@@ -157,7 +175,19 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
     }
 
     let max_error_sq = options.max_error_mm.map(|e| f64::from(e) * f64::from(e));
-    let outcome = work.run(target, max_error_sq);
+    let mut attrs = Attributes {
+        normals: mesh
+            .normals
+            .as_ref()
+            .map(|n| n.iter().map(|v| [v.x, v.y, v.z]).collect()),
+        colors: mesh.colors.clone(),
+        uvs: mesh.uvs.clone(),
+        skin: model
+            .rig
+            .as_ref()
+            .map(|r| (r.skin.joints.clone(), r.skin.weights.clone())),
+    };
+    let outcome = work.run_split(target, max_error_sq, &mut attrs);
     report.collapses = outcome.collapses;
     report.max_error_mm = outcome.max_error_sq.sqrt() as f32;
     report.rejected_flips = outcome.rejected_flips;
@@ -178,19 +208,6 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
         ));
     }
 
-    let mut attrs = Attributes {
-        normals: mesh
-            .normals
-            .as_ref()
-            .map(|n| n.iter().map(|v| [v.x, v.y, v.z]).collect()),
-        colors: mesh.colors.clone(),
-        uvs: mesh.uvs.clone(),
-        skin: model
-            .rig
-            .as_ref()
-            .map(|r| (r.skin.joints.clone(), r.skin.weights.clone())),
-    };
-    collapse::replay(work.log(), &mut attrs);
     let out = compact(&work, &attrs, centre, model.rig.as_ref());
     Ok((out, report))
 }

@@ -51,17 +51,6 @@ impl Quadric {
         e.max(0.0)
     }
 
-    /// `error` divided by the surface area: a mean squared distance in mm^2 (boundary penalties
-    /// inflate it on purpose).
-    pub fn normalised_error(&self, p: [f64; 3]) -> f64 {
-        let e = self.error(p);
-        if self.area_mm2 > 0.0 {
-            e / self.area_mm2
-        } else {
-            e
-        }
-    }
-
     /// The point of least error, when `A` is well enough conditioned for it to mean something.
     /// `det / trace^3` bounds the ratio of the smallest to the largest eigenvalue from above,
     /// so a tiny value flags a (numerically) flat or straight neighbourhood.
@@ -131,7 +120,7 @@ mod tests {
         }
         assert!(q.error(p) < 1e-12);
         // One mm off along z costs weight 3, normalised by the area 3.
-        assert!((q.normalised_error([1.0, 2.0, 4.0]) - 1.0).abs() < 1e-12);
+        assert!((q.error([1.0, 2.0, 4.0]) / q.area_mm2 - 1.0).abs() < 1e-12);
     }
 
     #[test]
