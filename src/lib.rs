@@ -4,9 +4,11 @@
 pub mod body;
 pub mod cli;
 pub mod decimate;
+pub mod eval;
 pub mod geom;
 pub mod io;
 pub mod mesh;
 pub mod render;
 pub mod scan;
 pub mod synth;
+pub mod track;

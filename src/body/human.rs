@@ -199,6 +199,9 @@ pub struct PoseMap {
     dof_joint: [usize; ANGLE_COUNT],
     root: usize,
     eval_joints: [usize; 13],
+    /// The root joint's rest position (avatar frame), cached: the tracker poses thousands of
+    /// hypotheses a frame and must not walk the skeleton for it each time.
+    rest_root: Point3<f32>,
 }
 
 impl PoseMap {
@@ -226,6 +229,7 @@ impl PoseMap {
             dof_joint,
             root,
             eval_joints,
+            rest_root: skeleton_root_rest(skeleton, root),
         })
     }
 
@@ -235,7 +239,7 @@ impl PoseMap {
         let joints = skeleton.joints();
         out.clear();
         out.resize(joints.len(), Matrix4::identity());
-        let rest_root = skeleton_root_rest(skeleton, self.root);
+        let rest_root = self.rest_root;
         // camera_from_avatar: the rest pelvis lands on root_mm, turned by the orientation.
         let camera_from_avatar = Translation3::from(pose.root_mm).to_homogeneous()
             * pose.orientation.to_homogeneous()

@@ -2,9 +2,11 @@
 
 pub mod convert;
 pub mod decimate;
+pub mod eval;
 pub mod info;
 pub mod scan;
 pub mod synth;
+pub mod track;
 
 use clap::{Parser, Subcommand};
 
@@ -28,6 +30,10 @@ pub enum Command {
     Scan(scan::Args),
     /// Make synthetic scans and RGBD sequences of the built-in bodies, with exact ground truth.
     Synth(synth::Args),
+    /// Track a person's 3D pose through an RGBD sequence with their rigged model.
+    Track(track::Args),
+    /// Score tracker runs against ground truth: Δ, per-joint errors, A(t) and its plot.
+    Eval(eval::Args),
 }
 
 /// Runs the parsed command line.
@@ -38,5 +44,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Decimate(args) => decimate::run(&args),
         Command::Scan(args) => scan::run(&args),
         Command::Synth(args) => synth::run(&args),
+        Command::Track(args) => track::run(&args),
+        Command::Eval(args) => eval::run(&args),
     }
 }

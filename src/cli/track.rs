@@ -1,0 +1,180 @@
+//! `avatar track --model person.tri SEQ -o OUT/`.
+
+use crate::body::skinning::Blend;
+use crate::io::sequence::Sequence;
+use crate::track::run::{RunOptions, run as run_sequence};
+use crate::track::{ObservationOptions, PsoOptions, TrackOptions, Weights};
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Writes OUT/poses.csv (the 36-D pose per frame), OUT/joints.csv (the 13 evaluation joints,\ncamera frame, mm), OUT/summary.json (frames, fps, budget, failures; and the mean joint error\nwhen SEQ has groundTruth.csv) and, with --log, OUT/log/NNNNNN.svg per frame.\n\nThe first frame, and any frame after the track is lost, starts from the detections: no manual\ninitialisation. Frames without detections are tracked on depth alone; a frame that fails to\nread is reported and skipped.\n\nExamples:\n  avatar synth seq --person M1 --motion walk --frames 120 -o seq/m1\n  avatar track --model builtin:M1 seq/m1 -o runs/m1\n  avatar track --model person.tri seq/m1 -o runs/m1-joints --w-depth 0     (joints only)\n  avatar eval runs/m1/joints.csv seq/m1/groundTruth.csv"
+)]
+pub struct Args {
+    /// The RGBD sequence folder (depth/, color/, dnnOut/, *.calib).
+    pub sequence: PathBuf,
+    /// Output folder.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// The rigged model: a .tri, .glb, ... file, or builtin:M1 / F1 / M2 / F2 / P.
+    #[arg(short, long)]
+    pub model: String,
+    /// Detections folder (OpenPose JSON per frame stem) instead of SEQ/dnnOut/.
+    #[arg(long)]
+    pub joints: Option<PathBuf>,
+    /// PSO particles per generation.
+    #[arg(long, default_value_t = 64)]
+    pub particles: usize,
+    /// PSO generations per frame.
+    #[arg(long, default_value_t = 64)]
+    pub generations: usize,
+    /// Weight of the depth term E_D (0: joints only).
+    #[arg(long, default_value_t = 3.0)]
+    pub w_depth: f32,
+    /// Weight of the joint term E_J (0: depth only).
+    #[arg(long, default_value_t = 1.0)]
+    pub w_joints: f32,
+    /// Share of the 2D joint distance in E_J (the rest is 3D).
+    #[arg(long, default_value_t = 0.97)]
+    pub alpha: f32,
+    /// Tile side (px) each hypothesis is rendered into: WxH or W (square).
+    #[arg(long, default_value = "64")]
+    pub tile: String,
+    /// Canonical PSO: no perturbation of the limbs during the run.
+    #[arg(long)]
+    pub canonical_pso: bool,
+    /// Dual-quaternion skinning instead of linear blend (slower, truer at twisted joints).
+    #[arg(long)]
+    pub dqs: bool,
+    /// Write a per-frame SVG log into OUT/log/.
+    #[arg(long)]
+    pub log: bool,
+    /// Track only the first N frames.
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Seed of the swarm's random numbers (runs are reproducible).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+fn parse_tile(s: &str) -> Result<(u32, u32)> {
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<u32>()
+            .with_context(|| format!("--tile {s:?}: expected W or WxH in pixels"))
+    };
+    match s.split_once(['x', 'X']) {
+        Some((w, h)) => Ok((parse(w)?, parse(h)?)),
+        None => {
+            let w = parse(s)?;
+            Ok((w, w))
+        }
+    }
+}
+
+pub fn run(args: &Args) -> Result<()> {
+    let (tile_w, tile_h) = parse_tile(&args.tile)?;
+    let options = TrackOptions {
+        pso: PsoOptions {
+            particles: args.particles,
+            generations: args.generations,
+            perturb: !args.canonical_pso,
+            ..PsoOptions::default()
+        },
+        weights: Weights {
+            w_depth: args.w_depth,
+            w_joints: args.w_joints,
+            alpha: args.alpha,
+            ..Weights::default()
+        },
+        observation: ObservationOptions {
+            tile_w,
+            tile_h,
+            ..ObservationOptions::default()
+        },
+        blend: if args.dqs {
+            Blend::DualQuaternion
+        } else {
+            Blend::Linear
+        },
+        seed: args.seed,
+        ..TrackOptions::default()
+    };
+    options.validate()?;
+    if let Some(d) = &args.joints
+        && !d.is_dir()
+    {
+        bail!("{}: --joints is not a folder", d.display());
+    }
+    let model = crate::io::model::load_spec(&args.model)
+        .with_context(|| format!("loading the model {}", args.model))?;
+    if model.rig.is_none() {
+        bail!(
+            "{}: the model has no skeleton and skin weights (rig it with `avatar rig`)",
+            args.model
+        );
+    }
+    let seq = Sequence::open(&args.sequence)?;
+    if seq.is_empty() {
+        bail!(
+            "{}: the sequence has no depth frames",
+            args.sequence.display()
+        );
+    }
+    if args.joints.is_none() && seq.detections_count() == 0 {
+        eprintln!(
+            "warning: {} has no dnnOut/ detections: tracking on depth alone, which needs a close start",
+            args.sequence.display()
+        );
+    }
+    let total = args.frames.map_or(seq.len(), |n| n.min(seq.len()));
+    let pb = ProgressBar::new(total as u64);
+    pb.set_style(
+        ProgressStyle::with_template("tracking {bar:30} {pos}/{len} frames, {msg}, eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let run_options = RunOptions {
+        joints_dir: args.joints.clone(),
+        log: args.log,
+        max_frames: args.frames,
+    };
+    let summary = run_sequence(
+        &seq,
+        &model,
+        &options,
+        &run_options,
+        &args.output,
+        &|done, _, fps| {
+            pb.set_position(done as u64);
+            pb.set_message(format!("{fps:.1} fps"));
+        },
+    )
+    .with_context(|| format!("tracking {}", args.sequence.display()))?;
+    pb.finish_and_clear();
+    for w in &summary.warnings {
+        eprintln!("warning: {w}");
+    }
+    println!(
+        "tracked {} of {} frames at {:.2} fps ({} x {} PSO, {} tile, {} triangles); {} without detections, {} unreadable, {} (re)initialisations",
+        summary.tracked,
+        summary.frames,
+        summary.fps,
+        summary.particles,
+        summary.generations,
+        summary.tile,
+        summary.model_triangles,
+        summary.without_detections,
+        summary.failed_reads,
+        summary.initialisations
+    );
+    if let Some(d) = summary.delta_mm {
+        println!(
+            "against groundTruth.csv: mean joint error {d:.1} mm, {:.1}% of joints within 100 mm",
+            100.0 * summary.accuracy_at_100mm.unwrap_or(0.0)
+        );
+    }
+    println!("wrote {}", args.output.display());
+    Ok(())
+}

@@ -1,0 +1,306 @@
+//! One frame as the objective sees it: the subject's box B, the observed depth resampled into the
+//! hypotheses' tile and classified, and the detected joints in 2D and lifted to 3D.
+
+use crate::body::pose::EVAL_JOINTS;
+use crate::geom::{Calibration, Intrinsics};
+use crate::io::depth::DepthFrame;
+use crate::io::openpose::{Detections, KeypointLayout, Person};
+use crate::render::{View, Viewport};
+use crate::scan::segment::Plane;
+use anyhow::Result;
+use nalgebra::{Point2, Point3};
+
+/// What an observed pixel of the tile is, for the depth term.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PixelClass {
+    /// Within the depth band around the previous solution: the subject (to be explained).
+    Subject,
+    /// Beyond the band: the room behind the subject; rendering over it is a precision miss.
+    Background,
+    /// On the floor plane: rendering in front of it costs how far it sticks out.
+    Floor,
+    /// No reading, or something in front of the band (an occluder): says nothing.
+    Unknown,
+}
+
+/// The observed depth of box B at the tile's resolution: what every hypothesis is compared with.
+#[derive(Debug, Clone)]
+pub struct DepthTarget {
+    pub view: View,
+    /// Observed depth per tile pixel (mm; 0 where unknown), row-major.
+    pub depth_mm: Vec<f32>,
+    pub class: Vec<PixelClass>,
+    /// Pixels of class [`PixelClass::Subject`]: the shared normaliser of E_D.
+    pub subject_pixels: u32,
+}
+
+/// How the observation is made from a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObservationOptions {
+    pub tile_w: u32,
+    pub tile_h: u32,
+    /// Observed depths farther than this from the previous solution's depth are not the subject.
+    pub depth_band_mm: f32,
+    /// Detections below this confidence are skipped.
+    pub min_confidence: f32,
+    /// Margin around the union of boxes, as a fraction of its larger side.
+    pub box_margin: f32,
+    /// Observed points this close to the floor plane are floor (mm).
+    pub floor_tolerance_mm: f32,
+}
+
+impl Default for ObservationOptions {
+    fn default() -> Self {
+        ObservationOptions {
+            tile_w: 64,
+            tile_h: 64,
+            depth_band_mm: 1200.0,
+            min_confidence: 0.3,
+            box_margin: 0.08,
+            floor_tolerance_mm: 25.0,
+        }
+    }
+}
+
+/// One frame ready for scoring.
+#[derive(Debug, Clone)]
+pub struct Observation {
+    /// The depth camera's intrinsics (the detections are mapped into its pixels).
+    pub intrinsics: Intrinsics,
+    /// Detected evaluation joints (px), `None` where missing or unsure.
+    pub joints_2d_px: [Option<Point2<f32>>; 13],
+    /// The detections lifted through the depth map and pushed back inside the body (mm).
+    pub joints_3d_mm: [Option<Point3<f32>>; 13],
+    pub target: DepthTarget,
+    /// How many evaluation joints were detected.
+    pub detected: usize,
+}
+
+/// Keypoint index of each evaluation joint in the two OpenPose layouts.
+fn layout_index(layout: KeypointLayout, eval: usize) -> usize {
+    const BODY25: [usize; 13] = [1, 2, 3, 4, 5, 6, 7, 9, 10, 11, 12, 13, 14];
+    const COCO18: [usize; 13] = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13];
+    match layout {
+        KeypointLayout::Body25 => BODY25[eval],
+        KeypointLayout::Coco18 => COCO18[eval],
+    }
+}
+
+/// How far behind the visible surface each evaluation joint's centre lies (mm): the method
+/// pushes lifted joints 5-10 cm back along the ray by joint type.
+const PUSH_BACK_MM: [f32; 13] = [
+    80.0,  // neck
+    70.0,  // r_shoulder
+    50.0,  // r_elbow
+    40.0,  // r_wrist
+    70.0,  // l_shoulder
+    50.0,  // l_elbow
+    40.0,  // l_wrist
+    100.0, // r_hip
+    60.0,  // r_knee
+    50.0,  // r_ankle
+    100.0, // l_hip
+    60.0,  // l_knee
+    50.0,  // l_ankle
+];
+
+/// One person's evaluation joints in depth-camera pixels; `scale` maps colour to depth pixels.
+pub fn person_joints(
+    person: &Person,
+    layout: KeypointLayout,
+    scale: (f32, f32),
+    min_confidence: f32,
+) -> [Option<Point2<f32>>; 13] {
+    std::array::from_fn(|i| {
+        let k = person.keypoints.get(layout_index(layout, i))?;
+        let ok = k.confidence >= min_confidence
+            && k.confidence > 0.0
+            && k.x_px.is_finite()
+            && k.y_px.is_finite();
+        ok.then(|| Point2::new(k.x_px * scale.0, k.y_px * scale.1))
+    })
+}
+
+/// The person whose joints lie closest (mean image distance) to `reference`, else the one with
+/// the most detected joints; `None` without anybody.
+pub fn pick_person(
+    detections: &Detections,
+    scale: (f32, f32),
+    min_confidence: f32,
+    reference: Option<&[Option<Point2<f32>>; 13]>,
+) -> Option<[Option<Point2<f32>>; 13]> {
+    let candidates: Vec<[Option<Point2<f32>>; 13]> = detections
+        .people
+        .iter()
+        .map(|p| person_joints(p, detections.layout, scale, min_confidence))
+        .filter(|j| j.iter().flatten().count() >= 2)
+        .collect();
+    let mut best: Option<(f32, usize)> = None;
+    for (ci, c) in candidates.iter().enumerate() {
+        let key = match reference {
+            Some(r) => {
+                let d: Vec<f32> = c
+                    .iter()
+                    .zip(r)
+                    .filter_map(|(a, b)| Some((a.as_ref()? - b.as_ref()?).norm()))
+                    .collect();
+                if d.is_empty() {
+                    f32::MAX / 2.0
+                } else {
+                    d.iter().sum::<f32>() / d.len() as f32
+                }
+            }
+            None => -(c.iter().flatten().count() as f32),
+        };
+        if best.is_none_or(|(k, _)| key < k) {
+            best = Some((key, ci));
+        }
+    }
+    best.map(|(_, i)| candidates[i])
+}
+
+/// Robust depth at a pixel: the median of the readings in a small window within `band` of
+/// `z_ref` (any reading when there is no reference).
+fn sample_depth(depth: &DepthFrame, p: Point2<f32>, z_ref: Option<f32>, band: f32) -> Option<f32> {
+    let r = 3i64;
+    let (u0, v0) = (p.x.round() as i64, p.y.round() as i64);
+    let mut vals: Vec<f32> = Vec::with_capacity(49);
+    for v in v0 - r..=v0 + r {
+        for u in u0 - r..=u0 + r {
+            if u < 0 || v < 0 || u >= depth.width as i64 || v >= depth.height as i64 {
+                continue;
+            }
+            let d = depth.at(u as u32, v as u32);
+            if d > 0.0 && z_ref.is_none_or(|z| (d - z).abs() <= band) {
+                vals.push(d);
+            }
+        }
+    }
+    if vals.len() < 3 {
+        return None;
+    }
+    let mid = vals.len() / 2;
+    let (_, m, _) = vals.select_nth_unstable_by(mid, f32::total_cmp);
+    Some(*m)
+}
+
+/// Lifts detected joints to 3D through the depth map, pushed back along the ray.
+pub fn lift_joints(
+    joints_2d: &[Option<Point2<f32>>; 13],
+    depth: &DepthFrame,
+    k: &Intrinsics,
+    z_ref: Option<f32>,
+    band: f32,
+) -> [Option<Point3<f32>>; 13] {
+    std::array::from_fn(|i| {
+        let p = joints_2d[i]?;
+        let d = sample_depth(depth, p, z_ref, band)?;
+        let surface = k.backproject(p.x, p.y, d);
+        let ray = surface.coords.normalize();
+        Some(surface + ray * PUSH_BACK_MM[i])
+    })
+}
+
+/// Axis-aligned pixel bounds, grown as points are added.
+#[derive(Debug, Clone, Copy)]
+pub struct PixelBox {
+    pub min: (f32, f32),
+    pub max: (f32, f32),
+}
+
+impl PixelBox {
+    pub fn of(points: impl IntoIterator<Item = (f32, f32)>) -> Option<PixelBox> {
+        let mut b: Option<PixelBox> = None;
+        for (x, y) in points {
+            if !(x.is_finite() && y.is_finite()) {
+                continue;
+            }
+            b = Some(match b {
+                None => PixelBox {
+                    min: (x, y),
+                    max: (x, y),
+                },
+                Some(b) => PixelBox {
+                    min: (b.min.0.min(x), b.min.1.min(y)),
+                    max: (b.max.0.max(x), b.max.1.max(y)),
+                },
+            });
+        }
+        b
+    }
+
+    pub fn union(self, o: PixelBox) -> PixelBox {
+        PixelBox {
+            min: (self.min.0.min(o.min.0), self.min.1.min(o.min.1)),
+            max: (self.max.0.max(o.max.0), self.max.1.max(o.max.1)),
+        }
+    }
+
+    pub fn height(&self) -> f32 {
+        self.max.1 - self.min.1
+    }
+}
+
+/// Builds the depth target for box `b`: each tile pixel samples the observed depth at its centre
+/// (the same point sampling the renderer uses) and is classified.
+pub fn depth_target(
+    depth: &DepthFrame,
+    calib: &Calibration,
+    b: PixelBox,
+    z_ref_mm: f32,
+    floor: Option<&Plane>,
+    opts: &ObservationOptions,
+) -> Result<DepthTarget> {
+    let k = &calib.intrinsics;
+    let side = (b.max.0 - b.min.0).max(b.max.1 - b.min.1).max(8.0);
+    let margin = (opts.box_margin * side) as f64;
+    let clip = |v: f32, hi: u32| v.clamp(0.0, hi as f32 - 1.0) as f64;
+    let min = (clip(b.min.0, k.width), clip(b.min.1, k.height));
+    let max = (clip(b.max.0, k.width), clip(b.max.1, k.height));
+    let viewport = Viewport::enclosing(min, max, margin);
+    let view = View::zoomed(calib, viewport, opts.tile_w, opts.tile_h)?.with_backface_culling(true);
+    let n = view.pixels();
+    let mut depth_mm = vec![0.0f32; n];
+    let mut class = vec![PixelClass::Unknown; n];
+    let mut subject = 0u32;
+    for y in 0..opts.tile_h {
+        for x in 0..opts.tile_w {
+            let i = (y * opts.tile_w + x) as usize;
+            let (u, v) = view.tile_to_image(x as f64, y as f64);
+            let (u, v) = (u.round(), v.round());
+            if u < 0.0 || v < 0.0 || u >= k.width as f64 || v >= k.height as f64 {
+                continue;
+            }
+            let d = depth.at(u as u32, v as u32);
+            if d <= 0.0 {
+                continue;
+            }
+            depth_mm[i] = d;
+            let on_floor = floor.is_some_and(|f| {
+                let p = k.backproject(u as f32, v as f32, d);
+                f.signed_distance(&p) < opts.floor_tolerance_mm
+            });
+            class[i] = if on_floor {
+                PixelClass::Floor
+            } else if d > z_ref_mm + opts.depth_band_mm {
+                PixelClass::Background
+            } else if d < z_ref_mm - opts.depth_band_mm {
+                PixelClass::Unknown
+            } else {
+                subject += 1;
+                PixelClass::Subject
+            };
+        }
+    }
+    Ok(DepthTarget {
+        view,
+        depth_mm,
+        class,
+        subject_pixels: subject,
+    })
+}
+
+/// The names of the evaluation joints (for messages).
+pub fn joint_name(i: usize) -> &'static str {
+    EVAL_JOINTS[i]
+}

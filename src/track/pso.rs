@@ -1,0 +1,294 @@
+//! Particle swarm optimisation over the 36-D pose vector: Clerc and Kennedy's constriction
+//! (c1 = 2.8, c2 = 1.3), positions and velocities kept inside the bounds, and the method's
+//! perturbations of the limbs (section 4.1.3) to escape local minima.
+
+use crate::body::pose::{ANGLE_COUNT, ANGLE_LIMITS, POSE_LEN};
+use rand::Rng;
+
+/// A point of the search space: the pose vector of `formats.md` (the quaternion unnormalised).
+pub type State = [f32; POSE_LEN];
+
+/// Lower and upper bound of every dimension.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bounds {
+    pub lo: State,
+    pub hi: State,
+}
+
+impl Bounds {
+    /// The Table 5.1 limits for the angles, `centre +- root_mm` for the position and
+    /// `centre +- quat` (within -1..1) for the quaternion components.
+    pub fn around(centre: &State, root_mm: [f32; 3], quat: f32) -> Bounds {
+        let mut lo = [0.0; POSE_LEN];
+        let mut hi = [0.0; POSE_LEN];
+        for d in 0..3 {
+            lo[d] = centre[d] - root_mm[d];
+            hi[d] = centre[d] + root_mm[d];
+        }
+        for d in 3..7 {
+            lo[d] = (centre[d] - quat).max(-1.0);
+            hi[d] = (centre[d] + quat).min(1.0);
+        }
+        for (i, &(l, h)) in ANGLE_LIMITS.iter().enumerate() {
+            lo[7 + i] = l;
+            hi[7 + i] = h;
+        }
+        Bounds { lo, hi }
+    }
+
+    pub fn clamp(&self, s: &mut State) {
+        for ((v, lo), hi) in s.iter_mut().zip(&self.lo).zip(&self.hi) {
+            *v = v.clamp(*lo, *hi);
+        }
+    }
+}
+
+/// Groups of angle indices (into the 29 angles) that a perturbation disturbs together.
+pub const LIMBS: [&[usize]; 6] = [
+    &[0, 1],                   // head
+    &[2, 3, 4],                // spine
+    &[5, 6, 9, 10, 11, 15],    // left arm
+    &[7, 8, 12, 13, 14, 16],   // right arm
+    &[17, 18, 19, 23, 25, 26], // left leg
+    &[20, 21, 22, 24, 27, 28], // right leg
+];
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PsoOptions {
+    pub particles: usize,
+    pub generations: usize,
+    pub c1: f32,
+    pub c2: f32,
+    /// Perturb limbs during the run (the method's perturbed PSO); off = canonical PSO.
+    pub perturb: bool,
+    /// Every how many generations the perturbation happens.
+    pub perturb_every: usize,
+    /// Share of the particles perturbed each time (never the swarm's best).
+    pub perturb_share: f32,
+    /// Half-width of a perturbation of one angle (radians).
+    pub perturb_rad: f32,
+}
+
+impl Default for PsoOptions {
+    fn default() -> Self {
+        PsoOptions {
+            particles: 64,
+            generations: 64,
+            c1: 2.8,
+            c2: 1.3,
+            perturb: true,
+            perturb_every: 3,
+            perturb_share: 0.5,
+            perturb_rad: 0.5,
+        }
+    }
+}
+
+impl PsoOptions {
+    /// Clerc and Kennedy's constriction factor for psi = c1 + c2 > 4.
+    pub fn constriction(&self) -> f32 {
+        let psi = (self.c1 + self.c2).max(4.0 + 1e-6);
+        2.0 / (2.0 - psi - (psi * psi - 4.0 * psi).sqrt()).abs()
+    }
+}
+
+/// The result of one optimisation.
+#[derive(Debug, Clone, Copy)]
+pub struct Outcome {
+    pub best: State,
+    pub score: f32,
+    pub evaluations: usize,
+}
+
+/// Minimises `eval` (which scores a batch of states into a slice) starting from `seeds` (used
+/// as the first particles) and from random states `centre +- spread` for the rest.
+#[allow(clippy::too_many_arguments)]
+pub fn minimise<R: Rng, F: FnMut(&[State], &mut [f32])>(
+    opts: &PsoOptions,
+    bounds: &Bounds,
+    centre: &State,
+    spread: &State,
+    seeds: &[State],
+    rng: &mut R,
+    mut eval: F,
+) -> Outcome {
+    let n = opts.particles.max(1);
+    let chi = opts.constriction();
+    let mut x: Vec<State> = Vec::with_capacity(n);
+    for s in seeds.iter().take(n) {
+        let mut s = *s;
+        bounds.clamp(&mut s);
+        x.push(s);
+    }
+    while x.len() < n {
+        let mut s = *centre;
+        for d in 0..POSE_LEN {
+            s[d] += spread[d] * (2.0 * rng.random::<f32>() - 1.0);
+        }
+        bounds.clamp(&mut s);
+        x.push(s);
+    }
+    let mut v: Vec<State> = vec![[0.0; POSE_LEN]; n];
+    let mut scores = vec![0.0f32; n];
+    eval(&x, &mut scores);
+    let mut evaluations = n;
+    let mut p = x.clone();
+    let mut p_score = scores.clone();
+    let mut g = argmin(&p_score);
+    let vmax: State = std::array::from_fn(|d| 0.5 * (bounds.hi[d] - bounds.lo[d]));
+    for generation in 1..opts.generations.max(1) {
+        for i in 0..n {
+            let (xi, vi) = (&mut x[i], &mut v[i]);
+            for d in 0..POSE_LEN {
+                let r1: f32 = rng.random();
+                let r2: f32 = rng.random();
+                let mut vel = chi
+                    * (vi[d] + opts.c1 * r1 * (p[i][d] - xi[d]) + opts.c2 * r2 * (p[g][d] - xi[d]));
+                vel = vel.clamp(-vmax[d], vmax[d]);
+                // Shorten the step so the particle stays inside the bounds.
+                let next = xi[d] + vel;
+                if next > bounds.hi[d] {
+                    vel = bounds.hi[d] - xi[d];
+                } else if next < bounds.lo[d] {
+                    vel = bounds.lo[d] - xi[d];
+                }
+                vi[d] = vel;
+                xi[d] += vel;
+            }
+        }
+        if opts.perturb && opts.perturb_every > 0 && generation % opts.perturb_every == 0 {
+            for (i, xi) in x.iter_mut().enumerate() {
+                let pick: f32 = rng.random();
+                let limb = rng.random_range(0..LIMBS.len());
+                if i == g || pick >= opts.perturb_share {
+                    continue;
+                }
+                for &a in LIMBS[limb] {
+                    let d = 7 + a;
+                    debug_assert!(a < ANGLE_COUNT);
+                    let delta = opts.perturb_rad * (2.0 * rng.random::<f32>() - 1.0);
+                    xi[d] = (xi[d] + delta).clamp(bounds.lo[d], bounds.hi[d]);
+                    v[i][d] = 0.0;
+                }
+            }
+        }
+        eval(&x, &mut scores);
+        evaluations += n;
+        for i in 0..n {
+            if scores[i] < p_score[i] {
+                p_score[i] = scores[i];
+                p[i] = x[i];
+            }
+        }
+        g = argmin(&p_score);
+    }
+    Outcome {
+        best: p[g],
+        score: p_score[g],
+        evaluations,
+    }
+}
+
+fn argmin(v: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &s) in v.iter().enumerate() {
+        if s < v[best] || (v[best].is_nan() && !s.is_nan()) {
+            best = i;
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn constriction_matches_clerc_kennedy() {
+        let chi = PsoOptions::default().constriction();
+        assert!((chi - 0.7298).abs() < 1e-3, "{chi}");
+    }
+
+    #[test]
+    #[allow(clippy::needless_range_loop)]
+    fn finds_the_minimum_of_a_shifted_bowl_inside_the_bounds() {
+        let mut target = [0.0f32; POSE_LEN];
+        target[0] = 40.0;
+        target[1] = -25.0;
+        target[2] = 3010.0;
+        target[6] = 1.0;
+        for (i, t) in target[7..].iter_mut().enumerate() {
+            let (lo, hi) = ANGLE_LIMITS[i];
+            *t = lo + 0.3 * (hi - lo);
+        }
+        let mut centre = [0.0f32; POSE_LEN];
+        centre[2] = 3000.0;
+        centre[6] = 1.0;
+        let bounds = Bounds::around(&centre, [200.0; 3], 0.2);
+        let spread: State = std::array::from_fn(|d| if d < 3 { 100.0 } else { 0.3 });
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let opts = PsoOptions {
+            particles: 48,
+            generations: 200,
+            ..PsoOptions::default()
+        };
+        let out = minimise(
+            &opts,
+            &bounds,
+            &centre,
+            &spread,
+            &[],
+            &mut rng,
+            |xs, out| {
+                for (x, o) in xs.iter().zip(out.iter_mut()) {
+                    let pos: f32 = (0..3).map(|d| ((x[d] - target[d]) / 100.0).powi(2)).sum();
+                    let ang: f32 = (7..POSE_LEN).map(|d| (x[d] - target[d]).powi(2)).sum();
+                    *o = pos + ang;
+                }
+            },
+        );
+        assert_eq!(out.evaluations, 48 * 200);
+        for d in 0..3 {
+            assert!(
+                (out.best[d] - target[d]).abs() < 2.0,
+                "dim {d}: {}",
+                out.best[d]
+            );
+        }
+        for d in 7..POSE_LEN {
+            assert!(
+                (out.best[d] - target[d]).abs() < 0.02,
+                "angle {d}: {}",
+                out.best[d]
+            );
+            assert!(out.best[d] >= bounds.lo[d] && out.best[d] <= bounds.hi[d]);
+        }
+    }
+
+    #[test]
+    fn a_minimum_outside_the_bounds_ends_on_the_bound() {
+        let centre = {
+            let mut c = [0.0f32; POSE_LEN];
+            c[6] = 1.0;
+            c
+        };
+        let bounds = Bounds::around(&centre, [50.0; 3], 0.1);
+        let spread = [0.1f32; POSE_LEN];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let out = minimise(
+            &PsoOptions::default(),
+            &bounds,
+            &centre,
+            &spread,
+            &[],
+            &mut rng,
+            |xs, out| {
+                for (x, o) in xs.iter().zip(out.iter_mut()) {
+                    *o = (x[0] - 500.0).abs();
+                }
+            },
+        );
+        assert!((out.best[0] - 50.0).abs() < 1e-3, "{}", out.best[0]);
+    }
+}

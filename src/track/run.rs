@@ -1,0 +1,281 @@
+//! A whole recorded sequence through the tracker: frames read ahead on a second thread, a bad
+//! frame reported and skipped, results written atomically at the end, and a summary.
+
+use super::log::frame_svg;
+use super::tracker::{FrameEstimate, TrackOptions, Tracker};
+use crate::body::Model;
+use crate::io::depth;
+use crate::io::ground_truth::{self, JointSet, JointTrack};
+use crate::io::openpose::{self, Detections};
+use crate::io::sequence::Sequence;
+use crate::io::tracker_csv::{self, PoseRow};
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::Instant;
+
+/// Where the tracker writes and what it reads besides the sequence.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Detections folder instead of `SEQ/dnnOut/` (`--joints DIR`).
+    pub joints_dir: Option<PathBuf>,
+    /// Write `OUT/log/NNNNNN.svg` per frame.
+    pub log: bool,
+    /// Track at most this many frames (from the first).
+    pub max_frames: Option<usize>,
+}
+
+/// What a run did: written as `OUT/summary.json` and printed.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    pub sequence: String,
+    pub model_triangles: usize,
+    pub scorer: String,
+    pub frames: usize,
+    pub tracked: usize,
+    /// Frames whose files could not be read (skipped, each named in `warnings`).
+    pub failed_reads: usize,
+    /// Frames with no usable detection (tracked on depth alone).
+    pub without_detections: usize,
+    /// Frames that could not be tracked at all (no detection and nothing to carry over).
+    pub untracked: usize,
+    /// Frames that started from the detections (the first one, and after each loss).
+    pub initialisations: usize,
+    pub losses: usize,
+    pub particles: usize,
+    pub generations: usize,
+    pub tile: String,
+    pub w_depth: f32,
+    pub w_joints: f32,
+    pub alpha: f32,
+    pub perturbed_pso: bool,
+    /// Tracking time only (reading overlaps it), seconds.
+    pub tracking_s: f64,
+    pub fps: f64,
+    pub evaluations_per_frame: f64,
+    /// Mean joint error against `groundTruth.csv` when the sequence has it (never read by the
+    /// tracker itself).
+    pub delta_mm: Option<f64>,
+    pub accuracy_at_100mm: Option<f64>,
+    pub warnings: Vec<String>,
+}
+
+struct Input {
+    index: usize,
+    stem: String,
+    depth: Result<depth::DepthFrame>,
+    detections: Option<Result<Detections>>,
+    color: Option<PathBuf>,
+}
+
+/// Tracks `seq` with `model`, writing `poses.csv`, `joints.csv`, `summary.json` (and the logs)
+/// into `out_dir`. `progress(done, total, fps)` is called after every frame.
+pub fn run(
+    seq: &Sequence,
+    model: &Model,
+    options: &TrackOptions,
+    run_options: &RunOptions,
+    out_dir: &Path,
+    progress: &(dyn Fn(usize, usize, f64) + Sync),
+) -> Result<RunSummary> {
+    let mut tracker = Tracker::new(model, seq.calibration().clone(), options.clone())?;
+    std::fs::create_dir_all(out_dir)
+        .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
+    let log_dir = out_dir.join("log");
+    if run_options.log {
+        std::fs::create_dir_all(&log_dir)
+            .with_context(|| format!("{}: cannot create the log folder", log_dir.display()))?;
+    }
+    let total = run_options
+        .max_frames
+        .map_or(seq.len(), |m| m.min(seq.len()));
+    let k = seq.calibration().intrinsics;
+    let color_scale = color_to_depth_scale(seq, k.width, k.height);
+    let unit = seq.calibration().depth_unit_mm;
+    let detection_path = |i: usize, stem: &str| -> Option<PathBuf> {
+        match &run_options.joints_dir {
+            Some(d) => {
+                let p = d.join(format!("{stem}.json"));
+                p.exists().then_some(p)
+            }
+            None => seq.detections_path(i).map(Path::to_path_buf),
+        }
+    };
+    let mut rows = Vec::with_capacity(total);
+    let mut joints: Vec<(u64, JointSet)> = Vec::with_capacity(total);
+    let mut summary = RunSummary {
+        sequence: seq.dir().display().to_string(),
+        model_triangles: model.mesh.triangles.len(),
+        scorer: "cpu".into(),
+        frames: total,
+        tracked: 0,
+        failed_reads: 0,
+        without_detections: 0,
+        untracked: 0,
+        initialisations: 0,
+        losses: 0,
+        particles: options.pso.particles,
+        generations: options.pso.generations,
+        tile: format!(
+            "{}x{}",
+            options.observation.tile_w, options.observation.tile_h
+        ),
+        w_depth: options.weights.w_depth,
+        w_joints: options.weights.w_joints,
+        alpha: options.weights.alpha,
+        perturbed_pso: options.pso.perturb,
+        tracking_s: 0.0,
+        fps: 0.0,
+        evaluations_per_frame: 0.0,
+        delta_mm: None,
+        accuracy_at_100mm: None,
+        warnings: seq.warnings().to_vec(),
+    };
+    let mut evaluations = 0usize;
+    let (tx, rx) = mpsc::sync_channel::<Input>(4);
+    let reader = |tx: mpsc::SyncSender<Input>| {
+        for i in 0..total {
+            let stem = seq.stems()[i].clone();
+            let depth = match seq.depth_path(i) {
+                Some(p) => depth::read(p, unit),
+                None => Err(anyhow::anyhow!("frame {stem}: no depth file")),
+            };
+            let detections = detection_path(i, &stem).map(|p| openpose::read(&p));
+            let color = seq.color_path(i).map(Path::to_path_buf);
+            let input = Input {
+                index: i,
+                stem,
+                depth,
+                detections,
+                color,
+            };
+            if tx.send(input).is_err() {
+                return;
+            }
+        }
+    };
+    let started = Instant::now();
+    let mut tracking = 0.0f64;
+    std::thread::scope(|scope| -> Result<()> {
+        scope.spawn(move || reader(tx));
+        for input in rx {
+            let frame_no: u64 = input.stem.parse().unwrap_or(input.index as u64);
+            let depth = match input.depth {
+                Ok(d) => d,
+                Err(e) => {
+                    summary.failed_reads += 1;
+                    summary
+                        .warnings
+                        .push(format!("frame {}: skipped: {e:#}", input.stem));
+                    progress(input.index + 1, total, fps(input.index + 1, tracking));
+                    continue;
+                }
+            };
+            let detections = match input.detections {
+                Some(Ok(d)) => Some(d),
+                Some(Err(e)) => {
+                    summary
+                        .warnings
+                        .push(format!("frame {}: detections ignored: {e:#}", input.stem));
+                    None
+                }
+                None => None,
+            };
+            let t0 = Instant::now();
+            let estimate = tracker.track(&depth, detections.as_ref(), color_scale, frame_no);
+            tracking += t0.elapsed().as_secs_f64();
+            match estimate {
+                Ok(Some(e)) => {
+                    summary.tracked += 1;
+                    summary.without_detections += (e.detected == 0) as usize;
+                    summary.initialisations += e.initialised as usize;
+                    summary.losses += e.lost as usize;
+                    evaluations += e.evaluations;
+                    rows.push(PoseRow {
+                        frame: frame_no,
+                        values: e.pose.to_vector(),
+                    });
+                    joints.push((frame_no, e.joints.map(Some)));
+                    if run_options.log {
+                        let truth = seq.ground_truth().and_then(|t| t.get(frame_no));
+                        write_log(
+                            &log_dir,
+                            &input.stem,
+                            &e,
+                            input.color.as_deref(),
+                            truth,
+                            &k,
+                            &mut summary.warnings,
+                        );
+                    }
+                }
+                Ok(None) => {
+                    summary.untracked += 1;
+                    summary.without_detections += 1;
+                }
+                Err(e) => {
+                    summary.failed_reads += 1;
+                    summary
+                        .warnings
+                        .push(format!("frame {}: skipped: {e:#}", input.stem));
+                }
+            }
+            progress(input.index + 1, total, fps(input.index + 1, tracking));
+        }
+        Ok(())
+    })?;
+    let _ = started;
+    summary.tracking_s = tracking;
+    summary.fps = fps(summary.tracked, tracking);
+    summary.evaluations_per_frame = evaluations as f64 / summary.tracked.max(1) as f64;
+    let track = JointTrack::from_frames(joints)?;
+    if let Some(truth) = seq.ground_truth()
+        && !track.frames.is_empty()
+        && let Ok(ev) = crate::eval::compare(&track, truth)
+    {
+        summary.delta_mm = Some(ev.delta_mm);
+        summary.accuracy_at_100mm = Some(ev.accuracy_at(100.0));
+    }
+    tracker_csv::write_poses(&out_dir.join("poses.csv"), &rows)?;
+    ground_truth::write(&out_dir.join("joints.csv"), &track)?;
+    let json = serde_json::to_string_pretty(&summary)?;
+    crate::io::atomic::write_bytes(&out_dir.join("summary.json"), json.as_bytes())?;
+    Ok(summary)
+}
+
+fn fps(frames: usize, seconds: f64) -> f64 {
+    if seconds > 0.0 {
+        frames as f64 / seconds
+    } else {
+        0.0
+    }
+}
+
+/// Scale from colour to depth pixels, from the first colour frame's size (1 when they match
+/// or there is no colour).
+fn color_to_depth_scale(seq: &Sequence, w: u32, h: u32) -> (f32, f32) {
+    let Some(p) = (0..seq.len()).find_map(|i| seq.color_path(i)) else {
+        return (1.0, 1.0);
+    };
+    match image::image_dimensions(p) {
+        Ok((cw, ch)) if cw > 0 && ch > 0 => (w as f32 / cw as f32, h as f32 / ch as f32),
+        _ => (1.0, 1.0),
+    }
+}
+
+fn write_log(
+    dir: &Path,
+    stem: &str,
+    e: &FrameEstimate,
+    color: Option<&Path>,
+    truth: Option<&JointSet>,
+    k: &crate::geom::Intrinsics,
+    warnings: &mut Vec<String>,
+) {
+    let svg = frame_svg(stem, e, color, truth, k);
+    let path = dir.join(format!("{stem}.svg"));
+    if let Err(err) = crate::io::atomic::write_bytes(&path, svg.as_bytes()) {
+        warnings.push(format!("{}: log not written: {err:#}", path.display()));
+    }
+}

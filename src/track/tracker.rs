@@ -1,0 +1,653 @@
+//! The per-frame tracker: observation, PSO over the hybrid objective, loss detection and
+//! automatic (re-)initialisation from the detections.
+
+use super::init::{RestBody, RootGuess, guess_root};
+use super::objective::{CpuScorer, DepthScorer, Objective, Score, Weights, joint_terms};
+use super::observation::{
+    DepthTarget, Observation, ObservationOptions, PixelBox, depth_target, lift_joints, pick_person,
+};
+use super::pso::{self, Bounds, LIMBS, PsoOptions, State};
+use crate::body::Model;
+use crate::body::human::Pose;
+use crate::body::pose::{ANGLE_LIMITS, POSE_LEN};
+use crate::body::skinning::Blend;
+use crate::geom::Calibration;
+use crate::io::depth::DepthFrame;
+use crate::io::openpose::Detections;
+use crate::render::EvalJoints;
+use crate::scan::segment::{Plane, fit_floor};
+use anyhow::{Result, bail};
+use nalgebra::{Point2, Point3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::collections::VecDeque;
+
+/// Everything that tunes the tracker; the defaults are the method's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackOptions {
+    pub pso: PsoOptions,
+    pub weights: Weights,
+    pub observation: ObservationOptions,
+    pub blend: Blend,
+    pub seed: u64,
+    /// How many past solutions join each frame's swarm.
+    pub history: usize,
+    /// Initial spread of the particles around the previous solution.
+    pub root_spread_mm: f32,
+    pub quat_spread: f32,
+    pub angle_spread_rad: f32,
+    /// How far the root may move from the previous solution within one frame (mm).
+    pub root_bound_mm: f32,
+    /// A solution whose E_J2D exceeds this share of the detected person's height is lost: the
+    /// next frame starts again from the detections.
+    pub loss_fraction: f32,
+    /// Consecutive frames that must fail the loss test before the track counts as lost.
+    pub loss_frames: usize,
+    /// Budget of the joints-only fit that (re)initialises from the detections.
+    pub init_particles: usize,
+    pub init_generations: usize,
+    /// Start from this pose instead of the detections (the first frame still checks it).
+    pub initial_pose: Option<Pose>,
+    /// Find the floor in the first frame and treat it as known background.
+    pub floor: bool,
+}
+
+impl Default for TrackOptions {
+    fn default() -> Self {
+        TrackOptions {
+            pso: PsoOptions::default(),
+            weights: Weights::default(),
+            observation: ObservationOptions::default(),
+            blend: Blend::Linear,
+            seed: 1,
+            history: 5,
+            root_spread_mm: 60.0,
+            quat_spread: 0.05,
+            angle_spread_rad: 0.3,
+            root_bound_mm: 400.0,
+            loss_fraction: 0.05,
+            loss_frames: 3,
+            init_particles: 128,
+            init_generations: 60,
+            initial_pose: None,
+            floor: true,
+        }
+    }
+}
+
+impl TrackOptions {
+    /// Refuses settings that cannot work, naming the option.
+    pub fn validate(&self) -> Result<()> {
+        let p = &self.pso;
+        if p.particles < 2 || p.generations < 1 {
+            bail!(
+                "the PSO budget needs at least 2 particles and 1 generation (got {} x {})",
+                p.particles,
+                p.generations
+            );
+        }
+        let w = &self.weights;
+        for (name, v) in [
+            ("--w-depth", w.w_depth),
+            ("--w-joints", w.w_joints),
+            ("--alpha", w.alpha),
+        ] {
+            if !v.is_finite() || v < 0.0 {
+                bail!("{name} must be a finite number >= 0 (got {v})");
+            }
+        }
+        if w.alpha > 1.0 {
+            bail!("--alpha must be within 0..1 (got {})", w.alpha);
+        }
+        if w.w_depth == 0.0 && w.w_joints == 0.0 {
+            bail!("--w-depth and --w-joints are both 0: nothing to optimise");
+        }
+        let t = &self.observation;
+        if !(8..=crate::render::MAX_TILE).contains(&t.tile_w)
+            || !(8..=crate::render::MAX_TILE).contains(&t.tile_h)
+        {
+            bail!(
+                "--tile {}x{} is outside 8..{} px a side",
+                t.tile_w,
+                t.tile_h,
+                crate::render::MAX_TILE
+            );
+        }
+        Ok(())
+    }
+}
+
+/// What the tracker made of one frame.
+#[derive(Debug, Clone)]
+pub struct FrameEstimate {
+    pub pose: Pose,
+    /// The 13 evaluation joints of `pose` (camera frame, mm).
+    pub joints: EvalJoints,
+    pub score: Score,
+    /// Evaluation joints detected in 2D (after the confidence cut).
+    pub detected: usize,
+    /// The frame started from the detections (first frame, or after a loss).
+    pub initialised: bool,
+    /// The solution failed the loss test; the next frame starts from the detections again.
+    pub lost: bool,
+    pub evaluations: usize,
+    /// The detected joints the objective used (depth-camera pixels), for logs.
+    pub joints_2d_px: [Option<Point2<f32>>; 13],
+    /// The subject's box B (depth-camera pixels).
+    pub box_px: PixelBox,
+}
+
+/// Tracks one person through a sequence of frames, one call per frame.
+pub struct Tracker {
+    scorer: Box<dyn DepthScorer>,
+    options: TrackOptions,
+    calibration: Calibration,
+    rest: RestBody,
+    floor: Option<Plane>,
+    floor_tried: bool,
+    previous: Option<State>,
+    history: VecDeque<State>,
+    lost: bool,
+    misses: usize,
+    vertices: Vec<Point3<f32>>,
+}
+
+impl Tracker {
+    /// A CPU tracker of `model` (rigged, with the tracker's skeleton).
+    pub fn new(model: &Model, calibration: Calibration, options: TrackOptions) -> Result<Self> {
+        let scorer = CpuScorer::new(model, options.blend)?;
+        Tracker::with_scorer(Box::new(scorer), calibration, options)
+    }
+
+    /// A tracker over any implementation of the batch scoring interface.
+    pub fn with_scorer(
+        mut scorer: Box<dyn DepthScorer>,
+        calibration: Calibration,
+        options: TrackOptions,
+    ) -> Result<Self> {
+        options.validate()?;
+        let rest_joints = scorer.joints(&Pose::rest(Vector3::zeros(), UnitQuaternion::identity()));
+        let rest = RestBody {
+            joints_from_pelvis: rest_joints.map(|p| p.coords),
+        };
+        let previous = options.initial_pose.map(|p| p.to_vector());
+        Ok(Tracker {
+            scorer,
+            options,
+            calibration,
+            rest,
+            floor: None,
+            floor_tried: false,
+            previous,
+            history: VecDeque::new(),
+            lost: false,
+            misses: 0,
+            vertices: Vec::new(),
+        })
+    }
+
+    pub fn options(&self) -> &TrackOptions {
+        &self.options
+    }
+
+    pub fn floor(&self) -> Option<&Plane> {
+        self.floor.as_ref()
+    }
+
+    /// Forgets the track: the next frame starts from its detections.
+    pub fn reset(&mut self) {
+        self.previous = None;
+        self.history.clear();
+        self.lost = false;
+        self.misses = 0;
+    }
+
+    /// Estimates the pose in one frame. `detections` are in colour pixels; `color_scale` maps
+    /// them onto the depth image (1, 1 for registered frames of one size). `Ok(None)`: nothing to
+    /// start from (no usable detections and no previous solution).
+    pub fn track(
+        &mut self,
+        depth: &DepthFrame,
+        detections: Option<&Detections>,
+        color_scale: (f32, f32),
+        frame_seed: u64,
+    ) -> Result<Option<FrameEstimate>> {
+        let k = self.calibration.intrinsics;
+        if (depth.width, depth.height) != (k.width, k.height) {
+            bail!(
+                "depth frame is {}x{} but the calibration says {}x{}",
+                depth.width,
+                depth.height,
+                k.width,
+                k.height
+            );
+        }
+        if self.options.floor && !self.floor_tried {
+            self.floor_tried = true;
+            self.floor = estimate_floor(depth, &self.calibration);
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            self.options.seed ^ frame_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
+        let opts = self.options.observation;
+        // Detections of the person nearest the current estimate.
+        let reference = self.previous.and_then(|s| {
+            let pose = state_pose(&s)?;
+            let j = self.scorer.joints(&pose);
+            Some(j.map(|p| k.project(&p)))
+        });
+        let joints_2d = detections
+            .and_then(|d| pick_person(d, color_scale, opts.min_confidence, reference.as_ref()))
+            .unwrap_or([None; 13]);
+        let detected = joints_2d.iter().flatten().count();
+        let z_ref = match self.previous {
+            Some(s) => Some(s[2]),
+            None => median_depth_at(&joints_2d, depth),
+        };
+        let Some(z_ref) = z_ref else {
+            return Ok(None);
+        };
+        let joints_3d = lift_joints(&joints_2d, depth, &k, Some(z_ref), opts.depth_band_mm);
+        let guess = guess_root(&joints_3d, &self.rest);
+
+        // Start: the previous solution, or a fit to the detections when there is none or the
+        // track was lost.
+        let mut initialised = false;
+        let mut evaluations = 0;
+        if self.previous.is_none() || self.lost {
+            let Some(start) = self.initial_state(guess.as_ref()) else {
+                return Ok(None);
+            };
+            let obs = self.observation(depth, &joints_2d, &joints_3d, &start, z_ref)?;
+            let (fit, n) = self.fit_joints(&start, &obs, &mut rng);
+            evaluations += n;
+            self.previous = Some(fit);
+            self.history.clear();
+            initialised = true;
+        }
+        let centre = self.previous.expect("set above");
+        let obs = self.observation(depth, &joints_2d, &joints_3d, &centre, z_ref)?;
+        let box_px = viewport_box(&obs);
+
+        // Seeds: the previous solution, the last few, and the previous moved onto the detected
+        // root.
+        let mut seeds: Vec<State> = vec![centre];
+        seeds.extend(self.history.iter().rev().copied());
+        let mut root_spread = [self.options.root_spread_mm; 3];
+        if let Some(g) = guess {
+            // The detected root, the detected facing, and both: ways out of a solution that
+            // drifted off or leans where the detections say upright.
+            let q = g.orientation.quaternion();
+            let mut q = [q.i, q.j, q.k, q.w];
+            if q.iter().zip(&centre[3..7]).map(|(a, b)| a * b).sum::<f32>() < 0.0 {
+                q = q.map(|v| -v);
+            }
+            let mut moved = centre;
+            moved[..3].copy_from_slice(g.pelvis_mm.as_slice());
+            let mut turned = centre;
+            turned[3..7].copy_from_slice(&q);
+            let mut both = moved;
+            both[3..7].copy_from_slice(&q);
+            seeds.extend([moved, turned, both]);
+            for (d, s) in root_spread.iter_mut().enumerate() {
+                *s = s.max(1.2 * (g.pelvis_mm[d] - centre[d]).abs());
+            }
+        }
+        let bound = root_spread.map(|s| s.max(self.options.root_bound_mm));
+        let bounds = Bounds::around(&centre, bound, 3.0 * self.options.quat_spread);
+        let mut spread = [self.options.angle_spread_rad; POSE_LEN];
+        spread[..3].copy_from_slice(&root_spread);
+        spread[3..7].fill(self.options.quat_spread);
+        // The rest of the swarm: the previous solution jittered a little everywhere and a lot
+        // in one limb (or in the root), so each particle explores one part of the body while
+        // the rest stays where it fits. Fully random particles in 36 dimensions are almost all
+        // far worse than the previous solution, and 20 generations cannot bring them back.
+        while seeds.len() < self.options.pso.particles {
+            let mut p = centre;
+            for d in 0..POSE_LEN {
+                p[d] += 0.15 * spread[d] * (2.0 * rng.random::<f32>() - 1.0);
+            }
+            let part = rng.random_range(0..=LIMBS.len());
+            if part == LIMBS.len() {
+                for d in 0..7 {
+                    p[d] += spread[d] * (2.0 * rng.random::<f32>() - 1.0);
+                }
+            } else {
+                for &a in LIMBS[part] {
+                    p[7 + a] += spread[7 + a] * (2.0 * rng.random::<f32>() - 1.0);
+                }
+            }
+            seeds.push(p);
+        }
+        let mut pso_options = self.options.pso;
+        if initialised {
+            // A fresh start is far from converged: give it twice the generations.
+            pso_options.generations *= 2;
+        }
+        let out = self.optimise(
+            &pso_options,
+            &bounds,
+            &centre,
+            &spread,
+            &seeds,
+            &obs,
+            &mut rng,
+        );
+        evaluations += out.evaluations;
+        let best = canonical(out.best);
+        let pose = state_pose(&best).expect("PSO keeps the quaternion away from zero");
+        let joints = self.scorer.joints(&pose);
+        let mut objective = Objective::new(self.scorer.as_mut(), self.options.weights);
+        let mut sc = [Score::default()];
+        objective.evaluate(&[pose], &obs, &mut sc);
+        let score = sc[0];
+        // Loss: the joints disagree with many confident detections by a large share of the
+        // person's height.
+        let (j2d, _) = joint_terms(&joints, &obs);
+        let height = PixelBox::of(joints_2d.iter().flatten().map(|p| (p.x, p.y)))
+            .map(|b| b.height())
+            .unwrap_or(0.0);
+        let miss = detected >= 6 && height > 20.0 && j2d > self.options.loss_fraction * height;
+        self.misses = if miss { self.misses + 1 } else { 0 };
+        // One bad frame of detections (a left-right swap) is not a loss; a run of them is.
+        let lost = self.misses >= self.options.loss_frames.max(1);
+        if lost {
+            self.misses = 0;
+        }
+        self.lost = lost;
+        self.previous = Some(best);
+        self.history.push_back(best);
+        while self.history.len() > self.options.history {
+            self.history.pop_front();
+        }
+        Ok(Some(FrameEstimate {
+            pose,
+            joints,
+            score,
+            detected,
+            initialised,
+            lost,
+            evaluations,
+            joints_2d_px: joints_2d,
+            box_px,
+        }))
+    }
+
+    /// Scores `poses` on a frame with the observation built around `around` (as a frame
+    /// tracked from `around` would see it): for diagnostics and tests of the objective.
+    pub fn score_poses(
+        &mut self,
+        depth: &DepthFrame,
+        detections: Option<&Detections>,
+        color_scale: (f32, f32),
+        around: &Pose,
+        poses: &[Pose],
+    ) -> Result<Vec<Score>> {
+        if self.options.floor && !self.floor_tried {
+            self.floor_tried = true;
+            self.floor = estimate_floor(depth, &self.calibration);
+        }
+        let k = self.calibration.intrinsics;
+        let centre = canonical(around.to_vector());
+        let j = self.scorer.joints(around).map(|p| k.project(&p));
+        let opts = self.options.observation;
+        let joints_2d = detections
+            .and_then(|d| pick_person(d, color_scale, opts.min_confidence, Some(&j)))
+            .unwrap_or([None; 13]);
+        let joints_3d = lift_joints(&joints_2d, depth, &k, Some(centre[2]), opts.depth_band_mm);
+        let obs = self.observation(depth, &joints_2d, &joints_3d, &centre, centre[2])?;
+        let mut objective = Objective::new(self.scorer.as_mut(), self.options.weights);
+        let mut out = vec![Score::default(); poses.len()];
+        objective.evaluate(poses, &obs, &mut out);
+        Ok(out)
+    }
+
+    /// The state a (re)initialisation starts from: the detected root with the previous angles,
+    /// or a relaxed standing pose.
+    fn initial_state(&self, guess: Option<&RootGuess>) -> Option<State> {
+        let mut s = match self.previous {
+            Some(p) => p,
+            None => {
+                let mut s = [0.0; POSE_LEN];
+                s[6] = 1.0;
+                // Arms relaxed halfway down: a fair middle between a T-pose and at the side.
+                s[7 + 10] = 0.9;
+                s[7 + 13] = 0.9;
+                s
+            }
+        };
+        match guess {
+            Some(g) => {
+                s[..3].copy_from_slice(g.pelvis_mm.as_slice());
+                let q = g.orientation.quaternion();
+                s[3..7].copy_from_slice(&[q.i, q.j, q.k, q.w]);
+            }
+            None if self.previous.is_none() => return None,
+            None => {}
+        }
+        Some(canonical(s))
+    }
+
+    /// A joints-only fit over the whole range of every angle: cheap (no rendering), so it can
+    /// afford a large swarm, and it puts the limbs where the detections are.
+    fn fit_joints(
+        &mut self,
+        start: &State,
+        obs: &Observation,
+        rng: &mut ChaCha8Rng,
+    ) -> (State, usize) {
+        let pso = PsoOptions {
+            particles: self.options.init_particles,
+            generations: self.options.init_generations,
+            ..self.options.pso
+        };
+        // The facing comes from the lifted torso; the joints-only fit cannot see a lean towards
+        // the camera, so it may not turn far from it.
+        let bounds = Bounds::around(start, [300.0; 3], 0.12);
+        let mut centre = *start;
+        let mut spread = [0.0; POSE_LEN];
+        spread[..3].fill(150.0);
+        spread[3..7].fill(0.05);
+        // Around the standing pose, wide for the swings the joints reveal, narrow for the
+        // twists about a limb's own axis, which joint positions hardly constrain (a wide start
+        // there leaves limbs twisted and bent the wrong way).
+        for (i, &(lo, hi)) in ANGLE_LIMITS.iter().enumerate() {
+            centre[7 + i] = 0.0f32.clamp(lo, hi);
+            spread[7 + i] = if TWISTS.contains(&i) {
+                0.3
+            } else {
+                (0.5 * (hi - lo)).min(1.2)
+            };
+        }
+        // Keep the start and its T-pose among the particles.
+        let mut t_pose = *start;
+        t_pose[7..].fill(0.0);
+        let seeds = [*start, t_pose];
+        let mut weights = self.options.weights;
+        weights.w_depth = 0.0;
+        if weights.w_joints == 0.0 {
+            weights.w_joints = 1.0;
+        }
+        let mut objective = Objective::new(self.scorer.as_mut(), weights);
+        let out = run_pso(
+            &pso,
+            &bounds,
+            &centre,
+            &spread,
+            &seeds,
+            obs,
+            &mut objective,
+            rng,
+        );
+        (canonical(out.best), out.evaluations)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn optimise(
+        &mut self,
+        pso: &PsoOptions,
+        bounds: &Bounds,
+        centre: &State,
+        spread: &State,
+        seeds: &[State],
+        obs: &Observation,
+        rng: &mut ChaCha8Rng,
+    ) -> pso::Outcome {
+        let mut objective = Objective::new(self.scorer.as_mut(), self.options.weights);
+        run_pso(pso, bounds, centre, spread, seeds, obs, &mut objective, rng)
+    }
+
+    /// The frame's observation around the solution `around`.
+    fn observation(
+        &mut self,
+        depth: &DepthFrame,
+        joints_2d: &[Option<Point2<f32>>; 13],
+        joints_3d: &[Option<Point3<f32>>; 13],
+        around: &State,
+        z_ref: f32,
+    ) -> Result<Observation> {
+        let k = self.calibration.intrinsics;
+        let pose = state_pose(around).expect("a tracked state has a quaternion");
+        self.scorer.posed_vertices(&pose, &mut self.vertices);
+        let step = (self.vertices.len() / 2000).max(1);
+        let model_box = PixelBox::of(
+            self.vertices
+                .iter()
+                .step_by(step)
+                .filter_map(|p| k.project(p))
+                .map(|q| (q.x, q.y)),
+        );
+        let det_box = PixelBox::of(joints_2d.iter().flatten().map(|p| (p.x, p.y))).map(|b| {
+            // Joints are inside the silhouette: grow by the head above the neck and the feet
+            // below the ankles.
+            let m = 0.15 * b.height().max(40.0);
+            PixelBox {
+                min: (b.min.0 - m, b.min.1 - m),
+                max: (b.max.0 + m, b.max.1 + m),
+            }
+        });
+        let b = match (model_box, det_box) {
+            (Some(a), Some(b)) => a.union(b),
+            (Some(a), None) | (None, Some(a)) => a,
+            (None, None) => PixelBox {
+                min: (0.0, 0.0),
+                max: (k.width as f32 - 1.0, k.height as f32 - 1.0),
+            },
+        };
+        let target: DepthTarget = depth_target(
+            depth,
+            &self.calibration,
+            b,
+            if around[2] > 0.0 { around[2] } else { z_ref },
+            self.floor.as_ref(),
+            &self.options.observation,
+        )?;
+        Ok(Observation {
+            intrinsics: k,
+            joints_2d_px: *joints_2d,
+            joints_3d_mm: *joints_3d,
+            target,
+            detected: joints_2d.iter().flatten().count(),
+        })
+    }
+}
+
+/// The image area the observation's tile covers.
+fn viewport_box(obs: &Observation) -> PixelBox {
+    let v = obs.target.view.viewport();
+    PixelBox {
+        min: (v.x0 as f32, v.y0 as f32),
+        max: ((v.x0 + v.width) as f32, (v.y0 + v.height) as f32),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_pso(
+    pso: &PsoOptions,
+    bounds: &Bounds,
+    centre: &State,
+    spread: &State,
+    seeds: &[State],
+    obs: &Observation,
+    objective: &mut Objective<'_>,
+    rng: &mut ChaCha8Rng,
+) -> pso::Outcome {
+    let mut poses: Vec<Pose> = Vec::with_capacity(pso.particles);
+    let mut scores: Vec<Score> = Vec::with_capacity(pso.particles);
+    let fallback =
+        state_pose(centre).unwrap_or(Pose::rest(Vector3::zeros(), UnitQuaternion::identity()));
+    pso::minimise(pso, bounds, centre, spread, seeds, rng, |xs, out| {
+        poses.clear();
+        poses.extend(xs.iter().map(|x| state_pose(x).unwrap_or(fallback)));
+        scores.resize(xs.len(), Score::default());
+        objective.evaluate(&poses, obs, &mut scores);
+        for (o, s) in out.iter_mut().zip(&scores) {
+            *o = s.total;
+        }
+    })
+}
+
+/// Angles (indices into the 29) that twist a limb about its own axis.
+const TWISTS: [usize; 6] = [9, 12, 17, 20, 26, 28];
+
+/// The pose a state stands for (its quaternion normalised); `None` for a zero quaternion.
+pub fn state_pose(s: &State) -> Option<Pose> {
+    Pose::from_vector(s).ok()
+}
+
+/// The state with a unit quaternion whose w is not negative, so that successive solutions (and
+/// the bounds around them) stay in one hemisphere.
+fn canonical(mut s: State) -> State {
+    let n = (s[3] * s[3] + s[4] * s[4] + s[5] * s[5] + s[6] * s[6]).sqrt();
+    if n > 1e-6 {
+        let sign = if s[6] < 0.0 { -1.0 } else { 1.0 };
+        for v in &mut s[3..7] {
+            *v *= sign / n;
+        }
+    }
+    s
+}
+
+/// The median depth under the detected joints (the subject's distance before any solution).
+fn median_depth_at(joints: &[Option<Point2<f32>>; 13], depth: &DepthFrame) -> Option<f32> {
+    let mut z: Vec<f32> = joints
+        .iter()
+        .flatten()
+        .filter_map(|p| {
+            let (u, v) = (p.x.round(), p.y.round());
+            if u < 0.0 || v < 0.0 || u >= depth.width as f32 || v >= depth.height as f32 {
+                return None;
+            }
+            let d = depth.at(u as u32, v as u32);
+            (d > 0.0).then_some(d)
+        })
+        .collect();
+    if z.is_empty() {
+        return None;
+    }
+    let mid = z.len() / 2;
+    let (_, m, _) = z.select_nth_unstable_by(mid, f32::total_cmp);
+    Some(*m)
+}
+
+/// The floor plane from one frame's depth (static camera: found once per sequence); `None` when
+/// no plane below the camera holds a tenth of the readings.
+pub fn estimate_floor(depth: &DepthFrame, calibration: &Calibration) -> Option<Plane> {
+    let k = &calibration.intrinsics;
+    let mut points = Vec::new();
+    for v in (0..depth.height).step_by(2) {
+        for u in (0..depth.width).step_by(2) {
+            let d = depth.at(u, v);
+            if d > 0.0 {
+                points.push(k.backproject(u as f32, v as f32, d));
+            }
+        }
+    }
+    let plane = fit_floor(&points).ok()?;
+    // A floor holds a good share of the lower image; otherwise it is some other plane.
+    let inliers = points
+        .iter()
+        .filter(|p| plane.signed_distance(p).abs() < 20.0)
+        .count();
+    (inliers * 10 >= points.len()).then_some(plane)
+}

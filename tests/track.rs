@@ -1,0 +1,506 @@
+//! The tracker: the objective on frames with a known answer, accuracy on a short synthetic walk,
+//! recovery from a wrong start, and runs that survive bad frames.
+
+use avatar::body::Model;
+use avatar::body::builtin::{BodyField, BuildOptions, Preset, Style};
+use avatar::body::human::Pose;
+use avatar::body::motion::Procedural;
+use avatar::body::skinning::Blend;
+use avatar::geom::Calibration;
+use avatar::io::sequence::Sequence;
+use avatar::io::tracker_csv;
+use avatar::render::{View, Viewport};
+use avatar::synth::seq::{MotionSource, SeqOptions, motion_poses, write_sequence};
+use avatar::track::objective::{CpuScorer, Objective, compare_tile};
+use avatar::track::observation::{DepthTarget, PixelClass, depth_target, lift_joints};
+use avatar::track::run::{RunOptions, run};
+use avatar::track::{PsoOptions, Score, TrackOptions, Tracker, Weights};
+use nalgebra::{Point2, UnitQuaternion, Vector3};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+/// The person (full resolution, for the data) and the tracking model (decimated).
+fn bodies() -> &'static (Model, Model) {
+    static B: OnceLock<(Model, Model)> = OnceLock::new();
+    B.get_or_init(|| {
+        let field = BodyField::new(&Preset::M1.shape(), Style::Smooth).unwrap();
+        let full = field.build(&BuildOptions::default()).unwrap();
+        let small = field
+            .build(&BuildOptions {
+                grid_mm: 12.0,
+                triangles: Some(1500),
+            })
+            .unwrap();
+        (full, small)
+    })
+}
+
+/// A 40-frame synthetic walk of M1 (noise and the simulated detector on), made once.
+fn walk() -> &'static (tempfile::TempDir, PathBuf) {
+    static W: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    W.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("walk");
+        write_seq(&path, Procedural::WalkInPlace, 40, 3, false);
+        (dir, path)
+    })
+}
+
+fn write_seq(path: &Path, motion: Procedural, frames: usize, seed: u64, clean: bool) {
+    let (full, _) = bodies();
+    let options = SeqOptions {
+        frames: Some(frames),
+        seed,
+        clean,
+        ..SeqOptions::default()
+    };
+    let (poses, _) = motion_poses(full, &MotionSource::Procedural(motion), &options).unwrap();
+    write_sequence(
+        full,
+        &poses,
+        path,
+        &Calibration::default(),
+        &options,
+        &|_, _| {},
+    )
+    .unwrap();
+}
+
+fn fast_options() -> TrackOptions {
+    TrackOptions {
+        pso: PsoOptions {
+            particles: 64,
+            generations: 20,
+            ..PsoOptions::default()
+        },
+        ..TrackOptions::default()
+    }
+}
+
+fn delta_of(out: &Path, seq: &Path) -> f64 {
+    let run = avatar::io::ground_truth::read(&out.join("joints.csv")).unwrap();
+    let truth = avatar::io::ground_truth::read(&seq.join("groundTruth.csv")).unwrap();
+    avatar::eval::compare(&run, &truth).unwrap().delta_mm
+}
+
+fn true_poses(seq: &Path) -> Vec<Pose> {
+    tracker_csv::read_poses(&seq.join("groundTruthPoses.csv"))
+        .unwrap()
+        .iter()
+        .map(|r| Pose::from_vector(&r.values).unwrap())
+        .collect()
+}
+
+#[test]
+fn compare_tile_sums_each_class_as_documented() {
+    let calib = Calibration::default();
+    let view = View::zoomed(&calib, Viewport::new(0.0, 0.0, 4.0, 1.0), 4, 1).unwrap();
+    let target = DepthTarget {
+        view,
+        depth_mm: vec![3000.0, 3000.0, 4500.0, 2900.0],
+        class: vec![
+            PixelClass::Subject,
+            PixelClass::Subject,
+            PixelClass::Background,
+            PixelClass::Floor,
+        ],
+        subject_pixels: 2,
+    };
+    // Pixel 0 matches 20 mm off, pixel 1 is left uncovered, pixel 2 covers background, pixel 3
+    // sticks out 100 mm in front of the floor.
+    let s = compare_tile(&[3020.0, 0.0, 3100.0, 2800.0], &target, 300.0);
+    assert_eq!(
+        (s.matched, s.observed_only, s.rendered_only, s.rendered),
+        (1, 1, 1, 3)
+    );
+    assert!((s.matched_mm - 20.0).abs() < 1e-6);
+    assert!((s.floor_mm - 100.0).abs() < 1e-3);
+    let w = Weights::default();
+    // (20 + 0.5 * (300 + 100) + 0.5 * 300) / 2 subject pixels.
+    let e = s.depth_term_mm(2, &w);
+    assert!((e - 185.0).abs() < 1e-3, "{e}");
+}
+
+/// One clean frame (no sensor noise) of the arm-raise motion.
+fn clean_frame() -> &'static Path {
+    static CLEAN: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    &CLEAN
+        .get_or_init(|| {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("clean");
+            write_seq(&path, Procedural::ArmRaise, 1, 5, true);
+            (dir, path)
+        })
+        .1
+}
+
+/// Scores poses against frame 0 of the clean sequence.
+fn scores_on_clean_frame(poses: &[Pose]) -> Vec<Score> {
+    let path = clean_frame();
+    let seq = Sequence::open(path).unwrap();
+    let frame = seq.frame(0).unwrap();
+    let truth = true_poses(path)[0];
+    let (_, small) = bodies();
+    let mut scorer = CpuScorer::new(small, Blend::Linear).unwrap();
+    let calib = seq.calibration().clone();
+    let k = calib.intrinsics;
+    // Box B from the true pose's joints, as the tracker would make it around a good solution.
+    let mut verts = Vec::new();
+    scorer.renderer_mut().posed_vertices(&truth, &mut verts);
+    let b = avatar::track::observation::PixelBox::of(
+        verts
+            .iter()
+            .filter_map(|p| k.project(p))
+            .map(|q| (q.x, q.y)),
+    )
+    .unwrap();
+    let target = depth_target(
+        &frame.depth,
+        &calib,
+        b,
+        truth.root_mm.z,
+        avatar::track::tracker::estimate_floor(&frame.depth, &calib).as_ref(),
+        &Default::default(),
+    )
+    .unwrap();
+    let person = &frame.detections.as_ref().unwrap().people[0];
+    let j2: [Option<Point2<f32>>; 13] = avatar::track::observation::person_joints(
+        person,
+        frame.detections.as_ref().unwrap().layout,
+        (1.0, 1.0),
+        0.3,
+    );
+    let j3 = lift_joints(&j2, &frame.depth, &k, Some(truth.root_mm.z), 1200.0);
+    let obs = avatar::track::Observation {
+        intrinsics: k,
+        joints_2d_px: j2,
+        joints_3d_mm: j3,
+        detected: j2.iter().flatten().count(),
+        target,
+    };
+    let mut objective = Objective::new(&mut scorer, Weights::default());
+    let mut out = vec![Score::default(); poses.len()];
+    objective.evaluate(poses, &obs, &mut out);
+    out
+}
+
+#[test]
+fn the_true_pose_scores_best_and_hiding_the_body_gains_nothing() {
+    let clean = true_poses(clean_frame())[0];
+    let mut shifted = clean;
+    shifted.root_mm.x += 60.0;
+    let mut farther = clean;
+    farther.root_mm.z += 800.0;
+    let mut elbow = clean;
+    elbow.angles[15] -= 0.8; // l_elbow_yaw
+    let mut knee = clean;
+    knee.angles[23] -= 0.9; // l_knee_pitch
+    let mut turned = clean;
+    turned.orientation =
+        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.5) * turned.orientation;
+    let s = scores_on_clean_frame(&[clean, shifted, farther, elbow, knee, turned]);
+    // The decimated model against the full body's clean depth: a few mm.
+    assert!(
+        s[0].depth_mm < 12.0,
+        "E_D at the truth {:.1} mm",
+        s[0].depth_mm
+    );
+    for (name, other) in ["shifted 60 mm", "800 mm farther", "elbow", "knee", "turned"]
+        .iter()
+        .zip(&s[1..])
+    {
+        assert!(
+            other.total > s[0].total && other.depth_mm > s[0].depth_mm,
+            "{name}: {other:?} vs truth {:?}",
+            s[0]
+        );
+    }
+    // Farther away the body covers fewer pixels: that must cost, not pay.
+    assert!(s[2].depth_mm > 5.0 * s[0].depth_mm, "{:?}", s[2]);
+}
+
+#[test]
+fn hybrid_tracks_a_walk_within_45_mm_and_beats_joints_only() {
+    let (_, seq_path) = walk();
+    let seq = Sequence::open(seq_path).unwrap();
+    let (_, small) = bodies();
+    let out = tempfile::tempdir().unwrap();
+    let hybrid = out.path().join("hybrid");
+    let s = run(
+        &seq,
+        small,
+        &fast_options(),
+        &RunOptions::default(),
+        &hybrid,
+        &|_, _, _| {},
+    )
+    .unwrap();
+    assert_eq!(s.tracked, 40);
+    let joints_only = out.path().join("joints");
+    let mut o = fast_options();
+    o.weights.w_depth = 0.0;
+    run(
+        &seq,
+        small,
+        &o,
+        &RunOptions::default(),
+        &joints_only,
+        &|_, _, _| {},
+    )
+    .unwrap();
+    let (dh, dj) = (
+        delta_of(&hybrid, seq_path),
+        delta_of(&joints_only, seq_path),
+    );
+    eprintln!(
+        "walk: hybrid {dh:.1} mm, joints only {dj:.1} mm, {:.1} fps",
+        s.fps
+    );
+    assert!(dh <= 45.0, "hybrid Δ {dh:.1} mm");
+    assert!(dh < 0.8 * dj, "hybrid {dh:.1} mm vs joints only {dj:.1} mm");
+    assert_eq!(s.delta_mm.map(|d| (d - dh).abs() < 1e-3), Some(true));
+}
+
+#[test]
+fn a_wrong_start_recovers_within_10_frames() {
+    let (_, seq_path) = walk();
+    let seq = Sequence::open(seq_path).unwrap();
+    let truth = true_poses(seq_path);
+    let (_, small) = bodies();
+    let mut wrong = truth[0];
+    wrong.root_mm += Vector3::new(400.0, 0.0, 500.0);
+    wrong.orientation =
+        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 1.6) * wrong.orientation;
+    wrong.angles[10] = 1.5;
+    wrong.angles[18] = 1.2;
+    let options = TrackOptions {
+        initial_pose: Some(wrong),
+        ..fast_options()
+    };
+    let mut tracker = Tracker::new(small, seq.calibration().clone(), options).unwrap();
+    let gt = seq.ground_truth().unwrap();
+    // The start really is wrong: its joints are far from frame 0's.
+    let mut scorer = CpuScorer::new(small, Blend::Linear).unwrap();
+    let start = avatar::track::DepthScorer::joints(&mut scorer, &wrong);
+    let t0 = gt.get(0).unwrap();
+    let start_error: f32 = start
+        .iter()
+        .zip(t0)
+        .map(|(p, q)| (p - q.unwrap()).norm())
+        .sum::<f32>()
+        / 13.0;
+    assert!(start_error > 400.0, "start error {start_error:.0} mm");
+    let mut errors = Vec::new();
+    for i in 0..14 {
+        let f = seq.frame(i).unwrap();
+        let e = tracker
+            .track(&f.depth, f.detections.as_ref(), (1.0, 1.0), i as u64)
+            .unwrap()
+            .expect("tracked");
+        let t = gt.get(i as u64).unwrap();
+        let d: f32 = e
+            .joints
+            .iter()
+            .zip(t)
+            .map(|(p, q)| (p - q.unwrap()).norm())
+            .sum::<f32>()
+            / 13.0;
+        errors.push(d);
+    }
+    eprintln!("errors from a wrong start: {errors:.0?}");
+    for (i, e) in errors.iter().enumerate().skip(10) {
+        assert!(*e < 100.0, "frame {i}: {e:.0} mm");
+    }
+}
+
+#[test]
+fn a_run_survives_a_bad_frame_missing_and_foreign_detections() {
+    let (_, src) = walk();
+    let dir = tempfile::tempdir().unwrap();
+    let seq_path = dir.path().join("broken");
+    copy_dir(src, &seq_path);
+    // Frame 5: a truncated depth PNG. Frame 8: no detections. Frame 11: a second person far
+    // to the side, listed first.
+    let d5 = seq_path.join("depth/000005.png");
+    let bytes = std::fs::read(&d5).unwrap();
+    std::fs::write(&d5, &bytes[..bytes.len() / 3]).unwrap();
+    std::fs::remove_file(seq_path.join("dnnOut/000008.json")).unwrap();
+    let p11 = seq_path.join("dnnOut/000011.json");
+    let mut det = avatar::io::openpose::read(&p11).unwrap();
+    let mut other = det.people[0].clone();
+    for k in &mut other.keypoints {
+        if k.confidence > 0.0 {
+            k.x_px = (k.x_px + 250.0).min(639.0);
+        }
+    }
+    det.people.insert(0, other);
+    avatar::io::openpose::write(&p11, &det).unwrap();
+
+    let seq = Sequence::open(&seq_path).unwrap();
+    let (_, small) = bodies();
+    let out = dir.path().join("out");
+    let mut options = fast_options();
+    options.pso.generations = 12;
+    let run_options = RunOptions {
+        max_frames: Some(16),
+        ..RunOptions::default()
+    };
+    let s = run(&seq, small, &options, &run_options, &out, &|_, _, _| {}).unwrap();
+    assert_eq!(s.frames, 16);
+    assert_eq!(s.failed_reads, 1, "{:?}", s.warnings);
+    assert_eq!(s.tracked, 15);
+    assert!(s.without_detections >= 1);
+    assert!(
+        s.warnings.iter().any(|w| w.contains("000005")),
+        "{:?}",
+        s.warnings
+    );
+    let rows = tracker_csv::read_poses(&out.join("poses.csv")).unwrap();
+    assert_eq!(rows.len(), 15);
+    assert!(rows.iter().all(|r| r.frame != 5));
+    // The foreign person was not followed: frame 11 stays on the subject.
+    let truth = seq.ground_truth().unwrap().get(11).unwrap();
+    let run_joints = avatar::io::ground_truth::read(&out.join("joints.csv")).unwrap();
+    let est = run_joints.get(11).unwrap();
+    let d: f32 = est
+        .iter()
+        .zip(truth)
+        .map(|(a, b)| (a.unwrap() - b.unwrap()).norm())
+        .sum::<f32>()
+        / 13.0;
+    assert!(d < 100.0, "frame 11 followed the other person: {d:.0} mm");
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let p = e.path();
+        let q = to.join(e.file_name());
+        if p.is_dir() {
+            copy_dir(&p, &q);
+        } else {
+            std::fs::copy(&p, &q).unwrap();
+        }
+    }
+}
+
+fn avatar_cmd(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_avatar"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn cli_track_writes_poses_joints_summary_and_logs() {
+    let (_, seq_path) = walk();
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("m1.tri");
+    avatar::io::model::save(&model, &bodies().1).unwrap();
+    let out = dir.path().join("run");
+    let o = avatar_cmd(&[
+        "track",
+        "--model",
+        model.to_str().unwrap(),
+        seq_path.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--frames",
+        "6",
+        "--generations",
+        "10",
+        "--tile",
+        "48x64",
+        "--log",
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("tracked 6 of 6 frames"), "{stdout}");
+    let header = std::fs::read_to_string(out.join("poses.csv")).unwrap();
+    let first = header.lines().next().unwrap();
+    assert!(
+        first.starts_with("frame;x;y;z;qx;qy;qz;qw;neck_roll"),
+        "{first}"
+    );
+    assert_eq!(header.lines().count(), 7);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["tracked"], 6);
+    assert_eq!(summary["tile"], "48x64");
+    assert!(summary["delta_mm"].as_f64().unwrap() < 150.0);
+    let svg = std::fs::read_to_string(out.join("log/000003.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("data:image/") && svg.contains("E_D"));
+    assert!(svg.trim_end().ends_with("</svg>"));
+}
+
+#[test]
+fn cli_track_bad_input_gives_one_clear_error() {
+    let (_, seq_path) = walk();
+    let dir = tempfile::tempdir().unwrap();
+    let ply = dir.path().join("plain.ply");
+    let mut m = bodies().1.clone();
+    m.rig = None;
+    avatar::io::model::save(&ply, &m).unwrap();
+    let seq = seq_path.to_str().unwrap();
+    let out = dir.path().join("o");
+    let out = out.to_str().unwrap();
+    let cases: [(&[&str], &str); 5] = [
+        (
+            &["track", "--model", ply.to_str().unwrap(), seq, "-o", out],
+            "no skeleton",
+        ),
+        (
+            &[
+                "track",
+                "--model",
+                "builtin:M1",
+                seq,
+                "-o",
+                out,
+                "--tile",
+                "big",
+            ],
+            "--tile",
+        ),
+        (
+            &[
+                "track",
+                "--model",
+                "builtin:M1",
+                seq,
+                "-o",
+                out,
+                "--particles",
+                "1",
+            ],
+            "particles",
+        ),
+        (
+            &[
+                "track",
+                "--model",
+                "builtin:M1",
+                "/nonexistent/seq",
+                "-o",
+                out,
+            ],
+            "/nonexistent/seq",
+        ),
+        (
+            &["track", "--model", "nope.tri", seq, "-o", out],
+            "nope.tri",
+        ),
+    ];
+    for (args, needle) in cases {
+        let o = avatar_cmd(args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+        assert!(
+            err.contains("error:") && err.contains(needle),
+            "{args:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
