@@ -45,6 +45,12 @@ pub struct Args {
     /// Canonical PSO: no perturbation of the limbs during the run.
     #[arg(long)]
     pub canonical_pso: bool,
+    /// Perturbed PSO: share of the particles whose one limb is disturbed every 3rd generation.
+    #[arg(long, default_value_t = PsoOptions::default().perturb_share)]
+    pub perturb_share: f32,
+    /// Perturbed PSO: largest disturbance of one angle (radians).
+    #[arg(long, default_value_t = PsoOptions::default().perturb_rad)]
+    pub perturb_rad: f32,
     /// Dual-quaternion skinning instead of linear blend (slower, truer at twisted joints).
     #[arg(long)]
     pub dqs: bool,
@@ -81,6 +87,8 @@ pub fn run(args: &Args) -> Result<()> {
             particles: args.particles,
             generations: args.generations,
             perturb: !args.canonical_pso,
+            perturb_share: args.perturb_share,
+            perturb_rad: args.perturb_rad,
             ..PsoOptions::default()
         },
         weights: Weights {

@@ -78,8 +78,8 @@ impl Default for PsoOptions {
             c2: 1.3,
             perturb: true,
             perturb_every: 3,
-            perturb_share: 0.5,
-            perturb_rad: 0.5,
+            perturb_share: 0.1,
+            perturb_rad: 0.3,
         }
     }
 }

@@ -1,0 +1,140 @@
+#!/usr/bin/env python3
+"""Tables of pipeline/bench-track: reads every run's summary.json under WORK/runs/SEQ/NAME and
+prints (and optionally writes into docs/benchmarks.md) the tracking figures against issue 8's
+targets and the method's own numbers. Standard library only."""
+import argparse, datetime, json, os, platform, re, subprocess, sys
+
+METHOD = "the method's figures on its own synthetic data: hybrid 67.3 / 75.6 mm, joints only 98.9 / 98.7 mm, depth only 140.2 / 152.1 mm"
+
+
+def cpu_name():
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def load(work):
+    runs = {}
+    root = os.path.join(work, "runs")
+    for seq in sorted(os.listdir(root)):
+        d = os.path.join(root, seq)
+        if not os.path.isdir(d):
+            continue
+        for name in sorted(os.listdir(d)):
+            p = os.path.join(d, name, "summary.json")
+            if os.path.isfile(p):
+                runs.setdefault(seq, {})[name] = json.load(open(p))
+    return runs
+
+
+def f(v, digits=1):
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--work", required=True)
+    ap.add_argument("--command", default="pipeline/bench-track")
+    ap.add_argument("--load", default="?")
+    ap.add_argument("--presets", default="M1,F1,M2,F2")
+    ap.add_argument("--faces", default="1500")
+    ap.add_argument("--doc")
+    a = ap.parse_args()
+    runs = load(a.work)
+    if not runs:
+        sys.exit(f"no runs under {a.work}/runs")
+    presets = a.presets.split(",")
+    budgets = sorted({n[len("hybrid-"):] for r in runs.values() for n in r if n.startswith("hybrid-")},
+                     key=lambda b: [int(x) for x in b.split("x")])
+    out = []
+    out.append("## Tracking\n")
+    out.append(f"`avatar track` (CPU, `src/track/`) on `avatar synth seq` sequences of the built-in persons "
+               f"performing the CMU motions (sensor noise and the simulated detector on, seed 11), each tracked "
+               f"with the person's own model decimated to {a.faces} triangles (`avatar decimate builtin:<person> --faces {a.faces}`), "
+               f"64x64 tiles, linear-blend skinning. Δ is the mean joint error over the 13 evaluation joints and all frames "
+               f"(`avatar eval`); fps is tracking time only (frames are read ahead on another thread).\n")
+    frames = sorted({s["frames"] for r in runs.values() for s in r.values()})
+    out.append(f"- Machine: {cpu_name()}, {os.cpu_count()} cores (`nproc`); date {datetime.date.today()}; "
+               f"load average before the runs {a.load}.")
+    out.append(f"- Command: `{a.command}`; {', '.join(map(str, frames))} frames a sequence.")
+    out.append(f"- For scale, {METHOD} (a GTX 970 GPU gave it 10 fps at 64 x 20).\n")
+    head = ["sequence"] + [f"hybrid {b} Δ (mm)" for b in budgets] + ["joints only", "depth only", "canonical PSO",
+                                                                      "hybrid / joints only"] + [f"fps {b}" for b in budgets]
+    out.append("| " + " | ".join(head) + " |")
+    out.append("|" + " --- |" * len(head))
+    checks = []
+    perturbed, canonical = [], []
+    for seq, r in runs.items():
+        d = lambda n: r.get(n, {}).get("delta_mm")
+        fps = lambda n: r.get(n, {}).get("fps")
+        h = d(f"hybrid-{budgets[0]}") if budgets else None
+        j = d("joints-only")
+        ratio = h / j if h is not None and j else None
+        row = [seq] + [f(d(f"hybrid-{b}")) for b in budgets] + [f(j), f(d("depth-only")), f(d("canonical")), f(ratio, 2)] + \
+              [f(fps(f"hybrid-{b}")) for b in budgets]
+        out.append("| " + " | ".join(row) + " |")
+        if h is not None:
+            checks.append((f"{seq}: hybrid Δ {h:.1f} mm <= 45", h <= 45.0))
+        if ratio is not None:
+            checks.append((f"{seq}: hybrid {100 * (1 - ratio):.0f}% below joints only (>= 30%)", ratio <= 0.7))
+        if h is not None and d("canonical") is not None:
+            perturbed.append(h)
+            canonical.append(d("canonical"))
+        for b, target in (("64x20", 10.0), ("64x64", 3.0)):
+            v = fps(f"hybrid-{b}")
+            if v is not None:
+                checks.append((f"{seq}: {v:.1f} fps at {b} (>= {target:g})", v >= target))
+        full = d("full-model")
+        if full is not None and h is not None:
+            checks.append((f"{seq}: decimated model {h:.1f} mm vs full {full:.1f} mm (within 3 mm)", abs(h - full) <= 3.0))
+    if perturbed:
+        mp, mc = sum(perturbed) / len(perturbed), sum(canonical) / len(canonical)
+        checks.append((f"perturbed PSO {mp:.1f} mm vs canonical {mc:.1f} mm on average (no worse)", mp <= mc))
+    # Personalization table (the method's Table 6.4).
+    models = presets + ["P"]
+    table = [(seq, r) for seq, r in runs.items() if any(n.startswith("model-") for n in r)]
+    if table:
+        out.append("")
+        out.append(f"Personalization (the method's Table 6.4): Δ (mm) of each sequence tracked with each person's model "
+                   f"at 64 x 20; the sequence's own model is `hybrid-64x20`; best of the row in bold.\n")
+        out.append("| sequence | " + " | ".join(f"model {m}" for m in models) + " |")
+        out.append("| --- |" + " --- |" * len(models))
+        for seq, r in table:
+            own = seq.split("-", 1)[0]
+            vals = {}
+            for m in models:
+                n = "hybrid-64x20" if m == own else f"model-{m}"
+                vals[m] = r.get(n, {}).get("delta_mm")
+            seen = {m: v for m, v in vals.items() if v is not None}
+            best = min(seen, key=seen.get) if seen else None
+            cells = [("**" + f(vals[m]) + "**") if m == best else f(vals[m]) for m in models]
+            out.append(f"| {seq} | " + " | ".join(cells) + " |")
+            if best is not None:
+                checks.append((f"{seq}: own model {own} best (best: {best})", best == own))
+    out.append("")
+    out.append("Targets of issue 8:\n")
+    for text, ok in checks:
+        out.append(f"- {'holds' if ok else 'MISSES'}: {text}")
+    text = "\n".join(out) + "\n"
+    print(text)
+    if a.doc:
+        doc = open(a.doc).read() if os.path.exists(a.doc) else "# Benchmarks\n"
+        pat = re.compile(r"^## Tracking\n.*?(?=^## |\Z)", re.S | re.M)
+        if pat.search(doc):
+            doc = pat.sub(lambda _: text + "\n", doc)
+        elif "## Rendering" in doc:
+            doc = doc.replace("## Rendering", text + "\n## Rendering", 1)
+        else:
+            doc = doc.rstrip("\n") + "\n\n" + text
+        tmp = a.doc + ".tmp"
+        open(tmp, "w").write(doc)
+        os.replace(tmp, a.doc)
+        print(f"rewrote the Tracking section of {a.doc}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
