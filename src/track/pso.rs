@@ -228,9 +228,11 @@ mod tests {
         let bounds = Bounds::around(&centre, [200.0; 3], 0.2);
         let spread: State = std::array::from_fn(|d| if d < 3 { 100.0 } else { 0.3 });
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // Canonical PSO: on a smooth bowl the perturbations only add noise.
         let opts = PsoOptions {
             particles: 48,
             generations: 200,
+            perturb: false,
             ..PsoOptions::default()
         };
         let out = minimise(
@@ -243,7 +245,10 @@ mod tests {
             |xs, out| {
                 for (x, o) in xs.iter().zip(out.iter_mut()) {
                     let pos: f32 = (0..3).map(|d| ((x[d] - target[d]) / 100.0).powi(2)).sum();
-                    let ang: f32 = (7..POSE_LEN).map(|d| (x[d] - target[d]).powi(2)).sum();
+                    // Each angle scaled by its range, so every dimension matters alike.
+                    let ang: f32 = (7..POSE_LEN)
+                        .map(|d| ((x[d] - target[d]) / (bounds.hi[d] - bounds.lo[d])).powi(2))
+                        .sum();
                     *o = pos + ang;
                 }
             },
@@ -257,10 +262,12 @@ mod tests {
             );
         }
         for d in 7..POSE_LEN {
+            let range = bounds.hi[d] - bounds.lo[d];
             assert!(
-                (out.best[d] - target[d]).abs() < 0.02,
-                "angle {d}: {}",
-                out.best[d]
+                (out.best[d] - target[d]).abs() < 0.05 * range,
+                "angle {d}: {} vs {}",
+                out.best[d],
+                target[d]
             );
             assert!(out.best[d] >= bounds.lo[d] && out.best[d] <= bounds.hi[d]);
         }
