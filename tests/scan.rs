@@ -293,6 +293,56 @@ fn tsdf_raycast_reproduces_the_integrated_depth() {
     );
 }
 
+/// Registration casts rays lazily, only where its points land: each cell must be what the full
+/// raycast gives, from any pose, and the volume handed over whole must close the same surface
+/// as one lent.
+#[test]
+fn lazy_raycast_and_owned_extraction_match_the_plain_ones() {
+    let calib = Calibration::default();
+    let k = calib.intrinsics;
+    let cw = camera().camera_from_world();
+    let mut vol = Tsdf::new(
+        Point3::new(-400.0, -20.0, -400.0),
+        Point3::new(400.0, 900.0, 400.0),
+        5.0,
+        20.0,
+    );
+    for turn in [0.0f32, 90.0] {
+        let depth = view_depth(&camera(), turn, &calib);
+        let rot = Rotation3::from_axis_angle(&Vector3::y_axis(), turn.to_radians());
+        vol.integrate(&depth, &depth, &k, &(cw * rot.to_homogeneous()));
+    }
+    let bits = |c: &Option<(Point3<f32>, Vector3<f32>)>| {
+        c.map(|(p, n)| (p.coords.map(f32::to_bits), n.map(f32::to_bits)))
+    };
+    for (turn, step) in [(0.0f32, 2), (35.0, 2), (90.0, 1), (200.0, 3)] {
+        let rot = Rotation3::from_axis_angle(&Vector3::y_axis(), turn.to_radians());
+        let pose = cw * rot.to_homogeneous();
+        let full = vol.raycast(&k, &pose, step);
+        let lazy = vol.raycast_lazy(&k, &pose, step);
+        assert_eq!(
+            (lazy.width(), lazy.height(), lazy.step()),
+            (full.width, full.height, full.step)
+        );
+        let hits = full.cells.iter().filter(|c| c.is_some()).count();
+        assert!(hits > 1000, "{hits} hits at {turn} degrees");
+        // Asked out of order, some twice.
+        for i in (0..full.cells.len()).rev().chain(0..100) {
+            assert_eq!(
+                bits(&lazy.cell(i)),
+                bits(&full.cells[i]),
+                "cell {i} at {turn}"
+            );
+        }
+    }
+    let opts = surface::SurfaceOptions::default();
+    let lent = surface::extract_surface(&vol, 0.0, &opts);
+    let owned = surface::extract_surface_from(vol.clone(), 0.0, &opts);
+    assert!(lent.triangle_count() > 10_000);
+    assert_eq!(lent.triangles, owned.triangles);
+    assert_eq!(lent.positions, owned.positions);
+}
+
 fn write_scan(dir: &std::path::Path, noisy: bool, frames: usize) {
     let calib = Calibration::default();
     let mut w = avatar::io::sequence::ScanWriter::create(dir, &calib).unwrap();
@@ -558,4 +608,126 @@ fn a_subject_that_moved_is_reported() {
         "{:?}",
         report.warnings
     );
+}
+
+/// Measurement aid, not a check (`cargo test --release --test scan -- --ignored --nocapture
+/// chamfer_of_a_scan`): the Chamfer figures of `avatar scan`'s output against the scan's
+/// groundTruth.ply, the way `pipeline/bench-scan` takes them (both surfaces sampled at one
+/// point per 4 mm^2, in the view-0 camera frame), and, given a second output of the same scan,
+/// how far the two surfaces lie apart. Env: SCAN_DIR, SCAN_MESH (its .scan.json beside it) and
+/// optionally SCAN_BASE (another output of the same scan, with its .scan.json).
+#[test]
+#[ignore]
+fn chamfer_of_a_scan() {
+    use avatar::mesh::distance::{SurfaceIndex, sample_surface, summary};
+    let (Ok(dir), Ok(mesh)) = (std::env::var("SCAN_DIR"), std::env::var("SCAN_MESH")) else {
+        eprintln!("set SCAN_DIR and SCAN_MESH");
+        return;
+    };
+    let in_camera = |path: &str| {
+        let p = std::path::Path::new(path);
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(p.with_extension("scan.json")).unwrap())
+                .unwrap();
+        let m: Vec<f32> = json["avatar_to_view0_camera"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap() as f32)
+            .collect();
+        let a2c = nalgebra::Matrix4::from_row_slice(&m);
+        let mut mesh = avatar::io::ply::read(p).unwrap();
+        for q in &mut mesh.positions {
+            *q = a2c.transform_point(q);
+        }
+        (mesh, json)
+    };
+    let gt = avatar::io::ply::read(&std::path::Path::new(&dir).join("groundTruth.ply")).unwrap();
+    let (ours, json) = in_camera(&mesh);
+    let t = ours.topology();
+    let acc = SurfaceIndex::new(&gt).distances(&sample_surface(&ours, 2.0));
+    let comp = SurfaceIndex::new(&ours).distances(&sample_surface(&gt, 2.0));
+    let (am, _) = summary(acc.clone());
+    let (cm, _) = summary(comp.clone());
+    let (mean, p95) = summary([acc, comp].concat());
+    println!(
+        "{mesh}: Chamfer mean {mean:.4} mm, p95 {p95:.4} mm (accuracy {am:.4}, completeness {cm:.4}); \
+         watertight manifold {}, volume {:.0} cm^3, turns {:?}",
+        t.is_watertight_manifold(),
+        ours.signed_volume() / 1000.0,
+        json["views"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v["turn_deg"].as_f64().unwrap())
+            .collect::<Vec<_>>()
+    );
+    if let Ok(base) = std::env::var("SCAN_BASE") {
+        let (other, _) = in_camera(&base);
+        let there = SurfaceIndex::new(&other).distances(&sample_surface(&ours, 2.0));
+        let back = SurfaceIndex::new(&ours).distances(&sample_surface(&other, 2.0));
+        let max = there.iter().chain(&back).cloned().fold(0.0f32, f32::max);
+        let (m, p) = summary([there, back].concat());
+        println!("  against {base}: mean {m:.4} mm, p95 {p:.4} mm, max {max:.3} mm");
+    }
+}
+
+/// Measurement aid (`-- --ignored --nocapture stage_times`): integration, raycasting and the
+/// surface fit on a volume the size of a person's, for profiling the stages apart.
+#[test]
+#[ignore]
+fn stage_times() {
+    use std::time::Instant;
+    let calib = Calibration::default();
+    let k = calib.intrinsics;
+    let cw = camera().camera_from_world();
+    let depth = view_depth(&camera(), 0.0, &calib);
+    let mut vol = Tsdf::new(
+        Point3::new(-1000.0, -30.0, -300.0),
+        Point3::new(1000.0, 1860.0, 300.0),
+        5.0,
+        20.0,
+    );
+    let best = |f: &mut dyn FnMut()| {
+        (0..3)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let integrate = best(&mut || vol.integrate(&depth, &depth, &k, &cw));
+    let raycast = best(&mut || {
+        std::hint::black_box(vol.raycast(&k, &cw, 2));
+    });
+    let surface = best(&mut || {
+        std::hint::black_box(surface::extract_surface(
+            &vol,
+            0.0,
+            &surface::SurfaceOptions::default(),
+        ));
+    });
+    println!(
+        "dims {:?}: integrate {integrate:.3} s, raycast {raycast:.3} s, surface {surface:.3} s",
+        vol.dims
+    );
+    // With SCAN_DIR, the fusion of a real scan's view 0 too.
+    if let Ok(dir) = std::env::var("SCAN_DIR") {
+        let folder = avatar::io::sequence::ScanFolder::open(std::path::Path::new(&dir)).unwrap();
+        let view = &folder.views[0];
+        let frames: Vec<DepthFrame> = (0..view.len())
+            .map(|i| {
+                avatar::io::depth::read(
+                    view.depth_path(i).unwrap(),
+                    folder.calibration.depth_unit_mm,
+                )
+                .unwrap()
+            })
+            .collect();
+        let fuse = best(&mut || {
+            std::hint::black_box(fuse::fuse_frames(&frames).unwrap());
+        });
+        println!("fuse of {} frames: {fuse:.3} s", frames.len());
+    }
 }

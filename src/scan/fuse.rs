@@ -45,29 +45,24 @@ pub fn fuse_frames(frames: &[DepthFrame]) -> Result<FusedView> {
         .zip(spread.par_chunks_mut(w as usize))
         .enumerate()
         .for_each(|(row, (d_row, s_row))| {
-            let mut vals: Vec<f32> = Vec::with_capacity(frames.len());
-            let mut dev: Vec<f32> = Vec::with_capacity(frames.len());
+            // The readings' bits: positive floats order as their bit patterns do, and a small
+            // integer sort is a branch-free network; median and MAD then come from the sorted
+            // readings in one walk (the same values selection would pick).
+            let mut keys: Vec<u32> = Vec::with_capacity(frames.len());
             for u in 0..w as usize {
                 let i = row * w as usize + u;
-                vals.clear();
-                vals.extend(frames.iter().map(|f| f.mm[i]).filter(|v| *v > 0.0));
-                if vals.len() < min_count {
+                keys.clear();
+                keys.extend(
+                    frames
+                        .iter()
+                        .map(|f| f.mm[i])
+                        .filter(|v| *v > 0.0)
+                        .map(f32::to_bits),
+                );
+                if keys.len() < min_count {
                     continue;
                 }
-                let med = median(&mut vals);
-                dev.clear();
-                dev.extend(vals.iter().map(|v| (v - med).abs()));
-                let mad = median(&mut dev);
-                let band = (3.0 * 1.4826 * mad).max(2.0);
-                let (mut sum, mut cnt) = (0.0f64, 0usize);
-                for &v in &vals {
-                    if (v - med).abs() <= band {
-                        sum += v as f64;
-                        cnt += 1;
-                    }
-                }
-                d_row[u] = (sum / cnt.max(1) as f64) as f32;
-                s_row[u] = mad;
+                (d_row[u], s_row[u]) = fuse_sorted(&mut keys);
             }
         });
     Ok(FusedView {
@@ -81,6 +76,67 @@ pub fn fuse_frames(frames: &[DepthFrame]) -> Result<FusedView> {
     })
 }
 
+/// One pixel's fused depth and spread from its valid readings' bit patterns (sorted here): the
+/// mean of the readings within 3 MADs (at least 2 mm) of their median, and the MAD.
+fn fuse_sorted(keys: &mut [u32]) -> (f32, f32) {
+    keys.sort_unstable();
+    let (med, mad) = median_and_mad(keys);
+    let band = (3.0 * 1.4826 * mad).max(2.0);
+    // Exact in f64 whatever the order (at most a few dozen readings of a 16-bit sensor), so
+    // the same as summing them as they came.
+    let (mut sum, mut cnt) = (0.0f64, 0usize);
+    for &k in keys.iter() {
+        let v = f32::from_bits(k);
+        if (v - med).abs() <= band {
+            sum += v as f64;
+            cnt += 1;
+        }
+    }
+    ((sum / cnt.max(1) as f64) as f32, mad)
+}
+
+/// The median of positive readings given sorted as bit patterns, and the median of their
+/// absolute deviations from it: bit for bit what [`median`] gives for both.
+fn median_and_mad(sorted: &[u32]) -> (f32, f32) {
+    let at = |k: usize| f32::from_bits(sorted[k]);
+    let n = sorted.len();
+    let mid = n / 2;
+    let med = if n % 2 == 1 {
+        at(mid)
+    } else {
+        (at(mid - 1) + at(mid)) / 2.0
+    };
+    // Deviations grow outwards from the median on either side: merge the two runs up to the
+    // middle one.
+    let p = sorted.partition_point(|&k| f32::from_bits(k) < med);
+    let (mut l, mut r) = (p, p);
+    let (mut prev, mut cur) = (0.0f32, 0.0f32);
+    for _ in 0..=mid {
+        let left = (l > 0).then(|| (at(l - 1) - med).abs());
+        let right = (r < n).then(|| (at(r) - med).abs());
+        prev = cur;
+        cur = match (left, right) {
+            (Some(a), Some(b)) if a <= b => {
+                l -= 1;
+                a
+            }
+            (Some(a), None) => {
+                l -= 1;
+                a
+            }
+            (_, Some(b)) => {
+                r += 1;
+                b
+            }
+            (None, None) => break, // not reached: mid < n
+        };
+    }
+    let mad = if n % 2 == 1 { cur } else { (prev + cur) / 2.0 };
+    (med, mad)
+}
+
+/// The median by selection (the reference `median_and_mad` reproduces).
+#[cfg(test)]
 fn median(v: &mut [f32]) -> f32 {
     let mid = v.len() / 2;
     v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
@@ -170,4 +226,66 @@ fn bilateral(depth: &DepthFrame) -> Vec<f32> {
             sum / wsum
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The per-pixel fusion as it was first written (selection, readings in frame order).
+    fn fuse_by_selection(readings: &[f32]) -> (f32, f32) {
+        let mut vals: Vec<f32> = readings.iter().copied().filter(|v| *v > 0.0).collect();
+        let med = median(&mut vals);
+        let mut dev: Vec<f32> = vals.iter().map(|v| (v - med).abs()).collect();
+        let mad = median(&mut dev);
+        let band = (3.0 * 1.4826 * mad).max(2.0);
+        let (mut sum, mut cnt) = (0.0f64, 0usize);
+        for &v in &vals {
+            if (v - med).abs() <= band {
+                sum += v as f64;
+                cnt += 1;
+            }
+        }
+        ((sum / cnt.max(1) as f64) as f32, mad)
+    }
+
+    #[test]
+    fn sorted_fusion_matches_selection_exactly() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for case in 0..30_000 {
+            let n = rng.random_range(1..=64usize);
+            // Whole-mm readings with many ties, dropouts and outliers, or fractions.
+            let readings: Vec<f32> = (0..n)
+                .map(|_| match case % 3 {
+                    0 => rng.random_range(1995..2006) as f32,
+                    1 => {
+                        if rng.random_bool(0.1) {
+                            0.0
+                        } else if rng.random_bool(0.1) {
+                            rng.random_range(500..4000) as f32
+                        } else {
+                            rng.random_range(2400..2520) as f32
+                        }
+                    }
+                    _ => rng.random_range(100.0f32..4000.0),
+                })
+                .collect();
+            if readings.iter().all(|v| *v <= 0.0) {
+                continue;
+            }
+            let mut keys: Vec<u32> = readings
+                .iter()
+                .filter(|v| **v > 0.0)
+                .map(|v| v.to_bits())
+                .collect();
+            let got = fuse_sorted(&mut keys);
+            let want = fuse_by_selection(&readings);
+            assert_eq!(
+                (got.0.to_bits(), got.1.to_bits()),
+                (want.0.to_bits(), want.1.to_bits()),
+                "{readings:?}"
+            );
+        }
+    }
 }

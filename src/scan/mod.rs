@@ -347,7 +347,7 @@ pub fn reconstruct(
     // 5. Surface.
     progress("closing and extracting the surface");
     let t = Instant::now();
-    let mut mesh = surface::extract_surface(&volume, 0.0, &options.surface);
+    let mut mesh = surface::extract_surface_from(volume, 0.0, &options.surface);
     if mesh.triangles.is_empty() {
         bail!("the fused volume holds no surface");
     }

@@ -1,7 +1,7 @@
 //! Step 4: projective point-to-plane ICP of a view against the model's raycast surface
 //! (KinectFusion), coarse to fine.
 
-use super::tsdf::{RaycastMap, Tsdf};
+use super::tsdf::{LazyRaycast, Tsdf};
 use crate::geom::Intrinsics;
 use nalgebra::{Matrix4, Matrix6, Point3, Rotation3, Vector3, Vector6};
 use rayon::prelude::*;
@@ -63,7 +63,7 @@ pub fn register(
         let step = criteria.pixel_step[level];
         let max_d = criteria.max_distance_mm[level];
         let camera_from_model = t.try_inverse().unwrap_or_else(Matrix4::identity);
-        let map = model.raycast(k, &camera_from_model, 2);
+        let map = model.raycast_lazy(k, &camera_from_model, 2);
         let cos_n = criteria.max_normal_deg.to_radians().cos();
         for _ in 0..criteria.iterations[level] {
             iters += 1;
@@ -115,7 +115,7 @@ fn accumulate(
     step: usize,
     model_from_camera: &Matrix4<f32>,
     map_camera_from_model: &Matrix4<f32>,
-    map: &RaycastMap,
+    map: &LazyRaycast,
     k: &Intrinsics,
     max_d: f32,
     cos_n: f32,
@@ -138,12 +138,12 @@ fn accumulate(
                 if c.z <= 0.0 {
                     continue;
                 }
-                let mu = ((k.fx * c.x as f64 / c.z as f64 + k.cx) / map.step as f64).round();
-                let mv = ((k.fy * c.y as f64 / c.z as f64 + k.cy) / map.step as f64).round();
-                if mu < 0.0 || mv < 0.0 || mu >= map.width as f64 || mv >= map.height as f64 {
+                let mu = ((k.fx * c.x as f64 / c.z as f64 + k.cx) / map.step() as f64).round();
+                let mv = ((k.fy * c.y as f64 / c.z as f64 + k.cy) / map.step() as f64).round();
+                if mu < 0.0 || mv < 0.0 || mu >= map.width() as f64 || mv >= map.height() as f64 {
                     continue;
                 }
-                let Some((m, mn)) = map.cells[mv as usize * map.width + mu as usize] else {
+                let Some((m, mn)) = map.cell(mv as usize * map.width() + mu as usize) else {
                     continue;
                 };
                 // The view's normals face its camera; the model's point outwards: both outward here.
