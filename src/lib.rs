@@ -9,6 +9,7 @@ pub mod geom;
 pub mod io;
 pub mod mesh;
 pub mod render;
+pub mod rig;
 pub mod scan;
 pub mod synth;
 pub mod track;

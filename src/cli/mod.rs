@@ -4,6 +4,7 @@ pub mod convert;
 pub mod decimate;
 pub mod eval;
 pub mod info;
+pub mod rig;
 pub mod scan;
 pub mod synth;
 pub mod track;
@@ -28,6 +29,8 @@ pub enum Command {
     Decimate(decimate::Args),
     /// Fuse four T-pose views of a person into one watertight, coloured surface.
     Scan(scan::Args),
+    /// Rig a T-pose scan: fit a template, carry its skeleton and skin weights over.
+    Rig(rig::Args),
     /// Make synthetic scans and RGBD sequences of the built-in bodies, with exact ground truth.
     Synth(synth::Args),
     /// Track a person's 3D pose through an RGBD sequence with their rigged model.
@@ -43,6 +46,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Convert(args) => convert::run(&args),
         Command::Decimate(args) => decimate::run(&args),
         Command::Scan(args) => scan::run(&args),
+        Command::Rig(args) => rig::run(&args),
         Command::Synth(args) => synth::run(&args),
         Command::Track(args) => track::run(&args),
         Command::Eval(args) => eval::run(&args),

@@ -1,0 +1,382 @@
+//! `avatar rig`: a skinned model of a scanned person, by fitting a rigged template to the scan
+//! and carrying its skeleton and skin weights over (after Feng, Casas and Shapiro 2015).
+//!
+//! 1. `align`: the scan's components and holes, the T-pose check, measurements at landmark
+//!    heights.
+//! 2. `fit`: the built-in body's measurements fitted to the scan's surface (Levenberg-Marquardt
+//!    on its signed distance field), or a template file scaled onto it; then a non-rigid
+//!    refinement of the template's surface onto the scan's.
+//! 3. `transfer`: the joints follow the fit, every scan vertex takes the weights of its closest
+//!    point on the fitted template, smoothed over the scan and normalised (4 influences).
+//!
+//! See `docs/rig.md`.
+
+pub mod align;
+pub mod fit;
+pub mod transfer;
+
+use crate::body::builtin::{BodyField, BuildOptions, Preset, Shape, Style};
+use crate::body::human::{JOINT_NAMES, skeleton_from_positions};
+use crate::body::pose::EVAL_JOINTS;
+use crate::body::{Model, Rig};
+use crate::mesh::Mesh;
+use crate::mesh::distance::sample_surface;
+use anyhow::{Context, Result, bail};
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::time::Instant;
+use transfer::{JOINTS, TriangleIndex, Weights};
+
+/// What the scan is fitted with.
+#[derive(Debug, Clone)]
+pub enum Template {
+    /// The built-in parametric body, starting from a preset's measurements.
+    Builtin {
+        name: String,
+        shape: Shape,
+        style: Style,
+    },
+    /// Any rigged model whose skeleton has the tracker's joints (by name).
+    Model { name: String, model: Model },
+}
+
+impl Template {
+    /// `builtin` (the built-in body from M1's measurements), `builtin:F2` (from another
+    /// preset's), `builtin:P` / `builtin:P:F2` (the primitives model), or any model spec that
+    /// `io::model::load_spec` reads (`file.glb`, `file.tri`, `makehuman:female`).
+    pub fn from_spec(spec: &str) -> Result<Template> {
+        let builtin = |name: &str, preset: Preset, style: Style| Template::Builtin {
+            name: name.to_string(),
+            shape: preset.shape(),
+            style,
+        };
+        if spec.eq_ignore_ascii_case("builtin") {
+            return Ok(builtin("builtin:M1", Preset::M1, Style::Smooth));
+        }
+        if let Some(rest) = spec.strip_prefix("builtin:") {
+            let (style, who) = match rest.split_once(':') {
+                Some((p, who)) if p.eq_ignore_ascii_case("P") => (Style::Primitives, who),
+                None if rest.eq_ignore_ascii_case("P") => (Style::Primitives, "M1"),
+                _ => (Style::Smooth, rest),
+            };
+            let Some(preset) = Preset::parse(who) else {
+                bail!(
+                    "template {spec:?}: no built-in body {rest:?} (expected builtin, \
+                     builtin:M1|F1|M2|F2, builtin:P or builtin:P:<preset>)"
+                );
+            };
+            return Ok(builtin(spec, preset, style));
+        }
+        let model =
+            crate::io::model::load_spec(spec).with_context(|| format!("template {spec}"))?;
+        transfer::tracker_rig(&model).with_context(|| format!("template {spec}"))?;
+        Ok(Template::Model {
+            name: spec.to_string(),
+            model,
+        })
+    }
+
+    pub fn name(&self) -> &str {
+        match self {
+            Template::Builtin { name, .. } | Template::Model { name, .. } => name,
+        }
+    }
+}
+
+/// Knobs of the rigging, with the defaults the CLI uses.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RigOptions {
+    /// Weight of the shape prior: one standard deviation from the expected measurements costs
+    /// as much as this mean squared scan distance (mm^2); 0 fits the surface alone.
+    pub shape_prior_mm2: f64,
+    /// Spacing of the scan samples the shape fit uses, mm.
+    pub fit_spacing_mm: f32,
+    /// Spacing of the scan samples that pull the template in the refinement, mm.
+    pub refine_spacing_mm: f32,
+    /// Triangles of the fitted built-in template (its mesh carries the weights over).
+    pub template_triangles: usize,
+    /// Grid step of the fitted built-in template's extraction, mm.
+    pub template_grid_mm: f32,
+    pub embed: fit::EmbedOptions,
+    pub refine: fit::RefineOptions,
+    /// Rounds of neighbour averaging of the transferred weights on the scan.
+    pub smoothing_passes: usize,
+}
+
+impl Default for RigOptions {
+    fn default() -> Self {
+        RigOptions {
+            shape_prior_mm2: 2.0,
+            fit_spacing_mm: 18.0,
+            refine_spacing_mm: 10.0,
+            template_triangles: 40_000,
+            template_grid_mm: 7.0,
+            embed: fit::EmbedOptions::default(),
+            refine: fit::RefineOptions::default(),
+            smoothing_passes: 2,
+        }
+    }
+}
+
+/// What the rigging measured and did, for the CLI to print.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Report {
+    pub template: String,
+    pub measurements: align::Measurements,
+    /// The fitted built-in body's measurements (mm; `head_scale`, `arm_scale` and `leg_scale`
+    /// are ratios); `None` for a template file.
+    pub fitted: Option<BTreeMap<String, f32>>,
+    /// The template's turn about +Y in the scan's frame, degrees.
+    pub yaw_deg: f32,
+    /// Mean distance of the scan samples to the fitted parametric surface, before refinement.
+    pub shape_fit_mm: Option<f32>,
+    /// Scan samples to the refined template: mean and 95th percentile, mm.
+    pub scan_to_fit_mm: (f32, f32),
+    /// Refined template vertices to the scan: mean and 95th percentile, mm.
+    pub fit_to_scan_mm: (f32, f32),
+    pub components: usize,
+    pub boundary_edges: usize,
+    pub warnings: Vec<String>,
+    pub timings_s: BTreeMap<String, f64>,
+}
+
+/// The rigged scan and what came with it.
+#[derive(Debug, Clone)]
+pub struct Rigged {
+    /// The scan's mesh (unchanged) with the tracker skeleton, weights and bind matrices.
+    pub model: Model,
+    /// Rest-pose centres of the 21 tracker joints (scan frame, mm).
+    pub joints: [Point3<f32>; JOINTS],
+    /// The fitted template's surface, refined onto the scan.
+    pub fit: Mesh,
+    pub report: Report,
+}
+
+impl Rigged {
+    /// The 13 evaluation joints by name, in file order.
+    pub fn eval_joints(&self) -> Vec<(String, Point3<f32>)> {
+        eval_joints(&self.joints)
+    }
+}
+
+/// The 13 evaluation joints of 21 tracker joints, by name, in file order.
+pub fn eval_joints(joints: &[Point3<f32>; JOINTS]) -> Vec<(String, Point3<f32>)> {
+    EVAL_JOINTS
+        .iter()
+        .map(|name| {
+            let k = JOINT_NAMES
+                .iter()
+                .position(|n| n == name)
+                .expect("evaluation joints are tracker joints");
+            (name.to_string(), joints[k])
+        })
+        .collect()
+}
+
+fn shape_table(s: &Shape) -> BTreeMap<String, f32> {
+    [
+        ("height_mm", s.height_mm),
+        ("shoulder_width_mm", s.shoulder_width_mm),
+        ("hip_width_mm", s.hip_width_mm),
+        ("chest_girth_mm", s.chest_girth_mm),
+        ("waist_girth_mm", s.waist_girth_mm),
+        ("belly_girth_mm", s.belly_girth_mm),
+        ("upper_arm_girth_mm", s.upper_arm_girth_mm),
+        ("forearm_girth_mm", s.forearm_girth_mm),
+        ("thigh_girth_mm", s.thigh_girth_mm),
+        ("calf_girth_mm", s.calf_girth_mm),
+        ("neck_girth_mm", s.neck_girth_mm),
+        ("head_scale", s.head_scale),
+        ("bust_mm", s.bust_mm),
+        ("arm_scale", s.arm_scale),
+        ("leg_scale", s.leg_scale),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect()
+}
+
+/// The template in the scan's frame, before the non-rigid stages.
+struct Placed {
+    positions: Vec<Point3<f32>>,
+    triangles: Vec<[u32; 3]>,
+    weights: Vec<Weights>,
+    joints: [Point3<f32>; JOINTS],
+    colors: Option<Vec<[f32; 3]>>,
+}
+
+/// Rigs a scan (avatar frame: mm, +Y up, facing +Z, in a T-pose) with a template.
+pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rigged> {
+    let t_all = Instant::now();
+    let mut timings = BTreeMap::new();
+    let mut lap = {
+        let mut t = Instant::now();
+        move |name: &str, timings: &mut BTreeMap<String, f64>| {
+            timings.insert(name.to_string(), t.elapsed().as_secs_f64());
+            t = Instant::now();
+        }
+    };
+    scan.validate().context("the scan")?;
+    let inspection = align::inspect(scan)?;
+    let m = align::measure(scan, &inspection)?;
+    let body = Mesh {
+        positions: scan.positions.clone(),
+        triangles: scan
+            .triangles
+            .iter()
+            .zip(&inspection.body_triangles)
+            .filter(|(_, k)| **k)
+            .map(|(t, _)| *t)
+            .collect(),
+        ..Mesh::default()
+    };
+    lap("measure", &mut timings);
+
+    // The template, fitted or scaled, in the scan's frame.
+    let mut fitted = None;
+    let mut shape_fit_mm = None;
+    let mut yaw_deg = 0.0;
+    let placed = match template {
+        Template::Builtin { shape, style, .. } => {
+            let samples = sample_surface(&body, options.fit_spacing_mm);
+            let init = fit::initial_shape(shape, *style, &m)?;
+            let sf = fit::fit_shape(&samples, &init, *style, &m, options.shape_prior_mm2)?;
+            lap("shape fit", &mut timings);
+            let placed = sf.placed;
+            fitted = Some(shape_table(&placed.shape));
+            shape_fit_mm = Some(sf.mean_distance_mm);
+            yaw_deg = placed.yaw_rad.to_degrees();
+            let field = BodyField::new(&placed.shape, *style)?;
+            let built = field.build(&BuildOptions {
+                grid_mm: options.template_grid_mm,
+                triangles: Some(options.template_triangles),
+            })?;
+            let (tj, tw) = transfer::tracker_rig(&built)?;
+            let pos = built
+                .mesh
+                .positions
+                .iter()
+                .map(|p| placed.to_scan(p))
+                .collect();
+            lap("template mesh", &mut timings);
+            Placed {
+                positions: pos,
+                triangles: built.mesh.triangles.clone(),
+                weights: tw,
+                joints: tj.map(|p| placed.to_scan(&p)),
+                colors: built.mesh.colors.clone(),
+            }
+        }
+        Template::Model { model, .. } => {
+            let (tj, tw) = transfer::tracker_rig(model)?;
+            let ti = align::inspect(&model.mesh).context("the template")?;
+            let tm = align::measure(&model.mesh, &ti).context("the template")?;
+            let scale = fit::AxisScale::between(&tm, &m);
+            let pos = model
+                .mesh
+                .positions
+                .iter()
+                .map(|p| scale.apply(p))
+                .collect();
+            lap("template scale", &mut timings);
+            Placed {
+                positions: pos,
+                triangles: model.mesh.triangles.clone(),
+                weights: tw,
+                joints: tj.map(|p| scale.apply(&p)),
+                colors: model.mesh.colors.clone(),
+            }
+        }
+    };
+
+    let Placed {
+        mut positions,
+        triangles,
+        weights,
+        joints,
+        colors,
+    } = placed;
+
+    // Non-rigid refinement onto the scan.
+    let scan_index = TriangleIndex::new(&body.positions, &body.triangles);
+    let pulls: Vec<(Point3<f32>, Vector3<f32>)> = sample_surface(&body, options.refine_spacing_mm)
+        .par_iter()
+        .filter_map(|s| {
+            let hit = scan_index.closest(s)?;
+            Some((*s, scan_index.normal(hit.triangle)))
+        })
+        .collect();
+    let target = fit::ScanTarget {
+        index: &scan_index,
+        samples: &pulls,
+    };
+    lap("scan index", &mut timings);
+    let joints = fit::embed(
+        &mut positions,
+        &triangles,
+        &weights,
+        &joints,
+        target,
+        m.height_mm,
+        &options.embed,
+    )?;
+    lap("embedded deformation", &mut timings);
+    let adjacency = transfer::vertex_adjacency(positions.len(), &triangles);
+    let before = positions.clone();
+    fit::refine(
+        &mut positions,
+        &triangles,
+        &adjacency,
+        target,
+        &options.refine,
+    );
+    let joints = transfer::carry_joints(&joints, &before, &positions, &weights);
+    let fit_index = TriangleIndex::new(&positions, &triangles);
+    let sample_points: Vec<Point3<f32>> = pulls.iter().map(|(p, _)| *p).collect();
+    let scan_to_fit = fit::distances_to(&fit_index, &sample_points);
+    let fit_to_scan = fit::distances_to(&scan_index, &positions);
+    lap("refine", &mut timings);
+
+    let dense = transfer::transfer_weights(
+        scan,
+        &positions,
+        &triangles,
+        &weights,
+        options.smoothing_passes,
+    )?;
+    let skeleton = skeleton_from_positions(&joints);
+    let model = Model {
+        mesh: scan.clone(),
+        rig: Some(Rig::from_rest(skeleton, transfer::to_skin(&dense))),
+    };
+    model.validate().context("the rigged scan")?;
+    lap("transfer", &mut timings);
+    timings.insert("total".into(), t_all.elapsed().as_secs_f64());
+
+    let mut fit_mesh = Mesh {
+        positions,
+        triangles,
+        colors,
+        ..Mesh::default()
+    };
+    fit_mesh.compute_normals();
+    Ok(Rigged {
+        model,
+        joints,
+        fit: fit_mesh,
+        report: Report {
+            template: template.name().to_string(),
+            measurements: m,
+            fitted,
+            yaw_deg,
+            shape_fit_mm,
+            scan_to_fit_mm: scan_to_fit,
+            fit_to_scan_mm: fit_to_scan,
+            components: inspection.components.len(),
+            boundary_edges: inspection.boundary_edges,
+            warnings: inspection.warnings,
+            timings_s: timings,
+        },
+    })
+}

@@ -1,0 +1,776 @@
+//! `avatar rig`: built-in persons as scans with known joints and weights, rigged with another
+//! person's template: joint placement, weights, posed surfaces, the CLI's outputs and bad input.
+//! `bench_presets` (ignored; `pipeline/bench-rig`) gives the figures of `docs/rig.md`.
+
+use avatar::body::builtin::{BodyField, BuildOptions, Preset, Style};
+use avatar::body::human::{JOINT_NAMES, Pose, PoseMap};
+use avatar::body::pose::{ANGLE_LIMITS, ANGLE_NAMES, EVAL_JOINTS};
+use avatar::body::skinning::{Blend, Skinner};
+use avatar::body::{Model, Rig};
+use avatar::mesh::Mesh;
+use avatar::mesh::distance::SurfaceIndex;
+use avatar::rig::{RigOptions, Rigged, Template, rig};
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::Instant;
+
+/// A preset's body meshed differently from any template's (another grid step, no or another
+/// decimation), without its rig, and the true rigged body: what a perfect scanner would give.
+fn scan_of(p: Preset, grid_mm: f32) -> (Mesh, Model) {
+    let field = BodyField::new(&p.shape(), Style::Smooth).unwrap();
+    let scan = field
+        .build(&BuildOptions {
+            grid_mm,
+            triangles: None,
+        })
+        .unwrap()
+        .mesh;
+    let truth = field.build(&BuildOptions::default()).unwrap();
+    (scan, truth)
+}
+
+fn eval_truth(p: Preset) -> Vec<Point3<f32>> {
+    let j = p.shape().joint_positions();
+    EVAL_JOINTS
+        .iter()
+        .map(|n| j[JOINT_NAMES.iter().position(|m| m == n).unwrap()])
+        .collect()
+}
+
+fn truth_eval(model: &Model) -> Vec<Point3<f32>> {
+    let sk = &model.rig.as_ref().unwrap().skeleton;
+    let rest = sk.rest_positions();
+    EVAL_JOINTS
+        .iter()
+        .map(|n| rest[sk.find(n).unwrap()])
+        .collect()
+}
+
+/// Seeded poses, every angle uniform within its Table 5.1 range.
+fn random_poses(n: usize, seed: u64) -> Vec<[f32; 29]> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| ANGLE_LIMITS.map(|(lo, hi)| rng.random_range(lo..=hi)))
+        .collect()
+}
+
+/// The model's vertices under `angles`, its pelvis kept where it is (dual-quaternion skinning).
+fn posed(model: &Model, angles: &[f32; 29]) -> Vec<Point3<f32>> {
+    let rig: &Rig = model.rig.as_ref().unwrap();
+    let map = PoseMap::new(&rig.skeleton).unwrap();
+    let pelvis = rig.skeleton.rest_positions()[map.root()];
+    let pose = Pose {
+        root_mm: pelvis.coords,
+        orientation: UnitQuaternion::identity(),
+        angles: *angles,
+    };
+    let mut g = Vec::new();
+    map.globals_into(&rig.skeleton, &pose, &mut g);
+    let mut out = Vec::new();
+    Skinner::new().skin(
+        rig,
+        &model.mesh.positions,
+        &g,
+        Blend::DualQuaternion,
+        &mut out,
+    );
+    out
+}
+
+/// Mean and 95th percentile distance of the posed rigged scan's vertices to the posed true
+/// surface, over all poses.
+fn posed_distance(rigged: &Model, truth: &Model, poses: &[[f32; 29]]) -> (f32, f32) {
+    let mut all = Vec::new();
+    for a in poses {
+        let mut t = truth.mesh.clone();
+        t.positions = posed(truth, a);
+        let idx = SurfaceIndex::new(&t);
+        let s = posed(rigged, a);
+        all.extend(idx.distances(&s));
+    }
+    avatar::mesh::distance::summary(all)
+}
+
+/// Mean and worst distance of 13 joints to the truth, mm.
+fn joint_errors(found: &[(String, Point3<f32>)], truth: &[Point3<f32>]) -> (f32, f32, Vec<f32>) {
+    assert_eq!(found.len(), 13);
+    let errs: Vec<f32> = found
+        .iter()
+        .zip(truth)
+        .map(|((_, a), b)| (a - b).norm())
+        .collect();
+    let mean = errs.iter().sum::<f32>() / errs.len() as f32;
+    (mean, errs.iter().copied().fold(0.0, f32::max), errs)
+}
+
+struct Figures {
+    mean_mm: f32,
+    worst_mm: f32,
+    posed_mean_mm: f32,
+    posed_p95_mm: f32,
+    seconds: f64,
+    rigged: Rigged,
+}
+
+fn evaluate(
+    label: &str,
+    scan: &Mesh,
+    truth: &Model,
+    truth_j: &[Point3<f32>],
+    template: &str,
+    options: &RigOptions,
+    poses: usize,
+) -> Figures {
+    let template = Template::from_spec(template).unwrap();
+    let t = Instant::now();
+    let r = rig(scan, &template, options).unwrap();
+    let seconds = t.elapsed().as_secs_f64();
+    let (mean, worst, errs) = joint_errors(&r.eval_joints(), truth_j);
+    let (pm, p95) = posed_distance(&r.model, truth, &random_poses(poses, 7));
+    println!(
+        "| {label} | {} | {mean:.2} | {worst:.2} | {pm:.2} | {p95:.2} | {:.2} | {seconds:.1} | {errs:.0?}",
+        Path::new(template.name())
+            .file_name()
+            .map_or(template.name().into(), |n| n.to_string_lossy()),
+        r.report.scan_to_fit_mm.0
+    );
+    Figures {
+        mean_mm: mean,
+        worst_mm: worst,
+        posed_mean_mm: pm,
+        posed_p95_mm: p95,
+        seconds,
+        rigged: r,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The library
+// ---------------------------------------------------------------------------------------------
+
+/// F2 meshed on a 9 mm grid, rigged from M1's measurements: the fit recovers F2's shape, so its
+/// joints come out within a millimetre, and every vertex's weights match F2's own.
+#[test]
+fn a_preset_rigged_from_another_presets_template() {
+    let (scan, truth) = scan_of(Preset::F2, 9.0);
+    let f = evaluate(
+        "F2",
+        &scan,
+        &truth,
+        &eval_truth(Preset::F2),
+        "builtin",
+        &RigOptions::default(),
+        5,
+    );
+    // The issue's bounds, and what the fit reaches inside the template's family.
+    assert!(
+        f.mean_mm <= 8.0 && f.worst_mm <= 20.0,
+        "{} {}",
+        f.mean_mm,
+        f.worst_mm
+    );
+    assert!(
+        f.mean_mm <= 1.0 && f.worst_mm <= 3.0,
+        "{} {}",
+        f.mean_mm,
+        f.worst_mm
+    );
+    assert!(f.posed_mean_mm <= 2.0, "{}", f.posed_mean_mm);
+    assert!(f.posed_p95_mm <= 8.0, "{}", f.posed_p95_mm);
+    assert!(f.seconds < 30.0, "{} s", f.seconds);
+
+    let r = &f.rigged;
+    let rig = r.model.rig.as_ref().unwrap();
+    assert_eq!(rig.skin.len(), scan.vertex_count());
+    assert!(rig.skin.max_sum_error() < 1e-5);
+    assert!(
+        rig.skin
+            .weights
+            .iter()
+            .all(|w| w.iter().all(|x| (0.0..=1.0).contains(x)))
+    );
+    PoseMap::new(&rig.skeleton).unwrap();
+    assert!(rig.skeleton.joints().iter().any(|j| j.limits.is_some()));
+    // The true weights at the scan's own vertices: F2's field weights them directly.
+    let exact = BodyField::new(&Preset::F2.shape(), Style::Smooth)
+        .unwrap()
+        .rig_mesh(scan.clone());
+    let exact = &exact.rig.unwrap().skin;
+    let dense = |s: &avatar::body::SkinWeights, v: usize| {
+        let mut d = [0.0f32; 21];
+        for k in 0..4 {
+            d[s.joints[v][k] as usize] += s.weights[v][k];
+        }
+        d
+    };
+    let l1: Vec<f32> = (0..scan.vertex_count())
+        .map(|v| {
+            let (a, b) = (dense(&rig.skin, v), dense(exact, v));
+            a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum::<f32>() / 2.0
+        })
+        .collect();
+    let mean_l1 = l1.iter().sum::<f32>() / l1.len() as f32;
+    println!("weights: mean total-variation distance to the truth {mean_l1:.4}");
+    assert!(mean_l1 < 0.05, "{mean_l1}");
+
+    let fitted = r.report.fitted.as_ref().unwrap();
+    let s = Preset::F2.shape();
+    for (k, want) in [
+        ("height_mm", s.height_mm),
+        ("shoulder_width_mm", s.shoulder_width_mm),
+        ("hip_width_mm", s.hip_width_mm),
+        ("chest_girth_mm", s.chest_girth_mm),
+    ] {
+        assert!(
+            (fitted[k] - want).abs() < 0.01 * want,
+            "{k}: {} vs {want}",
+            fitted[k]
+        );
+    }
+    assert!(r.report.scan_to_fit_mm.0 < 0.5 && r.report.fit_to_scan_mm.0 < 0.5);
+    assert!(r.report.warnings.is_empty(), "{:?}", r.report.warnings);
+}
+
+/// A template file (no shape parameters): F2's model as a `.tri`, scaled and deformed onto M2.
+#[test]
+fn a_template_file_rigs_through_the_embedded_deformation() {
+    let dir = tempfile::tempdir().unwrap();
+    let template = dir.path().join("f2.tri");
+    avatar::io::model::save(&template, &avatar::body::builtin::by_name("F2").unwrap()).unwrap();
+    let (scan, truth) = scan_of(Preset::M2, 10.0);
+    let f = evaluate(
+        "M2",
+        &scan,
+        &truth,
+        &eval_truth(Preset::M2),
+        template.to_str().unwrap(),
+        &RigOptions::default(),
+        3,
+    );
+    // Measured 8.8 / 13.1 mm and 5.5 mm posed; a plain scaling gave 18.8 / 43.5 mm.
+    assert!(
+        f.mean_mm <= 12.0 && f.worst_mm <= 20.0,
+        "{} {}",
+        f.mean_mm,
+        f.worst_mm
+    );
+    assert!(f.posed_mean_mm <= 8.0, "{}", f.posed_mean_mm);
+    assert!(f.rigged.report.fitted.is_none());
+    assert!(f.rigged.report.scan_to_fit_mm.0 < 1.5);
+}
+
+#[test]
+fn bad_templates_say_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let f1 = avatar::body::builtin::by_name("F1").unwrap();
+    let plain = dir.path().join("plain.ply");
+    avatar::io::model::save(&plain, &f1).unwrap();
+    let e = format!(
+        "{:#}",
+        Template::from_spec(plain.to_str().unwrap()).unwrap_err()
+    );
+    assert!(
+        e.contains("plain.ply") && e.contains("no skeleton and skin weights"),
+        "{e}"
+    );
+
+    // A skeleton whose arm joints go by other names.
+    let mut renamed = f1.clone();
+    let rig = renamed.rig.as_mut().unwrap();
+    let mut joints = rig.skeleton.joints().to_vec();
+    for j in &mut joints {
+        if j.name == "l_elbow" || j.name == "r_wrist" {
+            j.name = format!("{}_bone", j.name);
+        }
+    }
+    rig.skeleton = avatar::body::Skeleton::new(joints).unwrap();
+    let odd = dir.path().join("odd.tri");
+    avatar::io::model::save(&odd, &renamed).unwrap();
+    let e = format!(
+        "{:#}",
+        Template::from_spec(odd.to_str().unwrap()).unwrap_err()
+    );
+    assert!(
+        e.contains("odd.tri") && e.contains("l_elbow") && e.contains("r_wrist"),
+        "{e}"
+    );
+
+    let e = format!("{:#}", Template::from_spec("builtin:Q7").unwrap_err());
+    assert!(e.contains("no built-in body"), "{e}");
+}
+
+// ---------------------------------------------------------------------------------------------
+// The command line
+// ---------------------------------------------------------------------------------------------
+
+fn avatar_cmd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_avatar"))
+        .args(args)
+        .output()
+        .expect("the avatar binary runs")
+}
+
+fn run_ok(args: &[&str]) -> (String, String) {
+    let out = avatar_cmd(args);
+    let (o, e) = (
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    );
+    assert!(out.status.success(), "avatar {args:?}: {e}");
+    (o, e)
+}
+
+/// Runs a command that must fail: exit code 1, one `error:` line naming `what`, no panic.
+fn fails(args: &[&str], what: &str) -> String {
+    let out = avatar_cmd(args);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(1), "avatar {args:?}: {stderr}");
+    assert!(stderr.starts_with("error: "), "{stderr}");
+    assert!(stderr.contains(what), "error should say {what:?}: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    stderr
+}
+
+/// The Khronos validator's node module, if installed (as `tests/io/glb_obj.rs` finds it).
+fn gltf_validator() -> Option<PathBuf> {
+    let path = match std::env::var_os("AVATAR_GLTF_VALIDATOR") {
+        Some(p) => PathBuf::from(p),
+        None => Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/tools/node_modules/gltf-validator"),
+    };
+    let path = std::path::absolute(&path).ok()?;
+    let node_runs = Command::new("node")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    (path.exists() && node_runs).then_some(path)
+}
+
+const VALIDATE_JS: &str = r#"
+const validator = require(process.argv[1]);
+const fs = require('fs');
+validator
+  .validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])),
+                 { writeTimestamp: false, maxIssues: 0 })
+  .then((report) => console.log(JSON.stringify(report)))
+  .catch((error) => { console.error('validation failed: ' + error); process.exit(2); });
+"#;
+
+fn khronos_issues(file: &Path) -> Option<(u64, u64, String)> {
+    let Some(validator) = gltf_validator() else {
+        if std::env::var_os("CI").is_some() {
+            panic!(
+                "the Khronos glTF validator is required on CI (npm install --prefix .ci/tools gltf-validator)"
+            );
+        }
+        println!("skipping the Khronos validator: not installed");
+        return None;
+    };
+    let out = Command::new("node")
+        .arg("-e")
+        .arg(VALIDATE_JS)
+        .arg(&validator)
+        .arg(file)
+        .output()
+        .expect("run node");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let issues = &report["issues"];
+    Some((
+        issues["numErrors"].as_u64().unwrap(),
+        issues["numWarnings"].as_u64().unwrap(),
+        issues["messages"].to_string(),
+    ))
+}
+
+/// F1 meshed on a 10 mm grid, with a stray blob beside it and two triangles missing, rigged by
+/// the binary from M2's measurements: warnings for both, and a `.glb` (valid, importable,
+/// posing like F1), a `.tri` (with the joint limits), the joints file and the fitted template.
+#[test]
+fn cli_writes_a_rigged_glb_tri_joints_and_the_fit() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut scan, truth) = scan_of(Preset::F1, 10.0);
+    let blob = Mesh::cuboid(
+        Point3::new(600.0, 30.0, 300.0),
+        Vector3::new(20.0, 20.0, 20.0),
+    );
+    let base = scan.positions.len() as u32;
+    scan.colors = None;
+    scan.normals = None;
+    scan.positions.extend(blob.positions);
+    scan.triangles
+        .extend(blob.triangles.iter().map(|t| t.map(|i| i + base)));
+    scan.triangles.remove(100);
+    scan.triangles.remove(5000);
+    let input = dir.path().join("f1.ply");
+    avatar::io::model::save(&input, &Model::unrigged(scan.clone())).unwrap();
+    let glb = dir.path().join("f1.glb");
+    let fit = dir.path().join("f1.fit.ply");
+    let (out, err) = run_ok(&[
+        "rig",
+        input.to_str().unwrap(),
+        "--template",
+        "builtin:M2",
+        "-o",
+        glb.to_str().unwrap(),
+        "--keep-fit",
+        fit.to_str().unwrap(),
+    ]);
+    println!("{out}{err}");
+    assert!(
+        err.contains("2 separate pieces") && err.contains("holes"),
+        "{err}"
+    );
+    assert!(out.contains("f1.joints.csv"), "{out}");
+
+    // The joints file: the 13 evaluation joints, in order, where F1 has them.
+    let joints =
+        avatar::io::ground_truth::read_named_joints(&dir.path().join("f1.joints.csv")).unwrap();
+    let names: Vec<&str> = joints.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(names, EVAL_JOINTS);
+    let (mean, worst, _) = joint_errors(&joints, &eval_truth(Preset::F1));
+    assert!(mean <= 2.0 && worst <= 5.0, "{mean} {worst}");
+
+    // The .glb: valid, and the gltf crate finds the skin; read back, it poses like F1.
+    if let Some((errors, warnings, messages)) = khronos_issues(&glb) {
+        assert_eq!((errors, warnings), (0, 0), "{messages}");
+    }
+    let bytes = std::fs::read(&glb).unwrap();
+    let (doc, buffers, _) = gltf::import_slice(&bytes).unwrap();
+    let skin = doc.skins().next().expect("a skin");
+    assert_eq!(skin.joints().count(), 21);
+    let ibm = skin
+        .reader(|b| Some(&buffers[b.index()]))
+        .read_inverse_bind_matrices()
+        .unwrap()
+        .count();
+    assert_eq!(ibm, 21);
+    let prim = doc.meshes().next().unwrap().primitives().next().unwrap();
+    let reader = prim.reader(|b| Some(&buffers[b.index()]));
+    let weights: Vec<[f32; 4]> = reader.read_weights(0).unwrap().into_f32().collect();
+    assert_eq!(weights.len(), scan.vertex_count());
+    assert!(
+        weights
+            .iter()
+            .all(|w| (w.iter().sum::<f32>() - 1.0).abs() < 1e-3)
+    );
+    let model = avatar::io::model::load(&glb).unwrap();
+    assert_eq!(model.mesh.vertex_count(), scan.vertex_count());
+    // The blob rides with whatever is nearest; the body itself poses like F1.
+    let mut body_only = model.clone();
+    body_only.mesh.positions.truncate(base as usize);
+    let rig = body_only.rig.as_mut().unwrap();
+    rig.skin.joints.truncate(base as usize);
+    rig.skin.weights.truncate(base as usize);
+    let (pm, p95) = posed_distance(&body_only, &truth, &random_poses(3, 11));
+    println!("posed .glb: {pm:.2} mm mean, {p95:.2} p95");
+    assert!(pm <= 3.0 && p95 <= 10.0, "{pm} {p95}");
+
+    // The .tri carries the rig with the Table 5.1 limits.
+    let tri = dir.path().join("f1.tri");
+    run_ok(&[
+        "rig",
+        input.to_str().unwrap(),
+        "--template",
+        "builtin:M2",
+        "-o",
+        tri.to_str().unwrap(),
+    ]);
+    let t = avatar::io::model::load(&tri).unwrap();
+    let trig = t.rig.as_ref().unwrap();
+    assert_eq!(t.mesh.vertex_count(), scan.vertex_count());
+    assert_eq!(trig.skeleton.len(), 21);
+    let lim = trig.skeleton.joints()[trig.skeleton.find("l_knee").unwrap()]
+        .limits
+        .unwrap();
+    assert!(
+        (lim.min[0] + 0.1).abs() < 1e-6 && (lim.max[0] - 2.8).abs() < 1e-6,
+        "{lim:?}"
+    );
+    let tri_joints =
+        avatar::io::ground_truth::read_named_joints(&dir.path().join("f1.joints.csv")).unwrap();
+    for ((_, a), (_, b)) in tri_joints.iter().zip(&joints) {
+        assert!((a - b).norm() < 0.5, "{a} vs {b}");
+    }
+
+    // The fitted template, as a mesh.
+    let fit_mesh = avatar::io::model::load(&fit).unwrap().mesh;
+    assert!(fit_mesh.triangle_count() > 10_000);
+}
+
+/// The same body with its arms lowered, and scans in the wrong frame, are refused with the
+/// reason; so are a scan without triangles and an unknown template.
+#[test]
+fn cli_refuses_what_is_not_a_t_pose_scan() {
+    let dir = tempfile::tempdir().unwrap();
+    let f1 = avatar::body::builtin::by_name("F1").unwrap();
+    let mut angles = [0.0f32; 29];
+    let a = |n: &str| ANGLE_NAMES.iter().position(|m| *m == n).unwrap();
+    angles[a("l_shoulder_pitch")] = 1.35;
+    angles[a("r_shoulder_pitch")] = 1.35;
+    let mut down = f1.mesh.clone();
+    down.positions = posed(&f1, &angles);
+    let path = dir.path().join("arms_down.ply");
+    avatar::io::model::save(&path, &Model::unrigged(down)).unwrap();
+    let out = dir.path().join("x.glb");
+    let e = fails(
+        &["rig", path.to_str().unwrap(), "-o", out.to_str().unwrap()],
+        "not a T-pose",
+    );
+    assert!(
+        e.contains("arms_down.ply") && e.contains("arms down"),
+        "{e}"
+    );
+    assert!(!out.exists());
+
+    // Legs crossed: both thighs turned in until the shins meet.
+    let mut angles = [0.0f32; 29];
+    angles[a("l_hip_yaw")] = 0.3;
+    angles[a("r_hip_yaw")] = -0.3;
+    let mut crossed = f1.mesh.clone();
+    crossed.positions = posed(&f1, &angles);
+    let path = dir.path().join("crossed.ply");
+    avatar::io::model::save(&path, &Model::unrigged(crossed)).unwrap();
+    fails(
+        &["rig", path.to_str().unwrap(), "-o", out.to_str().unwrap()],
+        "legs touch or cross",
+    );
+
+    // Upside down (a camera frame has +Y down).
+    let mut flipped = f1.mesh.clone();
+    flipped
+        .positions
+        .iter_mut()
+        .for_each(|p| *p = Point3::new(p.x, 2000.0 - p.y, -p.z));
+    let path = dir.path().join("flipped.ply");
+    avatar::io::model::save(&path, &Model::unrigged(flipped)).unwrap();
+    fails(
+        &["rig", path.to_str().unwrap(), "-o", out.to_str().unwrap()],
+        "upside down",
+    );
+
+    // Facing -Z.
+    let mut back = f1.mesh.clone();
+    back.positions
+        .iter_mut()
+        .for_each(|p| *p = Point3::new(-p.x, p.y, -p.z));
+    let path = dir.path().join("back.ply");
+    avatar::io::model::save(&path, &Model::unrigged(back)).unwrap();
+    fails(
+        &["rig", path.to_str().unwrap(), "-o", out.to_str().unwrap()],
+        "faces -Z",
+    );
+
+    // In metres.
+    let mut metres = f1.mesh.clone();
+    metres.positions.iter_mut().for_each(|p| *p /= 1000.0);
+    let path = dir.path().join("metres.ply");
+    avatar::io::model::save(&path, &Model::unrigged(metres)).unwrap();
+    fails(
+        &["rig", path.to_str().unwrap(), "-o", out.to_str().unwrap()],
+        "millimetres",
+    );
+
+    fails(
+        &[
+            "rig",
+            path.to_str().unwrap(),
+            "--template",
+            "builtin:Z",
+            "-o",
+            out.to_str().unwrap(),
+        ],
+        "no built-in body",
+    );
+    fails(
+        &[
+            "rig",
+            path.to_str().unwrap(),
+            "-o",
+            dir.path().join("x.xyz").to_str().unwrap(),
+        ],
+        "unknown model format",
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// The benchmark
+// ---------------------------------------------------------------------------------------------
+
+/// The rigid transform (rotation, translation) that best maps `from` onto `to` (Kabsch).
+fn kabsch(
+    from: &[Point3<f32>],
+    to: &[Point3<f32>],
+) -> (nalgebra::Rotation3<f32>, nalgebra::Vector3<f32>) {
+    let n = from.len() as f32;
+    let cf = from
+        .iter()
+        .fold(nalgebra::Vector3::zeros(), |a, p| a + p.coords)
+        / n;
+    let ct = to
+        .iter()
+        .fold(nalgebra::Vector3::zeros(), |a, p| a + p.coords)
+        / n;
+    let mut h = nalgebra::Matrix3::<f32>::zeros();
+    for (a, b) in from.iter().zip(to) {
+        h += (a.coords - cf) * (b.coords - ct).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
+    let mut d = nalgebra::Matrix3::identity();
+    if (vt.transpose() * u.transpose()).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    let r = vt.transpose() * d * u.transpose();
+    let r = nalgebra::Rotation3::from_matrix_unchecked(r);
+    (r, ct - r * cf)
+}
+
+/// A preset's true body moved into the frame of its `avatar scan` output.
+fn truth_in_scan_frame(p: Preset, dir: &std::path::Path, stem: &str) -> (Model, Vec<Point3<f32>>) {
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join(format!("{stem}.scan.json"))).unwrap(),
+    )
+    .unwrap();
+    let m: Vec<f32> = json["avatar_to_view0_camera"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
+    let to_cam = nalgebra::Matrix4::from_row_slice(&m);
+    let to_avatar = to_cam.try_inverse().unwrap();
+    let cam =
+        avatar::io::ground_truth::read_named_joints(&dir.join(stem).join("groundTruthJoints.csv"))
+            .unwrap();
+    let truth_avatar: Vec<Point3<f32>> = EVAL_JOINTS
+        .iter()
+        .map(|n| to_avatar.transform_point(&cam.iter().find(|(m, _)| m == n).unwrap().1))
+        .collect();
+    let (r, t) = kabsch(&eval_truth(p), &truth_avatar);
+    let model = avatar::body::builtin::by_name(p.name()).unwrap();
+    let joints = p.shape().joint_positions().map(|j| r * j + t);
+    let mut mesh = model.mesh.clone();
+    mesh.positions.iter_mut().for_each(|v| *v = r * *v + t);
+    let skin = model.rig.unwrap().skin;
+    let rig = Rig::from_rest(avatar::body::human::skeleton_from_positions(&joints), skin);
+    let moved = Model {
+        mesh,
+        rig: Some(rig),
+    };
+    let ej = truth_eval(&moved);
+    (moved, ej)
+}
+
+/// `pipeline/bench-rig`: the four presets, each rigged with another preset's template, from the
+/// exact surface and from `avatar scan`'s output of a noisy synthetic scan, posed with 20 seeded
+/// in-limit poses; then MakeHuman bodies with the built-in template and the other way round.
+#[test]
+#[ignore]
+fn bench_presets() {
+    let work = std::path::PathBuf::from(
+        std::env::var("RIG_BENCH_WORK").unwrap_or_else(|_| "target/bench-rig".into()),
+    );
+    std::fs::create_dir_all(&work).unwrap();
+    let frames = std::env::var("RIG_BENCH_FRAMES").unwrap_or_else(|_| "30".into());
+    let poses = 20;
+    let o = RigOptions::default();
+    let pairs = [
+        (Preset::M1, "builtin:F1"),
+        (Preset::F1, "builtin:M2"),
+        (Preset::M2, "builtin:F2"),
+        (Preset::F2, "builtin:M1"),
+    ];
+    for (p, t) in pairs {
+        let (scan, truth) = scan_of(p, 6.0);
+        evaluate(
+            &format!("{} exact surface", p.name()),
+            &scan,
+            &truth,
+            &eval_truth(p),
+            t,
+            &o,
+            poses,
+        );
+        let stem = p.name().to_lowercase();
+        let sdir = work.join(&stem);
+        let ply = work.join(format!("{stem}.ply"));
+        run_ok(&[
+            "synth",
+            "scan",
+            "--person",
+            p.name(),
+            "--frames",
+            &frames,
+            "--force",
+            "-o",
+            sdir.to_str().unwrap(),
+        ]);
+        run_ok(&["scan", sdir.to_str().unwrap(), "-o", ply.to_str().unwrap()]);
+        let scanned = avatar::io::model::load(&ply).unwrap().mesh;
+        let (truth_s, tj) = truth_in_scan_frame(p, &work, &stem);
+        evaluate(
+            &format!("{} avatar scan", p.name()),
+            &scanned,
+            &truth_s,
+            &tj,
+            t,
+            &o,
+            poses,
+        );
+    }
+    if avatar::body::makehuman::cache_dir().is_none() {
+        println!("MakeHuman assets not installed: skipping the cross-family rows");
+        return;
+    }
+    let mh_template = work.join("makehuman-neutral.tri");
+    avatar::io::model::save(
+        &mh_template,
+        &avatar::io::model::load_spec("makehuman:neutral").unwrap(),
+    )
+    .unwrap();
+    for spec in [
+        "male,weight=0.7",
+        "female,weight=0.3,height=0.3",
+        "male,weight=0.4,height=0.8",
+        "female,weight=0.65",
+    ] {
+        let truth = avatar::io::model::load_spec(&format!("makehuman:{spec}")).unwrap();
+        evaluate(
+            &format!("makehuman:{spec}"),
+            &truth.mesh,
+            &truth,
+            &truth_eval(&truth),
+            "builtin",
+            &o,
+            poses,
+        );
+        evaluate(
+            &format!("makehuman:{spec}"),
+            &truth.mesh,
+            &truth,
+            &truth_eval(&truth),
+            mh_template.to_str().unwrap(),
+            &o,
+            poses,
+        );
+    }
+    for p in Preset::ALL {
+        let (scan, truth) = scan_of(p, 6.0);
+        evaluate(
+            &format!("{} exact surface", p.name()),
+            &scan,
+            &truth,
+            &eval_truth(p),
+            mh_template.to_str().unwrap(),
+            &o,
+            poses,
+        );
+    }
+}
