@@ -674,6 +674,8 @@ fn truth_in_scan_frame(p: Preset, dir: &std::path::Path, stem: &str) -> (Model, 
 #[test]
 #[ignore]
 fn bench_presets() {
+    // The harness's "test bench_presets ... " has no newline: keep the table's rows apart from it.
+    println!();
     let work = std::path::PathBuf::from(
         std::env::var("RIG_BENCH_WORK").unwrap_or_else(|_| "target/bench-rig".into()),
     );

@@ -232,7 +232,7 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
             t.iter().for_each(|&v| used[v as usize] = true);
         }
     }
-    let pts: Vec<Point3<f32>> = mesh
+    let mut pts: Vec<Point3<f32>> = mesh
         .positions
         .iter()
         .zip(&used)
@@ -245,6 +245,25 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
         hi = hi.sup(p);
     }
     let h = hi.y - lo.y;
+    // The checks below count surface, not vertices: add samples so that a coarse mesh (few
+    // vertices on long triangles) reads like a dense one.
+    if h > 0.0 {
+        let body = Mesh {
+            positions: mesh.positions.clone(),
+            triangles: mesh
+                .triangles
+                .iter()
+                .zip(use_tri)
+                .filter(|(_, k)| **k)
+                .map(|(t, _)| *t)
+                .collect(),
+            ..Mesh::default()
+        };
+        pts.extend(crate::mesh::distance::sample_surface(
+            &body,
+            (0.006 * h).max(1.0),
+        ));
+    }
     if !(800.0..=2500.0).contains(&h) {
         bail!(
             "the scan is {h:.0} mm tall along +Y; a person of 0.8-2.5 m is expected, in \
@@ -318,8 +337,14 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
             })
             .map(|p| frac(p.y))
             .collect();
-        let y = band.iter().sum::<f32>() / band.len().max(1) as f32;
-        if band.is_empty() || !(0.72..=0.90).contains(&y) {
+        if band.is_empty() {
+            bail!(
+                "not a T-pose: nothing of the {side} arm between a fifth and two fifths of the \
+                 height out from the centre line, above the hips"
+            );
+        }
+        let y = band.iter().sum::<f32>() / band.len() as f32;
+        if !(0.72..=0.90).contains(&y) {
             bail!(
                 "not a T-pose: the {side} arm is not held out level (its middle is at {:.0}% of \
                  the height, the shoulders at about 81%)",

@@ -197,8 +197,12 @@ fn shape_table(s: &Shape) -> BTreeMap<String, f32> {
     .collect()
 }
 
+/// A mean fit distance (either way) beyond which the rig is flagged: scans of people, real and
+/// synthetic, inside the template's family or not, fit within about 1.5 mm.
+const POOR_FIT_MM: f32 = 4.0;
+
 /// The template in the scan's frame, before the non-rigid stages.
-struct Placed {
+struct PlacedTemplate {
     positions: Vec<Point3<f32>>,
     triangles: Vec<[u32; 3]>,
     weights: Vec<Weights>,
@@ -260,7 +264,7 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
                 .map(|p| placed.to_scan(p))
                 .collect();
             lap("template mesh", &mut timings);
-            Placed {
+            PlacedTemplate {
                 positions: pos,
                 triangles: built.mesh.triangles.clone(),
                 weights: tw,
@@ -280,7 +284,7 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
                 .map(|p| scale.apply(p))
                 .collect();
             lap("template scale", &mut timings);
-            Placed {
+            PlacedTemplate {
                 positions: pos,
                 triangles: model.mesh.triangles.clone(),
                 weights: tw,
@@ -290,7 +294,7 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
         }
     };
 
-    let Placed {
+    let PlacedTemplate {
         mut positions,
         triangles,
         weights,
@@ -337,6 +341,14 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     let scan_to_fit = fit::distances_to(&fit_index, &sample_points);
     let fit_to_scan = fit::distances_to(&scan_index, &positions);
     lap("refine", &mut timings);
+    let mut warnings = inspection.warnings.clone();
+    let worst_fit = scan_to_fit.0.max(fit_to_scan.0);
+    if worst_fit > POOR_FIT_MM {
+        warnings.push(format!(
+            "the fitted template stays {worst_fit:.1} mm from the scan on average (people fit \
+             within about 1.5 mm): expect a poor rig; is this one person in a T-pose?"
+        ));
+    }
 
     let dense = transfer::transfer_weights(
         scan,
@@ -375,7 +387,7 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
             fit_to_scan_mm: fit_to_scan,
             components: inspection.components.len(),
             boundary_edges: inspection.boundary_edges,
-            warnings: inspection.warnings,
+            warnings,
             timings_s: timings,
         },
     })
