@@ -6,33 +6,9 @@ use avatar::io;
 use avatar::mesh::Mesh;
 use nalgebra::{Point3, Vector3};
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn avatar(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_avatar"))
-        .args(args)
-        .output()
-        .expect("the avatar binary runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = avatar(args);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "avatar {args:?} failed: {stderr}");
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-/// Runs a command that must fail: exit code 1, one `error:` line naming `name`, no panic.
-fn fails(args: &[&str], name: &str) -> String {
-    let out = avatar(args);
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert_eq!(out.status.code(), Some(1), "avatar {args:?}: {stderr}");
-    assert!(stderr.starts_with("error: "), "{stderr}");
-    assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
-    assert!(stderr.contains(name), "error should name {name}: {stderr}");
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    stderr
-}
+mod common;
+use common::{avatar, fails, ok};
 
 fn u32_at(b: &[u8], off: usize) -> u32 {
     u32::from_le_bytes(b[off..off + 4].try_into().unwrap())

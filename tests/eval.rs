@@ -7,7 +7,6 @@ use avatar::eval::{self, Evaluation};
 use avatar::io::ground_truth::{self, JointSet, JointTrack};
 use nalgebra::{Point3, Vector3};
 use std::path::Path;
-use std::process::{Command, Output};
 
 /// A plausible body in the camera frame (mm), different in every frame; every coordinate is a
 /// multiple of 1/4 so integer offsets stay exact in f32.
@@ -293,31 +292,8 @@ fn the_plot_has_one_curve_per_run_axes_and_escaped_labels() {
 
 // ---- the command line ----
 
-fn avatar(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_avatar"))
-        .args(args)
-        .output()
-        .expect("the avatar binary runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = avatar(args);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "avatar {args:?} failed: {stderr}");
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-/// Runs a command that must fail: exit code 1, one `error:` line naming `name`, no panic.
-fn fails(args: &[&str], name: &str) -> String {
-    let out = avatar(args);
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert_eq!(out.status.code(), Some(1), "avatar {args:?}: {stderr}");
-    assert!(stderr.starts_with("error: "), "{stderr}");
-    assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
-    assert!(stderr.contains(name), "error should name {name}: {stderr}");
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    stderr
-}
+mod common;
+use common::{fails, ok};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
