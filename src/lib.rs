@@ -4,6 +4,7 @@
 pub mod body;
 pub mod cli;
 pub mod decimate;
+pub mod demo;
 pub mod eval;
 pub mod geom;
 pub mod io;

@@ -1125,3 +1125,39 @@ fn renders_allocate_nothing_once_warm() {
         poses.len()
     );
 }
+
+#[test]
+fn snapshot_frames_a_body_sized_box_centred_and_filling_the_height() {
+    use avatar::render::snapshot::{Snapshot, snapshot};
+    let mesh = avatar::mesh::Mesh::cuboid(
+        Point3::new(100.0, 900.0, -50.0),
+        Vector3::new(400.0, 1800.0, 250.0),
+    );
+    let frame = mesh.bounds().unwrap();
+    let options = Snapshot::default();
+    let img = snapshot(&mesh, &frame, &options).unwrap();
+    assert_eq!(img.dimensions(), (options.width, options.height));
+    let covered: Vec<(u32, u32)> = img
+        .enumerate_pixels()
+        .filter(|(_, _, p)| p.0 != options.background)
+        .map(|(x, y, _)| (x, y))
+        .collect();
+    let (x0, x1) = covered
+        .iter()
+        .fold((u32::MAX, 0), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+    let (y0, y1) = covered
+        .iter()
+        .fold((u32::MAX, 0), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+    // Centred within 2 px both ways; 80-92% of the height (the margin is 8% of the nearest face).
+    let cx = (x0 + x1) as f32 / 2.0 - (options.width - 1) as f32 / 2.0;
+    let cy = (y0 + y1) as f32 / 2.0 - (options.height - 1) as f32 / 2.0;
+    assert!(
+        cx.abs() <= 2.0 && cy.abs() <= 2.0,
+        "off centre by {cx}, {cy} px"
+    );
+    let h = (y1 - y0 + 1) as f32 / options.height as f32;
+    assert!((0.80..=0.93).contains(&h), "box fills {h} of the height");
+    // Seen from the front, a 400 x 1800 mm face is about 4.5 times taller than wide.
+    let aspect = (y1 - y0 + 1) as f32 / (x1 - x0 + 1) as f32;
+    assert!((4.0..=4.8).contains(&aspect), "aspect {aspect}");
+}

@@ -2,6 +2,7 @@
 
 pub mod convert;
 pub mod decimate;
+pub mod demo;
 pub mod eval;
 pub mod info;
 pub mod rig;
@@ -21,6 +22,9 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The whole pipeline on the built-in person (scan, rig, decimate, track, eval) and an
+    /// HTML report of every stage.
+    Demo(demo::Args),
     /// Say what a file or folder is and what it holds.
     Info(info::Args),
     /// Convert a model between .ply, .obj, .glb and .tri (by extension).
@@ -42,6 +46,7 @@ pub enum Command {
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Demo(args) => demo::run(&args),
         Command::Info(args) => info::run(&args),
         Command::Convert(args) => convert::run(&args),
         Command::Decimate(args) => decimate::run(&args),

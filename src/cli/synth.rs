@@ -4,7 +4,7 @@ use crate::geom::Calibration;
 use crate::synth::detector::DetectorModel;
 use crate::synth::scan::{self, ScanOptions};
 use crate::synth::seq::{self, MotionSource, SeqOptions};
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Vector3;
@@ -115,21 +115,6 @@ fn parse_vec3(s: &str) -> Result<Vector3<f32>, String> {
     }
 }
 
-fn person(spec: &str) -> Result<crate::body::Model> {
-    let is_builtin = crate::body::builtin::Preset::parse(spec).is_some()
-        || spec.eq_ignore_ascii_case("P")
-        || spec.to_ascii_uppercase().starts_with("P:");
-    let model = if is_builtin {
-        crate::io::model::load_spec(&format!("builtin:{spec}"))?
-    } else {
-        crate::io::model::load_spec(spec)?
-    };
-    if model.rig.is_none() {
-        bail!("{spec}: the person's model has no skeleton and skin weights");
-    }
-    Ok(model)
-}
-
 fn bar(len: usize, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len as u64);
     pb.set_style(
@@ -143,7 +128,7 @@ fn bar(len: usize, what: &str) -> ProgressBar {
 pub fn run(args: &Args) -> Result<()> {
     match &args.what {
         What::Scan(a) => {
-            let model = person(&a.common.person)?;
+            let model = crate::synth::person_model(&a.common.person)?;
             let options = ScanOptions {
                 frames_per_view: a.frames,
                 turn_deg: a.turn,
@@ -171,7 +156,7 @@ pub fn run(args: &Args) -> Result<()> {
             );
         }
         What::Seq(a) => {
-            let model = person(&a.common.person)?;
+            let model = crate::synth::person_model(&a.common.person)?;
             let options = SeqOptions {
                 frames: a.frames,
                 fps: a.fps,

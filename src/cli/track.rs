@@ -57,6 +57,9 @@ pub struct Args {
     /// Write a per-frame SVG log into OUT/log/.
     #[arg(long)]
     pub log: bool,
+    /// With --log, log only every N-th frame (from the first).
+    #[arg(long, default_value_t = 1, value_name = "N", requires = "log")]
+    pub log_every: usize,
     /// Track only the first N frames.
     #[arg(long)]
     pub frames: Option<usize>,
@@ -146,6 +149,7 @@ pub fn run(args: &Args) -> Result<()> {
     let run_options = RunOptions {
         joints_dir: args.joints.clone(),
         log: args.log,
+        log_every: args.log_every,
         max_frames: args.frames,
     };
     let summary = run_sequence(

@@ -11,6 +11,7 @@
 
 mod batch;
 mod raster;
+pub mod snapshot;
 mod tile;
 mod view;
 

@@ -21,3 +21,20 @@ pub fn stream_rng(seed: u64, stream: u64, index: u64) -> ChaCha8Rng {
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     ChaCha8Rng::seed_from_u64(z ^ (z >> 31))
 }
+
+/// The person a synthetic recording films: a preset (M1, F1, M2, F2), P or P:<preset>, a
+/// MakeHuman body, or any rigged model file the tool reads.
+pub fn person_model(spec: &str) -> anyhow::Result<crate::body::Model> {
+    let is_builtin = crate::body::builtin::Preset::parse(spec).is_some()
+        || spec.eq_ignore_ascii_case("P")
+        || spec.to_ascii_uppercase().starts_with("P:");
+    let model = if is_builtin {
+        crate::io::model::load_spec(&format!("builtin:{spec}"))?
+    } else {
+        crate::io::model::load_spec(spec)?
+    };
+    if model.rig.is_none() {
+        anyhow::bail!("{spec}: the person's model has no skeleton and skin weights");
+    }
+    Ok(model)
+}

@@ -22,6 +22,8 @@ pub struct RunOptions {
     pub joints_dir: Option<PathBuf>,
     /// Write `OUT/log/NNNNNN.svg` per frame.
     pub log: bool,
+    /// With `log`, write only every n-th frame's (from the first; 0 and 1: every frame).
+    pub log_every: usize,
     /// Track at most this many frames (from the first).
     pub max_frames: Option<usize>,
 }
@@ -197,7 +199,7 @@ pub fn run(
                         values: e.pose.to_vector(),
                     });
                     joints.push((frame_no, e.joints.map(Some)));
-                    if run_options.log {
+                    if run_options.log && input.index % run_options.log_every.max(1) == 0 {
                         let truth = seq.ground_truth().and_then(|t| t.get(frame_no));
                         write_log(
                             &log_dir,
