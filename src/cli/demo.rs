@@ -22,7 +22,8 @@ Examples:
   avatar demo -o demo-f2 --person F2 --motion squat
   avatar demo -o demo-cmu --motion ../shared/fixtures/motions/cmu_02_03.bvh --frames 300")]
 pub struct Args {
-    /// Output folder (refused if it holds files, unless --force).
+    /// Output folder (refused if it holds other files, unless --force; an earlier demo's
+    /// folder is reused).
     #[arg(short, long)]
     pub output: PathBuf,
     /// The person: M1, F1, M2, F2, P, makehuman:<sliders> (after pipeline/fetch-makehuman), or

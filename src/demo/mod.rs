@@ -171,7 +171,9 @@ pub fn run(
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<DemoSummary> {
     options.validate()?;
-    prepare_folder(dir, options.overwrite)?;
+    let mut options = options.clone();
+    options.overwrite |= prepare_folder(dir, options.overwrite)?;
+    let options = &options;
     let layout = Layout {
         dir: dir.to_path_buf(),
     };
@@ -213,8 +215,10 @@ pub fn run(
     }
 }
 
-/// Refuses a folder with files in it unless asked to overwrite.
-fn prepare_folder(dir: &Path, overwrite: bool) -> Result<()> {
+/// Refuses a folder with files in it, unless asked to overwrite or it is an earlier demo's
+/// (it has a report.html): running the README's command twice just runs it again. Returns
+/// whether earlier files will be replaced.
+fn prepare_folder(dir: &Path, overwrite: bool) -> Result<bool> {
     if dir.exists() {
         if !dir.is_dir() {
             bail!("{}: exists and is not a folder", dir.display());
@@ -223,14 +227,16 @@ fn prepare_folder(dir: &Path, overwrite: bool) -> Result<()> {
             .with_context(|| format!("cannot list {}", dir.display()))?
             .next()
             .is_some();
-        if non_empty && !overwrite {
+        let earlier_demo = dir.join("report.html").is_file();
+        if non_empty && !overwrite && !earlier_demo {
             bail!(
                 "{}: the folder holds files already (give another folder, or --force to overwrite the demo's files in it)",
                 dir.display()
             );
         }
     }
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    Ok(dir.join("report.html").is_file())
 }
 
 type StageResult<T> = std::result::Result<T, (String, anyhow::Error)>;
