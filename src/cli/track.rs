@@ -3,7 +3,7 @@
 use crate::body::skinning::Blend;
 use crate::io::sequence::Sequence;
 use crate::track::run::{RunOptions, run as run_sequence};
-use crate::track::{ObservationOptions, PsoOptions, TrackOptions, Weights};
+use crate::track::{Device, ObservationOptions, PsoOptions, TrackOptions, Weights};
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -54,6 +54,10 @@ pub struct Args {
     /// Dual-quaternion skinning instead of linear blend (slower, truer at twisted joints).
     #[arg(long)]
     pub dqs: bool,
+    /// Where hypotheses are rendered and scored: cpu, gpu (wgpu: Vulkan, or GL), or auto (a
+    /// hardware GPU when one is found, else the CPU).
+    #[arg(long, default_value = "auto", value_parser = parse_device)]
+    pub device: Device,
     /// Write a per-frame SVG log into OUT/log/.
     #[arg(long)]
     pub log: bool,
@@ -66,6 +70,10 @@ pub struct Args {
     /// Seed of the swarm's random numbers (runs are reproducible).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+}
+
+fn parse_device(s: &str) -> Result<Device, String> {
+    Device::parse(s).map_err(|e| e.to_string())
 }
 
 fn parse_tile(s: &str) -> Result<(u32, u32)> {
@@ -111,8 +119,14 @@ pub fn run(args: &Args) -> Result<()> {
             Blend::Linear
         },
         seed: args.seed,
+        device: args.device,
         ..TrackOptions::default()
     };
+    if args.dqs && args.device == Device::Gpu {
+        bail!(
+            "--dqs is CPU only (the GPU scorer skins with linear blending): drop --dqs or use --device cpu"
+        );
+    }
     options.validate()?;
     if let Some(d) = &args.joints
         && !d.is_dir()
@@ -181,6 +195,20 @@ pub fn run(args: &Args) -> Result<()> {
         summary.failed_reads,
         summary.initialisations
     );
+    println!("scorer: {}", summary.scorer);
+    if let Some(g) = &summary.gpu
+        && g.batches > 0
+    {
+        let per = |x: f64| 1e3 * x / g.batches as f64;
+        println!(
+            "GPU per batch of {:.0} hypotheses: upload {:.2} ms, render {:.2} ms, wait {:.2} ms, readback {:.2} ms",
+            g.hypotheses as f64 / g.batches as f64,
+            per(g.upload_s),
+            per(g.render_s),
+            per(g.wait_s),
+            per(g.readback_s)
+        );
+    }
     if let Some(d) = summary.delta_mm {
         println!(
             "against groundTruth.csv: mean joint error {d:.1} mm, {:.1}% of joints within 100 mm",

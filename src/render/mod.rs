@@ -10,6 +10,7 @@
 //! back faces.
 
 mod batch;
+pub mod gpu;
 mod raster;
 pub mod snapshot;
 mod tile;

@@ -4,6 +4,7 @@
 //! [`Tracker`] carries the solution from frame to frame and starts again from the detections
 //! when the track is lost. [`run`] drives a whole recorded sequence.
 
+pub mod gpu;
 pub mod init;
 pub mod log;
 pub mod objective;
@@ -12,6 +13,7 @@ pub mod pso;
 pub mod run;
 pub mod tracker;
 
+pub use gpu::{Device, GpuScorer};
 pub use objective::{CpuScorer, DepthScorer, DepthSums, Score, Weights};
 pub use observation::{DepthTarget, Observation, ObservationOptions, PixelClass};
 pub use pso::PsoOptions;

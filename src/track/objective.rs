@@ -119,6 +119,16 @@ pub trait DepthScorer: Send {
 
     /// A short name for logs ("cpu", "gpu").
     fn name(&self) -> &'static str;
+
+    /// The name and the hardware, for run summaries.
+    fn describe(&self) -> String {
+        self.name().to_string()
+    }
+
+    /// Where the GPU's time went, for a GPU implementation.
+    fn gpu_timings(&self) -> Option<crate::render::gpu::GpuTimings> {
+        None
+    }
 }
 
 /// The CPU implementation: rayon over hypotheses, the software rasteriser into zoomed tiles.

@@ -61,6 +61,8 @@ pub struct RunSummary {
     pub delta_mm: Option<f64>,
     pub accuracy_at_100mm: Option<f64>,
     pub warnings: Vec<String>,
+    /// Where the GPU scorer's time went (host-side split), when it ran.
+    pub gpu: Option<crate::render::gpu::GpuTimings>,
 }
 
 struct Input {
@@ -109,7 +111,7 @@ pub fn run(
     let mut summary = RunSummary {
         sequence: seq.dir().display().to_string(),
         model_triangles: model.mesh.triangles.len(),
-        scorer: "cpu".into(),
+        scorer: tracker.scorer().describe(),
         frames: total,
         tracked: 0,
         failed_reads: 0,
@@ -133,6 +135,7 @@ pub fn run(
         delta_mm: None,
         accuracy_at_100mm: None,
         warnings: seq.warnings().to_vec(),
+        gpu: None,
     };
     let mut evaluations = 0usize;
     let (tx, rx) = mpsc::sync_channel::<Input>(4);
@@ -230,6 +233,8 @@ pub fn run(
     let _ = started;
     summary.tracking_s = tracking;
     summary.fps = fps(summary.tracked, tracking);
+    summary.scorer = tracker.scorer().describe();
+    summary.gpu = tracker.scorer().gpu_timings();
     summary.evaluations_per_frame = evaluations as f64 / summary.tracked.max(1) as f64;
     let track = JointTrack::from_frames(joints)?;
     if let Some(truth) = seq.ground_truth()

@@ -50,6 +50,8 @@ pub struct TrackOptions {
     pub initial_pose: Option<Pose>,
     /// Find the floor in the first frame and treat it as known background.
     pub floor: bool,
+    /// Which implementation renders and scores the hypotheses.
+    pub device: super::gpu::Device,
 }
 
 impl Default for TrackOptions {
@@ -71,6 +73,7 @@ impl Default for TrackOptions {
             init_generations: 60,
             initial_pose: None,
             floor: true,
+            device: super::gpu::Device::Cpu,
         }
     }
 }
@@ -153,10 +156,27 @@ pub struct Tracker {
 }
 
 impl Tracker {
-    /// A CPU tracker of `model` (rigged, with the tracker's skeleton).
+    /// A tracker of `model` (rigged, with the tracker's skeleton) on the device the options
+    /// name: `Auto` takes a hardware GPU when wgpu finds one and the CPU otherwise.
     pub fn new(model: &Model, calibration: Calibration, options: TrackOptions) -> Result<Self> {
-        let scorer = CpuScorer::new(model, options.blend)?;
-        Tracker::with_scorer(Box::new(scorer), calibration, options)
+        use super::gpu::{Device, GpuScorer};
+        use crate::render::gpu::GpuContext;
+        let scorer: Box<dyn DepthScorer> = match options.device {
+            Device::Cpu => Box::new(CpuScorer::new(model, options.blend)?),
+            Device::Gpu => Box::new(GpuScorer::new(model, options.blend, GpuContext::new()?)?),
+            Device::Auto => match GpuContext::new() {
+                Ok(ctx) if !ctx.is_software() && options.blend == Blend::Linear => {
+                    Box::new(GpuScorer::new(model, options.blend, ctx)?)
+                }
+                _ => Box::new(CpuScorer::new(model, options.blend)?),
+            },
+        };
+        Tracker::with_scorer(scorer, calibration, options)
+    }
+
+    /// The scorer's name and hardware ("cpu", "gpu: NVIDIA ...").
+    pub fn scorer(&self) -> &dyn DepthScorer {
+        self.scorer.as_ref()
     }
 
     /// A tracker over any implementation of the batch scoring interface.

@@ -1,0 +1,981 @@
+//! The GPU path of the tracker's batch rendering and scoring (wgpu), as the method did with
+//! OpenGL + CUDA (its section 5.1.3.4): the model is uploaded once; per batch only the
+//! hypotheses' bone matrices go up; all hypotheses are rendered in one pass into a tile atlas
+//! (one viewport per tile, the CPU renderer's zoomed projection, linear depth in mm); a compute
+//! pass compares every tile with the observed tile and reduces the sums per tile on the GPU, so
+//! only one small record per hypothesis comes back.
+//!
+//! Runs on any adapter wgpu finds (`WGPU_BACKEND=vulkan|gl` picks the backend), Mesa's software
+//! lavapipe and llvmpipe included, so CI checks it without a GPU. Depth goes through an R32Uint
+//! target as f32 bits (GL refuses R32Float colour targets).
+
+use super::batch::EvalJoints;
+use super::view::View;
+use crate::body::human::{Pose, PoseMap};
+use crate::body::skin::MAX_INFLUENCES;
+use crate::body::{Model, Rig};
+use anyhow::{Context, Result, anyhow, bail};
+use nalgebra::Matrix4;
+use std::time::Instant;
+
+/// Observed pixel classes as the scoring shader reads them.
+pub const CLASS_UNKNOWN: u32 = 0;
+pub const CLASS_SUBJECT: u32 = 1;
+pub const CLASS_BACKGROUND: u32 = 2;
+pub const CLASS_FLOOR: u32 = 3;
+
+/// Bones of the tracker skeleton: the shader's fixed array size.
+const BONES: usize = 21;
+/// Bytes of one hypothesis' bone matrices, padded to the dynamic-offset alignment.
+const BONE_STRIDE: u64 = 1536;
+/// Bytes of one record the scoring shader writes.
+const SUMS_BYTES: u64 = 32;
+
+/// The adapter, device and queue the GPU path runs on.
+pub struct GpuContext {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    info: wgpu::AdapterInfo,
+    max_texture: u32,
+}
+
+impl std::fmt::Debug for GpuContext {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.describe())
+    }
+}
+
+impl GpuContext {
+    /// The first adapter of the backends `WGPU_BACKEND` names (default: Vulkan, then GL),
+    /// preferring a real GPU to a software one.
+    pub fn new() -> Result<GpuContext> {
+        // Vulkan alone first: probing GL as well costs time and prints EGL noise on headless
+        // machines; GL only when no Vulkan adapter exists.
+        let choices = match wgpu::Backends::from_env() {
+            Some(b) => vec![b],
+            None => vec![wgpu::Backends::VULKAN, wgpu::Backends::GL],
+        };
+        let mut last = None;
+        let mut found = None;
+        for backends in choices {
+            let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+                backends,
+                ..wgpu::InstanceDescriptor::new_without_display_handle_from_env()
+            });
+            match pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::HighPerformance,
+                force_fallback_adapter: false,
+                compatible_surface: None,
+                ..Default::default()
+            })) {
+                Ok(a) => {
+                    found = Some(a);
+                    break;
+                }
+                Err(e) => last = Some(e),
+            }
+        }
+        let adapter = found.ok_or_else(|| {
+            anyhow!(
+                "no GPU adapter found ({}); on a machine without a GPU install Mesa's lavapipe \
+                 (apt packages libvulkan1 mesa-vulkan-drivers), or use --device cpu",
+                last.map(|e| e.to_string()).unwrap_or_default()
+            )
+        })?;
+        let info = adapter.get_info();
+        let limits = wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits());
+        let max_texture = limits.max_texture_dimension_2d;
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("avatar"),
+            required_limits: limits,
+            ..Default::default()
+        }))
+        .with_context(|| format!("cannot open the GPU {}", info.name))?;
+        Ok(GpuContext {
+            device,
+            queue,
+            info,
+            max_texture,
+        })
+    }
+
+    /// "name (backend, device type)" for logs and summaries.
+    pub fn describe(&self) -> String {
+        format!(
+            "{} ({:?}, {:?})",
+            self.info.name, self.info.backend, self.info.device_type
+        )
+    }
+
+    /// Whether the adapter is a software rasteriser (lavapipe, llvmpipe): timings mean little.
+    pub fn is_software(&self) -> bool {
+        self.info.device_type == wgpu::DeviceType::Cpu
+    }
+}
+
+/// What the hypotheses are compared with: the observed tile over `view` (depth in mm, 0 where
+/// unknown, and the `CLASS_*` of each pixel, row-major) and the clamp of a difference (mm).
+#[derive(Debug, Clone, Copy)]
+pub struct ObservedTile<'a> {
+    pub view: &'a View,
+    pub depth_mm: &'a [f32],
+    pub class: &'a [u32],
+    pub clamp_mm: f32,
+}
+
+/// The depth comparison of one hypothesis, as the CPU's `compare_tile` sums it.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TileSums {
+    pub matched_mm: f64,
+    pub matched: u32,
+    pub rendered_only: u32,
+    pub floor_mm: f64,
+    pub observed_only: u32,
+    pub rendered: u32,
+}
+
+/// Where the time of the batches went (seconds, summed over batches), measured on the host:
+/// upload (forward kinematics and buffer writes), render (encoding and submitting both passes),
+/// wait (until the GPU finished), readback (mapping and copying the records out).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct GpuTimings {
+    pub batches: u64,
+    pub hypotheses: u64,
+    pub upload_s: f64,
+    pub render_s: f64,
+    pub wait_s: f64,
+    pub readback_s: f64,
+}
+
+/// The atlas the hypotheses render into, sized for a tile and a batch.
+struct Atlas {
+    tile_w: u32,
+    tile_h: u32,
+    columns: u32,
+    rows: u32,
+    color: wgpu::Texture,
+    color_view: wgpu::TextureView,
+    depth_view: wgpu::TextureView,
+    score_group: Option<wgpu::BindGroup>,
+}
+
+impl Atlas {
+    fn capacity(&self) -> u32 {
+        self.columns * self.rows
+    }
+}
+
+/// A rigged body on the GPU, rendered and scored under many poses at once.
+pub struct GpuRenderer {
+    ctx: GpuContext,
+    rig: Rig,
+    map: PoseMap,
+    globals: Vec<Matrix4<f32>>,
+    draw: [wgpu::RenderPipeline; 2],
+    score: wgpu::ComputePipeline,
+    bones_layout: wgpu::BindGroupLayout,
+    score_layout: wgpu::BindGroupLayout,
+    vertices: wgpu::Buffer,
+    indices: wgpu::Buffer,
+    index_count: u32,
+    tile_uniform: wgpu::Buffer,
+    tile_group: wgpu::BindGroup,
+    bones: wgpu::Buffer,
+    bones_group: wgpu::BindGroup,
+    bone_bytes: Vec<u8>,
+    /// Hypotheses the bone, record and readback buffers hold.
+    capacity: u32,
+    params: wgpu::Buffer,
+    observed: wgpu::Buffer,
+    observed_pixels: u32,
+    /// The observation last uploaded (depth bits, class), so a frame's goes up once.
+    observed_host: Vec<[u32; 2]>,
+    sums: wgpu::Buffer,
+    readback: wgpu::Buffer,
+    atlas: Option<Atlas>,
+    timings: GpuTimings,
+}
+
+impl std::fmt::Debug for GpuRenderer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuRenderer")
+            .field("device", &self.ctx.describe())
+            .field("triangles", &(self.index_count / 3))
+            .finish()
+    }
+}
+
+fn bytes_of_f32(v: &[f32]) -> impl Iterator<Item = u8> + '_ {
+    v.iter().flat_map(|x| x.to_le_bytes())
+}
+
+impl GpuRenderer {
+    /// Uploads the model (rest positions, skin joints and weights, triangles) once.
+    pub fn new(ctx: GpuContext, model: &Model) -> Result<GpuRenderer> {
+        model.validate().context("model to render")?;
+        let Some(rig) = &model.rig else {
+            bail!("the model to render has no rig");
+        };
+        let map = PoseMap::new(&rig.skeleton)?;
+        if rig.skeleton.len() > BONES {
+            bail!(
+                "the GPU renderer takes at most {BONES} bones, the skeleton has {}",
+                rig.skeleton.len()
+            );
+        }
+        let device = &ctx.device;
+        let mesh = &model.mesh;
+        // Interleaved vertices: position (3 f32), joints (4 u32), weights (4 f32).
+        let mut vbytes = Vec::with_capacity(mesh.positions.len() * 44);
+        for (i, p) in mesh.positions.iter().enumerate() {
+            vbytes.extend(bytes_of_f32(&[p.x, p.y, p.z]));
+            for k in 0..MAX_INFLUENCES {
+                vbytes.extend((rig.skin.joints[i][k] as u32).to_le_bytes());
+            }
+            vbytes.extend(bytes_of_f32(&rig.skin.weights[i]));
+        }
+        let ibytes: Vec<u8> = mesh
+            .triangles
+            .iter()
+            .flat_map(|t| t.iter().flat_map(|i| i.to_le_bytes()))
+            .collect();
+        let vertices = buffer_init(
+            &ctx,
+            "vertices",
+            &vbytes,
+            wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+        );
+        let indices = buffer_init(
+            &ctx,
+            "indices",
+            &ibytes,
+            wgpu::BufferUsages::INDEX | wgpu::BufferUsages::COPY_DST,
+        );
+
+        let uniform_entry = |binding, dynamic, stage| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: stage,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: dynamic,
+                min_binding_size: None,
+            },
+            count: None,
+        };
+        let tile_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("tile"),
+            entries: &[uniform_entry(0, false, wgpu::ShaderStages::VERTEX)],
+        });
+        let bones_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("bones"),
+            entries: &[uniform_entry(0, true, wgpu::ShaderStages::VERTEX)],
+        });
+        let storage = |binding, read_only| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Storage { read_only },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        };
+        let score_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("score"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Uint,
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    count: None,
+                },
+                storage(1, true),
+                uniform_entry(2, false, wgpu::ShaderStages::COMPUTE),
+                storage(3, false),
+            ],
+        });
+
+        let depth_module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("depth.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("../../../shaders/depth.wgsl").into()),
+        });
+        let score_module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("score.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("../../../shaders/score.wgsl").into()),
+        });
+        let draw_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("draw"),
+            bind_group_layouts: &[Some(&tile_layout), Some(&bones_layout)],
+            immediate_size: 0,
+        });
+        let attributes = [
+            wgpu::VertexAttribute {
+                format: wgpu::VertexFormat::Float32x3,
+                offset: 0,
+                shader_location: 0,
+            },
+            wgpu::VertexAttribute {
+                format: wgpu::VertexFormat::Uint32x4,
+                offset: 12,
+                shader_location: 1,
+            },
+            wgpu::VertexAttribute {
+                format: wgpu::VertexFormat::Float32x4,
+                offset: 28,
+                shader_location: 2,
+            },
+        ];
+        let make_draw = |cull: Option<wgpu::Face>| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some("depth"),
+                layout: Some(&draw_layout),
+                vertex: wgpu::VertexState {
+                    module: &depth_module,
+                    entry_point: Some("vs_main"),
+                    compilation_options: Default::default(),
+                    buffers: &[Some(wgpu::VertexBufferLayout {
+                        array_stride: 44,
+                        step_mode: wgpu::VertexStepMode::Vertex,
+                        attributes: &attributes,
+                    })],
+                },
+                primitive: wgpu::PrimitiveState {
+                    topology: wgpu::PrimitiveTopology::TriangleList,
+                    front_face: wgpu::FrontFace::Ccw,
+                    cull_mode: cull,
+                    ..Default::default()
+                },
+                depth_stencil: Some(wgpu::DepthStencilState {
+                    format: wgpu::TextureFormat::Depth32Float,
+                    depth_write_enabled: Some(true),
+                    depth_compare: Some(wgpu::CompareFunction::Less),
+                    stencil: Default::default(),
+                    bias: Default::default(),
+                }),
+                multisample: Default::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &depth_module,
+                    entry_point: Some("fs_main"),
+                    compilation_options: Default::default(),
+                    targets: &[Some(wgpu::ColorTargetState {
+                        format: wgpu::TextureFormat::R32Uint,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    })],
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        let draw = [make_draw(None), make_draw(Some(wgpu::Face::Back))];
+        let score_pipeline_layout =
+            device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some("score"),
+                bind_group_layouts: &[Some(&score_layout)],
+                immediate_size: 0,
+            });
+        let score = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("score"),
+            layout: Some(&score_pipeline_layout),
+            module: &score_module,
+            entry_point: Some("cs_main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+
+        let tile_uniform = buffer(
+            device,
+            "tile",
+            32,
+            wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        );
+        let tile_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("tile"),
+            layout: &tile_layout,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: tile_uniform.as_entire_binding(),
+            }],
+        });
+        let params = buffer(
+            device,
+            "params",
+            32,
+            wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        );
+        let capacity = 64;
+        let (bones, bones_group) = bone_buffer(device, &bones_layout, capacity);
+        let observed = buffer(
+            device,
+            "observed",
+            8,
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+        );
+        let (sums, readback) = record_buffers(device, capacity);
+        Ok(GpuRenderer {
+            rig: rig.clone(),
+            map,
+            globals: Vec::new(),
+            draw,
+            score,
+            bones_layout,
+            score_layout,
+            vertices,
+            indices,
+            index_count: (mesh.triangles.len() * 3) as u32,
+            tile_uniform,
+            tile_group,
+            bones,
+            bones_group,
+            bone_bytes: Vec::new(),
+            capacity,
+            params,
+            observed,
+            observed_pixels: 0,
+            observed_host: Vec::new(),
+            sums,
+            readback,
+            atlas: None,
+            timings: GpuTimings::default(),
+            ctx,
+        })
+    }
+
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    pub fn timings(&self) -> GpuTimings {
+        self.timings
+    }
+
+    /// The largest batch one pass renders for this view's tile.
+    fn batch_limit(&self, view: &View) -> u32 {
+        let cols = (self.ctx.max_texture / view.tile_w()).max(1);
+        let rows = (self.ctx.max_texture / view.tile_h()).max(1);
+        (cols * rows).min(1024)
+    }
+
+    /// Grows the per-hypothesis buffers and the atlas to hold `n` tiles of `view`'s size.
+    fn prepare(&mut self, n: u32, view: &View) {
+        let device = &self.ctx.device;
+        if n > self.capacity {
+            let cap = n.next_power_of_two();
+            (self.bones, self.bones_group) = bone_buffer(device, &self.bones_layout, cap);
+            (self.sums, self.readback) = record_buffers(device, cap);
+            self.capacity = cap;
+            if let Some(a) = &mut self.atlas {
+                a.score_group = None;
+            }
+        }
+        let fits = self.atlas.as_ref().is_some_and(|a| {
+            a.tile_w == view.tile_w() && a.tile_h == view.tile_h() && a.capacity() >= n
+        });
+        if !fits {
+            let (tw, th) = (view.tile_w(), view.tile_h());
+            let max_cols = (self.ctx.max_texture / tw).max(1);
+            let columns = ((n as f64).sqrt().ceil() as u32).clamp(1, max_cols);
+            let rows = n.div_ceil(columns);
+            let size = wgpu::Extent3d {
+                width: columns * tw,
+                height: rows * th,
+                depth_or_array_layers: 1,
+            };
+            let color = device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("atlas"),
+                size,
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format: wgpu::TextureFormat::R32Uint,
+                usage: wgpu::TextureUsages::RENDER_ATTACHMENT
+                    | wgpu::TextureUsages::TEXTURE_BINDING
+                    | wgpu::TextureUsages::COPY_SRC,
+                view_formats: &[],
+            });
+            let depth = device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("atlas depth"),
+                size,
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format: wgpu::TextureFormat::Depth32Float,
+                usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
+                view_formats: &[],
+            });
+            self.atlas = Some(Atlas {
+                tile_w: tw,
+                tile_h: th,
+                columns,
+                rows,
+                color_view: color.create_view(&Default::default()),
+                depth_view: depth.create_view(&Default::default()),
+                color,
+                score_group: None,
+            });
+        }
+    }
+
+    /// Forward kinematics of every pose, its skinning matrices into the bone buffer, and its
+    /// evaluation joints into `joints` when given.
+    fn upload_bones(&mut self, poses: &[Pose], mut joints: Option<&mut [EvalJoints]>) {
+        self.bone_bytes.clear();
+        self.bone_bytes
+            .resize(poses.len() * BONE_STRIDE as usize, 0);
+        for (i, pose) in poses.iter().enumerate() {
+            self.map
+                .globals_into(&self.rig.skeleton, pose, &mut self.globals);
+            if let Some(j) = joints.as_deref_mut() {
+                j[i] = self.map.eval_positions(&self.globals);
+            }
+            let at = i * BONE_STRIDE as usize;
+            for (b, (g, ib)) in self.globals.iter().zip(&self.rig.inverse_bind).enumerate() {
+                let m = g * ib;
+                for (k, x) in m.as_slice().iter().enumerate() {
+                    let o = at + (b * 16 + k) * 4;
+                    self.bone_bytes[o..o + 4].copy_from_slice(&x.to_le_bytes());
+                }
+            }
+        }
+        self.ctx
+            .queue
+            .write_buffer(&self.bones, 0, &self.bone_bytes);
+    }
+
+    fn upload_tile(&self, view: &View) {
+        let k = view.tile_intrinsics();
+        let v = [
+            k.fx as f32,
+            k.fy as f32,
+            k.cx as f32,
+            k.cy as f32,
+            view.tile_w() as f32,
+            view.tile_h() as f32,
+            view.near_mm(),
+            view.far_mm(),
+        ];
+        let bytes: Vec<u8> = bytes_of_f32(&v).collect();
+        self.ctx.queue.write_buffer(&self.tile_uniform, 0, &bytes);
+    }
+
+    /// Records the render pass of `n` hypotheses (bones already uploaded) into `encoder`.
+    fn encode_draw(&self, encoder: &mut wgpu::CommandEncoder, n: u32, view: &View) {
+        let atlas = self.atlas.as_ref().expect("atlas prepared");
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("hypotheses"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &atlas.color_view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                    store: wgpu::StoreOp::Store,
+                },
+            })],
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: &atlas.depth_view,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Discard,
+                }),
+                stencil_ops: None,
+            }),
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_pipeline(&self.draw[view.culls_backfaces() as usize]);
+        pass.set_bind_group(0, &self.tile_group, &[]);
+        pass.set_vertex_buffer(0, self.vertices.slice(..));
+        pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
+        let (tw, th) = (atlas.tile_w, atlas.tile_h);
+        for i in 0..n {
+            let (x, y) = ((i % atlas.columns) * tw, (i / atlas.columns) * th);
+            pass.set_viewport(x as f32, y as f32, tw as f32, th as f32, 0.0, 1.0);
+            pass.set_scissor_rect(x, y, tw, th);
+            pass.set_bind_group(1, &self.bones_group, &[(i as u64 * BONE_STRIDE) as u32]);
+            pass.draw_indexed(0..self.index_count, 0, 0..1);
+        }
+    }
+
+    /// Renders each pose's depth (mm, 0 = background) into `out`: `poses.len()` tiles of
+    /// `view.pixels()` values, row-major, as the CPU `BatchRenderer` lays them out.
+    ///
+    /// # Panics
+    /// If `out.len() != poses.len() * view.pixels()`.
+    pub fn render_depth_batch(
+        &mut self,
+        poses: &[Pose],
+        view: &View,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let px = view.pixels();
+        assert_eq!(
+            out.len(),
+            poses.len() * px,
+            "depth buffer size != poses x tile pixels"
+        );
+        let limit = self.batch_limit(view) as usize;
+        for (chunk, tiles) in poses.chunks(limit).zip(out.chunks_mut(limit * px)) {
+            let n = chunk.len() as u32;
+            self.prepare(n, view);
+            self.upload_bones(chunk, None);
+            self.upload_tile(view);
+            let atlas = self.atlas.as_ref().expect("atlas prepared");
+            let (width, height) = (atlas.columns * atlas.tile_w, atlas.rows * atlas.tile_h);
+            let row_bytes = (width * 4).div_ceil(256) * 256;
+            let staging = buffer(
+                &self.ctx.device,
+                "atlas readback",
+                row_bytes as u64 * height as u64,
+                wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            );
+            let mut encoder =
+                self.ctx
+                    .device
+                    .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                        label: Some("depth"),
+                    });
+            self.encode_draw(&mut encoder, n, view);
+            let atlas = self.atlas.as_ref().expect("atlas prepared");
+            encoder.copy_texture_to_buffer(
+                wgpu::TexelCopyTextureInfo {
+                    texture: &atlas.color,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect: wgpu::TextureAspect::All,
+                },
+                wgpu::TexelCopyBufferInfo {
+                    buffer: &staging,
+                    layout: wgpu::TexelCopyBufferLayout {
+                        offset: 0,
+                        bytes_per_row: Some(row_bytes),
+                        rows_per_image: Some(height),
+                    },
+                },
+                wgpu::Extent3d {
+                    width,
+                    height,
+                    depth_or_array_layers: 1,
+                },
+            );
+            self.ctx.queue.submit([encoder.finish()]);
+            let bytes = read_buffer(&self.ctx, &staging)?;
+            let (tw, th, cols) = (
+                atlas.tile_w as usize,
+                atlas.tile_h as usize,
+                atlas.columns as usize,
+            );
+            for (i, tile) in tiles.chunks_mut(px).enumerate() {
+                let (x0, y0) = ((i % cols) * tw, (i / cols) * th);
+                for y in 0..th {
+                    for x in 0..tw {
+                        let o = (y0 + y) * row_bytes as usize + (x0 + x) * 4;
+                        let bits = u32::from_le_bytes([
+                            bytes[o],
+                            bytes[o + 1],
+                            bytes[o + 2],
+                            bytes[o + 3],
+                        ]);
+                        tile[y * tw + x] = f32::from_bits(bits);
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Renders every pose and compares it with the observed tile: `sums[i]` and `joints[i]`
+    /// (the pose's evaluation joints, camera frame, mm) for every `poses[i]`.
+    ///
+    /// # Panics
+    /// If the lengths do not match.
+    pub fn score_batch(
+        &mut self,
+        poses: &[Pose],
+        observed: &ObservedTile,
+        sums: &mut [TileSums],
+        joints: &mut [EvalJoints],
+    ) -> Result<()> {
+        let ObservedTile {
+            view,
+            depth_mm: observed_depth_mm,
+            class: observed_class,
+            clamp_mm,
+        } = *observed;
+        let px = view.pixels();
+        assert_eq!(
+            observed_depth_mm.len(),
+            px,
+            "observed depth size != tile pixels"
+        );
+        assert_eq!(
+            observed_class.len(),
+            px,
+            "observed classes size != tile pixels"
+        );
+        assert_eq!(sums.len(), poses.len(), "one record per pose");
+        assert_eq!(joints.len(), poses.len(), "one joint set per pose");
+        if poses.is_empty() {
+            return Ok(());
+        }
+        self.upload_observation(observed_depth_mm, observed_class);
+        let limit = self.batch_limit(view) as usize;
+        let mut done = 0;
+        for chunk in poses.chunks(limit) {
+            let n = chunk.len() as u32;
+            let t0 = Instant::now();
+            self.prepare(n, view);
+            self.upload_bones(chunk, Some(&mut joints[done..done + chunk.len()]));
+            self.upload_tile(view);
+            let atlas = self.atlas.as_ref().expect("atlas prepared");
+            let columns = atlas.columns;
+            let p = [
+                view.tile_w(),
+                view.tile_h(),
+                columns,
+                n,
+                clamp_mm.to_bits(),
+                0,
+                0,
+                0,
+            ];
+            let pbytes: Vec<u8> = p.iter().flat_map(|x| x.to_le_bytes()).collect();
+            self.ctx.queue.write_buffer(&self.params, 0, &pbytes);
+            if self.atlas.as_ref().is_some_and(|a| a.score_group.is_none()) {
+                let group = self.score_group();
+                if let Some(a) = &mut self.atlas {
+                    a.score_group = Some(group);
+                }
+            }
+            let t1 = Instant::now();
+            let mut encoder =
+                self.ctx
+                    .device
+                    .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                        label: Some("score"),
+                    });
+            self.encode_draw(&mut encoder, n, view);
+            {
+                let atlas = self.atlas.as_ref().expect("atlas prepared");
+                let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("score"),
+                    timestamp_writes: None,
+                });
+                pass.set_pipeline(&self.score);
+                pass.set_bind_group(0, atlas.score_group.as_ref(), &[]);
+                pass.dispatch_workgroups(n, 1, 1);
+            }
+            let bytes = n as u64 * SUMS_BYTES;
+            encoder.copy_buffer_to_buffer(&self.sums, 0, &self.readback, 0, bytes);
+            self.ctx.queue.submit([encoder.finish()]);
+            let t2 = Instant::now();
+            let slice = self.readback.slice(..bytes);
+            let (tx, rx) = std::sync::mpsc::channel();
+            slice.map_async(wgpu::MapMode::Read, move |r| {
+                let _ = tx.send(r);
+            });
+            self.ctx
+                .device
+                .poll(wgpu::PollType::wait_indefinitely())
+                .map_err(|e| anyhow!("GPU wait failed: {e}"))?;
+            rx.recv()
+                .map_err(|_| anyhow!("GPU readback was dropped"))?
+                .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
+            let t3 = Instant::now();
+            {
+                let data = slice
+                    .get_mapped_range()
+                    .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
+                for (i, s) in sums[done..done + chunk.len()].iter_mut().enumerate() {
+                    let r = &data[i * SUMS_BYTES as usize..(i + 1) * SUMS_BYTES as usize];
+                    let word = |k: usize| {
+                        u32::from_le_bytes([r[4 * k], r[4 * k + 1], r[4 * k + 2], r[4 * k + 3]])
+                    };
+                    *s = TileSums {
+                        matched_mm: f32::from_bits(word(0)) as f64,
+                        matched: word(1),
+                        rendered_only: word(2),
+                        floor_mm: f32::from_bits(word(3)) as f64,
+                        observed_only: word(4),
+                        rendered: word(5),
+                    };
+                }
+            }
+            self.readback.unmap();
+            let t4 = Instant::now();
+            let t = &mut self.timings;
+            t.batches += 1;
+            t.hypotheses += n as u64;
+            t.upload_s += (t1 - t0).as_secs_f64();
+            t.render_s += (t2 - t1).as_secs_f64();
+            t.wait_s += (t3 - t2).as_secs_f64();
+            t.readback_s += (t4 - t3).as_secs_f64();
+            done += chunk.len();
+        }
+        Ok(())
+    }
+
+    /// Uploads the observed tile unless it is the one already there (once a frame).
+    fn upload_observation(&mut self, depth: &[f32], class: &[u32]) {
+        let same = self.observed_host.len() == depth.len()
+            && self
+                .observed_host
+                .iter()
+                .zip(depth.iter().zip(class))
+                .all(|(h, (d, c))| h[0] == d.to_bits() && h[1] == *c);
+        if same {
+            return;
+        }
+        self.observed_host.clear();
+        self.observed_host
+            .extend(depth.iter().zip(class).map(|(d, c)| [d.to_bits(), *c]));
+        let bytes: Vec<u8> = self
+            .observed_host
+            .iter()
+            .flat_map(|[d, c]| d.to_le_bytes().into_iter().chain(c.to_le_bytes()))
+            .collect();
+        if self.observed_pixels < depth.len() as u32 || self.observed.size() < bytes.len() as u64 {
+            self.observed = buffer(
+                &self.ctx.device,
+                "observed",
+                bytes.len() as u64,
+                wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            );
+            self.observed_pixels = depth.len() as u32;
+            if let Some(a) = &mut self.atlas {
+                a.score_group = None;
+            }
+        }
+        self.ctx.queue.write_buffer(&self.observed, 0, &bytes);
+    }
+
+    fn score_group(&self) -> wgpu::BindGroup {
+        let atlas = self.atlas.as_ref().expect("atlas prepared");
+        self.ctx
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("score"),
+                layout: &self.score_layout,
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: wgpu::BindingResource::TextureView(&atlas.color_view),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: self.observed.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 2,
+                        resource: self.params.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 3,
+                        resource: self.sums.as_entire_binding(),
+                    },
+                ],
+            })
+    }
+
+    /// The evaluation joints of one pose (forward kinematics on the host).
+    pub fn joints(&mut self, pose: &Pose) -> EvalJoints {
+        self.map
+            .globals_into(&self.rig.skeleton, pose, &mut self.globals);
+        self.map.eval_positions(&self.globals)
+    }
+}
+
+fn buffer(
+    device: &wgpu::Device,
+    label: &str,
+    size: u64,
+    usage: wgpu::BufferUsages,
+) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: size.max(16).div_ceil(16) * 16,
+        usage,
+        mapped_at_creation: false,
+    })
+}
+
+fn buffer_init(
+    ctx: &GpuContext,
+    label: &str,
+    bytes: &[u8],
+    usage: wgpu::BufferUsages,
+) -> wgpu::Buffer {
+    let b = buffer(&ctx.device, label, bytes.len() as u64, usage);
+    ctx.queue.write_buffer(&b, 0, bytes);
+    b
+}
+
+fn bone_buffer(
+    device: &wgpu::Device,
+    layout: &wgpu::BindGroupLayout,
+    capacity: u32,
+) -> (wgpu::Buffer, wgpu::BindGroup) {
+    let b = buffer(
+        device,
+        "bones",
+        capacity as u64 * BONE_STRIDE,
+        wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+    );
+    let g = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("bones"),
+        layout,
+        entries: &[wgpu::BindGroupEntry {
+            binding: 0,
+            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer: &b,
+                offset: 0,
+                size: wgpu::BufferSize::new((BONES * 64) as u64),
+            }),
+        }],
+    });
+    (b, g)
+}
+
+fn record_buffers(device: &wgpu::Device, capacity: u32) -> (wgpu::Buffer, wgpu::Buffer) {
+    let bytes = capacity as u64 * SUMS_BYTES;
+    (
+        buffer(
+            device,
+            "sums",
+            bytes,
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        ),
+        buffer(
+            device,
+            "sums readback",
+            bytes,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        ),
+    )
+}
+
+/// Maps a buffer the GPU wrote and copies it out.
+fn read_buffer(ctx: &GpuContext, b: &wgpu::Buffer) -> Result<Vec<u8>> {
+    let slice = b.slice(..);
+    let (tx, rx) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    ctx.device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map_err(|e| anyhow!("GPU wait failed: {e}"))?;
+    rx.recv()
+        .map_err(|_| anyhow!("GPU readback was dropped"))?
+        .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
+    let out = slice
+        .get_mapped_range()
+        .map_err(|e| anyhow!("GPU readback failed: {e}"))?
+        .to_vec();
+    b.unmap();
+    Ok(out)
+}

@@ -1,0 +1,303 @@
+//! The GPU path (wgpu) against the CPU renderer: the same 64 hypotheses give the same depth per
+//! pixel and the same scores, and `track --device gpu` gives the same poses as `--device cpu`.
+//! On CI this runs on Mesa's lavapipe (no GPU); locally it skips with a message when wgpu finds
+//! no adapter at all.
+
+use avatar::body::Model;
+use avatar::body::builtin::{BodyField, BuildOptions, Preset, Style};
+use avatar::body::human::Pose;
+use avatar::body::motion::Procedural;
+use avatar::body::pose::ANGLE_LIMITS;
+use avatar::body::skinning::Blend;
+use avatar::geom::Calibration;
+use avatar::io::sequence::Sequence;
+use avatar::io::tracker_csv;
+use avatar::render::gpu::{GpuContext, GpuRenderer};
+use avatar::render::{BatchRenderer, EvalJoints};
+use avatar::synth::seq::{MotionSource, SeqOptions, motion_poses, write_sequence};
+use avatar::track::objective::{CpuScorer, DepthScorer, DepthSums};
+use avatar::track::observation::{DepthTarget, PixelBox, depth_target};
+use avatar::track::run::{RunOptions, run};
+use avatar::track::{Device, GpuScorer, PsoOptions, TrackOptions, Weights};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::Path;
+use std::sync::OnceLock;
+
+/// The GPU, or None (with a message) where none exists; on CI a missing adapter fails.
+fn gpu() -> Option<GpuContext> {
+    match GpuContext::new() {
+        Ok(ctx) => {
+            println!("GPU: {}", ctx.describe());
+            Some(ctx)
+        }
+        Err(e) => {
+            if std::env::var_os("CI").is_some() {
+                panic!(
+                    "no GPU adapter on CI ({e:#}): .ci/run installs lavapipe (libvulkan1 \
+                     mesa-vulkan-drivers)"
+                );
+            }
+            println!("skipping the GPU tests: {e:#}");
+            None
+        }
+    }
+}
+
+/// The person (full resolution, for the data) and the tracking model (decimated).
+fn bodies() -> &'static (Model, Model) {
+    static B: OnceLock<(Model, Model)> = OnceLock::new();
+    B.get_or_init(|| {
+        let field = BodyField::new(&Preset::F2.shape(), Style::Smooth).unwrap();
+        let full = field.build(&BuildOptions::default()).unwrap();
+        let small = field
+            .build(&BuildOptions {
+                grid_mm: 12.0,
+                triangles: Some(1500),
+            })
+            .unwrap();
+        (full, small)
+    })
+}
+
+fn write_seq(path: &Path, frames: usize) {
+    write_seq_with(path, frames, false);
+}
+
+/// `exact`: no sensor noise and a detector without noise, misses, swaps or outliers, so that
+/// the swarm's own noise (how far two seeds' Δ differ) is small.
+fn write_seq_with(path: &Path, frames: usize, exact: bool) {
+    let (full, _) = bodies();
+    let mut options = SeqOptions {
+        frames: Some(frames),
+        seed: 4,
+        clean: exact,
+        ..SeqOptions::default()
+    };
+    if exact {
+        options.detector.noise_scale = 0.0;
+        options.detector.missing = 0.0;
+        options.detector.occluded_missing = 0.0;
+        options.detector.swap = 0.0;
+        options.detector.outlier = 0.0;
+    }
+    let (poses, _) = motion_poses(
+        full,
+        &MotionSource::Procedural(Procedural::WalkInPlace),
+        &options,
+    )
+    .unwrap();
+    write_sequence(
+        full,
+        &poses,
+        path,
+        &Calibration::default(),
+        &options,
+        &|_, _| {},
+    )
+    .unwrap();
+}
+
+/// Frame 0 of a noisy walk as the tracker's depth target around the true pose, and that pose.
+fn frame_target(dir: &Path) -> (DepthTarget, Pose) {
+    let path = dir.join("one");
+    write_seq(&path, 1);
+    let seq = Sequence::open(&path).unwrap();
+    let frame = seq.frame(0).unwrap();
+    let truth = tracker_csv::read_poses(&path.join("groundTruthPoses.csv")).unwrap()[0];
+    let truth = Pose::from_vector(&truth.values).unwrap();
+    let (_, small) = bodies();
+    let calib = seq.calibration().clone();
+    let mut r = BatchRenderer::new(small).unwrap();
+    let mut verts = Vec::new();
+    r.posed_vertices(&truth, &mut verts);
+    let k = calib.intrinsics;
+    let b = PixelBox::of(
+        verts
+            .iter()
+            .filter_map(|p| k.project(p))
+            .map(|q| (q.x, q.y)),
+    )
+    .unwrap();
+    let target = depth_target(
+        &frame.depth,
+        &calib,
+        b,
+        truth.root_mm.z,
+        avatar::track::tracker::estimate_floor(&frame.depth, &calib).as_ref(),
+        &Default::default(),
+    )
+    .unwrap();
+    (target, truth)
+}
+
+/// 64 hypotheses around the truth, as a swarm spreads: the truth itself, then angles up to
+/// 0.4 rad and the root up to 60 mm off, inside the limits.
+fn hypotheses(truth: &Pose) -> Vec<Pose> {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    (0..64)
+        .map(|i| {
+            let mut p = *truth;
+            if i > 0 {
+                for (a, (lo, hi)) in p.angles.iter_mut().zip(ANGLE_LIMITS) {
+                    *a = (*a + rng.random_range(-0.4..0.4)).clamp(lo, hi);
+                }
+                for k in 0..3 {
+                    p.root_mm[k] += rng.random_range(-60.0..60.0);
+                }
+            }
+            p
+        })
+        .collect()
+}
+
+#[test]
+fn gpu_renders_and_scores_64_hypotheses_as_the_cpu_does() {
+    let Some(ctx) = gpu() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let (target, truth) = frame_target(dir.path());
+    let poses = hypotheses(&truth);
+    let (_, small) = bodies();
+    let px = target.view.pixels();
+
+    // Depth per pixel, with the tracker's view (back faces culled) and with both faces.
+    let mut cpu = BatchRenderer::new(small).unwrap().with_blend(Blend::Linear);
+    let mut gpu = GpuRenderer::new(ctx, small).unwrap();
+    for view in [target.view, target.view.with_backface_culling(false)] {
+        let mut a = vec![0.0f32; poses.len() * px];
+        let mut b = vec![0.0f32; poses.len() * px];
+        cpu.render_depth_batch(&poses, &view, &mut a);
+        gpu.render_depth_batch(&poses, &view, &mut b).unwrap();
+        let (mut both, mut one, mut worst) = (0usize, 0usize, 0.0f32);
+        let mut off = Vec::new();
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            match (*x > 0.0, *y > 0.0) {
+                (true, true) => {
+                    both += 1;
+                    worst = worst.max((x - y).abs());
+                    if (x - y).abs() > 1.0 {
+                        off.push((i / px, i % px, *x, *y));
+                    }
+                }
+                (false, false) => {}
+                _ => one += 1,
+            }
+        }
+        assert!(both > poses.len() * 200, "only {both} pixels covered");
+        // Pixel centres within the rasterisers' sub-pixel precision of an edge may go either
+        // way: of the body's outline (one renderer covers the pixel) or of an occluding limb
+        // (both cover it, seeing different surfaces). Everywhere else depth agrees within 1 mm.
+        let edges = one + off.len();
+        assert!(
+            (edges as f64) < 0.005 * both as f64,
+            "{one} pixels covered by one renderer only and {} more than 1 mm apart (of {both}; \
+             worst {worst} mm): {:?}",
+            off.len(),
+            &off[..off.len().min(10)]
+        );
+        let agreeing: Vec<f32> = a
+            .iter()
+            .zip(&b)
+            .filter(|(x, y)| **x > 0.0 && **y > 0.0 && (*x - *y).abs() <= 1.0)
+            .map(|(x, y)| (x - y).abs())
+            .collect();
+        let mean = agreeing.iter().sum::<f32>() / agreeing.len() as f32;
+        assert!(mean < 0.05, "mean depth difference {mean} mm");
+    }
+
+    // Scores and joints through the batch interface.
+    let mut cpu = CpuScorer::new(small, Blend::Linear).unwrap();
+    let mut gpu = GpuScorer::new(small, Blend::Linear, GpuContext::new().unwrap()).unwrap();
+    let n = poses.len();
+    let (mut sa, mut sb) = (vec![DepthSums::default(); n], vec![DepthSums::default(); n]);
+    let (mut ja, mut jb): (Vec<EvalJoints>, Vec<EvalJoints>) = (
+        vec![[Default::default(); 13]; n],
+        vec![[Default::default(); 13]; n],
+    );
+    cpu.score_batch(&poses, &target, 300.0, &mut sa, &mut ja);
+    gpu.score_batch(&poses, &target, 300.0, &mut sb, &mut jb);
+    assert_eq!(gpu.name(), "gpu", "{}", gpu.describe());
+    let w = Weights::default();
+    let mut worst = 0.0f64;
+    for i in 0..n {
+        let ea = sa[i].depth_term_mm(target.subject_pixels, &w) as f64;
+        let eb = sb[i].depth_term_mm(target.subject_pixels, &w) as f64;
+        worst = worst.max((ea - eb).abs() / ea.max(1e-6));
+        for (p, q) in ja[i].iter().zip(&jb[i]) {
+            assert!((p - q).norm() < 1e-3, "joints differ: {p} vs {q}");
+        }
+    }
+    assert!(worst <= 0.005, "E_D differs by {:.3}%", 100.0 * worst);
+    // The swarm's ranking survives: the truth is the best hypothesis on both.
+    let best = |s: &[DepthSums]| {
+        (0..n)
+            .min_by(|&a, &b| {
+                s[a].depth_term_mm(target.subject_pixels, &w)
+                    .total_cmp(&s[b].depth_term_mm(target.subject_pixels, &w))
+            })
+            .unwrap()
+    };
+    assert_eq!(best(&sa), best(&sb));
+    let t = gpu.timings().unwrap();
+    assert_eq!((t.batches, t.hypotheses), (1, 64));
+}
+
+/// The same seeds on both devices: the swarms see nearly the same scores, so their Δ differ by
+/// less than the swarm's own noise (two seeds of one device differ by several mm on this short
+/// sequence; the mean over two seeds halves that).
+#[test]
+fn track_on_the_gpu_gives_the_cpus_poses() {
+    if gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let seq_path = dir.path().join("walk");
+    write_seq_with(&seq_path, 60, true);
+    let seq = Sequence::open(&seq_path).unwrap();
+    let (_, small) = bodies();
+    let mut mean = [0.0f64; 2];
+    let mut all = Vec::new();
+    for (d, device) in [Device::Cpu, Device::Gpu].into_iter().enumerate() {
+        for seed in [1, 2] {
+            let options = TrackOptions {
+                pso: PsoOptions {
+                    particles: 64,
+                    generations: 24,
+                    ..PsoOptions::default()
+                },
+                device,
+                seed,
+                ..TrackOptions::default()
+            };
+            let out = dir.path().join(format!("{device:?}-{seed}"));
+            let s = run(
+                &seq,
+                small,
+                &options,
+                &RunOptions::default(),
+                &out,
+                &|_, _, _| {},
+            )
+            .unwrap();
+            assert_eq!(s.tracked, 60);
+            assert_eq!(
+                s.scorer.starts_with("gpu"),
+                device == Device::Gpu,
+                "{}",
+                s.scorer
+            );
+            assert_eq!(s.gpu.is_some(), device == Device::Gpu);
+            let delta = s.delta_mm.unwrap();
+            all.push((device, seed, delta));
+            mean[d] += delta / 2.0;
+        }
+    }
+    println!("Δ by device and seed: {all:?}");
+    assert!(mean[0] < 45.0, "CPU Δ {:.2} mm", mean[0]);
+    assert!(
+        (mean[0] - mean[1]).abs() <= 2.0,
+        "mean Δ cpu {:.2} vs gpu {:.2} mm ({all:?})",
+        mean[0],
+        mean[1]
+    );
+}
