@@ -240,6 +240,9 @@ fn gpu_renders_and_scores_64_hypotheses_as_the_cpu_does() {
     assert_eq!(best(&sa), best(&sb));
     let t = gpu.timings().unwrap();
     assert_eq!((t.batches, t.hypotheses), (1, 64));
+    if t.gpu_timed {
+        assert!(t.gpu_render_s > 0.0 && t.gpu_score_s > 0.0, "{t:?}");
+    }
 }
 
 /// The same seeds on both devices: the swarms see nearly the same scores, so their Δ differ by

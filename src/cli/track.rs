@@ -208,6 +208,13 @@ pub fn run(args: &Args) -> Result<()> {
             per(g.wait_s),
             per(g.readback_s)
         );
+        if g.gpu_timed {
+            println!(
+                "  on the GPU: render pass {:.3} ms, scoring pass {:.3} ms",
+                per(g.gpu_render_s),
+                per(g.gpu_score_s)
+            );
+        }
     }
     if let Some(d) = summary.delta_mm {
         println!(

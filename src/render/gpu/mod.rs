@@ -37,6 +37,8 @@ pub struct GpuContext {
     queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
     max_texture: u32,
+    /// The adapter can time passes on the GPU (timestamp queries).
+    timestamps: bool,
 }
 
 impl std::fmt::Debug for GpuContext {
@@ -85,9 +87,15 @@ impl GpuContext {
         let info = adapter.get_info();
         let limits = wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits());
         let max_texture = limits.max_texture_dimension_2d;
+        let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("avatar"),
             required_limits: limits,
+            required_features: if timestamps {
+                wgpu::Features::TIMESTAMP_QUERY
+            } else {
+                wgpu::Features::empty()
+            },
             ..Default::default()
         }))
         .with_context(|| format!("cannot open the GPU {}", info.name))?;
@@ -96,6 +104,7 @@ impl GpuContext {
             queue,
             info,
             max_texture,
+            timestamps,
         })
     }
 
@@ -145,6 +154,11 @@ pub struct GpuTimings {
     pub render_s: f64,
     pub wait_s: f64,
     pub readback_s: f64,
+    /// Measured on the GPU by timestamp queries, where the adapter has them: the render pass
+    /// and the scoring pass (0 without them).
+    pub gpu_render_s: f64,
+    pub gpu_score_s: f64,
+    pub gpu_timed: bool,
 }
 
 /// The atlas the hypotheses render into, sized for a tile and a batch.
@@ -194,6 +208,8 @@ pub struct GpuRenderer {
     readback: wgpu::Buffer,
     atlas: Option<Atlas>,
     timings: GpuTimings,
+    /// Timestamp queries (render begin/end, score begin/end) and where they resolve to.
+    queries: Option<(wgpu::QuerySet, wgpu::Buffer)>,
 }
 
 impl std::fmt::Debug for GpuRenderer {
@@ -416,6 +432,21 @@ impl GpuRenderer {
             wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
         );
         let (sums, readback) = record_buffers(device, capacity);
+        let queries = ctx.timestamps.then(|| {
+            (
+                device.create_query_set(&wgpu::QuerySetDescriptor {
+                    label: Some("pass times"),
+                    ty: wgpu::QueryType::Timestamp,
+                    count: 4,
+                }),
+                buffer(
+                    device,
+                    "pass times",
+                    32,
+                    wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                ),
+            )
+        });
         Ok(GpuRenderer {
             rig: rig.clone(),
             map,
@@ -441,6 +472,7 @@ impl GpuRenderer {
             readback,
             atlas: None,
             timings: GpuTimings::default(),
+            queries,
             ctx,
         })
     }
@@ -563,7 +595,7 @@ impl GpuRenderer {
     }
 
     /// Records the render pass of `n` hypotheses (bones already uploaded) into `encoder`.
-    fn encode_draw(&self, encoder: &mut wgpu::CommandEncoder, n: u32, view: &View) {
+    fn encode_draw(&self, encoder: &mut wgpu::CommandEncoder, n: u32, view: &View, timed: bool) {
         let atlas = self.atlas.as_ref().expect("atlas prepared");
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("hypotheses"),
@@ -584,7 +616,13 @@ impl GpuRenderer {
                 }),
                 stencil_ops: None,
             }),
-            timestamp_writes: None,
+            timestamp_writes: self.queries.as_ref().filter(|_| timed).map(|(q, _)| {
+                wgpu::RenderPassTimestampWrites {
+                    query_set: q,
+                    beginning_of_pass_write_index: Some(0),
+                    end_of_pass_write_index: Some(1),
+                }
+            }),
             occlusion_query_set: None,
             multiview_mask: None,
         });
@@ -640,7 +678,7 @@ impl GpuRenderer {
                     .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                         label: Some("depth"),
                     });
-            self.encode_draw(&mut encoder, n, view);
+            self.encode_draw(&mut encoder, n, view, false);
             let atlas = self.atlas.as_ref().expect("atlas prepared");
             encoder.copy_texture_to_buffer(
                 wgpu::TexelCopyTextureInfo {
@@ -759,19 +797,32 @@ impl GpuRenderer {
                     .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                         label: Some("score"),
                     });
-            self.encode_draw(&mut encoder, n, view);
+            self.encode_draw(&mut encoder, n, view, true);
             {
                 let atlas = self.atlas.as_ref().expect("atlas prepared");
                 let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                     label: Some("score"),
-                    timestamp_writes: None,
+                    timestamp_writes: self.queries.as_ref().map(|(q, _)| {
+                        wgpu::ComputePassTimestampWrites {
+                            query_set: q,
+                            beginning_of_pass_write_index: Some(2),
+                            end_of_pass_write_index: Some(3),
+                        }
+                    }),
                 });
                 pass.set_pipeline(&self.score);
                 pass.set_bind_group(0, atlas.score_group.as_ref(), &[]);
                 pass.dispatch_workgroups(n, 1, 1);
             }
-            let bytes = n as u64 * SUMS_BYTES;
-            encoder.copy_buffer_to_buffer(&self.sums, 0, &self.readback, 0, bytes);
+            let records = n as u64 * SUMS_BYTES;
+            encoder.copy_buffer_to_buffer(&self.sums, 0, &self.readback, 0, records);
+            let mut bytes = records;
+            if let Some((q, resolved)) = &self.queries {
+                // The four timestamps ride back behind the records.
+                encoder.resolve_query_set(q, 0..4, resolved, 0);
+                encoder.copy_buffer_to_buffer(resolved, 0, &self.readback, records, 32);
+                bytes += 32;
+            }
             self.ctx.queue.submit([encoder.finish()]);
             let t2 = Instant::now();
             let slice = self.readback.slice(..bytes);
@@ -805,6 +856,22 @@ impl GpuRenderer {
                         rendered: word(5),
                     };
                 }
+            }
+            if self.queries.is_some() {
+                let data = slice
+                    .get_mapped_range()
+                    .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
+                let o = records as usize;
+                let tick = |k: usize| {
+                    let mut b = [0u8; 8];
+                    b.copy_from_slice(&data[o + 8 * k..o + 8 * k + 8]);
+                    u64::from_le_bytes(b)
+                };
+                let period_s = self.ctx.queue.get_timestamp_period() as f64 * 1e-9;
+                let t = &mut self.timings;
+                t.gpu_timed = true;
+                t.gpu_render_s += tick(1).saturating_sub(tick(0)) as f64 * period_s;
+                t.gpu_score_s += tick(3).saturating_sub(tick(2)) as f64 * period_s;
             }
             self.readback.unmap();
             let t4 = Instant::now();
@@ -953,7 +1020,7 @@ fn record_buffers(device: &wgpu::Device, capacity: u32) -> (wgpu::Buffer, wgpu::
         buffer(
             device,
             "sums readback",
-            bytes,
+            bytes + 32,
             wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         ),
     )
