@@ -3,26 +3,25 @@
 //! On CI this runs on Mesa's lavapipe (no GPU); locally it skips with a message when wgpu finds
 //! no adapter at all.
 
+mod common;
+
 use avatar::body::Model;
-use avatar::body::builtin::{BodyField, BuildOptions, Preset, Style};
+use avatar::body::builtin::Preset;
 use avatar::body::human::Pose;
 use avatar::body::motion::Procedural;
 use avatar::body::pose::ANGLE_LIMITS;
 use avatar::body::skinning::Blend;
-use avatar::geom::Calibration;
 use avatar::io::sequence::Sequence;
-use avatar::io::tracker_csv;
 use avatar::render::gpu::{GpuContext, GpuRenderer};
 use avatar::render::{BatchRenderer, EvalJoints};
-use avatar::synth::seq::{MotionSource, SeqOptions, motion_poses, write_sequence};
 use avatar::track::objective::{CpuScorer, DepthScorer, DepthSums};
-use avatar::track::observation::{DepthTarget, PixelBox, depth_target};
+use avatar::track::observation::DepthTarget;
 use avatar::track::run::{RunOptions, run};
 use avatar::track::{Device, GpuScorer, PsoOptions, TrackOptions, Weights};
+use common::tracking::Filming;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
-use std::sync::OnceLock;
 
 /// The GPU, or None (with a message) where none exists; on CI a missing adapter fails.
 fn gpu() -> Option<GpuContext> {
@@ -44,90 +43,28 @@ fn gpu() -> Option<GpuContext> {
     }
 }
 
-/// The person (full resolution, for the data) and the tracking model (decimated).
 fn bodies() -> &'static (Model, Model) {
-    static B: OnceLock<(Model, Model)> = OnceLock::new();
-    B.get_or_init(|| {
-        let field = BodyField::new(&Preset::F2.shape(), Style::Smooth).unwrap();
-        let full = field.build(&BuildOptions::default()).unwrap();
-        let small = field
-            .build(&BuildOptions {
-                grid_mm: 12.0,
-                triangles: Some(1500),
-            })
-            .unwrap();
-        (full, small)
-    })
-}
-
-fn write_seq(path: &Path, frames: usize) {
-    write_seq_with(path, frames, false);
+    common::tracking::bodies(Preset::F2)
 }
 
 /// `exact`: no sensor noise and a detector without noise, misses, swaps or outliers, so that
 /// the swarm's own noise (how far two seeds' Δ differ) is small.
-fn write_seq_with(path: &Path, frames: usize, exact: bool) {
-    let (full, _) = bodies();
-    let mut options = SeqOptions {
-        frames: Some(frames),
+fn write_walk(path: &Path, frames: usize, exact: bool) {
+    let how = Filming {
         seed: 4,
         clean: exact,
-        ..SeqOptions::default()
+        exact_detector: exact,
     };
-    if exact {
-        options.detector.noise_scale = 0.0;
-        options.detector.missing = 0.0;
-        options.detector.occluded_missing = 0.0;
-        options.detector.swap = 0.0;
-        options.detector.outlier = 0.0;
-    }
-    let (poses, _) = motion_poses(
-        full,
-        &MotionSource::Procedural(Procedural::WalkInPlace),
-        &options,
-    )
-    .unwrap();
-    write_sequence(
-        full,
-        &poses,
-        path,
-        &Calibration::default(),
-        &options,
-        &|_, _| {},
-    )
-    .unwrap();
+    common::tracking::write_seq(&bodies().0, path, Procedural::WalkInPlace, frames, how);
 }
 
 /// Frame 0 of a noisy walk as the tracker's depth target around the true pose, and that pose.
 fn frame_target(dir: &Path) -> (DepthTarget, Pose) {
     let path = dir.join("one");
-    write_seq(&path, 1);
+    write_walk(&path, 1, false);
     let seq = Sequence::open(&path).unwrap();
-    let frame = seq.frame(0).unwrap();
-    let truth = tracker_csv::read_poses(&path.join("groundTruthPoses.csv")).unwrap()[0];
-    let truth = Pose::from_vector(&truth.values).unwrap();
-    let (_, small) = bodies();
-    let calib = seq.calibration().clone();
-    let mut r = BatchRenderer::new(small).unwrap();
-    let mut verts = Vec::new();
-    r.posed_vertices(&truth, &mut verts);
-    let k = calib.intrinsics;
-    let b = PixelBox::of(
-        verts
-            .iter()
-            .filter_map(|p| k.project(p))
-            .map(|q| (q.x, q.y)),
-    )
-    .unwrap();
-    let target = depth_target(
-        &frame.depth,
-        &calib,
-        b,
-        truth.root_mm.z,
-        avatar::track::tracker::estimate_floor(&frame.depth, &calib).as_ref(),
-        &Default::default(),
-    )
-    .unwrap();
+    let truth = common::tracking::true_poses(&path)[0];
+    let target = common::tracking::target_around(&seq, 0, &bodies().1, &truth);
     (target, truth)
 }
 
@@ -255,7 +192,7 @@ fn track_on_the_gpu_gives_the_cpus_poses() {
     }
     let dir = tempfile::tempdir().unwrap();
     let seq_path = dir.path().join("walk");
-    write_seq_with(&seq_path, 60, true);
+    write_walk(&seq_path, 60, true);
     let seq = Sequence::open(&seq_path).unwrap();
     let (_, small) = bodies();
     let mut mean = [0.0f64; 2];

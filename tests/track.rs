@@ -1,8 +1,10 @@
 //! The tracker: the objective on frames with a known answer, accuracy on a short synthetic walk,
 //! recovery from a wrong start, and runs that survive bad frames.
 
+mod common;
+
 use avatar::body::Model;
-use avatar::body::builtin::{BodyField, BuildOptions, Preset, Style};
+use avatar::body::builtin::Preset;
 use avatar::body::human::Pose;
 use avatar::body::motion::Procedural;
 use avatar::body::skinning::Blend;
@@ -10,9 +12,8 @@ use avatar::geom::Calibration;
 use avatar::io::sequence::Sequence;
 use avatar::io::tracker_csv;
 use avatar::render::{View, Viewport};
-use avatar::synth::seq::{MotionSource, SeqOptions, motion_poses, write_sequence};
 use avatar::track::objective::{CpuScorer, Objective, compare_tile};
-use avatar::track::observation::{DepthTarget, PixelClass, depth_target, lift_joints};
+use avatar::track::observation::{DepthTarget, PixelClass, lift_joints};
 use avatar::track::run::{RunOptions, run};
 use avatar::track::{PsoOptions, Score, TrackOptions, Tracker, Weights};
 use nalgebra::{Point2, UnitQuaternion, Vector3};
@@ -22,18 +23,7 @@ use std::sync::OnceLock;
 
 /// The person (full resolution, for the data) and the tracking model (decimated).
 fn bodies() -> &'static (Model, Model) {
-    static B: OnceLock<(Model, Model)> = OnceLock::new();
-    B.get_or_init(|| {
-        let field = BodyField::new(&Preset::M1.shape(), Style::Smooth).unwrap();
-        let full = field.build(&BuildOptions::default()).unwrap();
-        let small = field
-            .build(&BuildOptions {
-                grid_mm: 12.0,
-                triangles: Some(1500),
-            })
-            .unwrap();
-        (full, small)
-    })
+    common::tracking::bodies(Preset::M1)
 }
 
 /// A 40-frame synthetic walk of M1 (noise and the simulated detector on), made once.
@@ -48,23 +38,12 @@ fn walk() -> &'static (tempfile::TempDir, PathBuf) {
 }
 
 fn write_seq(path: &Path, motion: Procedural, frames: usize, seed: u64, clean: bool) {
-    let (full, _) = bodies();
-    let options = SeqOptions {
-        frames: Some(frames),
+    let how = common::tracking::Filming {
         seed,
         clean,
-        ..SeqOptions::default()
+        exact_detector: false,
     };
-    let (poses, _) = motion_poses(full, &MotionSource::Procedural(motion), &options).unwrap();
-    write_sequence(
-        full,
-        &poses,
-        path,
-        &Calibration::default(),
-        &options,
-        &|_, _| {},
-    )
-    .unwrap();
+    common::tracking::write_seq(&bodies().0, path, motion, frames, how);
 }
 
 fn fast_options() -> TrackOptions {
@@ -85,11 +64,7 @@ fn delta_of(out: &Path, seq: &Path) -> f64 {
 }
 
 fn true_poses(seq: &Path) -> Vec<Pose> {
-    tracker_csv::read_poses(&seq.join("groundTruthPoses.csv"))
-        .unwrap()
-        .iter()
-        .map(|r| Pose::from_vector(&r.values).unwrap())
-        .collect()
+    common::tracking::true_poses(seq)
 }
 
 #[test]
@@ -143,27 +118,8 @@ fn scores_on_clean_frame(poses: &[Pose]) -> Vec<Score> {
     let truth = true_poses(path)[0];
     let (_, small) = bodies();
     let mut scorer = CpuScorer::new(small, Blend::Linear).unwrap();
-    let calib = seq.calibration().clone();
-    let k = calib.intrinsics;
-    // Box B from the true pose's joints, as the tracker would make it around a good solution.
-    let mut verts = Vec::new();
-    scorer.renderer_mut().posed_vertices(&truth, &mut verts);
-    let b = avatar::track::observation::PixelBox::of(
-        verts
-            .iter()
-            .filter_map(|p| k.project(p))
-            .map(|q| (q.x, q.y)),
-    )
-    .unwrap();
-    let target = depth_target(
-        &frame.depth,
-        &calib,
-        b,
-        truth.root_mm.z,
-        avatar::track::tracker::estimate_floor(&frame.depth, &calib).as_ref(),
-        &Default::default(),
-    )
-    .unwrap();
+    let k = seq.calibration().intrinsics;
+    let target = common::tracking::target_around(&seq, 0, small, &truth);
     let person = &frame.detections.as_ref().unwrap().people[0];
     let j2: [Option<Point2<f32>>; 13] = avatar::track::observation::person_joints(
         person,

@@ -28,3 +28,5 @@ pub fn fails(args: &[&str], name: &str) -> String {
     assert!(!stderr.contains("panicked"), "{stderr}");
     stderr
 }
+
+pub mod tracking;
