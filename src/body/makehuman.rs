@@ -786,6 +786,17 @@ fn shape_to_model(
         triangulate(&mesh.positions, &f, &mut mesh.triangles);
     }
 
+    let skin_height = {
+        let (lo, hi) = mesh
+            .positions
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p.y), hi.max(p.y))
+            });
+        hi - lo
+    };
+    torso_definitions(&mut joints_a, skin_height);
+
     // Frame: MakeHuman's is already ours in direction (+Y up, facing +Z, +X the subject's left);
     // check it, then scale to mm and put the feet on y = 0, the pelvis at x = z = 0.
     check_orientation(&joints_a)?;
@@ -824,7 +835,8 @@ fn shape_to_model(
     let skin = SkinWeights::from_lists(&lists, 0);
 
     // A-pose to T-pose: skin the mesh with the A-pose rig to the T-pose, then rest the rig there.
-    let (globals, joints_t) = t_pose_globals(&joints_a);
+    let (globals, mut joints_t) = t_pose_globals(&joints_a);
+    arm_definitions(&mut joints_t);
     let rig_a = Rig::from_rest(human::skeleton_from_positions(&joints_a), skin);
     let mut posed = Vec::new();
     Skinner::new().skin(
@@ -844,6 +856,74 @@ fn shape_to_model(
     };
     model.validate().context("the built MakeHuman model")?;
     Ok(model)
+}
+
+/// How far the base of the neck sits above the shoulder joints' line (T-pose), as a fraction of
+/// the height: the built-in body's relation (`Shape::joint_positions`: neck 0.818, shoulders
+/// 0.808), which puts the neck level with the suprasternal notch (about 0.82 of the stature).
+const NECK_ABOVE_SHOULDERS: f32 = 0.010;
+
+/// Where the elbow divides the straight arm from the shoulder to the wrist: Drillis and
+/// Contini's upper arm and forearm, 0.186 and 0.146 of the height (the built-in body's split).
+const ELBOW_SPLIT: f32 = 0.186 / (0.186 + 0.146);
+
+/// How far the hip joints move towards the midline and forwards (fractions of the height) from
+/// MPFB2's `upperleg01` heads, which sit lateral of and behind the femoral heads' centres (the
+/// built-in body's, and Harrington et al. 2007's regression: about 0.33 of the pelvis width plus
+/// 7 mm from the midline, i.e. near 0.05 of the stature).
+const HIP_INWARD: f32 = 0.009;
+const HIP_FORWARD: f32 = 0.008;
+
+/// Moves the torso joints whose MPFB2 bone heads are not where `docs/skeleton.md` defines the
+/// tracker joint (`joints` in the file's frame and unit, A-pose; `height` the skin's):
+/// - `neck` is the base of the neck, where BODY_25's neck keypoint is: between the shoulders,
+///   level with the top of the sternum, at the centre of the thoracic inlet. MPFB2's `neck01`
+///   starts at the seventh cervical vertebra, about 0.03 of the height higher and at the back.
+///   The joint goes to the shoulder line (T-pose) plus [`NECK_ABOVE_SHOULDERS`], midway between
+///   the spine there (the line from `spine01`'s head to `neck01`'s) and the clavicles' inner
+///   ends (the front of the inlet).
+/// - the hips: [`HIP_INWARD`], [`HIP_FORWARD`].
+///
+/// Muscle and weight leave the joint cubes alone, so these offsets are fractions of the height,
+/// not of the skin's girths: fat does not move a joint.
+fn torso_definitions(joints: &mut [Point3<f32>; 21], height: f32) {
+    let [chest, neck, ls, rs, lc, rc, pelvis] = [
+        "chest",
+        "neck",
+        "l_shoulder",
+        "r_shoulder",
+        "l_collar",
+        "r_collar",
+        "pelvis",
+    ]
+    .map(joint_index);
+    let (_, t) = t_pose_globals(joints);
+    let y = (t[ls].y + t[rs].y) / 2.0 + NECK_ABOVE_SHOULDERS * height;
+    let (c, n) = (joints[chest], joints[neck]);
+    if n.y - c.y > f32::EPSILON {
+        let s = ((y - c.y) / (n.y - c.y)).clamp(0.0, 1.0);
+        let spine = c + (n - c) * s;
+        let front_z = (joints[lc].z + joints[rc].z) / 2.0;
+        joints[neck] = Point3::new(spine.x, spine.y, (spine.z + front_z) / 2.0);
+    }
+    for (hip, side) in [("l_hip", 1.0f32), ("r_hip", -1.0)] {
+        let h = joint_index(hip);
+        joints[h].x -= side * HIP_INWARD * height;
+        joints[h].z = joints[pelvis].z + HIP_FORWARD * height;
+    }
+}
+
+/// The elbows on the straightened arm, at [`ELBOW_SPLIT`] of the way from the shoulder to the
+/// wrist. MPFB2's `lowerarm01` head makes the upper arm as long as the forearm (0.146 of the
+/// height), where the humerus is about 1.2 times the forearm (Trotter and Gleser's bone lengths:
+/// shoulder to elbow centre near 0.17 of the stature). MakeHuman's mesh is straightened at its
+/// own elbow (`t_pose_globals`); only the rest joint moves.
+fn arm_definitions(joints: &mut [Point3<f32>; 21]) {
+    for side in ["l", "r"] {
+        let [sh, el, wr] =
+            ["shoulder", "elbow", "wrist"].map(|j| joint_index(&format!("{side}_{j}")));
+        joints[el] = joints[sh] + (joints[wr] - joints[sh]) * ELBOW_SPLIT;
+    }
 }
 
 /// Quads split along their shorter diagonal; larger polygons as fans.
