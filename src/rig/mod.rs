@@ -316,6 +316,7 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
         samples: &pulls,
     };
     lap("scan index", &mut timings);
+    let (placed_positions, placed_joints) = (positions.clone(), joints);
     let joints = fit::embed(
         &mut positions,
         &triangles,
@@ -336,6 +337,13 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
         &options.refine,
     );
     let joints = transfer::carry_joints(&joints, &before, &positions, &weights);
+    let joints = transfer::recentre_limb_joints(
+        &joints,
+        &placed_joints,
+        &placed_positions,
+        &positions,
+        m.height_mm,
+    );
     let fit_index = TriangleIndex::new(&positions, &triangles);
     let sample_points: Vec<Point3<f32>> = pulls.iter().map(|(p, _)| *p).collect();
     let scan_to_fit = fit::distances_to(&fit_index, &sample_points);

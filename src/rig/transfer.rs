@@ -399,6 +399,75 @@ pub fn carry_joints(
     out
 }
 
+/// Limb joints re-centred on their limb's cross-section: (joint, bone axis from, bone axis to,
+/// where the ring sits along that axis from the joint, in fractions of the height). Wrists take
+/// the ring a little up the forearm, clear of the hand. Ankles are left to `carry_joints`: a
+/// ring on the shin moved them 1-2 mm off between two built-in bodies (calves differ), more
+/// than it gained.
+const RINGS: [(&str, &str, &str, f32); 6] = [
+    ("l_elbow", "l_shoulder", "l_wrist", 0.0),
+    ("r_elbow", "r_shoulder", "r_wrist", 0.0),
+    ("l_wrist", "l_elbow", "l_wrist", -0.02),
+    ("r_wrist", "r_elbow", "r_wrist", -0.02),
+    ("l_knee", "l_hip", "l_ankle", 0.0),
+    ("r_knee", "r_hip", "r_ankle", 0.0),
+];
+
+/// Half the thickness of a ring along its bone, and its reach from the bone's axis (fractions of
+/// the height): a slice through one limb only, never the other leg or the torso.
+const RING_HALF: f32 = 0.01;
+const RING_REACH: f32 = 0.055;
+
+/// Puts each elbow, wrist and knee across its bone where the template had it relative to the
+/// surface around it. The template's joint sits at some offset from the centroid of a ring of its
+/// vertices around the bone; after the fit the joint is put at the same offset from that ring's
+/// new centroid, across the bone only (along the bone, `joints` stay). Template families agree
+/// that elbows, wrists and knees lie near the middle of their limb's section, but their
+/// surfaces differ (a straight built-in leg, MakeHuman's knees ahead of the hip-ankle line), and
+/// joints carried by the mean motion of the vertices they dominate (`carry_joints`) follow the
+/// bulk of the segment, not the section at the joint.
+pub fn recentre_limb_joints(
+    joints: &[Point3<f32>; JOINTS],
+    placed_joints: &[Point3<f32>; JOINTS],
+    placed: &[Point3<f32>],
+    fitted: &[Point3<f32>],
+    height_mm: f32,
+) -> [Point3<f32>; JOINTS] {
+    let index = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap_or(0);
+    let mut out = *joints;
+    for (joint, from, to, shift) in RINGS {
+        let [j, a, b] = [joint, from, to].map(index);
+        let Some(axis) = (placed_joints[b] - placed_joints[a]).try_normalize(1e-6) else {
+            continue;
+        };
+        let centre = placed_joints[j] + axis * (shift * height_mm);
+        let (half, reach) = (RING_HALF * height_mm, RING_REACH * height_mm);
+        let mut sum = [Vector3::<f64>::zeros(); 2];
+        let mut count = 0usize;
+        for (p, q) in placed.iter().zip(fitted) {
+            let d = p - centre;
+            let along = d.dot(&axis);
+            if along.abs() > half || (d - axis * along).norm() > reach {
+                continue;
+            }
+            sum[0] += p.coords.cast::<f64>();
+            sum[1] += q.coords.cast::<f64>();
+            count += 1;
+        }
+        if count < 8 {
+            continue;
+        }
+        let [c0, c1] = sum.map(|s| (s / count as f64).cast::<f32>());
+        let target = c1 + (placed_joints[j].coords - c0);
+        let Some(now_axis) = (joints[b] - joints[a]).try_normalize(1e-6) else {
+            continue;
+        };
+        let d = target - joints[j].coords;
+        out[j] += d - now_axis * d.dot(&now_axis);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
