@@ -501,6 +501,27 @@ fn builds_a_rigged_t_pose_from_small_assets() {
         p[joint("l_elbow")],
         p[joint("l_wrist")],
     );
+    // The tracker's definitions (docs/makehuman.md, skin 1340 mm tall): the elbow at
+    // 0.186 : 0.146 of the shoulder-wrist line; the neck 13.4 mm above the shoulder line, in
+    // depth midway between the spine (z -10 mm) and the clavicles' inner ends (60 mm); the hips
+    // 12.06 mm in from the upper-leg cubes (110 mm out) and 10.72 mm in front of the pelvis.
+    let split = s + (w - s) * (0.186 / 0.332);
+    assert!((e - split).norm() < 0.1, "elbow {e} vs {split}");
+    let neck = p[joint("neck")];
+    let shoulders_y = (s.y + p[joint("r_shoulder")].y) / 2.0;
+    assert!(
+        (neck.y - shoulders_y - 13.4).abs() < 0.1
+            && (neck.z - 25.0).abs() < 0.1
+            && neck.x.abs() < 0.1,
+        "neck {neck}, shoulders at {shoulders_y}"
+    );
+    for (hip, side) in [("l_hip", 1.0f32), ("r_hip", -1.0)] {
+        let q = p[joint(hip)];
+        assert!(
+            (q.x * side - 97.94).abs() < 1.0 && (q.z - 10.72).abs() < 0.1,
+            "{hip} {q}"
+        );
+    }
     assert!(
         (w.y - s.y).abs() < 1e-2 && (e.y - s.y).abs() < 1e-2,
         "{s} {e} {w}"

@@ -502,6 +502,40 @@ mod tests {
     }
 
     #[test]
+    fn limb_joints_follow_their_section_across_the_bone_only() {
+        let at = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap();
+        let mut placed_joints = [Point3::origin(); JOINTS];
+        placed_joints[at("l_shoulder")] = Point3::new(100.0, 0.0, 0.0);
+        placed_joints[at("l_elbow")] = Point3::new(300.0, 0.0, 2.0);
+        placed_joints[at("l_wrist")] = Point3::new(500.0, 0.0, 0.0);
+        // An arm of radius 40 mm along +X; the fit moves it 5 mm up, 3 mm back and 7 mm out.
+        let mut placed = Vec::new();
+        for i in 0..=80 {
+            for k in 0..16 {
+                let a = k as f32 * std::f32::consts::TAU / 16.0;
+                placed.push(Point3::new(
+                    100.0 + 5.0 * i as f32,
+                    40.0 * a.cos(),
+                    40.0 * a.sin(),
+                ));
+            }
+        }
+        let shift = Vector3::new(7.0, 5.0, -3.0);
+        let fitted: Vec<Point3<f32>> = placed.iter().map(|p| p + shift).collect();
+        // Carried joints that went 2 mm further out along the bone and nowhere across it.
+        let mut carried = placed_joints;
+        for n in ["l_shoulder", "l_elbow", "l_wrist"] {
+            carried[at(n)].x += 2.0;
+        }
+        let out = recentre_limb_joints(&carried, &placed_joints, &placed, &fitted, 1000.0);
+        let e = out[at("l_elbow")];
+        let want = Point3::new(302.0, 5.0, -1.0);
+        assert!((e - want).norm() < 1e-3, "{e} vs {want}");
+        assert_eq!(out[at("neck")], carried[at("neck")]);
+        assert_eq!(out[at("l_shoulder")], carried[at("l_shoulder")]);
+    }
+
+    #[test]
     fn top_four_keeps_the_strongest() {
         let mut w = [0.0; JOINTS];
         w[..6].copy_from_slice(&[0.1, 0.3, 0.05, 0.2, 0.25, 0.1]);
