@@ -180,7 +180,8 @@ fn a_preset_rigged_from_another_presets_template() {
     );
     assert!(f.posed_mean_mm <= 2.0, "{}", f.posed_mean_mm);
     assert!(f.posed_p95_mm <= 8.0, "{}", f.posed_p95_mm);
-    assert!(f.seconds < 30.0, "{} s", f.seconds);
+    // Time is a benchmark figure (pipeline/bench-rig), not asserted: a loaded machine would
+    // make it flaky.
 
     let r = &f.rigged;
     let rig = r.model.rig.as_ref().unwrap();
