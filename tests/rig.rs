@@ -182,6 +182,7 @@ fn a_preset_rigged_from_another_presets_template() {
     assert!(f.posed_p95_mm <= 8.0, "{}", f.posed_p95_mm);
     // Time is a benchmark figure (pipeline/bench-rig), not asserted: a loaded machine would
     // make it flaky.
+    println!("rigged in {:.1} s", f.seconds);
 
     let r = &f.rigged;
     let rig = r.model.rig.as_ref().unwrap();
