@@ -179,8 +179,8 @@ struct State {
 
 pub(super) struct Work {
     /// Relative to the input's bounds centre, mm.
-    pos: Vec<[f64; 3]>,
-    quad: Vec<Quadric>,
+    pub(super) pos: Vec<[f64; 3]>,
+    pub(super) quad: Vec<Quadric>,
     state: Vec<State>,
     /// Every vertex's live faces, in slots.
     pool: Vec<u32>,
@@ -190,7 +190,7 @@ pub(super) struct Work {
     clock: u32,
     pub live_tris: usize,
     /// Every collapse in order: `b` merged into `a`, placed at parameter `t` from `a` to `b`.
-    log: Vec<(u32, u32, f32)>,
+    pub(super) log: Vec<(u32, u32, f32)>,
     scratch: [Vec<u32>; 2],
 }
 

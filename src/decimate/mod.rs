@@ -13,6 +13,7 @@
 
 mod collapse;
 mod quadric;
+mod refine;
 
 use crate::body::{Model, Rig, SkinWeights};
 use crate::mesh::Mesh;
@@ -163,6 +164,8 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
             [d.x, d.y, d.z]
         })
         .collect();
+    let input_pos = pos.clone();
+    let input_tris = tris.clone();
     let (mut work, stats) = Work::new(pos, tris, f64::from(bw));
     report.input_non_manifold_edges = stats.non_manifold_edges;
     report.input_boundary_edges = stats.boundary_edges;
@@ -193,6 +196,28 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
     report.rejected_flips = outcome.rejected_flips;
     report.rejected_topology = outcome.rejected_topology;
     report.output_triangles = work.live_tris;
+    {
+        // Every input vertex's final owner: the survivor of its chain of collapses.
+        let mut owner: Vec<u32> = (0..work.vertex_count() as u32).collect();
+        for &(a, b, _) in work.log.iter().rev() {
+            owner[b as usize] = owner[a as usize];
+        }
+        let live: Vec<[u32; 3]> = work
+            .tris
+            .iter()
+            .copied()
+            .filter(|t| t[0] != collapse::DEAD)
+            .collect();
+        refine::refine(
+            &input_pos,
+            &input_tris,
+            &owner,
+            &mut work.pos,
+            &live,
+            &work.quad,
+            &refine::Params::default(),
+        );
+    }
     if outcome.stopped_by_error {
         report.notes.push(format!(
             "stopped at {} triangles (target {target}): the next collapse would exceed the \

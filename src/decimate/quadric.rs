@@ -51,6 +51,25 @@ impl Quadric {
         e.max(0.0)
     }
 
+    /// `A`, the Hessian of the error up to a factor 2, as a full 3x3 matrix.
+    pub fn matrix(&self) -> [[f64; 3]; 3] {
+        [
+            [self.a00, self.a01, self.a02],
+            [self.a01, self.a11, self.a12],
+            [self.a02, self.a12, self.a22],
+        ]
+    }
+
+    /// `A p + b`, the gradient of the error at `p` up to a factor 2.
+    pub fn half_gradient(&self, p: [f64; 3]) -> [f64; 3] {
+        let [x, y, z] = p;
+        [
+            self.a00 * x + self.a01 * y + self.a02 * z + self.b0,
+            self.a01 * x + self.a11 * y + self.a12 * z + self.b1,
+            self.a02 * x + self.a12 * y + self.a22 * z + self.b2,
+        ]
+    }
+
     /// The point of least error, when `A` is well enough conditioned for it to mean something.
     /// `det / trace^3` bounds the ratio of the smallest to the largest eigenvalue from above,
     /// so a tiny value flags a (numerically) flat or straight neighbourhood.

@@ -1,0 +1,487 @@
+//! Final fit of the decimated vertices to the input surface, connectivity fixed.
+//!
+//! The collapses place each vertex greedily from its quadric and never revisit it; by the end a
+//! vertex may sit off the surface its neighbourhood now stands for (the worst case: the
+//! minimiser of two facing sides of a crease, buried between them). This pass samples the input
+//! (its vertices, weighted by the area around them), projects every sample onto the decimated
+//! surface near the vertex it was merged into, and moves the decimated vertices to minimise
+//! the area-weighted squared distances of the samples to their projections (point to point,
+//! barycentric coordinates held for each solve), plus a small share of each vertex's own
+//! quadric so that it stays on the planes it collapsed from. A few rounds of project / solve
+//! (conjugate gradients, block-Jacobi preconditioned); a move that would turn a face by more
+//! than the collapse loop allows, or make a needle of it, is taken back.
+
+use super::quadric::Quadric;
+use rayon::prelude::*;
+
+/// Tuning of the fit; `Default` is what `simplify` uses.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Params {
+    /// Rounds of project-and-solve.
+    pub passes: usize,
+    /// Conjugate-gradient iterations per round.
+    pub cg_iterations: usize,
+    /// Weight of each vertex's quadric against the samples.
+    pub quadric_weight: f64,
+    /// Damping towards the current position, relative to a vertex's sample weight.
+    pub damping: f64,
+    /// Weight of each decimated vertex's pull to its closest input point, per unit of its area.
+    pub vertex_weight: f64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        let env = |k: &str, d: f64| {
+            std::env::var(k)
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(d)
+        };
+        Params {
+            passes: env("AVATAR_DEC_PASSES", 3.0) as usize,
+            cg_iterations: env("AVATAR_DEC_CG", 12.0) as usize,
+            quadric_weight: env("AVATAR_DEC_QW", 0.1),
+            damping: env("AVATAR_DEC_DAMP", 0.05),
+            vertex_weight: env("AVATAR_DEC_VW", 0.0),
+        }
+    }
+}
+
+/// Cosine of the largest turn of a face in one round (about 60 degrees).
+const MIN_FACE_COS: f64 = 0.5;
+const MIN_QUALITY: f64 = 1e-3;
+const TWO_SQRT3: f64 = 3.464_101_615_137_754_6;
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+fn normal_and_quality(p: [[f64; 3]; 3]) -> ([f64; 3], f64, f64) {
+    let (e0, e1, e2) = (sub(p[1], p[0]), sub(p[2], p[1]), sub(p[0], p[2]));
+    let n = cross(e0, sub(p[2], p[0]));
+    let len = dot(n, n).sqrt();
+    let l2 = dot(e0, e0) + dot(e1, e1) + dot(e2, e2);
+    let q = if l2 > 0.0 { TWO_SQRT3 * len / l2 } else { 0.0 };
+    (n, len, q)
+}
+
+/// Barycentric coordinates of the point of triangle `abc` closest to `p` (Ericson, Real-Time
+/// Collision Detection 5.1.5) and its squared distance.
+fn closest_bary(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> ([f64; 3], f64) {
+    let ab = sub(b, a);
+    let ac = sub(c, a);
+    let ap = sub(p, a);
+    let d1 = dot(ab, ap);
+    let d2 = dot(ac, ap);
+    let bary = 'b: {
+        if d1 <= 0.0 && d2 <= 0.0 {
+            break 'b [1.0, 0.0, 0.0];
+        }
+        let bp = sub(p, b);
+        let d3 = dot(ab, bp);
+        let d4 = dot(ac, bp);
+        if d3 >= 0.0 && d4 <= d3 {
+            break 'b [0.0, 1.0, 0.0];
+        }
+        let vc = d1 * d4 - d3 * d2;
+        if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+            let v = d1 / (d1 - d3);
+            break 'b [1.0 - v, v, 0.0];
+        }
+        let cp = sub(p, c);
+        let d5 = dot(ab, cp);
+        let d6 = dot(ac, cp);
+        if d6 >= 0.0 && d5 <= d6 {
+            break 'b [0.0, 0.0, 1.0];
+        }
+        let vb = d5 * d2 - d1 * d6;
+        if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+            let w = d2 / (d2 - d6);
+            break 'b [1.0 - w, 0.0, w];
+        }
+        let va = d3 * d6 - d5 * d4;
+        if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+            let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+            break 'b [0.0, 1.0 - w, w];
+        }
+        let denom = va + vb + vc;
+        if denom.abs() < 1e-300 {
+            break 'b [1.0, 0.0, 0.0];
+        }
+        let (v, w) = (vb / denom, vc / denom);
+        [1.0 - v - w, v, w]
+    };
+    let q = [0, 1, 2].map(|k| a[k] * bary[0] + b[k] * bary[1] + c[k] * bary[2]);
+    let d = sub(q, p);
+    (bary, dot(d, d))
+}
+
+/// The decimated mesh in compact form: its vertices' positions and faces, and every vertex's
+/// faces.
+struct Compact<'a> {
+    tris: &'a [[u32; 3]],
+    start: Vec<u32>,
+    faces: Vec<u32>,
+}
+
+impl<'a> Compact<'a> {
+    fn new(tris: &'a [[u32; 3]], n: usize) -> Self {
+        let mut start = vec![0u32; n + 1];
+        for t in tris {
+            for &v in t {
+                start[v as usize + 1] += 1;
+            }
+        }
+        for v in 0..n {
+            start[v + 1] += start[v];
+        }
+        let mut fill = start.clone();
+        let mut faces = vec![0u32; start[n] as usize];
+        for (f, t) in tris.iter().enumerate() {
+            for &v in t {
+                faces[fill[v as usize] as usize] = f as u32;
+                fill[v as usize] += 1;
+            }
+        }
+        Compact { tris, start, faces }
+    }
+
+    fn faces(&self, v: u32) -> &[u32] {
+        &self.faces[self.start[v as usize] as usize..self.start[v as usize + 1] as usize]
+    }
+}
+
+/// An input sample's projection: triangle, barycentric coordinates.
+#[derive(Clone, Copy)]
+struct Hit {
+    tri: u32,
+    bary: [f64; 3],
+}
+
+/// Closest point to `p` on the decimated surface near `from` (a face to start at), by walking
+/// across the vertices of the best face while the projection lies on its rim.
+fn project(mesh: &Compact, pos: &[[f64; 3]], p: [f64; 3], from: &[u32], steps: usize) -> Option<Hit> {
+    let eval = |f: u32| {
+        let t = mesh.tris[f as usize].map(|v| pos[v as usize]);
+        closest_bary(p, t[0], t[1], t[2])
+    };
+    let mut best: Option<(u32, [f64; 3], f64)> = None;
+    for &f in from {
+        let (b, d) = eval(f);
+        if best.is_none_or(|x| d < x.2) {
+            best = Some((f, b, d));
+        }
+    }
+    let (mut tri, mut bary, mut d2) = best?;
+    for _ in 0..steps {
+        let t = mesh.tris[tri as usize];
+        let mut improved = false;
+        // Inside the face: done. On its rim: the faces around the vertices it touches may
+        // be closer.
+        if bary.iter().all(|&b| b > 0.0) {
+            break;
+        }
+        for k in 0..3 {
+            if bary[k] <= 0.0 {
+                continue;
+            }
+            for &f in mesh.faces(t[k]) {
+                if f == tri {
+                    continue;
+                }
+                let (b, d) = eval(f);
+                if d < d2 {
+                    (tri, bary, d2) = (f, b, d);
+                    improved = true;
+                }
+            }
+        }
+        if !improved {
+            break;
+        }
+    }
+    Some(Hit { tri, bary })
+}
+
+/// Solves the 3x3 symmetric system `m x = r` (Cramer; `m` is positive definite here).
+fn solve3(m: &[[f64; 3]; 3], r: [f64; 3]) -> [f64; 3] {
+    let c00 = m[1][1] * m[2][2] - m[1][2] * m[2][1];
+    let c01 = m[0][2] * m[2][1] - m[0][1] * m[2][2];
+    let c02 = m[0][1] * m[1][2] - m[0][2] * m[1][1];
+    let det = m[0][0] * c00 + m[1][0] * c01 + m[2][0] * c02;
+    if !(det.abs() > 1e-300) {
+        return [0.0; 3];
+    }
+    let c11 = m[0][0] * m[2][2] - m[0][2] * m[2][0];
+    let c12 = m[0][2] * m[1][0] - m[0][0] * m[1][2];
+    let c22 = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+    let inv = 1.0 / det;
+    [
+        (c00 * r[0] + c01 * r[1] + c02 * r[2]) * inv,
+        (c01 * r[0] + c11 * r[1] + c12 * r[2]) * inv,
+        (c02 * r[0] + c12 * r[1] + c22 * r[2]) * inv,
+    ]
+}
+
+/// Fits the decimated vertices `pos[v]` (for `v` used by `tris`) to the input surface
+/// `input_pos`/`input_tris`. `owner[v]` is the decimated vertex that input vertex `v` was merged
+/// into (itself when it survived); `quad` holds every decimated vertex's quadric.
+pub(super) fn refine(
+    input_pos: &[[f64; 3]],
+    input_tris: &[[u32; 3]],
+    owner: &[u32],
+    pos: &mut [[f64; 3]],
+    tris: &[[u32; 3]],
+    quad: &[Quadric],
+    params: &Params,
+) {
+    let n = pos.len();
+    if tris.is_empty() || params.passes == 0 {
+        return;
+    }
+    let mesh = Compact::new(tris, n);
+    let input = Compact::new(input_tris, input_pos.len());
+    let dw = params.vertex_weight;
+
+    // Samples: the input's vertices, each with a third of its faces' area.
+    let mut weight = vec![0.0f64; input_pos.len()];
+    for t in input_tris {
+        let p = t.map(|v| input_pos[v as usize]);
+        let (_, len, _) = normal_and_quality(p);
+        for &v in t {
+            weight[v as usize] += len / 6.0;
+        }
+    }
+    let samples: Vec<u32> = (0..input_pos.len() as u32)
+        .filter(|&v| weight[v as usize] > 0.0 && !mesh.faces(owner[v as usize]).is_empty())
+        .collect();
+    let mut hits: Vec<Option<Hit>> = vec![None; samples.len()];
+
+
+    // The vertices that move, and their index among the unknowns.
+    let mut index = vec![u32::MAX; n];
+    let mut verts = Vec::new();
+    for v in 0..n {
+        if mesh.faces(v as u32).len() > 0 {
+            index[v] = verts.len() as u32;
+            verts.push(v as u32);
+        }
+    }
+    let m = verts.len();
+    let qw = params.quadric_weight;
+    let mut back: Vec<Option<Hit>> = vec![None; m];
+
+    for _ in 0..params.passes {
+        // Project every sample, starting from its last face (or its owner's faces).
+        hits = samples
+            .par_iter()
+            .zip(hits.par_iter())
+            .map(|(&s, last)| {
+                let p = input_pos[s as usize];
+                match last {
+                    Some(h) => project(&mesh, pos, p, &[h.tri], 8),
+                    None => project(&mesh, pos, p, mesh.faces(owner[s as usize]), 8),
+                }
+            })
+            .collect();
+
+        // Normal equations: per unknown vertex the diagonal block and the right-hand side.
+        let mut diag = vec![0.0f64; m];
+        let mut rhs = vec![[0.0f64; 3]; m];
+        let mut extra = vec![0.0f64; m];
+        for (&s, h) in samples.iter().zip(&hits) {
+            let Some(h) = h else { continue };
+            let w = weight[s as usize];
+            let t = tris[h.tri as usize];
+            let c = [0, 1, 2].map(|k| {
+                (0..3)
+                    .map(|j| h.bary[j] * pos[t[j] as usize][k])
+                    .sum::<f64>()
+            });
+            let r = sub(c, input_pos[s as usize]);
+            for j in 0..3 {
+                let i = index[t[j] as usize] as usize;
+                let b = h.bary[j];
+                diag[i] += w * b * b;
+                for k in 0..3 {
+                    rhs[i][k] -= w * b * r[k];
+                }
+            }
+        }
+        // Each decimated vertex towards its closest point on the input (walking the input from
+        // where the vertex started), weighted by a third of its faces' area.
+        if dw > 0.0 {
+            back = verts
+                .par_iter()
+                .zip(back.par_iter())
+                .map(|(&v, last)| {
+                    let p = pos[v as usize];
+                    match last {
+                        Some(h) => project(&input, input_pos, p, &[h.tri], 64),
+                        None => project(&input, input_pos, p, input.faces(v), 64),
+                    }
+                })
+                .collect();
+            let mut area = vec![0.0f64; m];
+            for t in tris {
+                let (_, len, _) = normal_and_quality(t.map(|v| pos[v as usize]));
+                for &v in t {
+                    area[index[v as usize] as usize] += len / 6.0;
+                }
+            }
+            for (i, &v) in verts.iter().enumerate() {
+                let Some(h) = back[i] else { continue };
+                let t = input_tris[h.tri as usize];
+                let q = [0, 1, 2].map(|k| {
+                    (0..3)
+                        .map(|j| h.bary[j] * input_pos[t[j] as usize][k])
+                        .sum::<f64>()
+                });
+                let r = sub(pos[v as usize], q);
+                let w = dw * area[i];
+                diag[i] += w;
+                extra[i] = w;
+                for k in 0..3 {
+                    rhs[i][k] -= w * r[k];
+                }
+            }
+        }
+        let mean_diag = diag.iter().sum::<f64>() / m.max(1) as f64;
+        let lambda: Vec<f64> = diag
+            .iter()
+            .map(|&d| params.damping * d + 1e-6 * mean_diag)
+            .collect();
+        let qmat: Vec<[[f64; 3]; 3]> = verts
+            .iter()
+            .map(|&v| quad[v as usize].matrix())
+            .collect();
+        for (i, &v) in verts.iter().enumerate() {
+            let g = quad[v as usize].half_gradient(pos[v as usize]);
+            for k in 0..3 {
+                rhs[i][k] -= qw * g[k];
+            }
+        }
+        let block = |i: usize| -> [[f64; 3]; 3] {
+            let mut b = [[0.0; 3]; 3];
+            for r in 0..3 {
+                for c in 0..3 {
+                    b[r][c] = qw * qmat[i][r][c];
+                }
+                b[r][r] += diag[i] + lambda[i];
+            }
+            b
+        };
+        let blocks: Vec<[[f64; 3]; 3]> = (0..m).map(block).collect();
+        // A x: samples couple the vertices of their face; the blocks hold the quadric and damping.
+        let apply = |x: &[[f64; 3]], out: &mut [[f64; 3]]| {
+            for (i, o) in out.iter_mut().enumerate() {
+                let (q, l) = (&qmat[i], lambda[i] + extra[i]);
+                for r in 0..3 {
+                    o[r] = qw * dot(q[r], x[i]) + l * x[i][r];
+                }
+            }
+            for (&s, h) in samples.iter().zip(&hits) {
+                let Some(h) = h else { continue };
+                let w = weight[s as usize];
+                let t = tris[h.tri as usize];
+                let ix = t.map(|v| index[v as usize] as usize);
+                let c = [0, 1, 2].map(|k| (0..3).map(|j| h.bary[j] * x[ix[j]][k]).sum::<f64>());
+                for j in 0..3 {
+                    let b = w * h.bary[j];
+                    for k in 0..3 {
+                        out[ix[j]][k] += b * c[k];
+                    }
+                }
+            }
+        };
+        let precondition = |r: &[[f64; 3]]| -> Vec<[f64; 3]> {
+            r.iter()
+                .zip(&blocks)
+                .map(|(r, b)| solve3(b, *r))
+                .collect()
+        };
+        let vdot = |a: &[[f64; 3]], b: &[[f64; 3]]| a.iter().zip(b).map(|(x, y)| dot(*x, *y)).sum::<f64>();
+        // Preconditioned conjugate gradients from zero.
+        let mut x = vec![[0.0f64; 3]; m];
+        let mut r = rhs.clone();
+        let mut z = precondition(&r);
+        let mut p = z.clone();
+        let mut rz = vdot(&r, &z);
+        let mut ap = vec![[0.0f64; 3]; m];
+        for _ in 0..params.cg_iterations {
+            if !(rz > 0.0) {
+                break;
+            }
+            apply(&p, &mut ap);
+            let pap = vdot(&p, &ap);
+            if !(pap > 0.0) {
+                break;
+            }
+            let alpha = rz / pap;
+            for i in 0..m {
+                for k in 0..3 {
+                    x[i][k] += alpha * p[i][k];
+                    r[i][k] -= alpha * ap[i][k];
+                }
+            }
+            z = precondition(&r);
+            let rz_new = vdot(&r, &z);
+            let beta = rz_new / rz;
+            rz = rz_new;
+            for i in 0..m {
+                for k in 0..3 {
+                    p[i][k] = z[i][k] + beta * p[i][k];
+                }
+            }
+        }
+
+        // Move, then take back the moves of any face that would fold or become a needle.
+        let old: Vec<[f64; 3]> = verts.iter().map(|&v| pos[v as usize]).collect();
+        for (i, &v) in verts.iter().enumerate() {
+            if x[i].iter().all(|c| c.is_finite()) {
+                let p = &mut pos[v as usize];
+                for k in 0..3 {
+                    p[k] += x[i][k];
+                }
+            }
+        }
+        let before: Vec<([f64; 3], f64, f64)> = tris
+            .iter()
+            .map(|t| {
+                normal_and_quality(t.map(|v| old[index[v as usize] as usize]))
+            })
+            .collect();
+        loop {
+            let mut reverted = false;
+            for (t, &(n0, l0, q0)) in tris.iter().zip(&before) {
+                let (n1, l1, q1) = normal_and_quality(t.map(|v| pos[v as usize]));
+                let bad = (l0 > 0.0 && dot(n0, n1) < MIN_FACE_COS * l0 * l1)
+                    || (q1 < MIN_QUALITY && q1 < q0);
+                if bad {
+                    for &v in t {
+                        let o = old[index[v as usize] as usize];
+                        if pos[v as usize] != o {
+                            pos[v as usize] = o;
+                            reverted = true;
+                        }
+                    }
+                }
+            }
+            if !reverted {
+                break;
+            }
+        }
+    }
+}
