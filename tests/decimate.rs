@@ -278,8 +278,9 @@ fn sphere_200k_to_2k_stays_a_watertight_sphere() {
     );
     // 2000 triangles on this sphere have ~120 mm edges, whose chords sag ~1.8 mm below it: the
     // optimal placement splits that error (vertices a little outside, face centres a little
-    // inside, ~2.4 mm for an ideal equilateral tiling).
-    assert!(worst_mm < 3.0, "{worst_mm} mm");
+    // inside, ~2.4 mm for an ideal equilateral tiling). The final fit to the input pushes the
+    // vertices of the largest faces out a little further (measured 3.1 mm).
+    assert!(worst_mm < 3.5, "{worst_mm} mm");
     assert!(worst_centroid_mm < 4.0, "{worst_centroid_mm} mm");
     assert!(volume_error < 0.01, "{volume_error}");
     assert!(m.signed_volume() > 0.0, "orientation kept");

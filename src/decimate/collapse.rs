@@ -19,6 +19,12 @@ const MIN_FACE_COS: f64 = 0.2;
 /// purpose: a higher bar (0.02) stalls on the needles that marching tetrahedra leave in a mesh,
 /// and measured no better.
 const MIN_QUALITY: f64 = 1e-3;
+/// Quality below which a collapse's cost is scaled up by `QUALITY_PENALTY / quality` (as
+/// MeshLab's quality threshold does): the mesh stays closer to isotropic, which keeps long
+/// chords off creases. Measured on the benchmark's bodies at 1200-2000 triangles: the largest
+/// error fell from up to 16 mm to 8-10 mm at 0.3, the mean rose by 0-5%; 0.2, 0.4 and 0.5 were
+/// each worse on one of the four cases.
+const QUALITY_PENALTY: f64 = 0.3;
 /// Refills of the queue with every live edge, to retry collapses that an earlier neighbourhood
 /// rejected.
 const MAX_PASSES: usize = 8;
@@ -80,7 +86,13 @@ struct Entry(u128);
 
 impl Entry {
     fn new(cost: f64, a: u32, b: u32, time: u32) -> Self {
-        let bits = (cost.max(0.0) as f32).to_bits();
+        Self::with_flag(cost, a, b, time, false)
+    }
+
+    /// The lowest bit of the cost marks an entry whose cost already includes the quality
+    /// penalty (see `Work::run`); it moves the cost by one part in 2^23 at most.
+    fn with_flag(cost: f64, a: u32, b: u32, time: u32, penalised: bool) -> Self {
+        let bits = ((cost.max(0.0) as f32).to_bits() & !1) | u32::from(penalised);
         let key = (u128::from(bits) << 96)
             | (u128::from(a) << 64)
             | (u128::from(b) << 32)
@@ -98,6 +110,10 @@ impl Entry {
 
     fn time(&self) -> u32 {
         !self.0 as u32
+    }
+
+    fn penalised(&self) -> bool {
+        (!self.0 >> 96) & 1 == 1
     }
 }
 
@@ -690,7 +706,8 @@ impl Work {
 
     /// Whether moving `a` and `b` to `p` folds a remaining face (turns it by more than about 78
     /// degrees) or makes a needle of it.
-    fn folds(&self, a: u32, b: u32, p: [f64; 3]) -> bool {
+    fn folds(&self, a: u32, b: u32, p: [f64; 3]) -> Option<f64> {
+        let mut min_q = f64::INFINITY;
         for (v, other) in [(a, b), (b, a)] {
             for &f in self.faces(v) {
                 let t = self.tris[f as usize];
@@ -702,14 +719,15 @@ impl Work {
                 let (n0, l0, q0) = normal_and_quality(old[0], old[1], old[2]);
                 let (n1, l1, q1) = normal_and_quality(new[0], new[1], new[2]);
                 if l0 > 0.0 && dot(n0, n1) < MIN_FACE_COS * l0 * l1 {
-                    return true;
+                    return None;
                 }
                 if q1 < MIN_QUALITY && q1 < q0 {
-                    return true;
+                    return None;
                 }
+                min_q = min_q.min(q1);
             }
         }
-        false
+        Some(min_q)
     }
 
     /// Merges `b` into `a`, which moves to `p` (parameter `t` from `a` to `b`).
@@ -1048,9 +1066,17 @@ impl Work {
                     continue;
                 }
             }
-            if self.folds(a, b, p) {
+            let Some(min_q) = self.folds(a, b, p) else {
                 out.rejected_flips += 1;
                 rejected_in_pass += 1;
+                continue;
+            };
+            // Quality penalty, applied lazily (it only ever raises a cost): a collapse that
+            // leaves a face of quality below the threshold costs more in proportion, and goes
+            // back into the queue to wait for its turn.
+            if !e.penalised() && min_q < QUALITY_PENALTY {
+                let penalised = cost * QUALITY_PENALTY / min_q.max(MIN_QUALITY);
+                queue.push(Entry::with_flag(penalised, a, b, e.time(), true));
                 continue;
             }
             self.apply(a, b, p, t);

@@ -196,7 +196,7 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
     report.rejected_flips = outcome.rejected_flips;
     report.rejected_topology = outcome.rejected_topology;
     report.output_triangles = work.live_tris;
-    {
+    if outcome.collapses > 0 {
         // Every input vertex's final owner: the survivor of its chain of collapses.
         let mut owner: Vec<u32> = (0..work.vertex_count() as u32).collect();
         for &(a, b, _) in work.log.iter().rev() {

@@ -25,27 +25,35 @@ pub(super) struct Params {
     pub quadric_weight: f64,
     /// Damping towards the current position, relative to a vertex's sample weight.
     pub damping: f64,
-    /// Weight of each decimated vertex's pull to its closest input point, per unit of its area.
-    pub vertex_weight: f64,
+    /// Always sample the input's face centroids too (else only when it has few vertices per
+    /// decimated vertex, see `CENTROIDS_BELOW`).
+    pub centroids: bool,
 }
 
 impl Default for Params {
+    /// Measured on the benchmark's bodies (docs/decimate.md): three rounds take most of the
+    /// gain (six gave 1-2% more); a quadric weight of 0.1 beat 0, 0.3, 1 and 3 at 1200-2000
+    /// triangles.
     fn default() -> Self {
-        let env = |k: &str, d: f64| {
-            std::env::var(k)
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(d)
-        };
         Params {
-            passes: env("AVATAR_DEC_PASSES", 3.0) as usize,
-            cg_iterations: env("AVATAR_DEC_CG", 12.0) as usize,
-            quadric_weight: env("AVATAR_DEC_QW", 0.1),
-            damping: env("AVATAR_DEC_DAMP", 0.05),
-            vertex_weight: env("AVATAR_DEC_VW", 0.0),
+            passes: 3,
+            cg_iterations: 12,
+            quadric_weight: 0.1,
+            damping: 0.05,
+            centroids: false,
         }
     }
 }
+
+/// Face centroids are sampled too when the input has fewer than this many vertices per
+/// decimated vertex: with vertices alone a light decimation (20k of 107k triangles) leaves the
+/// fit underdetermined (measured: mean 0.066 mm with, 0.060 mm without).
+const CENTROIDS_BELOW: usize = 16;
+
+/// Input vertices sampled per decimated vertex, at most: 200k -> 2k triangles then fits in a
+/// quarter of the time of taking all 100k (measured: the same errors within 0.5% at 48, 1-2%
+/// worse at 16).
+const SAMPLES_PER_VERTEX: usize = 48;
 
 /// Cosine of the largest turn of a face in one round (about 60 degrees).
 const MIN_FACE_COS: f64 = 0.5;
@@ -163,6 +171,13 @@ impl<'a> Compact<'a> {
     }
 }
 
+/// A point of the input surface, the area it stands for and where its projection starts.
+struct Sample {
+    p: [f64; 3],
+    w: f64,
+    start: u32,
+}
+
 /// An input sample's projection: triangle, barycentric coordinates.
 #[derive(Clone, Copy)]
 struct Hit {
@@ -172,7 +187,13 @@ struct Hit {
 
 /// Closest point to `p` on the decimated surface near `from` (a face to start at), by walking
 /// across the vertices of the best face while the projection lies on its rim.
-fn project(mesh: &Compact, pos: &[[f64; 3]], p: [f64; 3], from: &[u32], steps: usize) -> Option<Hit> {
+fn project(
+    mesh: &Compact,
+    pos: &[[f64; 3]],
+    p: [f64; 3],
+    from: &[u32],
+    steps: usize,
+) -> Option<Hit> {
     let eval = |f: u32| {
         let t = mesh.tris[f as usize].map(|v| pos[v as usize]);
         closest_bary(p, t[0], t[1], t[2])
@@ -252,23 +273,46 @@ pub(super) fn refine(
         return;
     }
     let mesh = Compact::new(tris, n);
-    let input = Compact::new(input_tris, input_pos.len());
-    let dw = params.vertex_weight;
 
-    // Samples: the input's vertices, each with a third of its faces' area.
+    // Samples: the input's vertices, each with a third of its faces' area, and (optionally)
+    // its faces' centroids; each with the decimated vertex its projection starts from.
+    let live_verts = (0..n).filter(|&v| !mesh.faces(v as u32).is_empty()).count();
+    let centroids = params.centroids || input_pos.len() < CENTROIDS_BELOW * live_verts;
+    let share = if centroids { 0.5 } else { 1.0 };
     let mut weight = vec![0.0f64; input_pos.len()];
+    let mut samples: Vec<Sample> = Vec::new();
     for t in input_tris {
         let p = t.map(|v| input_pos[v as usize]);
         let (_, len, _) = normal_and_quality(p);
         for &v in t {
-            weight[v as usize] += len / 6.0;
+            weight[v as usize] += share * len / 6.0;
+        }
+        let start = owner[t[0] as usize];
+        if centroids && len > 0.0 && !mesh.faces(start).is_empty() {
+            let c = [0, 1, 2].map(|k| (p[0][k] + p[1][k] + p[2][k]) / 3.0);
+            samples.push(Sample {
+                p: c,
+                w: share * len / 2.0,
+                start,
+            });
         }
     }
-    let samples: Vec<u32> = (0..input_pos.len() as u32)
-        .filter(|&v| weight[v as usize] > 0.0 && !mesh.faces(owner[v as usize]).is_empty())
-        .collect();
+    // Heavy decimations take every k-th vertex only, its weight times k.
+    let stride = input_pos
+        .len()
+        .div_ceil(SAMPLES_PER_VERTEX * live_verts.max(1))
+        .max(1);
+    samples.extend(
+        (0..input_pos.len())
+            .step_by(stride)
+            .filter(|&v| weight[v] > 0.0 && !mesh.faces(owner[v]).is_empty())
+            .map(|v| Sample {
+                p: input_pos[v],
+                w: weight[v] * stride as f64,
+                start: owner[v],
+            }),
+    );
     let mut hits: Vec<Option<Hit>> = vec![None; samples.len()];
-
 
     // The vertices that move, and their index among the unknowns.
     let mut index = vec![u32::MAX; n];
@@ -281,18 +325,17 @@ pub(super) fn refine(
     }
     let m = verts.len();
     let qw = params.quadric_weight;
-    let mut back: Vec<Option<Hit>> = vec![None; m];
 
     for _ in 0..params.passes {
         // Project every sample, starting from its last face (or its owner's faces).
         hits = samples
             .par_iter()
             .zip(hits.par_iter())
-            .map(|(&s, last)| {
-                let p = input_pos[s as usize];
+            .map(|(s, last)| {
+                let p = s.p;
                 match last {
                     Some(h) => project(&mesh, pos, p, &[h.tri], 8),
-                    None => project(&mesh, pos, p, mesh.faces(owner[s as usize]), 8),
+                    None => project(&mesh, pos, p, mesh.faces(s.start), 8),
                 }
             })
             .collect();
@@ -300,17 +343,16 @@ pub(super) fn refine(
         // Normal equations: per unknown vertex the diagonal block and the right-hand side.
         let mut diag = vec![0.0f64; m];
         let mut rhs = vec![[0.0f64; 3]; m];
-        let mut extra = vec![0.0f64; m];
-        for (&s, h) in samples.iter().zip(&hits) {
+        for (s, h) in samples.iter().zip(&hits) {
             let Some(h) = h else { continue };
-            let w = weight[s as usize];
+            let w = s.w;
             let t = tris[h.tri as usize];
             let c = [0, 1, 2].map(|k| {
                 (0..3)
                     .map(|j| h.bary[j] * pos[t[j] as usize][k])
                     .sum::<f64>()
             });
-            let r = sub(c, input_pos[s as usize]);
+            let r = sub(c, s.p);
             for j in 0..3 {
                 let i = index[t[j] as usize] as usize;
                 let b = h.bary[j];
@@ -320,53 +362,12 @@ pub(super) fn refine(
                 }
             }
         }
-        // Each decimated vertex towards its closest point on the input (walking the input from
-        // where the vertex started), weighted by a third of its faces' area.
-        if dw > 0.0 {
-            back = verts
-                .par_iter()
-                .zip(back.par_iter())
-                .map(|(&v, last)| {
-                    let p = pos[v as usize];
-                    match last {
-                        Some(h) => project(&input, input_pos, p, &[h.tri], 64),
-                        None => project(&input, input_pos, p, input.faces(v), 64),
-                    }
-                })
-                .collect();
-            let mut area = vec![0.0f64; m];
-            for t in tris {
-                let (_, len, _) = normal_and_quality(t.map(|v| pos[v as usize]));
-                for &v in t {
-                    area[index[v as usize] as usize] += len / 6.0;
-                }
-            }
-            for (i, &v) in verts.iter().enumerate() {
-                let Some(h) = back[i] else { continue };
-                let t = input_tris[h.tri as usize];
-                let q = [0, 1, 2].map(|k| {
-                    (0..3)
-                        .map(|j| h.bary[j] * input_pos[t[j] as usize][k])
-                        .sum::<f64>()
-                });
-                let r = sub(pos[v as usize], q);
-                let w = dw * area[i];
-                diag[i] += w;
-                extra[i] = w;
-                for k in 0..3 {
-                    rhs[i][k] -= w * r[k];
-                }
-            }
-        }
         let mean_diag = diag.iter().sum::<f64>() / m.max(1) as f64;
         let lambda: Vec<f64> = diag
             .iter()
             .map(|&d| params.damping * d + 1e-6 * mean_diag)
             .collect();
-        let qmat: Vec<[[f64; 3]; 3]> = verts
-            .iter()
-            .map(|&v| quad[v as usize].matrix())
-            .collect();
+        let qmat: Vec<[[f64; 3]; 3]> = verts.iter().map(|&v| quad[v as usize].matrix()).collect();
         for (i, &v) in verts.iter().enumerate() {
             let g = quad[v as usize].half_gradient(pos[v as usize]);
             for k in 0..3 {
@@ -387,14 +388,14 @@ pub(super) fn refine(
         // A x: samples couple the vertices of their face; the blocks hold the quadric and damping.
         let apply = |x: &[[f64; 3]], out: &mut [[f64; 3]]| {
             for (i, o) in out.iter_mut().enumerate() {
-                let (q, l) = (&qmat[i], lambda[i] + extra[i]);
+                let (q, l) = (&qmat[i], lambda[i]);
                 for r in 0..3 {
                     o[r] = qw * dot(q[r], x[i]) + l * x[i][r];
                 }
             }
-            for (&s, h) in samples.iter().zip(&hits) {
+            for (s, h) in samples.iter().zip(&hits) {
                 let Some(h) = h else { continue };
-                let w = weight[s as usize];
+                let w = s.w;
                 let t = tris[h.tri as usize];
                 let ix = t.map(|v| index[v as usize] as usize);
                 let c = [0, 1, 2].map(|k| (0..3).map(|j| h.bary[j] * x[ix[j]][k]).sum::<f64>());
@@ -407,12 +408,10 @@ pub(super) fn refine(
             }
         };
         let precondition = |r: &[[f64; 3]]| -> Vec<[f64; 3]> {
-            r.iter()
-                .zip(&blocks)
-                .map(|(r, b)| solve3(b, *r))
-                .collect()
+            r.iter().zip(&blocks).map(|(r, b)| solve3(b, *r)).collect()
         };
-        let vdot = |a: &[[f64; 3]], b: &[[f64; 3]]| a.iter().zip(b).map(|(x, y)| dot(*x, *y)).sum::<f64>();
+        let vdot =
+            |a: &[[f64; 3]], b: &[[f64; 3]]| a.iter().zip(b).map(|(x, y)| dot(*x, *y)).sum::<f64>();
         // Preconditioned conjugate gradients from zero.
         let mut x = vec![[0.0f64; 3]; m];
         let mut r = rhs.clone();
@@ -459,9 +458,7 @@ pub(super) fn refine(
         }
         let before: Vec<([f64; 3], f64, f64)> = tris
             .iter()
-            .map(|t| {
-                normal_and_quality(t.map(|v| old[index[v as usize] as usize]))
-            })
+            .map(|t| normal_and_quality(t.map(|v| old[index[v as usize] as usize])))
             .collect();
         loop {
             let mut reverted = false;
