@@ -242,7 +242,7 @@ fn solve3(m: &[[f64; 3]; 3], r: [f64; 3]) -> [f64; 3] {
     let c01 = m[0][2] * m[2][1] - m[0][1] * m[2][2];
     let c02 = m[0][1] * m[1][2] - m[0][2] * m[1][1];
     let det = m[0][0] * c00 + m[1][0] * c01 + m[2][0] * c02;
-    if !(det.abs() > 1e-300) {
+    if det.is_nan() || det.abs() <= 1e-300 {
         return [0.0; 3];
     }
     let c11 = m[0][0] * m[2][2] - m[0][2] * m[2][0];
@@ -317,9 +317,9 @@ pub(super) fn refine(
     // The vertices that move, and their index among the unknowns.
     let mut index = vec![u32::MAX; n];
     let mut verts = Vec::new();
-    for v in 0..n {
-        if mesh.faces(v as u32).len() > 0 {
-            index[v] = verts.len() as u32;
+    for (v, slot) in index.iter_mut().enumerate() {
+        if !mesh.faces(v as u32).is_empty() {
+            *slot = verts.len() as u32;
             verts.push(v as u32);
         }
     }
@@ -420,12 +420,12 @@ pub(super) fn refine(
         let mut rz = vdot(&r, &z);
         let mut ap = vec![[0.0f64; 3]; m];
         for _ in 0..params.cg_iterations {
-            if !(rz > 0.0) {
+            if rz.is_nan() || rz <= 0.0 {
                 break;
             }
             apply(&p, &mut ap);
             let pap = vdot(&p, &ap);
-            if !(pap > 0.0) {
+            if pap.is_nan() || pap <= 0.0 {
                 break;
             }
             let alpha = rz / pap;
