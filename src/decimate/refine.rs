@@ -46,9 +46,10 @@ impl Default for Params {
 }
 
 /// Face centroids are sampled too when the input has fewer than this many vertices per
-/// decimated vertex: with vertices alone a light decimation (20k of 107k triangles) leaves the
-/// fit underdetermined (measured: mean 0.066 mm with, 0.060 mm without).
-const CENTROIDS_BELOW: usize = 16;
+/// decimated vertex: with vertices alone a light decimation (20k of 107k triangles, 5 per
+/// vertex) leaves the fit underdetermined (measured: mean 0.066 mm without, 0.060 mm with). At
+/// 10 per vertex (20k of 200k) they gained 2% and cost a third more time, so not there.
+const CENTROIDS_BELOW: usize = 8;
 
 /// Input vertices sampled per decimated vertex, at most: 200k -> 2k triangles then fits in a
 /// quarter of the time of taking all 100k (measured: the same errors within 0.5% at 48, 1-2%
