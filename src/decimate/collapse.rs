@@ -210,15 +210,15 @@ pub(super) struct Work {
     scratch: [Vec<u32>; 2],
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+pub(super) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+pub(super) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+pub(super) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [
         a[1] * b[2] - a[2] * b[1],
         a[2] * b[0] - a[0] * b[2],
@@ -235,7 +235,7 @@ fn lerp(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
 }
 
 /// Twice the area vector, its length and the quality of a triangle.
-fn normal_and_quality(p0: [f64; 3], p1: [f64; 3], p2: [f64; 3]) -> ([f64; 3], f64, f64) {
+pub(super) fn normal_and_quality(p0: [f64; 3], p1: [f64; 3], p2: [f64; 3]) -> ([f64; 3], f64, f64) {
     let (e0, e1, e2) = (sub(p1, p0), sub(p2, p1), sub(p0, p2));
     let n = cross(e0, sub(p2, p0));
     let len = dot(n, n).sqrt();

@@ -11,6 +11,7 @@
 //! (conjugate gradients, block-Jacobi preconditioned); a move that would turn a face by more
 //! than the collapse loop allows, or make a needle of it, is taken back.
 
+use super::collapse::{dot, normal_and_quality, sub};
 use super::quadric::Quadric;
 use rayon::prelude::*;
 
@@ -59,32 +60,6 @@ const SAMPLES_PER_VERTEX: usize = 48;
 /// Cosine of the largest turn of a face in one round (about 60 degrees).
 const MIN_FACE_COS: f64 = 0.5;
 const MIN_QUALITY: f64 = 1e-3;
-const TWO_SQRT3: f64 = 3.464_101_615_137_754_6;
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn normal_and_quality(p: [[f64; 3]; 3]) -> ([f64; 3], f64, f64) {
-    let (e0, e1, e2) = (sub(p[1], p[0]), sub(p[2], p[1]), sub(p[0], p[2]));
-    let n = cross(e0, sub(p[2], p[0]));
-    let len = dot(n, n).sqrt();
-    let l2 = dot(e0, e0) + dot(e1, e1) + dot(e2, e2);
-    let q = if l2 > 0.0 { TWO_SQRT3 * len / l2 } else { 0.0 };
-    (n, len, q)
-}
 
 /// Barycentric coordinates of the point of triangle `abc` closest to `p` (Ericson, Real-Time
 /// Collision Detection 5.1.5) and its squared distance.
@@ -284,7 +259,7 @@ pub(super) fn refine(
     let mut samples: Vec<Sample> = Vec::new();
     for t in input_tris {
         let p = t.map(|v| input_pos[v as usize]);
-        let (_, len, _) = normal_and_quality(p);
+        let (_, len, _) = normal_and_quality(p[0], p[1], p[2]);
         for &v in t {
             weight[v as usize] += share * len / 6.0;
         }
@@ -459,12 +434,16 @@ pub(super) fn refine(
         }
         let before: Vec<([f64; 3], f64, f64)> = tris
             .iter()
-            .map(|t| normal_and_quality(t.map(|v| old[index[v as usize] as usize])))
+            .map(|t| {
+                let p = t.map(|v| old[index[v as usize] as usize]);
+                normal_and_quality(p[0], p[1], p[2])
+            })
             .collect();
         loop {
             let mut reverted = false;
             for (t, &(n0, l0, q0)) in tris.iter().zip(&before) {
-                let (n1, l1, q1) = normal_and_quality(t.map(|v| pos[v as usize]));
+                let p = t.map(|v| pos[v as usize]);
+                let (n1, l1, q1) = normal_and_quality(p[0], p[1], p[2]);
                 let bad = (l0 > 0.0 && dot(n0, n1) < MIN_FACE_COS * l0 * l1)
                     || (q1 < MIN_QUALITY && q1 < q0);
                 if bad {
