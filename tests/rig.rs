@@ -2,6 +2,8 @@
 //! person's template: joint placement, weights, posed surfaces, the CLI's outputs and bad input.
 //! `bench_presets` (ignored; `pipeline/bench-rig`) gives the figures of `docs/rig.md`.
 
+mod common;
+
 use avatar::body::builtin::{BodyField, BuildOptions, Preset, Style};
 use avatar::body::human::{JOINT_NAMES, Pose, PoseMap};
 use avatar::body::pose::{ANGLE_LIMITS, ANGLE_NAMES, EVAL_JOINTS};
@@ -13,7 +15,7 @@ use avatar::rig::{RigOptions, Rigged, Template, rig};
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 use std::time::Instant;
 
@@ -336,53 +338,8 @@ fn fails(args: &[&str], what: &str) -> String {
     stderr
 }
 
-/// The Khronos validator's node module, if installed (as `tests/io/glb_obj.rs` finds it).
-fn gltf_validator() -> Option<PathBuf> {
-    let path = match std::env::var_os("AVATAR_GLTF_VALIDATOR") {
-        Some(p) => PathBuf::from(p),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/tools/node_modules/gltf-validator"),
-    };
-    let path = std::path::absolute(&path).ok()?;
-    let node_runs = Command::new("node")
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success());
-    (path.exists() && node_runs).then_some(path)
-}
-
-const VALIDATE_JS: &str = r#"
-const validator = require(process.argv[1]);
-const fs = require('fs');
-validator
-  .validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])),
-                 { writeTimestamp: false, maxIssues: 0 })
-  .then((report) => console.log(JSON.stringify(report)))
-  .catch((error) => { console.error('validation failed: ' + error); process.exit(2); });
-"#;
-
 fn khronos_issues(file: &Path) -> Option<(u64, u64, String)> {
-    let Some(validator) = gltf_validator() else {
-        if std::env::var_os("CI").is_some() {
-            panic!(
-                "the Khronos glTF validator is required on CI (npm install --prefix .ci/tools gltf-validator)"
-            );
-        }
-        println!("skipping the Khronos validator: not installed");
-        return None;
-    };
-    let out = Command::new("node")
-        .arg("-e")
-        .arg(VALIDATE_JS)
-        .arg(&validator)
-        .arg(file)
-        .output()
-        .expect("run node");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let report = common::gltf::validate(file)?;
     let issues = &report["issues"];
     Some((
         issues["numErrors"].as_u64().unwrap(),

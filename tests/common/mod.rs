@@ -29,4 +29,5 @@ pub fn fails(args: &[&str], name: &str) -> String {
     stderr
 }
 
+pub mod gltf;
 pub mod tracking;

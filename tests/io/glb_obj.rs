@@ -7,8 +7,6 @@ use avatar::mesh::Mesh;
 use nalgebra::{Matrix4, Point3, Rotation3, Vector3};
 use serde_json::{Value, json};
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
-use std::process::Command;
 
 fn err_text<T: std::fmt::Debug>(r: anyhow::Result<T>) -> String {
     format!("{:#}", r.expect_err("expected an error"))
@@ -801,62 +799,8 @@ fn obj_survives_mutated_text() {
 // The Khronos glTF validator
 // ---------------------------------------------------------------------------------------------
 
-/// The validator's node module, if installed and `node` runs.
-fn gltf_validator() -> Option<PathBuf> {
-    let path = match std::env::var_os("AVATAR_GLTF_VALIDATOR") {
-        Some(p) => PathBuf::from(p),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/tools/node_modules/gltf-validator"),
-    };
-    // `require` resolves a relative name as a package, not a path.
-    let path = std::path::absolute(&path).ok()?;
-    let node_runs = Command::new("node")
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success());
-    (path.exists() && node_runs).then_some(path)
-}
-
-const VALIDATE_JS: &str = r#"
-const validator = require(process.argv[1]);
-const fs = require('fs');
-validator
-  .validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])),
-                 { writeTimestamp: false, maxIssues: 0 })
-  .then((report) => console.log(JSON.stringify(report)))
-  .catch((error) => { console.error('validation failed: ' + error); process.exit(2); });
-"#;
-
-fn validate_with_khronos(validator: &Path, file: &Path) -> Value {
-    let out = Command::new("node")
-        .arg("-e")
-        .arg(VALIDATE_JS)
-        .arg(validator)
-        .arg(file)
-        .output()
-        .expect("run node");
-    assert!(
-        out.status.success(),
-        "validator on {}: {}",
-        file.display(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("validator report is JSON")
-}
-
 #[test]
 fn khronos_validator_accepts_what_we_write() {
-    let Some(validator) = gltf_validator() else {
-        if std::env::var_os("CI").is_some() {
-            panic!(
-                "the Khronos glTF validator is required on CI: run `npm install --prefix .ci/tools \
-                 gltf-validator` (or set AVATAR_GLTF_VALIDATOR to its module path)"
-            );
-        }
-        println!(
-            "skipping: gltf-validator not installed (run npm install --prefix .ci/tools gltf-validator)"
-        );
-        return;
-    };
     let dir = tempfile::tempdir().unwrap();
     let mut plain = dressed_cuboid();
     plain.normals = None;
@@ -869,7 +813,9 @@ fn khronos_validator_accepts_what_we_write() {
     for (name, model) in cases {
         let path = dir.path().join(name);
         glb::write(&path, &model).unwrap();
-        let report = validate_with_khronos(&validator, &path);
+        let Some(report) = crate::common::gltf::validate(&path) else {
+            return;
+        };
         let issues = &report["issues"];
         let messages: Vec<String> = issues["messages"]
             .as_array()

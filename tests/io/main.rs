@@ -1,5 +1,8 @@
 //! Integration tests of the file formats (`src/io/`): round trips and hostile input.
 
+#[path = "../common/mod.rs"]
+mod common;
+
 mod binary_models;
 mod glb_obj;
 mod sequence;
