@@ -251,8 +251,8 @@ struct Demo<'a> {
 /// What the scan stage hands on.
 struct Scanned {
     mesh: Mesh,
-    /// Avatar frame to the view-0 camera frame.
-    avatar_to_camera: Matrix4<f32>,
+    /// The filmed body's evaluation joints by name, in the avatar frame (the scan's frame).
+    truth_joints: Vec<(String, nalgebra::Point3<f32>)>,
 }
 
 impl Demo<'_> {
@@ -351,6 +351,12 @@ impl Demo<'_> {
             .ok_or_else(|| anyhow!("{}: no groundTruth.ply", folder.dir.display()))?;
         let mut truth = crate::io::model::load(&truth_path)?.mesh;
         transform(&mut truth, &camera_to_avatar);
+        let truth_joints = folder
+            .ground_truth_joints()?
+            .unwrap_or_default()
+            .into_iter()
+            .map(|(n, p)| (n, camera_to_avatar.transform_point(&p)))
+            .collect();
 
         // Chamfer distance both ways, on points spread evenly over each surface.
         let (to_truth, to_scan) = rayon::join(
@@ -427,14 +433,7 @@ impl Demo<'_> {
         for w in &r.warnings {
             self.report.warn(&format!("scan: {w}"));
         }
-        Ok((
-            Scanned {
-                mesh,
-                avatar_to_camera,
-            },
-            line,
-            section,
-        ))
+        Ok((Scanned { mesh, truth_joints }, line, section))
     }
 
     fn rig(&mut self, scanned: &Scanned) -> Result<(Model, String, Section)> {
@@ -450,21 +449,13 @@ impl Demo<'_> {
             self.report.warn(&format!("rig: {w}"));
         }
         // The joints against the filmed body's, in the avatar frame.
-        let folder = ScanFolder::open(&self.layout.scan_dir())?;
-        let camera_to_avatar = scanned
-            .avatar_to_camera
-            .try_inverse()
-            .ok_or_else(|| anyhow!("the scan's avatar-to-camera transform is singular"))?;
         let mut rows = Vec::new();
         let mut errors = Vec::new();
-        if let Some(truth) = folder.ground_truth_joints()? {
-            for (name, p) in rigged.eval_joints() {
-                if let Some((_, t)) = truth.iter().find(|(n, _)| *n == name) {
-                    let t = camera_to_avatar.transform_point(t);
-                    let e = (p - t).norm();
-                    errors.push(e);
-                    rows.push(vec![name.clone(), format!("{e:.1}")]);
-                }
+        for (name, p) in rigged.eval_joints() {
+            if let Some((_, t)) = scanned.truth_joints.iter().find(|(n, _)| *n == name) {
+                let e = (p - t).norm();
+                errors.push(e);
+                rows.push(vec![name.clone(), format!("{e:.1}")]);
             }
         }
         let mean = errors.iter().sum::<f32>() / errors.len().max(1) as f32;
