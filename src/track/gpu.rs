@@ -41,7 +41,6 @@ impl Device {
 pub struct GpuScorer {
     gpu: Option<GpuRenderer>,
     cpu: CpuScorer,
-    depth: Vec<f32>,
     class: Vec<u32>,
     records: Vec<TileSums>,
     failure: Option<String>,
@@ -63,7 +62,6 @@ impl GpuScorer {
         Ok(GpuScorer {
             gpu: Some(GpuRenderer::new(context, model)?),
             cpu: CpuScorer::new(model, blend)?,
-            depth: Vec::new(),
             class: Vec::new(),
             records: Vec::new(),
             failure: None,
@@ -105,14 +103,13 @@ impl DepthScorer for GpuScorer {
         joints: &mut [EvalJoints],
     ) {
         if let Some(gpu) = &mut self.gpu {
-            self.depth.clone_from(&target.depth_mm);
             self.class.clear();
             self.class
                 .extend(target.class.iter().map(|&c| class_code(c)));
             self.records.resize(poses.len(), TileSums::default());
             let observed = ObservedTile {
                 view: &target.view,
-                depth_mm: &self.depth,
+                depth_mm: &target.depth_mm,
                 class: &self.class,
                 clamp_mm,
             };
