@@ -34,6 +34,9 @@ import subprocess
 import sys
 import time
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from doc_section import replace_section  # noqa: E402
+
 
 def targets_arg(text):
     return [int(t) for t in text.split(",") if t.strip()]
@@ -379,17 +382,7 @@ def run_report(args):
 
 
 def write_section(doc, section):
-    text = open(doc).read() if os.path.exists(doc) else "# Benchmarks\n\n"
-    pattern = re.compile(r"^## Decimation\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(text):
-        text = pattern.sub(lambda _: section + "\n", text, count=1)
-    else:
-        text = text.rstrip("\n") + "\n\n" + section
-    text = text.rstrip("\n") + "\n"
-    tmp = doc + ".tmp"
-    with open(tmp, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, doc)
+    replace_section(doc, "Decimation", section)
     print(f"rewrote the Decimation section of {doc}", file=sys.stderr)
 
 

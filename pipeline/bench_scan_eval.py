@@ -27,6 +27,9 @@ import sys
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from doc_section import replace_section  # noqa: E402
+
 TRUE_TURN_DEG = 90.0
 
 
@@ -283,17 +286,7 @@ same `avatar synth scan` inputs (sensor noise on, {args.frames} frames a view, s
 {table}
 """
     doc = args.doc
-    text = open(doc, encoding="utf-8").read() if os.path.exists(doc) else "# Benchmarks\n"
-    pat = re.compile(r"^## Scanning\n.*?(?=^## |\Z)", re.S | re.M)
-    if pat.search(text):
-        text = pat.sub(lambda _: section + "\n", text, count=1)
-    else:
-        text = text.rstrip("\n") + "\n\n" + section
-    text = text.rstrip("\n") + "\n"
-    tmp = doc + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, doc)
+    replace_section(doc, "Scanning", section)
     print(f"rewrote the Scanning section of {doc}", file=sys.stderr)
 
 

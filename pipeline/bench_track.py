@@ -2,7 +2,10 @@
 """Tables of pipeline/bench-track: reads every run's summary.json under WORK/runs/SEQ/NAME and
 prints (and optionally writes into docs/benchmarks.md) the tracking figures against issue 8's
 targets and the method's own numbers. Standard library only."""
-import argparse, datetime, json, os, platform, re, subprocess, sys
+import argparse, datetime, json, os, platform, subprocess, sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from doc_section import replace_section  # noqa: E402
 
 METHOD = "the method's figures on its own synthetic data: hybrid 67.3 / 75.6 mm, joints only 98.9 / 98.7 mm, depth only 140.2 / 152.1 mm"
 
@@ -122,17 +125,7 @@ def main():
     text = "\n".join(out) + "\n"
     print(text)
     if a.doc:
-        doc = open(a.doc).read() if os.path.exists(a.doc) else "# Benchmarks\n"
-        pat = re.compile(r"^## Tracking\n.*?(?=^## |\Z)", re.S | re.M)
-        if pat.search(doc):
-            doc = pat.sub(lambda _: text + "\n", doc)
-        elif "## Rendering" in doc:
-            doc = doc.replace("## Rendering", text + "\n## Rendering", 1)
-        else:
-            doc = doc.rstrip("\n") + "\n\n" + text
-        tmp = a.doc + ".tmp"
-        open(tmp, "w").write(doc)
-        os.replace(tmp, a.doc)
+        replace_section(a.doc, "Tracking", text, before="Rendering")
         print(f"rewrote the Tracking section of {a.doc}", file=sys.stderr)
 
 
