@@ -21,7 +21,6 @@ import glob
 import json
 import os
 import platform
-import re
 import subprocess
 import sys
 
