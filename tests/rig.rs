@@ -266,6 +266,42 @@ fn a_template_file_rigs_through_the_embedded_deformation() {
     assert!(f.rigged.report.scan_to_fit_mm.0 < 1.5);
 }
 
+/// A MakeHuman body rigged with the MakeHuman template: the slider fit finds the body's sliders,
+/// so its joints are MakeHuman's own (skipped without the assets, `pipeline/fetch-makehuman`).
+#[test]
+fn a_makehuman_template_fits_its_sliders() {
+    if avatar::body::makehuman::cache_dir().is_none() {
+        eprintln!("skipping: no MakeHuman assets (run pipeline/fetch-makehuman)");
+        return;
+    }
+    let truth = avatar::io::model::load_spec("makehuman:female,weight=0.3,height=0.3").unwrap();
+    let f = evaluate(
+        "makehuman:female,weight=0.3,height=0.3",
+        &truth.mesh,
+        &truth,
+        &truth_eval(&truth),
+        "makehuman:neutral",
+        &RigOptions::default(),
+        3,
+    );
+    // Measured 0.14 / 0.50 mm; the neutral body as a file template gave 8.2 / 24.0 mm.
+    assert!(
+        f.mean_mm <= 1.5 && f.worst_mm <= 4.0,
+        "{} {}",
+        f.mean_mm,
+        f.worst_mm
+    );
+    assert!(f.posed_mean_mm <= 2.0, "{}", f.posed_mean_mm);
+    let fitted = f.rigged.report.fitted.as_ref().unwrap();
+    for (name, want) in [("gender", 0.0), ("weight", 0.3), ("height", 0.3)] {
+        assert!(
+            (fitted[name] - want).abs() < 0.03,
+            "{name} {}",
+            fitted[name]
+        );
+    }
+}
+
 #[test]
 fn bad_templates_say_what_is_wrong() {
     let dir = tempfile::tempdir().unwrap();
@@ -642,6 +678,12 @@ fn bench_presets() {
     let frames = std::env::var("RIG_BENCH_FRAMES").unwrap_or_else(|_| "30".into());
     let poses = 20;
     let o = RigOptions::default();
+    // RIG_BENCH_PARTS picks rows: "family" (the presets with each other's templates), "mh-builtin"
+    // (MakeHuman bodies, built-in template), "mh-mh" (MakeHuman bodies, MakeHuman template),
+    // "presets-mh" (the presets, MakeHuman template).
+    let parts = std::env::var("RIG_BENCH_PARTS")
+        .unwrap_or_else(|_| "family,mh-builtin,mh-mh,presets-mh".into());
+    let part = |name: &str| parts.split(',').any(|p| p == name);
     let pairs = [
         (Preset::M1, "builtin:F1"),
         (Preset::F1, "builtin:M2"),
@@ -649,6 +691,9 @@ fn bench_presets() {
         (Preset::F2, "builtin:M1"),
     ];
     for (p, t) in pairs {
+        if !part("family") {
+            break;
+        }
         let (scan, truth) = scan_of(p, 6.0);
         evaluate(
             &format!("{} exact surface", p.name()),
@@ -686,16 +731,28 @@ fn bench_presets() {
             poses,
         );
     }
+    if !(part("mh-builtin") || part("mh-mh") || part("presets-mh")) {
+        return;
+    }
     if avatar::body::makehuman::cache_dir().is_none() {
         println!("MakeHuman assets not installed: skipping the cross-family rows");
         return;
     }
-    let mh_template = work.join("makehuman-neutral.tri");
-    avatar::io::model::save(
-        &mh_template,
-        &avatar::io::model::load_spec("makehuman:neutral").unwrap(),
-    )
-    .unwrap();
+    // RIG_BENCH_MH_TEMPLATE: the MakeHuman template (default its sliders fitted from neutral;
+    // "file" for the neutral body saved as a `.tri`, rigged through embedded deformation alone).
+    let mh_template = match std::env::var("RIG_BENCH_MH_TEMPLATE").as_deref() {
+        Ok("file") => {
+            let file = work.join("makehuman-neutral.tri");
+            avatar::io::model::save(
+                &file,
+                &avatar::io::model::load_spec("makehuman:neutral").unwrap(),
+            )
+            .unwrap();
+            file.to_str().unwrap().to_string()
+        }
+        Ok(spec) => spec.to_string(),
+        Err(_) => "makehuman:neutral".to_string(),
+    };
     for spec in [
         "male,weight=0.7",
         "female,weight=0.3,height=0.3",
@@ -703,33 +760,40 @@ fn bench_presets() {
         "female,weight=0.65",
     ] {
         let truth = avatar::io::model::load_spec(&format!("makehuman:{spec}")).unwrap();
-        evaluate(
-            &format!("makehuman:{spec}"),
-            &truth.mesh,
-            &truth,
-            &truth_eval(&truth),
-            "builtin",
-            &o,
-            poses,
-        );
-        evaluate(
-            &format!("makehuman:{spec}"),
-            &truth.mesh,
-            &truth,
-            &truth_eval(&truth),
-            mh_template.to_str().unwrap(),
-            &o,
-            poses,
-        );
+        if part("mh-builtin") {
+            evaluate(
+                &format!("makehuman:{spec}"),
+                &truth.mesh,
+                &truth,
+                &truth_eval(&truth),
+                "builtin",
+                &o,
+                poses,
+            );
+        }
+        if part("mh-mh") {
+            evaluate(
+                &format!("makehuman:{spec}"),
+                &truth.mesh,
+                &truth,
+                &truth_eval(&truth),
+                &mh_template,
+                &o,
+                poses,
+            );
+        }
     }
     for p in Preset::ALL {
+        if !part("presets-mh") {
+            break;
+        }
         let (scan, truth) = scan_of(p, 6.0);
         evaluate(
             &format!("{} exact surface", p.name()),
             &scan,
             &truth,
             &eval_truth(p),
-            mh_template.to_str().unwrap(),
+            &mh_template,
             &o,
             poses,
         );

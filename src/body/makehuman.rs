@@ -21,6 +21,7 @@ use rayon::prelude::*;
 use serde::Deserialize;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 /// Environment variable that overrides where the assets are cached.
 pub const ENV_DIR: &str = "AVATAR_MAKEHUMAN_DIR";
@@ -90,8 +91,21 @@ impl Sliders {
         })
     }
 
-    fn values(&self) -> [f32; 5] {
+    /// The sliders in [`SLIDER_NAMES`] order.
+    pub fn values(&self) -> [f32; 5] {
         [self.gender, self.age, self.muscle, self.weight, self.height]
+    }
+
+    /// The inverse of [`Sliders::values`].
+    pub fn from_values(v: [f32; 5]) -> Sliders {
+        let [gender, age, muscle, weight, height] = v;
+        Sliders {
+            gender,
+            age,
+            muscle,
+            weight,
+            height,
+        }
     }
 
     fn slot(&mut self, name: &str) -> Option<&mut f32> {
@@ -711,36 +725,93 @@ pub fn tracker_joint_of_bones(bones: &[Bone]) -> Result<Vec<usize>> {
 
 /// Builds the body for `sliders` from the assets in `dir` (see the module docs).
 pub fn build(dir: &Path, sliders: &Sliders) -> Result<Model> {
-    sliders.validate()?;
-    let base = read_base_obj(&dir.join("3dobjs/base.obj"))?;
-    let n = base.positions.len();
-    let targets_dir = dir.join("targets");
-    let macro_path = targets_dir.join("macrodetails/macro.json");
-    let config = parse_macro_config(&read_capped(&macro_path)?)
-        .with_context(|| format!("{}", macro_path.display()))?;
-    let stack = target_stack(&config, sliders)?;
-    let rig_dir = dir.join("rigs/standard");
-    let rig_path = rig_dir.join(format!("rig.{RIG}.json"));
-    let bones =
-        parse_rig(&read_capped(&rig_path)?).with_context(|| format!("{}", rig_path.display()))?;
-    let weights_path = rig_dir.join(format!("weights.{RIG}.json"));
-    let bone_weights = parse_weights(&read_capped(&weights_path)?, n)
-        .with_context(|| format!("{}", weights_path.display()))?;
+    Morph::load(dir)?.model(sliders)
+}
 
-    // Targets are independent files: read them in parallel, add them in stack order.
-    let targets: Vec<Target> = stack
-        .par_iter()
-        .map(|(name, _)| read_target(&targets_dir, name, n))
-        .collect::<Result<_>>()?;
-    let mut positions = base.positions.clone();
-    for (target, (_, w)) in targets.iter().zip(&stack) {
-        for (i, d) in target {
-            if let Some(p) = positions.get_mut(*i as usize) {
-                *p += d * *w;
-            }
+/// The assets read once, for building many bodies: a template whose sliders are fitted to a scan
+/// builds a few hundred. Targets are read the first time a slider setting needs them and kept.
+#[derive(Debug)]
+pub struct Morph {
+    dir: PathBuf,
+    base: BaseMesh,
+    config: MacroConfig,
+    bones: Vec<Bone>,
+    bone_weights: BoneWeights,
+    targets: Mutex<HashMap<String, Arc<Target>>>,
+}
+
+impl Morph {
+    /// Reads the base mesh, the macro configuration and the rig from the assets in `dir`.
+    pub fn load(dir: &Path) -> Result<Morph> {
+        let base = read_base_obj(&dir.join("3dobjs/base.obj"))?;
+        let n = base.positions.len();
+        let macro_path = dir.join("targets/macrodetails/macro.json");
+        let config = parse_macro_config(&read_capped(&macro_path)?)
+            .with_context(|| format!("{}", macro_path.display()))?;
+        let rig_dir = dir.join("rigs/standard");
+        let rig_path = rig_dir.join(format!("rig.{RIG}.json"));
+        let bones = parse_rig(&read_capped(&rig_path)?)
+            .with_context(|| format!("{}", rig_path.display()))?;
+        let weights_path = rig_dir.join(format!("weights.{RIG}.json"));
+        let bone_weights = parse_weights(&read_capped(&weights_path)?, n)
+            .with_context(|| format!("{}", weights_path.display()))?;
+        Ok(Morph {
+            dir: dir.to_path_buf(),
+            base,
+            config,
+            bones,
+            bone_weights,
+            targets: Mutex::new(HashMap::new()),
+        })
+    }
+
+    /// [`Morph::load`] from the cache ([`cache_dir`]), or the error that says how to fetch it.
+    pub fn from_cache() -> Result<Morph> {
+        match cache_dir() {
+            Some(dir) => Morph::load(&dir),
+            None => bail!(
+                "the MakeHuman assets are not installed: run pipeline/fetch-makehuman (or set \
+                 {ENV_DIR} to where they are)"
+            ),
         }
     }
-    shape_to_model(&base, &positions, &bones, &bone_weights)
+
+    /// The rigged T-pose body for `sliders` (mm, avatar frame, feet on y = 0).
+    pub fn model(&self, sliders: &Sliders) -> Result<Model> {
+        sliders.validate()?;
+        let stack = target_stack(&self.config, sliders)?;
+        let n = self.base.positions.len();
+        let targets_dir = self.dir.join("targets");
+        let missing: Vec<&str> = {
+            let cache = self.targets.lock().unwrap_or_else(|e| e.into_inner());
+            stack
+                .iter()
+                .map(|(name, _)| name.as_str())
+                .filter(|name| !cache.contains_key(*name))
+                .collect()
+        };
+        // Targets are independent files: read them in parallel, add them in stack order.
+        let read: Vec<(String, Target)> = missing
+            .par_iter()
+            .map(|name| Ok((name.to_string(), read_target(&targets_dir, name, n)?)))
+            .collect::<Result<_>>()?;
+        let targets: Vec<Arc<Target>> = {
+            let mut cache = self.targets.lock().unwrap_or_else(|e| e.into_inner());
+            for (name, t) in read {
+                cache.insert(name, Arc::new(t));
+            }
+            stack.iter().map(|(name, _)| cache[name].clone()).collect()
+        };
+        let mut positions = self.base.positions.clone();
+        for (target, (_, w)) in targets.iter().zip(&stack) {
+            for (i, d) in target.iter() {
+                if let Some(p) = positions.get_mut(*i as usize) {
+                    *p += d * *w;
+                }
+            }
+        }
+        shape_to_model(&self.base, &positions, &self.bones, &self.bone_weights)
+    }
 }
 
 /// The rigged T-pose model from the morphed base mesh (file unit and frame).

@@ -15,8 +15,9 @@ pub struct Args {
     #[arg(short, long)]
     pub output: PathBuf,
     /// The template: builtin (from M1's measurements), builtin:F2 (another preset's),
-    /// builtin:P, or a rigged model with the tracker's joints (file.glb, file.tri,
-    /// makehuman:female).
+    /// builtin:P, makehuman:SPEC (MakeHuman's body, its sliders fitted to the scan from SPEC's,
+    /// e.g. makehuman:neutral; needs pipeline/fetch-makehuman), or a rigged model with the
+    /// tracker's joints (file.glb, file.tri).
     #[arg(long, default_value = "builtin")]
     pub template: String,
     /// Also write the fitted template's surface (any mesh format), to see the fit.

@@ -13,10 +13,12 @@
 
 pub mod align;
 pub mod fit;
+pub mod morph;
 pub mod transfer;
 
 use crate::body::builtin::{BodyField, BuildOptions, Preset, Shape, Style};
 use crate::body::human::{JOINT_NAMES, skeleton_from_positions};
+use crate::body::makehuman::{self, Morph, Sliders};
 use crate::body::pose::EVAL_JOINTS;
 use crate::body::{Model, Rig};
 use crate::mesh::Mesh;
@@ -25,6 +27,7 @@ use anyhow::{Context, Result, bail};
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use std::time::Instant;
 use transfer::{JOINTS, TriangleIndex, Weights};
 
@@ -37,14 +40,21 @@ pub enum Template {
         shape: Shape,
         style: Style,
     },
+    /// MakeHuman's body, its macro sliders fitted to the scan from `start` (`rig::morph`).
+    MakeHuman {
+        name: String,
+        morph: Arc<Morph>,
+        start: Sliders,
+    },
     /// Any rigged model whose skeleton has the tracker's joints (by name).
     Model { name: String, model: Model },
 }
 
 impl Template {
     /// `builtin` (the built-in body from M1's measurements), `builtin:F2` (from another
-    /// preset's), `builtin:P` / `builtin:P:F2` (the primitives model), or any model spec that
-    /// `io::model::load_spec` reads (`file.glb`, `file.tri`, `makehuman:female`).
+    /// preset's), `builtin:P` / `builtin:P:F2` (the primitives model), `makehuman:SPEC` (the
+    /// MakeHuman body, sliders fitted from SPEC's), or any model spec that `io::model::load_spec`
+    /// reads (`file.glb`, `file.tri`).
     pub fn from_spec(spec: &str) -> Result<Template> {
         let builtin = |name: &str, preset: Preset, style: Style| Template::Builtin {
             name: name.to_string(),
@@ -68,6 +78,15 @@ impl Template {
             };
             return Ok(builtin(spec, preset, style));
         }
+        if let Some(rest) = spec.strip_prefix("makehuman:") {
+            let start = makehuman::parse_spec(rest).with_context(|| format!("template {spec}"))?;
+            let morph = Morph::from_cache().with_context(|| format!("template {spec}"))?;
+            return Ok(Template::MakeHuman {
+                name: spec.to_string(),
+                morph: Arc::new(morph),
+                start,
+            });
+        }
         let model =
             crate::io::model::load_spec(spec).with_context(|| format!("template {spec}"))?;
         transfer::tracker_rig(&model).with_context(|| format!("template {spec}"))?;
@@ -79,7 +98,9 @@ impl Template {
 
     pub fn name(&self) -> &str {
         match self {
-            Template::Builtin { name, .. } | Template::Model { name, .. } => name,
+            Template::Builtin { name, .. }
+            | Template::MakeHuman { name, .. }
+            | Template::Model { name, .. } => name,
         }
     }
 }
@@ -237,6 +258,7 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     };
     lap("measure", &mut timings);
 
+    let scan_index = TriangleIndex::new(&body.positions, &body.triangles);
     // The template, fitted or scaled, in the scan's frame.
     let mut fitted = None;
     let mut shape_fit_mm = None;
@@ -272,6 +294,21 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
                 colors: built.mesh.colors.clone(),
             }
         }
+        Template::MakeHuman { morph, start, .. } => {
+            let samples = sample_surface(&body, morph::SAMPLE_SPACING_MM);
+            let sf = morph::fit_sliders(morph, start, &samples, &scan_index, &m)?;
+            lap("slider fit", &mut timings);
+            fitted = Some(sf.table());
+            shape_fit_mm = Some(sf.mean_distance_mm);
+            let (tj, tw) = transfer::tracker_rig(&sf.model)?;
+            PlacedTemplate {
+                positions: sf.model.mesh.positions.clone(),
+                triangles: sf.model.mesh.triangles.clone(),
+                weights: tw,
+                joints: tj,
+                colors: sf.model.mesh.colors.clone(),
+            }
+        }
         Template::Model { model, .. } => {
             let (tj, tw) = transfer::tracker_rig(model)?;
             let ti = align::inspect(&model.mesh).context("the template")?;
@@ -303,7 +340,6 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     } = placed;
 
     // Non-rigid refinement onto the scan.
-    let scan_index = TriangleIndex::new(&body.positions, &body.triangles);
     let pulls: Vec<(Point3<f32>, Vector3<f32>)> = sample_surface(&body, options.refine_spacing_mm)
         .par_iter()
         .filter_map(|s| {
