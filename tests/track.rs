@@ -460,3 +460,88 @@ fn cli_track_bad_input_gives_one_clear_error() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+#[test]
+fn the_arm_refit_brings_back_an_arm_started_far_off() {
+    // One clean frame of the arm raise, started from the truth with the right arm swung and
+    // twisted well away: the refit of that arm to its detections alone puts it back in one
+    // frame, where the swarm around the wrong arm alone does not get as close.
+    let path = clean_frame();
+    let seq = Sequence::open(path).unwrap();
+    let truth = true_poses(path)[0];
+    let (_, small) = bodies();
+    let mut wrong = truth;
+    wrong.angles[12] = (wrong.angles[12] + std::f32::consts::PI).min(4.0); // r_shoulder_roll
+    wrong.angles[13] = (wrong.angles[13] - 1.2).max(-1.8); // r_shoulder_pitch: arm raised
+    wrong.angles[16] = 1.5; // r_elbow_yaw: bent
+    let gt = seq.ground_truth().unwrap().get(0).unwrap();
+    let frame = seq.frame(0).unwrap();
+    let arm_error = |refit: bool| -> f32 {
+        let options = TrackOptions {
+            initial_pose: Some(wrong),
+            limb_refit: refit,
+            ..fast_options()
+        };
+        let mut tracker = Tracker::new(small, seq.calibration().clone(), options).unwrap();
+        let e = tracker
+            .track(&frame.depth, frame.detections.as_ref(), (1.0, 1.0), 0)
+            .unwrap()
+            .expect("tracked");
+        [2usize, 3]
+            .iter()
+            .map(|&j| (e.joints[j] - gt[j].unwrap()).norm())
+            .sum::<f32>()
+            / 2.0
+    };
+    let (with, without) = (arm_error(true), arm_error(false));
+    eprintln!("right elbow and wrist: {with:.0} mm with the refit, {without:.0} mm without");
+    assert!(with < 60.0, "with the refit {with:.0} mm");
+    assert!(
+        with < without,
+        "{with:.0} mm with vs {without:.0} mm without"
+    );
+}
+
+#[test]
+fn hidden_arm_joints_lose_their_lifted_depth() {
+    use avatar::track::observation::drop_hidden_arm_joints;
+    use nalgebra::Point3;
+    // Previous solution: right shoulder 3200 mm deep (the far side), left 2800 mm.
+    let mut previous = [Point3::new(0.0, 0.0, 3000.0); 13];
+    previous[1].z = 3200.0;
+    previous[4].z = 2800.0;
+    let mut lifted = [None; 13];
+    lifted[2] = Some(Point3::new(0.0, 0.0, 2900.0)); // r_elbow on the torso: 300 in front
+    lifted[3] = Some(Point3::new(0.0, 0.0, 3100.0)); // r_wrist seen: 100 in front
+    lifted[5] = Some(Point3::new(0.0, 0.0, 2850.0)); // l_elbow behind its shoulder
+    lifted[6] = Some(Point3::new(0.0, 0.0, 2600.0)); // l_wrist 200 in front: hidden
+    lifted[8] = Some(Point3::new(0.0, 0.0, 2000.0)); // a knee: never touched
+    drop_hidden_arm_joints(&mut lifted, &previous, 150.0);
+    let kept: Vec<usize> = (0..13).filter(|&j| lifted[j].is_some()).collect();
+    assert_eq!(kept, vec![3, 5, 8]);
+}
+
+#[test]
+fn a_limb_counts_as_unseen_only_when_it_has_left_the_image_at_its_border() {
+    use avatar::track::tracker::unseen_limbs;
+    let (w, h) = (640, 480);
+    // Previous solution: the body at the left border, the left leg (hip 10, knee 11, ankle 12)
+    // outside the image; the left arm (shoulder 4, elbow 5, wrist 6) outside too but its
+    // shoulder 200 px inside (a wrong solution, not a limb that left the picture).
+    let mut reference = [Some(Point2::new(100.0, 200.0)); 13];
+    reference[10] = Some(Point2::new(20.0, 250.0));
+    reference[11] = Some(Point2::new(-15.0, 320.0));
+    reference[12] = Some(Point2::new(-30.0, 400.0));
+    reference[4] = Some(Point2::new(200.0, 150.0));
+    reference[5] = Some(Point2::new(-10.0, 200.0));
+    reference[6] = Some(Point2::new(-40.0, 220.0));
+    let none = [None; 13];
+    let u = unseen_limbs(&none, Some(&reference), w, h);
+    assert_eq!(u, [false, false, false, false, true, false]);
+    // A detected ankle: the leg is seen after all.
+    let mut detected = none;
+    detected[12] = Some(Point2::new(2.0, 400.0));
+    assert!(!unseen_limbs(&detected, Some(&reference), w, h)[4]);
+    // Nothing to compare with on a first frame.
+    assert_eq!(unseen_limbs(&none, None, w, h), [false; 6]);
+}

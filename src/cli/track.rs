@@ -10,7 +10,7 @@ use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Writes OUT/poses.csv (the 36-D pose per frame), OUT/joints.csv (the 13 evaluation joints,\ncamera frame, mm), OUT/summary.json (frames, fps, budget, failures; and the mean joint error\nwhen SEQ has groundTruth.csv) and, with --log, OUT/log/NNNNNN.svg per frame.\n\nThe first frame, and any frame after the track is lost, starts from the detections: no manual\ninitialisation. Frames without detections are tracked on depth alone; a frame that fails to\nread is reported and skipped.\n\nExamples:\n  avatar synth seq --person M1 --motion walk --frames 120 -o seq/m1\n  avatar track --model builtin:M1 seq/m1 -o runs/m1\n  avatar track --model person.tri seq/m1 -o runs/m1-joints --w-depth 0     (joints only)\n  avatar eval runs/m1/joints.csv seq/m1/groundTruth.csv"
+    after_help = "Writes OUT/poses.csv (the 36-D pose per frame), OUT/joints.csv (the 13 evaluation joints,\ncamera frame, mm), OUT/summary.json (frames, fps, budget, failures; and the mean joint error\nwhen SEQ has groundTruth.csv) and, with --log, OUT/log/NNNNNN.svg per frame.\n\nThe first frame, and any frame after the track is lost, starts from the detections: no manual\ninitialisation. Frames without detections are tracked on depth alone (until the subject has\nwalked out of the picture: those frames are left untracked); a frame that fails to read is\nreported and skipped.\n\nExamples:\n  avatar synth seq --person M1 --motion walk --frames 120 -o seq/m1\n  avatar track --model builtin:M1 seq/m1 -o runs/m1\n  avatar track --model person.tri seq/m1 -o runs/m1-joints --w-depth 0     (joints only)\n  avatar eval runs/m1/joints.csv seq/m1/groundTruth.csv"
 )]
 pub struct Args {
     /// The RGBD sequence folder (depth/, color/, dnnOut/, *.calib).
@@ -70,6 +70,22 @@ pub struct Args {
     /// Seed of the swarm's random numbers (runs are reproducible).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Do not seed each frame's swarm with the arms refitted to their detected joints (the
+    /// plain method, for comparison).
+    #[arg(long)]
+    pub no_limb_refit: bool,
+    /// Let the swarm move limbs that have left the image (the plain method, for comparison)
+    /// instead of holding them until they are seen again.
+    #[arg(long)]
+    pub no_hold_unseen: bool,
+    /// Keep the lifted depth of every detected elbow and wrist (the plain method, for
+    /// comparison) instead of ignoring those well in front of their shoulder (hidden arms).
+    #[arg(long)]
+    pub no_hidden_gate: bool,
+    /// Keep reporting the last solution after the subject has walked out of the picture (no
+    /// detection, torso outside the image) instead of leaving those frames untracked.
+    #[arg(long)]
+    pub track_out_of_view: bool,
 }
 
 fn parse_device(s: &str) -> Result<Device, String> {
@@ -120,6 +136,10 @@ pub fn run(args: &Args) -> Result<()> {
         },
         seed: args.seed,
         device: args.device,
+        limb_refit: !args.no_limb_refit,
+        hold_unseen_limbs: !args.no_hold_unseen,
+        hidden_joint_gate: !args.no_hidden_gate,
+        drop_out_of_view: !args.track_out_of_view,
         ..TrackOptions::default()
     };
     if args.dqs && args.device == Device::Gpu {

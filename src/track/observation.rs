@@ -201,6 +201,27 @@ pub fn lift_joints(
     })
 }
 
+/// Forgets the lifted depth of elbows and wrists that lie more than `margin_mm` in front of
+/// their shoulder in `previous` (the last solution's evaluation joints). Lifting reads the
+/// nearest surface at the detected pixel; when the arm is behind the body (the far arm of a
+/// subject side-on to the camera) that surface is the torso, and the lifted point would pull
+/// the arm through the body towards the camera. The 2D detection is kept.
+pub fn drop_hidden_arm_joints(
+    joints_3d: &mut [Option<Point3<f32>>; 13],
+    previous: &[Point3<f32>; 13],
+    margin_mm: f32,
+) {
+    // (shoulder, elbow, wrist) in evaluation order, right then left.
+    for (shoulder, ends) in [(1, [2, 3]), (4, [5, 6])] {
+        let limit = previous[shoulder].z - margin_mm;
+        for j in ends {
+            if joints_3d[j].is_some_and(|p| p.z < limit) {
+                joints_3d[j] = None;
+            }
+        }
+    }
+}
+
 /// Axis-aligned pixel bounds, grown as points are added.
 #[derive(Debug, Clone, Copy)]
 pub struct PixelBox {

@@ -45,6 +45,9 @@ pub struct RunSummary {
     /// Frames that started from the detections (the first one, and after each loss).
     pub initialisations: usize,
     pub losses: usize,
+    /// Frame numbers of the (re)initialisations and of the losses, for diagnosing a run.
+    pub initialised_frames: Vec<u64>,
+    pub lost_frames: Vec<u64>,
     pub particles: usize,
     pub generations: usize,
     pub tile: String,
@@ -119,6 +122,8 @@ pub fn run(
         untracked: 0,
         initialisations: 0,
         losses: 0,
+        initialised_frames: Vec::new(),
+        lost_frames: Vec::new(),
         particles: options.pso.particles,
         generations: options.pso.generations,
         tile: format!(
@@ -196,6 +201,12 @@ pub fn run(
                     summary.without_detections += (e.detected == 0) as usize;
                     summary.initialisations += e.initialised as usize;
                     summary.losses += e.lost as usize;
+                    if e.initialised {
+                        summary.initialised_frames.push(frame_no);
+                    }
+                    if e.lost {
+                        summary.lost_frames.push(frame_no);
+                    }
                     evaluations += e.evaluations;
                     rows.push(PoseRow {
                         frame: frame_no,

@@ -4,7 +4,8 @@
 use super::init::{RestBody, RootGuess, guess_root};
 use super::objective::{CpuScorer, DepthScorer, Objective, Score, Weights, joint_terms};
 use super::observation::{
-    DepthTarget, Observation, ObservationOptions, PixelBox, depth_target, lift_joints, pick_person,
+    DepthTarget, Observation, ObservationOptions, PixelBox, depth_target, drop_hidden_arm_joints,
+    lift_joints, pick_person,
 };
 use super::pso::{self, Bounds, LIMBS, PsoOptions, State};
 use crate::body::Model;
@@ -52,6 +53,16 @@ pub struct TrackOptions {
     pub floor: bool,
     /// Which implementation renders and scores the hypotheses.
     pub device: super::gpu::Device,
+    /// Seed each frame's swarm with every arm refitted to its detected joints alone.
+    pub limb_refit: bool,
+    /// Hold the angles of a limb that has left the image (nothing observes it).
+    pub hold_unseen_limbs: bool,
+    /// Stop reporting (and reset) once the subject has left the picture: no detection and the
+    /// last solution's torso outside the image.
+    pub drop_out_of_view: bool,
+    /// Ignore the lifted depth of an elbow or wrist that lies well in front of its shoulder
+    /// in the previous solution: most likely the body in front of a hidden arm.
+    pub hidden_joint_gate: bool,
 }
 
 impl Default for TrackOptions {
@@ -74,6 +85,10 @@ impl Default for TrackOptions {
             initial_pose: None,
             floor: true,
             device: super::gpu::Device::Cpu,
+            limb_refit: true,
+            hold_unseen_limbs: true,
+            hidden_joint_gate: true,
+            drop_out_of_view: true,
         }
     }
 }
@@ -251,15 +266,30 @@ impl Tracker {
         );
         let opts = self.options.observation;
         // Detections of the person nearest the current estimate.
-        let reference = self.previous.and_then(|s| {
-            let pose = state_pose(&s)?;
-            let j = self.scorer.joints(&pose);
-            Some(j.map(|p| k.project(&p)))
-        });
+        let previous_joints = self
+            .previous
+            .and_then(|s| state_pose(&s))
+            .map(|pose| self.scorer.joints(&pose));
+        let reference = previous_joints.map(|j| j.map(|p| k.project(&p)));
         let joints_2d = detections
             .and_then(|d| pick_person(d, color_scale, opts.min_confidence, reference.as_ref()))
             .unwrap_or([None; 13]);
         let detected = joints_2d.iter().flatten().count();
+        // The subject has walked out of the picture: nothing detected and the last solution's
+        // neck and hips outside the image. Report nothing (as before the subject came in)
+        // rather than a body frozen at the border, and start again from the next detections.
+        if self.options.drop_out_of_view
+            && detected == 0
+            && let Some(r) = &reference
+            && [0usize, 7, 10].iter().all(|&j| {
+                r[j].is_none_or(|p| {
+                    p.x < 0.0 || p.y < 0.0 || p.x >= k.width as f32 || p.y >= k.height as f32
+                })
+            })
+        {
+            self.reset();
+            return Ok(None);
+        }
         let z_ref = match self.previous {
             Some(s) => Some(s[2]),
             None => median_depth_at(&joints_2d, depth),
@@ -267,7 +297,12 @@ impl Tracker {
         let Some(z_ref) = z_ref else {
             return Ok(None);
         };
-        let joints_3d = lift_joints(&joints_2d, depth, &k, Some(z_ref), opts.depth_band_mm);
+        let mut joints_3d = lift_joints(&joints_2d, depth, &k, Some(z_ref), opts.depth_band_mm);
+        if self.options.hidden_joint_gate
+            && let Some(p) = &previous_joints
+        {
+            drop_hidden_arm_joints(&mut joints_3d, p, HIDDEN_MARGIN_MM);
+        }
         let guess = guess_root(&joints_3d, &self.rest);
 
         // Start: the previous solution, or a fit to the detections when there is none or the
@@ -313,8 +348,49 @@ impl Tracker {
                 *s = s.max(1.2 * (g.pelvis_mm[d] - centre[d]).abs());
             }
         }
+        // Each arm refitted to its detected joints alone, over the whole range of its angles:
+        // a way out of a twist branch that puts the forearm at the wrong depth (which the
+        // clamped depth term cannot see once it is 300 mm off).
+        if self.options.limb_refit && detected > 0 {
+            let mut both = centre;
+            let mut refitted = 0;
+            for limb in ARMS {
+                // Without a lifted elbow or wrist (hidden, or not detected) the depth branch has
+                // nothing to choose it, and a fit to the 2D detections alone only adds noise.
+                let lifted = LIMB_JOINTS[limb]
+                    .is_some_and(|(_, ends)| ends.iter().any(|&j| joints_3d[j].is_some()));
+                if !lifted {
+                    continue;
+                }
+                let (fit, n) = self.refit_limb(&centre, limb, &obs, &mut rng);
+                evaluations += n;
+                for &a in LIMBS[limb] {
+                    both[7 + a] = fit[7 + a];
+                }
+                seeds.push(fit);
+                refitted += 1;
+            }
+            if refitted == 2 {
+                seeds.push(both);
+            }
+        }
         let bound = root_spread.map(|s| s.max(self.options.root_bound_mm));
-        let bounds = Bounds::around(&centre, bound, 3.0 * self.options.quat_spread);
+        let mut bounds = Bounds::around(&centre, bound, 3.0 * self.options.quat_spread);
+        // A limb that has left the image (its undetected end joints project outside it) has
+        // nothing to fit: no depth, no detection. Left free, the swarm moves it at random, and
+        // over frames it wanders off (a leg raised a metre outside the picture); held, it
+        // stays where it was last seen until it comes back.
+        let unseen = if self.options.hold_unseen_limbs {
+            unseen_limbs(&joints_2d, reference.as_ref(), k.width, k.height)
+        } else {
+            [false; LIMBS.len()]
+        };
+        for (limb, _) in unseen.iter().enumerate().filter(|(_, u)| **u) {
+            for &a in LIMBS[limb] {
+                bounds.lo[7 + a] = centre[7 + a];
+                bounds.hi[7 + a] = centre[7 + a];
+            }
+        }
         let mut spread = [self.options.angle_spread_rad; POSE_LEN];
         spread[..3].copy_from_slice(&root_spread);
         spread[3..7].fill(self.options.quat_spread);
@@ -502,6 +578,59 @@ impl Tracker {
         (canonical(out.best), out.evaluations)
     }
 
+    /// A joints-only fit of one limb's angles (index into [`LIMBS`]), the rest of `start` held:
+    /// cheap (forward kinematics only). Its start includes the twist turned half a turn either
+    /// way, the branch a limb hidden in depth tends to get stuck on the wrong side of, and the
+    /// lifted 3D joints count more than in the tracking objective so that they pick the depth.
+    fn refit_limb(
+        &mut self,
+        start: &State,
+        limb: usize,
+        obs: &Observation,
+        rng: &mut ChaCha8Rng,
+    ) -> (State, usize) {
+        let pso = PsoOptions {
+            particles: LIMB_PARTICLES,
+            generations: LIMB_GENERATIONS,
+            perturb: false,
+            ..self.options.pso
+        };
+        let mut bounds = Bounds::around(start, [0.0; 3], 0.0);
+        let mut spread = [0.0; POSE_LEN];
+        let mut seeds = vec![*start];
+        for &a in LIMBS[limb] {
+            let (lo, hi) = ANGLE_LIMITS[a];
+            bounds.lo[7 + a] = lo;
+            bounds.hi[7 + a] = hi;
+            spread[7 + a] = (0.5 * (hi - lo)).min(1.2);
+        }
+        for &a in LIMBS[limb] {
+            if TWISTS.contains(&a) {
+                for turn in [-std::f32::consts::PI, std::f32::consts::PI] {
+                    let mut s = *start;
+                    s[7 + a] += turn;
+                    seeds.push(s);
+                }
+            }
+        }
+        let mut weights = self.options.weights;
+        weights.w_depth = 0.0;
+        weights.w_joints = 1.0;
+        weights.alpha = weights.alpha.min(LIMB_ALPHA);
+        let mut objective = Objective::new(self.scorer.as_mut(), weights);
+        let out = run_pso(
+            &pso,
+            &bounds,
+            start,
+            &spread,
+            &seeds,
+            obs,
+            &mut objective,
+            rng,
+        );
+        (canonical(out.best), out.evaluations)
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn optimise(
         &mut self,
@@ -606,6 +735,57 @@ fn run_pso(
         }
     })
 }
+
+/// The base joint (shoulder, hip) and the end joints (evaluation indices) of each of
+/// [`LIMBS`]; the head and spine have none.
+const LIMB_JOINTS: [Option<(usize, [usize; 2])>; 6] = [
+    None,
+    None,
+    Some((4, [5, 6])),
+    Some((1, [2, 3])),
+    Some((10, [11, 12])),
+    Some((7, [8, 9])),
+];
+
+/// How near the image border (px) a limb's base joint must be for the limb to have left the
+/// image rather than merely been put outside it by a wrong solution.
+const BORDER_PX: f32 = 48.0;
+
+/// Which of [`LIMBS`] have left the image: in the previous solution (`reference`, pixels) the
+/// limb's base joint is at the image border and its end joints outside the image, and no end
+/// joint is detected.
+pub fn unseen_limbs(
+    joints_2d: &[Option<Point2<f32>>; 13],
+    reference: Option<&[Option<Point2<f32>>; 13]>,
+    width: u32,
+    height: u32,
+) -> [bool; LIMBS.len()] {
+    let Some(r) = reference else {
+        return [false; LIMBS.len()];
+    };
+    let (w, h) = (width as f32, height as f32);
+    let within = |p: &Option<Point2<f32>>, m: f32| {
+        p.is_some_and(|p| p.x < m || p.y < m || p.x >= w - m || p.y >= h - m)
+    };
+    std::array::from_fn(|limb| {
+        LIMB_JOINTS[limb].is_some_and(|(base, ends)| {
+            within(&r[base], BORDER_PX)
+                && ends
+                    .iter()
+                    .all(|&j| joints_2d[j].is_none() && within(&r[j], 0.0))
+        })
+    })
+}
+
+/// How far in front of its shoulder a lifted elbow or wrist may be before it counts as hidden.
+const HIDDEN_MARGIN_MM: f32 = 150.0;
+
+/// The arms among [`LIMBS`]: refitted to their joints every frame.
+const ARMS: [usize; 2] = [2, 3];
+/// Budget and 2D share of the joints-only refit of one limb (forward kinematics only).
+const LIMB_PARTICLES: usize = 32;
+const LIMB_GENERATIONS: usize = 30;
+const LIMB_ALPHA: f32 = 0.9;
 
 /// Angles (indices into the 29) that twist a limb about its own axis.
 const TWISTS: [usize; 6] = [9, 12, 17, 20, 26, 28];
