@@ -17,16 +17,20 @@ use std::collections::BTreeMap;
 /// Residuals beyond this (mm) count linearly: a hand or a stray blob does not steer the sliders.
 const HUBER_MM: f32 = 10.0;
 
-/// Slider ranges searched. Age stays at 11 years and over (a child's proportions are not what a
-/// scan of a standing adult needs); the others span MakeHuman's whole range.
-const LOWER: [f32; 5] = [0.0, 0.1875, 0.0, 0.0, 0.0];
-const UPPER: [f32; 5] = [1.0, 1.0, 1.0, 1.0, 1.0];
+/// The parameters: the five sliders, the body's horizontal offset from the scan's centre line
+/// (x, z, mm), its stretch across (x) and in depth (z) relative to the scale that matches the
+/// heights, and the arms' length (the bone lengths: M2's span is 1.06 of his height, more
+/// than MakeHuman's bodies have). These let a body outside MakeHuman's proportions still be met by
+/// the surface, instead of the sliders bending to it.
+const P: usize = 10;
 
-/// The horizontal offset (x, z) from the scan's centre line is searched within this (mm).
-const MAX_OFFSET_MM: f32 = 60.0;
+/// Search ranges. Age stays at 11 years and over (a child's proportions are not what a scan of a
+/// standing adult needs); the other sliders span MakeHuman's whole range.
+const LOWER: [f32; P] = [0.0, 0.1875, 0.0, 0.0, 0.0, -60.0, -60.0, 0.95, 0.95, 0.9];
+const UPPER: [f32; P] = [1.0, 1.0, 1.0, 1.0, 1.0, 60.0, 60.0, 1.05, 1.05, 1.12];
 
 /// Function evaluations per Nelder-Mead start.
-const EVALUATIONS: usize = 80;
+const EVALUATIONS: usize = 40;
 
 /// Spacing of the scan samples the objective uses (mm), and the share of the body's vertices
 /// (every `VERTEX_STEP`-th): a closest-point query costs tens of microseconds on MakeHuman's
@@ -42,6 +46,10 @@ pub struct SliderFit {
     pub scale: f32,
     /// Offset of the body's pelvis from the scan's centre line (x, z), mm.
     pub offset_mm: [f32; 2],
+    /// Stretch across and in depth on top of `scale`.
+    pub stretch: [f32; 2],
+    /// Arm length factor (the arms stretched about the shoulders).
+    pub arm_length: f32,
     /// The body in the scan's frame (mm), rig included.
     pub model: Model,
     /// Mean of the two one-way mean distances (scan samples to the body, body vertices to the
@@ -60,6 +68,9 @@ impl SliderFit {
         t.insert("scale".into(), self.scale);
         t.insert("offset_x_mm".into(), self.offset_mm[0]);
         t.insert("offset_z_mm".into(), self.offset_mm[1]);
+        t.insert("stretch_x".into(), self.stretch[0]);
+        t.insert("stretch_z".into(), self.stretch[1]);
+        t.insert("arm_length".into(), self.arm_length);
         t
     }
 }
@@ -77,17 +88,28 @@ pub fn fit_sliders(
     if samples.is_empty() {
         bail!("the scan has no surface to fit the MakeHuman sliders to");
     }
-    let cost = |x: &[f32; 7]| -> f32 {
+    let cost = |x: &[f32; P]| -> f32 {
         match place(morph, x, m) {
             Ok((model, _)) => two_way(&model, samples, scan) + bound_penalty(x),
             Err(_) => f32::INFINITY,
         }
     };
     let s = start.values();
-    let mut best: Option<([f32; 7], f32)> = None;
+    let mut best: Option<([f32; P], f32)> = None;
     for gender in [s[0].clamp(0.15, 0.85), 1.0 - s[0].clamp(0.15, 0.85)] {
-        let x0 = [gender, s[1].max(LOWER[1]), s[2], s[3], s[4], 0.0, 0.0];
-        let steps = [0.3, 0.15, 0.2, 0.2, 0.25, 10.0, 10.0];
+        let x0 = [
+            gender,
+            s[1].max(LOWER[1]),
+            s[2],
+            s[3],
+            s[4],
+            0.0,
+            0.0,
+            1.0,
+            1.0,
+            1.0,
+        ];
+        let steps = [0.3, 0.15, 0.2, 0.2, 0.25, 10.0, 10.0, 0.04, 0.04, 0.05];
         let (x, f) = nelder_mead(&cost, x0, steps, EVALUATIONS);
         if best.is_none_or(|(_, g)| f < g) {
             best = Some((x, f));
@@ -95,20 +117,24 @@ pub fn fit_sliders(
     }
     let (x, _) = best.expect("two starts ran");
     let x = polish(morph, clamp(&x), samples, scan, m)?;
+
     let (model, scale) = place(morph, &x, m)?;
     let mean_distance_mm = mean_two_way(&model, samples, scan);
+
     Ok(SliderFit {
         sliders: sliders_of(&x),
         scale,
         offset_mm: [x[5], x[6]],
+        stretch: [x[7], x[8]],
+        arm_length: x[9],
         model,
         mean_distance_mm,
     })
 }
 
 /// Levenberg-Marquardt iterations of [`polish`], and the forward-difference steps (sliders, mm).
-const POLISH_ITERATIONS: usize = 12;
-const STEP: [f32; 7] = [0.01, 0.01, 0.01, 0.01, 0.01, 0.5, 0.5];
+const POLISH_ITERATIONS: usize = 20;
+const STEP: [f32; P] = [0.01, 0.01, 0.01, 0.01, 0.01, 0.5, 0.5, 0.002, 0.002, 0.002];
 
 /// Where a residual's point lies: a scan sample against the body (a body triangle and the
 /// barycentric coordinates of its closest point), or a body vertex against the scan.
@@ -156,11 +182,11 @@ impl Pair {
 /// damping, forward-difference Jacobian).
 fn polish(
     morph: &Morph,
-    mut x: [f32; 7],
+    mut x: [f32; P],
     samples: &[Point3<f32>],
     scan: &TriangleIndex,
     m: &Measurements,
-) -> Result<[f32; 7]> {
+) -> Result<[f32; P]> {
     let mut cost = {
         let (model, _) = place(morph, &x, m)?;
         two_way(&model, samples, scan)
@@ -198,11 +224,11 @@ fn polish(
         );
         let r0: Vec<f32> = pairs.iter().map(|p| p.residual(v0)).collect();
         // One forward (or, at an upper bound, backward) difference per parameter.
-        let columns: Vec<Vec<f32>> = (0..7)
+        let columns: Vec<Vec<f32>> = (0..P)
             .into_par_iter()
             .map(|k| -> Result<Vec<f32>> {
                 let mut xk = x;
-                let up = xk[k] + STEP[k] <= if k < 5 { UPPER[k] } else { MAX_OFFSET_MM };
+                let up = xk[k] + STEP[k] <= UPPER[k];
                 let h = if up { STEP[k] } else { -STEP[k] };
                 xk[k] += h;
                 let (mk, _) = place(morph, &xk, m)?;
@@ -214,8 +240,8 @@ fn polish(
                     .collect())
             })
             .collect::<Result<_>>()?;
-        let mut jtj = nalgebra::SMatrix::<f64, 7, 7>::zeros();
-        let mut jtr = nalgebra::SVector::<f64, 7>::zeros();
+        let mut jtj = nalgebra::SMatrix::<f64, P, P>::zeros();
+        let mut jtr = nalgebra::SVector::<f64, P>::zeros();
         // The two sets are averaged separately, as in the objective.
         let samples_n = pairs
             .iter()
@@ -230,10 +256,10 @@ fn polish(
                 vertices_n
             };
             let w = (HUBER_MM / r.abs().max(1e-6)).min(1.0) as f64 / set;
-            let g: [f64; 7] = std::array::from_fn(|k| columns[k][i] as f64);
-            for a in 0..7 {
+            let g: [f64; P] = std::array::from_fn(|k| columns[k][i] as f64);
+            for a in 0..P {
                 jtr[a] += w * g[a] * *r as f64;
-                for b in 0..7 {
+                for b in 0..P {
                     jtj[(a, b)] += w * g[a] * g[b];
                 }
             }
@@ -241,7 +267,7 @@ fn polish(
         let mut improved = false;
         for _ in 0..4 {
             let mut a = jtj;
-            for k in 0..7 {
+            for k in 0..P {
                 a[(k, k)] += lambda * jtj[(k, k)].max(1e-9);
             }
             let Some(delta) = a.lu().solve(&(-jtr)) else {
@@ -266,35 +292,83 @@ fn polish(
     Ok(x)
 }
 
-fn sliders_of(x: &[f32; 7]) -> Sliders {
+fn sliders_of(x: &[f32; P]) -> Sliders {
     Sliders::from_values([x[0], x[1], x[2], x[3], x[4]])
 }
 
-fn clamp(x: &[f32; 7]) -> [f32; 7] {
-    let mut c = *x;
-    for k in 0..5 {
-        c[k] = c[k].clamp(LOWER[k], UPPER[k]);
-    }
-    for v in &mut c[5..] {
-        *v = v.clamp(-MAX_OFFSET_MM, MAX_OFFSET_MM);
-    }
-    c
+fn clamp(x: &[f32; P]) -> [f32; P] {
+    std::array::from_fn(|k| x[k].clamp(LOWER[k], UPPER[k]))
 }
 
 /// Outside the box the cost rises with the distance to it, so the simplex comes back in (the
 /// body is built at the clamped point).
-fn bound_penalty(x: &[f32; 7]) -> f32 {
+fn bound_penalty(x: &[f32; P]) -> f32 {
     let c = clamp(x);
-    let slider: f32 = (0..5).map(|k| (x[k] - c[k]).abs()).sum();
-    let offset: f32 = (5..7).map(|k| (x[k] - c[k]).abs()).sum();
-    100.0 * slider + offset
+    // Per unit of each parameter's range, a tenth of a millimetre's cost per percent.
+    (0..P)
+        .map(|k| 1000.0 * (x[k] - c[k]).abs() / (UPPER[k] - LOWER[k]))
+        .sum()
 }
 
 /// MakeHuman's body for the clamped point, scaled to the scan's height about its feet and put
 /// on the scan's floor and centre line plus the offset; returns the scale too.
-fn place(morph: &Morph, x: &[f32; 7], m: &Measurements) -> Result<(Model, f32)> {
+fn place(morph: &Morph, x: &[f32; P], m: &Measurements) -> Result<(Model, f32)> {
+    use crate::body::human::JOINT_NAMES;
     let x = clamp(x);
     let mut model = morph.model(&sliders_of(&x))?;
+    let Some(rig) = &model.rig else {
+        bail!("the MakeHuman body has no rig");
+    };
+    let rest = rig.skeleton.rest_positions();
+    let mut joints = [Point3::origin(); 21];
+    for (k, name) in JOINT_NAMES.iter().enumerate() {
+        match rig.skeleton.find(name) {
+            Some(i) => joints[k] = rest[i],
+            None => bail!("the MakeHuman rig lacks the tracker joint {name}"),
+        }
+    }
+    // Arm length: each arm (its skin weights) stretched along itself, about its shoulder.
+    let arm = x[9];
+    if arm != 1.0 {
+        let index = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap_or(0);
+        let chains = [
+            ("l_shoulder", ["l_shoulder", "l_elbow", "l_wrist"]),
+            ("r_shoulder", ["r_shoulder", "r_elbow", "r_wrist"]),
+        ]
+        .map(|(s, c)| {
+            let chain = c.map(|n| rig.skeleton.find(n).unwrap_or(0) as u16);
+            (joints[index(s)].x, chain)
+        });
+        let skin = &rig.skin;
+        for (v, (js, ws)) in model
+            .mesh
+            .positions
+            .iter_mut()
+            .zip(skin.joints.iter().zip(&skin.weights))
+        {
+            let mut dx = 0.0;
+            for (shoulder_x, chain) in &chains {
+                let w: f32 = js
+                    .iter()
+                    .zip(ws)
+                    .filter(|(j, _)| chain.contains(j))
+                    .map(|(_, w)| *w)
+                    .sum();
+                dx += w * (arm - 1.0) * (v.x - shoulder_x);
+            }
+            v.x += dx;
+        }
+        for (s, c) in [
+            ("l_shoulder", ["l_elbow", "l_wrist"]),
+            ("r_shoulder", ["r_elbow", "r_wrist"]),
+        ] {
+            let sx = joints[index(s)].x;
+            for n in c {
+                let j = &mut joints[index(n)];
+                j.x = sx + arm * (j.x - sx);
+            }
+        }
+    }
     let (lo, hi) = model
         .mesh
         .positions
@@ -312,22 +386,14 @@ fn place(morph: &Morph, x: &[f32; 7], m: &Measurements) -> Result<(Model, f32)> 
         m.floor_y_mm - lo * scale,
         m.centre_z_mm + x[6],
     );
-    let map = |p: &Point3<f32>| Point3::from(p.coords * scale + to);
+    let k = Vector3::new(scale * x[7], scale, scale * x[8]);
+    let map = |p: &Point3<f32>| Point3::from(p.coords.component_mul(&k) + to);
     model.mesh.positions.iter_mut().for_each(|p| *p = map(p));
-    if let Some(rig) = &mut model.rig {
-        let joints: Vec<Point3<f32>> = rig.skeleton.rest_positions().iter().map(map).collect();
-        let mut fixed = [Point3::origin(); 21];
-        for (k, name) in crate::body::human::JOINT_NAMES.iter().enumerate() {
-            match rig.skeleton.find(name) {
-                Some(i) => fixed[k] = joints[i],
-                None => bail!("the MakeHuman rig lacks the tracker joint {name}"),
-            }
-        }
-        *rig = crate::body::Rig::from_rest(
-            crate::body::human::skeleton_from_positions(&fixed),
-            rig.skin.clone(),
-        );
-    }
+    let skin = model.rig.take().map(|r| r.skin).unwrap_or_default();
+    model.rig = Some(crate::body::Rig::from_rest(
+        crate::body::human::skeleton_from_positions(&joints.map(|p| map(&p))),
+        skin,
+    ));
     Ok((model, scale))
 }
 
