@@ -9,7 +9,6 @@
 
 use super::quadric::Quadric;
 use rayon::prelude::*;
-use std::collections::BinaryHeap;
 
 /// Cosine of the largest rotation a remaining face may take in one collapse: beyond it the
 /// collapse is treated as a fold (about 78 degrees).
@@ -117,12 +116,117 @@ impl Entry {
     }
 }
 
+/// A max-heap with four children a node: half the levels of a binary heap, and the four
+/// children of a node share one or two cache lines, which is what a pop waits on. Pops the
+/// same entries in the same order as `std::collections::BinaryHeap` (entries are totally
+/// ordered).
+#[derive(Default)]
+struct Heap4 {
+    v: Vec<Entry>,
+}
+
+impl Heap4 {
+    fn from_vec(v: Vec<Entry>) -> Self {
+        let mut h = Heap4 { v };
+        let n = h.v.len();
+        if n > 1 {
+            for i in (0..=(n - 2) / 4).rev() {
+                h.sift_down(i);
+            }
+        }
+        h
+    }
+
+    fn into_vec(self) -> Vec<Entry> {
+        self.v
+    }
+
+    #[cfg(test)]
+    fn len(&self) -> usize {
+        self.v.len()
+    }
+
+    fn peek(&self) -> Option<&Entry> {
+        self.v.first()
+    }
+
+    fn push(&mut self, e: Entry) {
+        self.v.push(e);
+        self.sift_up(self.v.len() - 1);
+    }
+
+    fn pop(&mut self) -> Option<Entry> {
+        let last = self.v.pop()?;
+        if self.v.is_empty() {
+            return Some(last);
+        }
+        let top = self.v[0];
+        // Move the hole to the bottom along the larger children, then put `last` there and
+        // let it rise (it usually belongs near the bottom).
+        let n = self.v.len();
+        let mut i = 0;
+        loop {
+            let c = 4 * i + 1;
+            if c >= n {
+                break;
+            }
+            let mut m = c;
+            for k in c + 1..(c + 4).min(n) {
+                if self.v[k] > self.v[m] {
+                    m = k;
+                }
+            }
+            self.v[i] = self.v[m];
+            i = m;
+        }
+        self.v[i] = last;
+        self.sift_up(i);
+        Some(top)
+    }
+
+    fn sift_up(&mut self, mut i: usize) {
+        let x = self.v[i];
+        while i > 0 {
+            let p = (i - 1) / 4;
+            if self.v[p] >= x {
+                break;
+            }
+            self.v[i] = self.v[p];
+            i = p;
+        }
+        self.v[i] = x;
+    }
+
+    fn sift_down(&mut self, mut i: usize) {
+        let n = self.v.len();
+        let x = self.v[i];
+        loop {
+            let c = 4 * i + 1;
+            if c >= n {
+                break;
+            }
+            let mut m = c;
+            for k in c + 1..(c + 4).min(n) {
+                if self.v[k] > self.v[m] {
+                    m = k;
+                }
+            }
+            if self.v[m] <= x {
+                break;
+            }
+            self.v[i] = self.v[m];
+            i = m;
+        }
+        self.v[i] = x;
+    }
+}
+
 /// A priority queue of collapse candidates: a binary heap holding every entry at or above a
 /// threshold (the cheapest few tens of thousands) and an unsorted reservoir holding the rest.
 /// Pops are exact (the heap's best is the global best), but the heap stays small enough for the
 /// cache, which matters because a pop walks the heap from root to leaf.
 struct Queue {
-    heap: BinaryHeap<Entry>,
+    heap: Heap4,
     reservoir: Vec<Entry>,
     /// Entries `>= threshold` (cheaper or as cheap) live in the heap.
     threshold: Entry,
@@ -134,7 +238,7 @@ impl Queue {
 
     fn new(entries: Vec<Entry>) -> Self {
         Queue {
-            heap: BinaryHeap::new(),
+            heap: Heap4::default(),
             reservoir: entries,
             threshold: Entry(u128::MAX),
         }
@@ -170,7 +274,7 @@ impl Queue {
                 self.threshold = self.reservoir[k - 1];
                 front.extend(self.reservoir.drain(..k));
             }
-            self.heap = BinaryHeap::from(front);
+            self.heap = Heap4::from_vec(front);
         }
     }
 }
@@ -187,6 +291,9 @@ enum Verdict {
 struct State {
     /// Collapse count when the vertex last moved or grew.
     time: u32,
+    /// Collapse count when the vertex or a neighbour last changed: while it is older than a
+    /// queued entry, the faces around the vertex are as they were when the entry was checked.
+    touched: u32,
     start: u32,
     len: u32,
     cap: u32,
@@ -475,30 +582,36 @@ impl Work {
         // Boundary and non-manifold edges (a < b, a face, its face count), in index order.
         let special: Vec<(usize, usize, u32, usize)> = (0..n)
             .into_par_iter()
-            .flat_map_iter(|a| {
-                // (other vertex, face) for every edge of a, grouped by the other vertex.
-                let mut pairs: Vec<(u32, u32)> = Vec::new();
-                for &f in faces(a) {
-                    for &b in &tris[f as usize] {
-                        if b as usize > a {
-                            pairs.push((b, f));
+            .fold(
+                || (Vec::new(), Vec::new()),
+                |(mut found, mut pairs): (Vec<_>, Vec<(u32, u32)>), a| {
+                    // (other vertex, face) for every edge of a, grouped by the other vertex.
+                    pairs.clear();
+                    for &f in faces(a) {
+                        for &b in &tris[f as usize] {
+                            if b as usize > a {
+                                pairs.push((b, f));
+                            }
                         }
                     }
-                }
-                pairs.sort_unstable();
-                let mut found = Vec::new();
-                let mut i = 0;
-                while i < pairs.len() {
-                    let b = pairs[i].0;
-                    let k = pairs[i..].iter().take_while(|p| p.0 == b).count();
-                    if k != 2 {
-                        found.push((a, b as usize, pairs[i].1, k));
+                    pairs.sort_unstable();
+                    let mut i = 0;
+                    while i < pairs.len() {
+                        let b = pairs[i].0;
+                        let k = pairs[i..].iter().take_while(|p| p.0 == b).count();
+                        if k != 2 {
+                            found.push((a, b as usize, pairs[i].1, k));
+                        }
+                        i += k;
                     }
-                    i += k;
-                }
-                found
-            })
-            .collect();
+                    (found, pairs)
+                },
+            )
+            .map(|(found, _)| found)
+            .reduce(Vec::new, |mut x, mut y| {
+                x.append(&mut y);
+                x
+            });
         let mut stats = EdgeStats::default();
         for (a, b, f, count) in special {
             if count >= 3 {
@@ -655,29 +768,22 @@ impl Work {
         if count == 2 && (opp[0] == opp[1] || both_boundary) {
             return Verdict::Topology;
         }
-        // Neighbours of both endpoints must be exactly the opposite vertices.
-        let [mut na, mut nb] = std::mem::take(&mut self.scratch);
-        for (v, list) in [(a, &mut na), (b, &mut nb)] {
-            list.clear();
-            for &f in self.faces(v) {
-                list.extend(self.tris[f as usize].iter().filter(|&&w| w != a && w != b));
-            }
-            sort_dedup(list);
+        // Neighbours of both endpoints must be exactly the opposite vertices: no other vertex
+        // of b's ring may be in a's. The rings are a dozen or two entries (repeats and all),
+        // so plain scans of a's beat sorting both.
+        let mut ring_a = std::mem::take(&mut self.scratch[0]);
+        ring_a.clear();
+        for &f in self.faces(a) {
+            ring_a.extend(self.tris[f as usize].iter().filter(|&&w| w != a && w != b));
         }
-        let (mut i, mut k, mut shared) = (0, 0, 0);
-        while i < na.len() && k < nb.len() {
-            match na[i].cmp(&nb[k]) {
-                std::cmp::Ordering::Less => i += 1,
-                std::cmp::Ordering::Greater => k += 1,
-                std::cmp::Ordering::Equal => {
-                    shared += 1;
-                    i += 1;
-                    k += 1;
-                }
-            }
-        }
-        self.scratch = [na, nb];
-        if shared != count {
+        let opp = &opp[..count];
+        let shared_other = self.faces(b).iter().any(|&f| {
+            self.tris[f as usize]
+                .iter()
+                .any(|&w| w != a && w != b && !opp.contains(&w) && ring_a.contains(&w))
+        });
+        self.scratch[0] = ring_a;
+        if shared_other {
             return Verdict::Topology;
         }
         let has_face = |v: u32, x: u32, y: u32| {
@@ -716,12 +822,16 @@ impl Work {
                 }
                 let old = t.map(|w| self.pos[w as usize]);
                 let new = t.map(|w| if w == v { p } else { self.pos[w as usize] });
-                let (n0, l0, q0) = normal_and_quality(old[0], old[1], old[2]);
+                let n0 = cross(sub(old[1], old[0]), sub(old[2], old[0]));
+                let l0_sq = dot(n0, n0);
                 let (n1, l1, q1) = normal_and_quality(new[0], new[1], new[2]);
-                if l0 > 0.0 && dot(n0, n1) < MIN_FACE_COS * l0 * l1 {
+                // `n0.n1 < MIN_FACE_COS |n0| |n1|`, squared where both sides are positive.
+                let d = dot(n0, n1);
+                if l0_sq > 0.0 && (d < 0.0 || d * d < MIN_FACE_COS * MIN_FACE_COS * l0_sq * l1 * l1)
+                {
                     return None;
                 }
-                if q1 < MIN_QUALITY && q1 < q0 {
+                if q1 < MIN_QUALITY && q1 < normal_and_quality(old[0], old[1], old[2]).2 {
                     return None;
                 }
                 min_q = min_q.min(q1);
@@ -806,8 +916,12 @@ impl Work {
             ring.extend(self.tris[f as usize].iter().filter(|&&w| w != a));
         }
         sort_dedup(&mut ring);
+        let now = self.clock;
+        self.state[a as usize].touched = now;
         for &w in &ring {
-            if self.flags(w) & LOCKED == 0 {
+            let s = &mut self.state[w as usize];
+            s.touched = now;
+            if s.flags & LOCKED == 0 {
                 queue.push(self.entry(a, w));
             }
         }
@@ -1057,6 +1171,19 @@ impl Work {
                 out.stopped_by_error = true;
                 break;
             }
+            // A penalised entry passed the checks when it was queued; they only need doing
+            // again if something around either end has changed since.
+            let recheck = !e.penalised()
+                || self.state[a as usize].touched > e.time()
+                || self.state[b as usize].touched > e.time();
+            if !recheck {
+                self.apply(a, b, p, t);
+                out.collapses += 1;
+                collapsed_in_pass += 1;
+                out.max_error_sq = out.max_error_sq.max(cost);
+                self.push_ring(a, &mut queue);
+                continue;
+            }
             match self.check_topology(a, b) {
                 Verdict::Ok => {}
                 Verdict::Gone => continue,
@@ -1076,7 +1203,9 @@ impl Work {
             // back into the queue to wait for its turn.
             if !e.penalised() && min_q < QUALITY_PENALTY {
                 let penalised = cost * QUALITY_PENALTY / min_q.max(MIN_QUALITY);
-                queue.push(Entry::with_flag(penalised, a, b, e.time(), true));
+                // Stamped now: still valid (neither end changed since it was queued), and
+                // its checks hold while neither neighbourhood changes (see `recheck`).
+                queue.push(Entry::with_flag(penalised, a, b, self.clock, true));
                 continue;
             }
             self.apply(a, b, p, t);
@@ -1113,10 +1242,57 @@ mod tests {
     #[test]
     fn heap_pops_cheapest_then_lowest_index() {
         let e = |cost, a, b| Entry::new(cost, a, b, 0);
-        let mut h = BinaryHeap::from(vec![e(1.0, 0, 1), e(0.5, 3, 4), e(0.5, 2, 9), e(0.5, 2, 7)]);
+        let mut h = Heap4::from_vec(vec![e(1.0, 0, 1), e(0.5, 3, 4), e(0.5, 2, 9), e(0.5, 2, 7)]);
         let order: Vec<(u32, u32)> =
             std::iter::from_fn(|| h.pop().map(|x| (x.a(), x.b()))).collect();
         assert_eq!(order, [(2, 7), (2, 9), (3, 4), (0, 1)]);
+    }
+
+    #[test]
+    fn heap4_pops_like_the_binary_heap() {
+        use std::collections::BinaryHeap;
+        // A fixed pseudo-random stream of pushes and pops, repeats included.
+        let mut x = 12345u64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let start: Vec<Entry> = (0..1000)
+            .map(|_| {
+                let r = next();
+                Entry::new(
+                    (r % 97) as f64,
+                    (r >> 8) as u32 % 50,
+                    (r >> 20) as u32 % 50,
+                    0,
+                )
+            })
+            .collect();
+        let mut ours = Heap4::from_vec(start.clone());
+        let mut std_heap = BinaryHeap::from(start);
+        for step in 0..5000 {
+            let r = next();
+            if r % 3 == 0 {
+                assert_eq!(ours.pop(), std_heap.pop(), "pop {step}");
+            } else {
+                let e = Entry::new(
+                    (r % 89) as f64,
+                    (r >> 9) as u32 % 60,
+                    (r >> 21) as u32 % 60,
+                    1,
+                );
+                ours.push(e);
+                std_heap.push(e);
+            }
+            assert_eq!(ours.peek(), std_heap.peek());
+            assert_eq!(ours.len(), std_heap.len());
+        }
+        while let Some(e) = std_heap.pop() {
+            assert_eq!(ours.pop(), Some(e));
+        }
+        assert_eq!(ours.pop(), None);
     }
 
     #[test]

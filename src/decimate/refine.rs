@@ -52,6 +52,9 @@ impl Default for Params {
 /// 10 per vertex (20k of 200k) they gained 2% and cost a third more time, so not there.
 const CENTROIDS_BELOW: usize = 8;
 
+/// Below this many input vertices per decimated vertex the fit takes at most two rounds.
+const LIGHT_BELOW: usize = 16;
+
 /// Input vertices sampled per decimated vertex, at most: 200k -> 2k triangles then fits in a
 /// quarter of the time of taking all 100k (measured: the same errors within 0.5% at 48, 1-2%
 /// worse at 16).
@@ -165,13 +168,13 @@ struct Hit {
 /// across the vertices of the best face while the projection lies on its rim.
 fn project(
     mesh: &Compact,
-    pos: &[[f64; 3]],
+    corners: impl Fn(u32) -> [[f64; 3]; 3],
     p: [f64; 3],
     from: &[u32],
     steps: usize,
 ) -> Option<Hit> {
     let eval = |f: u32| {
-        let t = mesh.tris[f as usize].map(|v| pos[v as usize]);
+        let t = corners(f);
         closest_bary(p, t[0], t[1], t[2])
     };
     let mut best: Option<(u32, [f64; 3], f64)> = None;
@@ -232,6 +235,86 @@ fn solve3(m: &[[f64; 3]; 3], r: [f64; 3]) -> [f64; 3] {
     ]
 }
 
+/// The sparsity of the fit's vertex-by-vertex matrix: per unknown vertex its ring (itself
+/// included) in ascending order, and for every face corner pair where its value goes.
+struct Rows {
+    start: Vec<u32>,
+    cols: Vec<u32>,
+    /// `slot[f][3 j + k]`: the entry of row `corner j`, column `corner k` of face `f`.
+    slot: Vec<[u32; 9]>,
+    diag: Vec<u32>,
+}
+
+impl Rows {
+    fn new(mesh: &Compact, verts: &[u32], index: &[u32]) -> Self {
+        let mut start = Vec::with_capacity(verts.len() + 1);
+        let mut cols = Vec::new();
+        let mut diag = Vec::with_capacity(verts.len());
+        start.push(0);
+        let mut ring = Vec::new();
+        for &v in verts {
+            ring.clear();
+            for &f in mesh.faces(v) {
+                ring.extend(mesh.tris[f as usize].iter().map(|&w| index[w as usize]));
+            }
+            ring.sort_unstable();
+            ring.dedup();
+            let me = index[v as usize];
+            diag.push(cols.len() as u32 + ring.partition_point(|&c| c < me) as u32);
+            cols.extend_from_slice(&ring);
+            start.push(cols.len() as u32);
+        }
+        let slot = mesh
+            .tris
+            .iter()
+            .map(|t| {
+                let ix = t.map(|w| index[w as usize]);
+                let mut s = [0u32; 9];
+                for j in 0..3 {
+                    let row =
+                        &cols[start[ix[j] as usize] as usize..start[ix[j] as usize + 1] as usize];
+                    for k in 0..3 {
+                        s[3 * j + k] =
+                            start[ix[j] as usize] + row.partition_point(|&c| c < ix[k]) as u32;
+                    }
+                }
+                s
+            })
+            .collect();
+        Rows {
+            start,
+            cols,
+            slot,
+            diag,
+        }
+    }
+
+    /// The matrix summed from every face's symmetric 3x3 `M` (upper triangle, row major).
+    fn values(&self, per_face: &[[f64; 6]]) -> Vec<f64> {
+        let mut vals = vec![0.0f64; self.cols.len()];
+        for (m, s) in per_face.iter().zip(&self.slot) {
+            let full = [m[0], m[1], m[2], m[1], m[3], m[4], m[2], m[4], m[5]];
+            for (e, &slot) in full.iter().zip(s) {
+                vals[slot as usize] += e;
+            }
+        }
+        vals
+    }
+
+    /// Row `i` of the matrix times `x` (three columns at once).
+    fn times(&self, vals: &[f64], x: &[[f64; 3]], i: usize) -> [f64; 3] {
+        let (a, b) = (self.start[i] as usize, self.start[i + 1] as usize);
+        let mut y = [0.0f64; 3];
+        for (&c, &v) in self.cols[a..b].iter().zip(&vals[a..b]) {
+            let xc = x[c as usize];
+            for k in 0..3 {
+                y[k] += v * xc[k];
+            }
+        }
+        y
+    }
+}
+
 /// Fits the decimated vertices `pos[v]` (for `v` used by `tris`) to the input surface
 /// `input_pos`/`input_tris`. `owner[v]` is the decimated vertex that input vertex `v` was merged
 /// into (itself when it survived); `quad` holds every decimated vertex's quadric.
@@ -255,22 +338,18 @@ pub(super) fn refine(
     let live_verts = (0..n).filter(|&v| !mesh.faces(v as u32).is_empty()).count();
     let centroids = params.centroids || input_pos.len() < CENTROIDS_BELOW * live_verts;
     let share = if centroids { 0.5 } else { 1.0 };
+    // Twice each input face's area.
+    let area2: Vec<f64> = input_tris
+        .par_iter()
+        .map(|t| {
+            let p = t.map(|v| input_pos[v as usize]);
+            normal_and_quality(p[0], p[1], p[2]).1
+        })
+        .collect();
     let mut weight = vec![0.0f64; input_pos.len()];
-    let mut samples: Vec<Sample> = Vec::new();
-    for t in input_tris {
-        let p = t.map(|v| input_pos[v as usize]);
-        let (_, len, _) = normal_and_quality(p[0], p[1], p[2]);
+    for (t, &len) in input_tris.iter().zip(&area2) {
         for &v in t {
             weight[v as usize] += share * len / 6.0;
-        }
-        let start = owner[t[0] as usize];
-        if centroids && len > 0.0 && !mesh.faces(start).is_empty() {
-            let c = [0, 1, 2].map(|k| (p[0][k] + p[1][k] + p[2][k]) / 3.0);
-            samples.push(Sample {
-                p: c,
-                w: share * len / 2.0,
-                start,
-            });
         }
     }
     // Heavy decimations take every k-th vertex only, its weight times k.
@@ -278,16 +357,29 @@ pub(super) fn refine(
         .len()
         .div_ceil(SAMPLES_PER_VERTEX * live_verts.max(1))
         .max(1);
-    samples.extend(
-        (0..input_pos.len())
-            .step_by(stride)
-            .filter(|&v| weight[v] > 0.0 && !mesh.faces(owner[v]).is_empty())
-            .map(|v| Sample {
+    let mut samples: Vec<Sample> = Vec::new();
+    for v in (0..input_pos.len()).step_by(stride) {
+        if weight[v] > 0.0 && !mesh.faces(owner[v]).is_empty() {
+            samples.push(Sample {
                 p: input_pos[v],
                 w: weight[v] * stride as f64,
                 start: owner[v],
-            }),
-    );
+            });
+        }
+    }
+    if centroids {
+        for (t, &len) in input_tris.iter().zip(&area2) {
+            let start = owner[t[0] as usize];
+            if len > 0.0 && !mesh.faces(start).is_empty() {
+                let p = t.map(|v| input_pos[v as usize]);
+                samples.push(Sample {
+                    p: [0, 1, 2].map(|k| (p[0][k] + p[1][k] + p[2][k]) / 3.0),
+                    w: share * len / 2.0,
+                    start,
+                });
+            }
+        }
+    }
     let mut hits: Vec<Option<Hit>> = vec![None; samples.len()];
 
     // The vertices that move, and their index among the unknowns.
@@ -301,55 +393,80 @@ pub(super) fn refine(
     }
     let m = verts.len();
     let qw = params.quadric_weight;
+    let rows = Rows::new(&mesh, &verts, &index);
 
-    for _ in 0..params.passes {
-        // Project every sample, starting from its last face (or its owner's faces).
+    // A light decimation leaves its vertices close to the input already: one round fewer
+    // (measured: the same errors at 20k of 107k and of 200k triangles, 1% worse at 2k).
+    let passes = if input_pos.len() < LIGHT_BELOW * live_verts {
+        params.passes.min(2)
+    } else {
+        params.passes
+    };
+    for _ in 0..passes {
+        // Project every sample, starting from its last face (or its owner's faces). The
+        // faces' corners are gathered first: the projections read them many times over.
+        let corners: Vec<[[f64; 3]; 3]> = tris.iter().map(|t| t.map(|v| pos[v as usize])).collect();
         hits = samples
             .par_iter()
             .zip(hits.par_iter())
-            .map(|(s, last)| {
-                let p = s.p;
-                match last {
-                    Some(h) => project(&mesh, pos, p, &[h.tri], 8),
-                    None => project(&mesh, pos, p, mesh.faces(s.start), 8),
-                }
+            .map(|(s, last)| match last {
+                Some(h) => project(&mesh, |f| corners[f as usize], s.p, &[h.tri], 8),
+                None => project(&mesh, |f| corners[f as usize], s.p, mesh.faces(s.start), 8),
             })
             .collect();
 
-        // Normal equations: per unknown vertex the diagonal block and the right-hand side.
-        let mut diag = vec![0.0f64; m];
-        let mut rhs = vec![[0.0f64; 3]; m];
+        // The samples enter the normal equations only through the face they project onto,
+        // and the same way in x, y and z: per face `M = sum w b b^T` (its corners coupled)
+        // and `g = sum w b p`. The system is then `(K (x) I3 + blocks) x = rhs` with `K` the
+        // scalar vertex-by-vertex sum of the `M`s: a product with it is a pass over the
+        // vertices' rings instead of the (up to 16 times more) samples.
+        let mut coupling = vec![[0.0f64; 6]; tris.len()];
+        let mut pulls = vec![[[0.0f64; 3]; 3]; tris.len()];
         for (s, h) in samples.iter().zip(&hits) {
             let Some(h) = h else { continue };
-            let w = s.w;
-            let t = tris[h.tri as usize];
-            let c = [0, 1, 2].map(|k| {
-                (0..3)
-                    .map(|j| h.bary[j] * pos[t[j] as usize][k])
-                    .sum::<f64>()
-            });
-            let r = sub(c, s.p);
-            for j in 0..3 {
-                let i = index[t[j] as usize] as usize;
-                let b = h.bary[j];
-                diag[i] += w * b * b;
-                for k in 0..3 {
-                    rhs[i][k] -= w * b * r[k];
+            let (w, b) = (s.w, h.bary);
+            let m = &mut coupling[h.tri as usize];
+            m[0] += w * b[0] * b[0];
+            m[1] += w * b[0] * b[1];
+            m[2] += w * b[0] * b[2];
+            m[3] += w * b[1] * b[1];
+            m[4] += w * b[1] * b[2];
+            m[5] += w * b[2] * b[2];
+            let g = &mut pulls[h.tri as usize];
+            for (j, gj) in g.iter_mut().enumerate() {
+                let wb = w * b[j];
+                for (g, &pk) in gj.iter_mut().zip(&s.p) {
+                    *g += wb * pk;
                 }
             }
         }
+        let k_mat = rows.values(&coupling);
+        let diag: Vec<f64> = (0..m).map(|i| k_mat[rows.diag[i] as usize]).collect();
+        // Right-hand side: minus the gradient, `sum g - K pos`, less the quadric's pull.
+        let mut rhs = vec![[0.0f64; 3]; m];
+        for (f, t) in tris.iter().enumerate() {
+            for (j, &v) in t.iter().enumerate() {
+                let g = pulls[f][j];
+                let r = &mut rhs[index[v as usize] as usize];
+                for k in 0..3 {
+                    r[k] += g[k];
+                }
+            }
+        }
+        let here: Vec<[f64; 3]> = verts.iter().map(|&v| pos[v as usize]).collect();
+        rhs.par_iter_mut().enumerate().for_each(|(i, r)| {
+            let kp = rows.times(&k_mat, &here, i);
+            let q = quad[verts[i] as usize].half_gradient(here[i]);
+            for k in 0..3 {
+                r[k] -= kp[k] + qw * q[k];
+            }
+        });
         let mean_diag = diag.iter().sum::<f64>() / m.max(1) as f64;
         let lambda: Vec<f64> = diag
             .iter()
             .map(|&d| params.damping * d + 1e-6 * mean_diag)
             .collect();
         let qmat: Vec<[[f64; 3]; 3]> = verts.iter().map(|&v| quad[v as usize].matrix()).collect();
-        for (i, &v) in verts.iter().enumerate() {
-            let g = quad[v as usize].half_gradient(pos[v as usize]);
-            for k in 0..3 {
-                rhs[i][k] -= qw * g[k];
-            }
-        }
         let block = |i: usize| -> [[f64; 3]; 3] {
             let mut b = [[0.0; 3]; 3];
             for r in 0..3 {
@@ -361,27 +478,15 @@ pub(super) fn refine(
             b
         };
         let blocks: Vec<[[f64; 3]; 3]> = (0..m).map(block).collect();
-        // A x: samples couple the vertices of their face; the blocks hold the quadric and damping.
+        // A x: `K` couples the vertices; the blocks hold the quadric and damping.
         let apply = |x: &[[f64; 3]], out: &mut [[f64; 3]]| {
-            for (i, o) in out.iter_mut().enumerate() {
+            out.par_iter_mut().enumerate().for_each(|(i, o)| {
+                let y = rows.times(&k_mat, x, i);
                 let (q, l) = (&qmat[i], lambda[i]);
                 for r in 0..3 {
-                    o[r] = qw * dot(q[r], x[i]) + l * x[i][r];
+                    o[r] = qw * dot(q[r], x[i]) + l * x[i][r] + y[r];
                 }
-            }
-            for (s, h) in samples.iter().zip(&hits) {
-                let Some(h) = h else { continue };
-                let w = s.w;
-                let t = tris[h.tri as usize];
-                let ix = t.map(|v| index[v as usize] as usize);
-                let c = [0, 1, 2].map(|k| (0..3).map(|j| h.bary[j] * x[ix[j]][k]).sum::<f64>());
-                for j in 0..3 {
-                    let b = w * h.bary[j];
-                    for k in 0..3 {
-                        out[ix[j]][k] += b * c[k];
-                    }
-                }
-            }
+            });
         };
         let precondition = |r: &[[f64; 3]]| -> Vec<[f64; 3]> {
             r.iter().zip(&blocks).map(|(r, b)| solve3(b, *r)).collect()
@@ -390,7 +495,7 @@ pub(super) fn refine(
             |a: &[[f64; 3]], b: &[[f64; 3]]| a.iter().zip(b).map(|(x, y)| dot(*x, *y)).sum::<f64>();
         // Preconditioned conjugate gradients from zero.
         let mut x = vec![[0.0f64; 3]; m];
-        let mut r = rhs.clone();
+        let mut r = rhs;
         let mut z = precondition(&r);
         let mut p = z.clone();
         let mut rz = vdot(&r, &z);
@@ -459,6 +564,79 @@ pub(super) fn refine(
             if !reverted {
                 break;
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The per-face sums give the same matrix products as summing sample by sample.
+    #[test]
+    fn rows_multiply_like_the_samples() {
+        // Two triangles sharing the edge 1-2, vertex 3 unused.
+        let tris = [[0u32, 1, 2], [2, 1, 4]];
+        let mesh = Compact::new(&tris, 5);
+        let verts = [0u32, 1, 2, 4];
+        let index = [0u32, 1, 2, u32::MAX, 3];
+        let rows = Rows::new(&mesh, &verts, &index);
+        // Samples: (face, barycentric coordinates, weight).
+        let samples = [
+            (0usize, [0.2, 0.3, 0.5], 1.5),
+            (0, [0.6, 0.1, 0.3], 0.5),
+            (1, [0.1, 0.8, 0.1], 2.0),
+        ];
+        let mut per_face = [[0.0f64; 6]; 2];
+        for &(f, b, w) in &samples {
+            let m = &mut per_face[f];
+            let b: [f64; 3] = b;
+            m[0] += w * b[0] * b[0];
+            m[1] += w * b[0] * b[1];
+            m[2] += w * b[0] * b[2];
+            m[3] += w * b[1] * b[1];
+            m[4] += w * b[1] * b[2];
+            m[5] += w * b[2] * b[2];
+        }
+        let vals = rows.values(&per_face);
+        let x = [
+            [1.0, -2.0, 0.5],
+            [0.0, 3.0, 1.0],
+            [2.0, 2.0, -1.0],
+            [-1.0, 0.5, 4.0],
+        ];
+        // Directly: each sample adds w b_j (sum_k b_k x_k) to corner j.
+        let mut direct = [[0.0f64; 3]; 4];
+        for &(f, b, w) in &samples {
+            let ix = tris[f].map(|v| index[v as usize] as usize);
+            let c: [f64; 3] =
+                std::array::from_fn(|k| (0..3).map(|j| b[j] * x[ix[j]][k]).sum::<f64>());
+            for j in 0..3 {
+                for k in 0..3 {
+                    direct[ix[j]][k] += w * b[j] * c[k];
+                }
+            }
+        }
+        for i in 0..4 {
+            let y = rows.times(&vals, &x, i);
+            for k in 0..3 {
+                assert!(
+                    (y[k] - direct[i][k]).abs() < 1e-12,
+                    "{i} {k}: {y:?} {:?}",
+                    direct[i]
+                );
+            }
+            let d = vals[rows.diag[i] as usize];
+            let want: f64 = samples
+                .iter()
+                .filter_map(|&(f, b, w)| {
+                    let j = tris[f]
+                        .iter()
+                        .position(|&v| index[v as usize] as usize == i)?;
+                    Some(w * b[j] * b[j])
+                })
+                .sum();
+            assert!((d - want).abs() < 1e-12, "diag {i}: {d} {want}");
         }
     }
 }
