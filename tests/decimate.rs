@@ -285,11 +285,9 @@ fn sphere_200k_to_2k_stays_a_watertight_sphere() {
     assert!(volume_error < 0.01, "{volume_error}");
     assert!(m.signed_volume() > 0.0, "orientation kept");
     assert!(report.max_error_mm < 3.0, "{}", report.max_error_mm);
-    // The benchmark asks for 0.3 s on two cores; this only catches gross regressions on a
-    // shared machine.
-    if !cfg!(debug_assertions) {
-        assert!(seconds < 2.0, "{seconds} s");
-    }
+    // Speed is the benchmark's (`pipeline/bench-decimate`: 0.3 s on two cores), not a test's: a
+    // time bound here failed only when other work shared the cores.
+    eprintln!("200k -> 2k sphere in {seconds:.2} s");
     assert_eq!(report.input_non_manifold_edges, 0);
     m.validate().unwrap();
 }
