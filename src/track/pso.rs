@@ -65,8 +65,7 @@ pub struct PsoOptions {
     pub perturb_every: usize,
     /// Share of the particles perturbed each time (never the swarm's best).
     pub perturb_share: f32,
-    /// Half-width of a perturbation of one angle (radians). 0.15: over 3 seeds x 4 sequences at
-    /// 64 x 20, 0.3 gave 43.0 mm mean Δ, 0.15 40.8, canonical 40.6 (`docs/benchmarks.md`).
+    /// Half-width of a perturbation of one angle (radians).
     pub perturb_rad: f32,
 }
 
@@ -80,7 +79,7 @@ impl Default for PsoOptions {
             perturb: true,
             perturb_every: 3,
             perturb_share: 0.1,
-            perturb_rad: 0.15,
+            perturb_rad: 0.3,
         }
     }
 }
