@@ -165,17 +165,7 @@ impl Heap4 {
         // let it rise (it usually belongs near the bottom).
         let n = self.v.len();
         let mut i = 0;
-        loop {
-            let c = 4 * i + 1;
-            if c >= n {
-                break;
-            }
-            let mut m = c;
-            for k in c + 1..(c + 4).min(n) {
-                if self.v[k] > self.v[m] {
-                    m = k;
-                }
-            }
+        while let Some(m) = self.largest_child(i, n) {
             self.v[i] = self.v[m];
             i = m;
         }
@@ -200,17 +190,7 @@ impl Heap4 {
     fn sift_down(&mut self, mut i: usize) {
         let n = self.v.len();
         let x = self.v[i];
-        loop {
-            let c = 4 * i + 1;
-            if c >= n {
-                break;
-            }
-            let mut m = c;
-            for k in c + 1..(c + 4).min(n) {
-                if self.v[k] > self.v[m] {
-                    m = k;
-                }
-            }
+        while let Some(m) = self.largest_child(i, n) {
             if self.v[m] <= x {
                 break;
             }
@@ -218,6 +198,21 @@ impl Heap4 {
             i = m;
         }
         self.v[i] = x;
+    }
+
+    /// The largest of node `i`'s (up to four) children among the first `n` entries.
+    fn largest_child(&self, i: usize, n: usize) -> Option<usize> {
+        let c = 4 * i + 1;
+        if c >= n {
+            return None;
+        }
+        let mut m = c;
+        for k in c + 1..(c + 4).min(n) {
+            if self.v[k] > self.v[m] {
+                m = k;
+            }
+        }
+        Some(m)
     }
 }
 
