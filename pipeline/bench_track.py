@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
-"""Tables of pipeline/bench-track: reads every run's summary.json under WORK/runs/SEQ/NAME and
-prints (and optionally writes into docs/benchmarks.md) the tracking figures against issue 8's
-targets and the method's own numbers. Standard library only."""
+"""Tables of pipeline/bench-track: reads every run's summary.json under WORK/runs/SEQ/NAME-sSEED,
+averages the seeds of each NAME, and prints (and optionally writes into docs/benchmarks.md) the
+tracking figures against issue 8's targets and the method's own numbers. Standard library only."""
 import argparse, datetime, json, os, platform, subprocess, sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -21,6 +21,7 @@ def cpu_name():
 
 
 def load(work):
+    """Every run's summary, grouped by sequence and run name (the `-sSEED` suffix dropped)."""
     runs = {}
     root = os.path.join(work, "runs")
     for seq in sorted(os.listdir(root)):
@@ -30,12 +31,20 @@ def load(work):
         for name in sorted(os.listdir(d)):
             p = os.path.join(d, name, "summary.json")
             if os.path.isfile(p):
-                runs.setdefault(seq, {})[name] = json.load(open(p))
+                base, _, seed = name.rpartition("-s")
+                if not (base and seed.isdigit()):
+                    base = name
+                runs.setdefault(seq, {}).setdefault(base, []).append(json.load(open(p)))
     return runs
 
 
 def f(v, digits=1):
     return "-" if v is None else f"{v:.{digits}f}"
+
+
+def mean(runs, key):
+    vals = [r[key] for r in runs if r.get(key) is not None]
+    return sum(vals) / len(vals) if vals else None
 
 
 def main():
@@ -45,6 +54,8 @@ def main():
     ap.add_argument("--load", default="?")
     ap.add_argument("--presets", default="M1,F1,M2,F2")
     ap.add_argument("--faces", default="1500")
+    ap.add_argument("--small", default="64x20", help="the smaller budget (personalization, full model)")
+    ap.add_argument("--default", default="64x64", help="the default budget (accuracy targets)")
     ap.add_argument("--doc")
     a = ap.parse_args()
     runs = load(a.work)
@@ -58,30 +69,43 @@ def main():
     out.append(f"`avatar track` (CPU, `src/track/`) on `avatar synth seq` sequences of the built-in persons "
                f"performing the CMU motions (sensor noise and the simulated detector on, seed 11), each tracked "
                f"with the person's own model decimated to {a.faces} triangles (`avatar decimate builtin:<person> --faces {a.faces}`), "
-               f"64x64 tiles, linear-blend skinning. Δ is the mean joint error over the 13 evaluation joints and all frames "
-               f"(`avatar eval`); fps is tracking time only (frames are read ahead on another thread).\n")
-    frames = sorted({s["frames"] for r in runs.values() for s in r.values()})
+               f"64x64 tiles, linear-blend skinning. Δ is the mean joint error over the 13 evaluation joints and all tracked frames "
+               f"(`avatar eval`); fps is tracking time only (frames are read ahead on another thread). Every figure is the mean "
+               f"over runs with different swarm seeds (`--seed`; the number of runs is in brackets), as the method averaged 5 runs: "
+               f"one run of one sequence moves by up to 15 mm with the seed.\n")
+    frames = sorted({s["frames"] for r in runs.values() for v in r.values() for s in v})
     out.append(f"- Machine: {cpu_name()}, {os.cpu_count()} cores (`nproc`); date {datetime.date.today()}; "
                f"load average before the runs {a.load}.")
     out.append(f"- Command: `{a.command}`; {', '.join(map(str, frames))} frames a sequence.")
-    out.append(f"- For scale, {METHOD} (a GTX 970 GPU gave it 10 fps at 64 x 20).\n")
-    head = ["sequence"] + [f"hybrid {b} Δ (mm)" for b in budgets] + ["joints only", "depth only", "canonical PSO",
-                                                                      "hybrid / joints only"] + [f"fps {b}" for b in budgets]
+    out.append(f"- For scale, {METHOD} (a GTX 970 GPU gave it 10 fps at 64 x 20).")
+    out.append(f"- Joints only, depth only and canonical PSO run at the default budget {a.default.replace('x', ' x ')}, "
+               f"like the hybrid they are compared with.\n")
+    head = ["sequence"] + [f"hybrid {b} Δ (mm)" for b in budgets] + ["hybrid spread (mm)", "joints only", "depth only",
+                                                                      "canonical PSO", "hybrid / joints only"] + \
+           [f"fps {b}" for b in budgets]
     out.append("| " + " | ".join(head) + " |")
     out.append("|" + " --- |" * len(head))
     checks = []
     perturbed, canonical = [], []
+
+    def cell(r, n, key="delta_mm", digits=1):
+        v = mean(r.get(n, []), key)
+        return "-" if v is None else f"{v:.{digits}f} ({len(r[n])})"
+
     for seq, r in runs.items():
-        d = lambda n: r.get(n, {}).get("delta_mm")
-        fps = lambda n: r.get(n, {}).get("fps")
-        h = d(f"hybrid-{budgets[0]}") if budgets else None
+        d = lambda n: mean(r.get(n, []), "delta_mm")
+        fps = lambda n: mean(r.get(n, []), "fps")
+        h = d(f"hybrid-{a.default}")
         j = d("joints-only")
         ratio = h / j if h is not None and j else None
-        row = [seq] + [f(d(f"hybrid-{b}")) for b in budgets] + [f(j), f(d("depth-only")), f(d("canonical")), f(ratio, 2)] + \
+        hs = [x["delta_mm"] for x in r.get(f"hybrid-{a.default}", []) if x.get("delta_mm") is not None]
+        spread = f"{min(hs):.1f}-{max(hs):.1f}" if hs else "-"
+        row = [seq] + [cell(r, f"hybrid-{b}") for b in budgets] + [spread, cell(r, "joints-only"), cell(r, "depth-only"),
+                                                                   cell(r, "canonical"), f(ratio, 2)] + \
               [f(fps(f"hybrid-{b}")) for b in budgets]
         out.append("| " + " | ".join(row) + " |")
         if h is not None:
-            checks.append((f"{seq}: hybrid Δ {h:.1f} mm <= 45", h <= 45.0))
+            checks.append((f"{seq}: hybrid Δ {h:.1f} mm at {a.default} <= 45", h <= 45.0))
         if ratio is not None:
             checks.append((f"{seq}: hybrid {100 * (1 - ratio):.0f}% below joints only (>= 30%)", ratio <= 0.7))
         if h is not None and d("canonical") is not None:
@@ -91,27 +115,30 @@ def main():
             v = fps(f"hybrid-{b}")
             if v is not None:
                 checks.append((f"{seq}: {v:.1f} fps at {b} (>= {target:g})", v >= target))
-        full = d("full-model")
-        if full is not None and h is not None:
-            checks.append((f"{seq}: decimated model {h:.1f} mm vs full {full:.1f} mm (within 3 mm)", abs(h - full) <= 3.0))
+        full, small = d("full-model"), d(f"hybrid-{a.small}")
+        if full is not None and small is not None:
+            checks.append((f"{seq}: decimated model {small:.1f} mm vs full {full:.1f} mm at {a.small} (within 3 mm)",
+                           abs(small - full) <= 3.0))
     if perturbed:
         mp, mc = sum(perturbed) / len(perturbed), sum(canonical) / len(canonical)
-        checks.append((f"perturbed PSO {mp:.1f} mm vs canonical {mc:.1f} mm on average (no worse)", mp <= mc))
+        checks.append((f"perturbed PSO {mp:.1f} mm vs canonical {mc:.1f} mm on average over {len(perturbed)} sequences "
+                       f"(no worse)", mp <= mc))
     # Personalization table (the method's Table 6.4).
     models = presets + ["P"]
     table = [(seq, r) for seq, r in runs.items() if any(n.startswith("model-") for n in r)]
     if table:
         out.append("")
         out.append(f"Personalization (the method's Table 6.4): Δ (mm) of each sequence tracked with each person's model "
-                   f"at 64 x 20; the sequence's own model is `hybrid-64x20`; best of the row in bold.\n")
+                   f"at {a.small.replace('x', ' x ')} (mean over seeds); the sequence's own model is `hybrid-{a.small}`; "
+                   f"best of the row in bold.\n")
         out.append("| sequence | " + " | ".join(f"model {m}" for m in models) + " |")
         out.append("| --- |" + " --- |" * len(models))
         for seq, r in table:
             own = seq.split("-", 1)[0]
             vals = {}
             for m in models:
-                n = "hybrid-64x20" if m == own else f"model-{m}"
-                vals[m] = r.get(n, {}).get("delta_mm")
+                n = f"hybrid-{a.small}" if m == own else f"model-{m}"
+                vals[m] = mean(r.get(n, []), "delta_mm")
             seen = {m: v for m, v in vals.items() if v is not None}
             best = min(seen, key=seen.get) if seen else None
             cells = [("**" + f(vals[m]) + "**") if m == best else f(vals[m]) for m in models]
