@@ -15,6 +15,16 @@ collapse (PyPI pymeshlab) and fast-simplification (PyPI), same inputs, same face
       time the process's wall clock (best of --reps), CPU its user + sys. With --tri, also
       writes the rigged DIR/NAME-ours-N.tri from IN.tri for the skinning figures.
 
+  bench_decimate.py matched --avatar BIN --input IN.ply --name NAME --reps 5 --out DIR
+      Where a peer's output in DIR/NAME-peers.json missed its target by more than 1% (fast-
+      simplification cannot always get down to it), runs ours at the peer's actual count too
+      (DIR/NAME-ours-at-N.ply, DIR/NAME-ours-matched.json), so that the report compares errors
+      and times at the same face count.
+
+  bench_decimate.py measure-list --work DIR
+      Prints the `input output` pairs of every run in DIR (ours, ours at matched counts, peers)
+      for `bench_measure`.
+
   bench_decimate.py report --work DIR --command CMD [--doc docs/benchmarks.md]
       Joins DIR/*-peers.json, DIR/*-ours.json, DIR/measure.json (the Hausdorff distances that
       `cargo test --test decimate bench_measure` computed) and DIR/skinning.json, prints the
@@ -169,6 +179,53 @@ def run_ours(args):
         json.dump(result, fh, indent=1)
 
 
+# --- matched counts ---------------------------------------------------------------------------
+
+# A peer's count that differs from its target by more than this fraction gets ours run at it too.
+MATCH_TOLERANCE = 0.01
+
+
+def off_target(run):
+    return abs(run["triangles"] - run["target"]) > MATCH_TOLERANCE * run["target"]
+
+
+def run_matched(args):
+    with open(os.path.join(args.out, f"{args.name}-peers.json")) as fh:
+        peers = json.load(fh)
+    counts = sorted({r["triangles"] for r in peers["runs"] if off_target(r) and r["triangles"] > 0},
+                    reverse=True)
+    result = {"name": args.name, "input": args.input, "runs": []}
+    for n in counts:
+        out = os.path.join(args.out, f"{args.name}-ours-at-{n}.ply")
+        best, best_wall, best_cpu, tris = float("inf"), float("inf"), float("inf"), 0
+        for _ in range(args.reps):
+            tris, simplify_s, wall, cpu, _ = run_avatar(
+                [args.avatar, "decimate", args.input, "-o", out, "--faces", str(n)]
+            )
+            best, best_wall, best_cpu = min(best, simplify_s), min(best_wall, wall), min(best_cpu, cpu)
+        result["runs"].append({"tool": "ours@", "target": n, "triangles": tris, "simplify_s": best,
+                               "end_to_end_s": best_wall, "process_cpu_s": best_cpu,
+                               "output": out})
+        print(f"{args.name} ours at a peer's count {n}: {tris} triangles, {best:.3f} s",
+              file=sys.stderr)
+    with open(os.path.join(args.out, f"{args.name}-ours-matched.json"), "w") as fh:
+        json.dump(result, fh, indent=1)
+
+
+def result_files(work):
+    return (sorted(glob.glob(os.path.join(work, "*-ours.json")))
+            + sorted(glob.glob(os.path.join(work, "*-ours-matched.json")))
+            + sorted(glob.glob(os.path.join(work, "*-peers.json"))))
+
+
+def run_measure_list(args):
+    for path in result_files(args.work):
+        with open(path) as fh:
+            data = json.load(fh)
+        for run in data["runs"]:
+            print(f"{data['input']} {run['output']}")
+
+
 # --- report ---------------------------------------------------------------------------------
 
 INPUT_LABELS = {
@@ -207,9 +264,7 @@ def gather(work):
             for s in json.load(fh):
                 skinning[os.path.abspath(s["decimated"])] = s
     inputs = {}
-    for path in sorted(glob.glob(os.path.join(work, "*-ours.json"))) + sorted(
-        glob.glob(os.path.join(work, "*-peers.json"))
-    ):
+    for path in result_files(work):
         with open(path) as fh:
             data = json.load(fh)
         entry = inputs.setdefault(data["name"], {"runs": {}, "versions": {}})
@@ -241,30 +296,46 @@ def build_report(inputs, command, load):
     ratio_lines = ["| input | target | mean ours/MeshLab | max ours/MeshLab | mean ours/fast "
                    "| max ours/fast | time ours/MeshLab | time ours/fast |",
                    "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    short_names = {"pml": "MeshLab", "fs": "fast"}
     checks = []
     skin_lines = []
+    matched_notes = []
     for name, entry in inputs.items():
         label = INPUT_LABELS.get(name, name)
-        targets = sorted({t for t, _ in entry["runs"]}, reverse=True)
+        runs = entry["runs"]
+        targets = sorted({t for t, tool in runs if tool != "ours@"}, reverse=True)
         for n in targets:
-            runs = entry["runs"]
+            row = lambda who, r: lines.append(  # noqa: E731 - one table row
+                f"| {label} | {n} | {who} | {r['triangles']} | "
+                f"{fmt(r['mean_mm'])} | {fmt(r['max_mm'], 2)} | "
+                f"{ {True: 'yes', False: 'no', None: '-'}[r.get('watertight')]} | "
+                f"{fmt(r['simplify_s'])} | {fmt(r['end_to_end_s'])} |"
+            )
             for tool in ("ours", "pml", "fs"):
-                r = runs.get((n, tool))
-                if not r:
-                    continue
-                wt = {True: "yes", False: "no", None: "-"}[r.get("watertight")]
-                lines.append(
-                    f"| {label} | {n} | {tool_names[tool]} | {r['triangles']} | "
-                    f"{fmt(r['mean_mm'])} | {fmt(r['max_mm'], 2)} | {wt} | "
-                    f"{fmt(r['simplify_s'])} | {fmt(r['end_to_end_s'])} |"
-                )
+                if runs.get((n, tool)):
+                    row(tool_names[tool], runs[(n, tool)])
             o, p, f = runs.get((n, "ours")), runs.get((n, "pml")), runs.get((n, "fs"))
             if not (o and p and f):
                 continue
-            rs = [ratio(o["mean_mm"], p["mean_mm"]), ratio(o["max_mm"], p["max_mm"]),
-                  ratio(o["mean_mm"], f["mean_mm"]), ratio(o["max_mm"], f["max_mm"]),
-                  ratio(o["simplify_s"], p["simplify_s"]), ratio(o["simplify_s"], f["simplify_s"])]
-            ratio_lines.append(f"| {label} | {n} | " + " | ".join(fmt(x, 2) for x in rs) + " |")
+            # Against a peer that missed the target, ours at the peer's count.
+            against = {}
+            for tool, peer in (("pml", p), ("fs", f)):
+                against[tool] = o
+                if off_target(peer):
+                    m = runs.get((peer["triangles"], "ours@")) or runs.get((peer["triangles"], "ours"))
+                    if m:
+                        against[tool] = m
+                        row(f"ours at {peer['triangles']} (the count {tool_names[tool]} reached)", m)
+                        matched_notes.append((label, n, tool_names[tool], peer["triangles"]))
+            op, of = against["pml"], against["fs"]
+            rs = [ratio(op["mean_mm"], p["mean_mm"]), ratio(op["max_mm"], p["max_mm"]),
+                  ratio(of["mean_mm"], f["mean_mm"]), ratio(of["max_mm"], f["max_mm"]),
+                  ratio(op["simplify_s"], p["simplify_s"]), ratio(of["simplify_s"], f["simplify_s"])]
+            shown = str(n)
+            for tool, peer in (("pml", p), ("fs", f)):
+                if against[tool] is not o:
+                    shown += f" ({short_names[tool]} at {peer['triangles']})"
+            ratio_lines.append(f"| {label} | {shown} | " + " | ".join(fmt(x, 2) for x in rs) + " |")
             miss = []
             if rs[0] is not None and rs[0] > 1.05:
                 miss.append(f"mean {100 * (rs[0] - 1):+.0f}% against MeshLab")
@@ -278,6 +349,9 @@ def build_report(inputs, command, load):
                 miss.append("slower than MeshLab")
             if rs[5] is not None and rs[5] >= 1.0:
                 miss.append("slower than fast-simplification")
+            if against["fs"] is not o:
+                miss = [m + (f" (at its {f['triangles']})" if "fast-simplification" in m else "")
+                        for m in miss]
             checks.append((label, n, miss))
             s = o.get("skinning")
             if s:
@@ -294,14 +368,15 @@ def build_report(inputs, command, load):
             ok = o["simplify_s"] <= 0.3
             speed.append(f"200k -> 2k in {o['simplify_s']:.3f} s: "
                          f"{'holds' if ok else 'misses'} the 0.3 s target")
-    return lines, ratio_lines, checks, skin_lines, speed
+    return lines, ratio_lines, checks, skin_lines, speed, matched_notes
 
 
 def run_report(args):
     inputs = gather(args.work)
     if not inputs:
         raise SystemExit(f"no results in {args.work}")
-    lines, ratio_lines, checks, skin_lines, speed = build_report(inputs, args.command, args.load)
+    lines, ratio_lines, checks, skin_lines, speed, matched_notes = build_report(
+        inputs, args.command, args.load)
     versions = {}
     for entry in inputs.values():
         versions.update(entry["versions"])
@@ -314,7 +389,8 @@ def run_report(args):
         "`meshing_decimation_quadric_edge_collapse` with its default quality settings, "
         "`preservetopology=True`, `targetfacenum=N`) and fast-simplification "
         f"{versions.get('fast-simplification', '?')} (`simplify(points, faces, target_count=N)`), "
-        "on the same inputs at the same face counts."
+        "on the same inputs at the same face counts (where a peer could not reach the target, "
+        "ours also at the count it reached)."
     )
     out.append("")
     out.append(f"- Machine: {cpu_model()}, {nproc} cores (`nproc`); date {date}; the 1-minute "
@@ -350,6 +426,16 @@ def run_report(args):
     out.append("")
     out.extend(ratio_lines)
     out.append("")
+    if matched_notes:
+        out.append(
+            f"Where a peer's output missed the target by more than {100 * MATCH_TOLERANCE:.0f}% "
+            "(it cannot always get down to it), ours was also run at the count the peer reached "
+            "(the \"ours at N\" rows), and that peer's error and time ratios and checks compare "
+            "the two at that count (\"fast at N\" in the target column): "
+            + "; ".join(f"{label} at {n}: {who} reached {count}"
+                        for label, n, who, count in matched_notes) + "."
+        )
+        out.append("")
     out.append("Targets of issue 7 (error no worse than MeshLab's by more than 5%, better than "
                "fast-simplification's; faster than both; 200k -> 2k in at most 0.3 s on 2 cores):")
     out.append("")
@@ -403,13 +489,22 @@ def main():
     o.add_argument("--targets", type=targets_arg, required=True)
     o.add_argument("--reps", type=int, default=5)
     o.add_argument("--out", required=True)
+    m = sub.add_parser("matched")
+    m.add_argument("--avatar", required=True)
+    m.add_argument("--input", required=True)
+    m.add_argument("--name", required=True)
+    m.add_argument("--reps", type=int, default=5)
+    m.add_argument("--out", required=True)
+    ml = sub.add_parser("measure-list")
+    ml.add_argument("--work", required=True)
     r = sub.add_parser("report")
     r.add_argument("--work", required=True)
     r.add_argument("--command", default="pipeline/bench-decimate")
     r.add_argument("--load", default="?")
     r.add_argument("--doc")
     args = ap.parse_args()
-    {"peers": run_peers, "ours": run_ours, "report": run_report}[args.what](args)
+    {"peers": run_peers, "ours": run_ours, "matched": run_matched,
+     "measure-list": run_measure_list, "report": run_report}[args.what](args)
 
 
 if __name__ == "__main__":
