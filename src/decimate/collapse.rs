@@ -228,8 +228,10 @@ struct Queue {
 }
 
 impl Queue {
-    /// Entries moved into the heap per refill.
-    const BATCH: usize = 32 * 1024;
+    /// Entries moved into the heap per refill: small enough that the heap stays in the
+    /// nearer caches (measured on the benchmark's bodies, one thread: 8k took 8-16% less time
+    /// than 32k, 64k 10% more; 4k no better, 2k worse on the 200k body).
+    const BATCH: usize = 8 * 1024;
 
     fn new(entries: Vec<Entry>) -> Self {
         Queue {
