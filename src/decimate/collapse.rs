@@ -225,17 +225,24 @@ struct Queue {
     reservoir: Vec<Entry>,
     /// Entries `>= threshold` (cheaper or as cheap) live in the heap.
     threshold: Entry,
+    /// Entries moved into the heap per refill.
+    batch: usize,
 }
 
 impl Queue {
-    /// Entries moved into the heap per refill: small enough that the heap stays in the
-    /// nearer caches (measured on the benchmark's bodies, one thread: 8k took 8-16% less time
-    /// than 32k, 64k 10% more; 4k no better, 2k worse on the 200k body).
+    /// Entries moved into the heap per refill, at least: small enough that the heap stays in
+    /// the nearer caches (measured on the benchmark's bodies, one thread: 8k took 8-16% less
+    /// time than 32k, 64k 10% more; 4k no better, 2k worse on the 200k body).
     const BATCH: usize = 8 * 1024;
+    /// ... and at least this fraction of the initial entries: every refill sweeps the whole
+    /// reservoir, so a fixed batch would make the refills quadratic in the mesh size (8k
+    /// entries made the 743k-triangle scan take 1.8 times as long as 32k).
+    const BATCH_FRACTION: usize = 16;
 
     fn new(entries: Vec<Entry>) -> Self {
         Queue {
             heap: Heap4::default(),
+            batch: Self::BATCH.max(entries.len() / Self::BATCH_FRACTION),
             reservoir: entries,
             threshold: Entry(u128::MAX),
         }
@@ -260,12 +267,12 @@ impl Queue {
                 return None;
             }
             let mut front = std::mem::take(&mut self.heap).into_vec();
-            if self.reservoir.len() <= Self::BATCH {
+            if self.reservoir.len() <= self.batch {
                 front.append(&mut self.reservoir);
                 self.threshold = Entry(0);
             } else {
                 // Largest entries (cheapest edges) first.
-                let k = Self::BATCH;
+                let k = self.batch;
                 self.reservoir
                     .select_nth_unstable_by(k - 1, |x, y| y.cmp(x));
                 self.threshold = self.reservoir[k - 1];
@@ -283,11 +290,10 @@ enum Verdict {
     Topology,
 }
 
-/// A vertex's flags, time stamp and face list (`pool[start..start + len]`, room for `cap`).
+/// A vertex's flags, second time stamp and face list (`pool[start..start + len]`, room for
+/// `cap`).
 #[derive(Debug, Clone, Copy, Default)]
 struct State {
-    /// Collapse count when the vertex last moved or grew.
-    time: u32,
     /// Collapse count when the vertex or a neighbour last changed: while it is older than a
     /// queued entry, the faces around the vertex are as they were when the entry was checked.
     touched: u32,
@@ -302,6 +308,10 @@ pub(super) struct Work {
     pub(super) pos: Vec<[f64; 3]>,
     pub(super) quad: Vec<Quadric>,
     state: Vec<State>,
+    /// Per vertex, the collapse count when it last moved or grew, `u32::MAX` once removed: what
+    /// tells a stale queue entry, kept apart from `state` so that the check (on every pop, and
+    /// on the whole reservoir at every refill) reads 4 bytes a vertex.
+    stamp: Vec<u32>,
     /// Every vertex's live faces, in slots.
     pool: Vec<u32>,
     /// `[DEAD; 3]` once removed.
@@ -515,10 +525,15 @@ impl Work {
                 s.len += 1;
             }
         }
+        let stamp = state
+            .iter()
+            .map(|s| if s.flags & ALIVE != 0 { 0 } else { u32::MAX })
+            .collect();
         Work {
             pos,
             quad,
             state,
+            stamp,
             pool,
             tris,
             clock: 0,
@@ -745,8 +760,11 @@ impl Work {
 
     /// Link condition (with the boundary coned off to a virtual vertex) and the tetrahedron test.
     fn check_topology(&mut self, a: u32, b: u32) -> Verdict {
+        // The faces on the edge, their third vertices, and a's ring (b left out) in one pass.
         let mut opp = [u32::MAX; 2];
         let mut count = 0;
+        let mut ring_a = std::mem::take(&mut self.scratch[0]);
+        ring_a.clear();
         for &f in self.faces(a) {
             let t = self.tris[f as usize];
             if t.contains(&b) {
@@ -755,24 +773,22 @@ impl Work {
                 }
                 count += 1;
             }
-        }
-        match count {
-            0 => return Verdict::Gone,
-            1 | 2 => {}
-            _ => return Verdict::Topology,
+            ring_a.extend(t.iter().filter(|&&w| w != a && w != b));
         }
         let both_boundary = self.flags(a) & self.flags(b) & BOUNDARY != 0;
-        if count == 2 && (opp[0] == opp[1] || both_boundary) {
-            return Verdict::Topology;
+        let early = match count {
+            0 => Some(Verdict::Gone),
+            1 | 2 if count == 2 && (opp[0] == opp[1] || both_boundary) => Some(Verdict::Topology),
+            1 | 2 => None,
+            _ => Some(Verdict::Topology),
+        };
+        if let Some(v) = early {
+            self.scratch[0] = ring_a;
+            return v;
         }
         // Neighbours of both endpoints must be exactly the opposite vertices: no other vertex
         // of b's ring may be in a's. The rings are a dozen or two entries (repeats and all),
         // so plain scans of a's beat sorting both.
-        let mut ring_a = std::mem::take(&mut self.scratch[0]);
-        ring_a.clear();
-        for &f in self.faces(a) {
-            ring_a.extend(self.tris[f as usize].iter().filter(|&&w| w != a && w != b));
-        }
         let opp = &opp[..count];
         let shared_other = self.faces(b).iter().any(|&f| {
             self.tris[f as usize]
@@ -894,7 +910,9 @@ impl Work {
         self.clock += 1;
         let boundary = self.state[bu].flags & BOUNDARY;
         let s = &mut self.state[au];
-        (s.start, s.len, s.cap, s.time) = (start, len, cap, self.clock);
+        (s.start, s.len, s.cap) = (start, len, cap);
+        self.stamp[au] = self.clock;
+        self.stamp[bu] = u32::MAX;
         s.flags |= boundary;
         let s = &mut self.state[bu];
         s.len = 0;
@@ -943,8 +961,7 @@ impl Work {
 
     /// Whether an entry still describes the edge as it is.
     fn current(&self, e: Entry) -> bool {
-        let (sa, sb) = (&self.state[e.a() as usize], &self.state[e.b() as usize]);
-        sa.flags & sb.flags & ALIVE != 0 && sa.time <= e.time() && sb.time <= e.time()
+        self.stamp[e.a() as usize] <= e.time() && self.stamp[e.b() as usize] <= e.time()
     }
 
     /// `run`, with most of the work done on two halves of the mesh in parallel.

@@ -5,7 +5,11 @@ use std::ops::{Add, AddAssign};
 
 /// `x^T A x + 2 b.x + c` with `A` symmetric (upper triangle stored), plus the area behind the
 /// surface planes so that errors can be normalised to a mean squared distance (mm^2).
+///
+/// Aligned to 32 bytes (96 in all) so that one always spans exactly two cache lines: the
+/// collapse loop's cost evaluations wait on loading two of them.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[repr(align(32))]
 pub struct Quadric {
     a00: f64,
     a01: f64,
