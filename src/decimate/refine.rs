@@ -52,12 +52,7 @@ impl Default for Params {
 /// 10 per vertex (20k of 200k) they gained 2% and cost a third more time, so not there.
 const CENTROIDS_BELOW: usize = 8;
 
-/// Every this many input faces gives a centroid sample (its weight times this): measured at
-/// 20k of 107k triangles, every second face gave the same errors as every face for a third less
-/// time in the fit, every fourth was 2% worse.
-const CENTROID_STRIDE: usize = 2;
-
-/// Below this many input vertices per decimated vertex the fit takes one round.
+/// Below this many input vertices per decimated vertex the fit takes at most two rounds.
 const LIGHT_BELOW: usize = 16;
 
 /// Input vertices sampled per decimated vertex, at most: 200k -> 2k triangles then fits in a
@@ -373,13 +368,13 @@ pub(super) fn refine(
         }
     }
     if centroids {
-        for (t, &len) in input_tris.iter().zip(&area2).step_by(CENTROID_STRIDE) {
+        for (t, &len) in input_tris.iter().zip(&area2) {
             let start = owner[t[0] as usize];
             if len > 0.0 && !mesh.faces(start).is_empty() {
                 let p = t.map(|v| input_pos[v as usize]);
                 samples.push(Sample {
                     p: [0, 1, 2].map(|k| (p[0][k] + p[1][k] + p[2][k]) / 3.0),
-                    w: share * len / 2.0 * CENTROID_STRIDE as f64,
+                    w: share * len / 2.0,
                     start,
                 });
             }
@@ -400,11 +395,10 @@ pub(super) fn refine(
     let qw = params.quadric_weight;
     let rows = Rows::new(&mesh, &verts, &index);
 
-    // A light decimation leaves its vertices close to the input already: one round (measured:
-    // the same errors at 20k of 107k and of 200k triangles as two or three; none was 14-16%
-    // worse).
+    // A light decimation leaves its vertices close to the input already: one round fewer
+    // (measured: the same errors at 20k of 107k and of 200k triangles, 1% worse at 2k).
     let passes = if input_pos.len() < LIGHT_BELOW * live_verts {
-        params.passes.min(1)
+        params.passes.min(2)
     } else {
         params.passes
     };
