@@ -12,11 +12,11 @@ use avatar::body::{Model, Rig};
 use avatar::mesh::Mesh;
 use avatar::mesh::distance::SurfaceIndex;
 use avatar::rig::{RigOptions, Rigged, Template, rig};
+use common::{fails, ok_with_log as run_ok};
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
-use std::process::{Command, Output};
 use std::time::Instant;
 
 /// A preset's body meshed differently from any template's (another grid step, no or another
@@ -345,34 +345,6 @@ fn bad_templates_say_what_is_wrong() {
 // ---------------------------------------------------------------------------------------------
 // The command line
 // ---------------------------------------------------------------------------------------------
-
-fn avatar_cmd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_avatar"))
-        .args(args)
-        .output()
-        .expect("the avatar binary runs")
-}
-
-fn run_ok(args: &[&str]) -> (String, String) {
-    let out = avatar_cmd(args);
-    let (o, e) = (
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    );
-    assert!(out.status.success(), "avatar {args:?}: {e}");
-    (o, e)
-}
-
-/// Runs a command that must fail: exit code 1, one `error:` line naming `what`, no panic.
-fn fails(args: &[&str], what: &str) -> String {
-    let out = avatar_cmd(args);
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert_eq!(out.status.code(), Some(1), "avatar {args:?}: {stderr}");
-    assert!(stderr.starts_with("error: "), "{stderr}");
-    assert!(stderr.contains(what), "error should say {what:?}: {stderr}");
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    stderr
-}
 
 fn khronos_issues(file: &Path) -> Option<(u64, u64, String)> {
     let report = common::gltf::validate(file)?;

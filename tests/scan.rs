@@ -1,6 +1,8 @@
 //! `avatar scan`, step by step on small synthetic inputs (a sphere and a box on a floor), and end
 //! to end on a synthetic person.
 
+mod common;
+
 use avatar::geom::{Calibration, Intrinsics};
 use avatar::io::depth::DepthFrame;
 use avatar::mesh::Mesh;
@@ -11,65 +13,13 @@ use avatar::synth::scene::CameraPlacement;
 use nalgebra::{Point3, Rotation3, Vector3};
 use rand::SeedableRng;
 
-fn icosphere(centre: Point3<f32>, r: f32, levels: usize) -> Mesh {
-    let t = (1.0 + 5f32.sqrt()) / 2.0;
-    let mut p: Vec<Vector3<f32>> = [
-        (-1.0, t, 0.0),
-        (1.0, t, 0.0),
-        (-1.0, -t, 0.0),
-        (1.0, -t, 0.0),
-        (0.0, -1.0, t),
-        (0.0, 1.0, t),
-        (0.0, -1.0, -t),
-        (0.0, 1.0, -t),
-        (t, 0.0, -1.0),
-        (t, 0.0, 1.0),
-        (-t, 0.0, -1.0),
-        (-t, 0.0, 1.0),
-    ]
-    .iter()
-    .map(|&(x, y, z)| Vector3::new(x, y, z).normalize())
-    .collect();
-    let mut f: Vec<[u32; 3]> = vec![
-        [0, 11, 5],
-        [0, 5, 1],
-        [0, 1, 7],
-        [0, 7, 10],
-        [0, 10, 11],
-        [1, 5, 9],
-        [5, 11, 4],
-        [11, 10, 2],
-        [10, 7, 6],
-        [7, 1, 8],
-        [3, 9, 4],
-        [3, 4, 2],
-        [3, 2, 6],
-        [3, 6, 8],
-        [3, 8, 9],
-        [4, 9, 5],
-        [2, 4, 11],
-        [6, 2, 10],
-        [8, 6, 7],
-        [9, 8, 1],
-    ];
-    for _ in 0..levels {
-        let mut mid = std::collections::HashMap::new();
-        let mut nf = Vec::new();
-        for t in &f {
-            let mut m = |a: u32, b: u32| {
-                *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
-                    p.push(((p[a as usize] + p[b as usize]) / 2.0).normalize());
-                    (p.len() - 1) as u32
-                })
-            };
-            let (ab, bc, ca) = (m(t[0], t[1]), m(t[1], t[2]), m(t[2], t[0]));
-            nf.extend([[t[0], ab, ca], [t[1], bc, ab], [t[2], ca, bc], [ab, bc, ca]]);
-        }
-        f = nf;
-    }
+/// The shared test icosphere as a mesh (mm, f32).
+fn icosphere(centre: Point3<f32>, r: f32, levels: u32) -> Mesh {
+    let c = centre.coords.cast::<f64>();
+    let (ps, triangles) = common::shapes::icosphere(levels, c, r as f64);
     Mesh {
-        positions: p.iter().map(|v| centre + v * r).collect(),
-        triangles: f,
+        positions: ps.iter().map(|p| Point3::from(p.cast::<f32>())).collect(),
+        triangles,
         ..Mesh::default()
     }
 }

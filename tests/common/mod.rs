@@ -17,6 +17,14 @@ pub fn ok(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// Runs a command that must succeed; its standard output and standard error.
+pub fn ok_with_log(args: &[&str]) -> (String, String) {
+    let out = avatar(args);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "avatar {args:?} failed: {stderr}");
+    (String::from_utf8_lossy(&out.stdout).into_owned(), stderr)
+}
+
 /// Runs a command that must fail: exit code 1, one `error:` line naming `name`, no panic.
 pub fn fails(args: &[&str], name: &str) -> String {
     let out = avatar(args);
@@ -30,4 +38,5 @@ pub fn fails(args: &[&str], name: &str) -> String {
 }
 
 pub mod gltf;
+pub mod shapes;
 pub mod tracking;
