@@ -80,7 +80,7 @@ def main():
     out.append(f"- For scale, {METHOD} (a GTX 970 GPU gave it 10 fps at 64 x 20).")
     out.append(f"- Joints only, depth only and canonical PSO run at the default budget {a.default.replace('x', ' x ')}, "
                f"like the hybrid they are compared with.\n")
-    head = ["sequence"] + [f"hybrid {b} Δ (mm)" for b in budgets] + ["hybrid spread (mm)", "joints only", "depth only",
+    head = ["sequence"] + [f"hybrid {b} Δ (mm)" for b in budgets] + [f"hybrid {a.default} spread (mm)", "joints only", "depth only",
                                                                       "canonical PSO", "hybrid / joints only"] + \
            [f"fps {b}" for b in budgets]
     out.append("| " + " | ".join(head) + " |")
