@@ -1,6 +1,8 @@
 //! Quadric edge collapse (`src/decimate/`): shape kept, topology kept, attributes and skin
 //! carried, bad input refused.
 
+mod common;
+
 use avatar::body::{Joint, Model, Rig, Skeleton, SkinWeights};
 use avatar::decimate::{Options, Report, Target, simplify};
 use avatar::mesh::Mesh;
@@ -13,43 +15,8 @@ const RADIUS_MM: f32 = 1000.0;
 /// A geodesic sphere: every icosahedron face split into `freq^2` triangles (20 freq^2 in all),
 /// vertices pushed out to `RADIUS_MM` (times `1 + noise * (pseudo-random in -1..1)`).
 fn geodesic_sphere(freq: u16, noise: f32) -> Mesh {
-    let t = (1.0 + 5f64.sqrt()) / 2.0;
-    let corners: [[f64; 3]; 12] = [
-        [-1.0, t, 0.0],
-        [1.0, t, 0.0],
-        [-1.0, -t, 0.0],
-        [1.0, -t, 0.0],
-        [0.0, -1.0, t],
-        [0.0, 1.0, t],
-        [0.0, -1.0, -t],
-        [0.0, 1.0, -t],
-        [t, 0.0, -1.0],
-        [t, 0.0, 1.0],
-        [-t, 0.0, -1.0],
-        [-t, 0.0, 1.0],
-    ];
-    let faces: [[u16; 3]; 20] = [
-        [0, 11, 5],
-        [0, 5, 1],
-        [0, 1, 7],
-        [0, 7, 10],
-        [0, 10, 11],
-        [1, 5, 9],
-        [5, 11, 4],
-        [11, 10, 2],
-        [10, 7, 6],
-        [7, 1, 8],
-        [3, 9, 4],
-        [3, 4, 2],
-        [3, 2, 6],
-        [3, 6, 8],
-        [3, 8, 9],
-        [4, 9, 5],
-        [2, 4, 11],
-        [6, 2, 10],
-        [8, 6, 7],
-        [9, 8, 1],
-    ];
+    let (corners, faces) = common::shapes::icosahedron();
+    let faces = faces.map(|f| f.map(|i| i as u16));
     let mut index: HashMap<[(u16, u16); 3], u32> = HashMap::new();
     let mut positions = Vec::new();
     let mut rng = 12345u64;

@@ -3,15 +3,11 @@
 use nalgebra::Vector3;
 use std::collections::HashMap;
 
-/// An icosahedron subdivided `levels` times, projected onto the sphere, faces wound
-/// counter-clockwise seen from outside.
-pub fn icosphere(
-    levels: u32,
-    centre: Vector3<f64>,
-    radius: f64,
-) -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
+/// The regular icosahedron: its 12 corners (unnormalised, edge 2) and 20 faces, counter-clockwise
+/// seen from outside.
+pub fn icosahedron() -> ([Vector3<f64>; 12], [[u32; 3]; 20]) {
     let t = (1.0 + 5f64.sqrt()) / 2.0;
-    let mut v: Vec<Vector3<f64>> = [
+    let corners = [
         (-1.0, t, 0.0),
         (1.0, t, 0.0),
         (-1.0, -t, 0.0),
@@ -25,10 +21,8 @@ pub fn icosphere(
         (-t, 0.0, -1.0),
         (-t, 0.0, 1.0),
     ]
-    .iter()
-    .map(|&(x, y, z)| Vector3::new(x, y, z).normalize())
-    .collect();
-    let mut f: Vec<[u32; 3]> = vec![
+    .map(|(x, y, z)| Vector3::new(x, y, z));
+    let faces = [
         [0, 11, 5],
         [0, 5, 1],
         [0, 1, 7],
@@ -50,6 +44,19 @@ pub fn icosphere(
         [8, 6, 7],
         [9, 8, 1],
     ];
+    (corners, faces)
+}
+
+/// An icosahedron subdivided `levels` times, projected onto the sphere, faces wound
+/// counter-clockwise seen from outside.
+pub fn icosphere(
+    levels: u32,
+    centre: Vector3<f64>,
+    radius: f64,
+) -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
+    let (corners, faces) = icosahedron();
+    let mut v: Vec<Vector3<f64>> = corners.iter().map(|c| c.normalize()).collect();
+    let mut f: Vec<[u32; 3]> = faces.to_vec();
     for _ in 0..levels {
         let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
         let mut next = Vec::with_capacity(f.len() * 4);
