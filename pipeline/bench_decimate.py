@@ -153,16 +153,23 @@ def run_avatar(argv):
     return int(m.group(2)), float(m.group(3)), wall, cpu, done.stdout
 
 
+def best_of_ours(args, out, n):
+    """`avatar decimate` of args.input to n triangles, args.reps times: the triangle count and the
+    best simplify, end-to-end and process CPU times (s)."""
+    best, best_wall, best_cpu, tris = float("inf"), float("inf"), float("inf"), 0
+    for _ in range(args.reps):
+        tris, simplify_s, wall, cpu, _ = run_avatar(
+            [args.avatar, "decimate", args.input, "-o", out, "--faces", str(n)]
+        )
+        best, best_wall, best_cpu = min(best, simplify_s), min(best_wall, wall), min(best_cpu, cpu)
+    return tris, best, best_wall, best_cpu
+
+
 def run_ours(args):
     result = {"name": args.name, "input": args.input, "runs": []}
     for n in args.targets:
         out = os.path.join(args.out, f"{args.name}-ours-{n}.ply")
-        best, best_wall, best_cpu, tris = float("inf"), float("inf"), float("inf"), 0
-        for _ in range(args.reps):
-            tris, simplify_s, wall, cpu, text = run_avatar(
-                [args.avatar, "decimate", args.input, "-o", out, "--faces", str(n)]
-            )
-            best, best_wall, best_cpu = min(best, simplify_s), min(best_wall, wall), min(best_cpu, cpu)
+        tris, best, best_wall, best_cpu = best_of_ours(args, out, n)
         run = {"tool": "ours", "target": n, "triangles": tris, "simplify_s": best,
                "end_to_end_s": best_wall, "process_cpu_s": best_cpu, "output": out}
         if args.tri:
@@ -197,12 +204,7 @@ def run_matched(args):
     result = {"name": args.name, "input": args.input, "runs": []}
     for n in counts:
         out = os.path.join(args.out, f"{args.name}-ours-at-{n}.ply")
-        best, best_wall, best_cpu, tris = float("inf"), float("inf"), float("inf"), 0
-        for _ in range(args.reps):
-            tris, simplify_s, wall, cpu, _ = run_avatar(
-                [args.avatar, "decimate", args.input, "-o", out, "--faces", str(n)]
-            )
-            best, best_wall, best_cpu = min(best, simplify_s), min(best_wall, wall), min(best_cpu, cpu)
+        tris, best, best_wall, best_cpu = best_of_ours(args, out, n)
         result["runs"].append({"tool": "ours@", "target": n, "triangles": tris, "simplify_s": best,
                                "end_to_end_s": best_wall, "process_cpu_s": best_cpu,
                                "output": out})
