@@ -778,7 +778,7 @@ impl Work {
         let both_boundary = self.flags(a) & self.flags(b) & BOUNDARY != 0;
         let early = match count {
             0 => Some(Verdict::Gone),
-            1 | 2 if count == 2 && (opp[0] == opp[1] || both_boundary) => Some(Verdict::Topology),
+            2 if opp[0] == opp[1] || both_boundary => Some(Verdict::Topology),
             1 | 2 => None,
             _ => Some(Verdict::Topology),
         };

@@ -315,6 +315,17 @@ impl Rows {
     }
 }
 
+/// Adds `w b b^T` to a face's symmetric 3x3 coupling `m` (upper triangle, row major, as
+/// [`Rows::values`] reads it).
+fn add_outer(m: &mut [f64; 6], w: f64, b: [f64; 3]) {
+    m[0] += w * b[0] * b[0];
+    m[1] += w * b[0] * b[1];
+    m[2] += w * b[0] * b[2];
+    m[3] += w * b[1] * b[1];
+    m[4] += w * b[1] * b[2];
+    m[5] += w * b[2] * b[2];
+}
+
 /// Fits the decimated vertices `pos[v]` (for `v` used by `tris`) to the input surface
 /// `input_pos`/`input_tris`. `owner[v]` is the decimated vertex that input vertex `v` was merged
 /// into (itself when it survived); `quad` holds every decimated vertex's quadric.
@@ -425,13 +436,7 @@ pub(super) fn refine(
         for (s, h) in samples.iter().zip(&hits) {
             let Some(h) = h else { continue };
             let (w, b) = (s.w, h.bary);
-            let m = &mut coupling[h.tri as usize];
-            m[0] += w * b[0] * b[0];
-            m[1] += w * b[0] * b[1];
-            m[2] += w * b[0] * b[2];
-            m[3] += w * b[1] * b[1];
-            m[4] += w * b[1] * b[2];
-            m[5] += w * b[2] * b[2];
+            add_outer(&mut coupling[h.tri as usize], w, b);
             let g = &mut pulls[h.tri as usize];
             for (j, gj) in g.iter_mut().enumerate() {
                 let wb = w * b[j];
@@ -589,14 +594,7 @@ mod tests {
         ];
         let mut per_face = [[0.0f64; 6]; 2];
         for &(f, b, w) in &samples {
-            let m = &mut per_face[f];
-            let b: [f64; 3] = b;
-            m[0] += w * b[0] * b[0];
-            m[1] += w * b[0] * b[1];
-            m[2] += w * b[0] * b[2];
-            m[3] += w * b[1] * b[1];
-            m[4] += w * b[1] * b[2];
-            m[5] += w * b[2] * b[2];
+            add_outer(&mut per_face[f], w, b);
         }
         let vals = rows.values(&per_face);
         let x = [
