@@ -1076,6 +1076,43 @@ fn skinning_survives_decimation_of_the_builtin_body() {
 }
 
 #[test]
+fn pose_quadrics_keep_the_bends_of_a_rigged_body() {
+    // The same decimation with quadrics of the rest pose only and with the sample poses' too,
+    // both posed in poses the decimation did not see (another seed).
+    let full = avatar::body::builtin::by_name("M1").unwrap();
+    let decimate = |pose_samples| {
+        let options = Options {
+            target: Target::Triangles(1200),
+            pose_samples,
+            ..Options::default()
+        };
+        simplify(&full, &options).unwrap().0
+    };
+    let poses = seeded_poses(10, 11);
+    let rest_only = skinning_figures(&full, &decimate(0), &poses, 5.0e3);
+    let posed = skinning_figures(
+        &full,
+        &decimate(Options::default().pose_samples),
+        &poses,
+        5.0e3,
+    );
+    eprintln!(
+        "M1 16k -> 1.2k, 10 poses: posed mean {:.3} mm (rest {:.3}) with the rest pose's \
+         quadrics only, {:.3} mm (rest {:.3}) with the sample poses'",
+        rest_only.posed_mean_mm(),
+        rest_only.rest.mean_mm,
+        posed.posed_mean_mm(),
+        posed.rest.mean_mm
+    );
+    assert!(
+        posed.posed_mean_mm() < 0.9 * rest_only.posed_mean_mm(),
+        "posed mean {} mm with the pose quadrics against {} mm without",
+        posed.posed_mean_mm(),
+        rest_only.posed_mean_mm()
+    );
+}
+
+#[test]
 fn builtin_bodies_stay_watertight_with_weights_summing_to_one() {
     for name in ["F2", "P"] {
         let full = avatar::body::builtin::by_name(name).unwrap();

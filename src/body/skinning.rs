@@ -90,6 +90,50 @@ impl Skinner {
     }
 }
 
+impl Skinner {
+    /// Each vertex's skinning transform under joint `globals` (the map from its rest position to
+    /// its posed one): rigid for dual quaternions, the blended matrix for linear blend.
+    pub fn vertex_transforms(
+        &mut self,
+        rig: &Rig,
+        globals: &[Matrix4<f32>],
+        blend: Blend,
+        out: &mut Vec<Matrix4<f32>>,
+    ) {
+        self.matrices.clear();
+        self.matrices
+            .extend(globals.iter().zip(&rig.inverse_bind).map(|(g, ib)| g * ib));
+        out.clear();
+        out.reserve(rig.skin.joints.len());
+        match blend {
+            Blend::Linear => {
+                for (js, ws) in rig.skin.joints.iter().zip(&rig.skin.weights) {
+                    let mut m = Matrix4::zeros();
+                    for k in 0..MAX_INFLUENCES {
+                        if ws[k] > 0.0 {
+                            m += self.matrices[js[k] as usize] * ws[k];
+                        }
+                    }
+                    out.push(m);
+                }
+            }
+            Blend::DualQuaternion => {
+                self.duals.clear();
+                self.duals
+                    .extend(self.matrices.iter().map(DualQuat::from_matrix));
+                for (js, ws) in rig.skin.joints.iter().zip(&rig.skin.weights) {
+                    let b = blend_dual(&self.duals, js, ws);
+                    let rot = UnitQuaternion::new_unchecked(b.real);
+                    let t = (b.dual * b.real.conjugate()).imag() * 2.0;
+                    let mut m = rot.to_homogeneous();
+                    m.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+                    out.push(m);
+                }
+            }
+        }
+    }
+}
+
 fn blend_dual(
     duals: &[DualQuat],
     js: &[u16; MAX_INFLUENCES],

@@ -46,6 +46,13 @@ pub struct Args {
     /// to the input surface), even above the target.
     #[arg(long, value_name = "MM")]
     pub max_error: Option<f32>,
+    /// Rigged input: sample poses whose error the collapses also weigh, so that the model
+    /// keeps its shape where it bends (0: the rest pose only).
+    #[arg(long, default_value_t = Options::default().pose_samples, value_name = "N")]
+    pub poses: usize,
+    /// Weight of the sample poses' error, all together, against the rest pose's.
+    #[arg(long, default_value_t = Options::default().pose_weight, value_name = "W")]
+    pub pose_weight: f32,
 }
 
 impl Args {
@@ -68,6 +75,8 @@ impl Args {
         Ok(Options {
             target,
             max_error_mm: self.max_error,
+            pose_samples: self.poses,
+            pose_weight: self.pose_weight,
             ..Options::default()
         })
     }

@@ -45,7 +45,8 @@ pub struct Args {
     /// Canonical PSO: no perturbation of the limbs during the run.
     #[arg(long)]
     pub canonical_pso: bool,
-    /// Perturbed PSO: share of the particles whose one limb is disturbed every 3rd generation.
+    /// Perturbed PSO: share of the particles that become a copy of the swarm's best with one
+    /// limb disturbed, every 3rd generation.
     #[arg(long, default_value_t = PsoOptions::default().perturb_share)]
     pub perturb_share: f32,
     /// Perturbed PSO: largest disturbance of one angle (radians).
@@ -58,6 +59,10 @@ pub struct Args {
     /// Perturb only in this first share of each frame's generations (1: all of them).
     #[arg(long, default_value_t = PsoOptions::default().perturb_until, value_name = "SHARE")]
     pub perturb_until: f32,
+    /// Perturbed PSO: disturb the particle's own position instead of a copy of the swarm's
+    /// best pose (the scheme before 2026-12-13).
+    #[arg(long)]
+    pub perturb_in_place: bool,
     /// Dual-quaternion skinning instead of linear blend (slower, truer at twisted joints).
     #[arg(long)]
     pub dqs: bool,
@@ -133,6 +138,7 @@ pub fn run(args: &Args) -> Result<()> {
             perturb_share: args.perturb_share,
             perturb_rad: args.perturb_rad,
             perturb_until: args.perturb_until,
+            perturb_from_best: !args.perturb_in_place,
             ..PsoOptions::default()
         },
         weights: Weights {

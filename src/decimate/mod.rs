@@ -12,6 +12,7 @@
 //! after the geometry is done. `docs/decimate.md` has the figures.
 
 mod collapse;
+pub mod pose;
 mod quadric;
 mod refine;
 
@@ -43,6 +44,13 @@ pub struct Options {
     /// Weight of the planes that hold boundary edges in place, relative to the surface planes
     /// (times the edge length squared, so it is scale free).
     pub boundary_weight: f32,
+    /// Sample poses that a rigged model's quadrics also measure the error in (0: the rest pose
+    /// only); see [`pose`]. Measured on the 200k-triangle body at 2000 (docs/decimate.md): 8
+    /// poses at weight 0.5 took the posed error from 1.95 to 1.42 mm; 16 poses or weights
+    /// 0.25-3 did no better.
+    pub pose_samples: usize,
+    /// Weight of the sample poses' quadrics, all together, against the rest pose's.
+    pub pose_weight: f32,
 }
 
 impl Default for Options {
@@ -51,6 +59,8 @@ impl Default for Options {
             target: Target::Ratio(0.1),
             max_error_mm: None,
             boundary_weight: 1000.0,
+            pose_samples: 8,
+            pose_weight: 0.5,
         }
     }
 }
@@ -175,6 +185,24 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
              vertices were kept in place",
             stats.non_manifold_edges
         ));
+    }
+
+    if let (Some(rig), true) = (model.rig.as_ref(), options.pose_samples > 0) {
+        let pw = f64::from(options.pose_weight);
+        if !(pw.is_finite() && pw >= 0.0) {
+            bail!("pose_weight {pw} is not a non-negative number");
+        }
+        let poses = pose::sample_poses(options.pose_samples);
+        match pose::pose_quadrics(rig, &mesh.positions, centre, &input_tris, &poses) {
+            Ok(extra) => {
+                for (q, e) in work.quad.iter_mut().zip(extra) {
+                    *q += e.scaled(pw);
+                }
+            }
+            Err(e) => report.notes.push(format!(
+                "quadrics measure the rest pose only: the rig cannot be posed ({e:#})"
+            )),
+        }
     }
 
     let max_error_sq = options.max_error_mm.map(|e| f64::from(e) * f64::from(e));

@@ -103,6 +103,69 @@ impl Quadric {
     }
 }
 
+impl Quadric {
+    /// The error of `p` measured after the affine map `p -> m p + t`: the quadric of a posed
+    /// surface pulled back into the rest frame through one vertex's skinning transform.
+    pub fn pulled_back(&self, m: [[f64; 3]; 3], t: [f64; 3]) -> Quadric {
+        let a = self.matrix();
+        let b = [self.b0, self.b1, self.b2];
+        // A m (3x3), then m^T (A m).
+        let mut am = [[0.0f64; 3]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                am[i][j] = (0..3).map(|k| a[i][k] * m[k][j]).sum();
+            }
+        }
+        let mut ar = [[0.0f64; 3]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                ar[i][j] = (0..3).map(|k| m[k][i] * am[k][j]).sum();
+            }
+        }
+        // m^T (A t + b), and t^T A t + 2 b.t + c.
+        let at_b: [f64; 3] =
+            std::array::from_fn(|i| (0..3).map(|k| a[i][k] * t[k]).sum::<f64>() + b[i]);
+        let br: [f64; 3] = std::array::from_fn(|i| (0..3).map(|k| m[k][i] * at_b[k]).sum());
+        let c = (0..3)
+            .map(|i| t[i] * ((0..3).map(|k| a[i][k] * t[k]).sum::<f64>() + 2.0 * b[i]))
+            .sum::<f64>()
+            + self.c;
+        Quadric {
+            a00: ar[0][0],
+            a01: ar[0][1],
+            a02: ar[0][2],
+            a11: ar[1][1],
+            a12: ar[1][2],
+            a22: ar[2][2],
+            b0: br[0],
+            b1: br[1],
+            b2: br[2],
+            c,
+            area_mm2: self.area_mm2,
+        }
+    }
+
+    /// Every term times `s` (the area too, so normalised errors are unchanged).
+    pub fn scaled(mut self, s: f64) -> Quadric {
+        for v in [
+            &mut self.a00,
+            &mut self.a01,
+            &mut self.a02,
+            &mut self.a11,
+            &mut self.a12,
+            &mut self.a22,
+            &mut self.b0,
+            &mut self.b1,
+            &mut self.b2,
+            &mut self.c,
+            &mut self.area_mm2,
+        ] {
+            *v *= s;
+        }
+        self
+    }
+}
+
 impl AddAssign for Quadric {
     fn add_assign(&mut self, o: Quadric) {
         self.a00 += o.a00;
@@ -144,6 +207,23 @@ mod tests {
         assert!(q.error(p) < 1e-12);
         // One mm off along z costs weight 3, normalised by the area 3.
         assert!((q.error([1.0, 2.0, 4.0]) / q.area_mm2 - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_pulled_back_quadric_measures_the_mapped_point() {
+        // Planes of a posed corner at (1, 2, 3); the pose turns a quarter about z and shifts.
+        let q = Quadric::plane([1.0, 0.0, 0.0], -1.0, 1.0, 1.0)
+            + Quadric::plane([0.0, 1.0, 0.0], -2.0, 2.0, 1.0)
+            + Quadric::plane([0.3, 0.4, 0.5], 0.7, 1.5, 1.0);
+        let m = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]];
+        let t = [5.0, -2.0, 1.5];
+        let r = q.pulled_back(m, t);
+        for p in [[0.0, 0.0, 0.0], [1.0, -2.0, 0.5], [-3.0, 4.0, 10.0]] {
+            let mapped: [f64; 3] =
+                std::array::from_fn(|i| (0..3).map(|k| m[i][k] * p[k]).sum::<f64>() + t[i]);
+            assert!((r.error(p) - q.error(mapped)).abs() < 1e-9, "{p:?}");
+        }
+        assert_eq!(r.area_mm2, q.area_mm2);
     }
 
     #[test]

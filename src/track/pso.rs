@@ -71,6 +71,12 @@ pub struct PsoOptions {
     pub perturb_until: f32,
     /// Which of [`LIMBS`] perturbations may disturb (bit `i` for `LIMBS[i]`).
     pub perturb_limbs: u8,
+    /// Perturb a copy of the swarm's best instead of the particle's own position, so that a
+    /// better placement of the one limb shows in the score with every other limb held at the
+    /// best (docs/track.md: with the particle's own position the perturbed swarm lost to the
+    /// canonical one, 33.8 against 31.3 mm on four sequences; from the best and only in the first
+    /// half of the generations it did not, 30.9 mm).
+    pub perturb_from_best: bool,
 }
 
 /// Every one of [`LIMBS`].
@@ -87,8 +93,9 @@ impl Default for PsoOptions {
             perturb_every: 3,
             perturb_share: 0.1,
             perturb_rad: 0.3,
-            perturb_until: 1.0,
+            perturb_until: 0.5,
             perturb_limbs: ALL_LIMBS,
+            perturb_from_best: true,
         }
     }
 }
@@ -174,6 +181,7 @@ pub fn minimise<R: Rng, F: FnMut(&[State], &mut [f32])>(
             let allowed: Vec<usize> = (0..LIMBS.len())
                 .filter(|l| opts.perturb_limbs & (1 << l) != 0)
                 .collect();
+            let best = p[g];
             for (i, xi) in x.iter_mut().enumerate() {
                 if allowed.is_empty() {
                     break;
@@ -186,6 +194,10 @@ pub fn minimise<R: Rng, F: FnMut(&[State], &mut [f32])>(
                 };
                 if i == g || pick >= opts.perturb_share {
                     continue;
+                }
+                if opts.perturb_from_best {
+                    *xi = best;
+                    v[i] = [0.0; POSE_LEN];
                 }
                 for &a in LIMBS[limb] {
                     let d = 7 + a;
