@@ -448,7 +448,8 @@ def run_report(args):
     if skin_lines:
         out.append("")
         out.append(
-            "Skinning (`bench_skinning`): the rigged decimation (from the `.tri` input) and the "
+            "Skinning (`bench_skinning`): the rigged decimation (from the `.tri` input; its "
+            "quadrics also weigh 8 sample poses of another seed, `avatar decimate --poses`) and the "
             "full model posed with the same 20 seeded poses (every angle uniform within its "
             "Table 5.1 limits, dual-quaternion skinning), symmetric Hausdorff distance between "
             "the posed surfaces (mean over the poses, worst pose in brackets), the largest "
