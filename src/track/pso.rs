@@ -334,4 +334,56 @@ mod tests {
         );
         assert!((out.best[0] - 50.0).abs() < 1e-3, "{}", out.best[0]);
     }
+
+    #[test]
+    fn a_perturbation_disturbs_one_limb_of_a_copy_of_the_best() {
+        let mut centre = [0.0f32; POSE_LEN];
+        centre[6] = 1.0;
+        let bounds = Bounds::around(&centre, [100.0; 3], 0.2);
+        let spread = [0.2f32; POSE_LEN];
+        let opts = PsoOptions {
+            particles: 16,
+            generations: 4,
+            perturb_share: 1.0,
+            perturb_until: 1.0,
+            ..PsoOptions::default()
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        // The best state evaluated so far is the swarm's best when generation 3 perturbs.
+        let mut best: (f32, State) = (f32::INFINITY, centre);
+        let mut calls = 0;
+        minimise(
+            &opts,
+            &bounds,
+            &centre,
+            &spread,
+            &[],
+            &mut rng,
+            |xs, out| {
+                calls += 1;
+                if calls == 4 {
+                    // Every particle but the best one (which moves on its own, if at all) is the
+                    // best state with at most one limb's angles changed.
+                    let one_limb = xs
+                        .iter()
+                        .filter(|x| {
+                            let differs: Vec<usize> =
+                                (0..POSE_LEN).filter(|&d| x[d] != best.1[d]).collect();
+                            LIMBS
+                                .iter()
+                                .any(|l| differs.iter().all(|&d| d >= 7 && l.contains(&(d - 7))))
+                        })
+                        .count();
+                    assert!(one_limb >= xs.len() - 1, "{one_limb} of {}", xs.len());
+                }
+                for (x, o) in xs.iter().zip(out.iter_mut()) {
+                    *o = x.iter().map(|v| v * v).sum::<f32>() + x[0].sin();
+                    if *o < best.0 {
+                        best = (*o, *x);
+                    }
+                }
+            },
+        );
+        assert_eq!(calls, 4);
+    }
 }
