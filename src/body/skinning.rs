@@ -55,42 +55,24 @@ impl Skinner {
         blend: Blend,
         out: &mut Vec<Point3<f32>>,
     ) {
-        self.matrices.clear();
-        self.matrices
-            .extend(globals.iter().zip(&rig.inverse_bind).map(|(g, ib)| g * ib));
+        self.load_bones(rig, globals, blend);
         out.clear();
         out.reserve(rest.len());
+        let influences = rig.skin.joints.iter().zip(&rig.skin.weights);
         match blend {
             Blend::Linear => {
-                for (v, (js, ws)) in rest
-                    .iter()
-                    .zip(rig.skin.joints.iter().zip(&rig.skin.weights))
-                {
-                    let mut m = Matrix4::zeros();
-                    for k in 0..MAX_INFLUENCES {
-                        if ws[k] > 0.0 {
-                            m += self.matrices[js[k] as usize] * ws[k];
-                        }
-                    }
-                    out.push(m.transform_point(v));
+                for (v, (js, ws)) in rest.iter().zip(influences) {
+                    out.push(self.linear(js, ws).transform_point(v));
                 }
             }
             Blend::DualQuaternion => {
-                self.duals.clear();
-                self.duals
-                    .extend(self.matrices.iter().map(DualQuat::from_matrix));
-                for (v, (js, ws)) in rest
-                    .iter()
-                    .zip(rig.skin.joints.iter().zip(&rig.skin.weights))
-                {
+                for (v, (js, ws)) in rest.iter().zip(influences) {
                     out.push(blend_dual(&self.duals, js, ws).transform(v));
                 }
             }
         }
     }
-}
 
-impl Skinner {
     /// Each vertex's skinning transform under joint `globals` (the map from its rest position to
     /// its posed one): rigid for dual quaternions, the blended matrix for linear blend.
     pub fn vertex_transforms(
@@ -100,37 +82,45 @@ impl Skinner {
         blend: Blend,
         out: &mut Vec<Matrix4<f32>>,
     ) {
+        self.load_bones(rig, globals, blend);
+        out.clear();
+        out.reserve(rig.skin.joints.len());
+        let influences = rig.skin.joints.iter().zip(&rig.skin.weights);
+        match blend {
+            Blend::Linear => out.extend(influences.map(|(js, ws)| self.linear(js, ws))),
+            Blend::DualQuaternion => out.extend(influences.map(|(js, ws)| {
+                let b = blend_dual(&self.duals, js, ws);
+                let rot = UnitQuaternion::new_unchecked(b.real);
+                let t = (b.dual * b.real.conjugate()).imag() * 2.0;
+                let mut m = rot.to_homogeneous();
+                m.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+                m
+            })),
+        }
+    }
+
+    /// Every bone's skinning matrix (posed global times inverse bind), and its dual quaternion
+    /// when blending those.
+    fn load_bones(&mut self, rig: &Rig, globals: &[Matrix4<f32>], blend: Blend) {
         self.matrices.clear();
         self.matrices
             .extend(globals.iter().zip(&rig.inverse_bind).map(|(g, ib)| g * ib));
-        out.clear();
-        out.reserve(rig.skin.joints.len());
-        match blend {
-            Blend::Linear => {
-                for (js, ws) in rig.skin.joints.iter().zip(&rig.skin.weights) {
-                    let mut m = Matrix4::zeros();
-                    for k in 0..MAX_INFLUENCES {
-                        if ws[k] > 0.0 {
-                            m += self.matrices[js[k] as usize] * ws[k];
-                        }
-                    }
-                    out.push(m);
-                }
-            }
-            Blend::DualQuaternion => {
-                self.duals.clear();
-                self.duals
-                    .extend(self.matrices.iter().map(DualQuat::from_matrix));
-                for (js, ws) in rig.skin.joints.iter().zip(&rig.skin.weights) {
-                    let b = blend_dual(&self.duals, js, ws);
-                    let rot = UnitQuaternion::new_unchecked(b.real);
-                    let t = (b.dual * b.real.conjugate()).imag() * 2.0;
-                    let mut m = rot.to_homogeneous();
-                    m.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
-                    out.push(m);
-                }
+        if blend == Blend::DualQuaternion {
+            self.duals.clear();
+            self.duals
+                .extend(self.matrices.iter().map(DualQuat::from_matrix));
+        }
+    }
+
+    /// The weighted sum of a vertex's bone matrices.
+    fn linear(&self, js: &[u16; MAX_INFLUENCES], ws: &[f32; MAX_INFLUENCES]) -> Matrix4<f32> {
+        let mut m = Matrix4::zeros();
+        for k in 0..MAX_INFLUENCES {
+            if ws[k] > 0.0 {
+                m += self.matrices[js[k] as usize] * ws[k];
             }
         }
+        m
     }
 }
 
@@ -174,5 +164,39 @@ impl Blended {
         // Translation of a unit dual quaternion: 2 * dual * conj(real).
         let t = (self.dual * self.real.conjugate()).imag() * 2.0;
         rot.transform_point(v) + t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::body::human::{Pose, PoseMap};
+
+    #[test]
+    fn vertex_transforms_move_the_rest_vertices_where_skinning_does() {
+        let body = crate::body::builtin::by_name("M2").unwrap();
+        let rig = body.rig.as_ref().unwrap();
+        let map = PoseMap::new(&rig.skeleton).unwrap();
+        let mut pose = Pose::rest(Vector3::new(10.0, 20.0, 3000.0), UnitQuaternion::identity());
+        for (i, a) in pose.angles.iter_mut().enumerate() {
+            *a = 0.3 * ((i as f32) * 1.7).sin();
+        }
+        let mut globals = Vec::new();
+        map.globals_into(&rig.skeleton, &pose, &mut globals);
+        let mut skinner = Skinner::new();
+        for blend in [Blend::Linear, Blend::DualQuaternion] {
+            let (mut posed, mut maps) = (Vec::new(), Vec::new());
+            skinner.skin(rig, &body.mesh.positions, &globals, blend, &mut posed);
+            skinner.vertex_transforms(rig, &globals, blend, &mut maps);
+            let worst = body
+                .mesh
+                .positions
+                .iter()
+                .zip(posed.iter().zip(&maps))
+                .map(|(p, (q, m))| (m.transform_point(p) - q).norm())
+                .fold(0.0f32, f32::max);
+            // Both in f32 at 3 m from the origin: well under a micrometre apart.
+            assert!(worst < 1e-3, "{blend:?}: {worst} mm");
+        }
     }
 }
