@@ -234,6 +234,16 @@ fn decimate_bad_input_gives_one_clear_line() {
         &["decimate", "builtin:M1", "-o", s(&out), "--max-error=-1"],
         "--max-error",
     );
+    fails(
+        &[
+            "decimate",
+            "builtin:M1",
+            "-o",
+            s(&out),
+            "--pose-weight=-0.5",
+        ],
+        "--pose-weight",
+    );
     assert!(!out.exists(), "nothing written on error");
     // Both targets at once is a usage error (clap's exit code 2).
     let both = avatar(&[

@@ -72,6 +72,10 @@ impl Args {
         {
             bail!("--max-error {e} is not a non-negative number of mm");
         }
+        let w = self.pose_weight;
+        if !(w.is_finite() && w >= 0.0) {
+            bail!("--pose-weight {w} is not a non-negative number");
+        }
         Ok(Options {
             target,
             max_error_mm: self.max_error,
