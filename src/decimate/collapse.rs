@@ -348,6 +348,17 @@ fn lerp(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
     ]
 }
 
+/// A triangle's plane as its unit normal, offset (`n.x + d = 0` on it) and area; `None` when it
+/// has no area.
+pub(super) fn face_plane(p0: [f64; 3], p1: [f64; 3], p2: [f64; 3]) -> Option<([f64; 3], f64, f64)> {
+    let n = cross(sub(p1, p0), sub(p2, p0));
+    let len = dot(n, n).sqrt();
+    (len > 0.0).then(|| {
+        let u = [n[0] / len, n[1] / len, n[2] / len];
+        (u, -dot(u, p0), 0.5 * len)
+    })
+}
+
 /// Twice the area vector, its length and the quality of a triangle.
 pub(super) fn normal_and_quality(p0: [f64; 3], p1: [f64; 3], p2: [f64; 3]) -> ([f64; 3], f64, f64) {
     let (e0, e1, e2) = (sub(p1, p0), sub(p2, p1), sub(p0, p2));
@@ -568,13 +579,7 @@ impl Work {
             .par_iter()
             .map(|t| {
                 let [p0, p1, p2] = t.map(|v| pos[v as usize]);
-                let (nrm, len, _) = normal_and_quality(p0, p1, p2);
-                if len > 0.0 {
-                    let u = [nrm[0] / len, nrm[1] / len, nrm[2] / len];
-                    [u[0], u[1], u[2], -dot(u, p0), 0.5 * len]
-                } else {
-                    [0.0; 5]
-                }
+                face_plane(p0, p1, p2).map_or([0.0; 5], |(u, d, area)| [u[0], u[1], u[2], d, area])
             })
             .collect();
         let mut quad: Vec<Quadric> = (0..n)

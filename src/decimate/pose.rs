@@ -4,6 +4,7 @@
 //! those poses too, so vertices stay where the surface bends when the body moves (elbows,
 //! knees, shoulders) although it is flat at rest.
 
+use super::collapse::face_plane;
 use super::quadric::Quadric;
 use crate::body::Rig;
 use crate::body::human::{Pose, PoseMap};
@@ -81,21 +82,9 @@ pub(super) fn pose_quadrics(
             .par_iter()
             .map(|t| {
                 let [a, b, c] = t.map(|v| posed[v as usize]);
-                let (u, w) = (sub(b, a), sub(c, a));
-                let nrm = [
-                    u[1] * w[2] - u[2] * w[1],
-                    u[2] * w[0] - u[0] * w[2],
-                    u[0] * w[1] - u[1] * w[0],
-                ];
-                let len = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
-                if len > 0.0 {
-                    let e = [nrm[0] / len, nrm[1] / len, nrm[2] / len];
-                    let d = -(e[0] * a[0] + e[1] * a[1] + e[2] * a[2]);
-                    let area = 0.5 * len * share;
-                    Quadric::plane(e, d, area, area)
-                } else {
-                    Quadric::default()
-                }
+                face_plane(a, b, c).map_or(Quadric::default(), |(u, d, area)| {
+                    Quadric::plane(u, d, area * share, area * share)
+                })
             })
             .collect();
         let mut posed_sum = vec![Quadric::default(); n];
@@ -110,10 +99,6 @@ pub(super) fn pose_quadrics(
             .for_each(|(acc, (q, (r, t)))| *acc += q.pulled_back(*r, *t));
     }
     Ok(total)
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
 #[cfg(test)]

@@ -152,6 +152,10 @@ pub fn minimise<R: Rng, F: FnMut(&[State], &mut [f32])>(
     let mut p_score = scores.clone();
     let mut g = argmin(&p_score);
     let vmax: State = std::array::from_fn(|d| 0.5 * (bounds.hi[d] - bounds.lo[d]));
+    // The limbs a perturbation may pick (all of them: the index is the limb).
+    let allowed: Vec<usize> = (0..LIMBS.len())
+        .filter(|l| opts.perturb_limbs & (1 << l) != 0)
+        .collect();
     for generation in 1..opts.generations.max(1) {
         for i in 0..n {
             let (xi, vi) = (&mut x[i], &mut v[i]);
@@ -177,21 +181,12 @@ pub fn minimise<R: Rng, F: FnMut(&[State], &mut [f32])>(
             && perturbing
             && opts.perturb_every > 0
             && generation % opts.perturb_every == 0
+            && !allowed.is_empty()
         {
-            let allowed: Vec<usize> = (0..LIMBS.len())
-                .filter(|l| opts.perturb_limbs & (1 << l) != 0)
-                .collect();
             let best = p[g];
             for (i, xi) in x.iter_mut().enumerate() {
-                if allowed.is_empty() {
-                    break;
-                }
                 let pick: f32 = rng.random();
-                let limb = if allowed.len() == LIMBS.len() {
-                    rng.random_range(0..LIMBS.len())
-                } else {
-                    allowed[rng.random_range(0..allowed.len())]
-                };
+                let limb = allowed[rng.random_range(0..allowed.len())];
                 if i == g || pick >= opts.perturb_share {
                     continue;
                 }
