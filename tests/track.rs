@@ -545,3 +545,76 @@ fn a_limb_counts_as_unseen_only_when_it_has_left_the_image_at_its_border() {
     // Nothing to compare with on a first frame.
     assert_eq!(unseen_limbs(&none, None, w, h), [false; 6]);
 }
+
+/// A quarter-turned M1 (the turn in place at 1.5 s), noise and the simulated detector on.
+fn side_on() -> &'static (tempfile::TempDir, PathBuf) {
+    static S: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    S.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("turn");
+        write_seq(&path, Procedural::TurnInPlace, 56, 5, false);
+        (dir, path)
+    })
+}
+
+#[test]
+fn a_reinitialisation_after_a_loss_keeps_the_torso_the_track_had() {
+    // A side-on person whose solution has the torso right and the right arm swung far off, then
+    // declared lost. The root guessed from side-on detections is often a quarter turn off (the
+    // far shoulder and hip lift onto the near side's surface); the re-initialisation that lets
+    // the lost solution's own root compete keeps the torso, the plain restart does not always.
+    let (_, path) = side_on();
+    let seq = Sequence::open(path).unwrap();
+    let truth = true_poses(path);
+    let (_, small) = bodies();
+    let gt = seq.ground_truth().unwrap();
+    let (mut kept, mut plain) = (Vec::new(), Vec::new());
+    for i in [40usize, 45, 50, 55] {
+        let frame = seq.frame(i).unwrap();
+        let mut lost = truth[i];
+        lost.angles[12] = (lost.angles[12] + std::f32::consts::PI).min(4.0); // r_shoulder_roll
+        lost.angles[13] = (lost.angles[13] - 1.2).max(-1.8); // r_shoulder_pitch
+        lost.angles[16] = 1.5; // r_elbow_yaw
+        let error = |keep: bool| -> f32 {
+            let options = TrackOptions {
+                initial_pose: Some(lost),
+                reinit_keeps_track: keep,
+                ..fast_options()
+            };
+            let mut tracker = Tracker::new(small, seq.calibration().clone(), options).unwrap();
+            tracker.lose_track();
+            let e = tracker
+                .track(
+                    &frame.depth,
+                    frame.detections.as_ref(),
+                    (1.0, 1.0),
+                    i as u64,
+                )
+                .unwrap()
+                .expect("tracked");
+            assert!(e.initialised, "frame {i} did not re-initialise");
+            let t = gt.get(i as u64).unwrap();
+            e.joints
+                .iter()
+                .zip(t)
+                .map(|(p, q)| (p - q.unwrap()).norm())
+                .sum::<f32>()
+                / 13.0
+        };
+        kept.push(error(true));
+        plain.push(error(false));
+    }
+    eprintln!(
+        "re-initialised side-on: {kept:.0?} mm keeping the track's root, {plain:.0?} mm from the detections"
+    );
+    for (e, i) in kept.iter().zip([40, 45, 50, 55]) {
+        assert!(*e < 40.0, "frame {i}: {e:.0} mm");
+    }
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    assert!(
+        mean(&kept) < 0.75 * mean(&plain),
+        "{:.1} mm keeping vs {:.1} mm from the detections",
+        mean(&kept),
+        mean(&plain)
+    );
+}

@@ -103,6 +103,10 @@ pub struct Args {
     /// method, for comparison) instead of starting them in the relaxed standing pose.
     #[arg(long)]
     pub no_rest_undetected: bool,
+    /// After a loss, restart from the detections alone (the plain method) instead of letting
+    /// the lost solution's own root compete with the detected one.
+    #[arg(long)]
+    pub reinit_from_detections: bool,
     /// Keep reporting the last solution after the subject has walked out of the picture (no
     /// detection, torso outside the image) instead of leaving those frames untracked.
     #[arg(long)]
@@ -166,6 +170,7 @@ pub fn run(args: &Args) -> Result<()> {
         facing_cue: !args.no_facing_cue,
         rest_undetected_limbs: !args.no_rest_undetected,
         perturb_seen_limbs_only: args.perturb_seen_only,
+        reinit_keeps_track: !args.reinit_from_detections,
         ..TrackOptions::default()
     };
     if args.dqs && args.device == Device::Gpu {

@@ -72,6 +72,11 @@ pub struct TrackOptions {
     /// Perturb only the limbs whose end joint is detected (and the head and spine): an unseen
     /// limb lies in a flat part of the objective, where a perturbation only makes it drift.
     pub perturb_seen_limbs_only: bool,
+    /// After a loss, fit the detections twice, from the detected root and from the lost
+    /// solution's own root, and keep the one the full objective prefers: a side-on person's
+    /// detected facing is often a quarter turn off, and the lost solution mostly had the torso
+    /// right and only a limb wrong.
+    pub reinit_keeps_track: bool,
 }
 
 impl Default for TrackOptions {
@@ -101,6 +106,7 @@ impl Default for TrackOptions {
             facing_cue: true,
             rest_undetected_limbs: true,
             perturb_seen_limbs_only: false,
+            reinit_keeps_track: true,
         }
     }
 }
@@ -247,6 +253,14 @@ impl Tracker {
         self.floor.as_ref()
     }
 
+    /// Treats the current solution as lost, as the loss test does: the next frame starts again
+    /// from its detections (a caller that knows the track went wrong, e.g. a live view's
+    /// "re-initialise").
+    pub fn lose_track(&mut self) {
+        self.lost = self.previous.is_some();
+        self.misses = 0;
+    }
+
     /// Forgets the track: the next frame starts from its detections.
     pub fn reset(&mut self) {
         self.previous = None;
@@ -340,13 +354,39 @@ impl Tracker {
         // track was lost.
         let mut initialised = false;
         let mut evaluations = 0;
+        // The fits that lost a (re)initialisation's comparison, kept as particles.
+        let mut runners_up = Vec::new();
         if self.previous.is_none() || self.lost {
+            let lost_track = self.previous.filter(|_| self.options.reinit_keeps_track);
             let Some(start) = self.initial_state(guess.as_ref()) else {
                 return Ok(None);
             };
             let obs = self.observation(depth, &joints_2d, &joints_3d, &start, z_ref)?;
-            let (fit, n) = self.fit_joints(&start, &obs, &mut rng);
-            evaluations += n;
+            let mut starts = vec![start];
+            starts.extend(lost_track);
+            let mut fits = Vec::with_capacity(starts.len());
+            for s in &starts {
+                let (fit, n) = self.fit_joints(s, &obs, &mut rng);
+                evaluations += n;
+                fits.push(fit);
+            }
+            if fits.len() > 1 {
+                let obs = self.observation(depth, &joints_2d, &joints_3d, &fits[0], z_ref)?;
+                let poses: Vec<Pose> = fits
+                    .iter()
+                    .map(|s| state_pose(s).expect("canonical state"))
+                    .collect();
+                let mut sc = vec![Score::default(); poses.len()];
+                Objective::new(self.scorer.as_mut(), self.options.weights)
+                    .evaluate(&poses, &obs, &mut sc);
+                evaluations += poses.len();
+                let best = (0..sc.len())
+                    .min_by(|&i, &j| sc[i].total.total_cmp(&sc[j].total))
+                    .expect("two fits or more");
+                fits.swap(0, best);
+            }
+            let fit = fits[0];
+            runners_up.extend_from_slice(&fits[1..]);
             self.previous = Some(fit);
             self.history.clear();
             initialised = true;
@@ -358,6 +398,7 @@ impl Tracker {
         // Seeds: the previous solution, the last few, and the previous moved onto the detected
         // root.
         let mut seeds: Vec<State> = vec![centre];
+        seeds.extend(runners_up);
         seeds.extend(self.history.iter().rev().copied());
         let mut root_spread = [self.options.root_spread_mm; 3];
         if let Some(g) = guess {
