@@ -82,14 +82,16 @@ impl Skinner {
         blend: Blend,
         out: &mut Vec<Matrix4<f32>>,
     ) {
+        use rayon::prelude::*;
         self.load_bones(rig, globals, blend);
         out.clear();
         out.reserve(rig.skin.joints.len());
-        let influences = rig.skin.joints.iter().zip(&rig.skin.weights);
+        let influences = rig.skin.joints.par_iter().zip(&rig.skin.weights);
+        let this = &*self;
         match blend {
-            Blend::Linear => out.extend(influences.map(|(js, ws)| self.linear(js, ws))),
-            Blend::DualQuaternion => out.extend(influences.map(|(js, ws)| {
-                let b = blend_dual(&self.duals, js, ws);
+            Blend::Linear => out.par_extend(influences.map(|(js, ws)| this.linear(js, ws))),
+            Blend::DualQuaternion => out.par_extend(influences.map(|(js, ws)| {
+                let b = blend_dual(&this.duals, js, ws);
                 let rot = UnitQuaternion::new_unchecked(b.real);
                 let t = (b.dual * b.real.conjugate()).imag() * 2.0;
                 let mut m = rot.to_homogeneous();

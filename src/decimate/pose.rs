@@ -44,59 +44,73 @@ pub(super) fn pose_quadrics(
 ) -> Result<Vec<Quadric>> {
     let map = PoseMap::new(&rig.skeleton)?;
     let n = rest.len();
+    // Each vertex's faces in ascending order (compressed rows): the per-vertex sums gather in
+    // parallel and add in the order a scatter over the faces would.
+    let mut start = vec![0u32; n + 1];
+    for t in tris {
+        for &v in t {
+            start[v as usize + 1] += 1;
+        }
+    }
+    for v in 0..n {
+        start[v + 1] += start[v];
+    }
+    let mut fill = start.clone();
+    let mut faces = vec![0u32; start[n] as usize];
+    for (f, t) in tris.iter().enumerate() {
+        for &v in t {
+            faces[fill[v as usize] as usize] = f as u32;
+            fill[v as usize] += 1;
+        }
+    }
     let mut total = vec![Quadric::default(); n];
     let mut skinner = Skinner::new();
     let mut globals = Vec::new();
     let mut transforms = Vec::new();
+    let mut maps = vec![([[0.0f64; 3]; 3], [0.0f64; 3]); n];
+    let mut posed = vec![[0.0f64; 3]; n];
+    let mut planes = vec![Quadric::default(); tris.len()];
     let share = 1.0 / poses.len().max(1) as f64;
+    let c = [centre.x, centre.y, centre.z];
     for pose in poses {
         map.globals_into(&rig.skeleton, pose, &mut globals);
         skinner.vertex_transforms(rig, &globals, Blend::DualQuaternion, &mut transforms);
         // Posed positions relative to the centre, and each vertex's map from its centred rest
         // position to them: p' - c = M (p - c) + (M c + t - c).
-        let maps: Vec<([[f64; 3]; 3], [f64; 3])> = transforms
-            .par_iter()
-            .map(|m| {
+        maps.par_iter_mut()
+            .zip(posed.par_iter_mut())
+            .zip(transforms.par_iter().zip(rest))
+            .for_each(|((map, out), (m, p))| {
                 let m = m.cast::<f64>();
                 let r: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]));
-                let c = [centre.x, centre.y, centre.z];
                 let t = std::array::from_fn(|i| {
                     (0..3).map(|k| r[i][k] * c[k]).sum::<f64>() + m[(i, 3)] - c[i]
                 });
-                (r, t)
-            })
-            .collect();
-        let posed: Vec<[f64; 3]> = rest
-            .par_iter()
-            .zip(&maps)
-            .map(|(p, (r, t))| {
                 let q = [
-                    f64::from(p.x) - centre.x,
-                    f64::from(p.y) - centre.y,
-                    f64::from(p.z) - centre.z,
+                    f64::from(p.x) - c[0],
+                    f64::from(p.y) - c[1],
+                    f64::from(p.z) - c[2],
                 ];
-                std::array::from_fn(|i| (0..3).map(|k| r[i][k] * q[k]).sum::<f64>() + t[i])
-            })
-            .collect();
-        let planes: Vec<Quadric> = tris
-            .par_iter()
-            .map(|t| {
-                let [a, b, c] = t.map(|v| posed[v as usize]);
-                face_plane(a, b, c).map_or(Quadric::default(), |(u, d, area)| {
-                    Quadric::plane(u, d, area * share, area * share)
-                })
-            })
-            .collect();
-        let mut posed_sum = vec![Quadric::default(); n];
-        for (t, q) in tris.iter().zip(&planes) {
-            for &v in t {
-                posed_sum[v as usize] += *q;
-            }
-        }
+                *out = std::array::from_fn(|i| (0..3).map(|k| r[i][k] * q[k]).sum::<f64>() + t[i]);
+                *map = (r, t);
+            });
+        planes.par_iter_mut().zip(tris).for_each(|(q, t)| {
+            let [a, b, c] = t.map(|v| posed[v as usize]);
+            *q = face_plane(a, b, c).map_or(Quadric::default(), |(u, d, area)| {
+                Quadric::plane(u, d, area * share, area * share)
+            });
+        });
         total
             .par_iter_mut()
-            .zip(posed_sum.par_iter().zip(&maps))
-            .for_each(|(acc, (q, (r, t)))| *acc += q.pulled_back(*r, *t));
+            .zip(maps.par_iter())
+            .enumerate()
+            .for_each(|(v, (acc, (r, t)))| {
+                let mut sum = Quadric::default();
+                for &f in &faces[start[v] as usize..start[v + 1] as usize] {
+                    sum += planes[f as usize];
+                }
+                *acc += sum.pulled_back(*r, *t);
+            });
     }
     Ok(total)
 }
