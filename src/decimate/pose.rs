@@ -6,6 +6,7 @@
 
 use super::collapse::face_plane;
 use super::quadric::Quadric;
+use super::refine::Compact;
 use crate::body::Rig;
 use crate::body::human::{Pose, PoseMap};
 use crate::body::pose::ANGLE_LIMITS;
@@ -44,25 +45,9 @@ pub(super) fn pose_quadrics(
 ) -> Result<Vec<Quadric>> {
     let map = PoseMap::new(&rig.skeleton)?;
     let n = rest.len();
-    // Each vertex's faces in ascending order (compressed rows): the per-vertex sums gather in
-    // parallel and add in the order a scatter over the faces would.
-    let mut start = vec![0u32; n + 1];
-    for t in tris {
-        for &v in t {
-            start[v as usize + 1] += 1;
-        }
-    }
-    for v in 0..n {
-        start[v + 1] += start[v];
-    }
-    let mut fill = start.clone();
-    let mut faces = vec![0u32; start[n] as usize];
-    for (f, t) in tris.iter().enumerate() {
-        for &v in t {
-            faces[fill[v as usize] as usize] = f as u32;
-            fill[v as usize] += 1;
-        }
-    }
+    // Each vertex's faces in ascending order: the per-vertex sums gather in parallel and add
+    // in the order a scatter over the faces would.
+    let adjacency = Compact::new(tris, n);
     let mut total = vec![Quadric::default(); n];
     let mut skinner = Skinner::new();
     let mut globals = Vec::new();
@@ -106,7 +91,7 @@ pub(super) fn pose_quadrics(
             .enumerate()
             .for_each(|(v, (acc, (r, t)))| {
                 let mut sum = Quadric::default();
-                for &f in &faces[start[v] as usize..start[v + 1] as usize] {
+                for &f in adjacency.faces(v as u32) {
                     sum += planes[f as usize];
                 }
                 *acc += sum.pulled_back(*r, *t);

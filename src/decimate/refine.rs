@@ -115,16 +115,16 @@ fn closest_bary(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> ([f64; 3]
     (bary, dot(d, d))
 }
 
-/// The decimated mesh in compact form: its vertices' positions and faces, and every vertex's
-/// faces.
-struct Compact<'a> {
+/// Triangles with every vertex's faces in ascending order (compressed rows): the decimated
+/// mesh here, the input in `pose`.
+pub(super) struct Compact<'a> {
     tris: &'a [[u32; 3]],
     start: Vec<u32>,
     faces: Vec<u32>,
 }
 
 impl<'a> Compact<'a> {
-    fn new(tris: &'a [[u32; 3]], n: usize) -> Self {
+    pub(super) fn new(tris: &'a [[u32; 3]], n: usize) -> Self {
         let mut start = vec![0u32; n + 1];
         for t in tris {
             for &v in t {
@@ -145,7 +145,7 @@ impl<'a> Compact<'a> {
         Compact { tris, start, faces }
     }
 
-    fn faces(&self, v: u32) -> &[u32] {
+    pub(super) fn faces(&self, v: u32) -> &[u32] {
         &self.faces[self.start[v as usize] as usize..self.start[v as usize + 1] as usize]
     }
 }
