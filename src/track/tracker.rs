@@ -354,39 +354,30 @@ impl Tracker {
         // track was lost.
         let mut initialised = false;
         let mut evaluations = 0;
-        // The fits that lost a (re)initialisation's comparison, kept as particles.
-        let mut runners_up = Vec::new();
+        // The fit that lost a re-initialisation's comparison, kept as a particle.
+        let mut runner_up = None;
         if self.previous.is_none() || self.lost {
             let lost_track = self.previous.filter(|_| self.options.reinit_keeps_track);
             let Some(start) = self.initial_state(guess.as_ref()) else {
                 return Ok(None);
             };
             let obs = self.observation(depth, &joints_2d, &joints_3d, &start, z_ref)?;
-            let mut starts = vec![start];
-            starts.extend(lost_track);
-            let mut fits = Vec::with_capacity(starts.len());
-            for s in &starts {
-                let (fit, n) = self.fit_joints(s, &obs, &mut rng);
-                evaluations += n;
-                fits.push(fit);
-            }
-            if fits.len() > 1 {
-                let obs = self.observation(depth, &joints_2d, &joints_3d, &fits[0], z_ref)?;
-                let poses: Vec<Pose> = fits
-                    .iter()
-                    .map(|s| state_pose(s).expect("canonical state"))
-                    .collect();
-                let mut sc = vec![Score::default(); poses.len()];
+            let (mut fit, n) = self.fit_joints(&start, &obs, &mut rng);
+            evaluations += n;
+            if let Some(kept) = lost_track {
+                let (own, n) = self.fit_joints(&kept, &obs, &mut rng);
+                evaluations += n + 2;
+                let obs = self.observation(depth, &joints_2d, &joints_3d, &fit, z_ref)?;
+                let poses = [fit, own].map(|s| state_pose(&s).expect("canonical state"));
+                let mut sc = [Score::default(); 2];
                 Objective::new(self.scorer.as_mut(), self.options.weights)
                     .evaluate(&poses, &obs, &mut sc);
-                evaluations += poses.len();
-                let best = (0..sc.len())
-                    .min_by(|&i, &j| sc[i].total.total_cmp(&sc[j].total))
-                    .expect("two fits or more");
-                fits.swap(0, best);
+                runner_up = Some(if sc[1].total.total_cmp(&sc[0].total).is_lt() {
+                    std::mem::replace(&mut fit, own)
+                } else {
+                    own
+                });
             }
-            let fit = fits[0];
-            runners_up.extend_from_slice(&fits[1..]);
             self.previous = Some(fit);
             self.history.clear();
             initialised = true;
@@ -398,7 +389,7 @@ impl Tracker {
         // Seeds: the previous solution, the last few, and the previous moved onto the detected
         // root.
         let mut seeds: Vec<State> = vec![centre];
-        seeds.extend(runners_up);
+        seeds.extend(runner_up);
         seeds.extend(self.history.iter().rev().copied());
         let mut root_spread = [self.options.root_spread_mm; 3];
         if let Some(g) = guess {
