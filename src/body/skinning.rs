@@ -90,14 +90,9 @@ impl Skinner {
         let this = &*self;
         match blend {
             Blend::Linear => out.par_extend(influences.map(|(js, ws)| this.linear(js, ws))),
-            Blend::DualQuaternion => out.par_extend(influences.map(|(js, ws)| {
-                let b = blend_dual(&this.duals, js, ws);
-                let rot = UnitQuaternion::new_unchecked(b.real);
-                let t = (b.dual * b.real.conjugate()).imag() * 2.0;
-                let mut m = rot.to_homogeneous();
-                m.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
-                m
-            })),
+            Blend::DualQuaternion => {
+                out.par_extend(influences.map(|(js, ws)| blend_dual(&this.duals, js, ws).matrix()))
+            }
         }
     }
 
@@ -161,11 +156,22 @@ struct Blended {
 }
 
 impl Blended {
-    fn transform(&self, v: &Point3<f32>) -> Point3<f32> {
-        let rot = UnitQuaternion::new_unchecked(self.real);
+    fn rotation_translation(&self) -> (UnitQuaternion<f32>, Vector3<f32>) {
         // Translation of a unit dual quaternion: 2 * dual * conj(real).
         let t = (self.dual * self.real.conjugate()).imag() * 2.0;
+        (UnitQuaternion::new_unchecked(self.real), t)
+    }
+
+    fn transform(&self, v: &Point3<f32>) -> Point3<f32> {
+        let (rot, t) = self.rotation_translation();
         rot.transform_point(v) + t
+    }
+
+    fn matrix(&self) -> Matrix4<f32> {
+        let (rot, t) = self.rotation_translation();
+        let mut m = rot.to_homogeneous();
+        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+        m
     }
 }
 
