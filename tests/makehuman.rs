@@ -502,32 +502,35 @@ fn builds_a_rigged_t_pose_from_small_assets() {
         p[joint("l_wrist")],
     );
     // The tracker's definitions (docs/makehuman.md, skin 1340 mm tall): the elbow at
-    // 0.186 : 0.146 of the shoulder-wrist line; the neck 13.4 mm above the shoulder line, in
-    // depth midway between the spine (z -10 mm) and the clavicles' inner ends (60 mm); the hips
-    // 12.06 mm in from the upper-leg cubes (110 mm out) and 10.72 mm in front of the pelvis.
+    // 0.186 : 0.146 of the shoulder-wrist line; the neck 13.4 mm above the shoulder cubes' line,
+    // in depth midway between the spine (z -10 mm) and the clavicles' inner ends (60 mm); the
+    // hips 12.06 mm in from the upper-leg cubes (110 mm out) and 10.72 mm in front of the
+    // pelvis. Then the calibrated offsets (fractions of the height): the neck 0.0027 up and
+    // 0.0031 forwards, the shoulders 0.0083 out, 0.0040 down and 0.0019 back (the arm's line
+    // from the wrist slopes up to them by that much), the hips 0.0058 forwards.
     let split = s + (w - s) * (0.186 / 0.332);
     assert!((e - split).norm() < 0.1, "elbow {e} vs {split}");
     let neck = p[joint("neck")];
     let shoulders_y = (s.y + p[joint("r_shoulder")].y) / 2.0;
+    let h = 1340.0;
     assert!(
-        (neck.y - shoulders_y - 13.4).abs() < 0.1
-            && (neck.z - 25.0).abs() < 0.1
+        (neck.y - shoulders_y - (13.4 + (0.0027 + 0.0040) * h)).abs() < 0.1
+            && (neck.z - (25.0 + 0.0031 * h)).abs() < 0.1
             && neck.x.abs() < 0.1,
         "neck {neck}, shoulders at {shoulders_y}"
     );
     for (hip, side) in [("l_hip", 1.0f32), ("r_hip", -1.0)] {
         let q = p[joint(hip)];
         assert!(
-            (q.x * side - 97.94).abs() < 1.0 && (q.z - 10.72).abs() < 0.1,
+            (q.x * side - 97.94).abs() < 1.0 && (q.z - (10.72 + 0.0058 * h)).abs() < 0.1,
             "{hip} {q}"
         );
     }
     assert!(
-        (w.y - s.y).abs() < 1e-2 && (e.y - s.y).abs() < 1e-2,
+        (w.y - s.y - 0.0040 * h).abs() < 1e-2 && (w.z - s.z - 0.0019 * h).abs() < 1e-2,
         "{s} {e} {w}"
     );
     assert!(w.x > e.x && e.x > s.x);
-    assert!((w.z - s.z).abs() < 1e-2);
     let (rs, rw) = (p[joint("r_shoulder")], p[joint("r_wrist")]);
     assert!((rs.x + s.x).abs() < 0.1 && (rw.x + w.x).abs() < 0.1 && (rw.y - w.y).abs() < 0.1);
     // The arm box went with the upper arm: it now lies along X, at the shoulder's height.

@@ -132,6 +132,32 @@ fn evaluate(
     let seconds = t.elapsed().as_secs_f64();
     let (mean, worst, errs) = joint_errors(&r.eval_joints(), truth_j);
     let (pm, p95) = posed_distance(&r.model, truth, &random_poses(poses, 7));
+    if std::env::var_os("RIG_BENCH_SIGNED").is_some() {
+        // Rigged minus true, per joint (x: the subject's left, y: up, z: forward), to tell a
+        // systematic offset (a joint definition) from scatter (the fit).
+        let signed: Vec<[i32; 3]> = r
+            .eval_joints()
+            .iter()
+            .zip(truth_j)
+            .map(|(a, b)| {
+                let d = a.1 - b;
+                [d.x.round() as i32, d.y.round() as i32, d.z.round() as i32]
+            })
+            .collect();
+        eprintln!("signed {label} / {}: {signed:?}", template.name());
+        if scan.vertex_count() == truth.mesh.vertex_count() {
+            // The scan is the truth's own mesh: swap rigs to split joints from weights.
+            let (tr, rr) = (truth.rig.as_ref().unwrap(), r.model.rig.as_ref().unwrap());
+            let mk = |sk: &avatar::body::skeleton::Skeleton, skin: &avatar::body::skin::SkinWeights| Model {
+                mesh: truth.mesh.clone(),
+                rig: Some(Rig::from_rest(sk.clone(), skin.clone())),
+            };
+            let p = random_poses(poses, 7);
+            let a = posed_distance(&mk(&tr.skeleton, &rr.skin), truth, &p);
+            let b = posed_distance(&mk(&rr.skeleton, &tr.skin), truth, &p);
+            eprintln!("split {label}: true joints + rigged weights {a:?}; rigged joints + true weights {b:?}");
+        }
+    }
     println!(
         "| {label} | {} | {mean:.2} | {worst:.2} | {pm:.2} | {p95:.2} | {:.2} | {seconds:.1} | {errs:.0?}",
         Path::new(template.name())
@@ -725,12 +751,13 @@ fn bench_presets() {
         Ok(spec) => spec.to_string(),
         Err(_) => "makehuman:neutral".to_string(),
     };
-    for spec in [
-        "male,weight=0.7",
-        "female,weight=0.3,height=0.3",
-        "male,weight=0.4,height=0.8",
-        "female,weight=0.65",
-    ] {
+    // RIG_BENCH_MH_BODIES: the MakeHuman bodies (slider specs separated by ';'), for other
+    // bodies than the four of the table.
+    let bodies = std::env::var("RIG_BENCH_MH_BODIES").unwrap_or_else(|_| {
+        "male,weight=0.7;female,weight=0.3,height=0.3;male,weight=0.4,height=0.8;female,weight=0.65"
+            .into()
+    });
+    for spec in bodies.split(';') {
         let truth = avatar::io::model::load_spec(&format!("makehuman:{spec}")).unwrap();
         if part("mh-builtin") {
             evaluate(

@@ -907,6 +907,7 @@ fn shape_to_model(
 
     // A-pose to T-pose: skin the mesh with the A-pose rig to the T-pose, then rest the rig there.
     let (globals, mut joints_t) = t_pose_globals(&joints_a);
+    calibrated_definitions(&mut joints_t, skin_height * MM_PER_UNIT);
     arm_definitions(&mut joints_t);
     let rig_a = Rig::from_rest(human::skeleton_from_positions(&joints_a), skin);
     let mut posed = Vec::new();
@@ -981,6 +982,41 @@ fn torso_definitions(joints: &mut [Point3<f32>; 21], height: f32) {
         let h = joint_index(hip);
         joints[h].x -= side * HIP_INWARD * height;
         joints[h].z = joints[pelvis].z + HIP_FORWARD * height;
+    }
+}
+
+/// Where the built-in body's definitions put the neck, shoulders, hips, knees and ankles
+/// relative to MPFB2's (after `torso_definitions`), T-pose, fractions of the height: `(joint,
+/// [lateral, up, forward])`, mirrored for the right side.
+///
+/// Measured, not derived: the built-in template fitted to seven MakeHuman bodies outside the
+/// rig benchmark (`neutral`, `male`, `female` and four mixed sliders) placed these joints
+/// consistently off MakeHuman's own, by the means below (spread 0.001-0.003 of the height), and
+/// MakeHuman's template fitted to the built-in presets was off the opposite way. An offset
+/// seen from both sides is a difference of definition, not of fit (`docs/makehuman.md`,
+/// "Joints"). Offsets seen from one side only (the hips' and knees' breadth, the knee's height)
+/// are left alone.
+const CALIBRATED_OFFSETS: [(&str, [f32; 3]); 5] = [
+    ("neck", [0.0, 0.0027, 0.0031]),
+    ("shoulder", [0.0083, -0.0040, -0.0019]),
+    ("hip", [0.0, 0.0, 0.0058]),
+    ("knee", [0.0, 0.0, -0.0012]),
+    ("ankle", [0.0, 0.0, -0.0064]),
+];
+
+/// Applies [`CALIBRATED_OFFSETS`] to the T-pose joints (mm; `height_mm` the skin's). Only the
+/// rest joints move; the skin, already in its T-pose, stays.
+fn calibrated_definitions(joints: &mut [Point3<f32>; 21], height_mm: f32) {
+    for (name, [lateral, up, forward]) in CALIBRATED_OFFSETS {
+        let sides: &[(String, f32)] = if name == "neck" {
+            &[("neck".to_string(), 0.0)]
+        } else {
+            &[(format!("l_{name}"), 1.0), (format!("r_{name}"), -1.0)]
+        };
+        for (joint, sign) in sides {
+            let j = &mut joints[joint_index(joint)];
+            *j += Vector3::new(sign * lateral, up, forward) * height_mm;
+        }
     }
 }
 
