@@ -380,6 +380,7 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
         &positions,
         m.height_mm,
     );
+    let joints = transfer::hips_above_crotch(&joints, scan, m.height_mm);
     let fit_index = TriangleIndex::new(&positions, &triangles);
     let sample_points: Vec<Point3<f32>> = pulls.iter().map(|(p, _)| *p).collect();
     let scan_to_fit = fit::distances_to(&fit_index, &sample_points);

@@ -468,6 +468,65 @@ pub fn recentre_limb_joints(
     out
 }
 
+/// The crotch's height: the lowest point where the sagittal plane `x = centre.x` cuts the
+/// surface between 0.3 and 0.6 of the height, within a torso's depth of `centre`; `None` when the
+/// plane cuts nothing there.
+fn crotch_height(
+    positions: &[Point3<f32>],
+    triangles: &[[u32; 3]],
+    centre: &Point3<f32>,
+    height_mm: f32,
+) -> Option<f32> {
+    let (lo, hi, reach) = (0.3 * height_mm, 0.6 * height_mm, 0.12 * height_mm);
+    let mut best: Option<f32> = None;
+    for t in triangles {
+        let p = t.map(|i| positions[i as usize]);
+        for k in 0..3 {
+            let (a, b) = (p[k], p[(k + 1) % 3]);
+            let (da, db) = (a.x - centre.x, b.x - centre.x);
+            if (da < 0.0) == (db < 0.0) {
+                continue;
+            }
+            let q = a + (b - a) * (da / (da - db));
+            if q.y > lo && q.y < hi && (q.z - centre.z).abs() < reach {
+                best = Some(best.map_or(q.y, |y: f32| y.min(q.y)));
+            }
+        }
+    }
+    best
+}
+
+/// How far the hip joints sit above the crotch, as a fraction of the height. Both rig families
+/// agree on it: the built-in presets 0.048-0.051, MakeHuman bodies 0.048-0.052 (neutral 0.050).
+pub const HIP_ABOVE_CROTCH: f32 = 0.050;
+
+/// Puts each hip joint [`HIP_ABOVE_CROTCH`] above the scan's crotch, a landmark every body
+/// shows. Hips carried by the mean motion of their thighs (`carry_joints`) keep the template's
+/// proportions: the MakeHuman template's stayed 11-13 mm high on the built-in bodies. A
+/// template's own offset does not carry over either: fitted to MakeHuman bodies, the built-in
+/// shape's hips sat 0.055-0.057 of the height above its crotch.
+pub fn hips_above_crotch(
+    joints: &[Point3<f32>; JOINTS],
+    scan: &Mesh,
+    height_mm: f32,
+) -> [Point3<f32>; JOINTS] {
+    let index = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap_or(0);
+    let [pelvis, l_hip, r_hip] = ["pelvis", "l_hip", "r_hip"].map(index);
+    let mut out = *joints;
+    let Some(crotch) = crotch_height(
+        &scan.positions,
+        &scan.triangles,
+        &joints[pelvis],
+        height_mm,
+    ) else {
+        return out;
+    };
+    for h in [l_hip, r_hip] {
+        out[h].y = crotch + HIP_ABOVE_CROTCH * height_mm;
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
