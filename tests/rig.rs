@@ -148,14 +148,17 @@ fn evaluate(
         if scan.vertex_count() == truth.mesh.vertex_count() {
             // The scan is the truth's own mesh: swap rigs to split joints from weights.
             let (tr, rr) = (truth.rig.as_ref().unwrap(), r.model.rig.as_ref().unwrap());
-            let mk = |sk: &avatar::body::skeleton::Skeleton, skin: &avatar::body::skin::SkinWeights| Model {
+            let mk = |sk: &avatar::body::skeleton::Skeleton,
+                      skin: &avatar::body::skin::SkinWeights| Model {
                 mesh: truth.mesh.clone(),
                 rig: Some(Rig::from_rest(sk.clone(), skin.clone())),
             };
             let p = random_poses(poses, 7);
             let a = posed_distance(&mk(&tr.skeleton, &rr.skin), truth, &p);
             let b = posed_distance(&mk(&rr.skeleton, &tr.skin), truth, &p);
-            eprintln!("split {label}: true joints + rigged weights {a:?}; rigged joints + true weights {b:?}");
+            eprintln!(
+                "split {label}: true joints + rigged weights {a:?}; rigged joints + true weights {b:?}"
+            );
         }
     }
     println!(

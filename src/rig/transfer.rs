@@ -513,12 +513,8 @@ pub fn hips_above_crotch(
     let index = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap_or(0);
     let [pelvis, l_hip, r_hip] = ["pelvis", "l_hip", "r_hip"].map(index);
     let mut out = *joints;
-    let Some(crotch) = crotch_height(
-        &scan.positions,
-        &scan.triangles,
-        &joints[pelvis],
-        height_mm,
-    ) else {
+    let Some(crotch) = crotch_height(&scan.positions, &scan.triangles, &joints[pelvis], height_mm)
+    else {
         return out;
     };
     for h in [l_hip, r_hip] {
