@@ -202,7 +202,7 @@ fn track_on_the_gpu_gives_the_cpus_poses() {
             let options = TrackOptions {
                 pso: PsoOptions {
                     particles: 64,
-                    generations: 24,
+                    generations: 64,
                     ..PsoOptions::default()
                 },
                 device,
@@ -234,10 +234,66 @@ fn track_on_the_gpu_gives_the_cpus_poses() {
     }
     println!("Δ by device and seed: {all:?}");
     assert!(mean[0] < 45.0, "CPU Δ {:.2} mm", mean[0]);
+    // The bound, seed by seed: the two scorers' sums differ in their last bits (f32
+    // tree reductions against f64 sums), so the swarms part ways, but by no more than PSO's own
+    // noise. At 64 generations that is well under 2 mm (measured 0.6-0.7 mm on seeds 1-3); at
+    // 24 or 40 the same seed could differ by 3-4 mm.
+    for seed in [1, 2] {
+        let of = |d: Device| {
+            all.iter()
+                .find(|(dd, s, _)| *dd == d && *s == seed)
+                .map(|x| x.2)
+                .unwrap()
+        };
+        let (c, g) = (of(Device::Cpu), of(Device::Gpu));
+        assert!(
+            (c - g).abs() <= 2.0,
+            "seed {seed}: Δ cpu {c:.2} vs gpu {g:.2} mm ({all:?})"
+        );
+    }
     assert!(
         (mean[0] - mean[1]).abs() <= 2.0,
         "mean Δ cpu {:.2} vs gpu {:.2} mm ({all:?})",
         mean[0],
         mean[1]
     );
+}
+
+/// The command line picks the scorer with `--device` and names it in its summary.
+#[test]
+fn the_command_line_tracks_on_the_device_it_is_told() {
+    if gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("walk");
+    write_walk(&seq, 4, true);
+    let model = dir.path().join("f2.tri");
+    let model = model.to_str().unwrap();
+    common::ok(&["decimate", "builtin:F2", "-o", model, "--faces", "1200"]);
+    for (device, scorer) in [("gpu", "scorer: gpu"), ("cpu", "scorer: cpu")] {
+        let out = dir.path().join(device);
+        let stdout = common::ok(&[
+            "track",
+            seq.to_str().unwrap(),
+            "--model",
+            model,
+            "-o",
+            out.to_str().unwrap(),
+            "--device",
+            device,
+            "--particles",
+            "16",
+            "--generations",
+            "4",
+        ]);
+        assert!(stdout.contains(scorer), "--device {device}: {stdout}");
+        assert!(stdout.contains("tracked 4 of 4 frames"), "{stdout}");
+        assert_eq!(
+            stdout.contains("GPU per batch"),
+            device == "gpu",
+            "{stdout}"
+        );
+        assert!(out.join("joints.csv").is_file());
+    }
 }

@@ -252,10 +252,11 @@ pub fn run(args: &Args) -> Result<()> {
     {
         let per = |x: f64| 1e3 * x / g.batches as f64;
         println!(
-            "GPU per batch of {:.0} hypotheses: upload {:.2} ms, render {:.2} ms, wait {:.2} ms, readback {:.2} ms",
+            "GPU per batch of {:.0} hypotheses: upload {:.2} ms, render {:.2} ms, joint terms while it runs {:.3} ms, wait {:.2} ms, readback {:.2} ms",
             g.hypotheses as f64 / g.batches as f64,
             per(g.upload_s),
             per(g.render_s),
+            per(g.overlap_s),
             per(g.wait_s),
             per(g.readback_s)
         );

@@ -102,6 +102,18 @@ impl DepthScorer for GpuScorer {
         sums: &mut [DepthSums],
         joints: &mut [EvalJoints],
     ) {
+        self.score_batch_overlapped(poses, target, clamp_mm, sums, joints, &mut |_, _| {});
+    }
+
+    fn score_batch_overlapped(
+        &mut self,
+        poses: &[Pose],
+        target: &DepthTarget,
+        clamp_mm: f32,
+        sums: &mut [DepthSums],
+        joints: &mut [EvalJoints],
+        while_rendering: &mut dyn FnMut(std::ops::Range<usize>, &[EvalJoints]),
+    ) {
         if let Some(gpu) = &mut self.gpu {
             self.class.clear();
             self.class
@@ -113,7 +125,15 @@ impl DepthScorer for GpuScorer {
                 class: &self.class,
                 clamp_mm,
             };
-            match gpu.score_batch(poses, &observed, &mut self.records, joints) {
+            // A failed batch may have handed over some chunks' joints already; the CPU's
+            // retry below hands all of them over again, and the terms are simply recomputed.
+            match gpu.score_batch_overlapped(
+                poses,
+                &observed,
+                &mut self.records,
+                joints,
+                while_rendering,
+            ) {
                 Ok(()) => {
                     for (s, r) in sums.iter_mut().zip(&self.records) {
                         *s = DepthSums {
@@ -133,7 +153,8 @@ impl DepthScorer for GpuScorer {
                 }
             }
         }
-        self.cpu.score_batch(poses, target, clamp_mm, sums, joints);
+        self.cpu
+            .score_batch_overlapped(poses, target, clamp_mm, sums, joints, while_rendering);
     }
 
     fn joints(&mut self, pose: &Pose) -> EvalJoints {

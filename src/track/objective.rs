@@ -111,6 +111,23 @@ pub trait DepthScorer: Send {
         joints: &mut [EvalJoints],
     );
 
+    /// [`score_batch`](Self::score_batch), handing the joints of `poses[range]` to
+    /// `while_rendering` as soon as they are known, before their depth sums are: the host
+    /// computes the joint terms while a GPU renders. The default scores first, then hands all
+    /// the joints over.
+    fn score_batch_overlapped(
+        &mut self,
+        poses: &[Pose],
+        target: &DepthTarget,
+        clamp_mm: f32,
+        sums: &mut [DepthSums],
+        joints: &mut [EvalJoints],
+        while_rendering: &mut dyn FnMut(std::ops::Range<usize>, &[EvalJoints]),
+    ) {
+        self.score_batch(poses, target, clamp_mm, sums, joints);
+        while_rendering(0..poses.len(), joints);
+    }
+
     /// The evaluation joints of one pose (forward kinematics only).
     fn joints(&mut self, pose: &Pose) -> EvalJoints;
 
@@ -238,12 +255,21 @@ pub fn joint_terms(joints: &EvalJoints, obs: &Observation) -> (f32, f32) {
 
 /// Combines a hypothesis' depth sums and joints into its score.
 pub fn score(sums: &DepthSums, joints: &EvalJoints, obs: &Observation, w: &Weights) -> Score {
+    score_with_joint_terms(sums, joint_terms(joints, obs), obs, w)
+}
+
+/// [`score`] with the joint terms `(E_J2D px, E_J3D mm)` already computed.
+fn score_with_joint_terms(
+    sums: &DepthSums,
+    (j2, j3): (f32, f32),
+    obs: &Observation,
+    w: &Weights,
+) -> Score {
     let depth_mm = if w.w_depth != 0.0 {
         sums.depth_term_mm(obs.target.subject_pixels, w)
     } else {
         0.0
     };
-    let (j2, j3) = joint_terms(joints, obs);
     let ej = w.alpha * j2 + (1.0 - w.alpha) * j3;
     Score {
         total: w.w_depth * depth_mm + w.w_joints * ej,
@@ -259,6 +285,8 @@ pub struct Objective<'a> {
     pub weights: Weights,
     sums: Vec<DepthSums>,
     joints: Vec<EvalJoints>,
+    /// `(E_J2D px, E_J3D mm)` of each hypothesis, filled while the scorer renders.
+    joint_terms: Vec<(f32, f32)>,
 }
 
 impl<'a> Objective<'a> {
@@ -268,6 +296,7 @@ impl<'a> Objective<'a> {
             weights,
             sums: Vec::new(),
             joints: Vec::new(),
+            joint_terms: Vec::new(),
         }
     }
 
@@ -276,22 +305,31 @@ impl<'a> Objective<'a> {
         let n = poses.len();
         self.sums.resize(n, DepthSums::default());
         self.joints.resize(n, [Point3::origin(); 13]);
+        self.joint_terms.resize(n, (0.0, 0.0));
+        let terms = &mut self.joint_terms;
+        let mut joint_terms_of = |range: std::ops::Range<usize>, joints: &[EvalJoints]| {
+            for (t, j) in terms[range].iter_mut().zip(joints) {
+                *t = joint_terms(j, obs);
+            }
+        };
         if self.weights.w_depth != 0.0 && obs.target.subject_pixels > 0 {
-            self.scorer.score_batch(
+            self.scorer.score_batch_overlapped(
                 poses,
                 &obs.target,
                 self.weights.clamp_mm,
                 &mut self.sums,
                 &mut self.joints,
+                &mut joint_terms_of,
             );
         } else {
             for (j, p) in self.joints.iter_mut().zip(poses) {
                 *j = self.scorer.joints(p);
             }
             self.sums.fill(DepthSums::default());
+            joint_terms_of(0..n, &self.joints);
         }
-        for ((o, s), j) in out.iter_mut().zip(&self.sums).zip(&self.joints) {
-            *o = score(s, j, obs, &self.weights);
+        for ((o, s), t) in out.iter_mut().zip(&self.sums).zip(&self.joint_terms) {
+            *o = score_with_joint_terms(s, *t, obs, &self.weights);
         }
         n
     }

@@ -145,13 +145,15 @@ pub struct TileSums {
 
 /// Where the time of the batches went (seconds, summed over batches), measured on the host:
 /// upload (forward kinematics and buffer writes), render (encoding and submitting both passes),
-/// wait (until the GPU finished), readback (mapping and copying the records out).
+/// overlap (the caller's host work while the GPU runs, `score_batch_overlapped`), wait (until
+/// the GPU finished, after that work), readback (mapping and copying the records out).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct GpuTimings {
     pub batches: u64,
     pub hypotheses: u64,
     pub upload_s: f64,
     pub render_s: f64,
+    pub overlap_s: f64,
     pub wait_s: f64,
     pub readback_s: f64,
     /// Measured on the GPU by timestamp queries, where the adapter has them: the render pass
@@ -739,6 +741,24 @@ impl GpuRenderer {
         sums: &mut [TileSums],
         joints: &mut [EvalJoints],
     ) -> Result<()> {
+        self.score_batch_overlapped(poses, observed, sums, joints, &mut |_, _| {})
+    }
+
+    /// [`score_batch`](Self::score_batch), handing each chunk's joints to `while_rendering`
+    /// (with the chunk's range of `poses`) once its passes are submitted and before waiting for
+    /// the GPU: the host's share of the objective (the joint terms need only the joints) runs
+    /// while the GPU renders and scores.
+    ///
+    /// # Panics
+    /// If the lengths do not match.
+    pub fn score_batch_overlapped(
+        &mut self,
+        poses: &[Pose],
+        observed: &ObservedTile,
+        sums: &mut [TileSums],
+        joints: &mut [EvalJoints],
+        while_rendering: &mut dyn FnMut(std::ops::Range<usize>, &[EvalJoints]),
+    ) -> Result<()> {
         let ObservedTile {
             view,
             depth_mm: observed_depth_mm,
@@ -825,6 +845,9 @@ impl GpuRenderer {
             }
             self.ctx.queue.submit([encoder.finish()]);
             let t2 = Instant::now();
+            let range = done..done + chunk.len();
+            while_rendering(range.clone(), &joints[range]);
+            let t2b = Instant::now();
             let slice = self.readback.slice(..bytes);
             let (tx, rx) = std::sync::mpsc::channel();
             slice.map_async(wgpu::MapMode::Read, move |r| {
@@ -880,7 +903,8 @@ impl GpuRenderer {
             t.hypotheses += n as u64;
             t.upload_s += (t1 - t0).as_secs_f64();
             t.render_s += (t2 - t1).as_secs_f64();
-            t.wait_s += (t3 - t2).as_secs_f64();
+            t.overlap_s += (t2b - t2).as_secs_f64();
+            t.wait_s += (t3 - t2b).as_secs_f64();
             t.readback_s += (t4 - t3).as_secs_f64();
             done += chunk.len();
         }
