@@ -502,6 +502,54 @@ fn cli_writes_a_rigged_glb_tri_joints_and_the_fit() {
 
 /// The same body with its arms lowered, and scans in the wrong frame, are refused with the
 /// reason; so are a scan without triangles and an unknown template.
+/// The hips go back onto the crotch landmark (0.050 of the height above it) from a carried
+/// place a little off, and stay where the fit put them when the landmark is implausibly far
+/// (a skirt's hem, a blob between the legs), with a note saying so.
+#[test]
+fn hips_follow_the_crotch_unless_it_is_implausible() {
+    use avatar::rig::transfer::hips_above_crotch;
+    let (scan, truth) = scan_of(Preset::F1, 9.0);
+    let sk = &truth.rig.as_ref().unwrap().skeleton;
+    let rest = sk.rest_positions();
+    let mut joints = [Point3::origin(); JOINT_NAMES.len()];
+    for (j, name) in joints.iter_mut().zip(JOINT_NAMES) {
+        *j = rest[sk.find(name).unwrap()];
+    }
+    let height = 1580.0;
+    let all = vec![true; scan.triangle_count()];
+    let hips = ["l_hip", "r_hip"].map(|n| JOINT_NAMES.iter().position(|m| *m == n).unwrap());
+    // 20 mm high: put back within the families' spread (0.048-0.052 of the height, 3 mm here).
+    let mut off = joints;
+    for h in hips {
+        off[h].y += 20.0;
+    }
+    let (placed, note) = hips_above_crotch(&off, &scan, &all, height);
+    assert!(note.is_none(), "{note:?}");
+    for h in hips {
+        assert!(
+            (placed[h].y - joints[h].y).abs() < 4.0,
+            "{} vs true {}",
+            placed[h].y,
+            joints[h].y
+        );
+        assert_eq!(placed[h].x, off[h].x);
+        assert_eq!(placed[h].z, off[h].z);
+    }
+    // 80 mm high: the landmark disagrees too much to be the crotch; nothing moves.
+    let mut far = joints;
+    for h in hips {
+        far[h].y += 80.0;
+    }
+    let (kept, note) = hips_above_crotch(&far, &scan, &all, height);
+    assert_eq!(kept, far);
+    assert!(note.unwrap().contains("hips stay"));
+    // No body triangles between the legs: nothing to measure, nothing moves.
+    let none = vec![false; scan.triangle_count()];
+    let (kept, note) = hips_above_crotch(&off, &scan, &none, height);
+    assert_eq!(kept, off);
+    assert!(note.unwrap().contains("no crotch"));
+}
+
 #[test]
 fn cli_refuses_what_is_not_a_t_pose_scan() {
     let dir = tempfile::tempdir().unwrap();

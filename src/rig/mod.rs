@@ -380,13 +380,15 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
         &positions,
         m.height_mm,
     );
-    let joints = transfer::hips_above_crotch(&joints, scan, m.height_mm);
+    let (joints, crotch_note) =
+        transfer::hips_above_crotch(&joints, scan, &inspection.body_triangles, m.height_mm);
     let fit_index = TriangleIndex::new(&positions, &triangles);
     let sample_points: Vec<Point3<f32>> = pulls.iter().map(|(p, _)| *p).collect();
     let scan_to_fit = fit::distances_to(&fit_index, &sample_points);
     let fit_to_scan = fit::distances_to(&scan_index, &positions);
     lap("refine", &mut timings);
     let mut warnings = inspection.warnings.clone();
+    warnings.extend(crotch_note);
     let worst_fit = scan_to_fit.0.max(fit_to_scan.0);
     if worst_fit > POOR_FIT_MM {
         warnings.push(format!(

@@ -468,18 +468,19 @@ pub fn recentre_limb_joints(
     out
 }
 
-/// The crotch's height: the lowest point where the sagittal plane `x = centre.x` cuts the
-/// surface between 0.3 and 0.6 of the height, within a torso's depth of `centre`; `None` when the
-/// plane cuts nothing there.
+/// The crotch's height: the lowest point where the sagittal plane `x = centre.x` cuts the chosen
+/// triangles between 0.3 and 0.6 of the height, within a torso's depth of `centre`; `None` when
+/// the plane cuts nothing there.
 fn crotch_height(
     positions: &[Point3<f32>],
     triangles: &[[u32; 3]],
+    use_tri: &[bool],
     centre: &Point3<f32>,
     height_mm: f32,
 ) -> Option<f32> {
     let (lo, hi, reach) = (0.3 * height_mm, 0.6 * height_mm, 0.12 * height_mm);
     let mut best: Option<f32> = None;
-    for t in triangles {
+    for (t, _) in triangles.iter().zip(use_tri).filter(|(_, u)| **u) {
         let p = t.map(|i| positions[i as usize]);
         for k in 0..3 {
             let (a, b) = (p[k], p[(k + 1) % 3]);
@@ -500,27 +501,52 @@ fn crotch_height(
 /// agree on it: the built-in presets 0.048-0.051, MakeHuman bodies 0.048-0.052 (neutral 0.050).
 pub const HIP_ABOVE_CROTCH: f32 = 0.050;
 
+/// The most the crotch may move the hips from where the fit carried them (fraction of the
+/// height). The corrections measured on people were at most 0.008; a larger one means the plane
+/// found something else (a skirt's hem, a blob between the legs), and the carried hips stay.
+const CROTCH_MAX_SHIFT: f32 = 0.02;
+
 /// Puts each hip joint [`HIP_ABOVE_CROTCH`] above the scan's crotch, a landmark every body
-/// shows. Hips carried by the mean motion of their thighs (`carry_joints`) keep the template's
-/// proportions: the MakeHuman template's stayed 11-13 mm high on the built-in bodies. A
-/// template's own offset does not carry over either: fitted to MakeHuman bodies, the built-in
-/// shape's hips sat 0.055-0.057 of the height above its crotch.
+/// shows, using the scan's body triangles (`use_tri`). Hips carried by the mean motion of their
+/// thighs (`carry_joints`) keep the template's proportions: the MakeHuman template's stayed
+/// 11-13 mm high on the built-in bodies. A template's own offset does not carry over either:
+/// fitted to MakeHuman bodies, the built-in shape's hips sat 0.055-0.057 of the height above
+/// its crotch. Returns the joints and, when the crotch was not used, why.
 pub fn hips_above_crotch(
     joints: &[Point3<f32>; JOINTS],
     scan: &Mesh,
+    use_tri: &[bool],
     height_mm: f32,
-) -> [Point3<f32>; JOINTS] {
+) -> ([Point3<f32>; JOINTS], Option<String>) {
     let index = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap_or(0);
     let [pelvis, l_hip, r_hip] = ["pelvis", "l_hip", "r_hip"].map(index);
     let mut out = *joints;
-    let Some(crotch) = crotch_height(&scan.positions, &scan.triangles, &joints[pelvis], height_mm)
-    else {
-        return out;
+    let Some(crotch) = crotch_height(
+        &scan.positions,
+        &scan.triangles,
+        use_tri,
+        &joints[pelvis],
+        height_mm,
+    ) else {
+        return (
+            out,
+            Some("no crotch found between the legs: the hips stay where the fit put them".into()),
+        );
     };
-    for h in [l_hip, r_hip] {
-        out[h].y = crotch + HIP_ABOVE_CROTCH * height_mm;
+    let y = crotch + HIP_ABOVE_CROTCH * height_mm;
+    let shift = (y - (joints[l_hip].y + joints[r_hip].y) / 2.0).abs();
+    if shift > CROTCH_MAX_SHIFT * height_mm {
+        return (
+            out,
+            Some(format!(
+                "the crotch found is {shift:.0} mm away from where the hips fit (a skirt, or                  something between the legs?): the hips stay where the fit put them"
+            )),
+        );
     }
-    out
+    for h in [l_hip, r_hip] {
+        out[h].y = y;
+    }
+    (out, None)
 }
 
 #[cfg(test)]
