@@ -539,7 +539,8 @@ pub fn hips_above_crotch(
         return (
             out,
             Some(format!(
-                "the crotch found is {shift:.0} mm away from where the hips fit (a skirt, or                  something between the legs?): the hips stay where the fit put them"
+                "the crotch found is {shift:.0} mm away from where the hips fit (a skirt, or \
+                 something between the legs?): the hips stay where the fit put them"
             )),
         );
     }
