@@ -170,7 +170,7 @@ pub struct Measurements {
 }
 
 /// Points where a plane `p[axis] = value` cuts the edges of the chosen triangles.
-fn cut(mesh: &Mesh, use_tri: &[bool], axis: usize, value: f32) -> Vec<Point3<f32>> {
+pub(super) fn cut(mesh: &Mesh, use_tri: &[bool], axis: usize, value: f32) -> Vec<Point3<f32>> {
     let mut out = Vec::new();
     for (t, &keep) in mesh.triangles.iter().zip(use_tri) {
         if !keep {

@@ -472,29 +472,17 @@ pub fn recentre_limb_joints(
 /// triangles between 0.3 and 0.6 of the height, within a torso's depth of `centre`; `None` when
 /// the plane cuts nothing there.
 fn crotch_height(
-    positions: &[Point3<f32>],
-    triangles: &[[u32; 3]],
+    scan: &Mesh,
     use_tri: &[bool],
     centre: &Point3<f32>,
     height_mm: f32,
 ) -> Option<f32> {
     let (lo, hi, reach) = (0.3 * height_mm, 0.6 * height_mm, 0.12 * height_mm);
-    let mut best: Option<f32> = None;
-    for (t, _) in triangles.iter().zip(use_tri).filter(|(_, u)| **u) {
-        let p = t.map(|i| positions[i as usize]);
-        for k in 0..3 {
-            let (a, b) = (p[k], p[(k + 1) % 3]);
-            let (da, db) = (a.x - centre.x, b.x - centre.x);
-            if (da < 0.0) == (db < 0.0) {
-                continue;
-            }
-            let q = a + (b - a) * (da / (da - db));
-            if q.y > lo && q.y < hi && (q.z - centre.z).abs() < reach {
-                best = Some(best.map_or(q.y, |y: f32| y.min(q.y)));
-            }
-        }
-    }
-    best
+    super::align::cut(scan, use_tri, 0, centre.x)
+        .into_iter()
+        .filter(|q| q.y > lo && q.y < hi && (q.z - centre.z).abs() < reach)
+        .map(|q| q.y)
+        .min_by(f32::total_cmp)
 }
 
 /// How far the hip joints sit above the crotch, as a fraction of the height. Both rig families
@@ -521,13 +509,7 @@ pub fn hips_above_crotch(
     let index = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap_or(0);
     let [pelvis, l_hip, r_hip] = ["pelvis", "l_hip", "r_hip"].map(index);
     let mut out = *joints;
-    let Some(crotch) = crotch_height(
-        &scan.positions,
-        &scan.triangles,
-        use_tri,
-        &joints[pelvis],
-        height_mm,
-    ) else {
+    let Some(crotch) = crotch_height(scan, use_tri, &joints[pelvis], height_mm) else {
         return (
             out,
             Some("no crotch found between the legs: the hips stay where the fit put them".into()),
