@@ -466,16 +466,19 @@ fn noisy_sphere_stays_watertight() {
 
 #[test]
 fn max_error_stops_early_and_says_so() {
-    let sphere = geodesic_sphere(20, 0.0);
-    let (out, report) = run(sphere, Target::Triangles(20), Some(1.0));
-    assert!(out.mesh.triangle_count() > 20);
-    assert!(report.max_error_mm <= 1.0, "{}", report.max_error_mm);
-    assert!(
-        report.notes.iter().any(|n| n.contains("maximum error")),
-        "{:?}",
-        report.notes
-    );
-    assert!(out.mesh.topology().is_watertight_manifold());
+    // 8000 triangles go cheapest first; 32000 in halves, in passes first.
+    for freq in [20, 40] {
+        let sphere = geodesic_sphere(freq, 0.0);
+        let (out, report) = run(sphere, Target::Triangles(20), Some(1.0));
+        assert!(out.mesh.triangle_count() > 20);
+        assert!(report.max_error_mm <= 1.0, "{}", report.max_error_mm);
+        assert!(
+            report.notes.iter().any(|n| n.contains("maximum error")),
+            "{:?}",
+            report.notes
+        );
+        assert!(out.mesh.topology().is_watertight_manifold());
+    }
 }
 
 #[test]
@@ -968,6 +971,15 @@ impl SkinningFigures {
         Self::mean_of(self.posed.iter().map(|h| h.mean_mm))
     }
 
+    /// Mean over the poses of the one-way mean from the posed full surface to the posed
+    /// decimated one (`ab`) and back (`ba`).
+    fn posed_one_way_mm(&self) -> (f64, f64) {
+        (
+            Self::mean_of(self.posed.iter().map(|h| h.ab.0)),
+            Self::mean_of(self.posed.iter().map(|h| h.ba.0)),
+        )
+    }
+
     fn worst_posed_mean_mm(&self) -> f64 {
         self.posed.iter().map(|h| h.mean_mm).fold(0.0, f64::max)
     }
@@ -1201,17 +1213,27 @@ fn bench_skinning() {
             .clone();
         let small = avatar::io::model::load(std::path::Path::new(d)).unwrap();
         let fig = skinning_figures(&full, &small, &poses, 5.0e4);
+        let (full_to_small, small_to_full) = fig.posed_one_way_mm();
         eprintln!(
-            "{d}: rest {:.3} mm, posed {:.3} mm (worst {:.3}), direct {:.3} mm",
+            "{d}: rest {:.3} mm (full -> decimated {:.3}, back {:.3}), posed {:.3} mm (worst \
+             {:.3}; full -> decimated {:.3}, back {:.3}), direct {:.3} mm",
             fig.rest.mean_mm,
+            fig.rest.ab.0,
+            fig.rest.ba.0,
             fig.posed_mean_mm(),
             fig.worst_posed_mean_mm(),
+            full_to_small,
+            small_to_full,
             fig.direct_mean_mm()
         );
         results.push(serde_json::json!({
             "full": f, "decimated": d,
             "triangles": small.mesh.triangle_count(),
             "rest_mean_mm": fig.rest.mean_mm, "rest_max_mm": fig.rest.max_mm,
+            "rest_full_to_decimated_mm": fig.rest.ab.0,
+            "rest_decimated_to_full_mm": fig.rest.ba.0,
+            "posed_full_to_decimated_mm": full_to_small,
+            "posed_decimated_to_full_mm": small_to_full,
             "posed_mean_mm": fig.posed_mean_mm(),
             "worst_posed_mean_mm": fig.worst_posed_mean_mm(),
             "worst_posed_max_mm": fig.worst_posed_max_mm(),

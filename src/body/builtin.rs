@@ -873,8 +873,10 @@ impl BodyField {
         let mut mesh = extract(&grid, 0.0);
         self.project_to_surface(&mut mesh);
         if let Some(n) = options.triangles.filter(|&n| n < mesh.triangle_count()) {
+            // Strict order: the bodies stay the same when the decimator gets faster.
             let opts = crate::decimate::Options {
                 target: crate::decimate::Target::Triangles(n),
+                strict_order: true,
                 ..Default::default()
             };
             mesh = crate::decimate::simplify(&Model::unrigged(mesh), &opts)?

@@ -53,6 +53,10 @@ pub struct Args {
     /// Weight of the sample poses' error, all together, against the rest pose's.
     #[arg(long, default_value_t = Options::default().pose_weight, value_name = "W")]
     pub pose_weight: f32,
+    /// Collapse strictly cheapest first throughout (large inputs otherwise go most of the way
+    /// in faster passes): 10-15% slower, the order the built-in bodies are built with.
+    #[arg(long)]
+    pub strict_order: bool,
 }
 
 impl Args {
@@ -81,6 +85,7 @@ impl Args {
             max_error_mm: self.max_error,
             pose_samples: self.poses,
             pose_weight: self.pose_weight,
+            strict_order: self.strict_order,
             ..Options::default()
         })
     }

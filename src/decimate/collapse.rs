@@ -27,6 +27,16 @@ const QUALITY_PENALTY: f64 = 0.3;
 /// Refills of the queue with every live edge, to retry collapses that an earlier neighbourhood
 /// rejected.
 const MAX_PASSES: usize = 8;
+/// A pass of `Work::run_passes` collapses edges up to this times the cost of the one that
+/// would reach its goal (as meshoptimizer does) ...
+const PASS_ERROR_GOAL: f64 = 1.5;
+/// ... and that goal is at most this fraction of the way down the sorted edges: a pass that
+/// may take edges as far down as the whole phase needs made the largest error on the
+/// MakeHuman body at 1200 triangles three times as large (23 mm against 8).
+const PASS_GOAL_SHARE: usize = 8;
+/// Each half is decimated in passes down to this fraction of its triangles (or its share of the
+/// target), then cheapest first (measured on the benchmark's bodies, docs/decimate.md).
+const PASS_STOP_FRACTION: usize = 8;
 const TWO_SQRT3: f64 = 3.464_101_615_137_754_6;
 /// Inputs at least this large are decimated in two halves at once (see `Work::run_split`).
 const SPLIT_MIN_TRIANGLES: usize = 20_000;
@@ -113,6 +123,10 @@ impl Entry {
 
     fn penalised(&self) -> bool {
         (!self.0 >> 96) & 1 == 1
+    }
+
+    fn cost(&self) -> f64 {
+        f64::from(f32::from_bits((!self.0 >> 96) as u32))
     }
 }
 
@@ -381,6 +395,24 @@ fn prefetch<T>(x: &T) {
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = x;
+}
+
+/// Two lists sorted largest first, as one.
+fn merge_descending(x: Vec<Entry>, y: Vec<Entry>) -> Vec<Entry> {
+    let mut out = Vec::with_capacity(x.len() + y.len());
+    let (mut i, mut j) = (0, 0);
+    while i < x.len() && j < y.len() {
+        if x[i] >= y[j] {
+            out.push(x[i]);
+            i += 1;
+        } else {
+            out.push(y[j]);
+            j += 1;
+        }
+    }
+    out.extend_from_slice(&x[i..]);
+    out.extend_from_slice(&y[j..]);
+    out
 }
 
 /// Sorts a short list and drops repeats (insertion sort: the lists are a one-ring long).
@@ -984,6 +1016,7 @@ impl Work {
         target: usize,
         max_error_sq: Option<f64>,
         attrs: &mut Attributes,
+        in_passes: bool,
     ) -> Outcome {
         let live = self.live_tris;
         let keep = target
@@ -1056,7 +1089,17 @@ impl Work {
         };
         let run_part = |h: usize| {
             let (mut w, share) = part(h);
-            let out = w.run(share, max_error_sq);
+            // Most of the way in passes, the rest cheapest first.
+            let quick = if in_passes {
+                w.run_passes((w.live_tris / PASS_STOP_FRACTION).max(share), max_error_sq)
+            } else {
+                Outcome::default()
+            };
+            let mut out = w.run(share, max_error_sq);
+            out.collapses += quick.collapses;
+            out.max_error_sq = out.max_error_sq.max(quick.max_error_sq);
+            out.rejected_flips += quick.rejected_flips;
+            out.rejected_topology += quick.rejected_topology;
             (w, out)
         };
         let ((w0, o0), (w1, o1)) = rayon::join(|| run_part(0), || run_part(1));
@@ -1155,6 +1198,122 @@ impl Work {
             side[v] = order(&key, &median) != std::cmp::Ordering::Less;
         }
         Some(side)
+    }
+
+    /// Collapses in passes while many collapses remain (after meshoptimizer): the live edges
+    /// are sorted by cost once a pass, and the cheapest, up to the pass's error goal
+    /// (`PASS_ERROR_GOAL` times the cost of the collapse that would reach `stop_at`), are
+    /// chosen in that order with each vertex at most once; the chosen are then made in vertex
+    /// order, so that the mesh is walked through rather than jumped about, each with the
+    /// same checks as in `run`. Between passes only the edges around the vertices that moved
+    /// are costed again. Stops when a pass makes less than a quarter of the collapses it
+    /// chose (what is left needs the exact order of `run`).
+    pub fn run_passes(&mut self, stop_at: usize, max_error_sq: Option<f64>) -> Outcome {
+        let mut out = Outcome::default();
+        let n = self.pos.len();
+        // The pass in which a vertex was last chosen; moved in the last pass.
+        let mut chosen_in = vec![0u32; n];
+        let mut moved_in = vec![0u32; n];
+        let mut edges = self.all_edges();
+        edges.par_sort_unstable_by(|x, y| y.cmp(x));
+        let mut chosen: Vec<(u32, u32)> = Vec::new();
+        let mut moved: Vec<u32> = Vec::new();
+        let mut pass = 0u32;
+        while self.live_tris > stop_at && !edges.is_empty() {
+            pass += 1;
+            let goal = (self.live_tris - stop_at).div_ceil(2);
+            let at = goal.min(edges.len() / PASS_GOAL_SHARE).min(edges.len() - 1);
+            // Nothing over the maximum error here: `run` stops on it, in its exact order.
+            let limit = (edges[at].cost() * PASS_ERROR_GOAL).min(max_error_sq.unwrap_or(f64::MAX));
+            let mut room = self.live_tris - stop_at;
+            chosen.clear();
+            for e in &edges {
+                if room == 0 || e.cost() > limit {
+                    break;
+                }
+                let (a, b) = (e.a(), e.b());
+                if chosen_in[a as usize] == pass || chosen_in[b as usize] == pass {
+                    continue;
+                }
+                chosen_in[a as usize] = pass;
+                chosen_in[b as usize] = pass;
+                chosen.push((a, b));
+                room = room.saturating_sub(2);
+            }
+            chosen.sort_unstable();
+            moved.clear();
+            for (i, &(a, b)) in chosen.iter().enumerate() {
+                if self.live_tris <= stop_at {
+                    break;
+                }
+                if let Some(&(na, nb)) = chosen.get(i + 4) {
+                    self.prefetch_edge(na, nb);
+                }
+                let (cost, p, t) = self.evaluate(a, b);
+                if max_error_sq.is_some_and(|m| cost > m) {
+                    continue;
+                }
+                match self.check_topology(a, b) {
+                    Verdict::Ok => {}
+                    Verdict::Gone => continue,
+                    Verdict::Topology => {
+                        out.rejected_topology += 1;
+                        continue;
+                    }
+                }
+                let Some(min_q) = self.folds(a, b, p) else {
+                    out.rejected_flips += 1;
+                    continue;
+                };
+                // The quality penalty of `run`, against the pass's goal.
+                if min_q < QUALITY_PENALTY
+                    && cost * QUALITY_PENALTY / min_q.max(MIN_QUALITY) > limit
+                {
+                    continue;
+                }
+                self.apply(a, b, p, t);
+                moved_in[a as usize] = pass;
+                moved.push(a);
+                out.collapses += 1;
+                out.max_error_sq = out.max_error_sq.max(cost);
+            }
+            if moved.len() * 4 < chosen.len() {
+                break;
+            }
+            // The edges of vertices that did not move keep their cost; those around the
+            // moved ones are costed again (an edge between two moved vertices once).
+            edges.retain(|&e| self.current(e));
+            let mut fresh = moved
+                .par_iter()
+                .fold(
+                    || (Vec::new(), Vec::new()),
+                    |(mut out, mut ring): (Vec<Entry>, Vec<u32>), &a| {
+                        if self.flags(a) & (ALIVE | LOCKED) != ALIVE {
+                            return (out, ring);
+                        }
+                        ring.clear();
+                        for &f in self.faces(a) {
+                            ring.extend(self.tris[f as usize].iter().filter(|&&b| b != a));
+                        }
+                        sort_dedup(&mut ring);
+                        for &b in &ring {
+                            let both = moved_in[b as usize] == pass;
+                            if self.flags(b) & LOCKED == 0 && (!both || a < b) {
+                                out.push(self.entry(a, b));
+                            }
+                        }
+                        (out, ring)
+                    },
+                )
+                .map(|(out, _)| out)
+                .reduce(Vec::new, |mut x, mut y| {
+                    x.append(&mut y);
+                    x
+                });
+            fresh.par_sort_unstable_by(|x, y| y.cmp(x));
+            edges = merge_descending(edges, fresh);
+        }
+        out
     }
 
     /// Collapses the cheapest valid edges until `target` triangles remain, the next error
@@ -1265,6 +1424,18 @@ mod tests {
         let order: Vec<(u32, u32)> =
             std::iter::from_fn(|| h.pop().map(|x| (x.a(), x.b()))).collect();
         assert_eq!(order, [(2, 7), (2, 9), (3, 4), (0, 1)]);
+    }
+
+    #[test]
+    fn merge_keeps_the_descending_order() {
+        let e = |c: f64, a: u32| Entry::new(c, a, a + 1, 0);
+        let x = vec![e(0.1, 1), e(0.5, 2), e(2.0, 3)];
+        let y = vec![e(0.2, 4), e(0.5, 1), e(9.0, 5)];
+        let mut both = [x.clone(), y.clone()].concat();
+        both.sort_unstable_by(|p, q| q.cmp(p));
+        assert_eq!(merge_descending(x, y.clone()), both);
+        assert_eq!(merge_descending(Vec::new(), y.clone()), y);
+        assert!((both[0].cost() - 0.1).abs() < 1e-7, "{}", both[0].cost());
     }
 
     #[test]

@@ -7,7 +7,8 @@
 //! per unit area at the optimal placement) from a lazily updated heap; a collapse that would
 //! make the surface non-manifold, close a hole, fold or make a needle of a face is skipped.
 //! Large meshes are decimated in two halves on two threads first, then as one (see
-//! `collapse::Work::run_split`). Attributes (normals, colours, uvs, skin weights) are blended at
+//! `collapse::Work::run_split`); each half goes most of its way in passes of many collapses at
+//! once, chosen by cost and made in vertex order (`collapse::Work::run_passes`). Attributes (normals, colours, uvs, skin weights) are blended at
 //! the placed vertex by its parameter along the collapsed edge, replayed from the collapse log
 //! after the geometry is done. `docs/decimate.md` has the figures.
 
@@ -51,6 +52,12 @@ pub struct Options {
     pub pose_samples: usize,
     /// Weight of the sample poses' quadrics, all together, against the rest pose's.
     pub pose_weight: f32,
+    /// Every collapse strictly cheapest first, and two rounds of the final fit after a light
+    /// decimation: the order this module had before its bulk went in passes (10-15% slower on
+    /// large inputs, errors within a few per cent either way). The built-in bodies are built
+    /// with it: they are every benchmark's ground truth, and speed work here must not move
+    /// them.
+    pub strict_order: bool,
 }
 
 impl Default for Options {
@@ -61,6 +68,7 @@ impl Default for Options {
             boundary_weight: 1000.0,
             pose_samples: 8,
             pose_weight: 0.5,
+            strict_order: false,
         }
     }
 }
@@ -218,7 +226,7 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
             .as_ref()
             .map(|r| (r.skin.joints.clone(), r.skin.weights.clone())),
     };
-    let outcome = work.run_split(target, max_error_sq, &mut attrs);
+    let outcome = work.run_split(target, max_error_sq, &mut attrs, !options.strict_order);
     report.collapses = outcome.collapses;
     report.max_error_mm = outcome.max_error_sq.sqrt() as f32;
     report.rejected_flips = outcome.rejected_flips;
@@ -243,7 +251,10 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
             &mut work.pos,
             &live,
             &work.quad,
-            &refine::Params::default(),
+            &refine::Params {
+                light_passes: if options.strict_order { 2 } else { 1 },
+                ..refine::Params::default()
+            },
         );
     }
     if outcome.stopped_by_error {

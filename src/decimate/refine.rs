@@ -20,6 +20,8 @@ use rayon::prelude::*;
 pub(super) struct Params {
     /// Rounds of project-and-solve.
     pub passes: usize,
+    /// Rounds after a light decimation (see `LIGHT_BELOW`).
+    pub light_passes: usize,
     /// Conjugate-gradient iterations per round.
     pub cg_iterations: usize,
     /// Weight of each vertex's quadric against the samples.
@@ -38,6 +40,7 @@ impl Default for Params {
     fn default() -> Self {
         Params {
             passes: 3,
+            light_passes: 1,
             cg_iterations: 12,
             quadric_weight: 0.1,
             damping: 0.05,
@@ -52,7 +55,7 @@ impl Default for Params {
 /// 10 per vertex (20k of 200k) they gained 2% and cost a third more time, so not there.
 const CENTROIDS_BELOW: usize = 8;
 
-/// Below this many input vertices per decimated vertex the fit takes at most two rounds.
+/// Below this many input vertices per decimated vertex the fit takes `light_passes` rounds.
 const LIGHT_BELOW: usize = 16;
 
 /// Input vertices sampled per decimated vertex, at most: 200k -> 2k triangles then fits in a
@@ -406,10 +409,11 @@ pub(super) fn refine(
     let qw = params.quadric_weight;
     let rows = Rows::new(&mesh, &verts, &index);
 
-    // A light decimation leaves its vertices close to the input already: one round fewer
-    // (measured: the same errors at 20k of 107k and of 200k triangles, 1% worse at 2k).
+    // A light decimation leaves its vertices close to the input already: one round is enough
+    // (measured at 20k of 107k and of 200k triangles: the same mean errors as two or three
+    // rounds; a third round was 1% better at 2k, where it is kept).
     let passes = if input_pos.len() < LIGHT_BELOW * live_verts {
-        params.passes.min(2)
+        params.passes.min(params.light_passes)
     } else {
         params.passes
     };
