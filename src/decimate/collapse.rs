@@ -297,6 +297,27 @@ impl Queue {
     }
 }
 
+/// Why a collapse is not made.
+#[derive(Clone, Copy)]
+enum Refusal {
+    /// The edge no longer exists.
+    Gone,
+    Topology,
+    Fold,
+}
+
+impl Outcome {
+    /// Counts a refusal; whether it was a rejection (not a vanished edge).
+    fn count(&mut self, r: Refusal) -> bool {
+        match r {
+            Refusal::Gone => return false,
+            Refusal::Topology => self.rejected_topology += 1,
+            Refusal::Fold => self.rejected_flips += 1,
+        }
+        true
+    }
+}
+
 enum Verdict {
     Ok,
     /// The edge no longer exists (a stale entry that the time stamps could not catch).
@@ -860,6 +881,16 @@ impl Work {
         Verdict::Ok
     }
 
+    /// The link condition, then the fold check at `p`: the smallest quality of the faces the
+    /// collapse leaves, or why it may not be made now.
+    fn admissible(&mut self, a: u32, b: u32, p: [f64; 3]) -> Result<f64, Refusal> {
+        match self.check_topology(a, b) {
+            Verdict::Ok => self.folds(a, b, p).ok_or(Refusal::Fold),
+            Verdict::Gone => Err(Refusal::Gone),
+            Verdict::Topology => Err(Refusal::Topology),
+        }
+    }
+
     /// Whether moving `a` and `b` to `p` folds a remaining face (turns it by more than about 78
     /// degrees) or makes a needle of it.
     fn folds(&self, a: u32, b: u32, p: [f64; 3]) -> Option<f64> {
@@ -1253,17 +1284,12 @@ impl Work {
                 if max_error_sq.is_some_and(|m| cost > m) {
                     continue;
                 }
-                match self.check_topology(a, b) {
-                    Verdict::Ok => {}
-                    Verdict::Gone => continue,
-                    Verdict::Topology => {
-                        out.rejected_topology += 1;
+                let min_q = match self.admissible(a, b, p) {
+                    Ok(q) => q,
+                    Err(r) => {
+                        out.count(r);
                         continue;
                     }
-                }
-                let Some(min_q) = self.folds(a, b, p) else {
-                    out.rejected_flips += 1;
-                    continue;
                 };
                 // The quality penalty of `run`, against the pass's goal.
                 if min_q < QUALITY_PENALTY
@@ -1362,19 +1388,14 @@ impl Work {
                 self.push_ring(a, &mut queue);
                 continue;
             }
-            match self.check_topology(a, b) {
-                Verdict::Ok => {}
-                Verdict::Gone => continue,
-                Verdict::Topology => {
-                    out.rejected_topology += 1;
-                    rejected_in_pass += 1;
+            let min_q = match self.admissible(a, b, p) {
+                Ok(q) => q,
+                Err(r) => {
+                    if out.count(r) {
+                        rejected_in_pass += 1;
+                    }
                     continue;
                 }
-            }
-            let Some(min_q) = self.folds(a, b, p) else {
-                out.rejected_flips += 1;
-                rejected_in_pass += 1;
-                continue;
             };
             // Quality penalty, applied lazily (it only ever raises a cost): a collapse that
             // leaves a face of quality below the threshold costs more in proportion, and goes
