@@ -8,9 +8,10 @@
 //! make the surface non-manifold, close a hole, fold or make a needle of a face is skipped.
 //! Large meshes are decimated in two halves on two threads first, then as one (see
 //! `collapse::Work::run_split`); each half goes most of its way in passes of many collapses at
-//! once, chosen by cost and made in vertex order (`collapse::Work::run_passes`). Attributes (normals, colours, uvs, skin weights) are blended at
-//! the placed vertex by its parameter along the collapsed edge, replayed from the collapse log
-//! after the geometry is done. `docs/decimate.md` has the figures.
+//! once, chosen by cost and made in vertex order (`collapse::Work::run_passes`). Attributes
+//! (normals, colours, uvs, skin weights) are blended at the placed vertex by its parameter
+//! along the collapsed edge, replayed from the collapse log after the geometry is done.
+//! `docs/decimate.md` has the figures.
 
 mod collapse;
 pub mod pose;
