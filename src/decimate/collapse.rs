@@ -307,6 +307,15 @@ enum Refusal {
 }
 
 impl Outcome {
+    /// Adds the collapses and rejections of a later stage (its passes count is not summed).
+    fn absorb(&mut self, o: &Outcome) {
+        self.collapses += o.collapses;
+        self.max_error_sq = self.max_error_sq.max(o.max_error_sq);
+        self.rejected_flips += o.rejected_flips;
+        self.rejected_topology += o.rejected_topology;
+        self.stopped_by_error |= o.stopped_by_error;
+    }
+
     /// Counts a refusal; whether it was a rejection (not a vanished edge).
     fn count(&mut self, r: Refusal) -> bool {
         match r {
@@ -788,32 +797,44 @@ impl Work {
 
     /// Every live edge between movable vertices, once.
     fn all_edges(&self) -> Vec<Entry> {
-        (0..self.pos.len() as u32)
-            .into_par_iter()
-            .fold(
-                || (Vec::new(), Vec::new()),
-                |(mut out, mut ring): (Vec<Entry>, Vec<u32>), a| {
-                    if self.flags(a) & (ALIVE | LOCKED) != ALIVE {
-                        return (out, ring);
+        self.edges_from((0..self.pos.len() as u32).into_par_iter(), |a, b| b > a)
+    }
+
+    /// The edges from each movable vertex of `from` to the movable neighbours that `keep`
+    /// takes, costed now: in the order of `from`, each vertex's in index order.
+    fn edges_from(
+        &self,
+        from: impl IndexedParallelIterator<Item = u32>,
+        keep: impl Fn(u32, u32) -> bool + Sync,
+    ) -> Vec<Entry> {
+        from.fold(
+            || (Vec::new(), Vec::new()),
+            |(mut out, mut ring): (Vec<Entry>, Vec<u32>), a| {
+                if self.flags(a) & (ALIVE | LOCKED) != ALIVE {
+                    return (out, ring);
+                }
+                ring.clear();
+                for &f in self.faces(a) {
+                    ring.extend(
+                        self.tris[f as usize]
+                            .iter()
+                            .filter(|&&b| b != a && keep(a, b)),
+                    );
+                }
+                sort_dedup(&mut ring);
+                for &b in &ring {
+                    if self.flags(b) & LOCKED == 0 {
+                        out.push(self.entry(a, b));
                     }
-                    ring.clear();
-                    for &f in self.faces(a) {
-                        ring.extend(self.tris[f as usize].iter().filter(|&&b| b > a));
-                    }
-                    sort_dedup(&mut ring);
-                    for &b in &ring {
-                        if self.flags(b) & LOCKED == 0 {
-                            out.push(self.entry(a, b));
-                        }
-                    }
-                    (out, ring)
-                },
-            )
-            .map(|(out, _)| out)
-            .reduce(Vec::new, |mut x, mut y| {
-                x.append(&mut y);
-                x
-            })
+                }
+                (out, ring)
+            },
+        )
+        .map(|(out, _)| out)
+        .reduce(Vec::new, |mut x, mut y| {
+            x.append(&mut y);
+            x
+        })
     }
 
     /// Link condition (with the boundary coned off to a virtual vertex) and the tetrahedron test.
@@ -1127,10 +1148,7 @@ impl Work {
                 Outcome::default()
             };
             let mut out = w.run(share, max_error_sq);
-            out.collapses += quick.collapses;
-            out.max_error_sq = out.max_error_sq.max(quick.max_error_sq);
-            out.rejected_flips += quick.rejected_flips;
-            out.rejected_topology += quick.rejected_topology;
+            out.absorb(&quick);
             (w, out)
         };
         let ((w0, o0), (w1, o1)) = rayon::join(|| run_part(0), || run_part(1));
@@ -1158,11 +1176,7 @@ impl Work {
                     .iter()
                     .map(|&(a, b, t)| (vs[a as usize], vs[b as usize], t)),
             );
-            out.collapses += o.collapses;
-            out.max_error_sq = out.max_error_sq.max(o.max_error_sq);
-            out.rejected_flips += o.rejected_flips;
-            out.rejected_topology += o.rejected_topology;
-            out.stopped_by_error |= o.stopped_by_error;
+            out.absorb(&o);
         }
         let flags: Vec<u8> = self.state.iter().map(|s| s.flags).collect();
         let log = std::mem::take(&mut self.log);
@@ -1194,11 +1208,7 @@ impl Work {
         let mut log = halves_log;
         log.append(&mut self.log);
         self.log = log;
-        out.collapses += rest.collapses;
-        out.max_error_sq = out.max_error_sq.max(rest.max_error_sq);
-        out.rejected_flips += rest.rejected_flips;
-        out.rejected_topology += rest.rejected_topology;
-        out.stopped_by_error |= rest.stopped_by_error;
+        out.absorb(&rest);
         out.passes = rest.passes;
         out
     }
@@ -1242,9 +1252,8 @@ impl Work {
     pub fn run_passes(&mut self, stop_at: usize, max_error_sq: Option<f64>) -> Outcome {
         let mut out = Outcome::default();
         let n = self.pos.len();
-        // The pass in which a vertex was last chosen; moved in the last pass.
+        // The pass in which a vertex was last chosen.
         let mut chosen_in = vec![0u32; n];
-        let mut moved_in = vec![0u32; n];
         let mut edges = self.all_edges();
         edges.par_sort_unstable_by(|x, y| y.cmp(x));
         let mut chosen: Vec<(u32, u32)> = Vec::new();
@@ -1273,6 +1282,8 @@ impl Work {
             }
             chosen.sort_unstable();
             moved.clear();
+            // A vertex moved in this pass is stamped after this.
+            let since = self.clock;
             for (i, &(a, b)) in chosen.iter().enumerate() {
                 if self.live_tris <= stop_at {
                     break;
@@ -1298,7 +1309,6 @@ impl Work {
                     continue;
                 }
                 self.apply(a, b, p, t);
-                moved_in[a as usize] = pass;
                 moved.push(a);
                 out.collapses += 1;
                 out.max_error_sq = out.max_error_sq.max(cost);
@@ -1309,33 +1319,9 @@ impl Work {
             // The edges of vertices that did not move keep their cost; those around the
             // moved ones are costed again (an edge between two moved vertices once).
             edges.retain(|&e| self.current(e));
-            let mut fresh = moved
-                .par_iter()
-                .fold(
-                    || (Vec::new(), Vec::new()),
-                    |(mut out, mut ring): (Vec<Entry>, Vec<u32>), &a| {
-                        if self.flags(a) & (ALIVE | LOCKED) != ALIVE {
-                            return (out, ring);
-                        }
-                        ring.clear();
-                        for &f in self.faces(a) {
-                            ring.extend(self.tris[f as usize].iter().filter(|&&b| b != a));
-                        }
-                        sort_dedup(&mut ring);
-                        for &b in &ring {
-                            let both = moved_in[b as usize] == pass;
-                            if self.flags(b) & LOCKED == 0 && (!both || a < b) {
-                                out.push(self.entry(a, b));
-                            }
-                        }
-                        (out, ring)
-                    },
-                )
-                .map(|(out, _)| out)
-                .reduce(Vec::new, |mut x, mut y| {
-                    x.append(&mut y);
-                    x
-                });
+            let mut fresh = self.edges_from(moved.par_iter().copied(), |a, b| {
+                self.stamp[b as usize] <= since || a < b
+            });
             fresh.par_sort_unstable_by(|x, y| y.cmp(x));
             edges = merge_descending(edges, fresh);
         }
