@@ -1,5 +1,11 @@
 use clap::Parser;
 
+/// mimalloc keeps freed pages for reuse: the decimator's passes and the tracker allocate and free
+/// large buffers many times, and glibc handed each one back to the kernel (page faults were an
+/// eighth of a decimation's time).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() {
     let cli = avatar::cli::Cli::parse();
     if let Err(e) = avatar::cli::run(cli) {
