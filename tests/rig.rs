@@ -145,6 +145,26 @@ fn evaluate(
             })
             .collect();
         eprintln!("signed {label} / {}: {signed:?}", template.name());
+        let m = &r.report.measurements;
+        let kp: Vec<f32> = [8, 11]
+            .iter()
+            .map(|&k| {
+                m.floor_y_mm + avatar::rig::transfer::KNEE_HEIGHT * m.height_mm - truth_j[k].y
+            })
+            .collect();
+        let kj: Vec<[f32; 3]> = [7, 8, 9, 10, 11, 12]
+            .iter()
+            .map(|&k| [truth_j[k].x, truth_j[k].y, truth_j[k].z])
+            .collect();
+        // The knees' height rule (`transfer::knees_to_height`): its weight here, what the height
+        // alone would give (minus the truth, y), and the true hips, knees and ankles.
+        eprintln!(
+            "knee {label} / {}: H {} floor {} weight {} prior-minus-true {kp:?} legs {kj:?}",
+            template.name(),
+            m.height_mm,
+            m.floor_y_mm,
+            r.report.knee_prior
+        );
         if scan.vertex_count() == truth.mesh.vertex_count() {
             // The scan is the truth's own mesh: swap rigs to split joints from weights.
             let (tr, rr) = (truth.rig.as_ref().unwrap(), r.model.rig.as_ref().unwrap());

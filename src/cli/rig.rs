@@ -81,6 +81,14 @@ pub fn run(args: &Args) -> Result<()> {
          p95)",
         r.scan_to_fit_mm.0, r.scan_to_fit_mm.1, r.fit_to_scan_mm.0, r.fit_to_scan_mm.1
     );
+    if r.knee_prior > 0.0 {
+        println!(
+            "knees: {:.0}% of the way from the template's proportions to {} of the height (the \
+             template's surface does not explain this body closely enough to trust its leg rule)",
+            100.0 * r.knee_prior,
+            crate::rig::transfer::KNEE_HEIGHT
+        );
+    }
     let stages: Vec<String> = r
         .timings_s
         .iter()

@@ -156,6 +156,9 @@ pub struct Report {
     pub scan_to_fit_mm: (f32, f32),
     /// Refined template vertices to the scan: mean and 95th percentile, mm.
     pub fit_to_scan_mm: (f32, f32),
+    /// How far the knees were moved from the template's proportions towards the population's
+    /// knee height (0: the template's, 1: `transfer::KNEE_HEIGHT`), from `scan_to_fit_mm`.
+    pub knee_prior: f32,
     pub components: usize,
     pub boundary_edges: usize,
     pub warnings: Vec<String>,
@@ -386,6 +389,10 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     let sample_points: Vec<Point3<f32>> = pulls.iter().map(|(p, _)| *p).collect();
     let scan_to_fit = fit::distances_to(&fit_index, &sample_points);
     let fit_to_scan = fit::distances_to(&scan_index, &positions);
+    // The template's knee rule holds where its surface explains the scan; elsewhere the
+    // knees go to the population's height (`transfer::KNEE_HEIGHT`).
+    let knee_prior = transfer::knee_prior_weight(scan_to_fit.0);
+    let joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
     lap("refine", &mut timings);
     let mut warnings = inspection.warnings.clone();
     warnings.extend(crotch_note);
@@ -432,6 +439,7 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
             shape_fit_mm,
             scan_to_fit_mm: scan_to_fit,
             fit_to_scan_mm: fit_to_scan,
+            knee_prior,
             components: inspection.components.len(),
             boundary_edges: inspection.boundary_edges,
             warnings,

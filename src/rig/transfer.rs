@@ -532,6 +532,58 @@ pub fn hips_above_crotch(
     (out, None)
 }
 
+/// Knee height above the floor as a fraction of the standing height: Drillis and Contini's
+/// segment proportions, and where both rig families centre (MakeHuman bodies 0.280-0.292, the
+/// built-in presets 0.276-0.292; least squares over the eight benchmark bodies: 0.285).
+pub const KNEE_HEIGHT: f32 = 0.285;
+
+/// Mean scan-to-fit distances (mm) between which the knees go over from the template's
+/// proportions to [`KNEE_HEIGHT`]. Inside its own family a template's surface ends within
+/// 0.5 mm of the scan (0.01-0.06 mm on exact surfaces, 0.39-0.47 from `avatar scan`) and its
+/// knee rule is the body's; across families the fit stays 0.8-1.2 mm away and the rules
+/// differ: the built-in knee sits at 0.528 of the way from ankle to hip, MakeHuman's at
+/// 0.47-0.55 as its height slider goes (69 mm apart on a 2.1 m MakeHuman man), while the
+/// height fraction is off by at most 14 mm on any of them.
+pub const KNEE_TRUST_MM: (f32, f32) = (0.5, 0.75);
+
+/// How much the knees follow [`KNEE_HEIGHT`] rather than the template, from the fit's mean
+/// scan-to-fit distance: 0 up to `KNEE_TRUST_MM.0`, 1 from `KNEE_TRUST_MM.1`, linear between.
+pub fn knee_prior_weight(scan_to_fit_mm: f32) -> f32 {
+    let (lo, hi) = KNEE_TRUST_MM;
+    ((scan_to_fit_mm - lo) / (hi - lo)).clamp(0.0, 1.0)
+}
+
+/// Moves each knee along its hip-to-ankle line (so it stays on the leg) until its height is
+/// `weight` of the way from where it is to [`KNEE_HEIGHT`] of the height above the floor.
+pub fn knees_to_height(
+    joints: &[Point3<f32>; JOINTS],
+    floor_y_mm: f32,
+    height_mm: f32,
+    weight: f32,
+) -> [Point3<f32>; JOINTS] {
+    let index = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap_or(0);
+    let mut out = *joints;
+    if weight <= 0.0 {
+        return out;
+    }
+    let want = floor_y_mm + KNEE_HEIGHT * height_mm;
+    for [hip, knee, ankle] in [
+        ["l_hip", "l_knee", "l_ankle"],
+        ["r_hip", "r_knee", "r_ankle"],
+    ]
+    .map(|names| names.map(index))
+    {
+        let leg = joints[hip] - joints[ankle];
+        // A leg that does not stand (a refused pose would never get here) keeps its knee.
+        if leg.y < 0.5 * leg.norm() {
+            continue;
+        }
+        let y = joints[knee].y + weight * (want - joints[knee].y);
+        out[knee] += leg * ((y - joints[knee].y) / leg.y);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -597,6 +649,35 @@ mod tests {
         assert!((e - want).norm() < 1e-3, "{e} vs {want}");
         assert_eq!(out[at("neck")], carried[at("neck")]);
         assert_eq!(out[at("l_shoulder")], carried[at("l_shoulder")]);
+    }
+
+    #[test]
+    fn knees_go_to_their_height_along_the_leg() {
+        let at = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap();
+        let mut j = [Point3::origin(); JOINTS];
+        // Legs 10 mm apart at the hips, 30 mm at the ankles; a 1000 mm tall body on y = 5.
+        j[at("l_hip")] = Point3::new(10.0, 505.0, 0.0);
+        j[at("l_ankle")] = Point3::new(30.0, 45.0, 0.0);
+        j[at("l_knee")] = Point3::new(20.0, 275.0, 0.0);
+        j[at("r_hip")] = Point3::new(-10.0, 505.0, 0.0);
+        j[at("r_ankle")] = Point3::new(-30.0, 45.0, 0.0);
+        j[at("r_knee")] = Point3::new(-20.0, 275.0, 0.0);
+        assert_eq!(knees_to_height(&j, 5.0, 1000.0, 0.0), j);
+        let full = knees_to_height(&j, 5.0, 1000.0, 1.0);
+        let want_y = 5.0 + KNEE_HEIGHT * 1000.0;
+        for (k, x_sign) in [("l_knee", 1.0), ("r_knee", -1.0)] {
+            let p = full[at(k)];
+            assert!((p.y - want_y).abs() < 1e-3, "{k}: {p}");
+            // Still on the hip-ankle line: x goes 20 mm per 460 mm down.
+            let x = x_sign * (10.0 + 20.0 * (505.0 - p.y) / 460.0);
+            assert!((p.x - x).abs() < 1e-3, "{k}: {p} vs x {x}");
+        }
+        let half = knees_to_height(&j, 5.0, 1000.0, 0.5);
+        assert!((half[at("l_knee")].y - (275.0 + want_y) / 2.0).abs() < 1e-3);
+        assert_eq!(half[at("l_hip")], j[at("l_hip")]);
+        assert_eq!(knee_prior_weight(0.3), 0.0);
+        assert_eq!(knee_prior_weight(2.0), 1.0);
+        assert!((knee_prior_weight(0.625) - 0.5).abs() < 1e-6);
     }
 
     #[test]
