@@ -1,6 +1,6 @@
 use clap::Parser;
 
-/// mimalloc keeps freed pages for reuse: the decimator's passes and the tracker allocate and free
+/// mimalloc keeps freed pages for reuse: the decimator's passes and fit allocate and free
 /// large buffers many times, and glibc handed each one back to the kernel (page faults were an
 /// eighth of a decimation's time).
 #[global_allocator]

@@ -236,6 +236,8 @@ fn a_preset_rigged_from_another_presets_template() {
     println!("rigged in {:.1} s", f.seconds);
 
     let r = &f.rigged;
+    // Inside the family the template's own knee rule stands (`transfer::knees_to_height`).
+    assert_eq!(r.report.knee_prior, 0.0, "{:?}", r.report.scan_to_fit_mm);
     let rig = r.model.rig.as_ref().unwrap();
     assert_eq!(rig.skin.len(), scan.vertex_count());
     assert!(rig.skin.max_sum_error() < 1e-5);
