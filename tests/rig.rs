@@ -146,16 +146,15 @@ fn evaluate(
             .collect();
         eprintln!("signed {label} / {}: {signed:?}", template.name());
         let m = &r.report.measurements;
-        let kp: Vec<f32> = [8, 11]
-            .iter()
-            .map(|&k| {
-                m.floor_y_mm + avatar::rig::transfer::KNEE_HEIGHT * m.height_mm - truth_j[k].y
+        let truth_at = |n: &str| truth_j[EVAL_JOINTS.iter().position(|e| *e == n).unwrap()];
+        let kp: Vec<f32> = ["r_knee", "l_knee"]
+            .map(|k| {
+                m.floor_y_mm + avatar::rig::transfer::KNEE_HEIGHT * m.height_mm - truth_at(k).y
             })
-            .collect();
-        let kj: Vec<[f32; 3]> = [7, 8, 9, 10, 11, 12]
-            .iter()
-            .map(|&k| [truth_j[k].x, truth_j[k].y, truth_j[k].z])
-            .collect();
+            .to_vec();
+        let kj: Vec<[f32; 3]> = ["r_hip", "r_knee", "r_ankle", "l_hip", "l_knee", "l_ankle"]
+            .map(|k| truth_at(k).coords.into())
+            .to_vec();
         // The knees' height rule (`transfer::knees_to_height`): its weight here, what the height
         // alone would give (minus the truth, y), and the true hips, knees and ankles.
         eprintln!(

@@ -35,6 +35,12 @@ pub const JOINT_NAMES: [&str; 21] = [
     "r_toe",
 ];
 
+/// Index of a tracker joint in [`JOINT_NAMES`]; the callers name joints from that list, and a
+/// name outside it gives 0 (the pelvis).
+pub fn joint_index(name: &str) -> usize {
+    JOINT_NAMES.iter().position(|n| *n == name).unwrap_or(0)
+}
+
 /// Parent of each joint in [`JOINT_NAMES`].
 pub const JOINT_PARENTS: [Option<usize>; 21] = [
     None,

@@ -11,7 +11,7 @@
 //! Every file is read as hostile input: bad numbers, indices out of range, wrong JSON shapes or a
 //! bone hierarchy with a cycle give an error naming the file, never a panic.
 
-use super::human::{self, JOINT_NAMES};
+use super::human::{self, joint_index};
 use super::skinning::{Blend, Skinner};
 use super::{Model, Rig, SkinWeights};
 use crate::mesh::Mesh;
@@ -1047,10 +1047,6 @@ fn triangulate(pos: &[Point3<f32>], f: &[u32], out: &mut Vec<[u32; 3]>) {
     for k in 1..f.len().saturating_sub(1) {
         out.push([f[0], f[k], f[k + 1]]);
     }
-}
-
-fn joint_index(name: &str) -> usize {
-    JOINT_NAMES.iter().position(|n| *n == name).unwrap_or(0)
 }
 
 /// The assets must be upright, facing +Z, with the subject's left at +X (as MakeHuman's are).

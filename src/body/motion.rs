@@ -261,7 +261,7 @@ fn fit_angles(
     bone: &Vector3<f32>,
 ) {
     let joint = human::DOFS[dofs[0]].joint;
-    let j = JOINT_NAMES.iter().position(|n| *n == joint).unwrap_or(0);
+    let j = human::joint_index(joint);
     let residual = |a: &[f32; ANGLE_COUNT]| -> [f32; 12] {
         let r = local_rotation(j, a);
         let d = r - want;

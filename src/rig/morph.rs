@@ -313,7 +313,7 @@ fn bound_penalty(x: &[f32; P]) -> f32 {
 /// MakeHuman's body for the clamped point, scaled to the scan's height about its feet and put
 /// on the scan's floor and centre line plus the offset; returns the scale too.
 fn place(morph: &Morph, x: &[f32; P], m: &Measurements) -> Result<(Model, f32)> {
-    use crate::body::human::JOINT_NAMES;
+    use crate::body::human::{JOINT_NAMES, joint_index};
     let x = clamp(x);
     let mut model = morph.model(&sliders_of(&x))?;
     let Some(rig) = &model.rig else {
@@ -330,14 +330,13 @@ fn place(morph: &Morph, x: &[f32; P], m: &Measurements) -> Result<(Model, f32)> 
     // Arm length: each arm (its skin weights) stretched along itself, about its shoulder.
     let arm = x[9];
     if arm != 1.0 {
-        let index = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap_or(0);
         let chains = [
             ("l_shoulder", ["l_shoulder", "l_elbow", "l_wrist"]),
             ("r_shoulder", ["r_shoulder", "r_elbow", "r_wrist"]),
         ]
         .map(|(s, c)| {
             let chain = c.map(|n| rig.skeleton.find(n).unwrap_or(0) as u16);
-            (joints[index(s)].x, chain)
+            (joints[joint_index(s)].x, chain)
         });
         let skin = &rig.skin;
         for (v, (js, ws)) in model
@@ -362,9 +361,9 @@ fn place(morph: &Morph, x: &[f32; P], m: &Measurements) -> Result<(Model, f32)> 
             ("l_shoulder", ["l_elbow", "l_wrist"]),
             ("r_shoulder", ["r_elbow", "r_wrist"]),
         ] {
-            let sx = joints[index(s)].x;
+            let sx = joints[joint_index(s)].x;
             for n in c {
-                let j = &mut joints[index(n)];
+                let j = &mut joints[joint_index(n)];
                 j.x = sx + arm * (j.x - sx);
             }
         }

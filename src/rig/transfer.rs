@@ -2,7 +2,7 @@
 //! and where on it, for barycentric interpolation), the template's weights in tracker joints,
 //! weight transfer with smoothing over the scan's surface, and joints that follow the fit.
 
-use crate::body::human::{JOINT_NAMES, PoseMap};
+use crate::body::human::{JOINT_NAMES, PoseMap, joint_index};
 use crate::body::skin::MAX_INFLUENCES;
 use crate::body::{Model, SkinWeights};
 use crate::mesh::Mesh;
@@ -433,10 +433,9 @@ pub fn recentre_limb_joints(
     fitted: &[Point3<f32>],
     height_mm: f32,
 ) -> [Point3<f32>; JOINTS] {
-    let index = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap_or(0);
     let mut out = *joints;
     for (joint, from, to, shift) in RINGS {
-        let [j, a, b] = [joint, from, to].map(index);
+        let [j, a, b] = [joint, from, to].map(joint_index);
         let Some(axis) = (placed_joints[b] - placed_joints[a]).try_normalize(1e-6) else {
             continue;
         };
@@ -506,8 +505,7 @@ pub fn hips_above_crotch(
     use_tri: &[bool],
     height_mm: f32,
 ) -> ([Point3<f32>; JOINTS], Option<String>) {
-    let index = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap_or(0);
-    let [pelvis, l_hip, r_hip] = ["pelvis", "l_hip", "r_hip"].map(index);
+    let [pelvis, l_hip, r_hip] = ["pelvis", "l_hip", "r_hip"].map(joint_index);
     let mut out = *joints;
     let Some(crotch) = crotch_height(scan, use_tri, &joints[pelvis], height_mm) else {
         return (
@@ -561,7 +559,6 @@ pub fn knees_to_height(
     height_mm: f32,
     weight: f32,
 ) -> [Point3<f32>; JOINTS] {
-    let index = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap_or(0);
     let mut out = *joints;
     if weight <= 0.0 {
         return out;
@@ -571,7 +568,7 @@ pub fn knees_to_height(
         ["l_hip", "l_knee", "l_ankle"],
         ["r_hip", "r_knee", "r_ankle"],
     ]
-    .map(|names| names.map(index))
+    .map(|names| names.map(joint_index))
     {
         let leg = joints[hip] - joints[ankle];
         // A leg that does not stand (a refused pose would never get here) keeps its knee.
@@ -619,7 +616,7 @@ mod tests {
 
     #[test]
     fn limb_joints_follow_their_section_across_the_bone_only() {
-        let at = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap();
+        let at = joint_index;
         let mut placed_joints = [Point3::origin(); JOINTS];
         placed_joints[at("l_shoulder")] = Point3::new(100.0, 0.0, 0.0);
         placed_joints[at("l_elbow")] = Point3::new(300.0, 0.0, 2.0);
@@ -653,7 +650,7 @@ mod tests {
 
     #[test]
     fn knees_go_to_their_height_along_the_leg() {
-        let at = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap();
+        let at = joint_index;
         let mut j = [Point3::origin(); JOINTS];
         // Legs 10 mm apart at the hips, 30 mm at the ankles; a 1000 mm tall body on y = 5.
         j[at("l_hip")] = Point3::new(10.0, 505.0, 0.0);
