@@ -42,7 +42,13 @@ const TWO_SQRT3: f64 = 3.464_101_615_137_754_6;
 const SPLIT_MIN_TRIANGLES: usize = 20_000;
 /// How many times its share of the target each half keeps before the halves are joined and
 /// decimated as one: room for one half to need more triangles than its share.
-const SPLIT_MARGIN: usize = 2;
+/// As a fraction (numerator, denominator); with `--strict-order`, which the built-in bodies are
+/// built with.
+const SPLIT_MARGIN: (usize, usize) = (2, 1);
+/// The same when the halves go in passes: 1.5 times (measured at 107k -> 20k: 9% less time,
+/// mean error 0.0605 -> 0.0609 mm; 1.25 times gave 0.0623 mm, MeshLab's 0.0593 plus 5%). It
+/// only matters for targets above a fifteenth of the input; below, `SPLIT_MIN_KEEP` decides.
+const SPLIT_MARGIN_PASSES: (usize, usize) = (3, 2);
 /// Each half also keeps at least this fraction of its triangles: stopping the halves much
 /// coarser leaves fans of slivers on the frozen cut that the joint pass cannot undo (measured:
 /// 1.2k triangles of a 107k body then had twice the error).
@@ -1057,9 +1063,9 @@ impl Work {
     ///
     /// The vertices are split at the median across the longest side of their bounds. Each half
     /// is decimated on its own (its vertices on triangles that cross the cut frozen) until it
-    /// keeps `SPLIT_MARGIN` times its share of the target, or a tenth of its triangles; then the
-    /// whole mesh, cut included, goes on as one to the target. Within each half the collapses go cheapest first as
-    /// before, and the result depends on the input only, not on the number of threads.
+    /// keeps `SPLIT_MARGIN` (in passes `SPLIT_MARGIN_PASSES`) times its share of the target, or
+    /// a tenth of its triangles; then the whole mesh, cut included, goes on as one to the
+    /// target. The result depends on the input only, not on the number of threads.
     ///
     /// The collapses are replayed onto `attrs` before it returns, those of the halves while the
     /// whole goes on.
@@ -1071,9 +1077,12 @@ impl Work {
         in_passes: bool,
     ) -> Outcome {
         let live = self.live_tris;
-        let keep = target
-            .saturating_mul(SPLIT_MARGIN)
-            .max(live / SPLIT_MIN_KEEP);
+        let (num, den) = if in_passes {
+            SPLIT_MARGIN_PASSES
+        } else {
+            SPLIT_MARGIN
+        };
+        let keep = (target.saturating_mul(num) / den).max(live / SPLIT_MIN_KEEP);
         let whole = |w: &mut Work, attrs: &mut Attributes| {
             let out = w.run(target, max_error_sq);
             replay(&w.log, attrs);
@@ -1142,12 +1151,14 @@ impl Work {
         let run_part = |h: usize| {
             let (mut w, share) = part(h);
             // Most of the way in passes, the rest cheapest first.
-            let quick = if in_passes {
-                w.run_passes((w.live_tris / PASS_STOP_FRACTION).max(share), max_error_sq)
+            let (quick, edges) = if in_passes {
+                let (o, e) =
+                    w.run_passes((w.live_tris / PASS_STOP_FRACTION).max(share), max_error_sq);
+                (o, Some(e))
             } else {
-                Outcome::default()
+                (Outcome::default(), None)
             };
-            let mut out = w.run(share, max_error_sq);
+            let mut out = w.run_from(share, max_error_sq, edges);
             out.absorb(&quick);
             (w, out)
         };
@@ -1249,7 +1260,7 @@ impl Work {
     /// same checks as in `run`. Between passes only the edges around the vertices that moved
     /// are costed again. Stops when a pass makes less than a quarter of the collapses it
     /// chose (what is left needs the exact order of `run`).
-    pub fn run_passes(&mut self, stop_at: usize, max_error_sq: Option<f64>) -> Outcome {
+    fn run_passes(&mut self, stop_at: usize, max_error_sq: Option<f64>) -> (Outcome, Vec<Entry>) {
         let mut out = Outcome::default();
         let n = self.pos.len();
         // The pass in which a vertex was last chosen.
@@ -1313,30 +1324,46 @@ impl Work {
                 out.collapses += 1;
                 out.max_error_sq = out.max_error_sq.max(cost);
             }
-            if moved.len() * 4 < chosen.len() {
-                break;
-            }
             // The edges of vertices that did not move keep their cost; those around the
-            // moved ones are costed again (an edge between two moved vertices once).
+            // moved ones are costed again (an edge between two moved vertices once). Done
+            // before the stop test too: `run` starts from these.
             edges.retain(|&e| self.current(e));
             let mut fresh = self.edges_from(moved.par_iter().copied(), |a, b| {
                 self.stamp[b as usize] <= since || a < b
             });
             fresh.par_sort_unstable_by(|x, y| y.cmp(x));
             edges = merge_descending(edges, fresh);
+            if moved.len() * 4 < chosen.len() {
+                break;
+            }
         }
-        out
+        (out, edges)
     }
 
     /// Collapses the cheapest valid edges until `target` triangles remain, the next error
     /// passes `max_error_sq` (normalised, mm^2), or nothing more can go.
     pub fn run(&mut self, target: usize, max_error_sq: Option<f64>) -> Outcome {
+        self.run_from(target, max_error_sq, None)
+    }
+
+    /// `run`, its queue starting from `edges` when given: every live edge, current, costed
+    /// (what `run_passes` leaves), so that they need not all be costed again.
+    fn run_from(
+        &mut self,
+        target: usize,
+        max_error_sq: Option<f64>,
+        edges: Option<Vec<Entry>>,
+    ) -> Outcome {
         let mut out = Outcome {
             passes: 1,
             ..Outcome::default()
         };
+        if self.live_tris <= target {
+            // Already there (the passes can overshoot a half's share): no queue to build.
+            return out;
+        }
         self.log.reserve(self.live_tris.saturating_sub(target) / 2);
-        let mut queue = Queue::new(self.all_edges());
+        let mut queue = Queue::new(edges.unwrap_or_else(|| self.all_edges()));
         let (mut rejected_in_pass, mut collapsed_in_pass) = (0usize, 0usize);
         while self.live_tris > target {
             let Some(e) = queue.pop(|e| self.current(e)) else {

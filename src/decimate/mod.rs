@@ -254,6 +254,7 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
             &work.quad,
             &refine::Params {
                 light_passes: if options.strict_order { 2 } else { 1 },
+                centroid_stride: if options.strict_order { 1 } else { 2 },
                 ..refine::Params::default()
             },
         );
