@@ -55,16 +55,25 @@ def targets_arg(text):
 # --- peers ----------------------------------------------------------------------------------
 
 
-def run_peers(args):
-    import fast_simplification
+def load_arrays(path):
+    """The mesh at `path` as the contiguous vertex (float64) and face (int64) arrays that
+    fast-simplification takes, read by pymeshlab."""
     import numpy as np
     import pymeshlab
 
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(path)
+    v = np.ascontiguousarray(ms.current_mesh().vertex_matrix(), dtype=np.float64)
+    f = np.ascontiguousarray(ms.current_mesh().face_matrix(), dtype=np.int64)
+    return v, f
+
+
+def run_peers(args):
+    import fast_simplification
+    import pymeshlab
+
     result = {"name": args.name, "input": args.input, "runs": []}
-    base = pymeshlab.MeshSet()
-    base.load_new_mesh(args.input)
-    vertices = np.ascontiguousarray(base.current_mesh().vertex_matrix(), dtype=np.float64)
-    faces = np.ascontiguousarray(base.current_mesh().face_matrix(), dtype=np.int64)
+    vertices, faces = load_arrays(args.input)
     result["input_triangles"] = int(len(faces))
     for n in args.targets:
         # MeshLab: a fresh copy of the input for every repetition, only the filter timed.
@@ -93,10 +102,7 @@ def run_peers(args):
         for rep in range(args.reps):
             t0 = time.perf_counter()
             if rep == 0:
-                ms = pymeshlab.MeshSet()
-                ms.load_new_mesh(args.input)
-                v = np.ascontiguousarray(ms.current_mesh().vertex_matrix(), dtype=np.float64)
-                f = np.ascontiguousarray(ms.current_mesh().face_matrix(), dtype=np.int64)
+                v, f = load_arrays(args.input)
             else:
                 v, f = vertices, faces
             t1, c1 = time.perf_counter(), time.process_time()
@@ -153,25 +159,51 @@ def run_avatar(argv):
     return int(m.group(2)), float(m.group(3)), wall, cpu, done.stdout
 
 
-def best_of_ours(args, out, n):
-    """`avatar decimate` of args.input to n triangles, args.reps times: the triangle count and the
-    best simplify, end-to-end and process CPU times (s)."""
+def fast_caller(path):
+    """A function that times one fast-simplification call on the input at `path` to a target
+    (s), or None where it does not import."""
+    try:
+        import fast_simplification
+        import numpy  # noqa: F401 (load_arrays needs it)
+        import pymeshlab  # noqa: F401
+    except ImportError:
+        return None
+    v, f = load_arrays(path)
+
+    def call(target):
+        t0 = time.perf_counter()
+        fast_simplification.simplify(v, f, target_count=target)
+        return time.perf_counter() - t0
+
+    return call
+
+
+def best_of_ours(args, out, n, fast=None, fast_target=None):
+    """`avatar decimate` of args.input to n triangles, args.reps times: the triangle count, the
+    best simplify, end-to-end and process CPU times (s), and, with `fast`, the best of as many
+    fast-simplification calls to `fast_target` made one after each of ours (None without)."""
     best, best_wall, best_cpu, tris = float("inf"), float("inf"), float("inf"), 0
+    best_fast = None
     for _ in range(args.reps):
         tris, simplify_s, wall, cpu, _ = run_avatar(
             [args.avatar, "decimate", args.input, "-o", out, "--faces", str(n)]
         )
         best, best_wall, best_cpu = min(best, simplify_s), min(best_wall, wall), min(best_cpu, cpu)
-    return tris, best, best_wall, best_cpu
+        if fast is not None:
+            t = fast(fast_target or n)
+            best_fast = t if best_fast is None else min(best_fast, t)
+    return tris, best, best_wall, best_cpu, best_fast
 
 
 def run_ours(args):
     result = {"name": args.name, "input": args.input, "runs": []}
+    fast = fast_caller(args.input)
     for n in args.targets:
         out = os.path.join(args.out, f"{args.name}-ours-{n}.ply")
-        tris, best, best_wall, best_cpu = best_of_ours(args, out, n)
+        tris, best, best_wall, best_cpu, fs = best_of_ours(args, out, n, fast)
         run = {"tool": "ours", "target": n, "triangles": tris, "simplify_s": best,
-               "end_to_end_s": best_wall, "process_cpu_s": best_cpu, "output": out}
+               "end_to_end_s": best_wall, "process_cpu_s": best_cpu, "output": out,
+               "fs_interleaved_s": fs}
         if args.tri:
             rigged = os.path.join(args.out, f"{args.name}-ours-{n}.tri")
             _, simplify_s, _, _, _ = run_avatar(
@@ -202,12 +234,17 @@ def run_matched(args):
     counts = sorted({r["triangles"] for r in peers["runs"] if off_target(r) and r["triangles"] > 0},
                     reverse=True)
     result = {"name": args.name, "input": args.input, "runs": []}
+    fast = fast_caller(args.input)
     for n in counts:
         out = os.path.join(args.out, f"{args.name}-ours-at-{n}.ply")
-        tris, best, best_wall, best_cpu = best_of_ours(args, out, n)
+        # fast-simplification interleaved at the target that made it reach n.
+        target = next((r["target"] for r in peers["runs"]
+                       if r["tool"] == "fs" and r["triangles"] == n), None)
+        tris, best, best_wall, best_cpu, fs = best_of_ours(
+            args, out, n, fast if target else None, target)
         result["runs"].append({"tool": "ours@", "target": n, "triangles": tris, "simplify_s": best,
                                "end_to_end_s": best_wall, "process_cpu_s": best_cpu,
-                               "output": out})
+                               "output": out, "fs_interleaved_s": fs})
         print(f"{args.name} ours at a peer's count {n}: {tris} triangles, {best:.3f} s",
               file=sys.stderr)
     with open(os.path.join(args.out, f"{args.name}-ours-matched.json"), "w") as fh:
@@ -332,7 +369,10 @@ def build_report(inputs, command, load):
             op, of = against["pml"], against["fs"]
             rs = [ratio(op["mean_mm"], p["mean_mm"]), ratio(op["max_mm"], p["max_mm"]),
                   ratio(of["mean_mm"], f["mean_mm"]), ratio(of["max_mm"], f["max_mm"]),
-                  ratio(op["simplify_s"], p["simplify_s"]), ratio(of["simplify_s"], f["simplify_s"])]
+                  ratio(op["simplify_s"], p["simplify_s"]),
+                  # Against fast-simplification's calls interleaved with these (same machine
+                  # state), where they were made.
+                  ratio(of["simplify_s"], of.get("fs_interleaved_s") or f["simplify_s"])]
             shown = str(n)
             for tool, peer in (("pml", p), ("fs", f)):
                 if against[tool] is not o:
@@ -411,7 +451,10 @@ def run_report(args):
         "- Time: the simplification call alone, best of the repetitions: ours as `avatar "
         "decimate` reports it (from the loaded model to the simplified one, attributes and rig "
         "included, on both cores), MeshLab's filter call and fast-simplification's `simplify` "
-        "(both single-threaded) timed in Python around the call. End to end: ours the whole "
+        "(both single-threaded) timed in Python around the call. The time ratios against "
+        "fast-simplification use its calls made one after each of ours (as many, best of them, "
+        "to the same target), since this machine's speed drifts over minutes; the table above "
+        "has its own run's. End to end: ours the whole "
         "process (reading the binary PLY, simplifying, writing the PLY); theirs loading, "
         "simplifying and saving in the Python process (interpreter start not counted)."
     )
@@ -462,8 +505,9 @@ def run_report(args):
         out.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
         out.extend(skin_lines)
     out.append("")
-    out.append("The scanner's own output as an input is open where the table above lacks it "
-               "(`SCAN=0`, or `avatar scan` failed).")
+    out.append("For its skinning rows the scanner's output is rigged first (`avatar rig scan.ply "
+               "-o scan.tri`, built-in template); they are missing where `SCAN=0` or the scan or "
+               "the rig failed.")
     section = "\n".join(out) + "\n"
     print(section)
     if args.doc:
