@@ -161,13 +161,9 @@ def run_avatar(argv):
 
 def fast_caller(path):
     """A function that times one fast-simplification call on the input at `path` to a target
-    (s), or None where it does not import."""
-    try:
-        import fast_simplification
-        import numpy  # noqa: F401 (load_arrays needs it)
-        import pymeshlab  # noqa: F401
-    except ImportError:
-        return None
+    (s); the input is read once, here."""
+    import fast_simplification
+
     v, f = load_arrays(path)
 
     def call(target):

@@ -377,14 +377,14 @@ pub(super) fn refine(
         .max(1);
     // Sized up front: each sample is 40 bytes, and growing the vector would touch twice the
     // memory (fresh pages are zeroed on first touch, a visible share of a light decimation).
-    let mut samples: Vec<Sample> = Vec::with_capacity(
-        input_pos.len().div_ceil(stride)
-            + if centroids {
-                input_tris.len().div_ceil(params.centroid_stride.max(1))
-            } else {
-                0
-            },
-    );
+    let centroid_stride = params.centroid_stride.max(1);
+    let centroid_count = if centroids {
+        input_tris.len().div_ceil(centroid_stride)
+    } else {
+        0
+    };
+    let mut samples: Vec<Sample> =
+        Vec::with_capacity(input_pos.len().div_ceil(stride) + centroid_count);
     for v in (0..input_pos.len()).step_by(stride) {
         if weight[v] > 0.0 && !mesh.faces(owner[v]).is_empty() {
             samples.push(Sample {
@@ -395,14 +395,13 @@ pub(super) fn refine(
         }
     }
     if centroids {
-        let stride = params.centroid_stride.max(1);
-        for (t, &len) in input_tris.iter().zip(&area2).step_by(stride) {
+        for (t, &len) in input_tris.iter().zip(&area2).step_by(centroid_stride) {
             let start = owner[t[0] as usize];
             if len > 0.0 && !mesh.faces(start).is_empty() {
                 let p = t.map(|v| input_pos[v as usize]);
                 samples.push(Sample {
                     p: [0, 1, 2].map(|k| (p[0][k] + p[1][k] + p[2][k]) / 3.0),
-                    w: share * len / 2.0 * stride as f64,
+                    w: share * len / 2.0 * centroid_stride as f64,
                     start,
                 });
             }
