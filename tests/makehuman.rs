@@ -526,6 +526,15 @@ fn builds_a_rigged_t_pose_from_small_assets() {
             "{hip} {q}"
         );
     }
+    // The spine by the tracker's definition: 0.60 of the height up, 0.004 of it behind the hips.
+    let spine = p[joint("spine")];
+    let hips_z = (p[joint("l_hip")].z + p[joint("r_hip")].z) / 2.0;
+    assert!(
+        spine.x.abs() < 1e-3
+            && (spine.y - 0.60 * h).abs() < 0.1
+            && (spine.z - (hips_z - 0.004 * h)).abs() < 0.1,
+        "spine {spine}"
+    );
     assert!(
         (w.y - s.y - 0.0040 * h).abs() < 1e-2 && (w.z - s.z - 0.0019 * h).abs() < 1e-2,
         "{s} {e} {w}"

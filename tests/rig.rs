@@ -180,6 +180,81 @@ fn evaluate(
             );
         }
     }
+    if std::env::var_os("RIG_BENCH_GROUPS").is_some() {
+        // Which joints the posed figure pays for: the rigged model with one group of joints
+        // moved to the truth's (weights and mesh the rigged model's own).
+        let rr = r.model.rig.as_ref().unwrap();
+        let trs = truth.rig.as_ref().unwrap();
+        let rigged_rest = rr.skeleton.rest_positions();
+        let true_rest = trs.skeleton.rest_positions();
+        let groups: [(&str, &[&str]); 11] = [
+            ("eval13", &EVAL_JOINTS),
+            ("torso", &["pelvis", "spine", "chest", "neck", "head"]),
+            ("pelvis", &["pelvis"]),
+            ("spine", &["spine"]),
+            ("chest", &["chest"]),
+            ("head", &["head"]),
+            ("collars", &["l_collar", "r_collar"]),
+            (
+                "arms",
+                &[
+                    "l_shoulder",
+                    "l_elbow",
+                    "l_wrist",
+                    "r_shoulder",
+                    "r_elbow",
+                    "r_wrist",
+                ],
+            ),
+            ("hips", &["l_hip", "r_hip"]),
+            (
+                "knees+ankles",
+                &["l_knee", "l_ankle", "r_knee", "r_ankle", "l_toe", "r_toe"],
+            ),
+            ("all", &JOINT_NAMES),
+        ];
+        let p = random_poses(poses, 7);
+        let mut line = String::new();
+        for (name, g) in groups {
+            let mix: [Point3<f32>; 21] = std::array::from_fn(|i| {
+                let n = JOINT_NAMES[i];
+                let at = rr.skeleton.find(n).unwrap();
+                if g.contains(&n) {
+                    true_rest[trs.skeleton.find(n).unwrap()]
+                } else {
+                    rigged_rest[at]
+                }
+            });
+            let m = Model {
+                mesh: r.model.mesh.clone(),
+                rig: Some(Rig::from_rest(
+                    avatar::body::human::skeleton_from_positions(&mix),
+                    rr.skin.clone(),
+                )),
+            };
+            let (a, b) = posed_distance(&m, truth, &p);
+            line += &format!(" {name} {a:.2}/{b:.2}");
+        }
+        let torso: Vec<String> = ["pelvis", "spine", "chest", "neck", "head"]
+            .iter()
+            .map(|n| {
+                let a = rigged_rest[rr.skeleton.find(n).unwrap()];
+                let b = true_rest[trs.skeleton.find(n).unwrap()];
+                format!(
+                    "{n} {:.0},{:.0},{:.0} (true y {:.0})",
+                    a.x - b.x,
+                    a.y - b.y,
+                    a.z - b.z,
+                    b.y
+                )
+            })
+            .collect();
+        eprintln!(
+            "groups {label} / {}: rigged {pm:.2}/{p95:.2}, true:{line}",
+            template.name()
+        );
+        eprintln!("torso {label}: {}", torso.join("; "));
+    }
     println!(
         "| {label} | {} | {mean:.2} | {worst:.2} | {pm:.2} | {p95:.2} | {:.2} | {seconds:.1} | {errs:.0?}",
         Path::new(template.name())
@@ -235,6 +310,14 @@ fn a_preset_rigged_from_another_presets_template() {
     println!("rigged in {:.1} s", f.seconds);
 
     let r = &f.rigged;
+    // The spine, the pivot of the upper body, where F2's own skeleton has it.
+    let spine = JOINT_NAMES.iter().position(|n| *n == "spine").unwrap();
+    let true_spine = Preset::F2.shape().joint_positions()[spine];
+    assert!(
+        (r.joints[spine] - true_spine).norm() < 3.0,
+        "spine {} vs {true_spine}",
+        r.joints[spine]
+    );
     // Inside the family the template's own knee rule stands (`transfer::knees_to_height`).
     assert_eq!(r.report.knee_prior, 0.0, "{:?}", r.report.scan_to_fit_mm);
     let rig = r.model.rig.as_ref().unwrap();

@@ -320,8 +320,9 @@ impl Shape {
         let ankle_y = 0.043 * h;
         let knee_y = ankle_y + (hip_y - ankle_y) * 0.528;
         [
-            p(0.0, hip_y + 0.03 * h, 0.0),      // pelvis
-            p(0.0, 0.60 * h, -0.004 * h),       // spine
+            p(0.0, hip_y + 0.03 * h, 0.0), // pelvis
+            // spine
+            human::spine_position(0.0, h, p(hip_x, hip_y, 0.0), p(-hip_x, hip_y, 0.0)),
             p(0.0, 0.70 * h, -0.004 * h),       // chest
             p(0.0, 0.818 * h, -0.010 * h),      // neck
             p(0.0, 0.885 * h, -0.004 * h),      // head

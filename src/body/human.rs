@@ -41,6 +41,32 @@ pub fn joint_index(name: &str) -> usize {
     JOINT_NAMES.iter().position(|n| *n == name).unwrap_or(0)
 }
 
+/// The `spine` joint, the pivot of the spine's three angles (the whole upper body turns about
+/// it): this high above the floor, as a fraction of the standing height (the lumbar spine,
+/// L3-L4, near 0.60 of the stature in Drillis and Contini's proportions), on the midline.
+pub const SPINE_HEIGHT: f32 = 0.60;
+
+/// How far the `spine` joint sits behind the hip joints' line, as a fraction of the height.
+pub const SPINE_BEHIND_HIPS: f32 = 0.004;
+
+/// Where [`SPINE_HEIGHT`] and [`SPINE_BEHIND_HIPS`] put the `spine` joint of a body standing
+/// on `floor_y_mm` with the given hip joints. Every body family defines it this way (the
+/// built-in body, the MakeHuman import) and the rig puts it there: a spine pivot a few
+/// centimetres off swings the whole upper body about the wrong point (MPFB2's `spine03` sits
+/// 40-45 mm further back, and moved the posed surface of a rigged body 11 mm on average).
+pub fn spine_position(
+    floor_y_mm: f32,
+    height_mm: f32,
+    l_hip: Point3<f32>,
+    r_hip: Point3<f32>,
+) -> Point3<f32> {
+    Point3::new(
+        (l_hip.x + r_hip.x) / 2.0,
+        floor_y_mm + SPINE_HEIGHT * height_mm,
+        (l_hip.z + r_hip.z) / 2.0 - SPINE_BEHIND_HIPS * height_mm,
+    )
+}
+
 /// Parent of each joint in [`JOINT_NAMES`].
 pub const JOINT_PARENTS: [Option<usize>; 21] = [
     None,

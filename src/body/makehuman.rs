@@ -1004,8 +1004,10 @@ const CALIBRATED_OFFSETS: [(&str, [f32; 3]); 5] = [
     ("ankle", [0.0, 0.0, -0.0064]),
 ];
 
-/// Applies [`CALIBRATED_OFFSETS`] to the T-pose joints (mm; `height_mm` the skin's). Only the
-/// rest joints move; the skin, already in its T-pose, stays.
+/// Applies [`CALIBRATED_OFFSETS`] to the T-pose joints (mm, feet on y = 0; `height_mm` the
+/// skin's), then puts the spine where `human::spine_position` defines it: MPFB2's `spine03`
+/// head lies 40-45 mm behind that and 0.59-0.61 of the height up, body to body. Only the rest
+/// joints move; the skin, already in its T-pose, stays.
 fn calibrated_definitions(joints: &mut [Point3<f32>; 21], height_mm: f32) {
     for (name, [lateral, up, forward]) in CALIBRATED_OFFSETS {
         let sides: &[(String, f32)] = if name == "neck" {
@@ -1018,6 +1020,8 @@ fn calibrated_definitions(joints: &mut [Point3<f32>; 21], height_mm: f32) {
             *j += Vector3::new(sign * lateral, up, forward) * height_mm;
         }
     }
+    let [spine, l_hip, r_hip] = ["spine", "l_hip", "r_hip"].map(joint_index);
+    joints[spine] = human::spine_position(0.0, height_mm, joints[l_hip], joints[r_hip]);
 }
 
 /// The elbows on the straightened arm, at [`ELBOW_SPLIT`] of the way from the shoulder to the

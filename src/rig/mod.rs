@@ -393,6 +393,7 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     // knees go to the population's height (`transfer::KNEE_HEIGHT`).
     let knee_prior = transfer::knee_prior_weight(scan_to_fit.0);
     let joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
+    let joints = transfer::spine_to_definition(&joints, m.floor_y_mm, m.height_mm);
     lap("refine", &mut timings);
     let mut warnings = inspection.warnings.clone();
     warnings.extend(crotch_note);

@@ -530,6 +530,23 @@ pub fn hips_above_crotch(
     (out, None)
 }
 
+/// Puts the spine joint where the tracker skeleton defines it (`human::spine_position`: a
+/// fraction of the scan's height above its floor, behind the hips placed so far). A template
+/// carries its own family's spine over otherwise, and the spine turns the whole upper body:
+/// across families the carried spine sat 11-26 mm off in height and 42-45 mm in depth, the
+/// largest part of the posed error.
+pub fn spine_to_definition(
+    joints: &[Point3<f32>; JOINTS],
+    floor_y_mm: f32,
+    height_mm: f32,
+) -> [Point3<f32>; JOINTS] {
+    let [spine, l_hip, r_hip] = ["spine", "l_hip", "r_hip"].map(joint_index);
+    let mut out = *joints;
+    out[spine] =
+        crate::body::human::spine_position(floor_y_mm, height_mm, joints[l_hip], joints[r_hip]);
+    out
+}
+
 /// Knee height above the floor as a fraction of the standing height: Drillis and Contini's
 /// segment proportions, and where both rig families centre (MakeHuman bodies 0.280-0.292, the
 /// built-in presets 0.276-0.292; least squares over the eight benchmark bodies: 0.285).
@@ -646,6 +663,26 @@ mod tests {
         assert!((e - want).norm() < 1e-3, "{e} vs {want}");
         assert_eq!(out[at("neck")], carried[at("neck")]);
         assert_eq!(out[at("l_shoulder")], carried[at("l_shoulder")]);
+    }
+
+    #[test]
+    fn the_spine_goes_to_its_definition() {
+        let at = joint_index;
+        let mut j = [Point3::new(1.0, 2.0, 3.0); JOINTS];
+        // A 1600 mm body standing on y = 10, hips a little to the left and 20 mm forward.
+        j[at("l_hip")] = Point3::new(95.0, 810.0, 20.0);
+        j[at("r_hip")] = Point3::new(-85.0, 812.0, 22.0);
+        j[at("spine")] = Point3::new(4.0, 1010.0, -30.0);
+        let out = spine_to_definition(&j, 10.0, 1600.0);
+        let s = out[at("spine")];
+        assert!((s.x - 5.0).abs() < 1e-3, "{s}");
+        assert!((s.y - (10.0 + 0.60 * 1600.0)).abs() < 1e-3, "{s}");
+        assert!((s.z - (21.0 - 0.004 * 1600.0)).abs() < 1e-3, "{s}");
+        for (k, (a, b)) in out.iter().zip(&j).enumerate() {
+            if k != at("spine") {
+                assert_eq!(a, b, "{}", JOINT_NAMES[k]);
+            }
+        }
     }
 
     #[test]
