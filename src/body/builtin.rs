@@ -317,7 +317,7 @@ impl Shape {
         // Feet a little apart, as people stand to be scanned.
         let knee_x = hip_x + 0.022 * h;
         let ankle_x = hip_x + 0.042 * h;
-        let ankle_y = 0.043 * h;
+        let ankle_y = human::ANKLE_HEIGHT * h;
         let knee_y = ankle_y + (hip_y - ankle_y) * 0.528;
         [
             p(0.0, hip_y + 0.03 * h, 0.0), // pelvis

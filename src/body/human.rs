@@ -67,6 +67,17 @@ pub fn spine_position(
     )
 }
 
+/// Where the elbow divides the straight arm from the shoulder to the wrist: Drillis and
+/// Contini's upper arm and forearm, 0.186 and 0.146 of the height. The built-in body's arm
+/// (0.172 and 0.135 of the height, the same split to 2e-5), the MakeHuman import and the rig
+/// all put it there.
+pub const ELBOW_SPLIT: f32 = 0.186 / (0.186 + 0.146);
+
+/// Height of the ankle joints above the floor, as a fraction of the standing height: the
+/// built-in body's definition; MakeHuman's bodies put theirs at 0.041-0.045 (`avatar rig` puts a
+/// scan's ankles there when its template's family does not explain the scan).
+pub const ANKLE_HEIGHT: f32 = 0.043;
+
 /// Parent of each joint in [`JOINT_NAMES`].
 pub const JOINT_PARENTS: [Option<usize>; 21] = [
     None,

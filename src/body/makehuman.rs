@@ -935,10 +935,6 @@ fn shape_to_model(
 /// 0.808), which puts the neck level with the suprasternal notch (about 0.82 of the stature).
 const NECK_ABOVE_SHOULDERS: f32 = 0.010;
 
-/// Where the elbow divides the straight arm from the shoulder to the wrist: Drillis and
-/// Contini's upper arm and forearm, 0.186 and 0.146 of the height (the built-in body's split).
-const ELBOW_SPLIT: f32 = 0.186 / (0.186 + 0.146);
-
 /// How far the hip joints move towards the midline and forwards (fractions of the height) from
 /// MPFB2's `upperleg01` heads, which sit lateral of and behind the femoral heads' centres (the
 /// built-in body's, and Harrington et al. 2007's regression: about 0.33 of the pelvis width plus
@@ -1024,7 +1020,7 @@ fn calibrated_definitions(joints: &mut [Point3<f32>; 21], height_mm: f32) {
     joints[spine] = human::spine_position(0.0, height_mm, joints[l_hip], joints[r_hip]);
 }
 
-/// The elbows on the straightened arm, at [`ELBOW_SPLIT`] of the way from the shoulder to the
+/// The elbows on the straightened arm, at [`human::ELBOW_SPLIT`] of the way from the shoulder to the
 /// wrist. MPFB2's `lowerarm01` head makes the upper arm as long as the forearm (0.146 of the
 /// height), where the humerus is about 1.2 times the forearm (Trotter and Gleser's bone lengths:
 /// shoulder to elbow centre near 0.17 of the stature). MakeHuman's mesh is straightened at its
@@ -1033,7 +1029,7 @@ fn arm_definitions(joints: &mut [Point3<f32>; 21]) {
     for side in ["l", "r"] {
         let [sh, el, wr] =
             ["shoulder", "elbow", "wrist"].map(|j| joint_index(&format!("{side}_{j}")));
-        joints[el] = joints[sh] + (joints[wr] - joints[sh]) * ELBOW_SPLIT;
+        joints[el] = joints[sh] + (joints[wr] - joints[sh]) * human::ELBOW_SPLIT;
     }
 }
 

@@ -392,8 +392,10 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     // The template's knee rule holds where its surface explains the scan; elsewhere the
     // knees go to the population's height (`transfer::KNEE_HEIGHT`).
     let knee_prior = transfer::knee_prior_weight(scan_to_fit.0);
+    let joints = transfer::ankles_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
     let joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
     let joints = transfer::spine_to_definition(&joints, m.floor_y_mm, m.height_mm);
+    let joints = transfer::elbows_on_the_arm(&joints);
     lap("refine", &mut timings);
     let mut warnings = inspection.warnings.clone();
     warnings.extend(crotch_note);

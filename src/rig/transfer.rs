@@ -404,9 +404,7 @@ pub fn carry_joints(
 /// the ring a little up the forearm, clear of the hand. Ankles are left to `carry_joints`: a
 /// ring on the shin moved them 1-2 mm off between two built-in bodies (calves differ), more
 /// than it gained.
-const RINGS: [(&str, &str, &str, f32); 6] = [
-    ("l_elbow", "l_shoulder", "l_wrist", 0.0),
-    ("r_elbow", "r_shoulder", "r_wrist", 0.0),
+const RINGS: [(&str, &str, &str, f32); 4] = [
     ("l_wrist", "l_elbow", "l_wrist", -0.02),
     ("r_wrist", "r_elbow", "r_wrist", -0.02),
     ("l_knee", "l_hip", "l_ankle", 0.0),
@@ -418,11 +416,11 @@ const RINGS: [(&str, &str, &str, f32); 6] = [
 const RING_HALF: f32 = 0.01;
 const RING_REACH: f32 = 0.055;
 
-/// Puts each elbow, wrist and knee across its bone where the template had it relative to the
+/// Puts each wrist and knee across its bone where the template had it relative to the
 /// surface around it. The template's joint sits at some offset from the centroid of a ring of its
 /// vertices around the bone; after the fit the joint is put at the same offset from that ring's
 /// new centroid, across the bone only (along the bone, `joints` stay). Template families agree
-/// that elbows, wrists and knees lie near the middle of their limb's section, but their
+/// that wrists and knees lie near the middle of their limb's section, but their
 /// surfaces differ (a straight built-in leg, MakeHuman's knees ahead of the hip-ankle line), and
 /// joints carried by the mean motion of the vertices they dominate (`carry_joints`) follow the
 /// bulk of the segment, not the section at the joint.
@@ -530,6 +528,22 @@ pub fn hips_above_crotch(
     (out, None)
 }
 
+/// Puts each elbow on its shoulder-to-wrist line, [`human::ELBOW_SPLIT`] of the way along: both
+/// body families define the rest elbow so (the built-in arm is straight through its three
+/// joints; the MakeHuman import puts it there). Carried into the other family, a template's
+/// elbow kept its own surface's idea of the joint instead: the built-in template on MakeHuman
+/// bodies left it 5-6 mm high and 8-11 mm forward of the line, 10-12 mm in all, while the
+/// shoulders and wrists were within a few millimetres.
+pub fn elbows_on_the_arm(joints: &[Point3<f32>; JOINTS]) -> [Point3<f32>; JOINTS] {
+    let mut out = *joints;
+    for side in ["l", "r"] {
+        let [sh, el, wr] =
+            ["shoulder", "elbow", "wrist"].map(|j| joint_index(&format!("{side}_{j}")));
+        out[el] = joints[sh] + (joints[wr] - joints[sh]) * crate::body::human::ELBOW_SPLIT;
+    }
+    out
+}
+
 /// Puts the spine joint where the tracker skeleton defines it (`human::spine_position`: a
 /// fraction of the scan's height above its floor, behind the hips placed so far). A template
 /// carries its own family's spine over otherwise, and the spine turns the whole upper body:
@@ -566,6 +580,34 @@ pub const KNEE_TRUST_MM: (f32, f32) = (0.5, 0.75);
 pub fn knee_prior_weight(scan_to_fit_mm: f32) -> f32 {
     let (lo, hi) = KNEE_TRUST_MM;
     ((scan_to_fit_mm - lo) / (hi - lo)).clamp(0.0, 1.0)
+}
+
+/// Moves each ankle along its knee-to-ankle line until its height is `weight` of the way from
+/// where it is to `human::ANKLE_HEIGHT` of the height above the floor, as the knees go to
+/// theirs (the same weight: both follow the population where the template's family does not
+/// explain the scan). Across families the carried ankles sat up to 10 mm high on MakeHuman's
+/// men, whose ankles are at 0.041-0.045 of the height like the built-in's 0.043.
+pub fn ankles_to_height(
+    joints: &[Point3<f32>; JOINTS],
+    floor_y_mm: f32,
+    height_mm: f32,
+    weight: f32,
+) -> [Point3<f32>; JOINTS] {
+    let mut out = *joints;
+    if weight <= 0.0 {
+        return out;
+    }
+    let want = floor_y_mm + crate::body::human::ANKLE_HEIGHT * height_mm;
+    for [knee, ankle] in [["l_knee", "l_ankle"], ["r_knee", "r_ankle"]].map(|n| n.map(joint_index))
+    {
+        let shin = joints[knee] - joints[ankle];
+        if shin.y < 0.5 * shin.norm() {
+            continue;
+        }
+        let y = joints[ankle].y + weight * (want - joints[ankle].y);
+        out[ankle] += shin * ((y - joints[ankle].y) / shin.y);
+    }
+    out
 }
 
 /// Moves each knee along its hip-to-ankle line (so it stays on the leg) until its height is
@@ -635,10 +677,10 @@ mod tests {
     fn limb_joints_follow_their_section_across_the_bone_only() {
         let at = joint_index;
         let mut placed_joints = [Point3::origin(); JOINTS];
-        placed_joints[at("l_shoulder")] = Point3::new(100.0, 0.0, 0.0);
-        placed_joints[at("l_elbow")] = Point3::new(300.0, 0.0, 2.0);
-        placed_joints[at("l_wrist")] = Point3::new(500.0, 0.0, 0.0);
-        // An arm of radius 40 mm along +X; the fit moves it 5 mm up, 3 mm back and 7 mm out.
+        placed_joints[at("l_hip")] = Point3::new(100.0, 0.0, 0.0);
+        placed_joints[at("l_knee")] = Point3::new(300.0, 0.0, 2.0);
+        placed_joints[at("l_ankle")] = Point3::new(500.0, 0.0, 0.0);
+        // A leg of radius 40 mm (lying along +X: the rule has no up); the fit moves it 5 mm up, 3 mm back and 7 mm out.
         let mut placed = Vec::new();
         for i in 0..=80 {
             for k in 0..16 {
@@ -654,15 +696,51 @@ mod tests {
         let fitted: Vec<Point3<f32>> = placed.iter().map(|p| p + shift).collect();
         // Carried joints that went 2 mm further out along the bone and nowhere across it.
         let mut carried = placed_joints;
-        for n in ["l_shoulder", "l_elbow", "l_wrist"] {
+        for n in ["l_hip", "l_knee", "l_ankle"] {
             carried[at(n)].x += 2.0;
         }
         let out = recentre_limb_joints(&carried, &placed_joints, &placed, &fitted, 1000.0);
-        let e = out[at("l_elbow")];
+        let e = out[at("l_knee")];
         let want = Point3::new(302.0, 5.0, -1.0);
         assert!((e - want).norm() < 1e-3, "{e} vs {want}");
         assert_eq!(out[at("neck")], carried[at("neck")]);
-        assert_eq!(out[at("l_shoulder")], carried[at("l_shoulder")]);
+        assert_eq!(out[at("l_hip")], carried[at("l_hip")]);
+        // Elbows are not re-centred: `elbows_on_the_arm` puts them on the arm's line.
+        assert_eq!(out[at("l_elbow")], carried[at("l_elbow")]);
+    }
+
+    #[test]
+    fn elbows_go_to_the_split_of_the_arm() {
+        let at = joint_index;
+        let mut j = [Point3::origin(); JOINTS];
+        // A left arm 500 mm long along +X, its elbow 30 mm too far out and 4 mm below the line.
+        j[at("l_shoulder")] = Point3::new(180.0, 1300.0, 0.0);
+        j[at("l_wrist")] = Point3::new(680.0, 1300.0, 0.0);
+        j[at("l_elbow")] = Point3::new(180.0 + 0.56 * 500.0 + 30.0, 1296.0, 0.0);
+        // The right arm slopes down and back.
+        j[at("r_shoulder")] = Point3::new(-180.0, 1300.0, 0.0);
+        j[at("r_wrist")] = Point3::new(-580.0, 1000.0, -30.0);
+        let out = elbows_on_the_arm(&j);
+        let split = crate::body::human::ELBOW_SPLIT;
+        let want_l = Point3::new(180.0 + split * 500.0, 1300.0, 0.0);
+        let want_r = Point3::new(
+            -180.0 - split * 400.0,
+            1300.0 - split * 300.0,
+            -split * 30.0,
+        );
+        assert!(
+            (out[at("l_elbow")] - want_l).norm() < 1e-3,
+            "{}",
+            out[at("l_elbow")]
+        );
+        assert!(
+            (out[at("r_elbow")] - want_r).norm() < 1e-3,
+            "{}",
+            out[at("r_elbow")]
+        );
+        for n in ["l_shoulder", "l_wrist", "r_shoulder", "r_wrist", "neck"] {
+            assert_eq!(out[at(n)], j[at(n)], "{n}");
+        }
     }
 
     #[test]
@@ -683,6 +761,27 @@ mod tests {
                 assert_eq!(a, b, "{}", JOINT_NAMES[k]);
             }
         }
+    }
+
+    #[test]
+    fn ankles_go_to_their_height_along_the_shin() {
+        let at = joint_index;
+        let mut j = [Point3::origin(); JOINTS];
+        // A 1000 mm body on y = 5; the shins lean 20 mm out over 230 mm, the ankles 10 mm high.
+        j[at("l_knee")] = Point3::new(20.0, 290.0, 0.0);
+        j[at("l_ankle")] = Point3::new(40.0, 60.0, 0.0);
+        j[at("r_knee")] = Point3::new(-20.0, 290.0, 0.0);
+        j[at("r_ankle")] = Point3::new(-40.0, 60.0, 0.0);
+        assert_eq!(ankles_to_height(&j, 5.0, 1000.0, 0.0), j);
+        let out = ankles_to_height(&j, 5.0, 1000.0, 1.0);
+        let want_y = 5.0 + crate::body::human::ANKLE_HEIGHT * 1000.0;
+        for (a, x_sign) in [("l_ankle", 1.0), ("r_ankle", -1.0)] {
+            let p = out[at(a)];
+            assert!((p.y - want_y).abs() < 1e-3, "{a}: {p}");
+            let x = x_sign * (20.0 + 20.0 * (290.0 - p.y) / 230.0);
+            assert!((p.x - x).abs() < 1e-3, "{a}: {p} vs x {x}");
+        }
+        assert_eq!(out[at("l_knee")], j[at("l_knee")]);
     }
 
     #[test]
