@@ -73,6 +73,12 @@ pub fn spine_position(
 /// all put it there.
 pub const ELBOW_SPLIT: f32 = 0.186 / (0.186 + 0.146);
 
+/// How far the base of the neck (the `neck` joint) sits above the shoulder joints' line in the
+/// T-pose, as a fraction of the height: the built-in body's relation (neck 0.818, shoulders
+/// 0.808), which puts the neck level with the suprasternal notch (about 0.82 of the stature).
+/// The MakeHuman import and the rig keep it too.
+pub const NECK_ABOVE_SHOULDERS: f32 = 0.010;
+
 /// Height of the ankle joints above the floor, as a fraction of the standing height: the
 /// built-in body's definition; MakeHuman's bodies put theirs at 0.041-0.045 (`avatar rig` puts a
 /// scan's ankles there when its template's family does not explain the scan).

@@ -930,11 +930,6 @@ fn shape_to_model(
     Ok(model)
 }
 
-/// How far the base of the neck sits above the shoulder joints' line (T-pose), as a fraction of
-/// the height: the built-in body's relation (`Shape::joint_positions`: neck 0.818, shoulders
-/// 0.808), which puts the neck level with the suprasternal notch (about 0.82 of the stature).
-const NECK_ABOVE_SHOULDERS: f32 = 0.010;
-
 /// How far the hip joints move towards the midline and forwards (fractions of the height) from
 /// MPFB2's `upperleg01` heads, which sit lateral of and behind the femoral heads' centres (the
 /// built-in body's, and Harrington et al. 2007's regression: about 0.33 of the pelvis width plus
@@ -947,7 +942,7 @@ const HIP_FORWARD: f32 = 0.008;
 /// - `neck` is the base of the neck, where BODY_25's neck keypoint is: between the shoulders,
 ///   level with the top of the sternum, at the centre of the thoracic inlet. MPFB2's `neck01`
 ///   starts at the seventh cervical vertebra, about 0.03 of the height higher and at the back.
-///   The joint goes to the shoulder line (T-pose) plus [`NECK_ABOVE_SHOULDERS`], midway between
+///   The joint goes to the shoulder line (T-pose) plus [`human::NECK_ABOVE_SHOULDERS`], midway between
 ///   the spine there (the line from `spine01`'s head to `neck01`'s) and the clavicles' inner
 ///   ends (the front of the inlet).
 /// - the hips: [`HIP_INWARD`], [`HIP_FORWARD`].
@@ -966,7 +961,7 @@ fn torso_definitions(joints: &mut [Point3<f32>; 21], height: f32) {
     ]
     .map(joint_index);
     let (_, t) = t_pose_globals(joints);
-    let y = (t[ls].y + t[rs].y) / 2.0 + NECK_ABOVE_SHOULDERS * height;
+    let y = (t[ls].y + t[rs].y) / 2.0 + human::NECK_ABOVE_SHOULDERS * height;
     let (c, n) = (joints[chest], joints[neck]);
     if n.y - c.y > f32::EPSILON {
         let s = ((y - c.y) / (n.y - c.y)).clamp(0.0, 1.0);
@@ -993,7 +988,7 @@ fn torso_definitions(joints: &mut [Point3<f32>; 21], height: f32) {
 /// "Joints"). Offsets seen from one side only (the hips' and knees' breadth, the knee's height)
 /// are left alone.
 const CALIBRATED_OFFSETS: [(&str, [f32; 3]); 5] = [
-    ("neck", [0.0, 0.0027, 0.0031]),
+    ("neck", [0.0, 0.0, 0.0031]),
     ("shoulder", [0.0083, -0.0040, -0.0019]),
     ("hip", [0.0, 0.0, 0.0058]),
     ("knee", [0.0, 0.0, -0.0012]),
@@ -1018,6 +1013,9 @@ fn calibrated_definitions(joints: &mut [Point3<f32>; 21], height_mm: f32) {
     }
     let [spine, l_hip, r_hip] = ["spine", "l_hip", "r_hip"].map(joint_index);
     joints[spine] = human::spine_position(0.0, height_mm, joints[l_hip], joints[r_hip]);
+    // The shoulders moved: the neck keeps its height above them.
+    let [neck, ls, rs] = ["neck", "l_shoulder", "r_shoulder"].map(joint_index);
+    joints[neck].y = (joints[ls].y + joints[rs].y) / 2.0 + human::NECK_ABOVE_SHOULDERS * height_mm;
 }
 
 /// The elbows on the straightened arm, at [`human::ELBOW_SPLIT`] of the way from the shoulder to the

@@ -396,6 +396,7 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     let joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
     let joints = transfer::spine_to_definition(&joints, m.floor_y_mm, m.height_mm);
     let joints = transfer::elbows_on_the_arm(&joints);
+    let joints = transfer::neck_above_shoulders(&joints, m.height_mm);
     lap("refine", &mut timings);
     let mut warnings = inspection.warnings.clone();
     warnings.extend(crotch_note);

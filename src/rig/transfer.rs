@@ -544,6 +544,22 @@ pub fn elbows_on_the_arm(joints: &[Point3<f32>; JOINTS]) -> [Point3<f32>; JOINTS
     out
 }
 
+/// Puts the neck `human::NECK_ABOVE_SHOULDERS` of the height above the shoulders' line (x and
+/// z stay), the relation both body families share. Carried into the other family, a template's
+/// neck kept its own height fraction instead (the built-in's 0.818; MakeHuman's follows its
+/// shoulders, 0.816-0.842 of the height from body to body): 7-12 mm off on four of the eight
+/// cross-family bodies, on shoulders within 4 mm in height.
+pub fn neck_above_shoulders(
+    joints: &[Point3<f32>; JOINTS],
+    height_mm: f32,
+) -> [Point3<f32>; JOINTS] {
+    let [neck, ls, rs] = ["neck", "l_shoulder", "r_shoulder"].map(joint_index);
+    let mut out = *joints;
+    out[neck].y =
+        (joints[ls].y + joints[rs].y) / 2.0 + crate::body::human::NECK_ABOVE_SHOULDERS * height_mm;
+    out
+}
+
 /// Puts the spine joint where the tracker skeleton defines it (`human::spine_position`: a
 /// fraction of the scan's height above its floor, behind the hips placed so far). A template
 /// carries its own family's spine over otherwise, and the spine turns the whole upper body:
@@ -740,6 +756,31 @@ mod tests {
         );
         for n in ["l_shoulder", "l_wrist", "r_shoulder", "r_wrist", "neck"] {
             assert_eq!(out[at(n)], j[at(n)], "{n}");
+        }
+    }
+
+    #[test]
+    fn the_neck_goes_above_the_shoulders() {
+        let at = joint_index;
+        let mut j = [Point3::new(3.0, 4.0, 5.0); JOINTS];
+        j[at("l_shoulder")] = Point3::new(180.0, 1300.0, -4.0);
+        j[at("r_shoulder")] = Point3::new(-180.0, 1304.0, -4.0);
+        j[at("neck")] = Point3::new(1.0, 1340.0, -9.0);
+        let out = neck_above_shoulders(&j, 1600.0);
+        let want = Point3::new(
+            1.0,
+            1302.0 + crate::body::human::NECK_ABOVE_SHOULDERS * 1600.0,
+            -9.0,
+        );
+        assert!(
+            (out[at("neck")] - want).norm() < 1e-3,
+            "{}",
+            out[at("neck")]
+        );
+        for (k, (a, b)) in out.iter().zip(&j).enumerate() {
+            if k != at("neck") {
+                assert_eq!(a, b, "{}", JOINT_NAMES[k]);
+            }
         }
     }
 
