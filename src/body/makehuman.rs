@@ -942,9 +942,9 @@ const HIP_FORWARD: f32 = 0.008;
 /// - `neck` is the base of the neck, where BODY_25's neck keypoint is: between the shoulders,
 ///   level with the top of the sternum, at the centre of the thoracic inlet. MPFB2's `neck01`
 ///   starts at the seventh cervical vertebra, about 0.03 of the height higher and at the back.
-///   The joint goes to the shoulder line (T-pose) plus [`human::NECK_ABOVE_SHOULDERS`], midway between
-///   the spine there (the line from `spine01`'s head to `neck01`'s) and the clavicles' inner
-///   ends (the front of the inlet).
+///   The joint goes to the shoulder line (T-pose) plus [`human::NECK_ABOVE_SHOULDERS`],
+///   midway between the spine there (the line from `spine01`'s head to `neck01`'s) and the
+///   clavicles' inner ends (the front of the inlet).
 /// - the hips: [`HIP_INWARD`], [`HIP_FORWARD`].
 ///
 /// Muscle and weight leave the joint cubes alone, so these offsets are fractions of the height,
@@ -996,9 +996,10 @@ const CALIBRATED_OFFSETS: [(&str, [f32; 3]); 5] = [
 ];
 
 /// Applies [`CALIBRATED_OFFSETS`] to the T-pose joints (mm, feet on y = 0; `height_mm` the
-/// skin's), then puts the spine where `human::spine_position` defines it: MPFB2's `spine03`
-/// head lies 40-45 mm behind that and 0.59-0.61 of the height up, body to body. Only the rest
-/// joints move; the skin, already in its T-pose, stays.
+/// skin's), then puts the spine where `human::spine_position` defines it (MPFB2's `spine03`
+/// head lies 40-45 mm behind that and 0.59-0.61 of the height up, body to body) and the neck
+/// back to [`human::NECK_ABOVE_SHOULDERS`] above the moved shoulders. Only the rest joints
+/// move; the skin, already in its T-pose, stays.
 fn calibrated_definitions(joints: &mut [Point3<f32>; 21], height_mm: f32) {
     for (name, [lateral, up, forward]) in CALIBRATED_OFFSETS {
         let sides: &[(String, f32)] = if name == "neck" {
@@ -1018,8 +1019,8 @@ fn calibrated_definitions(joints: &mut [Point3<f32>; 21], height_mm: f32) {
     joints[neck].y = (joints[ls].y + joints[rs].y) / 2.0 + human::NECK_ABOVE_SHOULDERS * height_mm;
 }
 
-/// The elbows on the straightened arm, at [`human::ELBOW_SPLIT`] of the way from the shoulder to the
-/// wrist. MPFB2's `lowerarm01` head makes the upper arm as long as the forearm (0.146 of the
+/// The elbows on the straightened arm, at [`human::ELBOW_SPLIT`] of the way from the shoulder to
+/// the wrist. MPFB2's `lowerarm01` head makes the upper arm as long as the forearm (0.146 of the
 /// height), where the humerus is about 1.2 times the forearm (Trotter and Gleser's bone lengths:
 /// shoulder to elbow centre near 0.17 of the stature). MakeHuman's mesh is straightened at its
 /// own elbow (`t_pose_globals`); only the rest joint moves.

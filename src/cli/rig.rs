@@ -83,10 +83,12 @@ pub fn run(args: &Args) -> Result<()> {
     );
     if r.knee_prior > 0.0 {
         println!(
-            "knees: {:.0}% of the way from the template's proportions to {} of the height (the \
-             template's surface does not explain this body closely enough to trust its leg rule)",
+            "knees and ankles: {:.0}% of the way from the template's proportions to {} and {} \
+             of the height (the template's surface does not explain this body closely enough to \
+             trust its leg rule)",
             100.0 * r.knee_prior,
-            crate::rig::transfer::KNEE_HEIGHT
+            crate::rig::transfer::KNEE_HEIGHT,
+            crate::body::human::ANKLE_HEIGHT
         );
     }
     let stages: Vec<String> = r

@@ -156,8 +156,9 @@ pub struct Report {
     pub scan_to_fit_mm: (f32, f32),
     /// Refined template vertices to the scan: mean and 95th percentile, mm.
     pub fit_to_scan_mm: (f32, f32),
-    /// How far the knees were moved from the template's proportions towards the population's
-    /// knee height (0: the template's, 1: `transfer::KNEE_HEIGHT`), from `scan_to_fit_mm`.
+    /// How far the knees and ankles were moved from the template's proportions towards the
+    /// population's heights (0: the template's, 1: `transfer::KNEE_HEIGHT` and
+    /// `human::ANKLE_HEIGHT`), from `scan_to_fit_mm`.
     pub knee_prior: f32,
     pub components: usize,
     pub boundary_edges: usize,
@@ -389,8 +390,9 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     let sample_points: Vec<Point3<f32>> = pulls.iter().map(|(p, _)| *p).collect();
     let scan_to_fit = fit::distances_to(&fit_index, &sample_points);
     let fit_to_scan = fit::distances_to(&scan_index, &positions);
-    // The template's knee rule holds where its surface explains the scan; elsewhere the
-    // knees go to the population's height (`transfer::KNEE_HEIGHT`).
+    // The template's knee and ankle rules hold where its surface explains the scan; elsewhere
+    // they go to the population's heights (`transfer::KNEE_HEIGHT`, `human::ANKLE_HEIGHT`).
+    // Then the definitions every body family shares: the spine, the elbows, the neck.
     let knee_prior = transfer::knee_prior_weight(scan_to_fit.0);
     let joints = transfer::ankles_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
     let joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);

@@ -696,7 +696,8 @@ mod tests {
         placed_joints[at("l_hip")] = Point3::new(100.0, 0.0, 0.0);
         placed_joints[at("l_knee")] = Point3::new(300.0, 0.0, 2.0);
         placed_joints[at("l_ankle")] = Point3::new(500.0, 0.0, 0.0);
-        // A leg of radius 40 mm (lying along +X: the rule has no up); the fit moves it 5 mm up, 3 mm back and 7 mm out.
+        // A leg of radius 40 mm (lying along +X: the rule has no up); the fit moves it 5 mm up,
+        // 3 mm back and 7 mm out.
         let mut placed = Vec::new();
         for i in 0..=80 {
             for k in 0..16 {
