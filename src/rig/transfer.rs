@@ -617,13 +617,26 @@ pub fn ankles_to_height(
     for [knee, ankle] in [["l_knee", "l_ankle"], ["r_knee", "r_ankle"]].map(|n| n.map(joint_index))
     {
         let shin = joints[knee] - joints[ankle];
-        if shin.y < 0.5 * shin.norm() {
-            continue;
+        if let Some(p) = slide_to_height(joints[ankle], shin, want, weight) {
+            out[ankle] = p;
         }
-        let y = joints[ankle].y + weight * (want - joints[ankle].y);
-        out[ankle] += shin * ((y - joints[ankle].y) / shin.y);
     }
     out
+}
+
+/// `p` moved along `line` until its height is `weight` of the way to `want_y`; `None` for a
+/// line that does not stand (a limb more across than up, which a refused pose would have).
+fn slide_to_height(
+    p: Point3<f32>,
+    line: Vector3<f32>,
+    want_y: f32,
+    weight: f32,
+) -> Option<Point3<f32>> {
+    if line.y < 0.5 * line.norm() {
+        return None;
+    }
+    let y = p.y + weight * (want_y - p.y);
+    Some(p + line * ((y - p.y) / line.y))
 }
 
 /// Moves each knee along its hip-to-ankle line (so it stays on the leg) until its height is
@@ -645,13 +658,10 @@ pub fn knees_to_height(
     ]
     .map(|names| names.map(joint_index))
     {
-        let leg = joints[hip] - joints[ankle];
-        // A leg that does not stand (a refused pose would never get here) keeps its knee.
-        if leg.y < 0.5 * leg.norm() {
-            continue;
+        // A leg that does not stand keeps its knee.
+        if let Some(p) = slide_to_height(joints[knee], joints[hip] - joints[ankle], want, weight) {
+            out[knee] = p;
         }
-        let y = joints[knee].y + weight * (want - joints[knee].y);
-        out[knee] += leg * ((y - joints[knee].y) / leg.y);
     }
     out
 }
