@@ -187,13 +187,11 @@ fn evaluate(
         let trs = truth.rig.as_ref().unwrap();
         let rigged_rest = rr.skeleton.rest_positions();
         let true_rest = trs.skeleton.rest_positions();
-        let groups: [(&str, &[&str]); 11] = [
+        // (The pelvis, chest and head carry no angles: moving them changes no posed surface.)
+        let groups: [(&str, &[&str]); 8] = [
             ("eval13", &EVAL_JOINTS),
             ("torso", &["pelvis", "spine", "chest", "neck", "head"]),
-            ("pelvis", &["pelvis"]),
             ("spine", &["spine"]),
-            ("chest", &["chest"]),
-            ("head", &["head"]),
             ("collars", &["l_collar", "r_collar"]),
             (
                 "arms",
@@ -216,13 +214,13 @@ fn evaluate(
         let p = random_poses(poses, 7);
         let mut line = String::new();
         for (name, g) in groups {
+            // The rigged skeleton is in JOINT_NAMES order (`skeleton_from_positions`).
             let mix: [Point3<f32>; 21] = std::array::from_fn(|i| {
                 let n = JOINT_NAMES[i];
-                let at = rr.skeleton.find(n).unwrap();
                 if g.contains(&n) {
                     true_rest[trs.skeleton.find(n).unwrap()]
                 } else {
-                    rigged_rest[at]
+                    rigged_rest[i]
                 }
             });
             let m = Model {

@@ -84,6 +84,30 @@ pub const NECK_ABOVE_SHOULDERS: f32 = 0.010;
 /// scan's ankles there when its template's family does not explain the scan).
 pub const ANKLE_HEIGHT: f32 = 0.043;
 
+/// Puts the `spine` joint of a T-pose skeleton (joints in [`JOINT_NAMES`] order) where
+/// [`spine_position`] defines it, from its hips.
+pub fn place_spine(joints: &mut [Point3<f32>; 21], floor_y_mm: f32, height_mm: f32) {
+    let [spine, l_hip, r_hip] = ["spine", "l_hip", "r_hip"].map(joint_index);
+    joints[spine] = spine_position(floor_y_mm, height_mm, joints[l_hip], joints[r_hip]);
+}
+
+/// Puts each elbow on its shoulder-to-wrist line, [`ELBOW_SPLIT`] of the way along, where
+/// every body family defines the rest elbow.
+pub fn place_elbows(joints: &mut [Point3<f32>; 21]) {
+    for side in ["l", "r"] {
+        let [sh, el, wr] =
+            ["shoulder", "elbow", "wrist"].map(|j| joint_index(&format!("{side}_{j}")));
+        joints[el] = joints[sh] + (joints[wr] - joints[sh]) * ELBOW_SPLIT;
+    }
+}
+
+/// Puts the neck [`NECK_ABOVE_SHOULDERS`] of the height above the shoulders' line (its x and
+/// z stay).
+pub fn place_neck(joints: &mut [Point3<f32>; 21], height_mm: f32) {
+    let [neck, ls, rs] = ["neck", "l_shoulder", "r_shoulder"].map(joint_index);
+    joints[neck].y = (joints[ls].y + joints[rs].y) / 2.0 + NECK_ABOVE_SHOULDERS * height_mm;
+}
+
 /// Parent of each joint in [`JOINT_NAMES`].
 pub const JOINT_PARENTS: [Option<usize>; 21] = [
     None,
@@ -378,4 +402,85 @@ pub fn joint_limits(name: &str) -> Option<super::JointLimits> {
         }
     }
     any.then_some(lim)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every joint but `moved` as it was.
+    fn only_moved(out: &[Point3<f32>; 21], before: &[Point3<f32>; 21], moved: &[&str]) {
+        for (k, (a, b)) in out.iter().zip(before).enumerate() {
+            if !moved.contains(&JOINT_NAMES[k]) {
+                assert_eq!(a, b, "{}", JOINT_NAMES[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn elbows_go_to_the_split_of_the_arm() {
+        let at = joint_index;
+        let mut j = [Point3::origin(); 21];
+        // A left arm 500 mm long along +X, its elbow 30 mm too far out and 4 mm below the line.
+        j[at("l_shoulder")] = Point3::new(180.0, 1300.0, 0.0);
+        j[at("l_wrist")] = Point3::new(680.0, 1300.0, 0.0);
+        j[at("l_elbow")] = Point3::new(180.0 + 0.56 * 500.0 + 30.0, 1296.0, 0.0);
+        // The right arm slopes down and back.
+        j[at("r_shoulder")] = Point3::new(-180.0, 1300.0, 0.0);
+        j[at("r_wrist")] = Point3::new(-580.0, 1000.0, -30.0);
+        let mut out = j;
+        place_elbows(&mut out);
+        let want_l = Point3::new(180.0 + ELBOW_SPLIT * 500.0, 1300.0, 0.0);
+        let want_r = Point3::new(
+            -180.0 - ELBOW_SPLIT * 400.0,
+            1300.0 - ELBOW_SPLIT * 300.0,
+            -ELBOW_SPLIT * 30.0,
+        );
+        assert!(
+            (out[at("l_elbow")] - want_l).norm() < 1e-3,
+            "{}",
+            out[at("l_elbow")]
+        );
+        assert!(
+            (out[at("r_elbow")] - want_r).norm() < 1e-3,
+            "{}",
+            out[at("r_elbow")]
+        );
+        only_moved(&out, &j, &["l_elbow", "r_elbow"]);
+    }
+
+    #[test]
+    fn the_neck_goes_above_the_shoulders() {
+        let at = joint_index;
+        let mut j = [Point3::new(3.0, 4.0, 5.0); 21];
+        j[at("l_shoulder")] = Point3::new(180.0, 1300.0, -4.0);
+        j[at("r_shoulder")] = Point3::new(-180.0, 1304.0, -4.0);
+        j[at("neck")] = Point3::new(1.0, 1340.0, -9.0);
+        let mut out = j;
+        place_neck(&mut out, 1600.0);
+        let want = Point3::new(1.0, 1302.0 + NECK_ABOVE_SHOULDERS * 1600.0, -9.0);
+        assert!(
+            (out[at("neck")] - want).norm() < 1e-3,
+            "{}",
+            out[at("neck")]
+        );
+        only_moved(&out, &j, &["neck"]);
+    }
+
+    #[test]
+    fn the_spine_goes_to_its_definition() {
+        let at = joint_index;
+        let mut j = [Point3::new(1.0, 2.0, 3.0); 21];
+        // A 1600 mm body standing on y = 10, hips a little to the left and 20 mm forward.
+        j[at("l_hip")] = Point3::new(95.0, 810.0, 20.0);
+        j[at("r_hip")] = Point3::new(-85.0, 812.0, 22.0);
+        j[at("spine")] = Point3::new(4.0, 1010.0, -30.0);
+        let mut out = j;
+        place_spine(&mut out, 10.0, 1600.0);
+        let s = out[at("spine")];
+        assert!((s.x - 5.0).abs() < 1e-3, "{s}");
+        assert!((s.y - (10.0 + 0.60 * 1600.0)).abs() < 1e-3, "{s}");
+        assert!((s.z - (21.0 - 0.004 * 1600.0)).abs() < 1e-3, "{s}");
+        only_moved(&out, &j, &["spine"]);
+    }
 }

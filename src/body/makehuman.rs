@@ -1012,11 +1012,9 @@ fn calibrated_definitions(joints: &mut [Point3<f32>; 21], height_mm: f32) {
             *j += Vector3::new(sign * lateral, up, forward) * height_mm;
         }
     }
-    let [spine, l_hip, r_hip] = ["spine", "l_hip", "r_hip"].map(joint_index);
-    joints[spine] = human::spine_position(0.0, height_mm, joints[l_hip], joints[r_hip]);
+    human::place_spine(joints, 0.0, height_mm);
     // The shoulders moved: the neck keeps its height above them.
-    let [neck, ls, rs] = ["neck", "l_shoulder", "r_shoulder"].map(joint_index);
-    joints[neck].y = (joints[ls].y + joints[rs].y) / 2.0 + human::NECK_ABOVE_SHOULDERS * height_mm;
+    human::place_neck(joints, height_mm);
 }
 
 /// The elbows on the straightened arm, at [`human::ELBOW_SPLIT`] of the way from the shoulder to
@@ -1025,11 +1023,7 @@ fn calibrated_definitions(joints: &mut [Point3<f32>; 21], height_mm: f32) {
 /// shoulder to elbow centre near 0.17 of the stature). MakeHuman's mesh is straightened at its
 /// own elbow (`t_pose_globals`); only the rest joint moves.
 fn arm_definitions(joints: &mut [Point3<f32>; 21]) {
-    for side in ["l", "r"] {
-        let [sh, el, wr] =
-            ["shoulder", "elbow", "wrist"].map(|j| joint_index(&format!("{side}_{j}")));
-        joints[el] = joints[sh] + (joints[wr] - joints[sh]) * human::ELBOW_SPLIT;
-    }
+    human::place_elbows(joints);
 }
 
 /// Quads split along their shorter diagonal; larger polygons as fans.

@@ -17,7 +17,7 @@ pub mod morph;
 pub mod transfer;
 
 use crate::body::builtin::{BodyField, BuildOptions, Preset, Shape, Style};
-use crate::body::human::{JOINT_NAMES, skeleton_from_positions};
+use crate::body::human::{self, JOINT_NAMES, skeleton_from_positions};
 use crate::body::makehuman::{self, Morph, Sliders};
 use crate::body::pose::EVAL_JOINTS;
 use crate::body::{Model, Rig};
@@ -395,10 +395,10 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     // Then the definitions every body family shares: the spine, the elbows, the neck.
     let knee_prior = transfer::knee_prior_weight(scan_to_fit.0);
     let joints = transfer::ankles_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
-    let joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
-    let joints = transfer::spine_to_definition(&joints, m.floor_y_mm, m.height_mm);
-    let joints = transfer::elbows_on_the_arm(&joints);
-    let joints = transfer::neck_above_shoulders(&joints, m.height_mm);
+    let mut joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
+    human::place_spine(&mut joints, m.floor_y_mm, m.height_mm);
+    human::place_elbows(&mut joints);
+    human::place_neck(&mut joints, m.height_mm);
     lap("refine", &mut timings);
     let mut warnings = inspection.warnings.clone();
     warnings.extend(crotch_note);

@@ -528,55 +528,6 @@ pub fn hips_above_crotch(
     (out, None)
 }
 
-/// Puts each elbow on its shoulder-to-wrist line, [`human::ELBOW_SPLIT`] of the way along: both
-/// body families define the rest elbow so (the built-in arm is straight through its three
-/// joints; the MakeHuman import puts it there). Carried into the other family, a template's
-/// elbow kept its own surface's idea of the joint instead: the built-in template on MakeHuman
-/// bodies left it 5-6 mm high and 8-11 mm forward of the line, 10-12 mm in all, while the
-/// shoulders and wrists were within a few millimetres.
-pub fn elbows_on_the_arm(joints: &[Point3<f32>; JOINTS]) -> [Point3<f32>; JOINTS] {
-    let mut out = *joints;
-    for side in ["l", "r"] {
-        let [sh, el, wr] =
-            ["shoulder", "elbow", "wrist"].map(|j| joint_index(&format!("{side}_{j}")));
-        out[el] = joints[sh] + (joints[wr] - joints[sh]) * crate::body::human::ELBOW_SPLIT;
-    }
-    out
-}
-
-/// Puts the neck `human::NECK_ABOVE_SHOULDERS` of the height above the shoulders' line (x and
-/// z stay), the relation both body families share. Carried into the other family, a template's
-/// neck kept its own height fraction instead (the built-in's 0.818; MakeHuman's follows its
-/// shoulders, 0.816-0.842 of the height from body to body): 7-12 mm off on four of the eight
-/// cross-family bodies, on shoulders within 4 mm in height.
-pub fn neck_above_shoulders(
-    joints: &[Point3<f32>; JOINTS],
-    height_mm: f32,
-) -> [Point3<f32>; JOINTS] {
-    let [neck, ls, rs] = ["neck", "l_shoulder", "r_shoulder"].map(joint_index);
-    let mut out = *joints;
-    out[neck].y =
-        (joints[ls].y + joints[rs].y) / 2.0 + crate::body::human::NECK_ABOVE_SHOULDERS * height_mm;
-    out
-}
-
-/// Puts the spine joint where the tracker skeleton defines it (`human::spine_position`: a
-/// fraction of the scan's height above its floor, behind the hips placed so far). A template
-/// carries its own family's spine over otherwise, and the spine turns the whole upper body:
-/// across families the carried spine sat 11-26 mm off in height and 42-45 mm in depth, the
-/// largest part of the posed error.
-pub fn spine_to_definition(
-    joints: &[Point3<f32>; JOINTS],
-    floor_y_mm: f32,
-    height_mm: f32,
-) -> [Point3<f32>; JOINTS] {
-    let [spine, l_hip, r_hip] = ["spine", "l_hip", "r_hip"].map(joint_index);
-    let mut out = *joints;
-    out[spine] =
-        crate::body::human::spine_position(floor_y_mm, height_mm, joints[l_hip], joints[r_hip]);
-    out
-}
-
 /// Knee height above the floor as a fraction of the standing height: Drillis and Contini's
 /// segment proportions, and where both rig families centre (MakeHuman bodies 0.280-0.292, the
 /// built-in presets 0.276-0.292; least squares over the eight benchmark bodies: 0.285).
@@ -732,87 +683,8 @@ mod tests {
         assert!((e - want).norm() < 1e-3, "{e} vs {want}");
         assert_eq!(out[at("neck")], carried[at("neck")]);
         assert_eq!(out[at("l_hip")], carried[at("l_hip")]);
-        // Elbows are not re-centred: `elbows_on_the_arm` puts them on the arm's line.
+        // Elbows are not re-centred: `human::place_elbows` puts them on the arm's line.
         assert_eq!(out[at("l_elbow")], carried[at("l_elbow")]);
-    }
-
-    #[test]
-    fn elbows_go_to_the_split_of_the_arm() {
-        let at = joint_index;
-        let mut j = [Point3::origin(); JOINTS];
-        // A left arm 500 mm long along +X, its elbow 30 mm too far out and 4 mm below the line.
-        j[at("l_shoulder")] = Point3::new(180.0, 1300.0, 0.0);
-        j[at("l_wrist")] = Point3::new(680.0, 1300.0, 0.0);
-        j[at("l_elbow")] = Point3::new(180.0 + 0.56 * 500.0 + 30.0, 1296.0, 0.0);
-        // The right arm slopes down and back.
-        j[at("r_shoulder")] = Point3::new(-180.0, 1300.0, 0.0);
-        j[at("r_wrist")] = Point3::new(-580.0, 1000.0, -30.0);
-        let out = elbows_on_the_arm(&j);
-        let split = crate::body::human::ELBOW_SPLIT;
-        let want_l = Point3::new(180.0 + split * 500.0, 1300.0, 0.0);
-        let want_r = Point3::new(
-            -180.0 - split * 400.0,
-            1300.0 - split * 300.0,
-            -split * 30.0,
-        );
-        assert!(
-            (out[at("l_elbow")] - want_l).norm() < 1e-3,
-            "{}",
-            out[at("l_elbow")]
-        );
-        assert!(
-            (out[at("r_elbow")] - want_r).norm() < 1e-3,
-            "{}",
-            out[at("r_elbow")]
-        );
-        for n in ["l_shoulder", "l_wrist", "r_shoulder", "r_wrist", "neck"] {
-            assert_eq!(out[at(n)], j[at(n)], "{n}");
-        }
-    }
-
-    #[test]
-    fn the_neck_goes_above_the_shoulders() {
-        let at = joint_index;
-        let mut j = [Point3::new(3.0, 4.0, 5.0); JOINTS];
-        j[at("l_shoulder")] = Point3::new(180.0, 1300.0, -4.0);
-        j[at("r_shoulder")] = Point3::new(-180.0, 1304.0, -4.0);
-        j[at("neck")] = Point3::new(1.0, 1340.0, -9.0);
-        let out = neck_above_shoulders(&j, 1600.0);
-        let want = Point3::new(
-            1.0,
-            1302.0 + crate::body::human::NECK_ABOVE_SHOULDERS * 1600.0,
-            -9.0,
-        );
-        assert!(
-            (out[at("neck")] - want).norm() < 1e-3,
-            "{}",
-            out[at("neck")]
-        );
-        for (k, (a, b)) in out.iter().zip(&j).enumerate() {
-            if k != at("neck") {
-                assert_eq!(a, b, "{}", JOINT_NAMES[k]);
-            }
-        }
-    }
-
-    #[test]
-    fn the_spine_goes_to_its_definition() {
-        let at = joint_index;
-        let mut j = [Point3::new(1.0, 2.0, 3.0); JOINTS];
-        // A 1600 mm body standing on y = 10, hips a little to the left and 20 mm forward.
-        j[at("l_hip")] = Point3::new(95.0, 810.0, 20.0);
-        j[at("r_hip")] = Point3::new(-85.0, 812.0, 22.0);
-        j[at("spine")] = Point3::new(4.0, 1010.0, -30.0);
-        let out = spine_to_definition(&j, 10.0, 1600.0);
-        let s = out[at("spine")];
-        assert!((s.x - 5.0).abs() < 1e-3, "{s}");
-        assert!((s.y - (10.0 + 0.60 * 1600.0)).abs() < 1e-3, "{s}");
-        assert!((s.z - (21.0 - 0.004 * 1600.0)).abs() < 1e-3, "{s}");
-        for (k, (a, b)) in out.iter().zip(&j).enumerate() {
-            if k != at("spine") {
-                assert_eq!(a, b, "{}", JOINT_NAMES[k]);
-            }
-        }
     }
 
     #[test]
