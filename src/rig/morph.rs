@@ -19,15 +19,22 @@ const HUBER_MM: f32 = 10.0;
 
 /// The parameters: the five sliders, the body's horizontal offset from the scan's centre line
 /// (x, z, mm), its stretch across (x) and in depth (z) relative to the scale that matches the
-/// heights, and the arms' length (the bone lengths: M2's span is 1.06 of his height, more
-/// than MakeHuman's bodies have). These let a body outside MakeHuman's proportions still be met by
-/// the surface, instead of the sliders bending to it.
-const P: usize = 10;
+/// heights, the arms' length (the bone lengths: M2's span is 1.06 of his height, more
+/// than MakeHuman's bodies have) and the shoulders' breadth (each arm moved out along X with its
+/// shoulder, the clavicles' length: M2's shoulders are 455 mm across on hips of 335, broader than
+/// any MakeHuman slider makes them, and the template's shoulders stayed 14 mm inside his; out
+/// only: the sliders already make narrow shoulders, and moved in, the arms of the built-in
+/// women pulled the shoulders 16-21 mm inside theirs). These
+/// let a body outside MakeHuman's proportions still be met by the surface, instead of the sliders
+/// bending to it.
+const P: usize = 11;
 
 /// Search ranges. Age stays at 11 years and over (a child's proportions are not what a scan of a
 /// standing adult needs); the other sliders span MakeHuman's whole range.
-const LOWER: [f32; P] = [0.0, 0.1875, 0.0, 0.0, 0.0, -60.0, -60.0, 0.95, 0.95, 0.9];
-const UPPER: [f32; P] = [1.0, 1.0, 1.0, 1.0, 1.0, 60.0, 60.0, 1.05, 1.05, 1.12];
+const LOWER: [f32; P] = [
+    0.0, 0.1875, 0.0, 0.0, 0.0, -60.0, -60.0, 0.95, 0.95, 0.9, 0.0,
+];
+const UPPER: [f32; P] = [1.0, 1.0, 1.0, 1.0, 1.0, 60.0, 60.0, 1.05, 1.05, 1.12, 30.0];
 
 /// Function evaluations per Nelder-Mead start.
 const EVALUATIONS: usize = 40;
@@ -50,6 +57,9 @@ pub struct SliderFit {
     pub stretch: [f32; 2],
     /// Arm length factor (the arms stretched about the shoulders).
     pub arm_length: f32,
+    /// How far each arm, shoulder joint included, was moved out from the body (mm, MakeHuman's
+    /// frame before scaling).
+    pub shoulder_shift_mm: f32,
     /// The body in the scan's frame (mm), rig included.
     pub model: Model,
     /// Mean of the two one-way mean distances (scan samples to the body, body vertices to the
@@ -71,6 +81,7 @@ impl SliderFit {
         t.insert("stretch_x".into(), self.stretch[0]);
         t.insert("stretch_z".into(), self.stretch[1]);
         t.insert("arm_length".into(), self.arm_length);
+        t.insert("shoulder_shift_mm".into(), self.shoulder_shift_mm);
         t
     }
 }
@@ -108,8 +119,9 @@ pub fn fit_sliders(
             1.0,
             1.0,
             1.0,
+            0.0,
         ];
-        let steps = [0.3, 0.15, 0.2, 0.2, 0.25, 10.0, 10.0, 0.04, 0.04, 0.05];
+        let steps = [0.3, 0.15, 0.2, 0.2, 0.25, 10.0, 10.0, 0.04, 0.04, 0.05, 8.0];
         let (x, f) = nelder_mead(&cost, x0, steps, EVALUATIONS);
         if best.is_none_or(|(_, g)| f < g) {
             best = Some((x, f));
@@ -127,6 +139,7 @@ pub fn fit_sliders(
         offset_mm: [x[5], x[6]],
         stretch: [x[7], x[8]],
         arm_length: x[9],
+        shoulder_shift_mm: x[10],
         model,
         mean_distance_mm,
     })
@@ -134,7 +147,9 @@ pub fn fit_sliders(
 
 /// Levenberg-Marquardt iterations of [`polish`], and the forward-difference steps (sliders, mm).
 const POLISH_ITERATIONS: usize = 20;
-const STEP: [f32; P] = [0.01, 0.01, 0.01, 0.01, 0.01, 0.5, 0.5, 0.002, 0.002, 0.002];
+const STEP: [f32; P] = [
+    0.01, 0.01, 0.01, 0.01, 0.01, 0.5, 0.5, 0.002, 0.002, 0.002, 0.5,
+];
 
 /// Where a residual's point lies: a scan sample against the body (a body triangle and the
 /// barycentric coordinates of its closest point), or a body vertex against the scan.
@@ -365,6 +380,40 @@ fn place(morph: &Morph, x: &[f32; P], m: &Measurements) -> Result<(Model, f32)> 
             for n in c {
                 let j = &mut joints[joint_index(n)];
                 j.x = sx + arm * (j.x - sx);
+            }
+        }
+    }
+    // Shoulder breadth: each arm (its skin weights, as above) moved out along X.
+    let shift = x[10];
+    if shift != 0.0 {
+        let chains = [
+            (1.0f32, ["l_shoulder", "l_elbow", "l_wrist"]),
+            (-1.0, ["r_shoulder", "r_elbow", "r_wrist"]),
+        ]
+        .map(|(side, c)| (side, c.map(|n| rig.skeleton.find(n).unwrap_or(0) as u16)));
+        let skin = &rig.skin;
+        for (v, (js, ws)) in model
+            .mesh
+            .positions
+            .iter_mut()
+            .zip(skin.joints.iter().zip(&skin.weights))
+        {
+            for (side, chain) in &chains {
+                let w: f32 = js
+                    .iter()
+                    .zip(ws)
+                    .filter(|(j, _)| chain.contains(j))
+                    .map(|(_, w)| *w)
+                    .sum();
+                v.x += side * w * shift;
+            }
+        }
+        for (side, c) in [
+            (1.0f32, ["l_shoulder", "l_elbow", "l_wrist"]),
+            (-1.0, ["r_shoulder", "r_elbow", "r_wrist"]),
+        ] {
+            for n in c {
+                joints[joint_index(n)].x += side * shift;
             }
         }
     }
