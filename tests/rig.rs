@@ -652,6 +652,51 @@ fn hips_follow_the_crotch_unless_it_is_implausible() {
     assert!(note.unwrap().contains("no crotch"));
 }
 
+/// The landmarks the rig uses across families find each preset's own wrists and hips on a scan
+/// of it: wrists carried 25 mm up the forearm or 20 mm into the hand go back to the crease
+/// within 5 mm (the rule splits the two families' offsets: 1-4 mm from the built-in's),
+/// hips carried 15 mm out and 10 mm back go within 5 mm of the truth across and in depth.
+#[test]
+fn wrists_and_hips_come_from_the_scans_landmarks() {
+    use avatar::rig::landmarks::{hips_from_thighs, wrists_at_crease};
+    for p in Preset::ALL {
+        let (scan, truth) = scan_of(p, 5.0);
+        let sk = &truth.rig.as_ref().unwrap().skeleton;
+        let rest = sk.rest_positions();
+        let mut joints = [Point3::origin(); JOINT_NAMES.len()];
+        for (j, name) in joints.iter_mut().zip(JOINT_NAMES) {
+            *j = rest[sk.find(name).unwrap()];
+        }
+        let at = |n: &str| JOINT_NAMES.iter().position(|m| *m == n).unwrap();
+        let height = p.shape().height_mm;
+        let all = vec![true; scan.triangle_count()];
+        for shift in [-25.0f32, 20.0] {
+            let mut off = joints;
+            for (e, w) in [("l_elbow", "l_wrist"), ("r_elbow", "r_wrist")] {
+                let dir = (joints[at(w)] - joints[at(e)]).normalize();
+                off[at(w)] += dir * shift;
+            }
+            let (placed, missed) = wrists_at_crease(&off, &scan, &all, height, 1.0);
+            assert!(missed.is_empty(), "{}: {missed:?}", p.name());
+            for w in ["l_wrist", "r_wrist"] {
+                let d = (placed[at(w)] - joints[at(w)]).norm();
+                assert!(d < 5.0, "{} {w} from {shift} mm: {d:.1} mm off", p.name());
+            }
+        }
+        let mut off = joints;
+        off[at("l_hip")] += Vector3::new(15.0, 0.0, -10.0);
+        off[at("r_hip")] += Vector3::new(-15.0, 0.0, -10.0);
+        let crotch = joints[at("l_hip")].y - avatar::rig::transfer::HIP_ABOVE_CROTCH * height;
+        let (placed, missed) = hips_from_thighs(&off, &scan, &all, crotch, height, 1.0);
+        assert!(missed.is_empty(), "{}: {missed:?}", p.name());
+        for h in ["l_hip", "r_hip"] {
+            let d = (placed[at(h)] - joints[at(h)]).norm();
+            assert!(d < 5.0, "{} {h}: {d:.1} mm off", p.name());
+            assert_eq!(placed[at(h)].y, off[at(h)].y);
+        }
+    }
+}
+
 #[test]
 fn cli_refuses_what_is_not_a_t_pose_scan() {
     let dir = tempfile::tempdir().unwrap();

@@ -13,6 +13,7 @@
 
 pub mod align;
 pub mod fit;
+pub mod landmarks;
 pub mod morph;
 pub mod transfer;
 
@@ -156,9 +157,10 @@ pub struct Report {
     pub scan_to_fit_mm: (f32, f32),
     /// Refined template vertices to the scan: mean and 95th percentile, mm.
     pub fit_to_scan_mm: (f32, f32),
-    /// How far the knees and ankles were moved from the template's proportions towards the
-    /// population's heights (0: the template's, 1: `transfer::KNEE_HEIGHT` and
-    /// `human::ANKLE_HEIGHT`), from `scan_to_fit_mm`.
+    /// How far the knees, ankles and wrists were moved from the template's proportions towards
+    /// the population's heights and the scan's wrist creases (0: the template's, 1:
+    /// `transfer::KNEE_HEIGHT`, `human::ANKLE_HEIGHT`, `landmarks::WRIST_BEYOND_CREASE`), from
+    /// `scan_to_fit_mm`.
     pub knee_prior: f32,
     pub components: usize,
     pub boundary_edges: usize,
@@ -390,18 +392,48 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     let sample_points: Vec<Point3<f32>> = pulls.iter().map(|(p, _)| *p).collect();
     let scan_to_fit = fit::distances_to(&fit_index, &sample_points);
     let fit_to_scan = fit::distances_to(&scan_index, &positions);
-    // The template's knee and ankle rules hold where its surface explains the scan; elsewhere
-    // they go to the population's heights (`transfer::KNEE_HEIGHT`, `human::ANKLE_HEIGHT`).
-    // Then the definitions every body family shares: the spine, the elbows, the neck.
+    // The template's knee, ankle and wrist rules hold where its surface explains the scan;
+    // elsewhere knees and ankles go to the population's heights (`transfer::KNEE_HEIGHT`,
+    // `human::ANKLE_HEIGHT`) and wrists to the scan's wrist creases (`landmarks`). Then the
+    // definitions every body family shares: the spine, the elbows, the neck.
     let knee_prior = transfer::knee_prior_weight(scan_to_fit.0);
+    let crotch_y = (joints[human::joint_index("l_hip")].y + joints[human::joint_index("r_hip")].y)
+        / 2.0
+        - transfer::HIP_ABOVE_CROTCH * m.height_mm;
+    let (joints, thighless) = landmarks::hips_from_thighs(
+        &joints,
+        scan,
+        &inspection.body_triangles,
+        crotch_y,
+        m.height_mm,
+        knee_prior,
+    );
     let joints = transfer::ankles_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
-    let mut joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
+    let joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
+    let (mut joints, creaseless) = landmarks::wrists_at_crease(
+        &joints,
+        scan,
+        &inspection.body_triangles,
+        m.height_mm,
+        knee_prior,
+    );
     human::place_spine(&mut joints, m.floor_y_mm, m.height_mm);
     human::place_elbows(&mut joints);
     human::place_neck(&mut joints, m.height_mm);
     lap("refine", &mut timings);
     let mut warnings = inspection.warnings.clone();
     warnings.extend(crotch_note);
+    for side in thighless {
+        warnings.push(format!(
+            "no {side} thigh found below the crotch: its hip stays where the fit put it"
+        ));
+    }
+    for side in creaseless {
+        warnings.push(format!(
+            "no wrist crease found on the {side} arm (a hole, or the hand missing?): its wrist \
+             stays where the fit put it"
+        ));
+    }
     let worst_fit = scan_to_fit.0.max(fit_to_scan.0);
     if worst_fit > POOR_FIT_MM {
         warnings.push(format!(

@@ -1,0 +1,366 @@
+//! Joints placed from landmarks of the scan's own surface, where the template's proportions
+//! are not the person's.
+//!
+//! The wrist: the carried wrist keeps the template's hand length, and the two rig families'
+//! hands differ (wrist to fingertip 0.1015 of the height on the built-in bodies, 0.102-0.114 on
+//! MakeHuman's), so the MakeHuman template's wrists sat 9-25 mm up the built-in bodies'
+//! forearms. Every arm shows where its forearm ends: the girth falls along the forearm to the
+//! wrist and rises into the hand.
+
+use super::transfer::JOINTS;
+use crate::body::human::joint_index;
+use crate::mesh::Mesh;
+use nalgebra::{Point3, Vector3};
+
+/// How far each way along the forearm's line the crease is looked for, as a fraction of the
+/// height (about 90 mm on a 1.8 m person; the carried wrists were at most 25 mm off).
+const CREASE_REACH: f32 = 0.05;
+
+/// Radius around the forearm's line that counts as the arm, fraction of the height (the hand is
+/// about 0.023 of it across from its centre line, the torso several times that away).
+const ARM_RADIUS: f32 = 0.07;
+
+/// The end of the wrist's narrowest stretch: where the girth first rises this much above its
+/// minimum on the way into the hand.
+const CREASE_RISE: f32 = 0.02;
+
+/// The wrist joint from the crease, along the forearm, fraction of the height (negative: before
+/// it). Measured with [`wrist_crease`] on the benchmark's exact surfaces: the built-in presets'
+/// wrists lie -0.0008 to 0.0025 of the height beyond their crease, MakeHuman bodies' 0.0017 to
+/// 0.0023 before it; the value splits the two families' means (a wrist's centre lies about at
+/// its distal crease), at most 5 mm from either's wrists.
+pub const WRIST_BEYOND_CREASE: f32 = -0.0003;
+
+/// Slices of the profile, mm apart.
+const STEP_MM: f32 = 1.0;
+
+/// Girth (perimeter of the cross-section, mm) of the scan's body triangles (`use_tri`) cut by
+/// planes across the line `origin + s * dir`, for `s` from `-reach` to `reach` every
+/// `STEP_MM`, counting only the cut within `radius` of the line.
+fn girth_profile(
+    scan: &Mesh,
+    use_tri: &[bool],
+    origin: &Point3<f32>,
+    dir: &Vector3<f32>,
+    reach: f32,
+    radius: f32,
+) -> Vec<f32> {
+    let n = (2.0 * reach / STEP_MM).floor() as usize + 1;
+    let mut girth = vec![0.0f32; n];
+    let along = |p: &Point3<f32>| (p - origin).dot(dir);
+    let off_line = |p: &Point3<f32>| {
+        let v = p - origin;
+        (v - dir * v.dot(dir)).norm()
+    };
+    for (t, _) in scan.triangles.iter().zip(use_tri).filter(|(_, u)| **u) {
+        let p = t.map(|i| scan.positions[i as usize]);
+        let s = p.map(|q| along(&q));
+        let (lo, hi) = (s[0].min(s[1]).min(s[2]), s[0].max(s[1]).max(s[2]));
+        if hi < -reach || lo > reach || p.iter().all(|q| off_line(q) > radius + 0.1 * reach) {
+            continue;
+        }
+        let first = (((lo + reach) / STEP_MM).ceil().max(0.0)) as usize;
+        let last = (((hi + reach) / STEP_MM).floor() as usize).min(n - 1);
+        for (k, g) in girth.iter_mut().enumerate().take(last + 1).skip(first) {
+            let c = -reach + k as f32 * STEP_MM;
+            let mut cut = [Point3::origin(); 2];
+            let mut found = 0;
+            for e in 0..3 {
+                let (a, b) = (e, (e + 1) % 3);
+                if (s[a] < c) != (s[b] < c) && found < 2 {
+                    let f = (c - s[a]) / (s[b] - s[a]);
+                    cut[found] = p[a] + (p[b] - p[a]) * f;
+                    found += 1;
+                }
+            }
+            if found == 2 {
+                let mid = Point3::from((cut[0].coords + cut[1].coords) * 0.5);
+                if off_line(&mid) < radius {
+                    *g += (cut[1] - cut[0]).norm();
+                }
+            }
+        }
+    }
+    girth
+}
+
+/// Where the forearm ends: the signed distance (mm) along the elbow-to-wrist line from `wrist`
+/// to the distal end of the narrowest stretch between forearm and hand. `None` when the
+/// profile has no minimum inside the searched stretch, or a gap (a hole, the hand missing).
+pub fn wrist_crease(
+    scan: &Mesh,
+    use_tri: &[bool],
+    elbow: &Point3<f32>,
+    wrist: &Point3<f32>,
+    height_mm: f32,
+) -> Option<f32> {
+    let dir = (wrist - elbow).try_normalize(1e-6)?;
+    let reach = CREASE_REACH * height_mm;
+    let g = girth_profile(scan, use_tri, wrist, &dir, reach, ARM_RADIUS * height_mm);
+    let (k_min, g_min) = g
+        .iter()
+        .copied()
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(&b.1))?;
+    let edge = (3.0 / STEP_MM).ceil() as usize;
+    if g_min <= 0.0 || k_min < edge || k_min + edge >= g.len() {
+        return None;
+    }
+    let rise = g_min * (1.0 + CREASE_RISE);
+    let k = (k_min..g.len()).find(|&k| g[k] > rise)?;
+    // Between slices k-1 (at or below the rise) and k (above it).
+    let f = (rise - g[k - 1]) / (g[k] - g[k - 1]);
+    Some(-reach + (k as f32 - 1.0 + f) * STEP_MM)
+}
+
+/// Slides each wrist along its forearm's line `weight` of the way from where the fit carried it
+/// to [`WRIST_BEYOND_CREASE`] past the scan's crease. An arm whose crease is not found keeps its
+/// wrist; the names of such arms are returned.
+pub fn wrists_at_crease(
+    joints: &[Point3<f32>; JOINTS],
+    scan: &Mesh,
+    use_tri: &[bool],
+    height_mm: f32,
+    weight: f32,
+) -> ([Point3<f32>; JOINTS], Vec<&'static str>) {
+    let mut out = *joints;
+    let mut missed = Vec::new();
+    if weight <= 0.0 {
+        return (out, missed);
+    }
+    for (side, elbow, wrist) in [
+        ("left", "l_elbow", "l_wrist"),
+        ("right", "r_elbow", "r_wrist"),
+    ] {
+        let (e, w) = (joint_index(elbow), joint_index(wrist));
+        let Some(s) = wrist_crease(scan, use_tri, &joints[e], &joints[w], height_mm) else {
+            missed.push(side);
+            continue;
+        };
+        let dir = (joints[w] - joints[e]).normalize();
+        out[w] = joints[w] + dir * (weight * (s + WRIST_BEYOND_CREASE * height_mm));
+    }
+    (out, missed)
+}
+
+/// How far below the crotch the thighs are cut to find their centres, fraction of the height
+/// (the legs are apart there on a T-pose scan, and the cut is still at the hip's thigh).
+const THIGH_CUT_BELOW_CROTCH: f32 = 0.02;
+
+/// The hip joint from the centre of its thigh's cut (the cut's perimeter-weighted centroid),
+/// fractions of the height: towards the midline, and forward. Measured on the benchmark's exact
+/// surfaces: the built-in presets' hips lie 0.0073-0.0077 of the height inside their thigh's
+/// centre and 0.0026-0.0027 in front of it, MakeHuman's men 0.0071-0.0078 inside, its women
+/// 0.0121-0.0129, and MakeHuman bodies -0.0016 to 0.0011 in front; each value splits the two
+/// families' means. Carried hips kept the template's breadth rule instead (the built-in's 0.26
+/// of the hips' breadth put them 12 mm inside MakeHuman's men).
+pub const HIP_INSIDE_THIGH: f32 = 0.0087;
+pub const HIP_BEFORE_THIGH: f32 = 0.0012;
+
+/// Segments where the plane `p[axis] = value` cuts the chosen triangles.
+fn section(mesh: &Mesh, use_tri: &[bool], axis: usize, value: f32) -> Vec<[Point3<f32>; 2]> {
+    let mut out = Vec::new();
+    for (t, _) in mesh.triangles.iter().zip(use_tri).filter(|(_, u)| **u) {
+        let p = t.map(|i| mesh.positions[i as usize]);
+        let mut cut = [Point3::origin(); 2];
+        let mut found = 0;
+        for k in 0..3 {
+            let (a, b) = (p[k], p[(k + 1) % 3]);
+            let (da, db) = (a[axis] - value, b[axis] - value);
+            if (da < 0.0) != (db < 0.0) && found < 2 {
+                cut[found] = a + (b - a) * (da / (da - db));
+                found += 1;
+            }
+        }
+        if found == 2 {
+            out.push(cut);
+        }
+    }
+    out
+}
+
+/// Moves each hip across (X) and in depth (Z) `weight` of the way from where the fit carried it
+/// to [`HIP_INSIDE_THIGH`] and [`HIP_BEFORE_THIGH`] from the centre of its thigh, cut
+/// [`THIGH_CUT_BELOW_CROTCH`] below `crotch_y_mm`. A thigh whose cut is empty, or does not
+/// reach the hip's side of the midline, keeps its hip; the names of such sides are returned.
+pub fn hips_from_thighs(
+    joints: &[Point3<f32>; JOINTS],
+    scan: &Mesh,
+    use_tri: &[bool],
+    crotch_y_mm: f32,
+    height_mm: f32,
+    weight: f32,
+) -> ([Point3<f32>; JOINTS], Vec<&'static str>) {
+    let mut out = *joints;
+    let mut missed = Vec::new();
+    if weight <= 0.0 {
+        return (out, missed);
+    }
+    let mid_x = joints[joint_index("pelvis")].x;
+    let segments = section(
+        scan,
+        use_tri,
+        1,
+        crotch_y_mm - THIGH_CUT_BELOW_CROTCH * height_mm,
+    );
+    let reach = 0.15 * height_mm;
+    for (side, hip, sign) in [("left", "l_hip", 1.0f32), ("right", "r_hip", -1.0)] {
+        let h = joint_index(hip);
+        let (mut sum, mut total) = (Vector3::zeros(), 0.0f32);
+        for [a, b] in &segments {
+            let m = Point3::from((a.coords + b.coords) * 0.5);
+            let across = sign * (m.x - mid_x);
+            if across > 0.0 && (m.x - joints[h].x).abs() < reach {
+                let l = (b - a).norm();
+                sum += m.coords * l;
+                total += l;
+            }
+        }
+        if total <= 0.0 {
+            missed.push(side);
+            continue;
+        }
+        let centre = sum / total;
+        let want_x = centre.x - sign * HIP_INSIDE_THIGH * height_mm;
+        let want_z = centre.z + HIP_BEFORE_THIGH * height_mm;
+        out[h].x += weight * (want_x - out[h].x);
+        out[h].z += weight * (want_z - out[h].z);
+    }
+    (out, missed)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tube along +X: radius 20 mm up to x = 100 narrowing linearly to 12 at x = 300, constant
+    /// to x = 320, then widening to 30 at x = 360 and closed; rings every 2 mm.
+    fn arm() -> Mesh {
+        let radius = |x: f32| {
+            if x < 100.0 {
+                20.0
+            } else if x < 300.0 {
+                20.0 - 8.0 * (x - 100.0) / 200.0
+            } else if x < 320.0 {
+                12.0
+            } else {
+                12.0 + 18.0 * ((x - 320.0) / 40.0).min(1.0)
+            }
+        };
+        let (rings, around) = (201usize, 24usize);
+        let mut positions = Vec::new();
+        for i in 0..rings {
+            let x = i as f32 * 2.0;
+            for j in 0..around {
+                let a = j as f32 / around as f32 * std::f32::consts::TAU;
+                positions.push(Point3::new(x, radius(x) * a.cos(), radius(x) * a.sin()));
+            }
+        }
+        let mut triangles = Vec::new();
+        for i in 0..rings - 1 {
+            for j in 0..around {
+                let a = (i * around + j) as u32;
+                let b = (i * around + (j + 1) % around) as u32;
+                let (c, d) = (a + around as u32, b + around as u32);
+                triangles.push([a, b, d]);
+                triangles.push([a, d, c]);
+            }
+        }
+        Mesh {
+            positions,
+            triangles,
+            ..Mesh::default()
+        }
+    }
+
+    #[test]
+    fn the_crease_is_where_the_forearm_ends() {
+        let m = arm();
+        let all = vec![true; m.triangles.len()];
+        let elbow = Point3::new(50.0, 0.0, 0.0);
+        // The crease (the narrow stretch's end plus a 2% rise, 0.53 mm further) at x ~ 320.5;
+        // found from wrists carried 20 mm short and 15 mm long.
+        for carried in [300.0, 335.0] {
+            let wrist = Point3::new(carried, 0.0, 0.0);
+            let s = wrist_crease(&m, &all, &elbow, &wrist, 1000.0).unwrap();
+            let at = carried + s;
+            assert!((at - 320.5).abs() < 1.0, "crease at x {at}");
+        }
+        let mut j = [Point3::origin(); JOINTS];
+        j[joint_index("l_elbow")] = elbow;
+        j[joint_index("l_wrist")] = Point3::new(300.0, 1.0, 0.0);
+        j[joint_index("r_elbow")] = Point3::new(-50.0, 0.0, 0.0);
+        j[joint_index("r_wrist")] = Point3::new(-300.0, 0.0, 0.0);
+        assert_eq!(wrists_at_crease(&j, &m, &all, 1000.0, 0.0).0, j);
+        let (out, missed) = wrists_at_crease(&j, &m, &all, 1000.0, 1.0);
+        // The right arm is not in the mesh: its wrist stays, and the arm is named.
+        assert_eq!(missed, vec!["right"]);
+        assert_eq!(out[joint_index("r_wrist")], j[joint_index("r_wrist")]);
+        let w = out[joint_index("l_wrist")];
+        let want = 320.5 + WRIST_BEYOND_CREASE * 1000.0;
+        assert!((w.x - want).abs() < 1.0, "left wrist {w}");
+        let (half, _) = wrists_at_crease(&j, &m, &all, 1000.0, 0.5);
+        assert!((half[joint_index("l_wrist")].x - (300.0 + want) / 2.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn hips_go_inside_their_thighs_centres() {
+        // Two upright tubes (thighs) of radius 60 around x = +-100, z = 10, from y = 0 to 800.
+        let mut m = Mesh::default();
+        for cx in [100.0f32, -100.0] {
+            let base = m.positions.len() as u32;
+            let around = 32u32;
+            for y in [0.0f32, 800.0] {
+                for j in 0..around {
+                    let a = j as f32 / around as f32 * std::f32::consts::TAU;
+                    m.positions
+                        .push(Point3::new(cx + 60.0 * a.cos(), y, 10.0 + 60.0 * a.sin()));
+                }
+            }
+            for j in 0..around {
+                let (a, b) = (base + j, base + (j + 1) % around);
+                m.triangles.push([a, b, b + around]);
+                m.triangles.push([a, b + around, a + around]);
+            }
+        }
+        let all = vec![true; m.triangles.len()];
+        let mut j = [Point3::origin(); JOINTS];
+        j[joint_index("pelvis")] = Point3::new(0.0, 900.0, 0.0);
+        j[joint_index("l_hip")] = Point3::new(80.0, 850.0, 0.0);
+        j[joint_index("r_hip")] = Point3::new(-95.0, 850.0, 30.0);
+        let (same, _) = hips_from_thighs(&j, &m, &all, 700.0, 1000.0, 0.0);
+        assert_eq!(same, j);
+        let (out, missed) = hips_from_thighs(&j, &m, &all, 700.0, 1000.0, 1.0);
+        assert!(missed.is_empty());
+        for (hip, sign) in [("l_hip", 1.0f32), ("r_hip", -1.0)] {
+            let p = out[joint_index(hip)];
+            let want = Point3::new(
+                sign * (100.0 - HIP_INSIDE_THIGH * 1000.0),
+                850.0,
+                10.0 + HIP_BEFORE_THIGH * 1000.0,
+            );
+            assert!((p - want).norm() < 0.5, "{hip}: {p} vs {want}");
+        }
+        // Only the left thigh: the right hip stays, and its side is named.
+        let left: Vec<bool> = (0..m.triangles.len()).map(|t| t < 64).collect();
+        let (out, missed) = hips_from_thighs(&j, &m, &left, 700.0, 1000.0, 1.0);
+        assert_eq!(missed, vec!["right"]);
+        assert_eq!(out[joint_index("r_hip")], j[joint_index("r_hip")]);
+    }
+
+    #[test]
+    fn a_tube_without_a_narrowing_has_no_crease() {
+        let mut m = arm();
+        // Cut the hand off: the tube ends at the narrowing.
+        let keep: Vec<bool> = m
+            .triangles
+            .iter()
+            .map(|t| t.iter().all(|&i| m.positions[i as usize].x <= 300.0))
+            .collect();
+        let elbow = Point3::new(50.0, 0.0, 0.0);
+        let wrist = Point3::new(280.0, 0.0, 0.0);
+        assert_eq!(wrist_crease(&m, &keep, &elbow, &wrist, 1000.0), None);
+        m.triangles.clear();
+        assert_eq!(wrist_crease(&m, &[], &elbow, &wrist, 1000.0), None);
+    }
+}
