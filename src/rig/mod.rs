@@ -7,7 +7,9 @@
 //!    on its signed distance field), or a template file scaled onto it; then a non-rigid
 //!    refinement of the template's surface onto the scan's.
 //! 3. `transfer`: the joints follow the fit, every scan vertex takes the weights of its closest
-//!    point on the fitted template, smoothed over the scan and normalised (4 influences).
+//!    point on the fitted template, smoothed over the scan and normalised (4 influences);
+//!    `landmarks` puts wrists and hips on the scan's own landmarks where the template's
+//!    proportions are not the person's.
 //!
 //! See `docs/rig.md`.
 
