@@ -342,16 +342,17 @@ fn place(morph: &Morph, x: &[f32; P], m: &Measurements) -> Result<(Model, f32)> 
             None => bail!("the MakeHuman rig lacks the tracker joint {name}"),
         }
     }
-    // Arm length: each arm (its skin weights) stretched along itself, about its shoulder.
-    let arm = x[9];
-    if arm != 1.0 {
-        let chains = [
-            ("l_shoulder", ["l_shoulder", "l_elbow", "l_wrist"]),
-            ("r_shoulder", ["r_shoulder", "r_elbow", "r_wrist"]),
-        ]
-        .map(|(s, c)| {
-            let chain = c.map(|n| rig.skeleton.find(n).unwrap_or(0) as u16);
-            (joints[joint_index(s)].x, chain)
+    // Arm length and shoulder breadth: each arm (its skin weights) stretched along itself about
+    // its shoulder, then moved out along X with it.
+    let (arm, shift) = (x[9], x[10]);
+    if arm != 1.0 || shift != 0.0 {
+        let chains = [("l", 1.0f32), ("r", -1.0)].map(|(side, sign)| {
+            let names = ["shoulder", "elbow", "wrist"].map(|n| format!("{side}_{n}"));
+            let chain = names
+                .each_ref()
+                .map(|n| rig.skeleton.find(n).unwrap_or(0) as u16);
+            let shoulder_x = joints[joint_index(&names[0])].x;
+            (sign, shoulder_x, chain, names.map(|n| joint_index(&n)))
         });
         let skin = &rig.skin;
         for (v, (js, ws)) in model
@@ -361,59 +362,23 @@ fn place(morph: &Morph, x: &[f32; P], m: &Measurements) -> Result<(Model, f32)> 
             .zip(skin.joints.iter().zip(&skin.weights))
         {
             let mut dx = 0.0;
-            for (shoulder_x, chain) in &chains {
+            for (sign, shoulder_x, chain, _) in &chains {
                 let w: f32 = js
                     .iter()
                     .zip(ws)
                     .filter(|(j, _)| chain.contains(j))
                     .map(|(_, w)| *w)
                     .sum();
-                dx += w * (arm - 1.0) * (v.x - shoulder_x);
+                dx += w * ((arm - 1.0) * (v.x - shoulder_x) + sign * shift);
             }
             v.x += dx;
         }
-        for (s, c) in [
-            ("l_shoulder", ["l_elbow", "l_wrist"]),
-            ("r_shoulder", ["r_elbow", "r_wrist"]),
-        ] {
-            let sx = joints[joint_index(s)].x;
-            for n in c {
-                let j = &mut joints[joint_index(n)];
-                j.x = sx + arm * (j.x - sx);
+        for (sign, shoulder_x, _, [shoulder, elbow, wrist]) in chains {
+            for j in [elbow, wrist] {
+                joints[j].x = shoulder_x + arm * (joints[j].x - shoulder_x);
             }
-        }
-    }
-    // Shoulder breadth: each arm (its skin weights, as above) moved out along X.
-    let shift = x[10];
-    if shift != 0.0 {
-        let chains = [
-            (1.0f32, ["l_shoulder", "l_elbow", "l_wrist"]),
-            (-1.0, ["r_shoulder", "r_elbow", "r_wrist"]),
-        ]
-        .map(|(side, c)| (side, c.map(|n| rig.skeleton.find(n).unwrap_or(0) as u16)));
-        let skin = &rig.skin;
-        for (v, (js, ws)) in model
-            .mesh
-            .positions
-            .iter_mut()
-            .zip(skin.joints.iter().zip(&skin.weights))
-        {
-            for (side, chain) in &chains {
-                let w: f32 = js
-                    .iter()
-                    .zip(ws)
-                    .filter(|(j, _)| chain.contains(j))
-                    .map(|(_, w)| *w)
-                    .sum();
-                v.x += side * w * shift;
-            }
-        }
-        for (side, c) in [
-            (1.0f32, ["l_shoulder", "l_elbow", "l_wrist"]),
-            (-1.0, ["r_shoulder", "r_elbow", "r_wrist"]),
-        ] {
-            for n in c {
-                joints[joint_index(n)].x += side * shift;
+            for j in [shoulder, elbow, wrist] {
+                joints[j].x += sign * shift;
             }
         }
     }
