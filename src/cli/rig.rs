@@ -83,9 +83,10 @@ pub fn run(args: &Args) -> Result<()> {
     );
     if r.knee_prior > 0.0 {
         println!(
-            "knees, ankles and wrists: {:.0}% of the way from the template's proportions to {} \
-             and {} of the height and to the wrist creases (the template's surface does not \
-             explain this body closely enough to trust its limb rules)",
+            "knees, ankles, wrists and hips: {:.0}% of the way from the template's proportions \
+             to {} and {} of the height, the wrist creases and the thighs' centres (the \
+             template's surface does not explain this body closely enough to trust its limb \
+             rules)",
             100.0 * r.knee_prior,
             crate::rig::transfer::KNEE_HEIGHT,
             crate::body::human::ANKLE_HEIGHT

@@ -7,10 +7,11 @@
 //! forearms. Every arm shows where its forearm ends: the girth falls along the forearm to the
 //! wrist and rises into the hand.
 
+use super::align::hull_perimeter;
 use super::transfer::JOINTS;
 use crate::body::human::joint_index;
 use crate::mesh::Mesh;
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Point2, Point3, Vector3};
 
 /// How far each way along the forearm's line the crease is looked for, as a fraction of the
 /// height (about 90 mm on a 1.8 m person; the carried wrists were at most 25 mm off).
@@ -26,17 +27,20 @@ const CREASE_RISE: f32 = 0.02;
 
 /// The wrist joint from the crease, along the forearm, fraction of the height (negative: before
 /// it). Measured with [`wrist_crease`] on the benchmark's exact surfaces: the built-in presets'
-/// wrists lie -0.0008 to 0.0025 of the height beyond their crease, MakeHuman bodies' 0.0017 to
+/// wrists lie -0.0009 to 0.0024 of the height beyond their crease, MakeHuman bodies' 0.0017 to
 /// 0.0023 before it; the value splits the two families' means (a wrist's centre lies about at
 /// its distal crease), at most 5 mm from either's wrists.
 pub const WRIST_BEYOND_CREASE: f32 = -0.0003;
 
-/// Slices of the profile, mm apart.
+/// Slices of the profile, mm apart, and the running mean's reach either way.
 const STEP_MM: f32 = 1.0;
+const SMOOTH_MM: f32 = 2.0;
 
-/// Girth (perimeter of the cross-section, mm) of the scan's body triangles (`use_tri`) cut by
-/// planes across the line `origin + s * dir`, for `s` from `-reach` to `reach` every
-/// `STEP_MM`, counting only the cut within `radius` of the line.
+/// Girth (mm: the convex hull's perimeter of the cross-section, a tape measure round it) of the
+/// scan's body triangles (`use_tri`) cut by planes across the line `origin + s * dir`, for `s`
+/// from `-reach` to `reach` every `STEP_MM`, counting only the cut within `radius` of the line.
+/// The hull and not the cut's own length: a scanner's rough surface lengthens the cut by tens
+/// of millimetres from one slice to the next (a 4-frames-a-view scan), not its hull.
 fn girth_profile(
     scan: &Mesh,
     use_tri: &[bool],
@@ -46,11 +50,18 @@ fn girth_profile(
     radius: f32,
 ) -> Vec<f32> {
     let n = (2.0 * reach / STEP_MM).floor() as usize + 1;
-    let mut girth = vec![0.0f32; n];
+    let mut cuts: Vec<Vec<Point2<f32>>> = vec![Vec::new(); n];
+    let across = if dir.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let u = dir.cross(&across).normalize();
+    let v = dir.cross(&u);
     let along = |p: &Point3<f32>| (p - origin).dot(dir);
     let off_line = |p: &Point3<f32>| {
-        let v = p - origin;
-        (v - dir * v.dot(dir)).norm()
+        let d = p - origin;
+        (d - dir * d.dot(dir)).norm()
     };
     for (t, _) in scan.triangles.iter().zip(use_tri).filter(|(_, u)| **u) {
         let p = t.map(|i| scan.positions[i as usize]);
@@ -61,27 +72,33 @@ fn girth_profile(
         }
         let first = (((lo + reach) / STEP_MM).ceil().max(0.0)) as usize;
         let last = (((hi + reach) / STEP_MM).floor() as usize).min(n - 1);
-        for (k, g) in girth.iter_mut().enumerate().take(last + 1).skip(first) {
+        for (k, cut) in cuts.iter_mut().enumerate().take(last + 1).skip(first) {
             let c = -reach + k as f32 * STEP_MM;
-            let mut cut = [Point3::origin(); 2];
-            let mut found = 0;
             for e in 0..3 {
                 let (a, b) = (e, (e + 1) % 3);
-                if (s[a] < c) != (s[b] < c) && found < 2 {
-                    let f = (c - s[a]) / (s[b] - s[a]);
-                    cut[found] = p[a] + (p[b] - p[a]) * f;
-                    found += 1;
-                }
-            }
-            if found == 2 {
-                let mid = Point3::from((cut[0].coords + cut[1].coords) * 0.5);
-                if off_line(&mid) < radius {
-                    *g += (cut[1] - cut[0]).norm();
+                if (s[a] < c) != (s[b] < c) {
+                    let q = p[a] + (p[b] - p[a]) * ((c - s[a]) / (s[b] - s[a]));
+                    if off_line(&q) < radius {
+                        let d = q - origin;
+                        cut.push(Point2::new(d.dot(&u), d.dot(&v)));
+                    }
                 }
             }
         }
     }
-    girth
+    let girth: Vec<f32> = cuts.iter().map(|c| hull_perimeter(c)).collect();
+    // A running mean over SMOOTH_MM either way; a gap (no cut) stays a gap.
+    let half = (SMOOTH_MM / STEP_MM).round() as usize;
+    (0..n)
+        .map(|k| {
+            let window = &girth[k.saturating_sub(half)..(k + half + 1).min(n)];
+            if window.iter().any(|&g| g <= 0.0) {
+                0.0
+            } else {
+                window.iter().sum::<f32>() / window.len() as f32
+            }
+        })
+        .collect()
 }
 
 /// Where the forearm ends: the signed distance (mm) along the elbow-to-wrist line from `wrist`
