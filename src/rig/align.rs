@@ -171,19 +171,38 @@ pub struct Measurements {
 
 /// Points where a plane `p[axis] = value` cuts the edges of the chosen triangles.
 pub(super) fn cut(mesh: &Mesh, use_tri: &[bool], axis: usize, value: f32) -> Vec<Point3<f32>> {
+    cut_segments(mesh, use_tri, axis, value)
+        .into_iter()
+        .flatten()
+        .collect()
+}
+
+/// The segments where a plane `p[axis] = value` cuts the chosen triangles: a triangle the plane
+/// crosses has exactly two edges whose ends lie on either side.
+pub(super) fn cut_segments(
+    mesh: &Mesh,
+    use_tri: &[bool],
+    axis: usize,
+    value: f32,
+) -> Vec<[Point3<f32>; 2]> {
     let mut out = Vec::new();
     for (t, &keep) in mesh.triangles.iter().zip(use_tri) {
         if !keep {
             continue;
         }
         let p = t.map(|i| mesh.positions[i as usize]);
+        let mut cut = [Point3::origin(); 2];
+        let mut found = 0;
         for k in 0..3 {
             let (a, b) = (p[k], p[(k + 1) % 3]);
             let (da, db) = (a[axis] - value, b[axis] - value);
-            if (da < 0.0) != (db < 0.0) {
-                let s = da / (da - db);
-                out.push(a + (b - a) * s);
+            if (da < 0.0) != (db < 0.0) && found < 2 {
+                cut[found] = a + (b - a) * (da / (da - db));
+                found += 1;
             }
+        }
+        if found == 2 {
+            out.push(cut);
         }
     }
     out

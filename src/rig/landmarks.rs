@@ -7,7 +7,7 @@
 //! forearms. Every arm shows where its forearm ends: the girth falls along the forearm to the
 //! wrist and rises into the hand.
 
-use super::align::hull_perimeter;
+use super::align::{cut_segments, hull_perimeter};
 use super::transfer::JOINTS;
 use crate::body::human::joint_index;
 use crate::mesh::Mesh;
@@ -174,28 +174,6 @@ const THIGH_CUT_BELOW_CROTCH: f32 = 0.02;
 pub const HIP_INSIDE_THIGH: f32 = 0.0087;
 pub const HIP_BEFORE_THIGH: f32 = 0.0012;
 
-/// Segments where the plane `p[axis] = value` cuts the chosen triangles.
-fn section(mesh: &Mesh, use_tri: &[bool], axis: usize, value: f32) -> Vec<[Point3<f32>; 2]> {
-    let mut out = Vec::new();
-    for (t, _) in mesh.triangles.iter().zip(use_tri).filter(|(_, u)| **u) {
-        let p = t.map(|i| mesh.positions[i as usize]);
-        let mut cut = [Point3::origin(); 2];
-        let mut found = 0;
-        for k in 0..3 {
-            let (a, b) = (p[k], p[(k + 1) % 3]);
-            let (da, db) = (a[axis] - value, b[axis] - value);
-            if (da < 0.0) != (db < 0.0) && found < 2 {
-                cut[found] = a + (b - a) * (da / (da - db));
-                found += 1;
-            }
-        }
-        if found == 2 {
-            out.push(cut);
-        }
-    }
-    out
-}
-
 /// Moves each hip across (X) and in depth (Z) `weight` of the way from where the fit carried it
 /// to [`HIP_INSIDE_THIGH`] and [`HIP_BEFORE_THIGH`] from the centre of its thigh, cut
 /// [`THIGH_CUT_BELOW_CROTCH`] below `crotch_y_mm`. A thigh whose cut is empty, or does not
@@ -214,7 +192,7 @@ pub fn hips_from_thighs(
         return (out, missed);
     }
     let mid_x = joints[joint_index("pelvis")].x;
-    let segments = section(
+    let segments = cut_segments(
         scan,
         use_tri,
         1,

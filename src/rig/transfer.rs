@@ -560,16 +560,30 @@ pub fn ankles_to_height(
     height_mm: f32,
     weight: f32,
 ) -> [Point3<f32>; JOINTS] {
+    let want = floor_y_mm + crate::body::human::ANKLE_HEIGHT * height_mm;
+    // Along the shin: from the ankle towards the knee.
+    let lines = [
+        ["l_ankle", "l_knee", "l_ankle"],
+        ["r_ankle", "r_knee", "r_ankle"],
+    ];
+    slide_legs_to_height(joints, lines, want, weight)
+}
+
+/// Each `[joint, from, to]` of `lines` slid along `from - to` by [`slide_to_height`]; a line
+/// that does not stand keeps its joint. Nothing moves at `weight` 0.
+fn slide_legs_to_height(
+    joints: &[Point3<f32>; JOINTS],
+    lines: [[&str; 3]; 2],
+    want_y: f32,
+    weight: f32,
+) -> [Point3<f32>; JOINTS] {
     let mut out = *joints;
     if weight <= 0.0 {
         return out;
     }
-    let want = floor_y_mm + crate::body::human::ANKLE_HEIGHT * height_mm;
-    for [knee, ankle] in [["l_knee", "l_ankle"], ["r_knee", "r_ankle"]].map(|n| n.map(joint_index))
-    {
-        let shin = joints[knee] - joints[ankle];
-        if let Some(p) = slide_to_height(joints[ankle], shin, want, weight) {
-            out[ankle] = p;
+    for [joint, from, to] in lines.map(|names| names.map(joint_index)) {
+        if let Some(p) = slide_to_height(joints[joint], joints[from] - joints[to], want_y, weight) {
+            out[joint] = p;
         }
     }
     out
@@ -598,23 +612,12 @@ pub fn knees_to_height(
     height_mm: f32,
     weight: f32,
 ) -> [Point3<f32>; JOINTS] {
-    let mut out = *joints;
-    if weight <= 0.0 {
-        return out;
-    }
     let want = floor_y_mm + KNEE_HEIGHT * height_mm;
-    for [hip, knee, ankle] in [
-        ["l_hip", "l_knee", "l_ankle"],
-        ["r_hip", "r_knee", "r_ankle"],
-    ]
-    .map(|names| names.map(joint_index))
-    {
-        // A leg that does not stand keeps its knee.
-        if let Some(p) = slide_to_height(joints[knee], joints[hip] - joints[ankle], want, weight) {
-            out[knee] = p;
-        }
-    }
-    out
+    let lines = [
+        ["l_knee", "l_hip", "l_ankle"],
+        ["r_knee", "r_hip", "r_ankle"],
+    ];
+    slide_legs_to_height(joints, lines, want, weight)
 }
 
 #[cfg(test)]
