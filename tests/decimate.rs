@@ -1069,18 +1069,20 @@ fn skinning_survives_decimation_of_the_builtin_body() {
         f.worst_vertex_mm(),
         f.rest.max_mm
     );
-    // No limb tears away: the posed surfaces stay within a small multiple of the rest figure.
-    // (Not within it: 1200 flat triangles cannot bend at a shoulder turned by 4 radians the way
-    // 16000 do; docs/decimate.md has the figures.)
+    // No limb tears away: the posed surfaces stay within a small multiple of the rest figure
+    // (1.30 times with the merges costed in the poses, 1.72 with the per-vertex pose quadrics
+    // alone). Not within it: 1200 flat triangles cannot bend at a shoulder turned by 4
+    // radians the way 16000 do; docs/decimate.md has the figures.
     assert!(
-        f.posed_mean_mm() < 3.0 * f.rest.mean_mm && f.worst_posed_mean_mm() < 4.0 * f.rest.mean_mm,
+        f.posed_mean_mm() < 1.6 * f.rest.mean_mm && f.worst_posed_mean_mm() < 2.0 * f.rest.mean_mm,
         "posed mean {} mm (worst {}) against {} mm at rest",
         f.posed_mean_mm(),
         f.worst_posed_mean_mm(),
         f.rest.mean_mm
     );
+    // And near what a mesh made for each pose alone gets (1.48 times; 1.72 before).
     assert!(
-        f.posed_mean_mm() < 2.5 * f.direct_mean_mm(),
+        f.posed_mean_mm() < 1.8 * f.direct_mean_mm(),
         "skinned {} mm against {} mm decimating each pose",
         f.posed_mean_mm(),
         f.direct_mean_mm()

@@ -121,6 +121,89 @@ impl Skinner {
     }
 }
 
+/// One pose's bone transforms as dual quaternions in f64, acting on positions relative to a
+/// centre: for costing many blends of influences against one pose (the decimator prices merged
+/// vertices with them), where `Skinner` skins whole meshes in f32.
+#[derive(Debug, Clone)]
+pub struct PosedBones {
+    /// Per bone: real part `[w, x, y, z]`, then the dual part.
+    duals: Vec<[f64; 8]>,
+}
+
+impl PosedBones {
+    /// The bones of `rig` under joint `globals` (posed global transforms, one per joint), as
+    /// maps from `p - centre` at rest to `p' - centre` posed.
+    pub fn new(rig: &Rig, globals: &[Matrix4<f32>], centre: Vector3<f64>) -> Self {
+        let duals = globals
+            .iter()
+            .zip(&rig.inverse_bind)
+            .map(|(g, ib)| {
+                let m = (g * ib).cast::<f64>();
+                let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+                let rot =
+                    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+                let t = r * centre + m.fixed_view::<3, 1>(0, 3) - centre;
+                let q = *rot.quaternion();
+                let d = Quaternion::from_imag(t) * q * 0.5;
+                [q.w, q.i, q.j, q.k, d.w, d.i, d.j, d.k]
+            })
+            .collect();
+        PosedBones { duals }
+    }
+
+    /// The rigid map `(rotation, translation)` that dual-quaternion skinning gives these
+    /// influences, as `Skinner` blends them.
+    pub fn transform(
+        &self,
+        js: &[u16; MAX_INFLUENCES],
+        ws: &[f32; MAX_INFLUENCES],
+    ) -> ([[f64; 3]; 3], [f64; 3]) {
+        let pivot = &self.duals[js[0] as usize];
+        let mut b = [0.0f64; 8];
+        for k in 0..MAX_INFLUENCES {
+            if ws[k] <= 0.0 {
+                continue;
+            }
+            let d = &self.duals[js[k] as usize];
+            let dot = d[0] * pivot[0] + d[1] * pivot[1] + d[2] * pivot[2] + d[3] * pivot[3];
+            let w = if dot < 0.0 {
+                -f64::from(ws[k])
+            } else {
+                f64::from(ws[k])
+            };
+            for i in 0..8 {
+                b[i] += d[i] * w;
+            }
+        }
+        let n = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2] + b[3] * b[3]).sqrt();
+        let [w, x, y, z, d0, dx, dy, dz] = b.map(|v| v / n);
+        let r = [
+            [
+                1.0 - 2.0 * (y * y + z * z),
+                2.0 * (x * y - w * z),
+                2.0 * (x * z + w * y),
+            ],
+            [
+                2.0 * (x * y + w * z),
+                1.0 - 2.0 * (x * x + z * z),
+                2.0 * (y * z - w * x),
+            ],
+            [
+                2.0 * (x * z - w * y),
+                2.0 * (y * z + w * x),
+                1.0 - 2.0 * (x * x + y * y),
+            ],
+        ];
+        // 2 vec(dual * conj(real)).
+        let t = [
+            2.0 * (-d0 * x + w * dx + (y * dz - z * dy)),
+            2.0 * (-d0 * y + w * dy + (z * dx - x * dz)),
+            2.0 * (-d0 * z + w * dz + (x * dy - y * dx)),
+        ];
+        (r, t)
+    }
+}
+
 fn blend_dual(
     duals: &[DualQuat],
     js: &[u16; MAX_INFLUENCES],
@@ -179,6 +262,40 @@ impl Blended {
 mod tests {
     use super::*;
     use crate::body::human::{Pose, PoseMap};
+
+    #[test]
+    fn posed_bones_blend_as_the_skinner_does() {
+        let body = crate::body::builtin::by_name("F1").unwrap();
+        let rig = body.rig.as_ref().unwrap();
+        let map = PoseMap::new(&rig.skeleton).unwrap();
+        let mut pose = Pose::rest(Vector3::new(5.0, -20.0, 2500.0), UnitQuaternion::identity());
+        for (i, a) in pose.angles.iter_mut().enumerate() {
+            *a = 0.6 * ((i as f32) * 2.3).cos();
+        }
+        let mut globals = Vec::new();
+        map.globals_into(&rig.skeleton, &pose, &mut globals);
+        let centre = Vector3::new(12.0, 900.0, -30.0);
+        let bones = PosedBones::new(rig, &globals, centre);
+        let mut posed = Vec::new();
+        Skinner::new().skin(
+            rig,
+            &body.mesh.positions,
+            &globals,
+            Blend::DualQuaternion,
+            &mut posed,
+        );
+        let mut worst = 0.0f64;
+        for v in (0..body.mesh.positions.len()).step_by(13) {
+            let (r, t) = bones.transform(&rig.skin.joints[v], &rig.skin.weights[v]);
+            let p = body.mesh.positions[v].cast::<f64>().coords - centre;
+            for i in 0..3 {
+                let mapped = r[i][0] * p.x + r[i][1] * p.y + r[i][2] * p.z + t[i] + centre[i];
+                worst = worst.max((mapped - f64::from(posed[v][i])).abs());
+            }
+        }
+        // f32 skinning of positions about 1 m out: within a few hundredths of a millimetre.
+        assert!(worst < 0.02, "{worst} mm");
+    }
 
     #[test]
     fn vertex_transforms_move_the_rest_vertices_where_skinning_does() {

@@ -50,7 +50,9 @@ pub struct Args {
     /// keeps its shape where it bends (0: the rest pose only).
     #[arg(long, default_value_t = Options::default().pose_samples, value_name = "N")]
     pub poses: usize,
-    /// Weight of the sample poses' error, all together, against the rest pose's.
+    /// Weight of the sample poses' error, all together, against the rest pose's: the final
+    /// phase's merges pay it in full (each merged vertex posed with its blended weights), the
+    /// first phase's per-vertex quadrics a quarter of it.
     #[arg(long, default_value_t = Options::default().pose_weight, value_name = "W")]
     pub pose_weight: f32,
     /// Collapse strictly cheapest first throughout (large inputs otherwise go most of the way

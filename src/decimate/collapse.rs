@@ -101,13 +101,17 @@ struct Entry(u128);
 
 impl Entry {
     fn new(cost: f64, a: u32, b: u32, time: u32) -> Self {
-        Self::with_flag(cost, a, b, time, false)
+        Self::with_flags(cost, a, b, time, false, false)
     }
 
     /// The lowest bit of the cost marks an entry whose cost already includes the quality
-    /// penalty (see `Work::run`); it moves the cost by one part in 2^23 at most.
-    fn with_flag(cost: f64, a: u32, b: u32, time: u32, penalised: bool) -> Self {
-        let bits = ((cost.max(0.0) as f32).to_bits() & !1) | u32::from(penalised);
+    /// penalty (see `Work::run`), the next one an entry whose cost includes the sample poses'
+    /// merge term (`Work::pose`; without it the cost is a lower bound); together they move the
+    /// cost by three parts in 2^23 at most.
+    fn with_flags(cost: f64, a: u32, b: u32, time: u32, penalised: bool, posed: bool) -> Self {
+        let bits = ((cost.max(0.0) as f32).to_bits() & !3)
+            | u32::from(penalised)
+            | (u32::from(posed) << 1);
         let key = (u128::from(bits) << 96)
             | (u128::from(a) << 64)
             | (u128::from(b) << 32)
@@ -129,6 +133,10 @@ impl Entry {
 
     fn penalised(&self) -> bool {
         (!self.0 >> 96) & 1 == 1
+    }
+
+    fn posed(&self) -> bool {
+        (!self.0 >> 97) & 1 == 1
     }
 
     fn cost(&self) -> f64 {
@@ -372,6 +380,8 @@ pub(super) struct Work {
     /// Every collapse in order: `b` merged into `a`, placed at parameter `t` from `a` to `b`.
     pub(super) log: Vec<(u32, u32, f32)>,
     scratch: [Vec<u32>; 2],
+    /// The sample poses' error, costed at each merge (rigged input, the joined phase).
+    pub(super) pose: Option<super::pose::PoseTerm>,
 }
 
 pub(super) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -520,6 +530,16 @@ pub(super) fn blend_skin(
     (j, w)
 }
 
+/// Every vertex's owner after the logged collapses (of `n` vertices): the survivor of its
+/// chain of merges.
+pub(super) fn owners(n: usize, log: &[(u32, u32, f32)]) -> Vec<u32> {
+    let mut owner: Vec<u32> = (0..n as u32).collect();
+    for &(a, b, _) in log.iter().rev() {
+        owner[b as usize] = owner[a as usize];
+    }
+    owner
+}
+
 /// Applies the logged collapses to the attributes, in order, one attribute per thread: each
 /// surviving vertex ends with the blend its collapses made.
 pub(super) fn replay(log: &[(u32, u32, f32)], attrs: &mut Attributes) {
@@ -619,6 +639,7 @@ impl Work {
             live_tris,
             log: Vec::new(),
             scratch: [Vec::with_capacity(64), Vec::with_capacity(64)],
+            pose: None,
         }
     }
 
@@ -758,9 +779,14 @@ impl Work {
     /// normalised by the area behind it (mm^2: a mean squared distance, so that a small part
     /// such as a finger costs as much to flatten as a large one), the position and its parameter
     /// along the edge.
+    /// With `posed`, the sample poses' merge term (`Work::pose`) is included when there is one;
+    /// without, the error is a lower bound of that.
     #[inline]
-    fn evaluate(&self, a: u32, b: u32) -> (f64, [f64; 3], f64) {
-        let q = self.quad[a as usize] + self.quad[b as usize];
+    fn evaluate(&self, a: u32, b: u32, posed: bool) -> (f64, [f64; 3], f64) {
+        let mut q = self.quad[a as usize] + self.quad[b as usize];
+        if let (Some(pose), true) = (&self.pose, posed) {
+            q += pose.merged(a, b);
+        }
         let (pa, pb) = (self.pos[a as usize], self.pos[b as usize]);
         let edge = sub(pb, pa);
         let len2 = dot(edge, edge);
@@ -798,7 +824,8 @@ impl Work {
 
     fn entry(&self, a: u32, b: u32) -> Entry {
         let (a, b) = if a < b { (a, b) } else { (b, a) };
-        Entry::new(self.evaluate(a, b).0, a, b, self.clock)
+        // The poses' term waits until the entry comes up (`run_from`).
+        Entry::new(self.evaluate(a, b, false).0, a, b, self.clock)
     }
 
     /// Every live edge between movable vertices, once.
@@ -1015,6 +1042,9 @@ impl Work {
         let qb = self.quad[bu];
         self.quad[au] += qb;
         self.pos[au] = p;
+        if let Some(pose) = &mut self.pose {
+            pose.merge(a, b, t as f32);
+        }
         self.log.push((a, b, t as f32));
     }
 
@@ -1075,6 +1105,7 @@ impl Work {
         max_error_sq: Option<f64>,
         attrs: &mut Attributes,
         in_passes: bool,
+        pose: Option<&super::pose::PoseInput>,
     ) -> Outcome {
         let live = self.live_tris;
         let (num, den) = if in_passes {
@@ -1088,11 +1119,30 @@ impl Work {
             replay(&w.log, attrs);
             out
         };
+        let with_pose = |w: &mut Work, attrs: &Attributes, log: &[(u32, u32, f32)]| {
+            // The weights as the collapses so far left them.
+            if let (Some(input), Some(skin)) = (pose, attrs.skin.as_ref()) {
+                let mut now = Attributes {
+                    skin: Some(skin.clone()),
+                    ..Attributes::default()
+                };
+                replay(log, &mut now);
+                w.pose = Some(super::pose::PoseTerm::build(
+                    &input.posed,
+                    input.tris,
+                    &owners(w.pos.len(), log),
+                    now.skin.as_ref().unwrap_or(skin),
+                    input.weight,
+                ));
+            }
+        };
         if live < SPLIT_MIN_TRIANGLES || keep >= live / 2 {
+            with_pose(self, attrs, &[]);
             return whole(self, attrs);
         }
         let n = self.pos.len();
         let Some(side) = self.halves() else {
+            with_pose(self, attrs, &[]);
             return whole(self, attrs);
         };
         // Per half: its triangles (ids here), and its vertices (ids here) in order.
@@ -1200,6 +1250,7 @@ impl Work {
         self.log = log;
         // Whole again: on to the target (at once when a half already stopped on the error).
         let halves_log = std::mem::take(&mut self.log);
+        with_pose(self, attrs, &halves_log);
         let rest = if out.stopped_by_error {
             replay(&halves_log, attrs);
             Outcome {
@@ -1302,7 +1353,7 @@ impl Work {
                 if let Some(&(na, nb)) = chosen.get(i + 4) {
                     self.prefetch_edge(na, nb);
                 }
-                let (cost, p, t) = self.evaluate(a, b);
+                let (cost, p, t) = self.evaluate(a, b, true);
                 if max_error_sq.is_some_and(|m| cost > m) {
                     continue;
                 }
@@ -1383,7 +1434,16 @@ impl Work {
                 continue;
             }
             let (a, b) = (e.a(), e.b());
-            let (cost, p, t) = self.evaluate(a, b);
+            let (cost, p, t) = self.evaluate(a, b, true);
+            // Queued at a lower bound (rest pose only): with the poses' term the edge may no
+            // longer be the cheapest, and then waits for its turn at its full cost.
+            if self.pose.is_some() && !e.posed() {
+                let full = Entry::with_flags(cost, a, b, self.clock, false, true);
+                if full < queue.threshold || queue.heap.peek().is_some_and(|&next| next > full) {
+                    queue.push(full);
+                    continue;
+                }
+            }
             if max_error_sq.is_some_and(|m| cost > m) {
                 out.stopped_by_error = true;
                 break;
@@ -1417,7 +1477,7 @@ impl Work {
                 let penalised = cost * QUALITY_PENALTY / min_q.max(MIN_QUALITY);
                 // Stamped now: still valid (neither end changed since it was queued), and
                 // its checks hold while neither neighbourhood changes (see `recheck`).
-                queue.push(Entry::with_flag(penalised, a, b, self.clock, true));
+                queue.push(Entry::with_flags(penalised, a, b, self.clock, true, true));
                 continue;
             }
             self.apply(a, b, p, t);

@@ -24,6 +24,11 @@ use anyhow::{Context, Result, bail};
 use collapse::{Attributes, Work};
 use nalgebra::{Point3, Vector3};
 
+/// The share of `Options::pose_weight` that the per-vertex pose quadrics of the first phase
+/// get (`pose::pose_quadrics`); the joined phase costs each merge in the poses at the full
+/// weight (`pose::PoseTerm`).
+const OWN_POSE_SHARE: f64 = 0.25;
+
 /// Largest input `simplify` takes (the working mesh indexes its face lists in 32 bits).
 pub const MAX_TRIANGLES: usize = 1 << 28;
 
@@ -46,12 +51,15 @@ pub struct Options {
     /// Weight of the planes that hold boundary edges in place, relative to the surface planes
     /// (times the edge length squared, so it is scale free).
     pub boundary_weight: f32,
-    /// Sample poses that a rigged model's quadrics also measure the error in (0: the rest pose
-    /// only); see [`pose`]. Measured on the 200k-triangle body at 2000 (docs/decimate.md): 8
-    /// poses at weight 0.5 took the posed error from 1.95 to 1.42 mm; 16 poses or weights
-    /// 0.25-3 did no better.
+    /// Sample poses that a rigged model's collapses also measure the error in (0: the rest
+    /// pose only); see [`pose`]. Measured on the 200k-triangle body at 2000 (docs/decimate.md):
+    /// the per-vertex quadrics alone took the posed error from 1.95 to 1.37 mm, the merges
+    /// costed in the poses to 1.13 mm; 16 poses did no better than 8.
     pub pose_samples: usize,
-    /// Weight of the sample poses' quadrics, all together, against the rest pose's.
+    /// Weight of the sample poses, all together, against the rest pose's: the joined phase's
+    /// merges pay it in full, the first phase's per-vertex quadrics `OWN_POSE_SHARE` of it
+    /// (measured at 2000 triangles: 0.5-4 within 3% of each other on the posed error, the rest
+    /// error rising with it).
     pub pose_weight: f32,
     /// Every collapse strictly cheapest first, and two rounds of the final fit after a light
     /// decimation: the order this module had before its bulk went in passes (10-15% slower on
@@ -68,7 +76,7 @@ impl Default for Options {
             max_error_mm: None,
             boundary_weight: 1000.0,
             pose_samples: 8,
-            pose_weight: 0.5,
+            pose_weight: 2.0,
             strict_order: false,
         }
     }
@@ -196,6 +204,7 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
         ));
     }
 
+    let mut pose_input = None;
     if let (Some(rig), true) = (model.rig.as_ref(), options.pose_samples > 0) {
         let pw = f64::from(options.pose_weight);
         if !(pw.is_finite() && pw >= 0.0) {
@@ -203,10 +212,15 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
         }
         let poses = pose::sample_poses(options.pose_samples);
         match pose::pose_quadrics(rig, &mesh.positions, centre, &input_tris, &poses) {
-            Ok(extra) => {
+            Ok((extra, posed)) => {
                 for (q, e) in work.quad.iter_mut().zip(extra) {
-                    *q += e.scaled(pw);
+                    *q += e.scaled(pw * OWN_POSE_SHARE);
                 }
+                pose_input = Some(pose::PoseInput {
+                    posed,
+                    tris: &input_tris,
+                    weight: pw,
+                });
             }
             Err(e) => report.notes.push(format!(
                 "quadrics measure the rest pose only: the rig cannot be posed ({e:#})"
@@ -227,18 +241,20 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
             .as_ref()
             .map(|r| (r.skin.joints.clone(), r.skin.weights.clone())),
     };
-    let outcome = work.run_split(target, max_error_sq, &mut attrs, !options.strict_order);
+    let outcome = work.run_split(
+        target,
+        max_error_sq,
+        &mut attrs,
+        !options.strict_order,
+        pose_input.as_ref(),
+    );
     report.collapses = outcome.collapses;
     report.max_error_mm = outcome.max_error_sq.sqrt() as f32;
     report.rejected_flips = outcome.rejected_flips;
     report.rejected_topology = outcome.rejected_topology;
     report.output_triangles = work.live_tris;
     if outcome.collapses > 0 {
-        // Every input vertex's final owner: the survivor of its chain of collapses.
-        let mut owner: Vec<u32> = (0..work.vertex_count() as u32).collect();
-        for &(a, b, _) in work.log.iter().rev() {
-            owner[b as usize] = owner[a as usize];
-        }
+        let owner = collapse::owners(work.vertex_count(), &work.log);
         let live: Vec<[u32; 3]> = work
             .tris
             .iter()
