@@ -100,18 +100,28 @@ pub(super) struct Outcome {
 struct Entry(u128);
 
 impl Entry {
+    #[cfg(test)]
     fn new(cost: f64, a: u32, b: u32, time: u32) -> Self {
-        Self::with_flags(cost, a, b, time, false, false)
+        Self::with_flags(cost, a, b, time, false, None)
     }
 
     /// The lowest bit of the cost marks an entry whose cost already includes the quality
-    /// penalty (see `Work::run`), the next one an entry whose cost includes the sample poses'
-    /// merge term (`Work::pose`; without it the cost is a lower bound); together they move the
-    /// cost by three parts in 2^23 at most.
-    fn with_flags(cost: f64, a: u32, b: u32, time: u32, penalised: bool, posed: bool) -> Self {
-        let bits = ((cost.max(0.0) as f32).to_bits() & !3)
-            | u32::from(penalised)
-            | (u32::from(posed) << 1);
+    /// penalty (see `Work::run`); it moves the cost by one part in 2^23 at most. With a pose
+    /// term (`Work::pose`), the next bit marks an entry whose cost includes it (without, the
+    /// cost is a lower bound); `None` leaves that bit to the cost, as it was before there was
+    /// a pose term, so that unrigged input decimates as it did.
+    fn with_flags(
+        cost: f64,
+        a: u32,
+        b: u32,
+        time: u32,
+        penalised: bool,
+        posed: Option<bool>,
+    ) -> Self {
+        let mut bits = ((cost.max(0.0) as f32).to_bits() & !1) | u32::from(penalised);
+        if let Some(posed) = posed {
+            bits = (bits & !2) | (u32::from(posed) << 1);
+        }
         let key = (u128::from(bits) << 96)
             | (u128::from(a) << 64)
             | (u128::from(b) << 32)
@@ -825,7 +835,8 @@ impl Work {
     fn entry(&self, a: u32, b: u32) -> Entry {
         let (a, b) = if a < b { (a, b) } else { (b, a) };
         // The poses' term waits until the entry comes up (`run_from`).
-        Entry::new(self.evaluate(a, b, false).0, a, b, self.clock)
+        let posed = self.pose.as_ref().map(|_| false);
+        Entry::with_flags(self.evaluate(a, b, false).0, a, b, self.clock, false, posed)
     }
 
     /// Every live edge between movable vertices, once.
@@ -1438,7 +1449,7 @@ impl Work {
             // Queued at a lower bound (rest pose only): with the poses' term the edge may no
             // longer be the cheapest, and then waits for its turn at its full cost.
             if self.pose.is_some() && !e.posed() {
-                let full = Entry::with_flags(cost, a, b, self.clock, false, true);
+                let full = Entry::with_flags(cost, a, b, self.clock, false, Some(true));
                 if full < queue.threshold || queue.heap.peek().is_some_and(|&next| next > full) {
                     queue.push(full);
                     continue;
@@ -1477,7 +1488,8 @@ impl Work {
                 let penalised = cost * QUALITY_PENALTY / min_q.max(MIN_QUALITY);
                 // Stamped now: still valid (neither end changed since it was queued), and
                 // its checks hold while neither neighbourhood changes (see `recheck`).
-                queue.push(Entry::with_flags(penalised, a, b, self.clock, true, true));
+                let posed = self.pose.as_ref().map(|_| true);
+                queue.push(Entry::with_flags(penalised, a, b, self.clock, true, posed));
                 continue;
             }
             self.apply(a, b, p, t);
