@@ -393,10 +393,19 @@ def build_report(inputs, command, load):
             checks.append((label, n, miss))
             s = o.get("skinning")
             if s:
+                peer = "-"
+                if s.get("peer_posed_mean_mm") is not None:
+                    peer = (f"{fmt(s['peer_rest_mean_mm'])} / {fmt(s['peer_posed_mean_mm'])} "
+                            f"({fmt(s['peer_worst_posed_mean_mm'])}) | "
+                            f"{s['posed_mean_mm'] / s['peer_posed_mean_mm']:.2f}")
+                else:
+                    peer = "- | -"
                 skin_lines.append(
                     f"| {label} | {n} | {fmt(s['rest_mean_mm'])} | {fmt(s['posed_mean_mm'])} "
-                    f"({fmt(s['worst_posed_mean_mm'])}) | {fmt(s['worst_posed_max_mm'], 1)} | "
-                    f"{fmt(s['worst_vertex_mm'], 1)} | {fmt(s['direct_mean_mm'])} | "
+                    f"({fmt(s['worst_posed_mean_mm'])}) | "
+                    f"{s['posed_mean_mm'] / s['rest_mean_mm']:.2f} | "
+                    f"{fmt(s['worst_posed_max_mm'], 1)} | "
+                    f"{fmt(s['worst_vertex_mm'], 1)} | {fmt(s['direct_mean_mm'])} | {peer} | "
                     f"{s['weights_max_sum_error']:.1e} |"
                 )
     speed = []
@@ -488,17 +497,23 @@ def run_report(args):
         out.append("")
         out.append(
             "Skinning (`bench_skinning`): the rigged decimation (from the `.tri` input; its "
-            "quadrics also weigh 8 sample poses of another seed, `avatar decimate --poses`) and the "
-            "full model posed with the same 20 seeded poses (every angle uniform within its "
+            "collapses also weigh 8 sample poses of another seed, `avatar decimate --poses`) and "
+            "the full model posed with the same 20 seeded poses (every angle uniform within its "
             "Table 5.1 limits, dual-quaternion skinning), symmetric Hausdorff distance between "
-            "the posed surfaces (mean over the poses, worst pose in brackets), the largest "
-            "distance of a posed decimated vertex to the posed full surface, and for scale the "
-            "mean distance of each posed full mesh to its own decimation to the same count:"
+            "the posed surfaces (mean over the poses, worst pose in brackets), posed over rest "
+            "mean, the largest distance of a posed decimated vertex to the posed full surface, "
+            "for scale the mean distance of each posed full mesh to its own decimation to the "
+            "same count, and the peer: MeshLab's output at the same count (from the PLY, which "
+            "has no weights) with each vertex's weights read off the full model's surface at its "
+            "closest point, posed the same way (rest / posed mean, worst pose), and our posed "
+            "mean over its:"
         )
         out.append("")
-        out.append("| input | target | rest mean (mm) | posed mean (worst) (mm) | posed max (mm) "
-                   "| vertex max (mm) | posed, decimated directly (mm) | weight sum error |")
-        out.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
+        out.append("| input | target | rest mean (mm) | posed mean (worst) (mm) | posed / rest "
+                   "| posed max (mm) | vertex max (mm) | posed, decimated directly (mm) "
+                   "| MeshLab + closest-point weights: rest / posed (worst) (mm) "
+                   "| posed ours / MeshLab | weight sum error |")
+        out.append("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         out.extend(skin_lines)
     out.append("")
     out.append("For its skinning rows the scanner's output is rigged first (`avatar rig scan.ply "

@@ -948,6 +948,49 @@ fn posed(model: &Model, pose: &avatar::body::human::Pose) -> Mesh {
     }
 }
 
+/// `mesh` with `full`'s rig, each vertex's weights read off `full`'s surface at its closest
+/// point (barycentric over the closest triangle, merged by joint, the four strongest kept).
+fn rigged_by_closest_point(full: &Model, mesh: Mesh) -> Model {
+    use avatar::rig::transfer::TriangleIndex;
+    use rayon::prelude::*;
+    let rig = full.rig.as_ref().expect("a rigged model");
+    let index = TriangleIndex::new(&full.mesh.positions, &full.mesh.triangles);
+    let skin: Vec<([u16; 4], [f32; 4])> = mesh
+        .positions
+        .par_iter()
+        .map(|p| {
+            let hit = index.closest(p).unwrap();
+            let mut acc: Vec<(u16, f32)> = Vec::new();
+            for (k, &v) in index.triangle(hit.triangle).iter().enumerate() {
+                let (js, ws) = (rig.skin.joints[v as usize], rig.skin.weights[v as usize]);
+                for (&j, &w) in js.iter().zip(&ws).filter(|(_, w)| **w > 0.0) {
+                    match acc.iter_mut().find(|(i, _)| *i == j) {
+                        Some(e) => e.1 += w * hit.bary[k],
+                        None => acc.push((j, w * hit.bary[k])),
+                    }
+                }
+            }
+            acc.sort_by(|x, y| y.1.total_cmp(&x.1).then(x.0.cmp(&y.0)));
+            acc.truncate(4);
+            let total: f32 = acc.iter().map(|e| e.1).sum();
+            let (mut j, mut w) = ([0u16; 4], [0f32; 4]);
+            for (k, e) in acc.iter().enumerate() {
+                (j[k], w[k]) = (e.0, e.1 / total);
+            }
+            (j, w)
+        })
+        .collect();
+    let (joints, weights) = skin.into_iter().unzip();
+    Model {
+        mesh,
+        rig: Some(Rig {
+            skeleton: rig.skeleton.clone(),
+            skin: SkinWeights { joints, weights },
+            inverse_bind: rig.inverse_bind.clone(),
+        }),
+    }
+}
+
 /// How a decimated model skins against the full one: symmetric Hausdorff distances at rest and
 /// per pose, how far the decimated vertices land from the posed full surface, and, for scale,
 /// the distance of the posed full surface to its own decimation to the same face count (the
@@ -1002,6 +1045,7 @@ fn skinning_figures(
     small: &Model,
     poses: &[avatar::body::human::Pose],
     samples: f64,
+    direct: bool,
 ) -> SkinningFigures {
     use avatar::mesh::distance::SurfaceIndex;
     let spacing = spacing_for(&full.mesh, samples);
@@ -1023,10 +1067,12 @@ fn skinning_figures(
         figures
             .vertex_max_mm
             .push(off.iter().fold(0.0f64, |m, &d| m.max(f64::from(d))));
-        let direct = simplify(&Model::unrigged(big.clone()), &target).unwrap().0;
-        figures
-            .direct_mean_mm
-            .push(hausdorff(&big, &direct.mesh, spacing).mean_mm);
+        if direct {
+            let direct = simplify(&Model::unrigged(big.clone()), &target).unwrap().0;
+            figures
+                .direct_mean_mm
+                .push(hausdorff(&big, &direct.mesh, spacing).mean_mm);
+        }
     }
     figures
 }
@@ -1048,7 +1094,7 @@ fn skinning_survives_decimation_of_the_builtin_body() {
         "{}",
         rig.skin.max_sum_error()
     );
-    let f = skinning_figures(&full, &small, &seeded_poses(20, 7), 5.0e3);
+    let f = skinning_figures(&full, &small, &seeded_poses(20, 7), 5.0e3, true);
     eprintln!(
         "M1 16k -> 1.2k: rest mean {:.3} max {:.2} mm; 20 poses: mean {:.3} (worst {:.3}), worst \
          max {:.2}, decimated vertices at most {:.2} mm off; the posed meshes decimated directly: \
@@ -1103,12 +1149,13 @@ fn pose_quadrics_keep_the_bends_of_a_rigged_body() {
         simplify(&full, &options).unwrap().0
     };
     let poses = seeded_poses(10, 11);
-    let rest_only = skinning_figures(&full, &decimate(0), &poses, 5.0e3);
+    let rest_only = skinning_figures(&full, &decimate(0), &poses, 5.0e3, false);
     let posed = skinning_figures(
         &full,
         &decimate(Options::default().pose_samples),
         &poses,
         5.0e3,
+        false,
     );
     eprintln!(
         "M1 16k -> 1.2k, 10 poses: posed mean {:.3} mm (rest {:.3}) with the rest pose's \
@@ -1208,13 +1255,30 @@ fn bench_skinning() {
     let mut results = Vec::new();
     let mut cache: HashMap<String, Model> = HashMap::new();
     for line in list.lines().filter(|l| !l.trim().is_empty()) {
-        let (f, d) = line.trim().split_once(' ').unwrap();
+        let fields: Vec<&str> = line.split_whitespace().collect();
+        let (f, d, peer) = (fields[0], fields[1], fields.get(2));
         let full = cache
             .entry(f.to_string())
             .or_insert_with(|| avatar::io::model::load(std::path::Path::new(f)).unwrap())
             .clone();
         let small = avatar::io::model::load(std::path::Path::new(d)).unwrap();
-        let fig = skinning_figures(&full, &small, &poses, 5.0e4);
+        let fig = skinning_figures(&full, &small, &poses, 5.0e4, true);
+        // The peer's decimation of the same input at the same count, its weights read off the
+        // full model's surface: what a simplifier that drops the weights gets back.
+        let peer_fig = peer.map(|p| {
+            let mesh = avatar::io::model::load(std::path::Path::new(p))
+                .unwrap()
+                .mesh;
+            let peer = rigged_by_closest_point(&full, mesh);
+            let fig = skinning_figures(&full, &peer, &poses, 5.0e4, false);
+            eprintln!(
+                "{p}, weights by closest point: rest {:.3} mm, posed {:.3} mm (worst {:.3})",
+                fig.rest.mean_mm,
+                fig.posed_mean_mm(),
+                fig.worst_posed_mean_mm()
+            );
+            fig
+        });
         let (full_to_small, small_to_full) = fig.posed_one_way_mm();
         eprintln!(
             "{d}: rest {:.3} mm (full -> decimated {:.3}, back {:.3}), posed {:.3} mm (worst \
@@ -1242,6 +1306,10 @@ fn bench_skinning() {
             "worst_vertex_mm": fig.worst_vertex_mm(),
             "direct_mean_mm": fig.direct_mean_mm(),
             "weights_max_sum_error": small.rig.as_ref().map(|r| r.skin.max_sum_error()),
+            "peer": peer,
+            "peer_rest_mean_mm": peer_fig.as_ref().map(|f| f.rest.mean_mm),
+            "peer_posed_mean_mm": peer_fig.as_ref().map(|f| f.posed_mean_mm()),
+            "peer_worst_posed_mean_mm": peer_fig.as_ref().map(|f| f.worst_posed_mean_mm()),
         }));
     }
     let text = serde_json::to_string_pretty(&results).unwrap();
