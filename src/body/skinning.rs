@@ -3,7 +3,9 @@
 
 use super::Rig;
 use super::skin::MAX_INFLUENCES;
-use nalgebra::{Matrix3, Matrix4, Point3, Quaternion, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Matrix3, Matrix4, Point3, Quaternion, RealField, Rotation3, UnitQuaternion, Vector3,
+};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Blend {
@@ -14,21 +16,22 @@ pub enum Blend {
 
 /// A rigid transform as a unit dual quaternion: real part the rotation, dual part half the
 /// translation times the rotation.
+/// Generic over the scalar: the skinner blends in f32, the decimator's costing in f64.
 #[derive(Debug, Clone, Copy)]
-struct DualQuat {
-    real: Quaternion<f32>,
-    dual: Quaternion<f32>,
+struct DualQuat<T: RealField + Copy = f32> {
+    real: Quaternion<T>,
+    dual: Quaternion<T>,
 }
 
-impl DualQuat {
-    fn from_matrix(m: &Matrix4<f32>) -> Self {
-        let r: Matrix3<f32> = m.fixed_view::<3, 3>(0, 0).into_owned();
+impl<T: RealField + Copy> DualQuat<T> {
+    fn from_matrix(m: &Matrix4<T>) -> Self {
+        let r: Matrix3<T> = m.fixed_view::<3, 3>(0, 0).into_owned();
         let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
         let t = Quaternion::from_imag(Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]));
         let real = *rot.quaternion();
         DualQuat {
             real,
-            dual: t * real * 0.5,
+            dual: t * real * nalgebra::convert::<f64, T>(0.5),
         }
     }
 }
@@ -126,8 +129,7 @@ impl Skinner {
 /// vertices with them), where `Skinner` skins whole meshes in f32.
 #[derive(Debug, Clone)]
 pub struct PosedBones {
-    /// Per bone: real part `[w, x, y, z]`, then the dual part.
-    duals: Vec<[f64; 8]>,
+    duals: Vec<DualQuat<f64>>,
 }
 
 impl PosedBones {
@@ -138,90 +140,51 @@ impl PosedBones {
             .iter()
             .zip(&rig.inverse_bind)
             .map(|(g, ib)| {
-                let m = (g * ib).cast::<f64>();
+                let mut m = (g * ib).cast::<f64>();
                 let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
-                let rot =
-                    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
                 let t = r * centre + m.fixed_view::<3, 1>(0, 3) - centre;
-                let q = *rot.quaternion();
-                let d = Quaternion::from_imag(t) * q * 0.5;
-                [q.w, q.i, q.j, q.k, d.w, d.i, d.j, d.k]
+                m.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+                DualQuat::from_matrix(&m)
             })
             .collect();
         PosedBones { duals }
     }
 
     /// The rigid map `(rotation, translation)` that dual-quaternion skinning gives these
-    /// influences, as `Skinner` blends them.
+    /// influences, blended as `Skinner` blends them.
     pub fn transform(
         &self,
         js: &[u16; MAX_INFLUENCES],
         ws: &[f32; MAX_INFLUENCES],
     ) -> ([[f64; 3]; 3], [f64; 3]) {
-        let pivot = &self.duals[js[0] as usize];
-        let mut b = [0.0f64; 8];
-        for k in 0..MAX_INFLUENCES {
-            if ws[k] <= 0.0 {
-                continue;
-            }
-            let d = &self.duals[js[k] as usize];
-            let dot = d[0] * pivot[0] + d[1] * pivot[1] + d[2] * pivot[2] + d[3] * pivot[3];
-            let w = if dot < 0.0 {
-                -f64::from(ws[k])
-            } else {
-                f64::from(ws[k])
-            };
-            for i in 0..8 {
-                b[i] += d[i] * w;
-            }
-        }
-        let n = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2] + b[3] * b[3]).sqrt();
-        let [w, x, y, z, d0, dx, dy, dz] = b.map(|v| v / n);
-        let r = [
-            [
-                1.0 - 2.0 * (y * y + z * z),
-                2.0 * (x * y - w * z),
-                2.0 * (x * z + w * y),
-            ],
-            [
-                2.0 * (x * y + w * z),
-                1.0 - 2.0 * (x * x + z * z),
-                2.0 * (y * z - w * x),
-            ],
-            [
-                2.0 * (x * z - w * y),
-                2.0 * (y * z + w * x),
-                1.0 - 2.0 * (x * x + y * y),
-            ],
-        ];
-        // 2 vec(dual * conj(real)).
-        let t = [
-            2.0 * (-d0 * x + w * dx + (y * dz - z * dy)),
-            2.0 * (-d0 * y + w * dy + (z * dx - x * dz)),
-            2.0 * (-d0 * z + w * dz + (x * dy - y * dx)),
-        ];
-        (r, t)
+        let (rot, t) = blend_dual(&self.duals, js, ws).rotation_translation();
+        let r = rot.to_rotation_matrix();
+        (
+            std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)])),
+            [t.x, t.y, t.z],
+        )
     }
 }
 
-fn blend_dual(
-    duals: &[DualQuat],
+fn blend_dual<T: RealField + Copy>(
+    duals: &[DualQuat<T>],
     js: &[u16; MAX_INFLUENCES],
     ws: &[f32; MAX_INFLUENCES],
-) -> Blended {
+) -> Blended<T> {
     let pivot = duals[js[0] as usize].real;
-    let mut real = Quaternion::new(0.0, 0.0, 0.0, 0.0);
-    let mut dual = Quaternion::new(0.0, 0.0, 0.0, 0.0);
+    let mut real = Quaternion::identity() * T::zero();
+    let mut dual = real;
     for k in 0..MAX_INFLUENCES {
         if ws[k] <= 0.0 {
             continue;
         }
         let d = duals[js[k] as usize];
         // Antipodal quaternions are the same rotation: blend on the pivot's hemisphere.
-        let w = if d.real.dot(&pivot) < 0.0 {
-            -ws[k]
+        let wk = nalgebra::convert::<f32, T>(ws[k]);
+        let w = if d.real.dot(&pivot) < T::zero() {
+            -wk
         } else {
-            ws[k]
+            wk
         };
         real += d.real * w;
         dual += d.dual * w;
@@ -233,18 +196,20 @@ fn blend_dual(
     }
 }
 
-struct Blended {
-    real: Quaternion<f32>,
-    dual: Quaternion<f32>,
+struct Blended<T: RealField + Copy = f32> {
+    real: Quaternion<T>,
+    dual: Quaternion<T>,
+}
+
+impl<T: RealField + Copy> Blended<T> {
+    fn rotation_translation(&self) -> (UnitQuaternion<T>, Vector3<T>) {
+        // Translation of a unit dual quaternion: 2 * dual * conj(real).
+        let t = (self.dual * self.real.conjugate()).imag() * nalgebra::convert::<f64, T>(2.0);
+        (UnitQuaternion::new_unchecked(self.real), t)
+    }
 }
 
 impl Blended {
-    fn rotation_translation(&self) -> (UnitQuaternion<f32>, Vector3<f32>) {
-        // Translation of a unit dual quaternion: 2 * dual * conj(real).
-        let t = (self.dual * self.real.conjugate()).imag() * 2.0;
-        (UnitQuaternion::new_unchecked(self.real), t)
-    }
-
     fn transform(&self, v: &Point3<f32>) -> Point3<f32> {
         let (rot, t) = self.rotation_translation();
         rot.transform_point(v) + t

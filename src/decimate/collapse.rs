@@ -1130,31 +1130,39 @@ impl Work {
             replay(&w.log, attrs);
             out
         };
-        let with_pose = |w: &mut Work, attrs: &Attributes, log: &[(u32, u32, f32)]| {
-            // The weights as the collapses so far left them.
-            if let (Some(input), Some(skin)) = (pose, attrs.skin.as_ref()) {
-                let mut now = Attributes {
-                    skin: Some(skin.clone()),
-                    ..Attributes::default()
-                };
-                replay(log, &mut now);
-                w.pose = Some(super::pose::PoseTerm::build(
-                    &input.posed,
-                    input.tris,
-                    &owners(w.pos.len(), log),
-                    now.skin.as_ref().unwrap_or(skin),
-                    input.weight,
-                ));
+        // The poses' term for what is left to do, after the collapses of `log`. It needs the
+        // weights as they left them, so it takes the skin out of `attrs` and returns it with
+        // `log` replayed onto it (the other attributes are replayed later).
+        let with_pose = |w: &mut Work, attrs: &mut Attributes, log: &[(u32, u32, f32)]| {
+            let input = pose?;
+            let skin = attrs.skin.take()?;
+            let mut now = Attributes {
+                skin: Some(skin),
+                ..Attributes::default()
+            };
+            replay(log, &mut now);
+            let skin = now.skin?;
+            w.pose = Some(super::pose::PoseTerm::build(
+                &input.posed,
+                input.tris,
+                &owners(w.pos.len(), log),
+                &skin,
+                input.weight,
+            ));
+            Some(skin)
+        };
+        let one_phase = |w: &mut Work, attrs: &mut Attributes| {
+            if let Some(skin) = with_pose(w, attrs, &[]) {
+                attrs.skin = Some(skin);
             }
+            whole(w, attrs)
         };
         if live < SPLIT_MIN_TRIANGLES || keep >= live / 2 {
-            with_pose(self, attrs, &[]);
-            return whole(self, attrs);
+            return one_phase(self, attrs);
         }
         let n = self.pos.len();
         let Some(side) = self.halves() else {
-            with_pose(self, attrs, &[]);
-            return whole(self, attrs);
+            return one_phase(self, attrs);
         };
         // Per half: its triangles (ids here), and its vertices (ids here) in order.
         let mut faces: [Vec<u32>; 2] = [Vec::new(), Vec::new()];
@@ -1261,7 +1269,9 @@ impl Work {
         self.log = log;
         // Whole again: on to the target (at once when a half already stopped on the error).
         let halves_log = std::mem::take(&mut self.log);
-        with_pose(self, attrs, &halves_log);
+        // With a pose term, the skin is already replayed to here, and is out of `attrs` until
+        // the other attributes are.
+        let skin = with_pose(self, attrs, &halves_log);
         let rest = if out.stopped_by_error {
             replay(&halves_log, attrs);
             Outcome {
@@ -1276,6 +1286,9 @@ impl Work {
             )
             .0
         };
+        if skin.is_some() {
+            attrs.skin = skin;
+        }
         // The whole's collapses come after the halves' in the log, as they happened.
         replay(&self.log, attrs);
         let mut log = halves_log;
