@@ -53,6 +53,8 @@ const SPLIT_MARGIN_PASSES: (usize, usize) = (3, 2);
 /// coarser leaves fans of slivers on the frozen cut that the joint pass cannot undo (measured:
 /// 1.2k triangles of a 107k body then had twice the error).
 const SPLIT_MIN_KEEP: usize = 10;
+/// Vertices per chunk when edges are gathered in parallel (`Work::edges_into`).
+const EDGE_CHUNK: usize = 1024;
 /// Marks a removed triangle.
 pub(super) const DEAD: u32 = u32::MAX;
 
@@ -453,9 +455,10 @@ fn prefetch<T>(x: &T) {
     let _ = x;
 }
 
-/// Two lists sorted largest first, as one.
-fn merge_descending(x: Vec<Entry>, y: Vec<Entry>) -> Vec<Entry> {
-    let mut out = Vec::with_capacity(x.len() + y.len());
+/// Two lists sorted largest first, as one, into `out` (cleared first).
+fn merge_descending(x: &[Entry], y: &[Entry], out: &mut Vec<Entry>) {
+    out.clear();
+    out.reserve(x.len() + y.len());
     let (mut i, mut j) = (0, 0);
     while i < x.len() && j < y.len() {
         if x[i] >= y[j] {
@@ -468,7 +471,6 @@ fn merge_descending(x: Vec<Entry>, y: Vec<Entry>) -> Vec<Entry> {
     }
     out.extend_from_slice(&x[i..]);
     out.extend_from_slice(&y[j..]);
-    out
 }
 
 /// Sorts a short list and drops repeats (insertion sort: the lists are a one-ring long).
@@ -626,7 +628,10 @@ impl Work {
             }
             s.len = 0;
         }
-        let mut pool = vec![0u32; next as usize];
+        // Merged lists that outgrow their slot move to the end: room reserved for that (only
+        // what is used gets touched), so the pool is not copied to fresh memory as it grows.
+        let mut pool = Vec::with_capacity(next as usize * 2);
+        pool.resize(next as usize, 0u32);
         for (f, t) in tris.iter().enumerate().filter(|(_, t)| t[0] != DEAD) {
             for &v in t {
                 let s = &mut state[v as usize];
@@ -841,44 +846,66 @@ impl Work {
 
     /// Every live edge between movable vertices, once.
     fn all_edges(&self) -> Vec<Entry> {
-        self.edges_from((0..self.pos.len() as u32).into_par_iter(), |a, b| b > a)
+        let mut out = Vec::new();
+        self.edges_into(
+            self.pos.len(),
+            |i| i as u32,
+            |a, b| b > a,
+            &mut Vec::new(),
+            &mut out,
+        );
+        out
     }
 
-    /// The edges from each movable vertex of `from` to the movable neighbours that `keep`
-    /// takes, costed now: in the order of `from`, each vertex's in index order.
-    fn edges_from(
+    /// The edges from each movable vertex of `vertex(0..count)` to the movable neighbours that
+    /// `keep` takes, costed now, into `out` (cleared first): in that order of the vertices,
+    /// each vertex's in index order. Gathered in chunks of `EDGE_CHUNK` vertices into `parts`
+    /// and then copied into `out`; the passes hand both back each time: buffers allocated
+    /// afresh on every pass touched fresh memory, and first touches (the kernel zeroing huge
+    /// pages) were the largest share of a light decimation's time (docs/decimate.md).
+    fn edges_into(
         &self,
-        from: impl IndexedParallelIterator<Item = u32>,
+        count: usize,
+        vertex: impl Fn(usize) -> u32 + Sync,
         keep: impl Fn(u32, u32) -> bool + Sync,
-    ) -> Vec<Entry> {
-        from.fold(
-            || (Vec::new(), Vec::new()),
-            |(mut out, mut ring): (Vec<Entry>, Vec<u32>), a| {
-                if self.flags(a) & (ALIVE | LOCKED) != ALIVE {
-                    return (out, ring);
-                }
-                ring.clear();
-                for &f in self.faces(a) {
-                    ring.extend(
-                        self.tris[f as usize]
-                            .iter()
-                            .filter(|&&b| b != a && keep(a, b)),
-                    );
-                }
-                sort_dedup(&mut ring);
-                for &b in &ring {
-                    if self.flags(b) & LOCKED == 0 {
-                        out.push(self.entry(a, b));
+        parts: &mut Vec<Vec<Entry>>,
+        out: &mut Vec<Entry>,
+    ) {
+        let chunks = count.div_ceil(EDGE_CHUNK);
+        if parts.len() < chunks {
+            parts.resize_with(chunks, Vec::new);
+        }
+        parts[..chunks]
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(c, part)| {
+                part.clear();
+                let mut ring = Vec::with_capacity(32);
+                for a in (c * EDGE_CHUNK..count.min((c + 1) * EDGE_CHUNK)).map(&vertex) {
+                    if self.flags(a) & (ALIVE | LOCKED) != ALIVE {
+                        continue;
+                    }
+                    ring.clear();
+                    for &f in self.faces(a) {
+                        ring.extend(
+                            self.tris[f as usize]
+                                .iter()
+                                .filter(|&&b| b != a && keep(a, b)),
+                        );
+                    }
+                    sort_dedup(&mut ring);
+                    for &b in &ring {
+                        if self.flags(b) & LOCKED == 0 {
+                            part.push(self.entry(a, b));
+                        }
                     }
                 }
-                (out, ring)
-            },
-        )
-        .map(|(out, _)| out)
-        .reduce(Vec::new, |mut x, mut y| {
-            x.append(&mut y);
-            x
-        })
+            });
+        out.clear();
+        out.reserve(parts[..chunks].iter().map(Vec::len).sum());
+        for p in &parts[..chunks] {
+            out.extend_from_slice(p);
+        }
     }
 
     /// Link condition (with the boundary coned off to a virtual vertex) and the tetrahedron test.
@@ -1340,7 +1367,11 @@ impl Work {
         let n = self.pos.len();
         // The pass in which a vertex was last chosen.
         let mut chosen_in = vec![0u32; n];
-        let mut edges = self.all_edges();
+        self.log.reserve(self.live_tris.saturating_sub(stop_at) / 2);
+        // Reused across the passes (see `edges_into`).
+        let (mut parts, mut edges, mut fresh, mut spare) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        self.edges_into(n, |i| i as u32, |a, b| b > a, &mut parts, &mut edges);
         edges.par_sort_unstable_by(|x, y| y.cmp(x));
         let mut chosen: Vec<(u32, u32)> = Vec::new();
         let mut moved: Vec<u32> = Vec::new();
@@ -1403,11 +1434,16 @@ impl Work {
             // moved ones are costed again (an edge between two moved vertices once). Done
             // before the stop test too: `run` starts from these.
             edges.retain(|&e| self.current(e));
-            let mut fresh = self.edges_from(moved.par_iter().copied(), |a, b| {
-                self.stamp[b as usize] <= since || a < b
-            });
+            self.edges_into(
+                moved.len(),
+                |i| moved[i],
+                |a, b| self.stamp[b as usize] <= since || a < b,
+                &mut parts,
+                &mut fresh,
+            );
             fresh.par_sort_unstable_by(|x, y| y.cmp(x));
-            edges = merge_descending(edges, fresh);
+            merge_descending(&edges, &fresh, &mut spare);
+            std::mem::swap(&mut edges, &mut spare);
             if moved.len() * 4 < chosen.len() {
                 break;
             }
@@ -1552,8 +1588,12 @@ mod tests {
         let y = vec![e(0.2, 4), e(0.5, 1), e(9.0, 5)];
         let mut both = [x.clone(), y.clone()].concat();
         both.sort_unstable_by(|p, q| q.cmp(p));
-        assert_eq!(merge_descending(x, y.clone()), both);
-        assert_eq!(merge_descending(Vec::new(), y.clone()), y);
+        // Into a buffer that already holds something: it is cleared.
+        let mut out = vec![e(5.0, 9)];
+        merge_descending(&x, &y, &mut out);
+        assert_eq!(out, both);
+        merge_descending(&[], &y, &mut out);
+        assert_eq!(out, y);
         assert!((both[0].cost() - 0.1).abs() < 1e-7, "{}", both[0].cost());
     }
 

@@ -11,7 +11,7 @@
 //! (conjugate gradients, block-Jacobi preconditioned); a move that would turn a face by more
 //! than the collapse loop allows, or make a needle of it, is taken back.
 
-use super::collapse::{dot, normal_and_quality, sub};
+use super::collapse::{cross, dot, normal_and_quality, sub};
 use super::quadric::Quadric;
 use rayon::prelude::*;
 
@@ -171,21 +171,52 @@ struct Hit {
     bary: [f64; 3],
 }
 
+/// A decimated face's corners and its plane (unit normal, offset; zero for a degenerate face).
+#[derive(Clone, Copy)]
+struct Face {
+    corners: [[f64; 3]; 3],
+    plane: [f64; 4],
+}
+
+impl Face {
+    fn new(corners: [[f64; 3]; 3]) -> Self {
+        let [a, b, c] = corners;
+        let n = cross(sub(b, a), sub(c, a));
+        let len = dot(n, n).sqrt();
+        let plane = if len > 0.0 {
+            let u = n.map(|x| x / len);
+            [u[0], u[1], u[2], dot(u, a)]
+        } else {
+            [0.0; 4]
+        };
+        Face { corners, plane }
+    }
+
+    /// Whether this face cannot be strictly closer to `p` than `d2` (squared): its plane is at
+    /// least that far. A point's distance to a triangle is never less than to its plane; the
+    /// margin keeps rounding from skipping a face that `closest_bary` would have found closer,
+    /// so the projections are the same as evaluating every face.
+    fn farther_than(&self, p: [f64; 3], d2: f64) -> bool {
+        let [x, y, z, off] = self.plane;
+        let h = x * p[0] + y * p[1] + z * p[2] - off;
+        h * h > d2 * (1.0 + 1e-6) + 1e-18
+    }
+}
+
 /// Closest point to `p` on the decimated surface near `from` (a face to start at), by walking
-/// across the vertices of the best face while the projection lies on its rim.
-fn project(
-    mesh: &Compact,
-    corners: impl Fn(u32) -> [[f64; 3]; 3],
-    p: [f64; 3],
-    from: &[u32],
-    steps: usize,
-) -> Option<Hit> {
+/// across the vertices of the best face while the projection lies on its rim. Faces whose
+/// plane is already farther than the best so far are not evaluated (at 107k -> 20k triangles
+/// most of a sample's candidates: all of its owner's faces).
+fn project(mesh: &Compact, faces: &[Face], p: [f64; 3], from: &[u32], steps: usize) -> Option<Hit> {
     let eval = |f: u32| {
-        let t = corners(f);
+        let t = faces[f as usize].corners;
         closest_bary(p, t[0], t[1], t[2])
     };
     let mut best: Option<(u32, [f64; 3], f64)> = None;
     for &f in from {
+        if best.is_some_and(|x| faces[f as usize].farther_than(p, x.2)) {
+            continue;
+        }
         let (b, d) = eval(f);
         if best.is_none_or(|x| d < x.2) {
             best = Some((f, b, d));
@@ -205,7 +236,7 @@ fn project(
                 continue;
             }
             for &f in mesh.faces(t[k]) {
-                if f == tri {
+                if f == tri || faces[f as usize].farther_than(p, d2) {
                     continue;
                 }
                 let (b, d) = eval(f);
@@ -432,15 +463,19 @@ pub(super) fn refine(
     };
     for _ in 0..passes {
         // Project every sample, starting from its last face (or its owner's faces). The
-        // faces' corners are gathered first: the projections read them many times over.
-        let corners: Vec<[[f64; 3]; 3]> = tris.iter().map(|t| t.map(|v| pos[v as usize])).collect();
+        // faces' corners and planes are gathered first: the projections read them many times
+        // over.
+        let faces: Vec<Face> = tris
+            .par_iter()
+            .map(|t| Face::new(t.map(|v| pos[v as usize])))
+            .collect();
         samples
             .par_iter()
             .zip(hits.par_iter_mut())
             .for_each(|(s, hit)| {
                 *hit = match hit {
-                    Some(h) => project(&mesh, |f| corners[f as usize], s.p, &[h.tri], 8),
-                    None => project(&mesh, |f| corners[f as usize], s.p, mesh.faces(s.start), 8),
+                    Some(h) => project(&mesh, &faces, s.p, &[h.tri], 8),
+                    None => project(&mesh, &faces, s.p, mesh.faces(s.start), 8),
                 }
             });
 
@@ -594,6 +629,99 @@ pub(super) fn refine(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Skipping the faces whose plane is farther than the best so far finds the same face and
+    /// coordinates as evaluating every candidate, walk included.
+    #[test]
+    fn pruned_projection_matches_every_face_evaluated() {
+        // A bumpy 8 x 8 grid of quads (mm), two triangles each.
+        let k = 9u32;
+        let pos: Vec<[f64; 3]> = (0..k * k)
+            .map(|i| {
+                let (x, y) = (f64::from(i % k), f64::from(i / k));
+                [x * 10.0, y * 10.0, 3.0 * (0.7 * x).sin() * (0.5 * y).cos()]
+            })
+            .collect();
+        let mut tris = Vec::new();
+        for y in 0..k - 1 {
+            for x in 0..k - 1 {
+                let v = y * k + x;
+                tris.push([v, v + 1, v + k + 1]);
+                tris.push([v, v + k + 1, v + k]);
+            }
+        }
+        let mesh = Compact::new(&tris, pos.len());
+        let faces: Vec<Face> = tris
+            .iter()
+            .map(|t| Face::new(t.map(|v| pos[v as usize])))
+            .collect();
+        // The reference: every candidate and every face around the rim, no skipping.
+        let full = |p: [f64; 3], from: &[u32]| -> Hit {
+            let eval = |f: u32| {
+                let c = faces[f as usize].corners;
+                closest_bary(p, c[0], c[1], c[2])
+            };
+            let mut best: Option<(u32, [f64; 3], f64)> = None;
+            for &f in from {
+                let (b, d) = eval(f);
+                if best.is_none_or(|x| d < x.2) {
+                    best = Some((f, b, d));
+                }
+            }
+            let (mut tri, mut bary, mut d2) = best.unwrap();
+            for _ in 0..8 {
+                if bary.iter().all(|&b| b > 0.0) {
+                    break;
+                }
+                let t = tris[tri as usize];
+                let mut improved = false;
+                for j in 0..3 {
+                    if bary[j] <= 0.0 {
+                        continue;
+                    }
+                    for &f in mesh.faces(t[j]) {
+                        let (b, d) = eval(f);
+                        if f != tri && d < d2 {
+                            (tri, bary, d2) = (f, b, d);
+                            improved = true;
+                        }
+                    }
+                }
+                if !improved {
+                    break;
+                }
+            }
+            Hit { tri, bary }
+        };
+        let mut x = 7u64;
+        let mut next = || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut skippable = 0;
+        for _ in 0..2000 {
+            let p = [next() * 80.0, next() * 80.0, (next() - 0.5) * 8.0];
+            let start = (next() * f64::from(k * k)) as u32;
+            let from = mesh.faces(start);
+            let got = project(&mesh, &faces, p, from, 8).unwrap();
+            let want = full(p, from);
+            assert_eq!(got.tri, want.tri, "{p:?} from {start}");
+            assert_eq!(got.bary, want.bary, "{p:?} from {start}");
+            // Some candidate's plane is farther than the answer: a face the skip can leave out.
+            let c = faces[want.tri as usize].corners;
+            let d2 = closest_bary(p, c[0], c[1], c[2]).1;
+            skippable += from
+                .iter()
+                .filter(|&&f| faces[f as usize].farther_than(p, d2))
+                .count();
+        }
+        assert!(
+            skippable > 2000,
+            "the skip was barely exercised: {skippable}"
+        );
+    }
 
     /// The per-face sums give the same matrix products as summing sample by sample.
     #[test]
