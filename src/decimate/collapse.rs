@@ -847,14 +847,13 @@ impl Work {
     /// Every live edge between movable vertices, once.
     fn all_edges(&self) -> Vec<Entry> {
         let mut out = Vec::new();
-        self.edges_into(
-            self.pos.len(),
-            |i| i as u32,
-            |a, b| b > a,
-            &mut Vec::new(),
-            &mut out,
-        );
+        self.all_edges_into(&mut Vec::new(), &mut out);
         out
+    }
+
+    /// `all_edges` into `out`, through the chunk buffers `parts` (see `edges_into`).
+    fn all_edges_into(&self, parts: &mut Vec<Vec<Entry>>, out: &mut Vec<Entry>) {
+        self.edges_into(self.pos.len(), |i| i as u32, |a, b| b > a, parts, out);
     }
 
     /// The edges from each movable vertex of `vertex(0..count)` to the movable neighbours that
@@ -1371,7 +1370,7 @@ impl Work {
         // Reused across the passes (see `edges_into`).
         let (mut parts, mut edges, mut fresh, mut spare) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        self.edges_into(n, |i| i as u32, |a, b| b > a, &mut parts, &mut edges);
+        self.all_edges_into(&mut parts, &mut edges);
         edges.par_sort_unstable_by(|x, y| y.cmp(x));
         let mut chosen: Vec<(u32, u32)> = Vec::new();
         let mut moved: Vec<u32> = Vec::new();
