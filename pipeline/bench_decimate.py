@@ -393,7 +393,6 @@ def build_report(inputs, command, load):
             checks.append((label, n, miss))
             s = o.get("skinning")
             if s:
-                peer = "-"
                 if s.get("peer_posed_mean_mm") is not None:
                     peer = (f"{fmt(s['peer_rest_mean_mm'])} / {fmt(s['peer_posed_mean_mm'])} "
                             f"({fmt(s['peer_worst_posed_mean_mm'])}) | "

@@ -949,43 +949,36 @@ fn posed(model: &Model, pose: &avatar::body::human::Pose) -> Mesh {
 }
 
 /// `mesh` with `full`'s rig, each vertex's weights read off `full`'s surface at its closest
-/// point (barycentric over the closest triangle, merged by joint, the four strongest kept).
+/// point (barycentric over the closest triangle; `SkinWeights::from_lists` merges them by
+/// joint and keeps the four strongest).
 fn rigged_by_closest_point(full: &Model, mesh: Mesh) -> Model {
     use avatar::rig::transfer::TriangleIndex;
     use rayon::prelude::*;
     let rig = full.rig.as_ref().expect("a rigged model");
     let index = TriangleIndex::new(&full.mesh.positions, &full.mesh.triangles);
-    let skin: Vec<([u16; 4], [f32; 4])> = mesh
+    let lists: Vec<Vec<(usize, f32)>> = mesh
         .positions
         .par_iter()
         .map(|p| {
             let hit = index.closest(p).unwrap();
-            let mut acc: Vec<(u16, f32)> = Vec::new();
-            for (k, &v) in index.triangle(hit.triangle).iter().enumerate() {
-                let (js, ws) = (rig.skin.joints[v as usize], rig.skin.weights[v as usize]);
-                for (&j, &w) in js.iter().zip(&ws).filter(|(_, w)| **w > 0.0) {
-                    match acc.iter_mut().find(|(i, _)| *i == j) {
-                        Some(e) => e.1 += w * hit.bary[k],
-                        None => acc.push((j, w * hit.bary[k])),
-                    }
-                }
-            }
-            acc.sort_by(|x, y| y.1.total_cmp(&x.1).then(x.0.cmp(&y.0)));
-            acc.truncate(4);
-            let total: f32 = acc.iter().map(|e| e.1).sum();
-            let (mut j, mut w) = ([0u16; 4], [0f32; 4]);
-            for (k, e) in acc.iter().enumerate() {
-                (j[k], w[k]) = (e.0, e.1 / total);
-            }
-            (j, w)
+            let corners = index.triangle(hit.triangle);
+            corners
+                .iter()
+                .zip(hit.bary)
+                .flat_map(|(&v, b)| {
+                    let (js, ws) = (rig.skin.joints[v as usize], rig.skin.weights[v as usize]);
+                    js.into_iter()
+                        .zip(ws)
+                        .map(move |(j, w)| (usize::from(j), w * b))
+                })
+                .collect()
         })
         .collect();
-    let (joints, weights) = skin.into_iter().unzip();
     Model {
         mesh,
         rig: Some(Rig {
             skeleton: rig.skeleton.clone(),
-            skin: SkinWeights { joints, weights },
+            skin: SkinWeights::from_lists(&lists, 0),
             inverse_bind: rig.inverse_bind.clone(),
         }),
     }

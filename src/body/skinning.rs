@@ -172,7 +172,7 @@ fn blend_dual<T: RealField + Copy>(
     ws: &[f32; MAX_INFLUENCES],
 ) -> Blended<T> {
     let pivot = duals[js[0] as usize].real;
-    let mut real = Quaternion::identity() * T::zero();
+    let mut real = Quaternion::new(T::zero(), T::zero(), T::zero(), T::zero());
     let mut dual = real;
     for k in 0..MAX_INFLUENCES {
         if ws[k] <= 0.0 {

@@ -840,7 +840,7 @@ impl Work {
     fn entry(&self, a: u32, b: u32) -> Entry {
         let (a, b) = if a < b { (a, b) } else { (b, a) };
         // The poses' term waits until the entry comes up (`run_from`).
-        let posed = self.pose.as_ref().map(|_| false);
+        let posed = self.pose.is_some().then_some(false);
         Entry::with_flags(self.evaluate(a, b, false).0, a, b, self.clock, false, posed)
     }
 
@@ -1536,7 +1536,7 @@ impl Work {
                 let penalised = cost * QUALITY_PENALTY / min_q.max(MIN_QUALITY);
                 // Stamped now: still valid (neither end changed since it was queued), and
                 // its checks hold while neither neighbourhood changes (see `recheck`).
-                let posed = self.pose.as_ref().map(|_| true);
+                let posed = self.pose.is_some().then_some(true);
                 queue.push(Entry::with_flags(penalised, a, b, self.clock, true, posed));
                 continue;
             }
