@@ -1109,7 +1109,8 @@ fn skinning_survives_decimation_of_the_builtin_body() {
         f.rest.max_mm
     );
     // No limb tears away: the posed surfaces stay within a small multiple of the rest figure
-    // (1.30 times with the merges costed in the poses, 1.72 with the per-vertex pose quadrics
+    // (1.28 times with the merges costed in the poses and each vertex's weights the better of
+    // the blend and the surface's, 1.30 with the blend, 1.72 with the per-vertex pose quadrics
     // alone). Not within it: 1200 flat triangles cannot bend at a shoulder turned by 4
     // radians the way 16000 do; docs/decimate.md has the figures.
     assert!(
@@ -1119,7 +1120,8 @@ fn skinning_survives_decimation_of_the_builtin_body() {
         f.worst_posed_mean_mm(),
         f.rest.mean_mm
     );
-    // And near what a mesh made for each pose alone gets (1.48 times; 1.72 before).
+    // And near what a mesh made for each pose alone gets (1.45 times; 1.48 with the blended
+    // weights, 1.72 before the merges were costed in the poses).
     assert!(
         f.posed_mean_mm() < 1.8 * f.direct_mean_mm(),
         "skinned {} mm against {} mm decimating each pose",

@@ -17,6 +17,7 @@ mod collapse;
 pub mod pose;
 mod quadric;
 mod refine;
+mod reweight;
 
 use crate::body::{Model, Rig, SkinWeights};
 use crate::mesh::Mesh;
@@ -253,8 +254,9 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
     report.rejected_flips = outcome.rejected_flips;
     report.rejected_topology = outcome.rejected_topology;
     report.output_triangles = work.live_tris;
+    let mut owner = None;
     if outcome.collapses > 0 {
-        let owner = collapse::owners(work.vertex_count(), &work.log);
+        let owner = owner.insert(collapse::owners(work.vertex_count(), &work.log));
         let live: Vec<[u32; 3]> = work
             .tris
             .iter()
@@ -264,7 +266,7 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
         refine::refine(
             &input_pos,
             &input_tris,
-            &owner,
+            owner,
             &mut work.pos,
             &live,
             &work.quad,
@@ -290,27 +292,64 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
         ));
     }
 
-    let out = compact(&work, &attrs, centre, model.rig.as_ref());
+    let kept = kept_vertices(&work);
+    let replayed = attrs.skin.as_ref().map(|(joints, weights)| {
+        let lists: Vec<Vec<(usize, f32)>> = kept
+            .iter()
+            .map(|&k| {
+                joints[k]
+                    .iter()
+                    .zip(&weights[k])
+                    .map(|(&j, &w)| (usize::from(j), w))
+                    .collect()
+            })
+            .collect();
+        SkinWeights::from_lists(&lists, 0)
+    });
+    // Where the merges were costed in the poses, each vertex keeps the better of the replayed
+    // blend and the weights of the surface under it. Without the poses' term there is nothing
+    // to choose by, and the surface's weights alone were no better (docs/decimate.md).
+    let skin = match (&owner, model.rig.as_ref(), replayed, work.pose.as_ref()) {
+        (Some(owner), Some(rig), Some(replayed), Some(pose)) => Some(reweight::choose(
+            reweight::surface_weights(&input_pos, &input_tris, &rig.skin, owner, &work.pos, &kept),
+            replayed,
+            &kept,
+            &work.pos,
+            pose,
+        )),
+        (_, _, replayed, _) => replayed,
+    };
+    let out = compact(&work, &attrs, &kept, centre, model.rig.as_ref(), skin);
     Ok((out, report))
 }
 
-/// The live part of the working mesh with vertices renumbered in their original order.
-fn compact(work: &Work, attrs: &Attributes, centre: Point3<f64>, rig: Option<&Rig>) -> Model {
+/// The working mesh's vertices that a live face uses, in their original order: the output's
+/// vertices.
+fn kept_vertices(work: &Work) -> Vec<usize> {
     let n = work.vertex_count();
-    let live = || work.tris.iter().filter(|t| t[0] != collapse::DEAD);
     let mut used = vec![false; n];
-    for t in live() {
+    for t in work.tris.iter().filter(|t| t[0] != collapse::DEAD) {
         for &v in t {
             used[v as usize] = true;
         }
     }
-    let mut new_index = vec![u32::MAX; n];
-    let mut kept = Vec::new();
-    for v in 0..n {
-        if used[v] && work.alive(v) {
-            new_index[v] = kept.len() as u32;
-            kept.push(v);
-        }
+    (0..n).filter(|&v| used[v] && work.alive(v)).collect()
+}
+
+/// The live part of the working mesh with vertices renumbered in their original order (`kept`,
+/// from `kept_vertices`); `skin` the weights of the kept vertices.
+fn compact(
+    work: &Work,
+    attrs: &Attributes,
+    kept: &[usize],
+    centre: Point3<f64>,
+    rig: Option<&Rig>,
+    skin: Option<SkinWeights>,
+) -> Model {
+    let live = || work.tris.iter().filter(|t| t[0] != collapse::DEAD);
+    let mut new_index = vec![u32::MAX; work.vertex_count()];
+    for (i, &v) in kept.iter().enumerate() {
+        new_index[v] = i as u32;
     }
     let triangles = live().map(|t| t.map(|v| new_index[v as usize])).collect();
     let positions = kept
@@ -337,22 +376,7 @@ fn compact(work: &Work, attrs: &Attributes, centre: Point3<f64>, rig: Option<&Ri
         triangles,
     };
     let rig = rig.map(|r| {
-        let skin = match &attrs.skin {
-            Some((joints, weights)) => {
-                let lists: Vec<Vec<(usize, f32)>> = kept
-                    .iter()
-                    .map(|&k| {
-                        joints[k]
-                            .iter()
-                            .zip(&weights[k])
-                            .map(|(&j, &w)| (usize::from(j), w))
-                            .collect()
-                    })
-                    .collect();
-                SkinWeights::from_lists(&lists, 0)
-            }
-            None => SkinWeights::default(),
-        };
+        let skin = skin.unwrap_or_default();
         Rig {
             skeleton: r.skeleton.clone(),
             skin,

@@ -227,6 +227,35 @@ impl PoseTerm {
         total
     }
 
+    /// The error that work vertex `v`, placed at `x` (rest frame) with the weights `joints`,
+    /// `weights`, makes in the sample poses against the posed faces it took over; `None` for a
+    /// vertex the term does not hold.
+    pub(super) fn error_with(
+        &self,
+        v: usize,
+        joints: &[u16; 4],
+        weights: &[f32; 4],
+        x: [f64; 3],
+    ) -> Option<f64> {
+        let s = *self.slot.get(v)?;
+        if s == u32::MAX {
+            return None;
+        }
+        let k = self.bones.len();
+        let total = self
+            .bones
+            .iter()
+            .enumerate()
+            .map(|(i, bones)| {
+                let (m, t) = bones.transform(joints, weights);
+                let y: [f64; 3] =
+                    std::array::from_fn(|r| (0..3).map(|c| m[r][c] * x[c]).sum::<f64>() + t[r]);
+                self.quads[s as usize * k + i].error(y)
+            })
+            .sum();
+        Some(total)
+    }
+
     /// `b` merged into `a` at parameter `t`.
     pub(super) fn merge(&mut self, a: u32, b: u32, t: f32) {
         let (sa, sb) = (
@@ -279,6 +308,45 @@ mod tests {
             off = off.max((qv.error(out) / qv.area_mm2 - 1.0).abs());
         }
         assert!(off < 0.6, "{off}");
+    }
+
+    #[test]
+    fn a_vertex_with_its_own_weights_lies_on_its_posed_faces_and_with_another_bone_does_not() {
+        let body = crate::body::builtin::by_name("F1").unwrap();
+        let rig = body.rig.as_ref().unwrap();
+        let (pos, tris) = (&body.mesh.positions, &body.mesh.triangles);
+        let centre = Point3::new(10.0, 900.0, -5.0);
+        let posed = pose_quadrics(rig, pos, centre, tris, &sample_poses(4))
+            .unwrap()
+            .1;
+        let owner: Vec<u32> = (0..pos.len() as u32).collect();
+        let skin = (rig.skin.joints.clone(), rig.skin.weights.clone());
+        let term = PoseTerm::build(&posed, tris, &owner, &skin, 1.0);
+        let thigh = rig.skeleton.find("l_hip").unwrap() as u16;
+        let pelvis = rig.skeleton.find("pelvis").unwrap() as u16;
+        let mut checked = 0;
+        for v in (0..pos.len()).filter(|&v| skin.0[v][0] == thigh && skin.1[v][0] >= 1.0) {
+            let p = pos[v];
+            let here = [
+                f64::from(p.x) - centre.x,
+                f64::from(p.y) - centre.y,
+                f64::from(p.z) - centre.z,
+            ];
+            let area = term.quads[term.slot[v] as usize * 4..][..4]
+                .iter()
+                .map(|q| q.area_mm2)
+                .sum::<f64>();
+            let own = term.error_with(v, &skin.0[v], &skin.1[v], here).unwrap();
+            assert!(own / area < 1e-6, "vertex {v}: {own} mm^2 mm^2");
+            // Moved with the pelvis instead, a thigh vertex leaves its posed faces by
+            // centimetres in poses that bend the hip.
+            let other = term
+                .error_with(v, &[pelvis, 0, 0, 0], &[1.0, 0.0, 0.0, 0.0], here)
+                .unwrap();
+            assert!(other / area > 100.0, "vertex {v}: {other} mm^2 mm^2");
+            checked += 1;
+        }
+        assert!(checked > 10, "{checked} thigh vertices");
     }
 
     #[test]

@@ -73,7 +73,7 @@ const MIN_QUALITY: f64 = 1e-3;
 
 /// Barycentric coordinates of the point of triangle `abc` closest to `p` (Ericson, Real-Time
 /// Collision Detection 5.1.5) and its squared distance.
-fn closest_bary(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> ([f64; 3], f64) {
+pub(super) fn closest_bary(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> ([f64; 3], f64) {
     let ab = sub(b, a);
     let ac = sub(c, a);
     let ap = sub(p, a);
