@@ -10,7 +10,7 @@
 //! benchmark's 20 poses: `docs/decimate.md`, "Weights read off the surface".
 
 use super::pose::PoseTerm;
-use super::refine::closest_bary;
+use super::refine::{Compact, closest_bary};
 use crate::body::SkinWeights;
 use rayon::prelude::*;
 
@@ -25,39 +25,18 @@ pub(super) fn surface_weights(
     pos: &[[f64; 3]],
     kept: &[usize],
 ) -> SkinWeights {
-    let n = owner.len();
-    // The input faces by the owners of their corners (compressed rows; a face under each
-    // distinct owner once).
-    let owners_of = |t: &[u32; 3]| {
-        let o = t.map(|v| owner[v as usize]);
-        [
-            Some(o[0]),
-            (o[1] != o[0]).then_some(o[1]),
-            (o[2] != o[0] && o[2] != o[1]).then_some(o[2]),
-        ]
-    };
-    let mut start = vec![0u32; n + 1];
-    for t in input_tris {
-        for o in owners_of(t).into_iter().flatten() {
-            start[o as usize + 1] += 1;
-        }
-    }
-    for i in 0..n {
-        start[i + 1] += start[i];
-    }
-    let mut fill = start.clone();
-    let mut faces = vec![0u32; start[n] as usize];
-    for (f, t) in input_tris.iter().enumerate() {
-        for o in owners_of(t).into_iter().flatten() {
-            faces[fill[o as usize] as usize] = f as u32;
-            fill[o as usize] += 1;
-        }
-    }
+    // The input faces by the owners of their corners (a face twice under an owner of two of
+    // its corners: the search below takes the first of equals, so that changes nothing).
+    let owned: Vec<[u32; 3]> = input_tris
+        .iter()
+        .map(|t| t.map(|v| owner[v as usize]))
+        .collect();
+    let by_owner = Compact::new(&owned, owner.len());
     let lists: Vec<Vec<(usize, f32)>> = kept
         .par_iter()
         .map(|&v| {
-            let row = &faces[start[v] as usize..start[v + 1] as usize];
-            let best = row
+            let best = by_owner
+                .faces(v as u32)
                 .iter()
                 .map(|&f| {
                     let t = input_tris[f as usize];
