@@ -966,10 +966,9 @@ fn rigged_by_closest_point(full: &Model, mesh: Mesh) -> Model {
                 .iter()
                 .zip(hit.bary)
                 .flat_map(|(&v, b)| {
-                    let (js, ws) = (rig.skin.joints[v as usize], rig.skin.weights[v as usize]);
-                    js.into_iter()
-                        .zip(ws)
-                        .map(move |(j, w)| (usize::from(j), w * b))
+                    rig.skin
+                        .influences(v as usize)
+                        .map(move |(j, w)| (j, w * b))
                 })
                 .collect()
         })

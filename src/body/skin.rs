@@ -20,6 +20,14 @@ impl SkinWeights {
         self.joints.is_empty()
     }
 
+    /// Vertex `v`'s (joint, weight) pairs, the form `from_lists` takes back.
+    pub fn influences(&self, v: usize) -> impl Iterator<Item = (usize, f32)> + '_ {
+        self.joints[v]
+            .iter()
+            .zip(self.weights[v])
+            .map(|(&j, w)| (usize::from(j), w))
+    }
+
     /// Builds weights from any number of (joint, weight) pairs per vertex: keeps the four
     /// strongest and renormalises. A vertex with no positive weight goes to `fallback_joint`.
     pub fn from_lists(lists: &[Vec<(usize, f32)>], fallback_joint: usize) -> Self {

@@ -277,6 +277,12 @@ impl PoseTerm {
 mod tests {
     use super::*;
 
+    /// `p` relative to `centre`, as the work mesh holds it.
+    fn centred(p: &Point3<f32>, centre: Point3<f64>) -> [f64; 3] {
+        let d = p.cast::<f64>() - centre;
+        [d.x, d.y, d.z]
+    }
+
     #[test]
     fn a_vertex_lies_on_its_own_posed_planes() {
         let mut body = crate::body::builtin::by_name("F1").unwrap();
@@ -295,11 +301,7 @@ mod tests {
         let normals = body.mesh.normals.clone().unwrap();
         let mut off = 0.0f64;
         for (v, (p, qv)) in body.mesh.positions.iter().zip(&q).enumerate().step_by(97) {
-            let here = [
-                f64::from(p.x) - centre.x,
-                f64::from(p.y) - centre.y,
-                f64::from(p.z) - centre.z,
-            ];
+            let here = centred(p, centre);
             // Every posed face around the vertex passes through its posed position.
             assert!(qv.error(here) / qv.area_mm2 < 1e-6, "vertex {v}");
             // One mm along the normal costs about one mm^2 (the faces turn a little).
@@ -327,11 +329,7 @@ mod tests {
         let mut checked = 0;
         for v in (0..pos.len()).filter(|&v| skin.0[v][0] == thigh && skin.1[v][0] >= 1.0) {
             let p = pos[v];
-            let here = [
-                f64::from(p.x) - centre.x,
-                f64::from(p.y) - centre.y,
-                f64::from(p.z) - centre.z,
-            ];
+            let here = centred(&p, centre);
             let area = term.quads[term.slot[v] as usize * 4..][..4]
                 .iter()
                 .map(|q| q.area_mm2)
@@ -364,11 +362,7 @@ mod tests {
         // of them through the merged vertex's (`PoseTerm`).
         let merged_at_a = |a: u32, b: u32| {
             let p = pos[a as usize];
-            let here = [
-                f64::from(p.x) - centre.x,
-                f64::from(p.y) - centre.y,
-                f64::from(p.z) - centre.z,
-            ];
+            let here = centred(&p, centre);
             let (o, m) = (own[a as usize] + own[b as usize], term.merged(a, b));
             (o.error(here) / o.area_mm2, m.error(here) / m.area_mm2)
         };
@@ -438,11 +432,7 @@ mod tests {
             }
         }
         let m = term.merged(a, b);
-        let here = [
-            f64::from(x.x) - centre.x,
-            f64::from(x.y) - centre.y,
-            f64::from(x.z) - centre.z,
-        ];
+        let here = centred(&x, centre);
         let (expected, got) = (sum / area, m.error(here) / m.area_mm2);
         assert!(
             expected > 1.0,

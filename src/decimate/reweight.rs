@@ -50,20 +50,14 @@ pub(super) fn surface_weights(
                     .iter()
                     .zip(bary)
                     .flat_map(|(&i, b)| {
-                        let i = i as usize;
-                        input_skin.joints[i]
-                            .iter()
-                            .zip(input_skin.weights[i])
-                            .map(move |(&j, w)| (usize::from(j), w * b as f32))
+                        input_skin
+                            .influences(i as usize)
+                            .map(move |(j, w)| (j, w * b as f32))
                     })
                     .collect(),
                 // A vertex that took over no face (it cannot be live then, but stay total):
                 // its own input weights.
-                None => input_skin.joints[v]
-                    .iter()
-                    .zip(input_skin.weights[v])
-                    .map(|(&j, w)| (usize::from(j), w))
-                    .collect(),
+                None => input_skin.influences(v).collect(),
             }
         })
         .collect();
