@@ -83,7 +83,8 @@ fn a_constant_30_40_0_offset_gives_delta_50_exactly() {
         assert_eq!([s.mean_mm, s.median_mm, s.p95_mm, s.max_mm], [50.0; 4]);
     }
     assert!(
-        e.summary().starts_with("Δ = 50.0 mm, A(50) = 100.0 %"),
+        e.summary()
+            .starts_with("Δ = 50.0 mm (coverage 100.0 %), A(50) = 100.0 %"),
         "{}",
         e.summary()
     );
@@ -163,15 +164,21 @@ fn unknown_joints_are_skipped_and_counted() {
         joints[11] = Some(Point3::new(1e5, 1e5, 1e5));
     }
     let e = eval::compare(&run, &t2).unwrap();
-    assert_eq!(e.distances, 4 * 13 - 4 - 1 - 1);
+    // The wrist is never estimated: left out (4 positions). The neck of frame 0 is scored with
+    // the run's first neck (frame 1's), 1 held distance: |body(1) + (30, 40, 0) - body(0)|.
+    let held_mm = (32.25f64.powi(2) + 40.0f64.powi(2) + 12.25f64.powi(2)).sqrt();
+    assert_eq!(e.distances, 4 * 13 - 4 - 1);
+    assert_eq!((e.held, e.unscored), (1, 4));
     assert_eq!(e.joints_unknown_in_run, 5);
     assert_eq!(e.joints_unknown_in_truth, 1);
-    assert_eq!(e.delta_mm, 50.0);
-    assert_eq!(e.accuracy_at(50.0), 1.0);
+    assert!((e.coverage - 46.0 / 51.0).abs() < 1e-12, "{}", e.coverage);
+    let want = (46.0 * 50.0 + held_mm) / 47.0;
+    assert!((e.delta_mm - want).abs() < 1e-9, "{} vs {want}", e.delta_mm);
+    assert_eq!(e.accuracy_at(50.0), 46.0 / 47.0);
     let wrist = &e.per_joint[3];
     assert_eq!((wrist.joint, wrist.count), ("r_wrist", 0));
     assert!(wrist.mean_mm.is_nan() && wrist.median_mm.is_nan() && wrist.max_mm.is_nan());
-    assert_eq!(e.per_joint[0].count, 3);
+    assert_eq!(e.per_joint[0].count, 4);
     assert_eq!(e.per_joint[11].count, 3);
     // NaN spreads become null in JSON, not invalid text.
     let json = serde_json::to_value(&e).unwrap();
@@ -180,7 +187,7 @@ fn unknown_joints_are_skipped_and_counted() {
         "{}",
         json["per_joint"][3]
     );
-    assert_eq!(json["per_joint"][0]["mean_mm"], 50.0);
+    assert_eq!(json["per_joint"][1]["mean_mm"], 50.0);
 }
 
 #[test]
@@ -191,8 +198,29 @@ fn frames_pair_by_number_and_the_rest_are_counted() {
     assert_eq!(e.frames_matched, 5);
     assert_eq!(e.frames_missing_in_truth, 5);
     assert_eq!(e.frames_missing_in_run, 5);
-    assert_eq!(e.distances, 5 * 13);
-    assert_eq!(e.delta_mm, 50.0);
+    // Every truth frame counts: 10..14, which the run stopped before, are scored with its
+    // last estimate (frame 9's), k frames of motion behind.
+    assert_eq!(e.distances, 10 * 13);
+    assert_eq!(e.held, 5 * 13);
+    assert!((e.coverage - 0.5).abs() < 1e-12);
+    let held = |k: f64| ((30.0 - 2.25 * k).powi(2) + 40.0f64.powi(2) + (12.25 * k).powi(2)).sqrt();
+    let want = (5.0 * 50.0 + (1..=5).map(|k| held(k as f64)).sum::<f64>()) / 10.0;
+    assert!((e.delta_mm - want).abs() < 1e-9, "{} vs {want}", e.delta_mm);
+    assert!(e.delta_mm > 50.0);
+}
+
+#[test]
+fn a_dropped_frame_counts_as_the_last_estimate() {
+    let t = truth(0..10);
+    let mut run = t.clone();
+    // The run reports nothing for frames 4 and 5: they are scored with frame 3's estimate.
+    run.frames.retain(|(f, _)| *f != 4 && *f != 5);
+    let e = eval::compare(&run, &t).unwrap();
+    assert_eq!((e.distances, e.held), (10 * 13, 2 * 13));
+    let held = |k: f64| ((2.25 * k).powi(2) + (12.25 * k).powi(2)).sqrt();
+    let want = 13.0 * (held(1.0) + held(2.0)) / 130.0;
+    assert!((e.delta_mm - want).abs() < 1e-9, "{} vs {want}", e.delta_mm);
+    assert!((e.coverage - 0.8).abs() < 1e-12);
 }
 
 #[test]
@@ -206,7 +234,7 @@ fn no_common_frame_or_joint_is_an_error() {
     let blank = JointTrack::from_frames(vec![(0, [None; 13]), (1, [None; 13])]).unwrap();
     let e = eval::compare(&blank, &truth(0..2)).unwrap_err();
     assert!(
-        format!("{e:#}").contains("no joint is known in both"),
+        format!("{e:#}").contains("no joint of the truth's is estimated anywhere in the run"),
         "{e:#}"
     );
 }
@@ -317,10 +345,12 @@ fn cli_two_paths_prints_metrics_and_writes_the_plot_beside_the_run() {
     let run = dir.path().join("off/joints.csv");
     let gt = dir.path().join("seq/groundTruth.csv");
     let out = ok(&["eval", s(&run), s(&gt)]);
+    // The run lacks the last frame: scored with frame 10's estimate, 50.2 mm off.
     assert!(out.contains("Δ = 50.0 mm"), "{out}");
-    assert!(out.contains("A(50) = 100.0 %"), "{out}");
+    assert!(out.contains("coverage 91.7 %"), "{out}");
+    assert!(out.contains("A(50) = 91.7 %"), "{out}");
     assert!(
-        out.contains("11 matched, 0 only in the run, 1 only in the truth"),
+        out.contains("11 in both, 1 only in the truth (scored with the run's last estimate), 0 only in the run"),
         "{out}"
     );
     assert!(out.contains("l_ankle"), "{out}");
@@ -390,17 +420,24 @@ fn cli_compares_several_runs_on_one_plot_and_in_json() {
     assert_eq!(runs.len(), 2);
     assert_eq!(runs[0]["label"], "truth <copy>");
     assert_eq!(runs[0]["delta_mm"], 0.0);
-    assert_eq!(runs[1]["delta_mm"], 50.0);
-    assert_eq!(runs[1]["accuracy"]["50"], 1.0);
+    let held_mm = (27.75f64.powi(2) + 40.0f64.powi(2) + 12.25f64.powi(2)).sqrt();
+    let delta = runs[1]["delta_mm"].as_f64().unwrap();
+    assert!(
+        (delta - (11.0 * 50.0 + held_mm) / 12.0).abs() < 1e-9,
+        "{delta}"
+    );
+    assert_eq!(runs[1]["accuracy"]["50"], 11.0 / 12.0);
     assert_eq!(runs[1]["frames_missing_in_run"], 1);
+    assert_eq!(runs[1]["held"], 13);
     assert_eq!(runs[1]["per_joint"].as_array().unwrap().len(), 13);
     assert_eq!(runs[1]["per_joint"][12]["joint"], "l_ankle");
-    assert_eq!(runs[1]["per_joint"][12]["p95_mm"], 50.0);
+    assert_eq!(runs[1]["per_joint"][12]["median_mm"], 50.0);
     let curve = runs[1]["curve"].as_array().unwrap();
     assert_eq!(curve.len(), 201);
     assert_eq!(curve[49][1], 0.0);
     assert_eq!(curve[50][0], 50.0);
-    assert_eq!(curve[50][1], 1.0);
+    assert_eq!(curve[50][1], 11.0 / 12.0);
+    assert_eq!(curve[51][1], 1.0);
     assert!(json["truth"].as_str().unwrap().ends_with("groundTruth.csv"));
 }
 

@@ -17,9 +17,12 @@ pub const DEFAULT_SVG: &str = "accuracy.svg";
 
 #[derive(Debug, clap::Args)]
 #[command(after_help = "\
-Δ is the mean distance (mm) between estimated and true joints over all frames and the 13
-evaluation joints known in both files; A(t) is the share of those distances at most t mm.
-Frames pair by frame number; frames only one file has are counted and left out.
+Δ is the mean distance (mm) between estimated and true joints over every frame of the ground
+truth and the 13 evaluation joints it knows; A(t) is the share of those distances at most t mm.
+Frames pair by frame number. Where the run reports nothing (a dropped or untracked frame, an
+unknown joint) its last estimate of that joint stands in (its first one before it starts), so
+skipping hard frames never lowers Δ; the coverage printed beside Δ is the share of the truth's
+joints the run reported itself. Frames only the run has are counted and left out.
 
 Inputs: each RUN is a joints.csv written by `avatar track`, or its output folder (joints.csv is
 read from it). The ground truth is a groundTruth.csv, or a sequence folder holding one. Name it
@@ -255,14 +258,18 @@ fn print_run(input: &RunInput, frames: usize, e: &Evaluation) {
         input.label
     );
     println!(
-        "  frames: {} matched, {} only in the run, {} only in the truth (not evaluated)",
-        e.frames_matched, e.frames_missing_in_truth, e.frames_missing_in_run
+        "  frames: {} in both, {} only in the truth (scored with the run's last estimate), {} only in the run (not evaluated)",
+        e.frames_matched, e.frames_missing_in_run, e.frames_missing_in_truth
     );
     println!(
-        "  joints: {} distances; skipped {} unknown in the run, {} unknown in the truth",
-        e.distances, e.joints_unknown_in_run, e.joints_unknown_in_truth
+        "  joints: {} distances, {} of them held from the run's last estimate ({} unknown in the run's own frames); {} unknown in the truth; {} never estimated (left out)",
+        e.distances, e.held, e.joints_unknown_in_run, e.joints_unknown_in_truth, e.unscored
     );
-    println!("  Δ = {:.1} mm", e.delta_mm);
+    println!(
+        "  Δ = {:.1} mm over every truth frame, coverage {:.1} % (the share of the truth's joints the run reported itself)",
+        e.delta_mm,
+        100.0 * e.coverage
+    );
     let headline: Vec<String> = e
         .headline()
         .iter()
@@ -304,13 +311,18 @@ fn print_comparison(runs: &[RunInput], evaluations: &[Evaluation]) {
         .max()
         .unwrap_or(0)
         .max(3);
-    let mut header = format!("{:<width$} {:>8}", "run", "Δ (mm)");
+    let mut header = format!("{:<width$} {:>8} {:>9}", "run", "Δ (mm)", "coverage");
     for t in HEADLINE_THRESHOLDS_MM {
         header.push_str(&format!(" {:>8}", format!("A({t})")));
     }
     println!("{header}");
     for (input, e) in runs.iter().zip(evaluations) {
-        let mut row = format!("{:<width$} {:>8.1}", input.label, e.delta_mm);
+        let mut row = format!(
+            "{:<width$} {:>8.1} {:>8.1}%",
+            input.label,
+            e.delta_mm,
+            100.0 * e.coverage
+        );
         for (_, a) in e.headline() {
             row.push_str(&format!(" {:>7.1}%", 100.0 * a));
         }

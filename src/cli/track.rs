@@ -270,7 +270,8 @@ pub fn run(args: &Args) -> Result<()> {
     }
     if let Some(d) = summary.delta_mm {
         println!(
-            "against groundTruth.csv: mean joint error {d:.1} mm, {:.1}% of joints within 100 mm",
+            "against groundTruth.csv: mean joint error {d:.1} mm over every truth frame (coverage {:.1}%), {:.1}% of joints within 100 mm",
+            100.0 * summary.coverage.unwrap_or(0.0),
             100.0 * summary.accuracy_at_100mm.unwrap_or(0.0)
         );
     }

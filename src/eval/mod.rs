@@ -1,8 +1,11 @@
 //! The evaluation stage: how far a tracked joint track lies from the ground truth, by the
 //! method's two measures (`docs/eval.md`, `/work/shared/spec/formats.md` "Metrics"):
 //!
-//! - Δ, the mean Euclidean distance (mm) over all frames and all evaluation joints known in both
-//!   tracks;
+//! - Δ, the mean Euclidean distance (mm) over every ground-truth frame and every evaluation joint
+//!   the truth knows there; where the run reports nothing (a dropped frame, an untracked one, a
+//!   joint it left unknown) its last estimate of that joint stands in, so a tracker cannot
+//!   improve Δ by skipping what it finds hard, and [`Evaluation::coverage`] says how much of the
+//!   truth the run reported itself;
 //! - A(t), the fraction of those distances at most t mm, for t = 0..200 mm.
 //!
 //! [`compare`] is the one entry point (the tracker's run summary calls it too); [`svg`] draws
@@ -51,8 +54,18 @@ pub struct Evaluation {
     /// Frames the truth has and the run lacks (not evaluated): a tracker that skips hard frames
     /// shows here rather than in Δ.
     pub frames_missing_in_run: usize,
-    /// Joints of matched frames the truth knows but the run does not (skipped).
+    /// Joints of matched frames the truth knows but the run does not (scored with the run's
+    /// held estimate).
     pub joints_unknown_in_run: usize,
+    /// Distances scored with a held estimate: the run's last estimate of that joint before the
+    /// frame (its first one for frames before it started), where it reported nothing itself.
+    pub held: usize,
+    /// The share (0..1) of the truth's joint positions the run reported itself; the rest are
+    /// held, or (a joint the run never estimates) left out.
+    pub coverage: f64,
+    /// Joint positions of the truth that nothing in the run can stand in for (the run never
+    /// estimates that joint): left out of Δ, and counted against the coverage.
+    pub unscored: usize,
     /// Joints of matched frames the run knows but the truth does not (skipped).
     pub joints_unknown_in_truth: usize,
     /// Per joint, in [`EVAL_JOINTS`] order.
@@ -85,9 +98,13 @@ impl Evaluation {
     }
 
     /// One line for a run summary: Δ and A(t) at the headline thresholds, e.g.
-    /// `Δ = 42.3 mm, A(50) = 61.2 %, A(80) = 85.0 %, A(100) = 92.1 %, A(150) = 99.0 %`.
+    /// `Δ = 42.3 mm (coverage 100.0 %), A(50) = 61.2 %, A(80) = 85.0 %, A(100) = 92.1 %, A(150) = 99.0 %`.
     pub fn summary(&self) -> String {
-        let mut s = format!("Δ = {:.1} mm", self.delta_mm);
+        let mut s = format!(
+            "Δ = {:.1} mm (coverage {:.1} %)",
+            self.delta_mm,
+            100.0 * self.coverage
+        );
         for (t, a) in self.headline() {
             s.push_str(&format!(", A({t}) = {:.1} %", 100.0 * a));
         }
@@ -95,36 +112,76 @@ impl Evaluation {
     }
 }
 
-/// Measures `run` against `truth`. Frames pair by frame number; a joint counts where both
-/// tracks know it. Fails when no frame matches or no joint is known in both, since Δ and A(t)
-/// would then be undefined.
+/// Measures `run` against `truth` over every frame of the truth. Frames pair by frame number;
+/// where the run lacks the frame or the joint, its last estimate of that joint before the frame
+/// stands in (its first one, for frames before the run starts). Fails when no frame matches
+/// (the run is of another sequence) or no joint can be scored, since Δ and A(t) would then be
+/// undefined.
 pub fn compare(run: &JointTrack, truth: &JointTrack) -> Result<Evaluation> {
     let mut per_joint_mm: [Vec<f64>; 13] = Default::default();
-    let mut frames_matched = 0;
-    let mut frames_missing_in_truth = 0;
+    let frames_matched = truth
+        .frames
+        .iter()
+        .filter(|(f, _)| run.get(*f).is_some())
+        .count();
+    let frames_missing_in_truth = run
+        .frames
+        .iter()
+        .filter(|(f, _)| truth.get(*f).is_none())
+        .count();
     let mut joints_unknown_in_run = 0;
     let mut joints_unknown_in_truth = 0;
-    for (frame, estimate) in &run.frames {
-        let Some(expected) = truth.get(*frame) else {
-            frames_missing_in_truth += 1;
-            continue;
-        };
-        frames_matched += 1;
-        for ((e, t), out) in estimate.iter().zip(expected).zip(&mut per_joint_mm) {
-            match (e, t) {
-                (Some(e), Some(t)) => {
-                    // f64 so an exactly representable offset gives an exact distance.
-                    let d = (0..3)
-                        .map(|a| f64::from(e[a]) - f64::from(t[a]))
-                        .map(|c| c * c)
-                        .sum::<f64>()
-                        .sqrt();
-                    out.push(d);
+    let (mut held, mut reported, mut unscored) = (0usize, 0usize, 0usize);
+    // Per joint, the run's latest estimate at or before the truth frame being scored; before
+    // the run's first estimate of a joint, that first one.
+    let mut last: [Option<[f32; 3]>; 13] = std::array::from_fn(|j| {
+        run.frames
+            .iter()
+            .find_map(|(_, e)| e[j].map(|p| [p[0], p[1], p[2]]))
+    });
+    let mut next = 0;
+    for (frame, expected) in &truth.frames {
+        while let Some((f, e)) = run.frames.get(next)
+            && f <= frame
+        {
+            for (l, p) in last.iter_mut().zip(e) {
+                if let Some(p) = p {
+                    *l = Some([p[0], p[1], p[2]]);
                 }
-                (None, Some(_)) => joints_unknown_in_run += 1,
-                (Some(_), None) => joints_unknown_in_truth += 1,
-                (None, None) => {}
             }
+            next += 1;
+        }
+        let estimate = run.get(*frame);
+        for (j, (t, out)) in expected.iter().zip(&mut per_joint_mm).enumerate() {
+            let own = estimate.and_then(|e| e[j]);
+            if estimate.is_some_and(|e| e[j].is_some()) && t.is_none() {
+                joints_unknown_in_truth += 1;
+            }
+            let Some(t) = t else { continue };
+            let e = match own {
+                Some(p) => {
+                    reported += 1;
+                    [p[0], p[1], p[2]]
+                }
+                None => {
+                    if estimate.is_some() {
+                        joints_unknown_in_run += 1;
+                    }
+                    let Some(p) = last[j] else {
+                        unscored += 1;
+                        continue;
+                    };
+                    held += 1;
+                    p
+                }
+            };
+            // f64 so an exactly representable offset gives an exact distance.
+            let d = (0..3)
+                .map(|a| f64::from(e[a]) - f64::from(t[a]))
+                .map(|c| c * c)
+                .sum::<f64>()
+                .sqrt();
+            out.push(d);
         }
     }
     let frames_missing_in_run = truth.frames.len() - frames_matched;
@@ -135,9 +192,15 @@ pub fn compare(run: &JointTrack, truth: &JointTrack) -> Result<Evaluation> {
             frame_span(truth)
         );
     }
+    let truth_positions = reported + held + unscored;
+    let coverage = if truth_positions > 0 {
+        reported as f64 / truth_positions as f64
+    } else {
+        0.0
+    };
     let mut sorted_mm: Vec<f64> = per_joint_mm.iter().flatten().copied().collect();
     if sorted_mm.is_empty() {
-        bail!("no joint is known in both in the {frames_matched} matching frame(s)");
+        bail!("no joint of the truth's is estimated anywhere in the run");
     }
     sorted_mm.sort_by(|a, b| a.partial_cmp(b).unwrap_or(Ordering::Equal));
     let delta_mm = sorted_mm.iter().sum::<f64>() / sorted_mm.len() as f64;
@@ -150,6 +213,9 @@ pub fn compare(run: &JointTrack, truth: &JointTrack) -> Result<Evaluation> {
         frames_missing_in_run,
         joints_unknown_in_run,
         joints_unknown_in_truth,
+        held,
+        coverage,
+        unscored,
         per_joint,
         curve: Vec::new(),
         sorted_mm,

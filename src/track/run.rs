@@ -63,6 +63,9 @@ pub struct RunSummary {
     /// tracker itself).
     pub delta_mm: Option<f64>,
     pub accuracy_at_100mm: Option<f64>,
+    /// The share of the truth's joint positions the run reported itself (Δ holds the last
+    /// estimate over the rest: `eval::compare`).
+    pub coverage: Option<f64>,
     pub warnings: Vec<String>,
     /// Where the GPU scorer's time went (host-side split), when it ran.
     pub gpu: Option<crate::render::gpu::GpuTimings>,
@@ -139,6 +142,7 @@ pub fn run(
         evaluations_per_frame: 0.0,
         delta_mm: None,
         accuracy_at_100mm: None,
+        coverage: None,
         warnings: seq.warnings().to_vec(),
         gpu: None,
     };
@@ -254,6 +258,7 @@ pub fn run(
     {
         summary.delta_mm = Some(ev.delta_mm);
         summary.accuracy_at_100mm = Some(ev.accuracy_at(100.0));
+        summary.coverage = Some(ev.coverage);
     }
     tracker_csv::write_poses(&out_dir.join("poses.csv"), &rows)?;
     ground_truth::write(&out_dir.join("joints.csv"), &track)?;
