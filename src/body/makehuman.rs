@@ -776,8 +776,27 @@ impl Morph {
         }
     }
 
-    /// The rigged T-pose body for `sliders` (mm, avatar frame, feet on y = 0).
+    /// The rigged T-pose body for `sliders` (mm, avatar frame, feet on y = 0), its joints at the
+    /// tracker's definitions ([`JointSet::Tracker`]).
     pub fn model(&self, sliders: &Sliders) -> Result<Model> {
+        self.model_with(sliders, JointSet::Tracker)
+    }
+
+    /// [`Morph::model`] with the rest joints of `joints`: the skin and weights are the same.
+    pub fn model_with(&self, sliders: &Sliders, joints: JointSet) -> Result<Model> {
+        let positions = self.positions(sliders)?;
+        shape_to_model(
+            &self.base,
+            &positions,
+            &self.bones,
+            &self.bone_weights,
+            joints,
+        )
+    }
+
+    /// Every vertex of the base mesh (skin, helpers and joint cubes) shaped by `sliders`, in the
+    /// file's frame and unit (decimetres, A-pose).
+    pub fn positions(&self, sliders: &Sliders) -> Result<Vec<Point3<f32>>> {
         sliders.validate()?;
         let stack = target_stack(&self.config, sliders)?;
         let n = self.base.positions.len();
@@ -810,8 +829,24 @@ impl Morph {
                 }
             }
         }
-        shape_to_model(&self.base, &positions, &self.bones, &self.bone_weights)
+        Ok(positions)
     }
+}
+
+/// Where a built body's rest joints are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JointSet {
+    /// Moved to the tracker's definitions, as the built-in bodies have them (`torso_definitions`,
+    /// `CALIBRATED_OFFSETS`, `arm_definitions`, `human::place_spine`): what `makehuman:SPEC`
+    /// builds.
+    Tracker,
+    /// MakeHuman's own: every joint at its bone's head cube (the table of `JOINT_BONES`), only
+    /// carried into the T-pose. Their heads are the heads of the `cmu_mb` rig's bones of the
+    /// same cubes (`Neck` = `joint-neck`, `RightArm` = `joint-r-shoulder`, `RightForeArm` =
+    /// `joint-r-elbow`, `RightHand` = `joint-r-hand`, `RightUpLeg` = `joint-r-upper-leg`,
+    /// `RightLeg` = `joint-r-knee`, `RightFoot` = `joint-r-ankle`), the joints an independent
+    /// generator of MakeHuman bodies reports as their truth (`docs/makehuman.md`).
+    Cubes,
 }
 
 /// The rigged T-pose model from the morphed base mesh (file unit and frame).
@@ -820,6 +855,7 @@ fn shape_to_model(
     positions: &[Point3<f32>],
     bones: &[Bone],
     bone_weights: &BoneWeights,
+    joint_set: JointSet,
 ) -> Result<Model> {
     // Joints: each tracker joint at its bones' head cubes, after the targets moved them.
     let mut joints_a = [Point3::origin(); 21];
@@ -866,7 +902,9 @@ fn shape_to_model(
             });
         hi - lo
     };
-    torso_definitions(&mut joints_a, skin_height);
+    if joint_set == JointSet::Tracker {
+        torso_definitions(&mut joints_a, skin_height);
+    }
 
     // Frame: MakeHuman's is already ours in direction (+Y up, facing +Z, +X the subject's left);
     // check it, then scale to mm and put the feet on y = 0, the pelvis at x = z = 0.
@@ -907,8 +945,10 @@ fn shape_to_model(
 
     // A-pose to T-pose: skin the mesh with the A-pose rig to the T-pose, then rest the rig there.
     let (globals, mut joints_t) = t_pose_globals(&joints_a);
-    calibrated_definitions(&mut joints_t, skin_height * MM_PER_UNIT);
-    arm_definitions(&mut joints_t);
+    if joint_set == JointSet::Tracker {
+        calibrated_definitions(&mut joints_t, skin_height * MM_PER_UNIT);
+        arm_definitions(&mut joints_t);
+    }
     let rig_a = Rig::from_rest(human::skeleton_from_positions(&joints_a), skin);
     let mut posed = Vec::new();
     Skinner::new().skin(
