@@ -94,18 +94,28 @@ pub fn place_spine(joints: &mut [Point3<f32>; 21], floor_y_mm: f32, height_mm: f
 /// Puts each elbow on its shoulder-to-wrist line, [`ELBOW_SPLIT`] of the way along, where
 /// every body family defines the rest elbow.
 pub fn place_elbows(joints: &mut [Point3<f32>; 21]) {
+    place_elbows_at(joints, ELBOW_SPLIT);
+}
+
+/// Puts each elbow on its shoulder-to-wrist line, `split` of the way along.
+pub fn place_elbows_at(joints: &mut [Point3<f32>; 21], split: f32) {
     for side in ["l", "r"] {
         let [sh, el, wr] =
             ["shoulder", "elbow", "wrist"].map(|j| joint_index(&format!("{side}_{j}")));
-        joints[el] = joints[sh] + (joints[wr] - joints[sh]) * ELBOW_SPLIT;
+        joints[el] = joints[sh] + (joints[wr] - joints[sh]) * split;
     }
 }
 
 /// Puts the neck [`NECK_ABOVE_SHOULDERS`] of the height above the shoulders' line (its x and
 /// z stay).
 pub fn place_neck(joints: &mut [Point3<f32>; 21], height_mm: f32) {
+    place_neck_at(joints, NECK_ABOVE_SHOULDERS * height_mm);
+}
+
+/// Puts the neck `above_mm` above the shoulders' line (its x and z stay).
+pub fn place_neck_at(joints: &mut [Point3<f32>; 21], above_mm: f32) {
     let [neck, ls, rs] = ["neck", "l_shoulder", "r_shoulder"].map(joint_index);
-    joints[neck].y = (joints[ls].y + joints[rs].y) / 2.0 + NECK_ABOVE_SHOULDERS * height_mm;
+    joints[neck].y = (joints[ls].y + joints[rs].y) / 2.0 + above_mm;
 }
 
 /// Parent of each joint in [`JOINT_NAMES`].

@@ -9,7 +9,7 @@
 
 use super::align::{cut_segments, hull_perimeter};
 use super::transfer::JOINTS;
-use crate::body::human::joint_index;
+use crate::body::human::{self, joint_index};
 use crate::mesh::Mesh;
 use nalgebra::{Point2, Point3, Vector3};
 
@@ -165,18 +165,24 @@ pub fn wrists_at_crease(
 const THIGH_CUT_BELOW_CROTCH: f32 = 0.02;
 
 /// The hip joint from the centre of its thigh's cut (the cut's perimeter-weighted centroid),
-/// fractions of the height: towards the midline, and forward. Measured on the benchmark's exact
-/// surfaces: the built-in presets' hips lie 0.0073-0.0077 of the height inside their thigh's
-/// centre and 0.0026-0.0027 in front of it, MakeHuman's men 0.0071-0.0078 inside, its women
-/// 0.0121-0.0129, and MakeHuman bodies -0.0016 to 0.0011 in front; each value splits the two
-/// families' means. Carried hips kept the template's breadth rule instead (the built-in's 0.26
-/// of the hips' breadth put them 12 mm inside MakeHuman's men).
-pub const HIP_INSIDE_THIGH: f32 = 0.0087;
-pub const HIP_BEFORE_THIGH: f32 = 0.0012;
+/// fractions of the height: towards the midline (negative: outwards), and forward (negative:
+/// behind). Measured with this cut on the fit set of [`limbs_from_sections`]' rules (the rig's
+/// signed errors with the earlier constants, 0.0087 and 0.0012, there: 0.0143 of the height too
+/// far in, spread 0.0035, and 0.0178 too far forward, spread 0.0020): MakeHuman's femoral heads
+/// (its `upperleg01`/`UpLeg` heads) lie a little outside the thigh's centre just below the
+/// crotch and well behind it, where the built-in bodies put theirs 0.0073-0.0077 inside and
+/// 0.0026 in front (their own definition, which the template keeps inside its family).
+pub const HIP_INSIDE_THIGH: f32 = -0.0056;
+pub const HIP_BEFORE_THIGH: f32 = -0.0166;
 
-/// Moves each hip across (X) and in depth (Z) `weight` of the way from where the fit carried it
-/// to [`HIP_INSIDE_THIGH`] and [`HIP_BEFORE_THIGH`] from the centre of its thigh, cut
-/// [`THIGH_CUT_BELOW_CROTCH`] below `crotch_y_mm`. A thigh whose cut is empty, or does not
+/// The hip joints above the crotch across families (fraction of the height): the fit set's
+/// 0.036-0.049 (mean 0.0432 from the rig's signed errors with `transfer::HIP_ABOVE_CROTCH`'s
+/// 0.050, spread 0.005), where the built-in bodies have 0.048-0.051.
+pub const HIP_ABOVE_CROTCH_ACROSS: f32 = 0.0432;
+
+/// Moves each hip across (X), in depth (Z) and in height `weight` of the way from where the fit
+/// carried it to [`HIP_INSIDE_THIGH`] and [`HIP_BEFORE_THIGH`] from the centre of its thigh, cut
+/// [`THIGH_CUT_BELOW_CROTCH`] below `crotch_y_mm`, and [`HIP_ABOVE_CROTCH_ACROSS`] above it. A thigh whose cut is empty, or does not
 /// reach the hip's side of the midline, keeps its hip; the names of such sides are returned.
 pub fn hips_from_thighs(
     joints: &[Point3<f32>; JOINTS],
@@ -218,10 +224,282 @@ pub fn hips_from_thighs(
         let centre = sum / total;
         let want_x = centre.x - sign * HIP_INSIDE_THIGH * height_mm;
         let want_z = centre.z + HIP_BEFORE_THIGH * height_mm;
+        let want_y = crotch_y_mm + HIP_ABOVE_CROTCH_ACROSS * height_mm;
         out[h].x += weight * (want_x - out[h].x);
+        out[h].y += weight * (want_y - out[h].y);
         out[h].z += weight * (want_z - out[h].z);
     }
     (out, missed)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Joints from the scan's sections, across body families.
+//
+// Each rule below places a joint at a fixed offset, in fractions of the height, from the middle
+// of a cut of the scan's surface near it (the box around the points where a plane through the
+// limb cuts it: a tape-measure's view of the limb, whatever the person's girth). The offsets are
+// measured on a fit set of ten MakeHuman bodies built by `examples/makehuman_truth` and posed by
+// `pipeline/makehuman_tpose.py` as MPFB2 poses them (the independent validation generator's
+// T-pose and truth, reproduced within 4 mm: `docs/rig.md`), their joints at MakeHuman's own
+// cmu_mb bone heads: `f01`-`f10` of `docs/rig.md`'s "Joints on other body families" (gender
+// 0-1, age 0.5-0.9, muscle 0.1-0.9, weight 0.1-0.9, height 0.2-0.7, none equal to the
+// validation persons'). They were not fitted on the validation persons or on the unseen set
+// (`u1`-`u6`) the figures are reported on. The spread quoted with each is over the fit set.
+
+/// The shoulder's section: a cut across the arm this far out from the shoulder joint (fraction
+/// of the height), clear of the torso and the armpit's fold.
+pub const SHOULDER_SECTION_OUT: f32 = 0.03;
+
+/// The shoulder joint above and in front of the middle of its section (fractions of the
+/// height; spread 0.0014 and 0.0018): the humeral head's centre sits a little above the arm's
+/// middle where the deltoid covers it.
+pub const SHOULDER_ABOVE_SECTION: f32 = 0.0043;
+pub const SHOULDER_BEFORE_SECTION: f32 = 0.0026;
+
+/// The shoulder joint across: this far (fraction of the height) inside the point where the
+/// arm's depth (front to back) leaves the torso's, read going outwards along the arm: the first
+/// section thinner than [`SHOULDER_DEPTH_RATIO`] times the arm's depth [`SHOULDER_DEPTH_REF`]
+/// of the way from the shoulder to the elbow. On the fit set 0.0221 (spread 0.0020) read from
+/// the true joints, 0.0251 from the rig's own (the profile is read around the carried shoulder
+/// and elbow: with 0.0221 the rig's shoulders sat 0.0030 out, spread 0.0028); the fitted
+/// built-in shoulders spread 0.0063, the armpit's fold 0.0058, the torso's side 0.0056.
+pub const SHOULDER_INSIDE_ARM: f32 = 0.0251;
+pub const SHOULDER_DEPTH_RATIO: f32 = 1.15;
+pub const SHOULDER_DEPTH_REF: f32 = 0.3;
+
+/// Where the shoulder joint lies across (its x) from the arm's depth profile (see
+/// [`SHOULDER_INSIDE_ARM`]), from the current shoulder `s` and elbow `e`; `sign` is +1 on the
+/// left; `None` when the profile has no such section.
+fn shoulder_across(
+    scan: &Mesh,
+    use_tri: &[bool],
+    s: &Point3<f32>,
+    e: &Point3<f32>,
+    sign: f32,
+    h: f32,
+) -> Option<f32> {
+    let depth = |x: f32| {
+        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+        for q in super::align::cut(scan, use_tri, 0, x) {
+            if q.y > s.y - 0.09 * h && q.y < s.y + 0.10 * h && (q.z - s.z).abs() < 0.12 * h {
+                lo = lo.min(q.z);
+                hi = hi.max(q.z);
+            }
+        }
+        (hi > lo).then_some(hi - lo)
+    };
+    let x_ref = s.x + SHOULDER_DEPTH_REF * (e.x - s.x);
+    let limit = SHOULDER_DEPTH_RATIO * depth(x_ref)?;
+    let mut x = sign * 0.04 * h;
+    while sign * (x_ref - x) > 0.0 {
+        if depth(x).is_some_and(|d| d < limit) {
+            return Some(x - sign * SHOULDER_INSIDE_ARM * h);
+        }
+        x += sign * 3.0;
+    }
+    None
+}
+
+/// Where the elbow divides the shoulder-to-wrist line on the fit set (0.485-0.539, mean 0.512):
+/// MakeHuman's upper arm and forearm are near equal, unlike Drillis and Contini's 0.56
+/// ([`human::ELBOW_SPLIT`], which the built-in bodies keep).
+pub const ELBOW_SPLIT_ACROSS: f32 = 0.512;
+
+/// The elbow above and in front of the middle of the arm's section through it (fractions of the
+/// height; spread 0.0007 and 0.0030: the elbow's axis lies towards the back of the arm).
+pub const ELBOW_ABOVE_SECTION: f32 = 0.0009;
+pub const ELBOW_BEFORE_SECTION: f32 = -0.0038;
+
+/// The wrist above and in front of the middle of the section through it (spread 0.0006 and
+/// 0.0003: the wrist's centre is its section's).
+pub const WRIST_ABOVE_SECTION: f32 = 0.0006;
+pub const WRIST_BEFORE_SECTION: f32 = -0.0004;
+
+/// The ankle's section: a cut across the shin this far above the ankle joint (fraction of the
+/// height), above the malleoli and the heel.
+pub const ANKLE_SECTION_UP: f32 = 0.03;
+
+/// The ankle outwards of and in front of the middle of its section (fractions of the height;
+/// spread 0.0012 and 0.0018): the talus sits a little inside the shin's middle (the lateral
+/// malleolus reaches lower and further out).
+pub const ANKLE_OUTSIDE_SECTION: f32 = -0.0045;
+pub const ANKLE_BEFORE_SECTION: f32 = 0.0012;
+
+/// The base of the neck above the shoulder joints' line across families (fraction of the
+/// height; fit set 0.0209-0.0266, mean 0.0235: 41 mm on a 1.75 m person, the spec's 40-50 mm).
+pub const NECK_ABOVE_SHOULDERS_ACROSS: f32 = 0.0235;
+
+/// The base of the neck in front of the middle of the neck's section at its height (fraction of
+/// the height, spread 0.0027: the cervical joint is behind the neck's middle).
+pub const NECK_BEFORE_SECTION: f32 = -0.0097;
+
+/// The middle of the box around the points where the plane `p[axis] = value` cuts the body
+/// triangles, over the points `keep` accepts; `None` with fewer than 6 (a hole, nothing there).
+fn section_middle(
+    scan: &Mesh,
+    use_tri: &[bool],
+    axis: usize,
+    value: f32,
+    keep: impl Fn(&Point3<f32>) -> bool,
+) -> Option<Point3<f32>> {
+    let pts: Vec<Point3<f32>> = super::align::cut(scan, use_tri, axis, value)
+        .into_iter()
+        .filter(|q| keep(q))
+        .collect();
+    if pts.len() < 6 {
+        return None;
+    }
+    let (mut lo, mut hi) = (pts[0], pts[0]);
+    for q in &pts {
+        lo = lo.inf(q);
+        hi = hi.sup(q);
+    }
+    Some(Point3::from((lo.coords + hi.coords) / 2.0))
+}
+
+fn toward(p: &mut Point3<f32>, want: Point3<f32>, weight: f32) {
+    *p += (want - *p) * weight;
+}
+
+/// Moves shoulders, wrists and ankles (T-pose: arms along X, legs upright) `weight` of the way
+/// from where they are to the section rules above; a joint whose section is empty stays, and
+/// its name is returned.
+pub fn limbs_from_sections(
+    joints: &[Point3<f32>; JOINTS],
+    scan: &Mesh,
+    use_tri: &[bool],
+    height_mm: f32,
+    weight: f32,
+) -> ([Point3<f32>; JOINTS], Vec<&'static str>) {
+    let mut out = *joints;
+    let mut missed = Vec::new();
+    if weight <= 0.0 {
+        return (out, missed);
+    }
+    let h = height_mm;
+    for (side, sign) in [("l", 1.0f32), ("r", -1.0)] {
+        let names = if side == "l" {
+            ["l_shoulder", "l_wrist", "l_ankle"]
+        } else {
+            ["r_shoulder", "r_wrist", "r_ankle"]
+        };
+        let [sh, wr, an] = names.map(joint_index);
+        // Shoulder: across from the arm's depth, then up and in depth across the arm just
+        // outside it.
+        let el = joint_index(if side == "l" { "l_elbow" } else { "r_elbow" });
+        let mut s = joints[sh];
+        let Some(x) = shoulder_across(scan, use_tri, &s, &joints[el], sign, h) else {
+            missed.push(names[0]);
+            continue;
+        };
+        s.x = x;
+        let x = s.x + sign * SHOULDER_SECTION_OUT * h;
+        let arm = |q: &Point3<f32>| {
+            q.y > s.y - 0.08 * h && q.y < s.y + 0.10 * h && (q.z - s.z).abs() < 0.10 * h
+        };
+        match section_middle(scan, use_tri, 0, x, arm) {
+            Some(m) => {
+                let want = Point3::new(
+                    s.x,
+                    m.y + SHOULDER_ABOVE_SECTION * h,
+                    m.z + SHOULDER_BEFORE_SECTION * h,
+                );
+                toward(&mut out[sh], want, weight);
+            }
+            None => missed.push(names[0]),
+        }
+        // Wrist: across the forearm at the wrist.
+        let w = joints[wr];
+        let near = |q: &Point3<f32>| (q.y - w.y).abs() < 0.06 * h && (q.z - w.z).abs() < 0.06 * h;
+        match section_middle(scan, use_tri, 0, w.x, near) {
+            Some(m) => {
+                let want = Point3::new(
+                    w.x,
+                    m.y + WRIST_ABOVE_SECTION * h,
+                    m.z + WRIST_BEFORE_SECTION * h,
+                );
+                toward(&mut out[wr], want, weight);
+            }
+            None => missed.push(names[1]),
+        }
+        // Ankle: across the shin above it, on its own side of the midline.
+        let a = joints[an];
+        let y = a.y + ANKLE_SECTION_UP * h;
+        let shin = |q: &Point3<f32>| {
+            sign * q.x > 0.0 && (q.x - a.x).abs() < 0.10 * h && (q.z - a.z).abs() < 0.10 * h
+        };
+        match section_middle(scan, use_tri, 1, y, shin) {
+            Some(m) => {
+                let want = Point3::new(
+                    m.x + sign * ANKLE_OUTSIDE_SECTION * h,
+                    a.y,
+                    m.z + ANKLE_BEFORE_SECTION * h,
+                );
+                toward(&mut out[an], want, weight);
+            }
+            None => missed.push(names[2]),
+        }
+    }
+    (out, missed)
+}
+
+/// The elbows: on the shoulder-to-wrist line at the split of the two families' rules mixed by
+/// `weight` ([`human::ELBOW_SPLIT`] at 0, [`ELBOW_SPLIT_ACROSS`] at 1), then `weight` of the way
+/// to the section rule across the arm. An elbow whose section is empty stays on the line.
+pub fn place_elbows(
+    joints: &mut [Point3<f32>; JOINTS],
+    scan: &Mesh,
+    use_tri: &[bool],
+    height_mm: f32,
+    weight: f32,
+) {
+    let w = weight.clamp(0.0, 1.0);
+    human::place_elbows_at(
+        joints,
+        human::ELBOW_SPLIT + w * (ELBOW_SPLIT_ACROSS - human::ELBOW_SPLIT),
+    );
+    if w <= 0.0 {
+        return;
+    }
+    let h = height_mm;
+    for el in ["l_elbow", "r_elbow"].map(joint_index) {
+        let e = joints[el];
+        let near = |q: &Point3<f32>| (q.y - e.y).abs() < 0.06 * h && (q.z - e.z).abs() < 0.08 * h;
+        if let Some(m) = section_middle(scan, use_tri, 0, e.x, near) {
+            let want = Point3::new(
+                e.x,
+                m.y + ELBOW_ABOVE_SECTION * h,
+                m.z + ELBOW_BEFORE_SECTION * h,
+            );
+            toward(&mut joints[el], want, w);
+        }
+    }
+}
+
+/// The neck: above the shoulders' line by the two families' rules mixed by `weight`
+/// ([`human::NECK_ABOVE_SHOULDERS`] at 0, [`NECK_ABOVE_SHOULDERS_ACROSS`] at 1), and `weight`
+/// of the way in depth to [`NECK_BEFORE_SECTION`] from the middle of the neck's section there.
+pub fn place_neck(
+    joints: &mut [Point3<f32>; JOINTS],
+    scan: &Mesh,
+    use_tri: &[bool],
+    height_mm: f32,
+    weight: f32,
+) {
+    let w = weight.clamp(0.0, 1.0);
+    let above = human::NECK_ABOVE_SHOULDERS
+        + w * (NECK_ABOVE_SHOULDERS_ACROSS - human::NECK_ABOVE_SHOULDERS);
+    human::place_neck_at(joints, above * height_mm);
+    if w <= 0.0 {
+        return;
+    }
+    let h = height_mm;
+    let n = joints[joint_index("neck")];
+    let near = |q: &Point3<f32>| (q.x - n.x).abs() < 0.08 * h && (q.z - n.z).abs() < 0.12 * h;
+    if let Some(m) = section_middle(scan, use_tri, 1, n.y, near) {
+        let z = m.z + NECK_BEFORE_SECTION * h;
+        joints[joint_index("neck")].z += w * (z - n.z);
+    }
 }
 
 #[cfg(test)]
@@ -331,7 +609,7 @@ mod tests {
             let p = out[joint_index(hip)];
             let want = Point3::new(
                 sign * (100.0 - HIP_INSIDE_THIGH * 1000.0),
-                850.0,
+                700.0 + HIP_ABOVE_CROTCH_ACROSS * 1000.0,
                 10.0 + HIP_BEFORE_THIGH * 1000.0,
             );
             assert!((p - want).norm() < 0.5, "{hip}: {p} vs {want}");

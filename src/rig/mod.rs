@@ -413,7 +413,14 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     );
     let joints = transfer::ankles_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
     let joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
-    let (mut joints, creaseless) = landmarks::wrists_at_crease(
+    let (joints, creaseless) = landmarks::wrists_at_crease(
+        &joints,
+        scan,
+        &inspection.body_triangles,
+        m.height_mm,
+        knee_prior,
+    );
+    let (mut joints, sectionless) = landmarks::limbs_from_sections(
         &joints,
         scan,
         &inspection.body_triangles,
@@ -421,14 +428,32 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
         knee_prior,
     );
     human::place_spine(&mut joints, m.floor_y_mm, m.height_mm);
-    human::place_elbows(&mut joints);
-    human::place_neck(&mut joints, m.height_mm);
+    landmarks::place_elbows(
+        &mut joints,
+        scan,
+        &inspection.body_triangles,
+        m.height_mm,
+        knee_prior,
+    );
+    landmarks::place_neck(
+        &mut joints,
+        scan,
+        &inspection.body_triangles,
+        m.height_mm,
+        knee_prior,
+    );
     lap("refine", &mut timings);
     let mut warnings = inspection.warnings.clone();
     warnings.extend(crotch_note);
     for side in thighless {
         warnings.push(format!(
             "no {side} thigh found below the crotch: its hip stays where the fit put it"
+        ));
+    }
+    for joint in sectionless {
+        warnings.push(format!(
+            "no section of the scan found around the {joint} (a hole?): it stays where the fit \
+             put it"
         ));
     }
     for side in creaseless {

@@ -528,10 +528,15 @@ pub fn hips_above_crotch(
     (out, None)
 }
 
-/// Knee height above the floor as a fraction of the standing height: Drillis and Contini's
-/// segment proportions, and where both rig families centre (MakeHuman bodies 0.280-0.292, the
-/// built-in presets 0.276-0.292; least squares over the eight benchmark bodies: 0.285).
-pub const KNEE_HEIGHT: f32 = 0.285;
+/// Knee height above the floor as a fraction of the standing height, across families: the mean
+/// of the fit set of `landmarks::limbs_from_sections` (MakeHuman bodies in MPFB2's T-pose,
+/// their knees at MakeHuman's own `LeftLeg`/`RightLeg` heads: 0.276-0.313, spread 0.0098).
+/// No surface landmark tried did better (the narrowest girth, the popliteal hollow, the calf's
+/// bulge, the leg's centre line bending, the crotch height or the thigh:shank proportion: all
+/// spread 0.012-0.03 of the height, and MakeHuman's knee moves against its skin: the skin
+/// vertex that follows it best from body to body still spreads 7 mm). The built-in bodies put
+/// theirs at 0.276-0.292 (Drillis and Contini's 0.285).
+pub const KNEE_HEIGHT: f32 = 0.291;
 
 /// Mean scan-to-fit distances (mm) between which the knees go over from the template's
 /// proportions to [`KNEE_HEIGHT`]. Inside its own family a template's surface ends within
@@ -549,8 +554,14 @@ pub fn knee_prior_weight(scan_to_fit_mm: f32) -> f32 {
     ((scan_to_fit_mm - lo) / (hi - lo)).clamp(0.0, 1.0)
 }
 
+/// Ankle height above the floor across families, as a fraction of the standing height: the
+/// fit set of `landmarks::limbs_from_sections` (MakeHuman bodies in MPFB2's T-pose) has its
+/// ankles at 0.0430-0.0485, mean 0.0449, where the built-in bodies define theirs at
+/// `human::ANKLE_HEIGHT` (0.043).
+pub const ANKLE_HEIGHT_ACROSS: f32 = 0.0449;
+
 /// Moves each ankle along its knee-to-ankle line until its height is `weight` of the way from
-/// where it is to `human::ANKLE_HEIGHT` of the height above the floor, as the knees go to
+/// where it is to [`ANKLE_HEIGHT_ACROSS`] of the height above the floor, as the knees go to
 /// theirs (the same weight: both follow the population where the template's family does not
 /// explain the scan). Across families the carried ankles sat up to 10 mm high on MakeHuman's
 /// men, whose ankles are at 0.041-0.045 of the height like the built-in's 0.043.
@@ -560,7 +571,7 @@ pub fn ankles_to_height(
     height_mm: f32,
     weight: f32,
 ) -> [Point3<f32>; JOINTS] {
-    let want = floor_y_mm + crate::body::human::ANKLE_HEIGHT * height_mm;
+    let want = floor_y_mm + ANKLE_HEIGHT_ACROSS * height_mm;
     // Along the shin: from the ankle towards the knee.
     let lines = [
         ["l_ankle", "l_knee", "l_ankle"],
@@ -701,7 +712,7 @@ mod tests {
         j[at("r_ankle")] = Point3::new(-40.0, 60.0, 0.0);
         assert_eq!(ankles_to_height(&j, 5.0, 1000.0, 0.0), j);
         let out = ankles_to_height(&j, 5.0, 1000.0, 1.0);
-        let want_y = 5.0 + crate::body::human::ANKLE_HEIGHT * 1000.0;
+        let want_y = 5.0 + ANKLE_HEIGHT_ACROSS * 1000.0;
         for (a, x_sign) in [("l_ankle", 1.0), ("r_ankle", -1.0)] {
             let p = out[at(a)];
             assert!((p.y - want_y).abs() < 1e-3, "{a}: {p}");
