@@ -397,6 +397,83 @@ fn a_template_file_rigs_through_the_embedded_deformation() {
     assert!(f.rigged.report.scan_to_fit_mm.0 < 1.5);
 }
 
+/// A MakeHuman body of the rig's cross-family fit set (`f05` of `docs/rig.md`), in MPFB2's own
+/// T-pose with MakeHuman's own joints (`pipeline/makehuman_tpose.py`, the independent
+/// validation data's generator reproduced), rigged with the built-in template: the section and
+/// proportion rules of `landmarks` put its joints within 10 mm on average and 20 mm at worst
+/// (measured 7.8 / 12.4 mm; the rules before them gave 27.9 / 55.9: the neck 43 mm low, the
+/// hips 56 mm inside and in front). Skipped without the assets or `python3`.
+#[test]
+fn a_makehuman_body_gets_its_own_joints_with_the_builtin_template() {
+    use avatar::body::makehuman::{Morph, parse_spec};
+    if avatar::body::makehuman::cache_dir().is_none() {
+        eprintln!("skipping: no MakeHuman assets (run pipeline/fetch-makehuman)");
+        return;
+    }
+    let python = std::process::Command::new("python3")
+        .arg("--version")
+        .output();
+    if !python.is_ok_and(|o| o.status.success()) {
+        eprintln!("skipping: no python3 to pose the body (pipeline/makehuman_tpose.py)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let morph = Morph::from_cache().unwrap();
+    let sliders = parse_spec("male,age=0.65,muscle=0.9,weight=0.4,height=0.6").unwrap();
+    let mut xyz = String::new();
+    for p in morph.positions(&sliders).unwrap() {
+        xyz.push_str(&format!("{} {} {}\n", p.x, p.y, p.z));
+    }
+    std::fs::write(dir.path().join("base.xyz"), xyz).unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipeline/makehuman_tpose.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let scan = avatar::io::ply::read(&dir.path().join("mesh.ply")).unwrap();
+    let truth: Vec<(String, Point3<f32>)> = std::fs::read_to_string(dir.path().join("joints.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(';').collect();
+            let v: Vec<f32> = f[1..4].iter().map(|x| x.parse().unwrap()).collect();
+            (f[0].to_string(), Point3::new(v[0], v[1], v[2]))
+        })
+        .collect();
+    let rigged = rig(
+        &scan,
+        &Template::from_spec("builtin").unwrap(),
+        &RigOptions::default(),
+    )
+    .unwrap();
+    let found = rigged.eval_joints();
+    let mut errors = Vec::new();
+    for (name, want) in &truth {
+        let got = found.iter().find(|(n, _)| n == name).unwrap().1;
+        let e = (got - want).norm();
+        eprintln!(
+            "{name}: {e:.1} mm ({:+.1} {:+.1} {:+.1})",
+            got.x - want.x,
+            got.y - want.y,
+            got.z - want.z
+        );
+        errors.push(e);
+    }
+    let mean = errors.iter().sum::<f32>() / errors.len() as f32;
+    let worst = errors.iter().copied().fold(0.0f32, f32::max);
+    assert!(
+        mean <= 10.0 && worst <= 20.0,
+        "mean {mean:.1} worst {worst:.1} mm"
+    );
+}
+
 /// A MakeHuman body rigged with the MakeHuman template: the slider fit finds the body's sliders,
 /// so its joints are MakeHuman's own (skipped without the assets, `pipeline/fetch-makehuman`).
 #[test]
@@ -654,8 +731,12 @@ fn hips_follow_the_crotch_unless_it_is_implausible() {
 
 /// The landmarks the rig uses across families find each preset's own wrists and hips on a scan
 /// of it: wrists carried 25 mm up the forearm or 20 mm into the hand go back to the crease
-/// within 5 mm (the rule splits the two families' offsets: 1-4 mm from the built-in's),
-/// hips carried 15 mm out and 10 mm back go within 5 mm of the truth across and in depth.
+/// within 5 mm (the rule splits the two families' offsets: 1-4 mm from the built-in's). The
+/// hip rule puts MakeHuman's femoral heads (`landmarks::HIP_INSIDE_THIGH`, fitted on MakeHuman
+/// bodies): hips carried 15 mm out and 10 mm back go within 5 mm of where the built-in body's
+/// own offsets from the same thigh cut and crotch (0.0075 of the height inside the thigh's
+/// centre, 0.0026 in front of it, 0.050 above the crotch) and the two families' difference
+/// put them.
 #[test]
 fn wrists_and_hips_come_from_the_scans_landmarks() {
     use avatar::rig::landmarks::{hips_from_thighs, wrists_at_crease};
@@ -689,10 +770,16 @@ fn wrists_and_hips_come_from_the_scans_landmarks() {
         let crotch = joints[at("l_hip")].y - avatar::rig::transfer::HIP_ABOVE_CROTCH * height;
         let (placed, missed) = hips_from_thighs(&off, &scan, &all, crotch, height, 1.0);
         assert!(missed.is_empty(), "{}: {missed:?}", p.name());
-        for h in ["l_hip", "r_hip"] {
-            let d = (placed[at(h)] - joints[at(h)]).norm();
+        use avatar::rig::landmarks::{HIP_ABOVE_CROTCH_ACROSS, HIP_BEFORE_THIGH, HIP_INSIDE_THIGH};
+        for (h, sign) in [("l_hip", 1.0f32), ("r_hip", -1.0)] {
+            let want = joints[at(h)]
+                + Vector3::new(
+                    sign * (0.0075 - HIP_INSIDE_THIGH),
+                    HIP_ABOVE_CROTCH_ACROSS - avatar::rig::transfer::HIP_ABOVE_CROTCH,
+                    HIP_BEFORE_THIGH - 0.0026,
+                ) * height;
+            let d = (placed[at(h)] - want).norm();
             assert!(d < 5.0, "{} {h}: {d:.1} mm off", p.name());
-            assert_eq!(placed[at(h)].y, off[at(h)].y);
         }
     }
 }
