@@ -83,13 +83,13 @@ pub fn run(args: &Args) -> Result<()> {
     );
     if r.knee_prior > 0.0 {
         println!(
-            "knees, ankles, wrists and hips: {:.0}% of the way from the template's proportions \
-             to {} and {} of the height, the wrist creases and the thighs' centres (the \
-             template's surface does not explain this body closely enough to trust its limb \
-             rules)",
+            "limb joints and neck: {:.0}% of the way from the template's proportions to the \
+             scan's landmarks (knees and ankles at {} and {} of the height, wrist creases, \
+             thighs' centres, arm, shin and neck sections; the template's surface does not \
+             explain this body closely enough to trust its limb rules)",
             100.0 * r.knee_prior,
             crate::rig::transfer::KNEE_HEIGHT,
-            crate::body::human::ANKLE_HEIGHT
+            crate::rig::transfer::ANKLE_HEIGHT_ACROSS
         );
     }
     let stages: Vec<String> = r

@@ -159,10 +159,10 @@ pub struct Report {
     pub scan_to_fit_mm: (f32, f32),
     /// Refined template vertices to the scan: mean and 95th percentile, mm.
     pub fit_to_scan_mm: (f32, f32),
-    /// How far the knees, ankles, wrists and hips were moved from the template's proportions
+    /// How far the limb joints and the neck were moved from the template's proportions
     /// towards the population's heights and the scan's landmarks (0: the template's, 1:
-    /// `transfer::KNEE_HEIGHT`, `human::ANKLE_HEIGHT`, the wrist creases and the thighs'
-    /// centres of `landmarks`), from `scan_to_fit_mm`.
+    /// `transfer::KNEE_HEIGHT`, `transfer::ANKLE_HEIGHT_ACROSS`, the wrist creases, the
+    /// thighs' centres and the section rules of `landmarks`), from `scan_to_fit_mm`.
     pub knee_prior: f32,
     pub components: usize,
     pub boundary_edges: usize,
@@ -396,9 +396,9 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     let fit_to_scan = fit::distances_to(&scan_index, &positions);
     // The template's knee, ankle, wrist and hip rules hold where its surface explains the
     // scan; elsewhere knees and ankles go to the population's heights (`transfer::KNEE_HEIGHT`,
-    // `human::ANKLE_HEIGHT`), wrists to the scan's wrist creases and hips (across and in depth)
-    // to their thighs' centres (`landmarks`). Then the definitions every body family shares:
-    // the spine, the elbows, the neck.
+    // `transfer::ANKLE_HEIGHT_ACROSS`), wrists to the scan's wrist creases, hips to their
+    // thighs' centres and the crotch, and shoulders, wrists, ankles, elbows and the neck to the
+    // scan's sections (`landmarks`). The spine is the definition every family shares.
     let knee_prior = transfer::knee_prior_weight(scan_to_fit.0);
     let crotch_y = (joints[human::joint_index("l_hip")].y + joints[human::joint_index("r_hip")].y)
         / 2.0
