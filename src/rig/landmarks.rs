@@ -329,9 +329,14 @@ pub const ANKLE_BEFORE_SECTION: f32 = 0.0012;
 /// height; fit set 0.0209-0.0266, mean 0.0235: 41 mm on a 1.75 m person, the spec's 40-50 mm).
 pub const NECK_ABOVE_SHOULDERS_ACROSS: f32 = 0.0235;
 
-/// The base of the neck in front of the middle of the neck's section at its height (fraction of
-/// the height, spread 0.0027: the cervical joint is behind the neck's middle).
-pub const NECK_BEFORE_SECTION: f32 = -0.0097;
+/// The neck's section: a cut across the neck this far above its base (fraction of the height),
+/// above the trapezius and the collarbones: at the base itself the section's middle moved
+/// 17-18 mm back on the heaviest, most muscular bodies (f11, f12), up here 1-3 mm.
+pub const NECK_SECTION_UP: f32 = 0.04;
+
+/// The base of the neck in front of the middle of the neck's section (fraction of the height;
+/// f01-f12 mean, spread 0.0033: the cervical joint is well behind the neck's middle up there).
+pub const NECK_BEFORE_SECTION: f32 = -0.0345;
 
 /// The middle of the box around the points where the plane `p[axis] = value` cuts the body
 /// triangles, over the points `keep` accepts; `None` with fewer than 6 (a hole, nothing there).
@@ -478,7 +483,8 @@ pub fn place_elbows(
 
 /// The neck: above the shoulders' line by the two families' rules mixed by `weight`
 /// ([`human::NECK_ABOVE_SHOULDERS`] at 0, [`NECK_ABOVE_SHOULDERS_ACROSS`] at 1), and `weight`
-/// of the way in depth to [`NECK_BEFORE_SECTION`] from the middle of the neck's section there.
+/// of the way in depth to [`NECK_BEFORE_SECTION`] from the middle of the neck's section
+/// [`NECK_SECTION_UP`] above it.
 pub fn place_neck(
     joints: &mut [Point3<f32>; JOINTS],
     scan: &Mesh,
@@ -496,7 +502,7 @@ pub fn place_neck(
     let h = height_mm;
     let n = joints[joint_index("neck")];
     let near = |q: &Point3<f32>| (q.x - n.x).abs() < 0.08 * h && (q.z - n.z).abs() < 0.12 * h;
-    if let Some(m) = section_middle(scan, use_tri, 1, n.y, near) {
+    if let Some(m) = section_middle(scan, use_tri, 1, n.y + NECK_SECTION_UP * h, near) {
         let z = m.z + NECK_BEFORE_SECTION * h;
         joints[joint_index("neck")].z += w * (z - n.z);
     }
