@@ -739,7 +739,7 @@ fn hips_follow_the_crotch_unless_it_is_implausible() {
 /// put them.
 #[test]
 fn wrists_and_hips_come_from_the_scans_landmarks() {
-    use avatar::rig::landmarks::{hips_from_thighs, wrists_at_crease};
+    use avatar::rig::landmarks::{self, hips_from_thighs, wrists_at_crease};
     for p in Preset::ALL {
         let (scan, truth) = scan_of(p, 5.0);
         let sk = &truth.rig.as_ref().unwrap().skeleton;
@@ -768,7 +768,8 @@ fn wrists_and_hips_come_from_the_scans_landmarks() {
         off[at("l_hip")] += Vector3::new(15.0, 0.0, -10.0);
         off[at("r_hip")] += Vector3::new(-15.0, 0.0, -10.0);
         let crotch = joints[at("l_hip")].y - avatar::rig::transfer::HIP_ABOVE_CROTCH * height;
-        let (placed, missed) = hips_from_thighs(&off, &scan, &all, crotch, height, 1.0);
+        let (placed, missed) =
+            hips_from_thighs(&off, &scan, &all, crotch, height, &landmarks::HIPS_OWN, 1.0);
         assert!(missed.is_empty(), "{}: {missed:?}", p.name());
         use avatar::rig::landmarks::{HIP_ABOVE_CROTCH_ACROSS, HIP_BEFORE_THIGH, HIP_INSIDE_THIGH};
         for (h, sign) in [("l_hip", 1.0f32), ("r_hip", -1.0)] {

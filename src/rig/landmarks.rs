@@ -175,14 +175,46 @@ const THIGH_CUT_BELOW_CROTCH: f32 = 0.02;
 pub const HIP_INSIDE_THIGH: f32 = -0.0056;
 pub const HIP_BEFORE_THIGH: f32 = -0.0166;
 
+/// Where [`hips_from_thighs`] puts the hips from their thigh's centre and the crotch, fractions
+/// of the height.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HipOffsets {
+    /// Towards the midline (negative: outwards).
+    pub inside: f32,
+    /// Forward (negative: behind).
+    pub before: f32,
+    /// Above the crotch; `None` keeps the hips' height.
+    pub above_crotch: Option<f32>,
+}
+
+/// MakeHuman's own femoral heads, the spec's and the validation data's truth: the rules for a
+/// scan outside the built-in template's family ([`HIP_INSIDE_THIGH`], [`HIP_BEFORE_THIGH`],
+/// [`HIP_ABOVE_CROTCH_ACROSS`]).
+pub const HIPS_OWN: HipOffsets = HipOffsets {
+    inside: HIP_INSIDE_THIGH,
+    before: HIP_BEFORE_THIGH,
+    above_crotch: Some(HIP_ABOVE_CROTCH_ACROSS),
+};
+
+/// The tracker's definitions as the built-in bodies and the MakeHuman import (`makehuman:SPEC`,
+/// `JointSet::Tracker`) share them: the offsets of 2026-12-20, which split the built-in
+/// presets' (0.0073-0.0077 inside, 0.0026 in front) and the import's moved hips; the height
+/// stays at `transfer::HIP_ABOVE_CROTCH`. The rule for the MakeHuman template, whose joints
+/// are those definitions.
+pub const HIPS_TRACKER: HipOffsets = HipOffsets {
+    inside: 0.0087,
+    before: 0.0012,
+    above_crotch: None,
+};
+
 /// The hip joints above the crotch across families (fraction of the height): the fit set's
 /// 0.036-0.049 (mean 0.0432 from the rig's signed errors with `transfer::HIP_ABOVE_CROTCH`'s
 /// 0.050, spread 0.005), where the built-in bodies have 0.048-0.051.
 pub const HIP_ABOVE_CROTCH_ACROSS: f32 = 0.0432;
 
 /// Moves each hip across (X), in depth (Z) and in height `weight` of the way from where the fit
-/// carried it to [`HIP_INSIDE_THIGH`] and [`HIP_BEFORE_THIGH`] from the centre of its thigh, cut
-/// [`THIGH_CUT_BELOW_CROTCH`] below `crotch_y_mm`, and [`HIP_ABOVE_CROTCH_ACROSS`] above it. A thigh whose cut is empty, or does not
+/// carried it to `offsets` from the centre of its thigh, cut [`THIGH_CUT_BELOW_CROTCH`] below
+/// `crotch_y_mm`, and above it ([`HIPS_OWN`], [`HIPS_TRACKER`]). A thigh whose cut is empty, or does not
 /// reach the hip's side of the midline, keeps its hip; the names of such sides are returned.
 pub fn hips_from_thighs(
     joints: &[Point3<f32>; JOINTS],
@@ -190,6 +222,7 @@ pub fn hips_from_thighs(
     use_tri: &[bool],
     crotch_y_mm: f32,
     height_mm: f32,
+    offsets: &HipOffsets,
     weight: f32,
 ) -> ([Point3<f32>; JOINTS], Vec<&'static str>) {
     let mut out = *joints;
@@ -222,9 +255,11 @@ pub fn hips_from_thighs(
             continue;
         }
         let centre = sum / total;
-        let want_x = centre.x - sign * HIP_INSIDE_THIGH * height_mm;
-        let want_z = centre.z + HIP_BEFORE_THIGH * height_mm;
-        let want_y = crotch_y_mm + HIP_ABOVE_CROTCH_ACROSS * height_mm;
+        let want_x = centre.x - sign * offsets.inside * height_mm;
+        let want_z = centre.z + offsets.before * height_mm;
+        let want_y = offsets
+            .above_crotch
+            .map_or(out[h].y, |a| crotch_y_mm + a * height_mm);
         out[h].x += weight * (want_x - out[h].x);
         out[h].y += weight * (want_y - out[h].y);
         out[h].z += weight * (want_z - out[h].z);
@@ -607,9 +642,9 @@ mod tests {
         j[joint_index("pelvis")] = Point3::new(0.0, 900.0, 0.0);
         j[joint_index("l_hip")] = Point3::new(80.0, 850.0, 0.0);
         j[joint_index("r_hip")] = Point3::new(-95.0, 850.0, 30.0);
-        let (same, _) = hips_from_thighs(&j, &m, &all, 700.0, 1000.0, 0.0);
+        let (same, _) = hips_from_thighs(&j, &m, &all, 700.0, 1000.0, &HIPS_OWN, 0.0);
         assert_eq!(same, j);
-        let (out, missed) = hips_from_thighs(&j, &m, &all, 700.0, 1000.0, 1.0);
+        let (out, missed) = hips_from_thighs(&j, &m, &all, 700.0, 1000.0, &HIPS_OWN, 1.0);
         assert!(missed.is_empty());
         for (hip, sign) in [("l_hip", 1.0f32), ("r_hip", -1.0)] {
             let p = out[joint_index(hip)];
@@ -622,7 +657,7 @@ mod tests {
         }
         // Only the left thigh: the right hip stays, and its side is named.
         let left: Vec<bool> = (0..m.triangles.len()).map(|t| t < 64).collect();
-        let (out, missed) = hips_from_thighs(&j, &m, &left, 700.0, 1000.0, 1.0);
+        let (out, missed) = hips_from_thighs(&j, &m, &left, 700.0, 1000.0, &HIPS_OWN, 1.0);
         assert_eq!(missed, vec!["right"]);
         assert_eq!(out[joint_index("r_hip")], j[joint_index("r_hip")]);
     }

@@ -400,6 +400,25 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     // thighs' centres and the crotch, and shoulders, wrists, ankles, elbows and the neck to the
     // scan's sections (`landmarks`). The spine is the definition every family shares.
     let knee_prior = transfer::knee_prior_weight(scan_to_fit.0);
+    // The MakeHuman template's joints are the tracker's definitions (the import moves them
+    // there, `docs/makehuman.md`), so a scan it does not explain gets those definitions'
+    // rules; every other template gets the rules fitted to bodies' own joints (the spec's).
+    let own = !matches!(template, Template::MakeHuman { .. });
+    let (hip_rule, knee_height, ankle_height, sections) = if own {
+        (
+            landmarks::HIPS_OWN,
+            transfer::KNEE_HEIGHT,
+            transfer::ANKLE_HEIGHT_ACROSS,
+            knee_prior,
+        )
+    } else {
+        (
+            landmarks::HIPS_TRACKER,
+            transfer::KNEE_HEIGHT_TRACKER,
+            human::ANKLE_HEIGHT,
+            0.0,
+        )
+    };
     let crotch_y = (joints[human::joint_index("l_hip")].y + joints[human::joint_index("r_hip")].y)
         / 2.0
         - transfer::HIP_ABOVE_CROTCH * m.height_mm;
@@ -409,10 +428,13 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
         &inspection.body_triangles,
         crotch_y,
         m.height_mm,
+        &hip_rule,
         knee_prior,
     );
-    let joints = transfer::ankles_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
-    let joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
+    let joints =
+        transfer::ankles_to_height(&joints, m.floor_y_mm, m.height_mm, ankle_height, knee_prior);
+    let joints =
+        transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_height, knee_prior);
     let (joints, creaseless) = landmarks::wrists_at_crease(
         &joints,
         scan,
@@ -425,7 +447,7 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
         scan,
         &inspection.body_triangles,
         m.height_mm,
-        knee_prior,
+        sections,
     );
     human::place_spine(&mut joints, m.floor_y_mm, m.height_mm);
     landmarks::place_elbows(
@@ -433,14 +455,14 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
         scan,
         &inspection.body_triangles,
         m.height_mm,
-        knee_prior,
+        sections,
     );
     landmarks::place_neck(
         &mut joints,
         scan,
         &inspection.body_triangles,
         m.height_mm,
-        knee_prior,
+        sections,
     );
     lap("refine", &mut timings);
     let mut warnings = inspection.warnings.clone();

@@ -538,6 +538,11 @@ pub fn hips_above_crotch(
 /// theirs at 0.276-0.292 (Drillis and Contini's 0.285).
 pub const KNEE_HEIGHT: f32 = 0.291;
 
+/// The knee height of the tracker's definitions (the built-in bodies' and the MakeHuman
+/// import's, least squares over the eight benchmark bodies of 2026-12-20: Drillis and
+/// Contini's 0.285), for the MakeHuman template, whose joints follow those definitions.
+pub const KNEE_HEIGHT_TRACKER: f32 = 0.285;
+
 /// Mean scan-to-fit distances (mm) between which the knees go over from the template's
 /// proportions to [`KNEE_HEIGHT`]. Inside its own family a template's surface ends within
 /// 0.5 mm of the scan (0.01-0.06 mm on exact surfaces, 0.39-0.47 from `avatar scan`) and its
@@ -561,7 +566,8 @@ pub fn knee_prior_weight(scan_to_fit_mm: f32) -> f32 {
 pub const ANKLE_HEIGHT_ACROSS: f32 = 0.0449;
 
 /// Moves each ankle along its knee-to-ankle line until its height is `weight` of the way from
-/// where it is to [`ANKLE_HEIGHT_ACROSS`] of the height above the floor, as the knees go to
+/// where it is to `fraction` of the height above the floor ([`ANKLE_HEIGHT_ACROSS`],
+/// `human::ANKLE_HEIGHT`), as the knees go to
 /// theirs (the same weight: both follow the population where the template's family does not
 /// explain the scan). Across families the carried ankles sat up to 10 mm high on MakeHuman's
 /// men, whose ankles are at 0.041-0.045 of the height like the built-in's 0.043.
@@ -569,9 +575,10 @@ pub fn ankles_to_height(
     joints: &[Point3<f32>; JOINTS],
     floor_y_mm: f32,
     height_mm: f32,
+    fraction: f32,
     weight: f32,
 ) -> [Point3<f32>; JOINTS] {
-    let want = floor_y_mm + ANKLE_HEIGHT_ACROSS * height_mm;
+    let want = floor_y_mm + fraction * height_mm;
     // Along the shin: from the ankle towards the knee.
     let lines = [
         ["l_ankle", "l_knee", "l_ankle"],
@@ -616,14 +623,16 @@ fn slide_to_height(
 }
 
 /// Moves each knee along its hip-to-ankle line (so it stays on the leg) until its height is
-/// `weight` of the way from where it is to [`KNEE_HEIGHT`] of the height above the floor.
+/// `weight` of the way from where it is to `fraction` of the height above the floor
+/// ([`KNEE_HEIGHT`], [`KNEE_HEIGHT_TRACKER`]).
 pub fn knees_to_height(
     joints: &[Point3<f32>; JOINTS],
     floor_y_mm: f32,
     height_mm: f32,
+    fraction: f32,
     weight: f32,
 ) -> [Point3<f32>; JOINTS] {
-    let want = floor_y_mm + KNEE_HEIGHT * height_mm;
+    let want = floor_y_mm + fraction * height_mm;
     let lines = [
         ["l_knee", "l_hip", "l_ankle"],
         ["r_knee", "r_hip", "r_ankle"],
@@ -710,8 +719,11 @@ mod tests {
         j[at("l_ankle")] = Point3::new(40.0, 60.0, 0.0);
         j[at("r_knee")] = Point3::new(-20.0, 290.0, 0.0);
         j[at("r_ankle")] = Point3::new(-40.0, 60.0, 0.0);
-        assert_eq!(ankles_to_height(&j, 5.0, 1000.0, 0.0), j);
-        let out = ankles_to_height(&j, 5.0, 1000.0, 1.0);
+        assert_eq!(
+            ankles_to_height(&j, 5.0, 1000.0, ANKLE_HEIGHT_ACROSS, 0.0),
+            j
+        );
+        let out = ankles_to_height(&j, 5.0, 1000.0, ANKLE_HEIGHT_ACROSS, 1.0);
         let want_y = 5.0 + ANKLE_HEIGHT_ACROSS * 1000.0;
         for (a, x_sign) in [("l_ankle", 1.0), ("r_ankle", -1.0)] {
             let p = out[at(a)];
@@ -733,8 +745,8 @@ mod tests {
         j[at("r_hip")] = Point3::new(-10.0, 505.0, 0.0);
         j[at("r_ankle")] = Point3::new(-30.0, 45.0, 0.0);
         j[at("r_knee")] = Point3::new(-20.0, 275.0, 0.0);
-        assert_eq!(knees_to_height(&j, 5.0, 1000.0, 0.0), j);
-        let full = knees_to_height(&j, 5.0, 1000.0, 1.0);
+        assert_eq!(knees_to_height(&j, 5.0, 1000.0, KNEE_HEIGHT, 0.0), j);
+        let full = knees_to_height(&j, 5.0, 1000.0, KNEE_HEIGHT, 1.0);
         let want_y = 5.0 + KNEE_HEIGHT * 1000.0;
         for (k, x_sign) in [("l_knee", 1.0), ("r_knee", -1.0)] {
             let p = full[at(k)];
@@ -743,7 +755,7 @@ mod tests {
             let x = x_sign * (10.0 + 20.0 * (505.0 - p.y) / 460.0);
             assert!((p.x - x).abs() < 1e-3, "{k}: {p} vs x {x}");
         }
-        let half = knees_to_height(&j, 5.0, 1000.0, 0.5);
+        let half = knees_to_height(&j, 5.0, 1000.0, KNEE_HEIGHT, 0.5);
         assert!((half[at("l_knee")].y - (275.0 + want_y) / 2.0).abs() < 1e-3);
         assert_eq!(half[at("l_hip")], j[at("l_hip")]);
         assert_eq!(knee_prior_weight(0.3), 0.0);
