@@ -159,10 +159,10 @@ pub struct Report {
     pub scan_to_fit_mm: (f32, f32),
     /// Refined template vertices to the scan: mean and 95th percentile, mm.
     pub fit_to_scan_mm: (f32, f32),
-    /// How far the knees, ankles, wrists and hips were moved from the template's proportions
+    /// How far the limb joints and the neck were moved from the template's proportions
     /// towards the population's heights and the scan's landmarks (0: the template's, 1:
-    /// `transfer::KNEE_HEIGHT`, `human::ANKLE_HEIGHT`, the wrist creases and the thighs'
-    /// centres of `landmarks`), from `scan_to_fit_mm`.
+    /// `transfer::KNEE_HEIGHT`, `transfer::ANKLE_HEIGHT_ACROSS`, the wrist creases, the
+    /// thighs' centres and the section rules of `landmarks`), from `scan_to_fit_mm`.
     pub knee_prior: f32,
     pub components: usize,
     pub boundary_edges: usize,
@@ -396,10 +396,29 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     let fit_to_scan = fit::distances_to(&scan_index, &positions);
     // The template's knee, ankle, wrist and hip rules hold where its surface explains the
     // scan; elsewhere knees and ankles go to the population's heights (`transfer::KNEE_HEIGHT`,
-    // `human::ANKLE_HEIGHT`), wrists to the scan's wrist creases and hips (across and in depth)
-    // to their thighs' centres (`landmarks`). Then the definitions every body family shares:
-    // the spine, the elbows, the neck.
+    // `transfer::ANKLE_HEIGHT_ACROSS`), wrists to the scan's wrist creases, hips to their
+    // thighs' centres and the crotch, and shoulders, wrists, ankles, elbows and the neck to the
+    // scan's sections (`landmarks`). The spine is the definition every family shares.
     let knee_prior = transfer::knee_prior_weight(scan_to_fit.0);
+    // The MakeHuman template's joints are the tracker's definitions (the import moves them
+    // there, `docs/makehuman.md`), so a scan it does not explain gets those definitions'
+    // rules; every other template gets the rules fitted to bodies' own joints (the spec's).
+    let own = !matches!(template, Template::MakeHuman { .. });
+    let (hip_rule, knee_height, ankle_height, sections) = if own {
+        (
+            landmarks::HIPS_OWN,
+            transfer::KNEE_HEIGHT,
+            transfer::ANKLE_HEIGHT_ACROSS,
+            knee_prior,
+        )
+    } else {
+        (
+            landmarks::HIPS_TRACKER,
+            transfer::KNEE_HEIGHT_TRACKER,
+            human::ANKLE_HEIGHT,
+            0.0,
+        )
+    };
     let crotch_y = (joints[human::joint_index("l_hip")].y + joints[human::joint_index("r_hip")].y)
         / 2.0
         - transfer::HIP_ABOVE_CROTCH * m.height_mm;
@@ -409,26 +428,54 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
         &inspection.body_triangles,
         crotch_y,
         m.height_mm,
+        &hip_rule,
         knee_prior,
     );
-    let joints = transfer::ankles_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
-    let joints = transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_prior);
-    let (mut joints, creaseless) = landmarks::wrists_at_crease(
+    let joints =
+        transfer::ankles_to_height(&joints, m.floor_y_mm, m.height_mm, ankle_height, knee_prior);
+    let joints =
+        transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_height, knee_prior);
+    let (joints, creaseless) = landmarks::wrists_at_crease(
         &joints,
         scan,
         &inspection.body_triangles,
         m.height_mm,
         knee_prior,
     );
+    let (mut joints, sectionless) = landmarks::limbs_from_sections(
+        &joints,
+        scan,
+        &inspection.body_triangles,
+        m.height_mm,
+        sections,
+    );
     human::place_spine(&mut joints, m.floor_y_mm, m.height_mm);
-    human::place_elbows(&mut joints);
-    human::place_neck(&mut joints, m.height_mm);
+    landmarks::place_elbows(
+        &mut joints,
+        scan,
+        &inspection.body_triangles,
+        m.height_mm,
+        sections,
+    );
+    landmarks::place_neck(
+        &mut joints,
+        scan,
+        &inspection.body_triangles,
+        m.height_mm,
+        sections,
+    );
     lap("refine", &mut timings);
     let mut warnings = inspection.warnings.clone();
     warnings.extend(crotch_note);
     for side in thighless {
         warnings.push(format!(
             "no {side} thigh found below the crotch: its hip stays where the fit put it"
+        ));
+    }
+    for joint in sectionless {
+        warnings.push(format!(
+            "no section of the scan found around the {joint} (a hole?): it stays where the fit \
+             put it"
         ));
     }
     for side in creaseless {
