@@ -514,11 +514,21 @@ fn hidden_arm_joints_lose_their_lifted_depth() {
     lifted[2] = Some(Point3::new(0.0, 0.0, 2900.0)); // r_elbow on the torso: 300 in front
     lifted[3] = Some(Point3::new(0.0, 0.0, 3100.0)); // r_wrist seen: 100 in front
     lifted[5] = Some(Point3::new(0.0, 0.0, 2850.0)); // l_elbow behind its shoulder
-    lifted[6] = Some(Point3::new(0.0, 0.0, 2600.0)); // l_wrist 200 in front: hidden
+    lifted[6] = Some(Point3::new(0.0, 0.0, 2700.0)); // l_wrist 100 in front: seen
     lifted[8] = Some(Point3::new(0.0, 0.0, 2000.0)); // a knee: never touched
     drop_hidden_arm_joints(&mut lifted, &previous, 150.0);
     let kept: Vec<usize> = (0..13).filter(|&j| lifted[j].is_some()).collect();
-    assert_eq!(kept, vec![3, 5, 8]);
+    assert_eq!(kept, vec![3, 5, 6, 8]);
+    // Farther in front than the torso's surface can read (the near shoulder at 2800, less
+    // TORSO_FRONT_MM): the arm itself, reaching towards the camera, whichever arm it is.
+    let front = 2800.0 - avatar::track::observation::TORSO_FRONT_MM;
+    let mut lifted = [None; 13];
+    lifted[2] = Some(Point3::new(0.0, 0.0, front - 10.0)); // r_elbow: kept
+    lifted[3] = Some(Point3::new(0.0, 0.0, front + 10.0)); // r_wrist on the torso: dropped
+    lifted[6] = Some(Point3::new(0.0, 0.0, 2500.0)); // l_wrist 300 in front: kept
+    drop_hidden_arm_joints(&mut lifted, &previous, 150.0);
+    let kept: Vec<usize> = (0..13).filter(|&j| lifted[j].is_some()).collect();
+    assert_eq!(kept, vec![2, 6]);
 }
 
 #[test]
@@ -579,6 +589,12 @@ fn a_reinitialisation_after_a_loss_keeps_the_torso_the_track_had() {
             let options = TrackOptions {
                 initial_pose: Some(lost),
                 reinit_keeps_track: keep,
+                // The re-initialisation itself, not its competition with the lost track, and
+                // from the image-led fit alone: the fit led by the lifted joints (on by
+                // default) also mends the quarter turn, and the plain restart with it measured
+                // [21, 21, 17, 33] mm here.
+                reinit_competes: false,
+                init_depth_fit: false,
                 ..fast_options()
             };
             let mut tracker = Tracker::new(small, seq.calibration().clone(), options).unwrap();
@@ -615,6 +631,74 @@ fn a_reinitialisation_after_a_loss_keeps_the_torso_the_track_had() {
         mean(&kept) < 0.75 * mean(&plain),
         "{:.1} mm keeping vs {:.1} mm from the detections",
         mean(&kept),
+        mean(&plain)
+    );
+}
+
+#[test]
+fn a_reinitialisation_is_kept_only_when_it_explains_the_frame_better() {
+    // A right track (the true pose of the frame before) that the loss test has flagged, as
+    // noisy detections make it do: restarted from the side-on person's detections alone the
+    // body is often turned a quarter turn (the test above); competing with the continued
+    // track, the restart is dropped and the pose stays right.
+    let (_, path) = side_on();
+    let seq = Sequence::open(path).unwrap();
+    let truth = true_poses(path);
+    let (_, small) = bodies();
+    let gt = seq.ground_truth().unwrap();
+    let (mut competing, mut plain) = (Vec::new(), Vec::new());
+    let frames = [40usize, 45, 50, 55];
+    for i in frames {
+        let frame = seq.frame(i).unwrap();
+        let run = |competes: bool| -> (f32, bool) {
+            let options = TrackOptions {
+                initial_pose: Some(truth[i - 1]),
+                reinit_keeps_track: false,
+                reinit_competes: competes,
+                ..fast_options()
+            };
+            let mut tracker = Tracker::new(small, seq.calibration().clone(), options).unwrap();
+            tracker.lose_track();
+            let e = tracker
+                .track(
+                    &frame.depth,
+                    frame.detections.as_ref(),
+                    (1.0, 1.0),
+                    i as u64,
+                )
+                .unwrap()
+                .expect("tracked");
+            let t = gt.get(i as u64).unwrap();
+            let mm = e
+                .joints
+                .iter()
+                .zip(t)
+                .map(|(p, q)| (p - q.unwrap()).norm())
+                .sum::<f32>()
+                / 13.0;
+            (mm, e.initialised)
+        };
+        competing.push(run(true));
+        plain.push(run(false));
+    }
+    eprintln!("flagged right track: {competing:.0?} competing, {plain:.0?} restarted");
+    for ((mm, _), i) in competing.iter().zip(frames) {
+        assert!(*mm < 40.0, "frame {i}: {mm:.0} mm");
+    }
+    // Where the restart is worse it was not kept.
+    for (((c, init), (p, _)), i) in competing.iter().zip(&plain).zip(frames) {
+        if *p > c + 20.0 {
+            assert!(
+                !init,
+                "frame {i}: kept a restart {p:.0} mm off over the track"
+            );
+        }
+    }
+    let mean = |v: &[(f32, bool)]| v.iter().map(|x| x.0).sum::<f32>() / v.len() as f32;
+    assert!(
+        mean(&competing) <= mean(&plain),
+        "{:.1} mm competing vs {:.1} mm restarted",
+        mean(&competing),
         mean(&plain)
     );
 }

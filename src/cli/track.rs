@@ -107,6 +107,14 @@ pub struct Args {
     /// the lost solution's own root compete with the detected one.
     #[arg(long)]
     pub reinit_from_detections: bool,
+    /// After a loss, take the re-initialisation whatever it scores (the plain method) instead
+    /// of keeping it only when it explains the frame better than the continued track.
+    #[arg(long)]
+    pub reinit_always: bool,
+    /// (Re)initialise from the image-led joints fit alone (the plain method) instead of also
+    /// fitting with the lifted 3D joints weighted up and starting from the better of the two.
+    #[arg(long)]
+    pub no_init_depth_fit: bool,
     /// Keep reporting the last solution after the subject has walked out of the picture (no
     /// detection, torso outside the image) instead of leaving those frames untracked.
     #[arg(long)]
@@ -171,6 +179,8 @@ pub fn run(args: &Args) -> Result<()> {
         rest_undetected_limbs: !args.no_rest_undetected,
         perturb_seen_limbs_only: args.perturb_seen_only,
         reinit_keeps_track: !args.reinit_from_detections,
+        reinit_competes: !args.reinit_always,
+        init_depth_fit: !args.no_init_depth_fit,
         ..TrackOptions::default()
     };
     if args.dqs && args.device == Device::Gpu {

@@ -210,9 +210,15 @@ pub fn facing_cue(
     Some(cues.iter().sum::<Vector2<f32>>() / cues.len() as f32)
 }
 
-/// Robust depth at a pixel: the median of the readings in a small window within `band` of
-/// `z_ref` (any reading when there is no reference).
-fn sample_depth(depth: &DepthFrame, p: Point2<f32>, z_ref: Option<f32>, band: f32) -> Option<f32> {
+/// Robust depth at a pixel: the `quantile` (0.5: the median) of the readings in a small window
+/// within `band` of `z_ref` (any reading when there is no reference).
+fn sample_depth(
+    depth: &DepthFrame,
+    p: Point2<f32>,
+    z_ref: Option<f32>,
+    band: f32,
+    quantile: f32,
+) -> Option<f32> {
     let r = 3i64;
     let (u0, v0) = (p.x.round() as i64, p.y.round() as i64);
     let mut vals: Vec<f32> = Vec::with_capacity(49);
@@ -230,10 +236,21 @@ fn sample_depth(depth: &DepthFrame, p: Point2<f32>, z_ref: Option<f32>, band: f3
     if vals.len() < 3 {
         return None;
     }
-    let mid = vals.len() / 2;
-    let (_, m, _) = vals.select_nth_unstable_by(mid, f32::total_cmp);
+    let rank = ((vals.len() - 1) as f32 * quantile).round() as usize;
+    let (_, m, _) = vals.select_nth_unstable_by(rank, f32::total_cmp);
     Some(*m)
 }
+
+/// Which depth of the window under a detection is the joint's own surface, as a quantile of
+/// the readings within the band: the median, except at the elbows and wrists, whose forearm
+/// covers only part of the window and, reaching towards the camera, lies in front of the torso
+/// that fills the rest (where the median reads the torso, and the arm's lifted point lands on
+/// the wrong side of the body). Not the knees and ankles: side-on, the near leg covers the far
+/// leg's knee, and the nearer reading is the wrong leg (four own-synth sequences: a leg 120-150
+/// mm off for 50 frames of F2's cmu_05_01 with them at 0.25).
+const LIFT_QUANTILE: [f32; 13] = [
+    0.5, 0.5, 0.25, 0.25, 0.5, 0.25, 0.25, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5,
+];
 
 /// Lifts detected joints to 3D through the depth map, pushed back along the ray.
 pub fn lift_joints(
@@ -245,7 +262,7 @@ pub fn lift_joints(
 ) -> [Option<Point3<f32>>; 13] {
     std::array::from_fn(|i| {
         let p = joints_2d[i]?;
-        let d = sample_depth(depth, p, z_ref, band)?;
+        let d = sample_depth(depth, p, z_ref, band, LIFT_QUANTILE[i])?;
         let surface = k.backproject(p.x, p.y, d);
         let ray = surface.coords.normalize();
         Some(surface + ray * PUSH_BACK_MM[i])
@@ -253,25 +270,40 @@ pub fn lift_joints(
 }
 
 /// Forgets the lifted depth of elbows and wrists that lie more than `margin_mm` in front of
-/// their shoulder in `previous` (the last solution's evaluation joints). Lifting reads the
-/// nearest surface at the detected pixel; when the arm is behind the body (the far arm of a
-/// subject side-on to the camera) that surface is the torso, and the lifted point would pull
-/// the arm through the body towards the camera. The 2D detection is kept.
+/// their shoulder in `previous` (the last solution's evaluation joints) but not clearly in
+/// front of the whole torso. Lifting reads the nearest surface at the detected pixel; when the
+/// arm is behind the body (the far arm of a subject side-on to the camera) that surface is the
+/// torso, and the lifted point would pull the arm through the body towards the camera. A
+/// reading more than [`TORSO_FRONT_MM`] in front of the nearest torso joint (neck, shoulders,
+/// hips) cannot be the torso's surface: it is the arm itself, reaching towards the camera (a
+/// forearm swung forward in a walk), and it is the only thing that tells that branch from the
+/// one behind the body, which projects alike. The 2D detection is kept either way.
 pub fn drop_hidden_arm_joints(
     joints_3d: &mut [Option<Point3<f32>>; 13],
     previous: &[Point3<f32>; 13],
     margin_mm: f32,
 ) {
+    let torso_front = [0usize, 1, 4, 7, 10]
+        .iter()
+        .map(|&j| previous[j].z)
+        .fold(f32::INFINITY, f32::min)
+        - TORSO_FRONT_MM;
     // (shoulder, elbow, wrist) in evaluation order, right then left.
     for (shoulder, ends) in [(1, [2, 3]), (4, [5, 6])] {
         let limit = previous[shoulder].z - margin_mm;
         for j in ends {
-            if joints_3d[j].is_some_and(|p| p.z < limit) {
+            if joints_3d[j].is_some_and(|p| p.z < limit && p.z >= torso_front) {
                 joints_3d[j] = None;
             }
         }
     }
 }
+
+/// How far in front of its nearest joint centre the torso's surface can read once lifted
+/// (mm): the chest's front lies 100-130 mm ahead of the shoulder joints' line on an adult
+/// (half a chest depth of 200-260 mm), less the 40-50 mm an arm joint's lifted point is
+/// pushed back; 120 leaves room for depth noise at 3 m.
+pub const TORSO_FRONT_MM: f32 = 120.0;
 
 /// Axis-aligned pixel bounds, grown as points are added.
 #[derive(Debug, Clone, Copy)]

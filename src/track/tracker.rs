@@ -77,6 +77,12 @@ pub struct TrackOptions {
     /// detected facing is often a quarter turn off, and the lost solution mostly had the torso
     /// right and only a limb wrong.
     pub reinit_keeps_track: bool,
+    /// After a loss, also continue the lost track, and keep the re-initialisation only when
+    /// the full objective says it explains the frame better.
+    pub reinit_competes: bool,
+    /// In a (re)initialisation, also fit the joints with the lifted 3D joints weighted up
+    /// (2D share [`INIT_DEPTH_ALPHA`]), and start from whichever fit the full objective prefers.
+    pub init_depth_fit: bool,
 }
 
 impl Default for TrackOptions {
@@ -107,6 +113,8 @@ impl Default for TrackOptions {
             rest_undetected_limbs: true,
             perturb_seen_limbs_only: false,
             reinit_keeps_track: true,
+            reinit_competes: true,
+            init_depth_fit: true,
         }
     }
 }
@@ -350,49 +358,166 @@ impl Tracker {
             }
         });
 
+        let frame = FrameInput {
+            depth,
+            joints_2d: &joints_2d,
+            joints_3d: &joints_3d,
+            reference: reference.as_ref(),
+            guess: guess.as_ref(),
+            detected,
+            z_ref,
+        };
         // Start: the previous solution, or a fit to the detections when there is none or the
-        // track was lost.
-        let mut initialised = false;
+        // track was lost. After a loss both run, and the re-initialisation is kept only when it
+        // explains the frame better than the continued track: the loss test reads the joints
+        // alone, and noisy or swapped detections fail it for a pose that is right, where a
+        // fresh start from those same detections can throw the whole body away.
         let mut evaluations = 0;
-        // The fit that lost a re-initialisation's comparison, kept as a particle.
-        let mut runner_up = None;
-        if self.previous.is_none() || self.lost {
-            let lost_track = self.previous.filter(|_| self.options.reinit_keeps_track);
-            let Some(start) = self.initial_state(guess.as_ref()) else {
+        let continued = match self.previous {
+            Some(previous) if self.lost && self.options.reinit_competes => {
+                let out = self.solve(&frame, previous, &[], false, &mut rng)?;
+                evaluations += out.evaluations;
+                Some(out)
+            }
+            _ => None,
+        };
+        let mut initialised = false;
+        let mut solved = if self.previous.is_none() || self.lost {
+            let (centre, runners_up, n) = self.reinitialise(&frame, &mut rng)?;
+            evaluations += n;
+            let Some(centre) = centre else {
                 return Ok(None);
             };
-            let obs = self.observation(depth, &joints_2d, &joints_3d, &start, z_ref)?;
-            let (mut fit, n) = self.fit_joints(&start, &obs, &mut rng);
-            evaluations += n;
-            if let Some(kept) = lost_track {
-                let (own, n) = self.fit_joints(&kept, &obs, &mut rng);
-                evaluations += n + 2;
-                let obs = self.observation(depth, &joints_2d, &joints_3d, &fit, z_ref)?;
-                let poses = [fit, own].map(|s| state_pose(&s).expect("canonical state"));
-                let mut sc = [Score::default(); 2];
-                Objective::new(self.scorer.as_mut(), self.options.weights)
-                    .evaluate(&poses, &obs, &mut sc);
-                runner_up = Some(if sc[1].total.total_cmp(&sc[0].total).is_lt() {
-                    std::mem::replace(&mut fit, own)
-                } else {
-                    own
-                });
+            let fresh = self.solve(&frame, centre, &runners_up, true, &mut rng)?;
+            evaluations += fresh.evaluations;
+            match continued {
+                Some(kept) if !self.better(&frame, &fresh, &kept)? => kept,
+                _ => {
+                    initialised = true;
+                    self.history.clear();
+                    fresh
+                }
             }
-            self.previous = Some(fit);
-            self.history.clear();
-            initialised = true;
+        } else {
+            let centre = self.previous.expect("not lost, so tracked");
+            let out = self.solve(&frame, centre, &[], false, &mut rng)?;
+            evaluations += out.evaluations;
+            out
+        };
+        solved.evaluations = evaluations;
+        let Solved {
+            best,
+            pose,
+            joints,
+            score,
+            obs,
+            box_px,
+            ..
+        } = solved;
+        // Loss: the joints disagree with many confident detections by a large share of the
+        // person's height.
+        let (j2d, _) = joint_terms(&joints, &obs);
+        let height = PixelBox::of(joints_2d.iter().flatten().map(|p| (p.x, p.y)))
+            .map(|b| b.height())
+            .unwrap_or(0.0);
+        let miss = detected >= 6 && height > 20.0 && j2d > self.options.loss_fraction * height;
+        self.misses = if miss { self.misses + 1 } else { 0 };
+        // One bad frame of detections (a left-right swap) is not a loss; a run of them is.
+        let lost = self.misses >= self.options.loss_frames.max(1);
+        if lost {
+            self.misses = 0;
         }
-        let centre = self.previous.expect("set above");
-        let obs = self.observation(depth, &joints_2d, &joints_3d, &centre, z_ref)?;
+        self.lost = lost;
+        self.previous = Some(best);
+        self.history.push_back(best);
+        while self.history.len() > self.options.history {
+            self.history.pop_front();
+        }
+        Ok(Some(FrameEstimate {
+            pose,
+            joints,
+            score,
+            detected,
+            initialised,
+            lost,
+            evaluations,
+            joints_2d_px: joints_2d,
+            box_px,
+        }))
+    }
+
+    /// The start of a (re)initialisation: a joints-only fit from the detected root and, after
+    /// a loss, a second one from the lost solution's own root, the full objective picking the
+    /// centre (the other fit is returned to join the swarm). `None` as the centre: nothing to
+    /// start from.
+    fn reinitialise(
+        &mut self,
+        frame: &FrameInput<'_>,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(Option<State>, Vec<State>, usize)> {
+        let lost_track = self.previous.filter(|_| self.options.reinit_keeps_track);
+        let Some(start) = self.initial_state(frame.guess) else {
+            return Ok((None, Vec::new(), 0));
+        };
+        let obs = self.observation_for(frame, &start)?;
+        let alpha = self.options.weights.alpha;
+        let (fit, mut evaluations) = self.fit_joints(&start, &obs, alpha, rng);
+        let mut candidates = vec![fit];
+        if self.options.init_depth_fit {
+            let (deep, n) = self.fit_joints(&start, &obs, alpha.min(INIT_DEPTH_ALPHA), rng);
+            evaluations += n;
+            candidates.push(deep);
+        }
+        if let Some(kept) = lost_track {
+            let (own, n) = self.fit_joints(&kept, &obs, alpha, rng);
+            evaluations += n;
+            candidates.push(own);
+        }
+        if candidates.len() > 1 {
+            let obs = self.observation_for(frame, &fit)?;
+            let poses: Vec<Pose> = candidates
+                .iter()
+                .map(|s| state_pose(s).expect("canonical state"))
+                .collect();
+            let mut sc = vec![Score::default(); poses.len()];
+            Objective::new(self.scorer.as_mut(), self.options.weights)
+                .evaluate(&poses, &obs, &mut sc);
+            evaluations += poses.len();
+            let best = (0..sc.len())
+                .min_by(|&a, &b| sc[a].total.total_cmp(&sc[b].total))
+                .expect("candidates");
+            candidates.swap(0, best);
+        }
+        let centre = candidates.remove(0);
+        Ok((Some(centre), candidates, evaluations))
+    }
+
+    /// One frame's swarm around `centre`: seeds, bounds, the PSO, and the best pose's score.
+    /// `fresh`: a (re)initialised start, far from converged (twice the generations, no
+    /// history).
+    fn solve(
+        &mut self,
+        frame: &FrameInput<'_>,
+        centre: State,
+        runners_up: &[State],
+        fresh: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Solved> {
+        let k = self.calibration.intrinsics;
+        let (joints_2d, joints_3d) = (frame.joints_2d, frame.joints_3d);
+        let obs = self.observation_for(frame, &centre)?;
         let box_px = viewport_box(&obs);
+        let mut evaluations = 0;
 
         // Seeds: the previous solution, the last few, and the previous moved onto the detected
         // root.
         let mut seeds: Vec<State> = vec![centre];
-        seeds.extend(runner_up);
-        seeds.extend(self.history.iter().rev().copied());
+        seeds.extend_from_slice(runners_up);
+        if !fresh {
+            seeds.extend(self.history.iter().rev().copied());
+        }
         let mut root_spread = [self.options.root_spread_mm; 3];
-        if let Some(g) = guess {
+        if let Some(g) = frame.guess {
             // The detected root, the detected facing, and both: ways out of a solution that
             // drifted off or leans where the detections say upright.
             let q = g.orientation.quaternion();
@@ -414,7 +539,7 @@ impl Tracker {
         // Each arm refitted to its detected joints alone, over the whole range of its angles:
         // a way out of a twist branch that puts the forearm at the wrong depth (which the
         // clamped depth term cannot see once it is 300 mm off).
-        if self.options.limb_refit && detected > 0 {
+        if self.options.limb_refit && frame.detected > 0 {
             let mut both = centre;
             let mut refitted = 0;
             for limb in ARMS {
@@ -425,7 +550,7 @@ impl Tracker {
                 if !lifted {
                     continue;
                 }
-                let (fit, n) = self.refit_limb(&centre, limb, &obs, &mut rng);
+                let (fit, n) = self.refit_limb(&centre, limb, &obs, rng);
                 evaluations += n;
                 for &a in LIMBS[limb] {
                     both[7 + a] = fit[7 + a];
@@ -444,7 +569,7 @@ impl Tracker {
         // over frames it wanders off (a leg raised a metre outside the picture); held, it
         // stays where it was last seen until it comes back.
         let unseen = if self.options.hold_unseen_limbs {
-            unseen_limbs(&joints_2d, reference.as_ref(), k.width, k.height)
+            unseen_limbs(joints_2d, frame.reference, k.width, k.height)
         } else {
             [false; LIMBS.len()]
         };
@@ -481,22 +606,14 @@ impl Tracker {
         let mut pso_options = self.options.pso;
         if self.options.perturb_seen_limbs_only {
             pso_options.perturb_limbs = (0..LIMBS.len())
-                .filter(|&l| undetected_angles(l, &joints_2d).is_empty())
+                .filter(|&l| undetected_angles(l, joints_2d).is_empty())
                 .fold(0u8, |m, l| m | (1 << l));
         }
-        if initialised {
+        if fresh {
             // A fresh start is far from converged: give it twice the generations.
             pso_options.generations *= 2;
         }
-        let out = self.optimise(
-            &pso_options,
-            &bounds,
-            &centre,
-            &spread,
-            &seeds,
-            &obs,
-            &mut rng,
-        );
+        let out = self.optimise(&pso_options, &bounds, &centre, &spread, &seeds, &obs, rng);
         evaluations += out.evaluations;
         let best = canonical(out.best);
         let pose = state_pose(&best).expect("PSO keeps the quaternion away from zero");
@@ -504,37 +621,44 @@ impl Tracker {
         let mut objective = Objective::new(self.scorer.as_mut(), self.options.weights);
         let mut sc = [Score::default()];
         objective.evaluate(&[pose], &obs, &mut sc);
-        let score = sc[0];
-        // Loss: the joints disagree with many confident detections by a large share of the
-        // person's height.
-        let (j2d, _) = joint_terms(&joints, &obs);
-        let height = PixelBox::of(joints_2d.iter().flatten().map(|p| (p.x, p.y)))
-            .map(|b| b.height())
-            .unwrap_or(0.0);
-        let miss = detected >= 6 && height > 20.0 && j2d > self.options.loss_fraction * height;
-        self.misses = if miss { self.misses + 1 } else { 0 };
-        // One bad frame of detections (a left-right swap) is not a loss; a run of them is.
-        let lost = self.misses >= self.options.loss_frames.max(1);
-        if lost {
-            self.misses = 0;
-        }
-        self.lost = lost;
-        self.previous = Some(best);
-        self.history.push_back(best);
-        while self.history.len() > self.options.history {
-            self.history.pop_front();
-        }
-        Ok(Some(FrameEstimate {
+        Ok(Solved {
+            best,
             pose,
             joints,
-            score,
-            detected,
-            initialised,
-            lost,
-            evaluations,
-            joints_2d_px: joints_2d,
+            score: sc[0],
+            obs,
             box_px,
-        }))
+            evaluations,
+        })
+    }
+
+    /// Whether `fresh` explains the frame better than `kept`: both scored by the full
+    /// objective on the observations around each of them (the box and the depth band follow
+    /// the solution, so one observation alone favours the pose it was built around), the
+    /// totals added.
+    fn better(&mut self, frame: &FrameInput<'_>, fresh: &Solved, kept: &Solved) -> Result<bool> {
+        let poses = [fresh.pose, kept.pose];
+        let mut total = [0.0f32; 2];
+        for around in [&fresh.best, &kept.best] {
+            let obs = self.observation_for(frame, around)?;
+            let mut sc = [Score::default(); 2];
+            Objective::new(self.scorer.as_mut(), self.options.weights)
+                .evaluate(&poses, &obs, &mut sc);
+            total[0] += sc[0].total;
+            total[1] += sc[1].total;
+        }
+        Ok(total[0] < total[1])
+    }
+
+    /// [`Self::observation`] of one frame's input.
+    fn observation_for(&mut self, frame: &FrameInput<'_>, around: &State) -> Result<Observation> {
+        self.observation(
+            frame.depth,
+            frame.joints_2d,
+            frame.joints_3d,
+            around,
+            frame.z_ref,
+        )
     }
 
     /// Scores `poses` on a frame with the observation built around `around` (as a frame
@@ -596,6 +720,7 @@ impl Tracker {
         &mut self,
         start: &State,
         obs: &Observation,
+        alpha: f32,
         rng: &mut ChaCha8Rng,
     ) -> (State, usize) {
         let pso = PsoOptions {
@@ -641,6 +766,7 @@ impl Tracker {
         let seeds = [*start, t_pose];
         let mut weights = self.options.weights;
         weights.w_depth = 0.0;
+        weights.alpha = alpha;
         if weights.w_joints == 0.0 {
             weights.w_joints = 1.0;
         }
@@ -781,6 +907,29 @@ impl Tracker {
     }
 }
 
+/// What one frame gives the solver: the depth, the picked person's detections (depth-camera
+/// pixels) and their lifted points, the previous solution's projected joints, the root guess.
+struct FrameInput<'a> {
+    depth: &'a DepthFrame,
+    joints_2d: &'a [Option<Point2<f32>>; 13],
+    joints_3d: &'a [Option<Point3<f32>>; 13],
+    reference: Option<&'a [Option<Point2<f32>>; 13]>,
+    guess: Option<&'a RootGuess>,
+    detected: usize,
+    z_ref: f32,
+}
+
+/// One swarm's answer and the observation it was scored on.
+struct Solved {
+    best: State,
+    pose: Pose,
+    joints: EvalJoints,
+    score: Score,
+    obs: Observation,
+    box_px: PixelBox,
+    evaluations: usize,
+}
+
 /// The image area the observation's tile covers.
 fn viewport_box(obs: &Observation) -> PixelBox {
     let v = obs.target.view.viewport();
@@ -899,6 +1048,9 @@ const ARMS: [usize; 2] = [2, 3];
 const LIMB_PARTICLES: usize = 32;
 const LIMB_GENERATIONS: usize = 30;
 const LIMB_ALPHA: f32 = 0.9;
+/// 2D share of the joint term in the second fit of a (re)initialisation: there the lifted
+/// joints decide on which side of the body each limb lies, which the image cannot tell.
+pub const INIT_DEPTH_ALPHA: f32 = 0.8;
 
 /// Angles (indices into the 29) that twist a limb about its own axis.
 const TWISTS: [usize; 6] = [9, 12, 17, 20, 26, 28];
