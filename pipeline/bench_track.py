@@ -20,6 +20,51 @@ def cpu_name():
     return platform.processor() or "unknown CPU"
 
 
+def read_joints(path):
+    """frame -> 13 (x, y, z) or None, from a joints.csv / groundTruth.csv."""
+    out = {}
+    with open(path) as fh:
+        next(fh)
+        for line in fh:
+            c = line.strip().split(";")
+            if len(c) < 40:
+                continue
+            vals = []
+            for j in range(13):
+                try:
+                    p = tuple(float(x) for x in c[1 + 3 * j:4 + 3 * j])
+                    vals.append(p if all(v == v for v in p) else None)
+                except ValueError:
+                    vals.append(None)
+            out[int(c[0])] = vals
+    return out
+
+
+def jumps(run_dir, summary):
+    """Frames where some joint is over 300 mm off that the frame before had within 100 mm (issue 28's
+    catastrophic frame), held estimates standing in for frames the run lacks, as `avatar eval` scores them."""
+    truth_path = os.path.join(summary.get("sequence", ""), "groundTruth.csv")
+    run_path = os.path.join(run_dir, "joints.csv")
+    if not (os.path.isfile(truth_path) and os.path.isfile(run_path)):
+        return None
+    truth, run = read_joints(truth_path), read_joints(run_path)
+    last = [None] * 13
+    prev_err = [None] * 13
+    n = 0
+    for fr in sorted(truth):
+        est = run.get(fr, [None] * 13)
+        errs = []
+        for j in range(13):
+            if est[j] is not None:
+                last[j] = est[j]
+            t, e = truth[fr][j], last[j]
+            errs.append(None if t is None or e is None else sum((a - b) ** 2 for a, b in zip(t, e)) ** 0.5)
+        if any(e is not None and e > 300 and p is not None and p <= 100 for e, p in zip(errs, prev_err)):
+            n += 1
+        prev_err = errs
+    return n
+
+
 def load(work):
     """Every run's summary, grouped by sequence and run name (the `-sSEED` suffix dropped)."""
     runs = {}
@@ -34,7 +79,9 @@ def load(work):
                 base, _, seed = name.rpartition("-s")
                 if not (base and seed.isdigit()):
                     base = name
-                runs.setdefault(seq, {}).setdefault(base, []).append(json.load(open(p)))
+                summary = json.load(open(p))
+                summary["jumps"] = jumps(os.path.join(d, name), summary)
+                runs.setdefault(seq, {}).setdefault(base, []).append(summary)
     return runs
 
 
@@ -57,20 +104,31 @@ def main():
     ap.add_argument("--small", default="64x20", help="the smaller budget (personalization)")
     ap.add_argument("--default", default="64x64", help="the default budget (accuracy targets)")
     ap.add_argument("--doc")
+    ap.add_argument("--validation", default="", help="validation persons (V1,V2): their sequences get their own tables")
     a = ap.parse_args()
     runs = load(a.work)
-    if not runs:
+    vpersons = [v for v in a.validation.split(",") if v]
+    is_validation = lambda seq: any(seq.startswith(v + "_") for v in vpersons)
+    validation = {k: v for k, v in runs.items() if is_validation(k)}
+    runs = {k: v for k, v in runs.items() if not is_validation(k)}
+    if not runs and not validation:
         sys.exit(f"no runs under {a.work}/runs")
     presets = a.presets.split(",")
     budgets = sorted({n[len("hybrid-"):] for r in runs.values() for n in r if n.startswith("hybrid-")},
                      key=lambda b: [int(x) for x in b.split("x")])
     out = []
     out.append("## Tracking\n")
-    out.append(f"`avatar track` (CPU, `src/track/`) on `avatar synth seq` sequences of the built-in persons "
+    out.append(f"`avatar track` (CPU, `src/track/`) on two kinds of data. **Own synth**: `avatar synth seq` sequences of the built-in persons "
                f"performing the CMU motions (sensor noise and the simulated detector on, seed 11), each tracked "
-               f"with the person's own model decimated to {a.faces} triangles (`avatar decimate builtin:<person> --faces {a.faces}`), "
-               f"64x64 tiles, linear-blend skinning. Δ is the mean joint error over the 13 evaluation joints and all tracked frames "
-               f"(`avatar eval`); fps is tracking time only (frames are read ahead on another thread). Every figure is the mean "
+               f"with the model the pipeline makes of the person (`synth scan` -> `scan` -> `rig` with the next preset's body as the "
+               f"template -> `decimate --faces {a.faces}`; never the true body). **Validation**: `../shared/validation`'s sequences, "
+               f"made by another renderer and sensor model of MakeHuman persons, tracked with the pipeline's model of each person "
+               f"(`rig` of its `mesh.ply` with the built-in template, `decimate --faces {a.faces}`), with the simulated detections and with MediaPipe BlazePose's. "
+               f"64x64 tiles, linear-blend skinning. Δ is the mean joint error over the 13 evaluation joints and every ground-truth frame "
+               f"(`avatar eval`: a frame the run lacks is scored with its last estimate; coverage is the share the run reported itself); "
+               f"re-inits are the (re)initialisations a run made, the first frame included; jumps are frames, summed over the seeds, "
+               f"where a joint is over 300 mm off that the frame before had within 100 mm; "
+               f"fps is tracking time only (frames are read ahead on another thread). Every figure is the mean "
                f"over runs with different swarm seeds (`--seed`; the number of runs is in brackets), as the method averaged 5 runs: "
                f"one run of one sequence moves by up to 15 mm with the seed.\n")
     frames = sorted({s["frames"] for r in runs.values() for v in r.values() for s in v})
@@ -80,11 +138,14 @@ def main():
     out.append(f"- For scale, {METHOD} (a GTX 970 GPU gave it 10 fps at 64 x 20).")
     out.append(f"- Joints only, depth only and canonical PSO run at the default budget {a.default.replace('x', ' x ')}, "
                f"like the hybrid they are compared with.\n")
-    head = ["sequence"] + [f"hybrid {b} Δ (mm)" for b in budgets] + [f"hybrid {a.default} spread (mm)", "joints only", "depth only",
+    if runs:
+        out.append("### Own synth\n")
+    head = ["sequence"] + [f"hybrid {b} Δ (mm)" for b in budgets] + [f"hybrid {a.default} spread (mm)", "coverage", "re-inits", "jumps", "joints only", "depth only",
                                                                       "canonical PSO", "hybrid / joints only"] + \
            [f"fps {b}" for b in budgets]
-    out.append("| " + " | ".join(head) + " |")
-    out.append("|" + " --- |" * len(head))
+    if runs:
+        out.append("| " + " | ".join(head) + " |")
+        out.append("|" + " --- |" * len(head))
     checks = []
     perturbed, canonical = [], []
 
@@ -100,7 +161,14 @@ def main():
         ratio = h / j if h is not None and j else None
         hs = [x["delta_mm"] for x in r.get(f"hybrid-{a.default}", []) if x.get("delta_mm") is not None]
         spread = f"{min(hs):.1f}-{max(hs):.1f}" if hs else "-"
-        row = [seq] + [cell(r, f"hybrid-{b}") for b in budgets] + [spread, cell(r, "joints-only"), cell(r, "depth-only"),
+        cov = mean(r.get(f"hybrid-{a.default}", []), "coverage")
+        reinit = mean(r.get(f"hybrid-{a.default}", []), "initialisations")
+        jumped = [x["jumps"] for x in r.get(f"hybrid-{a.default}", []) if x.get("jumps") is not None]
+        if jumped:
+            checks.append((f"{seq}: {sum(jumped)} frames over {len(jumped)} runs with a joint 300 mm off that the frame before "
+                           f"had within 100 mm (none)", sum(jumped) == 0))
+        row = [seq] + [cell(r, f"hybrid-{b}") for b in budgets] + [spread, f(None if cov is None else 100 * cov) + "%", f(reinit),
+                                                                   str(sum(jumped)) if jumped else "-", cell(r, "joints-only"), cell(r, "depth-only"),
                                                                    cell(r, "canonical"), f(ratio, 2)] + \
               [f(fps(f"hybrid-{b}")) for b in budgets]
         out.append("| " + " | ".join(row) + " |")
@@ -148,8 +216,63 @@ def main():
             out.append(f"| {seq} | " + " | ".join(cells) + " |")
             if best is not None:
                 checks.append((f"{seq}: own model {own} best (best: {best})", best == own))
+    # Validation: data this project did not make.
+    if validation:
+        out.append("")
+        out.append("### Validation (independent data)\n")
+        out.append(f"At {a.default.replace('x', ' x ')}; Δ (mm, mean over seeds, runs in brackets); the spread is over the seeds.\n")
+        vh = ["sequence", "hybrid Δ", "spread", "coverage", "re-inits", "jumps", "joints only", "hybrid / joints only",
+              "MediaPipe: hybrid Δ", "spread", "re-inits", "jumps", "joints only", "hybrid / joints only", "fps", "150 frames (s)"]
+        out.append("| " + " | ".join(vh) + " |")
+        out.append("|" + " --- |" * len(vh))
+        for seq, r in validation.items():
+            d = lambda n: mean(r.get(n, []), "delta_mm")
+            row = [seq]
+            for hyb, jo, label in ((f"hybrid-{a.default}", "joints-only", "simulated detections"),
+                                   ("mediapipe", "joints-only-mediapipe", "MediaPipe detections")):
+                h, j = d(hyb), d(jo)
+                ratio = h / j if h is not None and j else None
+                hs = [x["delta_mm"] for x in r.get(hyb, []) if x.get("delta_mm") is not None]
+                row += [cell(r, hyb), f"{min(hs):.1f}-{max(hs):.1f}" if hs else "-"]
+                if hyb != "mediapipe":
+                    cov = mean(r.get(hyb, []), "coverage")
+                    row.append(f(None if cov is None else 100 * cov) + "%")
+                jumped = [x["jumps"] for x in r.get(hyb, []) if x.get("jumps") is not None]
+                row += [f(mean(r.get(hyb, []), "initialisations")), str(sum(jumped)) if jumped else "-", cell(r, jo), f(ratio, 2)]
+                if jumped:
+                    checks.append((f"validation {seq}, {label}: {sum(jumped)} frames over {len(jumped)} runs with a joint 300 mm off "
+                                   f"that the frame before had within 100 mm (none)", sum(jumped) == 0))
+                target = 45.0 if hyb != "mediapipe" else 40.0
+                if h is not None:
+                    checks.append((f"validation {seq}, {label}: hybrid Δ {h:.1f} mm <= {target:g}", h <= target))
+                if ratio is not None:
+                    checks.append((f"validation {seq}, {label}: hybrid {100 * (1 - ratio):.0f}% below joints only (>= 30%)", ratio <= 0.7))
+            fps = mean(r.get(f"hybrid-{a.default}", []), "fps")
+            row += [f(fps), f(None if not fps else 150.0 / fps)]
+            out.append("| " + " | ".join(row) + " |")
+            if fps:
+                checks.append((f"validation {seq}: 150 frames in {150.0 / fps:.0f} s at {a.default} with {a.faces} triangles (<= 50 s)",
+                               150.0 / fps <= 50.0))
+        vmodels = vpersons + ["M1", "P"]
+        vtable = [(seq, r) for seq, r in validation.items() if any(n.startswith("model-") for n in r)]
+        if vtable:
+            out.append("")
+            out.append(f"Personalization on the validation data (the method's Table 6.4): Δ (mm) of each validation sequence "
+                       f"tracked with each validation person's pipeline model, M1's pipeline model and the primitives model P, "
+                       f"at {a.default.replace('x', ' x ')}, simulated detections; best of the row in bold.\n")
+            out.append("| sequence | " + " | ".join(f"model {m}" for m in vmodels) + " |")
+            out.append("| --- |" + " --- |" * len(vmodels))
+            for seq, r in vtable:
+                own = seq.split("_", 1)[0]
+                vals = {m: mean(r.get(f"hybrid-{a.default}" if m == own else f"model-{m}", []), "delta_mm") for m in vmodels}
+                seen = {m: v for m, v in vals.items() if v is not None}
+                best = min(seen, key=seen.get) if seen else None
+                cells = [("**" + f(vals[m]) + "**") if m == best else f(vals[m]) for m in vmodels]
+                out.append(f"| {seq} | " + " | ".join(cells) + " |")
+                if best is not None:
+                    checks.append((f"validation {seq}: own model {own} best (best: {best})", best == own))
     out.append("")
-    out.append("Targets of issue 8:\n")
+    out.append("Targets (issues 8 and 28):\n")
     for text, ok in checks:
         out.append(f"- {'holds' if ok else 'MISSES'}: {text}")
     text = "\n".join(out) + "\n"

@@ -678,17 +678,19 @@ impl Demo<'_> {
             .collect();
         let section = Section::new("eval", "Accuracy against the ground truth")
             .text(&format!(
-                "Δ = {:.1} mm, the mean distance between tracked and true joints over {} frames and the 13 evaluation joints; {}. The method reports 67-76 mm on its own synthetic sequences.",
+                "Δ = {:.1} mm, the mean distance between tracked and true joints over all {} frames of the ground truth and the 13 evaluation joints (coverage {:.1}%: the share the tracker reported itself; the rest score its last estimate); {}. The method reports 67-76 mm on its own synthetic sequences.",
                 ev.delta_mm,
-                ev.frames_matched,
+                ev.frames_matched + ev.frames_missing_in_run,
+                100.0 * ev.coverage,
                 headline.join(", ")
             ))
             .figures(vec![Figure::svg(&plot, "A(t): share of joints within t mm")])
             .table(&["joint", "mean (mm)", "p95 (mm)"], rows);
         self.report.delta_mm = Some(ev.delta_mm);
         let line = format!(
-            "Δ {:.1} mm, {:.1}% of joints within 100 mm",
+            "Δ {:.1} mm (coverage {:.1}%), {:.1}% of joints within 100 mm",
             ev.delta_mm,
+            100.0 * ev.coverage,
             100.0 * ev.accuracy_at(100.0)
         );
         Ok((ev, line, section))
