@@ -399,11 +399,18 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     // `transfer::ANKLE_HEIGHT_ACROSS`), wrists to the scan's wrist creases, hips to their
     // thighs' centres and the crotch, and shoulders, wrists, ankles, elbows and the neck to the
     // scan's sections (`landmarks`). The spine is the definition every family shares.
-    let knee_prior = transfer::knee_prior_weight(scan_to_fit.0);
     // The MakeHuman template's joints are the tracker's definitions (the import moves them
     // there, `docs/makehuman.md`), so a scan it does not explain gets those definitions'
-    // rules; every other template gets the rules fitted to bodies' own joints (the spec's).
+    // rules; every other template gets the rules fitted to bodies' own joints (the spec's),
+    // and those only where the fit says the body is of another family: they move joints by
+    // definition (the neck 0.0235 of the height above the shoulders, not the built-in 0.010),
+    // so a noisy scan of the template's own family must not get them.
     let own = !matches!(template, Template::MakeHuman { .. });
+    let knee_prior = if own {
+        transfer::family_weight(scan_to_fit.0)
+    } else {
+        transfer::knee_prior_weight(scan_to_fit.0)
+    };
     let (hip_rule, knee_height, ankle_height, sections) = if own {
         (
             landmarks::HIPS_OWN,

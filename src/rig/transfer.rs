@@ -559,6 +559,24 @@ pub fn knee_prior_weight(scan_to_fit_mm: f32) -> f32 {
     ((scan_to_fit_mm - lo) / (hi - lo)).clamp(0.0, 1.0)
 }
 
+/// Mean scan-to-fit distances (mm) between which the built-in template's joints go over to the
+/// rules fitted to other families' own joints (`landmarks`, [`KNEE_HEIGHT`],
+/// [`ANKLE_HEIGHT_ACROSS`]). Those rules change definitions, not only fits (the neck, the
+/// elbows' split, the hips' breadth), so they must not reach a noisy scan of the template's own
+/// family: the built-in presets fit within 0.01-0.06 mm on exact surfaces, 0.39-0.47 mm from
+/// `avatar scan` at 30 frames a view and 0.87 mm at 4 (the demo test's scan, whose joints the
+/// rules put 22 mm from the body's own), where MakeHuman bodies stay 0.96-1.33 mm away (the 20
+/// bodies of `pipeline/bench-rig-families`).
+pub const FAMILY_TRUST_MM: (f32, f32) = (0.88, 0.95);
+
+/// How far the built-in template's joints go over to the other families' rules, from the fit's
+/// mean scan-to-fit distance: 0 up to `FAMILY_TRUST_MM.0`, 1 from `FAMILY_TRUST_MM.1`, linear
+/// between.
+pub fn family_weight(scan_to_fit_mm: f32) -> f32 {
+    let (lo, hi) = FAMILY_TRUST_MM;
+    ((scan_to_fit_mm - lo) / (hi - lo)).clamp(0.0, 1.0)
+}
+
 /// Ankle height above the floor across families, as a fraction of the standing height: the
 /// fit set of `landmarks::limbs_from_sections` (MakeHuman bodies in MPFB2's T-pose) has its
 /// ankles at 0.0430-0.0485, mean 0.0449, where the built-in bodies define theirs at
