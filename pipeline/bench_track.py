@@ -94,6 +94,22 @@ def mean(runs, key):
     return sum(vals) / len(vals) if vals else None
 
 
+def personalization(out, checks, table, models, own_of, own_run, prefix):
+    """The rows of a Table 6.4 (each sequence's Δ with each model, the best in bold; the
+    sequence's own model is its `own_run`) and a check per row that the own model is best."""
+    out.append("| sequence | " + " | ".join(f"model {m}" for m in models) + " |")
+    out.append("| --- |" + " --- |" * len(models))
+    for seq, r in table:
+        own = own_of(seq)
+        vals = {m: mean(r.get(own_run if m == own else f"model-{m}", []), "delta_mm") for m in models}
+        seen = {m: v for m, v in vals.items() if v is not None}
+        best = min(seen, key=seen.get) if seen else None
+        cells = [("**" + f(vals[m]) + "**") if m == best else f(vals[m]) for m in models]
+        out.append(f"| {seq} | " + " | ".join(cells) + " |")
+        if best is not None:
+            checks.append((f"{prefix}{seq}: own model {own} best (best: {best})", best == own))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--work", required=True)
@@ -202,20 +218,7 @@ def main():
         out.append(f"Personalization (the method's Table 6.4): Δ (mm) of each sequence tracked with each person's model "
                    f"at {a.small.replace('x', ' x ')} (mean over seeds); the sequence's own model is `hybrid-{a.small}`; "
                    f"best of the row in bold.\n")
-        out.append("| sequence | " + " | ".join(f"model {m}" for m in models) + " |")
-        out.append("| --- |" + " --- |" * len(models))
-        for seq, r in table:
-            own = seq.split("-", 1)[0]
-            vals = {}
-            for m in models:
-                n = f"hybrid-{a.small}" if m == own else f"model-{m}"
-                vals[m] = mean(r.get(n, []), "delta_mm")
-            seen = {m: v for m, v in vals.items() if v is not None}
-            best = min(seen, key=seen.get) if seen else None
-            cells = [("**" + f(vals[m]) + "**") if m == best else f(vals[m]) for m in models]
-            out.append(f"| {seq} | " + " | ".join(cells) + " |")
-            if best is not None:
-                checks.append((f"{seq}: own model {own} best (best: {best})", best == own))
+        personalization(out, checks, table, models, lambda seq: seq.split("-", 1)[0], f"hybrid-{a.small}", "")
     # Validation: data this project did not make.
     if validation:
         out.append("")
@@ -260,17 +263,8 @@ def main():
             out.append(f"Personalization on the validation data (the method's Table 6.4): Δ (mm) of each validation sequence "
                        f"tracked with each validation person's pipeline model, M1's pipeline model and the primitives model P, "
                        f"at {a.default.replace('x', ' x ')}, simulated detections; best of the row in bold.\n")
-            out.append("| sequence | " + " | ".join(f"model {m}" for m in vmodels) + " |")
-            out.append("| --- |" + " --- |" * len(vmodels))
-            for seq, r in vtable:
-                own = seq.split("_", 1)[0]
-                vals = {m: mean(r.get(f"hybrid-{a.default}" if m == own else f"model-{m}", []), "delta_mm") for m in vmodels}
-                seen = {m: v for m, v in vals.items() if v is not None}
-                best = min(seen, key=seen.get) if seen else None
-                cells = [("**" + f(vals[m]) + "**") if m == best else f(vals[m]) for m in vmodels]
-                out.append(f"| {seq} | " + " | ".join(cells) + " |")
-                if best is not None:
-                    checks.append((f"validation {seq}: own model {own} best (best: {best})", best == own))
+            personalization(out, checks, vtable, vmodels, lambda seq: seq.split("_", 1)[0], f"hybrid-{a.default}",
+                            "validation ")
     out.append("")
     out.append("Targets (issues 8 and 28):\n")
     for text, ok in checks:

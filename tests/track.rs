@@ -567,6 +567,34 @@ fn side_on() -> &'static (tempfile::TempDir, PathBuf) {
     })
 }
 
+/// Tracks frame `i` of `seq` once from `options` (whose `initial_pose` is the track so far),
+/// after the loss test has flagged that track: the mean joint error (mm) against the truth and
+/// whether the frame re-initialised.
+fn track_flagged(seq: &Sequence, i: usize, options: TrackOptions) -> (f32, bool) {
+    let (_, small) = bodies();
+    let frame = seq.frame(i).unwrap();
+    let mut tracker = Tracker::new(small, seq.calibration().clone(), options).unwrap();
+    tracker.lose_track();
+    let e = tracker
+        .track(
+            &frame.depth,
+            frame.detections.as_ref(),
+            (1.0, 1.0),
+            i as u64,
+        )
+        .unwrap()
+        .expect("tracked");
+    let t = seq.ground_truth().unwrap().get(i as u64).unwrap();
+    let mm = e
+        .joints
+        .iter()
+        .zip(t)
+        .map(|(p, q)| (p - q.unwrap()).norm())
+        .sum::<f32>()
+        / 13.0;
+    (mm, e.initialised)
+}
+
 #[test]
 fn a_reinitialisation_after_a_loss_keeps_the_torso_the_track_had() {
     // A side-on person whose solution has the torso right and the right arm swung far off, then
@@ -576,11 +604,8 @@ fn a_reinitialisation_after_a_loss_keeps_the_torso_the_track_had() {
     let (_, path) = side_on();
     let seq = Sequence::open(path).unwrap();
     let truth = true_poses(path);
-    let (_, small) = bodies();
-    let gt = seq.ground_truth().unwrap();
     let (mut kept, mut plain) = (Vec::new(), Vec::new());
     for i in [40usize, 45, 50, 55] {
-        let frame = seq.frame(i).unwrap();
         let mut lost = truth[i];
         lost.angles[12] = (lost.angles[12] + std::f32::consts::PI).min(4.0); // r_shoulder_roll
         lost.angles[13] = (lost.angles[13] - 1.2).max(-1.8); // r_shoulder_pitch
@@ -597,25 +622,9 @@ fn a_reinitialisation_after_a_loss_keeps_the_torso_the_track_had() {
                 init_depth_fit: false,
                 ..fast_options()
             };
-            let mut tracker = Tracker::new(small, seq.calibration().clone(), options).unwrap();
-            tracker.lose_track();
-            let e = tracker
-                .track(
-                    &frame.depth,
-                    frame.detections.as_ref(),
-                    (1.0, 1.0),
-                    i as u64,
-                )
-                .unwrap()
-                .expect("tracked");
-            assert!(e.initialised, "frame {i} did not re-initialise");
-            let t = gt.get(i as u64).unwrap();
-            e.joints
-                .iter()
-                .zip(t)
-                .map(|(p, q)| (p - q.unwrap()).norm())
-                .sum::<f32>()
-                / 13.0
+            let (mm, initialised) = track_flagged(&seq, i, options);
+            assert!(initialised, "frame {i} did not re-initialise");
+            mm
         };
         kept.push(error(true));
         plain.push(error(false));
@@ -644,39 +653,17 @@ fn a_reinitialisation_is_kept_only_when_it_explains_the_frame_better() {
     let (_, path) = side_on();
     let seq = Sequence::open(path).unwrap();
     let truth = true_poses(path);
-    let (_, small) = bodies();
-    let gt = seq.ground_truth().unwrap();
     let (mut competing, mut plain) = (Vec::new(), Vec::new());
     let frames = [40usize, 45, 50, 55];
     for i in frames {
-        let frame = seq.frame(i).unwrap();
-        let run = |competes: bool| -> (f32, bool) {
+        let run = |competes: bool| {
             let options = TrackOptions {
                 initial_pose: Some(truth[i - 1]),
                 reinit_keeps_track: false,
                 reinit_competes: competes,
                 ..fast_options()
             };
-            let mut tracker = Tracker::new(small, seq.calibration().clone(), options).unwrap();
-            tracker.lose_track();
-            let e = tracker
-                .track(
-                    &frame.depth,
-                    frame.detections.as_ref(),
-                    (1.0, 1.0),
-                    i as u64,
-                )
-                .unwrap()
-                .expect("tracked");
-            let t = gt.get(i as u64).unwrap();
-            let mm = e
-                .joints
-                .iter()
-                .zip(t)
-                .map(|(p, q)| (p - q.unwrap()).norm())
-                .sum::<f32>()
-                / 13.0;
-            (mm, e.initialised)
+            track_flagged(&seq, i, options)
         };
         competing.push(run(true));
         plain.push(run(false));

@@ -154,7 +154,7 @@ pub fn compare(run: &JointTrack, truth: &JointTrack) -> Result<Evaluation> {
         let estimate = run.get(*frame);
         for (j, (t, out)) in expected.iter().zip(&mut per_joint_mm).enumerate() {
             let own = estimate.and_then(|e| e[j]);
-            if estimate.is_some_and(|e| e[j].is_some()) && t.is_none() {
+            if own.is_some() && t.is_none() {
                 joints_unknown_in_truth += 1;
             }
             let Some(t) = t else { continue };

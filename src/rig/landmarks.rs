@@ -401,6 +401,21 @@ fn toward(p: &mut Point3<f32>, want: Point3<f32>, weight: f32) {
     *p += (want - *p) * weight;
 }
 
+/// [`toward`] the point a section rule wants, or `name` noted as missed when its section was
+/// empty (the joint stays).
+fn settle(
+    p: &mut Point3<f32>,
+    want: Option<Point3<f32>>,
+    weight: f32,
+    name: &'static str,
+    missed: &mut Vec<&'static str>,
+) {
+    match want {
+        Some(w) => toward(p, w, weight),
+        None => missed.push(name),
+    }
+}
+
 /// Moves shoulders, wrists and ankles (T-pose: arms along X, legs upright) `weight` of the way
 /// from where they are to the section rules above; a joint whose section is empty stays, and
 /// its name is returned.
@@ -437,48 +452,39 @@ pub fn limbs_from_sections(
         let arm = |q: &Point3<f32>| {
             q.y > s.y - 0.08 * h && q.y < s.y + 0.10 * h && (q.z - s.z).abs() < 0.10 * h
         };
-        match section_middle(scan, use_tri, 0, x, arm) {
-            Some(m) => {
-                let want = Point3::new(
-                    s.x,
-                    m.y + SHOULDER_ABOVE_SECTION * h,
-                    m.z + SHOULDER_BEFORE_SECTION * h,
-                );
-                toward(&mut out[sh], want, weight);
-            }
-            None => missed.push(names[0]),
-        }
+        let section = section_middle(scan, use_tri, 0, x, arm).map(|m| {
+            Point3::new(
+                s.x,
+                m.y + SHOULDER_ABOVE_SECTION * h,
+                m.z + SHOULDER_BEFORE_SECTION * h,
+            )
+        });
+        settle(&mut out[sh], section, weight, names[0], &mut missed);
         // Wrist: across the forearm at the wrist.
         let w = joints[wr];
         let near = |q: &Point3<f32>| (q.y - w.y).abs() < 0.06 * h && (q.z - w.z).abs() < 0.06 * h;
-        match section_middle(scan, use_tri, 0, w.x, near) {
-            Some(m) => {
-                let want = Point3::new(
-                    w.x,
-                    m.y + WRIST_ABOVE_SECTION * h,
-                    m.z + WRIST_BEFORE_SECTION * h,
-                );
-                toward(&mut out[wr], want, weight);
-            }
-            None => missed.push(names[1]),
-        }
+        let section = section_middle(scan, use_tri, 0, w.x, near).map(|m| {
+            Point3::new(
+                w.x,
+                m.y + WRIST_ABOVE_SECTION * h,
+                m.z + WRIST_BEFORE_SECTION * h,
+            )
+        });
+        settle(&mut out[wr], section, weight, names[1], &mut missed);
         // Ankle: across the shin above it, on its own side of the midline.
         let a = joints[an];
         let y = a.y + ANKLE_SECTION_UP * h;
         let shin = |q: &Point3<f32>| {
             sign * q.x > 0.0 && (q.x - a.x).abs() < 0.10 * h && (q.z - a.z).abs() < 0.10 * h
         };
-        match section_middle(scan, use_tri, 1, y, shin) {
-            Some(m) => {
-                let want = Point3::new(
-                    m.x + sign * ANKLE_OUTSIDE_SECTION * h,
-                    a.y,
-                    m.z + ANKLE_BEFORE_SECTION * h,
-                );
-                toward(&mut out[an], want, weight);
-            }
-            None => missed.push(names[2]),
-        }
+        let section = section_middle(scan, use_tri, 1, y, shin).map(|m| {
+            Point3::new(
+                m.x + sign * ANKLE_OUTSIDE_SECTION * h,
+                a.y,
+                m.z + ANKLE_BEFORE_SECTION * h,
+            )
+        });
+        settle(&mut out[an], section, weight, names[2], &mut missed);
     }
     (out, missed)
 }
