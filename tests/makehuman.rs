@@ -502,8 +502,8 @@ fn builds_a_rigged_t_pose_from_small_assets() {
         p[joint("l_wrist")],
     );
     // The tracker's definitions (docs/makehuman.md, skin 1340 mm tall): the elbow at
-    // 0.186 : 0.146 of the shoulder-wrist line; the neck 13.4 mm (0.010 of the height) above
-    // the shoulders' line, in depth midway between the spine (z -10 mm) and the clavicles'
+    // 0.186 : 0.146 of the shoulder-wrist line; the neck 31.5 mm (0.0235 of the height, the
+    // spec's base of the neck) above the shoulders' line, in depth midway between the spine (z -10 mm) and the clavicles'
     // inner ends (60 mm); the hips 12.06 mm in from the upper-leg cubes (110 mm out) and 10.72
     // mm in front of the pelvis. Then the calibrated offsets (fractions of the height): the neck
     // 0.0031 forwards, the shoulders 0.0083 out, 0.0040 down and 0.0019 back (the arm's line
@@ -515,7 +515,7 @@ fn builds_a_rigged_t_pose_from_small_assets() {
     let shoulders_y = (s.y + p[joint("r_shoulder")].y) / 2.0;
     let h = 1340.0;
     assert!(
-        (neck.y - shoulders_y - 0.010 * h).abs() < 0.1
+        (neck.y - shoulders_y - 0.0235 * h).abs() < 0.1
             && (neck.z - (25.0 + 0.0031 * h)).abs() < 0.1
             && neck.x.abs() < 0.1,
         "neck {neck}, shoulders at {shoulders_y}"

@@ -323,13 +323,13 @@ impl Shape {
             p(0.0, hip_y + 0.03 * h, 0.0), // pelvis
             // spine
             human::spine_position(0.0, h, p(hip_x, hip_y, 0.0), p(-hip_x, hip_y, 0.0)),
-            p(0.0, 0.70 * h, -0.004 * h),       // chest
-            p(0.0, 0.818 * h, -0.010 * h),      // neck
-            p(0.0, 0.885 * h, -0.004 * h),      // head
+            p(0.0, 0.70 * h, -0.004 * h), // chest
+            p(0.0, sh_y + human::NECK_ABOVE_SHOULDERS * h, -0.010 * h), // neck
+            p(0.0, 0.885 * h, -0.004 * h), // head
             p(0.020 * h, 0.800 * h, 0.006 * h), // l_collar
-            p(sh_x, sh_y, -0.004 * h),          // l_shoulder
-            p(el_x, sh_y, -0.004 * h),          // l_elbow
-            p(wr_x, sh_y, -0.004 * h),          // l_wrist
+            p(sh_x, sh_y, -0.004 * h),    // l_shoulder
+            p(el_x, sh_y, -0.004 * h),    // l_elbow
+            p(wr_x, sh_y, -0.004 * h),    // l_wrist
             p(-0.020 * h, 0.800 * h, 0.006 * h),
             p(-sh_x, sh_y, -0.004 * h),
             p(-el_x, sh_y, -0.004 * h),
@@ -441,7 +441,10 @@ impl BodyField {
             vec![
                 part(
                     Primitive::RoundCone {
-                        a: j[3] + Vector3::new(0.0, -0.01 * h, 0.0),
+                        // From the root of the neck (0.808 of the height, the shoulders'
+                        // level), below the neck joint: the cervical joint sits inside the
+                        // neck's base, above where its surface widens into the shoulders.
+                        a: Point3::new(j[3].x, 0.808 * h, j[3].z),
                         b: j[4] + Vector3::new(0.0, 0.02 * h, 0.004 * h),
                         ra: neck_r * 1.08,
                         rb: neck_r * 0.95,

@@ -74,10 +74,12 @@ pub fn spine_position(
 pub const ELBOW_SPLIT: f32 = 0.186 / (0.186 + 0.146);
 
 /// How far the base of the neck (the `neck` joint) sits above the shoulder joints' line in the
-/// T-pose, as a fraction of the height: the built-in body's relation (neck 0.818, shoulders
-/// 0.808), which puts the neck level with the suprasternal notch (about 0.82 of the stature).
-/// The MakeHuman import and the rig keep it too.
-pub const NECK_ABOVE_SHOULDERS: f32 = 0.010;
+/// T-pose, as a fraction of the height: the spec's neck (`formats.md`: the cervical joint at
+/// the top of the thorax, 40-50 mm above the line between the shoulder centres on an adult;
+/// 0.0235 is 41 mm at 1.75 m, the mean of MakeHuman's cmu_mb necks over the rig's fit set,
+/// 0.0209-0.0266, `rig::landmarks::NECK_ABOVE_SHOULDERS_ACROSS`). The built-in bodies, the MakeHuman import and the rig all put it
+/// there. (Until 2026-12-23 the built-in bodies had 0.010, level with the suprasternal notch.)
+pub const NECK_ABOVE_SHOULDERS: f32 = 0.0235;
 
 /// Height of the ankle joints above the floor, as a fraction of the standing height: the
 /// built-in body's definition; MakeHuman's bodies put theirs at 0.041-0.045 (`avatar rig` puts a
