@@ -689,3 +689,60 @@ fn a_reinitialisation_is_kept_only_when_it_explains_the_frame_better() {
         mean(&plain)
     );
 }
+
+#[test]
+fn a_frame_with_the_arms_detections_swapped_is_put_back() {
+    // Frames 20 and 21 of the walk with the two arms' detections exchanged (BODY_25 2-4 and
+    // 5-7), as the simulated detector and BlazePose do now and then: they are found against the
+    // track and put back, and the arms stay where they are. (Facing the camera, as here, the
+    // depth term mostly holds the arms even when the swap is taken as labelled; seen from the
+    // side at three quarters, on the validation walk, it threw a wrist 460 mm across.)
+    let (_, src) = walk();
+    let dir = tempfile::tempdir().unwrap();
+    let seq_path = dir.path().join("swapped");
+    copy_dir(src, &seq_path);
+    let swapped = [20u64, 21];
+    for f in swapped {
+        let p = seq_path.join(format!("dnnOut/{f:06}.json"));
+        let mut det = avatar::io::openpose::read(&p).unwrap();
+        for k in 0..3 {
+            det.people[0].keypoints.swap(2 + k, 5 + k);
+        }
+        avatar::io::openpose::write(&p, &det).unwrap();
+    }
+    let seq = Sequence::open(&seq_path).unwrap();
+    let truth = seq.ground_truth().unwrap();
+    let (_, small) = bodies();
+    let run_options = RunOptions {
+        max_frames: Some(24),
+        ..RunOptions::default()
+    };
+    let out = dir.path().join("out");
+    let s = run(
+        &seq,
+        small,
+        &fast_options(),
+        &run_options,
+        &out,
+        &|_, _, _| {},
+    )
+    .unwrap();
+    let joints = avatar::io::ground_truth::read(&out.join("joints.csv")).unwrap();
+    // The worst wrist error (mm) over the swapped frames and the one after.
+    let worst = (20u64..23)
+        .flat_map(|f| {
+            let (est, t) = (joints.get(f).unwrap(), truth.get(f).unwrap());
+            [3usize, 6].map(|j| (est[j].unwrap() - t[j].unwrap()).norm())
+        })
+        .fold(0.0f32, f32::max);
+    eprintln!(
+        "arms swapped in frames 20-21: worst wrist {worst:.0} mm; put back in frames {:?}",
+        s.unswapped_frames
+    );
+    // The walk's own detections swap the arms in frame 1 (the simulated detector's 1%).
+    for f in [1u64, 20, 21] {
+        assert!(s.unswapped_frames.contains(&f), "{:?}", s.unswapped_frames);
+    }
+    assert!(s.unswapped_frames.len() <= 4, "{:?}", s.unswapped_frames);
+    assert!(worst < 100.0, "worst wrist {worst:.0} mm");
+}

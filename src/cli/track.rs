@@ -115,6 +115,14 @@ pub struct Args {
     /// fitting with the lifted 3D joints weighted up and starting from the better of the two.
     #[arg(long)]
     pub no_init_depth_fit: bool,
+    /// Take every frame's detections as labelled (the plain method) instead of putting an arm
+    /// or leg pair back to its own sides when the detector swapped them against the track.
+    #[arg(long)]
+    pub no_unswap: bool,
+    /// Let the swarm move an arm or leg none of whose joints is detected (the plain method)
+    /// instead of holding its elbow and wrist (knee and ankle) where the last frame had them.
+    #[arg(long)]
+    pub no_carry_undetected: bool,
     /// Keep reporting the last solution after the subject has walked out of the picture (no
     /// detection, torso outside the image) instead of leaving those frames untracked.
     #[arg(long)]
@@ -181,6 +189,8 @@ pub fn run(args: &Args) -> Result<()> {
         reinit_keeps_track: !args.reinit_from_detections,
         reinit_competes: !args.reinit_always,
         init_depth_fit: !args.no_init_depth_fit,
+        unswap_limbs: !args.no_unswap,
+        carry_undetected_limbs: !args.no_carry_undetected,
         ..TrackOptions::default()
     };
     if args.dqs && args.device == Device::Gpu {
@@ -244,7 +254,7 @@ pub fn run(args: &Args) -> Result<()> {
         eprintln!("warning: {w}");
     }
     println!(
-        "tracked {} of {} frames at {:.2} fps ({} x {} PSO, {} tile, {} triangles); {} without detections, {} unreadable, {} (re)initialisations",
+        "tracked {} of {} frames at {:.2} fps ({} x {} PSO, {} tile, {} triangles); {} without detections, {} unreadable, {} (re)initialisations, {} with limbs' sides put back",
         summary.tracked,
         summary.frames,
         summary.fps,
@@ -254,7 +264,8 @@ pub fn run(args: &Args) -> Result<()> {
         summary.model_triangles,
         summary.without_detections,
         summary.failed_reads,
-        summary.initialisations
+        summary.initialisations,
+        summary.unswapped_frames.len()
     );
     println!("scorer: {}", summary.scorer);
     if let Some(g) = &summary.gpu

@@ -170,6 +170,61 @@ pub fn pick_person_index(
     best.map(|(_, ci)| candidates[ci])
 }
 
+/// The evaluation joints' left-right twins, limb by limb as (right, left): the arms, then the
+/// legs. A detector that confuses the sides does so for a whole limb pair at once.
+pub const LIMB_TWINS: [[(usize, usize); 3]; 2] =
+    [[(1, 4), (2, 5), (3, 6)], [(7, 10), (8, 11), (9, 12)]];
+
+/// A swap must explain the prediction at least this much better (its cost over the kept
+/// labels' cost): a side-on person's two arms project near one another, and there either
+/// labelling fits and the detections are left alone.
+const SWAP_COST_RATIO: f32 = 0.5;
+
+/// Which limb pairs (arms, legs) of `joints` had their left and right labels exchanged, judged
+/// against `predicted` (where the last solution puts the same joints, same pixels), and puts
+/// them back. A pair is exchanged when the crossed labels fit the prediction under
+/// [`SWAP_COST_RATIO`] of the kept ones' distance and at least `min_gain_px` closer per joint: one frame
+/// of swapped detections pulls a tracked limb across the body, where the objective then finds a
+/// second minimum (the other limb's depth), and the next frames' detections pull it back: two
+/// jumps of half a metre where the person moved a few centimetres. `allowed` says which pairs
+/// may be put back (the tracker stops after a few frames in a row: then the detections more
+/// likely say that the last solution had the sides wrong).
+pub fn unswap_limbs(
+    joints: &mut [Option<Point2<f32>>; 13],
+    predicted: &[Option<Point2<f32>>; 13],
+    min_gain_px: f32,
+    allowed: [bool; 2],
+) -> [bool; 2] {
+    let mut swapped = [false; 2];
+    for (limb, twins) in LIMB_TWINS.iter().enumerate() {
+        let (mut kept, mut crossed, mut n) = (0.0f32, 0.0f32, 0u32);
+        for &(r, l) in twins {
+            let (Some(pr), Some(pl)) = (predicted[r], predicted[l]) else {
+                continue;
+            };
+            if let Some(dr) = joints[r] {
+                kept += (dr - pr).norm();
+                crossed += (dr - pl).norm();
+                n += 1;
+            }
+            if let Some(dl) = joints[l] {
+                kept += (dl - pl).norm();
+                crossed += (dl - pr).norm();
+                n += 1;
+            }
+        }
+        if n > 0 && crossed < SWAP_COST_RATIO * kept && kept - crossed >= min_gain_px * n as f32 {
+            swapped[limb] = true;
+            if allowed[limb] {
+                for &(r, l) in twins {
+                    joints.swap(r, l);
+                }
+            }
+        }
+    }
+    swapped
+}
+
 /// Side-on length (mm) of the facing cues: nose ahead of the ears, big toe ahead of the heel.
 const NOSE_EARS_MM: f32 = 110.0;
 const HEEL_TOE_MM: f32 = 240.0;
@@ -426,6 +481,73 @@ mod tests {
             };
         }
         Person { keypoints }
+    }
+
+    #[test]
+    fn a_limb_pair_with_its_sides_exchanged_is_put_back() {
+        // The last solution's arms and legs (px), a person facing the camera.
+        let mut predicted = [None; 13];
+        for (i, (x, y)) in [
+            (320.0, 140.0), // neck
+            (290.0, 165.0),
+            (280.0, 205.0),
+            (270.0, 240.0), // right arm
+            (350.0, 165.0),
+            (365.0, 205.0),
+            (360.0, 240.0), // left arm
+            (305.0, 250.0),
+            (300.0, 320.0),
+            (298.0, 390.0), // right leg
+            (340.0, 250.0),
+            (342.0, 320.0),
+            (345.0, 390.0), // left leg
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            predicted[i] = Some(Point2::new(x, y));
+        }
+        // This frame: the person moved 4 px, the arms came out crossed, one wrist undetected.
+        let truth: [Option<Point2<f32>>; 13] =
+            predicted.map(|p| p.map(|p| p + Vector2::new(4.0, 1.0)));
+        let mut seen = truth;
+        for (r, l) in LIMB_TWINS[0] {
+            seen.swap(r, l);
+        }
+        seen[6] = None;
+        let mut expected = truth;
+        expected[3] = None; // the undetected joint, now under its own label
+        let mut fixed = seen;
+        assert_eq!(
+            unswap_limbs(&mut fixed, &predicted, 10.0, [true; 2]),
+            [true, false]
+        );
+        assert_eq!(fixed, expected);
+        // Not allowed: reported, left alone.
+        let mut held = seen;
+        assert_eq!(
+            unswap_limbs(&mut held, &predicted, 10.0, [false; 2]),
+            [true, false]
+        );
+        assert_eq!(held, seen);
+        // Right labels stay; side-on (both arms on one line) either labelling fits: no swap.
+        let mut right = truth;
+        assert_eq!(
+            unswap_limbs(&mut right, &predicted, 10.0, [true; 2]),
+            [false, false]
+        );
+        let mut side_on = predicted;
+        for (r, l) in LIMB_TWINS[0] {
+            side_on[l] = side_on[r].map(|p| p + Vector2::new(6.0, 0.0));
+        }
+        let mut crossed = side_on;
+        for (r, l) in LIMB_TWINS[0] {
+            crossed.swap(r, l);
+        }
+        assert_eq!(
+            unswap_limbs(&mut crossed, &side_on, 10.0, [true; 2]),
+            [false, false]
+        );
     }
 
     #[test]

@@ -48,6 +48,8 @@ pub struct RunSummary {
     /// Frame numbers of the (re)initialisations and of the losses, for diagnosing a run.
     pub initialised_frames: Vec<u64>,
     pub lost_frames: Vec<u64>,
+    /// Frames whose detections had an arm or leg pair put back to its own sides.
+    pub unswapped_frames: Vec<u64>,
     pub particles: usize,
     pub generations: usize,
     pub tile: String,
@@ -127,6 +129,7 @@ pub fn run(
         losses: 0,
         initialised_frames: Vec::new(),
         lost_frames: Vec::new(),
+        unswapped_frames: Vec::new(),
         particles: options.pso.particles,
         generations: options.pso.generations,
         tile: format!(
@@ -210,6 +213,9 @@ pub fn run(
                     }
                     if e.lost {
                         summary.lost_frames.push(frame_no);
+                    }
+                    if e.unswapped.iter().any(|&u| u) {
+                        summary.unswapped_frames.push(frame_no);
                     }
                     evaluations += e.evaluations;
                     rows.push(PoseRow {

@@ -4,8 +4,8 @@
 use super::init::{RestBody, RootGuess, face_by_cue, guess_root};
 use super::objective::{CpuScorer, DepthScorer, Objective, Score, Weights, joint_terms};
 use super::observation::{
-    DepthTarget, Observation, ObservationOptions, PixelBox, depth_target, drop_hidden_arm_joints,
-    facing_cue, lift_joints, pick_person, pick_person_index,
+    DepthTarget, LIMB_TWINS, Observation, ObservationOptions, PixelBox, depth_target,
+    drop_hidden_arm_joints, facing_cue, lift_joints, pick_person, pick_person_index, unswap_limbs,
 };
 use super::pso::{self, Bounds, LIMBS, PsoOptions, State};
 use crate::body::Model;
@@ -83,6 +83,16 @@ pub struct TrackOptions {
     /// In a (re)initialisation, also fit the joints with the lifted 3D joints weighted up
     /// (2D share [`INIT_DEPTH_ALPHA`]), and start from whichever fit the full objective prefers.
     pub init_depth_fit: bool,
+    /// While tracking, put back a limb pair (arms, legs) whose detections have left and right
+    /// exchanged against the last solution (`observation::unswap_limbs`), for up to
+    /// [`UNSWAP_MAX_FRAMES`] frames in a row.
+    pub unswap_limbs: bool,
+    /// While tracking, an arm or leg with none of its three joints detected keeps its elbow and
+    /// wrist (knee and ankle) where the last solution had them, as detections in 2D and 3D (so
+    /// does an undetected one of those that the last solution has outside the image):
+    /// with nothing observing it the limb lies in a flat part of the objective, and the swarm
+    /// swings it anywhere the depth term allows, half a metre in a frame.
+    pub carry_undetected_limbs: bool,
 }
 
 impl Default for TrackOptions {
@@ -115,6 +125,8 @@ impl Default for TrackOptions {
             reinit_keeps_track: true,
             reinit_competes: true,
             init_depth_fit: true,
+            unswap_limbs: true,
+            carry_undetected_limbs: true,
         }
     }
 }
@@ -185,6 +197,8 @@ pub struct FrameEstimate {
     pub joints_2d_px: [Option<Point2<f32>>; 13],
     /// The subject's box B (depth-camera pixels).
     pub box_px: PixelBox,
+    /// The limb pairs (arms, legs) whose detections were put back to their own sides.
+    pub unswapped: [bool; 2],
 }
 
 /// Tracks one person through a sequence of frames, one call per frame.
@@ -199,6 +213,8 @@ pub struct Tracker {
     history: VecDeque<State>,
     lost: bool,
     misses: usize,
+    /// Frames in a row whose arms' and legs' detections came crossed.
+    swap_runs: [usize; 2],
     vertices: Vec<Point3<f32>>,
 }
 
@@ -249,6 +265,7 @@ impl Tracker {
             history: VecDeque::new(),
             lost: false,
             misses: 0,
+            swap_runs: [0; 2],
             vertices: Vec::new(),
         })
     }
@@ -267,6 +284,7 @@ impl Tracker {
     pub fn lose_track(&mut self) {
         self.lost = self.previous.is_some();
         self.misses = 0;
+        self.swap_runs = [0; 2];
     }
 
     /// Forgets the track: the next frame starts from its detections.
@@ -275,6 +293,7 @@ impl Tracker {
         self.history.clear();
         self.lost = false;
         self.misses = 0;
+        self.swap_runs = [0; 2];
     }
 
     /// Estimates the pose in one frame. `detections` are in colour pixels; `color_scale` maps
@@ -315,8 +334,51 @@ impl Tracker {
             pick_person_index(d, color_scale, opts.min_confidence, reference.as_ref())
                 .map(|(i, joints)| (d, &d.people[i], joints))
         });
-        let joints_2d = picked.map(|(_, _, j)| j).unwrap_or([None; 13]);
+        let mut joints_2d = picked.map(|(_, _, j)| j).unwrap_or([None; 13]);
+        let mut unswapped = [false; 2];
+        // Also after a loss: the loss test reads the joints alone, and a swap (with the
+        // detections' noise) is what most often fails it for a track that is right; the run
+        // limit lets detections that keep disagreeing win.
+        if self.options.unswap_limbs
+            && let Some(r) = &reference
+            && let Some(b) = PixelBox::of(r.iter().flatten().map(|p| (p.x, p.y)))
+        {
+            let allowed = self.swap_runs.map(|n| n < UNSWAP_MAX_FRAMES);
+            let crossed = unswap_limbs(&mut joints_2d, r, UNSWAP_GAIN * b.height(), allowed);
+            for limb in 0..2 {
+                self.swap_runs[limb] = if crossed[limb] {
+                    self.swap_runs[limb] + 1
+                } else {
+                    0
+                };
+                unswapped[limb] = crossed[limb] && allowed[limb];
+            }
+        }
         let detected = joints_2d.iter().flatten().count();
+        let detections_px = joints_2d;
+        let mut carried = [false; 13];
+        if self.options.carry_undetected_limbs
+            && !self.lost
+            && let Some(r) = &reference
+        {
+            for chain in LIMB_TWINS
+                .iter()
+                .flat_map(|t| [t.map(|p| p.0), t.map(|p| p.1)])
+            {
+                let unseen = chain.iter().all(|&j| joints_2d[j].is_none());
+                for &j in &chain[1..] {
+                    // An undetected joint that the last solution has outside the image is
+                    // held too: no depth pixel observes it either.
+                    let outside = r[j].is_some_and(|p| {
+                        p.x < 0.0 || p.y < 0.0 || p.x >= k.width as f32 || p.y >= k.height as f32
+                    });
+                    if joints_2d[j].is_none() && (unseen || outside) {
+                        joints_2d[j] = r[j];
+                        carried[j] = r[j].is_some();
+                    }
+                }
+            }
+        }
         // The subject has walked out of the picture: nothing detected and the last solution's
         // neck and hips outside the image. Report nothing (as before the subject came in)
         // rather than a body frozen at the border, and start again from the next detections.
@@ -344,6 +406,11 @@ impl Tracker {
             && let Some(p) = &previous_joints
         {
             drop_hidden_arm_joints(&mut joints_3d, p, HIDDEN_MARGIN_MM);
+        }
+        if let Some(p) = &previous_joints {
+            for (j, _) in carried.iter().enumerate().filter(|(_, c)| **c) {
+                joints_3d[j] = Some(p[j]);
+            }
         }
         let guess = guess_root(&joints_3d, &self.rest).map(|g| {
             let cue = picked
@@ -441,8 +508,9 @@ impl Tracker {
             initialised,
             lost,
             evaluations,
-            joints_2d_px: joints_2d,
+            joints_2d_px: detections_px,
             box_px,
+            unswapped,
         }))
     }
 
@@ -1051,6 +1119,17 @@ const LIMB_ALPHA: f32 = 0.9;
 /// 2D share of the joint term in the second fit of a (re)initialisation: there the lifted
 /// joints decide on which side of the body each limb lies, which the image cannot tell.
 pub const INIT_DEPTH_ALPHA: f32 = 0.8;
+
+/// A limb pair's detections are put back only when its two sides lie this share of the
+/// person's image height apart in the last solution (per joint, `observation::unswap_limbs`):
+/// 0.08 is 24 px, about 24 cm, for a person 300 px tall, ten times what a limb moves between
+/// frames at walking speed, and side-on arms closer than that gain nothing from a swap.
+const UNSWAP_GAIN: f32 = 0.08;
+
+/// Frames in a row a limb pair is put back at most: the simulated detector and BlazePose
+/// swap for one to three frames; a longer run more likely says the last solution had the sides
+/// wrong, and the detections are followed again.
+pub const UNSWAP_MAX_FRAMES: usize = 5;
 
 /// Angles (indices into the 29) that twist a limb about its own axis.
 const TWISTS: [usize; 6] = [9, 12, 17, 20, 26, 28];
