@@ -94,6 +94,12 @@ def mean(runs, key):
     return sum(vals) / len(vals) if vals else None
 
 
+def cell(r, n, key="delta_mm", digits=1):
+    """A run group's mean with the number of runs in brackets."""
+    v = mean(r.get(n, []), key)
+    return "-" if v is None else f"{v:.{digits}f} ({len(r[n])})"
+
+
 def personalization(out, checks, table, models, own_of, own_run, prefix):
     """The rows of a Table 6.4 (each sequence's Δ with each model, the best in bold; the
     sequence's own model is its `own_run`) and a check per row that the own model is best."""
@@ -110,6 +116,73 @@ def personalization(out, checks, table, models, own_of, own_run, prefix):
             checks.append((f"{prefix}{seq}: own model {own} best (best: {best})", best == own))
 
 
+def rig_error(work, person):
+    """Mean and worst distance (mm) of the pipeline model's rig joints from the body's own."""
+    ours = os.path.join(work, "models", person + ".joints.csv")
+    truth = os.path.join(work, "unseen", person, "joints.csv")
+    if not (os.path.isfile(ours) and os.path.isfile(truth)):
+        return None
+    rd = lambda p: {l.split(";")[0]: tuple(map(float, l.split(";")[1:4])) for l in open(p).read().split("\n")[1:] if l.strip()}
+    o, t = rd(ours), rd(truth)
+    e = [sum((x - y) ** 2 for x, y in zip(o[k], t[k])) ** 0.5 for k in t if k in o]
+    return (sum(e) / len(e), max(e)) if e else None
+
+
+def unseen_tables(out, checks, unseen, upersons, a):
+    """The unseen bodies' table (hybrid and joints only, coverage, jumps, their rigs' error) and
+    their Table 6.4, with the issue's targets as checks."""
+    out.append("")
+    out.append("### Unseen bodies and motions (report only)\n")
+    out.append(f"MakeHuman bodies no constant was fitted on (`pipeline/makehuman-bodies`), rigged by the MakeHuman importer with "
+               f"its joints at the tracker's (the spec's) definitions (`makehuman_truth --tracker-joints`), "
+               f"filmed by `avatar synth seq` (this project's renderer, sensor and detector models, seed 11) performing the report "
+               f"motions (never tracked while tuning), 150 frames each, tracked with the pipeline's model of the body (`synth scan` "
+               f"-> `scan` -> `rig`, built-in template -> `decimate --faces {a.faces}`), at {a.default.replace('x', ' x ')}; Δ (mm, mean "
+               f"over seeds, runs in brackets). Rig: the pipeline model's joints against the body's own (mean / worst, mm).\n")
+    uh = ["sequence", "hybrid Δ", "spread", "coverage", "re-inits", "jumps", "joints only", "hybrid / joints only", "rig (mm)", "fps"]
+    out.append("| " + " | ".join(uh) + " |")
+    out.append("|" + " --- |" * len(uh))
+    hyb = f"hybrid-{a.default}"
+    allh, allj = [], []
+    for seq, r in sorted(unseen.items()):
+        h, j = mean(r.get(hyb, []), "delta_mm"), mean(r.get("joints-only", []), "delta_mm")
+        ratio = h / j if h is not None and j else None
+        hs = [x["delta_mm"] for x in r.get(hyb, []) if x.get("delta_mm") is not None]
+        cov = mean(r.get(hyb, []), "coverage")
+        jumped = [x["jumps"] for x in r.get(hyb, []) if x.get("jumps") is not None]
+        rig = rig_error(a.work, seq.split("-", 1)[0])
+        out.append("| " + " | ".join([seq, cell(r, hyb), f"{min(hs):.1f}-{max(hs):.1f}" if hs else "-",
+                                        f(None if cov is None else 100 * cov) + "%", f(mean(r.get(hyb, []), "initialisations")),
+                                        str(sum(jumped)) if jumped else "-", cell(r, "joints-only"), f(ratio, 2),
+                                        f"{rig[0]:.1f} / {rig[1]:.1f}" if rig else "-", f(mean(r.get(hyb, []), "fps"))]) + " |")
+        if h is not None:
+            allh.append(h)
+        if j is not None:
+            allj.append(j)
+        if jumped:
+            checks.append((f"unseen {seq}: {sum(jumped)} frames over {len(jumped)} runs with a joint 300 mm off that the frame "
+                           f"before had within 100 mm (none)", sum(jumped) == 0))
+    if allh:
+        mh = sum(allh) / len(allh)
+        checks.append((f"unseen sequences, simulated detections: hybrid Δ {mh:.1f} mm on average over {len(allh)} (<= 45)", mh <= 45.0))
+        for seq, r in sorted(unseen.items()):
+            h = mean(r.get(hyb, []), "delta_mm")
+            if h is not None:
+                checks.append((f"unseen {seq}: hybrid Δ {h:.1f} mm <= 45", h <= 45.0))
+    if allh and allj and len(allh) == len(allj):
+        ratio = sum(allh) / sum(allj)
+        checks.append((f"unseen sequences: hybrid {100 * (1 - ratio):.0f}% below joints only on average (>= 30%)", ratio <= 0.7))
+    table = [(seq, r) for seq, r in sorted(unseen.items()) if any(n.startswith("model-") for n in r)]
+    if table:
+        models = sorted({n[len("model-"):] for _, r in table for n in r if n.startswith("model-")} | set(upersons),
+                        key=lambda m: (m not in upersons, upersons.index(m) if m in upersons else 0, m))
+        out.append("")
+        out.append(f"Personalization on the unseen bodies (the method's Table 6.4): Δ (mm) of each sequence tracked with its "
+                   f"own pipeline model, the next unseen body's, M1's and P, at {a.default.replace('x', ' x ')}; a dash: not run; "
+                   f"best of the row in bold.\n")
+        personalization(out, checks, table, models, lambda seq: seq.split("-", 1)[0], hyb, "unseen ")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--work", required=True)
@@ -121,13 +194,18 @@ def main():
     ap.add_argument("--default", default="64x64", help="the default budget (accuracy targets)")
     ap.add_argument("--doc")
     ap.add_argument("--validation", default="", help="validation persons (V1,V2): their sequences get their own tables")
+    ap.add_argument("--unseen", default="", help="unseen MakeHuman bodies (u1,u2,...): their sequences get their own tables")
     a = ap.parse_args()
     runs = load(a.work)
     vpersons = [v for v in a.validation.split(",") if v]
     is_validation = lambda seq: any(seq.startswith(v + "_") for v in vpersons)
     validation = {k: v for k, v in runs.items() if is_validation(k)}
     runs = {k: v for k, v in runs.items() if not is_validation(k)}
-    if not runs and not validation:
+    upersons = [u for u in a.unseen.split(",") if u]
+    is_unseen = lambda seq: any(seq.startswith(u + "-") for u in upersons)
+    unseen = {k: v for k, v in runs.items() if is_unseen(k)}
+    runs = {k: v for k, v in runs.items() if not is_unseen(k)}
+    if not runs and not validation and not unseen:
         sys.exit(f"no runs under {a.work}/runs")
     presets = a.presets.split(",")
     budgets = sorted({n[len("hybrid-"):] for r in runs.values() for n in r if n.startswith("hybrid-")},
@@ -153,7 +231,12 @@ def main():
     out.append(f"- Command: `{a.command}`; {', '.join(map(str, frames))} frames a sequence.")
     out.append(f"- For scale, {METHOD} (a GTX 970 GPU gave it 10 fps at 64 x 20).")
     out.append(f"- Joints only, depth only and canonical PSO run at the default budget {a.default.replace('x', ' x ')}, "
-               f"like the hybrid they are compared with.\n")
+               f"like the hybrid they are compared with.")
+    out.append("- Tuning and report data: the tracker's constants and choices (`docs/track.md`) were set on the **tuning** "
+               "sequences, own synth (CMU 02_03 and 05_01 from frame 0) and the validation walk V1 (CMU 02_03); the **report** "
+               "sequences set no constant (they were measured, not tuned on): the validation dance V2 (CMU 05_01 frames 0-74, another person, "
+               "renderer and an unregistered sensor) and the unseen bodies' sequences (CMU 05_01 from frame 300 and the built-in "
+               "jumping-jack, motions no run had tracked before).\n")
     if runs:
         out.append("### Own synth\n")
     head = ["sequence"] + [f"hybrid {b} Δ (mm)" for b in budgets] + [f"hybrid {a.default} spread (mm)", "coverage", "re-inits", "jumps", "joints only", "depth only",
@@ -164,10 +247,6 @@ def main():
         out.append("|" + " --- |" * len(head))
     checks = []
     perturbed, canonical = [], []
-
-    def cell(r, n, key="delta_mm", digits=1):
-        v = mean(r.get(n, []), key)
-        return "-" if v is None else f"{v:.{digits}f} ({len(r[n])})"
 
     for seq, r in runs.items():
         d = lambda n: mean(r.get(n, []), "delta_mm")
@@ -265,6 +344,8 @@ def main():
                        f"at {a.default.replace('x', ' x ')}, simulated detections; best of the row in bold.\n")
             personalization(out, checks, vtable, vmodels, lambda seq: seq.split("_", 1)[0], f"hybrid-{a.default}",
                             "validation ")
+    if unseen:
+        unseen_tables(out, checks, unseen, upersons, a)
     out.append("")
     out.append("Targets (issues 8 and 28):\n")
     for text, ok in checks:
