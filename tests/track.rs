@@ -402,7 +402,32 @@ fn cli_track_bad_input_gives_one_clear_error() {
     let seq = seq_path.to_str().unwrap();
     let out = dir.path().join("o");
     let out = out.to_str().unwrap();
-    let cases: [(&[&str], &str); 5] = [
+    // The walk without its detections, and an empty --joints folder.
+    let bare = dir.path().join("bare");
+    copy_dir(seq_path, &bare);
+    std::fs::remove_dir_all(bare.join("dnnOut")).unwrap();
+    let bare = bare.to_str().unwrap();
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let empty = empty.to_str().unwrap();
+    let cases: [(&[&str], &str); 7] = [
+        (
+            &["track", "--model", "builtin:M1", bare, "-o", out],
+            "no 2D joint detections",
+        ),
+        (
+            &[
+                "track",
+                "--model",
+                "builtin:M1",
+                seq,
+                "-o",
+                out,
+                "--joints",
+                empty,
+            ],
+            "holds no .json",
+        ),
         (
             &["track", "--model", ply.to_str().unwrap(), seq, "-o", out],
             "no skeleton",

@@ -219,10 +219,21 @@ pub fn run(args: &Args) -> Result<()> {
             args.sequence.display()
         );
     }
-    if args.joints.is_none() && seq.detections_count() == 0 {
-        eprintln!(
-            "warning: {} has no dnnOut/ detections: tracking on depth alone, which needs a close start",
-            args.sequence.display()
+    // Every start is a fit to the detections: without any there is nothing to track from.
+    let detections = match &args.joints {
+        Some(d) => crate::io::sequence::list_detections(d)?.len(),
+        None => seq.detections_count(),
+    };
+    if detections == 0 {
+        bail!(
+            "{}: no 2D joint detections for its frames ({}): the tracker starts from them. Write \
+             OpenPose BODY_25 (or COCO-18) JSON per colour frame there (OpenPose's \
+             `--write_json`, its `*_keypoints.json` names are read) or pass --joints DIR",
+            args.sequence.display(),
+            match &args.joints {
+                Some(d) => format!("{} holds no .json file", d.display()),
+                None => "no dnnOut/ folder, or no .json file in it named like a frame".into(),
+            }
         );
     }
     let total = args.frames.map_or(seq.len(), |n| n.min(seq.len()));

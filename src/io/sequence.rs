@@ -81,6 +81,60 @@ fn list_by_stem(dir: &Path, exts: &[&str]) -> Result<BTreeMap<String, PathBuf>> 
     Ok(out)
 }
 
+/// The frame a detection file's stem names: OpenPose writes `<video>_000000000012_keypoints`
+/// for frame 12 (its `--write_json`), this project's tools `000012`. `None`: the stem is
+/// neither, and only a frame of that exact stem matches it.
+fn detection_frame_number(stem: &str) -> Option<u64> {
+    if let Ok(n) = stem.parse() {
+        return Some(n);
+    }
+    let body = stem.strip_suffix("_keypoints")?;
+    let digits = body.rsplit('_').next()?;
+    if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    digits.parse().ok()
+}
+
+/// The detection files of a folder (OpenPose JSON), matched to frames: by stem, or for numbered
+/// frames by the frame number the file's name gives (OpenPose's own `*_keypoints.json` names
+/// included). Two files for one frame are an error naming both.
+pub fn list_detections(dir: &Path) -> Result<BTreeMap<String, PathBuf>> {
+    let files = list_by_stem(dir, &["json"])?;
+    let mut out: BTreeMap<String, PathBuf> = BTreeMap::new();
+    let mut by_number: BTreeMap<u64, PathBuf> = BTreeMap::new();
+    for (stem, path) in files {
+        match detection_frame_number(&stem) {
+            Some(n) => {
+                if let Some(other) = by_number.get(&n) {
+                    bail!(
+                        "frame {n} has two detection files: {} and {}",
+                        other.display(),
+                        path.display()
+                    );
+                }
+                by_number.insert(n, path);
+            }
+            None => {
+                out.insert(stem, path);
+            }
+        }
+    }
+    for (n, path) in by_number {
+        out.insert(format!("#{n}"), path);
+    }
+    Ok(out)
+}
+
+/// Takes the detection file of the frame with `stem` out of a [`list_detections`] map.
+pub fn take_detection(files: &mut BTreeMap<String, PathBuf>, stem: &str) -> Option<PathBuf> {
+    if let Some(p) = files.remove(stem) {
+        return Some(p);
+    }
+    let n: u64 = stem.parse().ok()?;
+    files.remove(&format!("#{n}"))
+}
+
 /// Frame order: numeric when every stem is a number, else lexicographic.
 fn sort_stems(stems: &mut [String]) {
     let numbers: Option<Vec<u64>> = stems.iter().map(|s| s.parse().ok()).collect();
@@ -130,7 +184,12 @@ impl Sequence {
             }
         };
         let mut color_files = optional("color", &["png", "jpg", "jpeg"])?;
-        let mut detection_files = optional("dnnOut", &["json"])?;
+        let dnn = dir.join("dnnOut");
+        let mut detection_files = if dnn.is_dir() {
+            list_detections(&dnn)?
+        } else {
+            BTreeMap::new()
+        };
 
         let mut stems: Vec<String> = depth_files.keys().cloned().collect();
         sort_stems(&mut stems);
@@ -140,7 +199,7 @@ impl Sequence {
         for stem in &stems {
             depth_paths.push(depth_files.get(stem).cloned().unwrap_or_default());
             color_paths.push(color_files.remove(stem));
-            detection_paths.push(detection_files.remove(stem));
+            detection_paths.push(take_detection(&mut detection_files, stem));
         }
 
         let mut warnings = Vec::new();
@@ -667,6 +726,36 @@ fn check_joint_names(joints: &[(String, Point3<f32>)]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn openpose_file_names_name_their_frame() {
+        assert_eq!(detection_frame_number("000012"), Some(12));
+        assert_eq!(
+            detection_frame_number("walk_000000000012_keypoints"),
+            Some(12)
+        );
+        assert_eq!(detection_frame_number("a_b_7_keypoints"), Some(7));
+        assert_eq!(detection_frame_number("walk_keypoints"), None);
+        assert_eq!(detection_frame_number("frame_a"), None);
+        let dir = tempfile::tempdir().unwrap();
+        for name in [
+            "clip_000000000000_keypoints.json",
+            "clip_000000000002_keypoints.json",
+            "x.json",
+        ] {
+            std::fs::write(dir.path().join(name), "{}").unwrap();
+        }
+        let mut files = list_detections(dir.path()).unwrap();
+        assert!(take_detection(&mut files, "000000").is_some());
+        assert!(take_detection(&mut files, "000001").is_none());
+        assert!(take_detection(&mut files, "2").is_some());
+        assert!(take_detection(&mut files, "x").is_some());
+        assert!(files.is_empty());
+        // Two files for one frame: an error naming both.
+        std::fs::write(dir.path().join("000002.json"), "{}").unwrap();
+        let e = list_detections(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("frame 2") && e.contains("000002.json"), "{e}");
+    }
 
     #[test]
     fn stems_sort_numerically_only_when_all_are_numbers() {

@@ -105,15 +105,18 @@ pub fn run(
     let k = seq.calibration().intrinsics;
     let color_scale = color_to_depth_scale(seq, k.width, k.height);
     let unit = seq.calibration().depth_unit_mm;
-    let detection_path = |i: usize, stem: &str| -> Option<PathBuf> {
-        match &run_options.joints_dir {
-            Some(d) => {
-                let p = d.join(format!("{stem}.json"));
-                p.exists().then_some(p)
-            }
-            None => seq.detections_path(i).map(Path::to_path_buf),
-        }
+    // `--joints DIR`: its files matched to the frames as `dnnOut/`'s are (OpenPose's own
+    // `*_keypoints.json` names included).
+    let mut joints_files = match &run_options.joints_dir {
+        Some(d) => Some(crate::io::sequence::list_detections(d)?),
+        None => None,
     };
+    let detection_paths: Vec<Option<PathBuf>> = (0..total)
+        .map(|i| match &mut joints_files {
+            Some(files) => crate::io::sequence::take_detection(files, &seq.stems()[i]),
+            None => seq.detections_path(i).map(Path::to_path_buf),
+        })
+        .collect();
     let mut rows = Vec::with_capacity(total);
     let mut joints: Vec<(u64, JointSet)> = Vec::with_capacity(total);
     let mut summary = RunSummary {
@@ -152,13 +155,13 @@ pub fn run(
     let mut evaluations = 0usize;
     let (tx, rx) = mpsc::sync_channel::<Input>(4);
     let reader = |tx: mpsc::SyncSender<Input>| {
-        for i in 0..total {
+        for (i, detection_path) in detection_paths.iter().enumerate() {
             let stem = seq.stems()[i].clone();
             let depth = match seq.depth_path(i) {
                 Some(p) => depth::read(p, unit),
                 None => Err(anyhow::anyhow!("frame {stem}: no depth file")),
             };
-            let detections = detection_path(i, &stem).map(|p| openpose::read(&p));
+            let detections = detection_path.as_deref().map(openpose::read);
             let color = seq.color_path(i).map(Path::to_path_buf);
             let input = Input {
                 index: i,
