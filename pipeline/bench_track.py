@@ -296,6 +296,7 @@ def main():
         out.append("")
         out.append(f"Personalization (the method's Table 6.4): Δ (mm) of each sequence tracked with each person's model "
                    f"at {a.small.replace('x', ' x ')} (mean over seeds); the sequence's own model is `hybrid-{a.small}`; "
+                   f"P is the primitives model sized like M1 (M1's true skeleton), on M1's sequences sized like M2; "
                    f"best of the row in bold.\n")
         personalization(out, checks, table, models, lambda seq: seq.split("-", 1)[0], f"hybrid-{a.small}", "")
     # Validation: data this project did not make.
