@@ -272,10 +272,7 @@ fn a_wrong_start_recovers_within_10_frames() {
 
 #[test]
 fn a_run_survives_a_bad_frame_missing_and_foreign_detections() {
-    let (_, src) = walk();
-    let dir = tempfile::tempdir().unwrap();
-    let seq_path = dir.path().join("broken");
-    copy_dir(src, &seq_path);
+    let (dir, seq_path) = walk_copy("broken");
     // Frame 5: a truncated depth PNG. Frame 8: no detections. Frame 11: a second person far
     // to the side, listed first.
     let d5 = seq_path.join("depth/000005.png");
@@ -326,6 +323,14 @@ fn a_run_survives_a_bad_frame_missing_and_foreign_detections() {
         .sum::<f32>()
         / 13.0;
     assert!(d < 100.0, "frame 11 followed the other person: {d:.0} mm");
+}
+
+/// A copy of the walk to damage, in a folder of its own: (the folder, the copy's path).
+fn walk_copy(name: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(name);
+    copy_dir(&walk().1, &path);
+    (dir, path)
 }
 
 fn copy_dir(from: &Path, to: &Path) {
@@ -410,72 +415,21 @@ fn cli_track_bad_input_gives_one_clear_error() {
     let empty = dir.path().join("empty");
     std::fs::create_dir(&empty).unwrap();
     let empty = empty.to_str().unwrap();
-    let cases: [(&[&str], &str); 7] = [
-        (
-            &["track", "--model", "builtin:M1", bare, "-o", out],
-            "no 2D joint detections",
-        ),
-        (
-            &[
-                "track",
-                "--model",
-                "builtin:M1",
-                seq,
-                "-o",
-                out,
-                "--joints",
-                empty,
-            ],
-            "holds no .json",
-        ),
-        (
-            &["track", "--model", ply.to_str().unwrap(), seq, "-o", out],
-            "no skeleton",
-        ),
-        (
-            &[
-                "track",
-                "--model",
-                "builtin:M1",
-                seq,
-                "-o",
-                out,
-                "--tile",
-                "big",
-            ],
-            "--tile",
-        ),
-        (
-            &[
-                "track",
-                "--model",
-                "builtin:M1",
-                seq,
-                "-o",
-                out,
-                "--particles",
-                "1",
-            ],
-            "particles",
-        ),
-        (
-            &[
-                "track",
-                "--model",
-                "builtin:M1",
-                "/nonexistent/seq",
-                "-o",
-                out,
-            ],
-            "/nonexistent/seq",
-        ),
-        (
-            &["track", "--model", "nope.tri", seq, "-o", out],
-            "nope.tri",
-        ),
+    // `track --model MODEL SEQ -o OUT EXTRA...`, and the message each must name.
+    let ply = ply.to_str().unwrap();
+    let cases: [(&str, &str, &[&str], &str); 7] = [
+        ("builtin:M1", bare, &[], "no 2D joint detections"),
+        ("builtin:M1", seq, &["--joints", empty], "holds no .json"),
+        (ply, seq, &[], "no skeleton"),
+        ("builtin:M1", seq, &["--tile", "big"], "--tile"),
+        ("builtin:M1", seq, &["--particles", "1"], "particles"),
+        ("builtin:M1", "/nonexistent/seq", &[], "/nonexistent/seq"),
+        ("nope.tri", seq, &[], "nope.tri"),
     ];
-    for (args, needle) in cases {
-        let o = avatar_cmd(args);
+    for (model, seq, extra, needle) in cases {
+        let mut args = vec!["track", "--model", model, seq, "-o", out];
+        args.extend_from_slice(extra);
+        let o = avatar_cmd(&args);
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
         assert!(
@@ -722,10 +676,7 @@ fn a_frame_with_the_arms_detections_swapped_is_put_back() {
     // track and put back, and the arms stay where they are. (Facing the camera, as here, the
     // depth term mostly holds the arms even when the swap is taken as labelled; seen from the
     // side at three quarters, on the validation walk, it threw a wrist 460 mm across.)
-    let (_, src) = walk();
-    let dir = tempfile::tempdir().unwrap();
-    let seq_path = dir.path().join("swapped");
-    copy_dir(src, &seq_path);
+    let (dir, seq_path) = walk_copy("swapped");
     let swapped = [20u64, 21];
     for f in swapped {
         let p = seq_path.join(format!("dnnOut/{f:06}.json"));
