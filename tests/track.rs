@@ -255,14 +255,7 @@ fn a_wrong_start_recovers_within_10_frames() {
             .unwrap()
             .expect("tracked");
         let t = gt.get(i as u64).unwrap();
-        let d: f32 = e
-            .joints
-            .iter()
-            .zip(t)
-            .map(|(p, q)| (p - q.unwrap()).norm())
-            .sum::<f32>()
-            / 13.0;
-        errors.push(d);
+        errors.push(mean_error_mm(&e.joints, t));
     }
     eprintln!("errors from a wrong start: {errors:.0?}");
     for (i, e) in errors.iter().enumerate().skip(10) {
@@ -549,6 +542,12 @@ fn side_on() -> &'static (tempfile::TempDir, PathBuf) {
 /// Tracks frame `i` of `seq` once from `options` (whose `initial_pose` is the track so far),
 /// after the loss test has flagged that track: the mean joint error (mm) against the truth and
 /// whether the frame re-initialised.
+/// The side-on sequence opened, with its true poses.
+fn side_on_with_truth() -> (Sequence, Vec<Pose>) {
+    let (_, path) = side_on();
+    (Sequence::open(path).unwrap(), true_poses(path))
+}
+
 fn track_flagged(seq: &Sequence, i: usize, options: TrackOptions) -> (f32, bool) {
     let (_, small) = bodies();
     let frame = seq.frame(i).unwrap();
@@ -564,14 +563,20 @@ fn track_flagged(seq: &Sequence, i: usize, options: TrackOptions) -> (f32, bool)
         .unwrap()
         .expect("tracked");
     let t = seq.ground_truth().unwrap().get(i as u64).unwrap();
-    let mm = e
-        .joints
+    (mean_error_mm(&e.joints, t), e.initialised)
+}
+
+/// The mean distance (mm) of a frame's 13 estimated joints from the truth's.
+fn mean_error_mm(
+    joints: &[nalgebra::Point3<f32>; 13],
+    truth: &[Option<nalgebra::Point3<f32>>],
+) -> f32 {
+    joints
         .iter()
-        .zip(t)
+        .zip(truth)
         .map(|(p, q)| (p - q.unwrap()).norm())
         .sum::<f32>()
-        / 13.0;
-    (mm, e.initialised)
+        / 13.0
 }
 
 #[test]
@@ -580,9 +585,7 @@ fn a_reinitialisation_after_a_loss_keeps_the_torso_the_track_had() {
     // declared lost. The root guessed from side-on detections is often a quarter turn off (the
     // far shoulder and hip lift onto the near side's surface); the re-initialisation that lets
     // the lost solution's own root compete keeps the torso, the plain restart does not always.
-    let (_, path) = side_on();
-    let seq = Sequence::open(path).unwrap();
-    let truth = true_poses(path);
+    let (seq, truth) = side_on_with_truth();
     let (mut kept, mut plain) = (Vec::new(), Vec::new());
     for i in [40usize, 45, 50, 55] {
         let mut lost = truth[i];
@@ -629,9 +632,7 @@ fn a_reinitialisation_is_kept_only_when_it_explains_the_frame_better() {
     // noisy detections make it do: restarted from the side-on person's detections alone the
     // body is often turned a quarter turn (the test above); competing with the continued
     // track, the restart is dropped and the pose stays right.
-    let (_, path) = side_on();
-    let seq = Sequence::open(path).unwrap();
-    let truth = true_poses(path);
+    let (seq, truth) = side_on_with_truth();
     let (mut competing, mut plain) = (Vec::new(), Vec::new());
     let frames = [40usize, 45, 50, 55];
     for i in frames {

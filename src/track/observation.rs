@@ -202,15 +202,13 @@ pub fn unswap_limbs(
             let (Some(pr), Some(pl)) = (predicted[r], predicted[l]) else {
                 continue;
             };
-            if let Some(dr) = joints[r] {
-                kept += (dr - pr).norm();
-                crossed += (dr - pl).norm();
-                n += 1;
-            }
-            if let Some(dl) = joints[l] {
-                kept += (dl - pl).norm();
-                crossed += (dl - pr).norm();
-                n += 1;
+            // Each side's detection against its own prediction and against its twin's.
+            for (d, own, twin) in [(joints[r], pr, pl), (joints[l], pl, pr)] {
+                if let Some(d) = d {
+                    kept += (d - own).norm();
+                    crossed += (d - twin).norm();
+                    n += 1;
+                }
             }
         }
         if n > 0 && crossed < SWAP_COST_RATIO * kept && kept - crossed >= min_gain_px * n as f32 {

@@ -12,7 +12,7 @@ use crate::body::Model;
 use crate::body::human::Pose;
 use crate::body::pose::{ANGLE_COUNT, ANGLE_LIMITS, POSE_LEN};
 use crate::body::skinning::Blend;
-use crate::geom::Calibration;
+use crate::geom::{Calibration, Intrinsics};
 use crate::io::depth::DepthFrame;
 use crate::io::openpose::Detections;
 use crate::render::EvalJoints;
@@ -369,9 +369,7 @@ impl Tracker {
                 for &j in &chain[1..] {
                     // An undetected joint that the last solution has outside the image is
                     // held too: no depth pixel observes it either.
-                    let outside = r[j].is_some_and(|p| {
-                        p.x < 0.0 || p.y < 0.0 || p.x >= k.width as f32 || p.y >= k.height as f32
-                    });
+                    let outside = r[j].is_some_and(|p| outside_image(&p, &k));
                     if joints_2d[j].is_none() && (unseen || outside) {
                         joints_2d[j] = r[j];
                         carried[j] = r[j].is_some();
@@ -385,11 +383,9 @@ impl Tracker {
         if self.options.drop_out_of_view
             && detected == 0
             && let Some(r) = &reference
-            && [0usize, 7, 10].iter().all(|&j| {
-                r[j].is_none_or(|p| {
-                    p.x < 0.0 || p.y < 0.0 || p.x >= k.width as f32 || p.y >= k.height as f32
-                })
-            })
+            && [0usize, 7, 10]
+                .iter()
+                .all(|&j| r[j].is_none_or(|p| outside_image(&p, &k)))
         {
             self.reset();
             return Ok(None);
@@ -1135,6 +1131,11 @@ pub const UNSWAP_MAX_FRAMES: usize = 5;
 const TWISTS: [usize; 6] = [9, 12, 17, 20, 26, 28];
 
 /// The pose a state stands for (its quaternion normalised); `None` for a zero quaternion.
+/// Whether a pixel lies outside the depth image.
+fn outside_image(p: &Point2<f32>, k: &Intrinsics) -> bool {
+    p.x < 0.0 || p.y < 0.0 || p.x >= k.width as f32 || p.y >= k.height as f32
+}
+
 pub fn state_pose(s: &State) -> Option<Pose> {
     Pose::from_vector(s).ok()
 }
