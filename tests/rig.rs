@@ -474,6 +474,48 @@ fn a_makehuman_body_gets_its_own_joints_with_the_builtin_template() {
     );
 }
 
+/// A MakeHuman body as a user would bring it, through `synth scan` -> `scan` (which smooths the
+/// surface), is still told from the built-in family: the shape fit stays far from it (measured
+/// 9.4-16 mm on the six unseen bodies at 30 frames a view; the built-in presets' scans fit within
+/// 1.35 mm), so the other families' rules apply in full. The refined fit's distance, the cue
+/// before, ended 0.67-0.91 mm away here, inside the built-in scans' range, and gave the scans
+/// of four of six unseen bodies none of those rules. Skipped without the assets.
+#[test]
+fn a_scanned_makehuman_body_gets_the_other_families_rules() {
+    if avatar::body::makehuman::cache_dir().is_none() {
+        eprintln!("skipping: no MakeHuman assets (run pipeline/fetch-makehuman)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let views = dir.path().join("views");
+    let ply = dir.path().join("scan.ply");
+    run_ok(&[
+        "synth",
+        "scan",
+        "--person",
+        "makehuman:gender=0.1,age=0.65,muscle=0.6,weight=0.15,height=0.3",
+        "--frames",
+        "4",
+        "-o",
+        views.to_str().unwrap(),
+    ]);
+    run_ok(&["scan", views.to_str().unwrap(), "-o", ply.to_str().unwrap()]);
+    let scan = avatar::io::model::load(&ply).unwrap().mesh;
+    let r = rig(
+        &scan,
+        &Template::from_spec("builtin").unwrap(),
+        &RigOptions::default(),
+    )
+    .unwrap();
+    let shape_fit = r.report.shape_fit_mm.unwrap();
+    eprintln!(
+        "shape fit {shape_fit:.2} mm, scan to fit {:?}, weight {}",
+        r.report.scan_to_fit_mm, r.report.knee_prior
+    );
+    assert!(shape_fit >= 5.0, "shape fit {shape_fit:.2} mm");
+    assert_eq!(r.report.knee_prior, 1.0);
+}
+
 /// A MakeHuman body rigged with the MakeHuman template: the slider fit finds the body's sliders,
 /// so its joints are MakeHuman's own (skipped without the assets, `pipeline/fetch-makehuman`).
 #[test]

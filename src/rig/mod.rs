@@ -162,7 +162,8 @@ pub struct Report {
     /// How far the limb joints and the neck were moved from the template's proportions
     /// towards the population's heights and the scan's landmarks (0: the template's, 1:
     /// `transfer::KNEE_HEIGHT`, `transfer::ANKLE_HEIGHT_ACROSS`, the wrist creases, the
-    /// thighs' centres and the section rules of `landmarks`), from `scan_to_fit_mm`.
+    /// thighs' centres and the section rules of `landmarks`): with the built-in template from
+    /// `shape_fit_mm` (`transfer::FAMILY_SHAPE_FIT_MM`), else from `scan_to_fit_mm`.
     pub knee_prior: f32,
     pub components: usize,
     pub boundary_edges: usize,
@@ -407,7 +408,10 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     // so a noisy scan of the template's own family must not get them.
     let own = !matches!(template, Template::MakeHuman { .. });
     let knee_prior = if own {
-        transfer::family_weight(scan_to_fit.0)
+        match shape_fit_mm {
+            Some(sf) => transfer::family_weight_from_shape_fit(sf),
+            None => transfer::family_weight(scan_to_fit.0),
+        }
     } else {
         transfer::knee_prior_weight(scan_to_fit.0)
     };

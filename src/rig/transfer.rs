@@ -559,17 +559,35 @@ pub fn knee_prior_weight(scan_to_fit_mm: f32) -> f32 {
     ((scan_to_fit_mm - lo) / (hi - lo)).clamp(0.0, 1.0)
 }
 
-/// Mean scan-to-fit distances (mm) between which the built-in template's joints go over to the
-/// rules fitted to other families' own joints (`landmarks`, [`KNEE_HEIGHT`],
-/// [`ANKLE_HEIGHT_ACROSS`]). Those rules change definitions, not only fits (the neck, the
-/// elbows' split, the hips' breadth), so they must not reach a noisy scan of the template's own
-/// family: the built-in presets fit within 0.01-0.06 mm on exact surfaces, 0.39-0.47 mm from
-/// `avatar scan` at 30 frames a view and 0.87 mm at 4 (the demo test's scan, whose joints the
-/// rules put 22 mm from the body's own), where MakeHuman bodies stay 0.96-1.33 mm away (the 20
-/// bodies of `pipeline/bench-rig-families`).
+/// Mean distances (mm) of the scan to the fitted parametric built-in body (the shape fit,
+/// before any refinement) between which the built-in template's joints go over to the rules
+/// fitted to other families' own joints (`landmarks`, [`KNEE_HEIGHT`], [`ANKLE_HEIGHT_ACROSS`]).
+/// Those rules change definitions, not only fits (the neck, the elbows' split, the hips'
+/// breadth), so they must not reach a noisy scan of the template's own family. The shape fit
+/// tells the families apart where the refined fit does not: the built-in presets' scans fit
+/// their parametric body within 0.79-0.84 mm from `avatar scan` at 30 frames a view and 1.35 mm
+/// at 4 (the demo test's scan), while MakeHuman bodies stay 9.4-19.9 mm away, as exact
+/// surfaces (the 20 bodies of `pipeline/bench-rig-families`) and through `synth scan` -> `scan`
+/// (the unseen bodies of `pipeline/bench-track`). After refinement the two overlap (0.44-0.87 mm against
+/// 0.67-1.33), so [`FAMILY_TRUST_MM`] is only the fallback for a template without a shape fit.
+pub const FAMILY_SHAPE_FIT_MM: (f32, f32) = (3.0, 5.0);
+
+/// How far the built-in template's joints go over to the other families' rules, from the shape
+/// fit's mean distance: 0 up to `FAMILY_SHAPE_FIT_MM.0`, 1 from `FAMILY_SHAPE_FIT_MM.1`, linear
+/// between.
+pub fn family_weight_from_shape_fit(shape_fit_mm: f32) -> f32 {
+    let (lo, hi) = FAMILY_SHAPE_FIT_MM;
+    ((shape_fit_mm - lo) / (hi - lo)).clamp(0.0, 1.0)
+}
+
+/// Mean scan-to-fit distances (mm, after refinement) between which a template file's joints
+/// (no shape fit to read [`FAMILY_SHAPE_FIT_MM`] on) go over to the other families' rules: the
+/// built-in presets fit within 0.01-0.06 mm on exact surfaces, 0.39-0.47 mm from `avatar scan`
+/// at 30 frames a view and 0.87 mm at 4, where MakeHuman bodies stay 0.96-1.33 mm away as exact
+/// surfaces (but 0.67-0.91 mm through `synth scan` -> `scan`, which smooths them).
 pub const FAMILY_TRUST_MM: (f32, f32) = (0.88, 0.95);
 
-/// How far the built-in template's joints go over to the other families' rules, from the fit's
+/// How far a template file's joints go over to the other families' rules, from the fit's
 /// mean scan-to-fit distance: 0 up to `FAMILY_TRUST_MM.0`, 1 from `FAMILY_TRUST_MM.1`, linear
 /// between.
 pub fn family_weight(scan_to_fit_mm: f32) -> f32 {
@@ -779,6 +797,9 @@ mod tests {
         assert_eq!(knee_prior_weight(0.3), 0.0);
         assert_eq!(knee_prior_weight(2.0), 1.0);
         assert!((knee_prior_weight(0.625) - 0.5).abs() < 1e-6);
+        assert_eq!(family_weight_from_shape_fit(1.35), 0.0);
+        assert_eq!(family_weight_from_shape_fit(9.4), 1.0);
+        assert!((family_weight_from_shape_fit(4.0) - 0.5).abs() < 1e-6);
     }
 
     #[test]
