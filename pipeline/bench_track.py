@@ -117,13 +117,24 @@ def personalization(out, checks, table, models, own_of, own_run, prefix):
 
 
 def rig_error(work, person):
-    """Mean and worst distance (mm) of the pipeline model's rig joints from the body's own."""
+    """Mean and worst distance (mm) of the pipeline model's rig joints from the body's own, in
+    the scan's frame: `synth scan`'s true joints (view 0's camera frame) brought back through
+    the scan's `avatar_to_view0_camera`, so that where `avatar scan` puts its origin does not
+    count; the body's own frame when the scan's files are missing."""
     ours = os.path.join(work, "models", person + ".joints.csv")
     truth = os.path.join(work, "unseen", person, "joints.csv")
     if not (os.path.isfile(ours) and os.path.isfile(truth)):
         return None
     rd = lambda p: {l.split(";")[0]: tuple(map(float, l.split(";")[1:4])) for l in open(p).read().split("\n")[1:] if l.strip()}
     o, t = rd(ours), rd(truth)
+    cam_csv = os.path.join(work, "models", "scan-" + person, "groundTruthJoints.csv")
+    scan_json = os.path.join(work, "models", person + ".scan.json")
+    if os.path.isfile(cam_csv) and os.path.isfile(scan_json):
+        m = json.load(open(scan_json))["avatar_to_view0_camera"]
+        r = [[m[4 * i + j] for j in range(3)] for i in range(3)]
+        c = [m[4 * i + 3] for i in range(3)]
+        back = lambda p: tuple(sum(r[k][i] * (p[k] - c[k]) for k in range(3)) for i in range(3))
+        t = {k: back(p) for k, p in rd(cam_csv).items() if k in t}
     e = [sum((x - y) ** 2 for x, y in zip(o[k], t[k])) ** 0.5 for k in t if k in o]
     return (sum(e) / len(e), max(e)) if e else None
 
@@ -133,12 +144,13 @@ def unseen_tables(out, checks, unseen, upersons, a):
     their Table 6.4, with the issue's targets as checks."""
     out.append("")
     out.append("### Unseen bodies and motions (report only)\n")
-    out.append(f"MakeHuman bodies no constant was fitted on (`pipeline/makehuman-bodies`), rigged by the MakeHuman importer with "
-               f"its joints at the tracker's (the spec's) definitions (`makehuman_truth --tracker-joints`), "
+    out.append(f"MakeHuman bodies no constant was fitted on (`pipeline/makehuman-bodies`), with MakeHuman's own joints "
+               f"in MPFB2's T-pose, the validation data's definitions (`makehuman_truth`, `makehuman_tpose.py`, "
+               f"`makehuman_truth --repose`: the importer's skin weights on that pose's skin and joints), "
                f"filmed by `avatar synth seq` (this project's renderer, sensor and detector models, seed 11) performing the report "
                f"motions (never tracked while tuning), 150 frames each, tracked with the pipeline's model of the body (`synth scan` "
                f"-> `scan` -> `rig`, built-in template -> `decimate --faces {a.faces}`), at {a.default.replace('x', ' x ')}; Δ (mm, mean "
-               f"over seeds, runs in brackets). Rig: the pipeline model's joints against the body's own (mean / worst, mm).\n")
+               f"over seeds, runs in brackets). Rig: the pipeline model's joints against the body's own in the scan's frame (mean / worst, mm).\n")
     uh = ["sequence", "hybrid Δ", "spread", "coverage", "re-inits", "jumps", "joints only", "hybrid / joints only", "rig (mm)", "fps"]
     out.append("| " + " | ".join(uh) + " |")
     out.append("|" + " --- |" * len(uh))

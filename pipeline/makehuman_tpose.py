@@ -13,8 +13,10 @@ mean of listed vertices, bone frames from head, tail and roll as Blender builds 
 with `weights.cmu_mb.json`. It writes `mesh.ply` (the skin, binary, mm, avatar frame: +Y up,
 facing +Z, feet on y = 0, x = z = 0 below the `Hips` head) and `joints.csv` (the 13 evaluation
 joints: the posed heads of Neck, RightArm, RightForeArm, RightHand, RightUpLeg, RightLeg,
-RightFoot and the Left twins), replacing the example's (which are in the importer's own T-pose).
-Checked against the independent validation persons (docs/rig.md). Standard library only.
+RightFoot and the Left twins), replacing the example's (which are in the importer's own T-pose),
+and `skeleton.csv` (all 21 tracker joints at the posed heads of `SKELETON`'s bones, for
+`makehuman_truth --repose`, which rigs this skin on them to film it). Checked against the
+independent validation persons (docs/rig.md). Standard library only.
 """
 import json
 import math
@@ -29,6 +31,17 @@ EVAL = [
     ("l_wrist", "LeftHand"), ("r_hip", "RightUpLeg"), ("r_knee", "RightLeg"),
     ("r_ankle", "RightFoot"), ("l_hip", "LeftUpLeg"), ("l_knee", "LeftLeg"),
     ("l_ankle", "LeftFoot"),
+]
+
+# Every tracker joint (`body::human::JOINT_NAMES`) at a cmu_mb bone's head; the spine is put
+# back where the tracker defines it by `makehuman_truth --repose`.
+SKELETON = [
+    ("pelvis", "Hips"), ("spine", "Spine"), ("chest", "Spine1"), ("neck", "Neck"), ("head", "Head"),
+    ("l_collar", "LeftShoulder"), ("l_shoulder", "LeftArm"), ("l_elbow", "LeftForeArm"),
+    ("l_wrist", "LeftHand"), ("r_collar", "RightShoulder"), ("r_shoulder", "RightArm"),
+    ("r_elbow", "RightForeArm"), ("r_wrist", "RightHand"), ("l_hip", "LeftUpLeg"),
+    ("l_knee", "LeftLeg"), ("l_ankle", "LeftFoot"), ("l_toe", "LeftToeBase"), ("r_hip", "RightUpLeg"),
+    ("r_knee", "RightLeg"), ("r_ankle", "RightFoot"), ("r_toe", "RightToeBase"),
 ]
 
 
@@ -192,11 +205,12 @@ def pose(folder, base, rig, weights, tpose):
             f.write(struct.pack("<3f", *p))
         for t in tris:
             f.write(struct.pack("<B3i", 3, *t))
-    with open(os.path.join(folder, "joints.csv"), "w") as f:
-        f.write("joint;x;y;z\n")
-        for j, bone in EVAL:
-            p = fix(heads[bone])
-            f.write(f"{j};{p[0]:.3f};{p[1]:.3f};{p[2]:.3f}\n")
+    for name, table in (("joints.csv", EVAL), ("skeleton.csv", SKELETON)):
+        with open(os.path.join(folder, name), "w") as f:
+            f.write("joint;x;y;z\n")
+            for j, bone in table:
+                p = fix(heads[bone])
+                f.write(f"{j};{p[0]:.3f};{p[1]:.3f};{p[2]:.3f}\n")
     h = max(p[1] for p in verts)
     print(f"{folder}: height {h:.1f} mm, {len(verts)} vertices")
 
