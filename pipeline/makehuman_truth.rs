@@ -134,17 +134,8 @@ fn repose(dir: &std::path::Path) -> Result<()> {
             .map(|(_, p)| *p)
             .with_context(|| format!("skeleton.csv lacks {name}"))?;
     }
-    let floor = posed
-        .positions
-        .iter()
-        .map(|p| p.y)
-        .fold(f32::INFINITY, f32::min);
-    let top = posed
-        .positions
-        .iter()
-        .map(|p| p.y)
-        .fold(f32::NEG_INFINITY, f32::max);
-    human::place_spine(&mut joints, floor, top - floor);
+    let bounds = posed.bounds().context("mesh.ply has no vertices")?;
+    human::place_spine(&mut joints, bounds.min.y, bounds.max.y - bounds.min.y);
     model.mesh.positions = posed.positions;
     model.mesh.compute_normals();
     model.rig = Some(Rig::from_rest(
