@@ -94,6 +94,10 @@ pub struct Args {
     /// comparison) instead of ignoring those well in front of their shoulder (hidden arms).
     #[arg(long)]
     pub no_hidden_gate: bool,
+    /// Turn a fresh start's root by the shoulders' and hips' lifted depths alone (the plain
+    /// method, for comparison) instead of also by how much the image foreshortens them.
+    #[arg(long)]
+    pub no_foreshortened_start: bool,
     /// Keep the root guess's facing from the torso alone (the plain method, for comparison)
     /// instead of turning it when the face and feet detections say the side-on person looks
     /// the other way.
@@ -182,6 +186,7 @@ pub fn run(args: &Args) -> Result<()> {
         limb_refit: !args.no_limb_refit,
         hold_unseen_limbs: !args.no_hold_unseen,
         hidden_joint_gate: !args.no_hidden_gate,
+        foreshortened_start: !args.no_foreshortened_start,
         drop_out_of_view: !args.track_out_of_view,
         facing_cue: !args.no_facing_cue,
         rest_undetected_limbs: !args.no_rest_undetected,

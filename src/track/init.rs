@@ -29,8 +29,14 @@ pub struct RootGuess {
 /// Guesses the root from lifted 3D joints: the avatar's +X (the subject's left) from the
 /// right-to-left shoulder and hip vectors, +Y (up) from the hips to the neck, and the pelvis
 /// from the joints' centroid less the rest body's offsets. `None` when the torso is not seen
-/// well enough (no left-right pair, or no vertical).
-pub fn guess_root(joints: &[Option<Point3<f32>>; 13], rest: &RestBody) -> Option<RootGuess> {
+/// well enough (no left-right pair, or no vertical). With `foreshortening`, a torso the image
+/// shows turned far from the camera gets that turn (`foreshortened_left`) where the lifted
+/// depths say less.
+pub fn guess_root(
+    joints: &[Option<Point3<f32>>; 13],
+    rest: &RestBody,
+    foreshortening: bool,
+) -> Option<RootGuess> {
     let pair = |l: usize, r: usize| Some(joints[l]? - joints[r]?);
     let mut left = Vector3::zeros();
     let mut pairs = 0;
@@ -50,7 +56,13 @@ pub fn guess_root(joints: &[Option<Point3<f32>>; 13], rest: &RestBody) -> Option
         return None;
     }
     let y = up.normalize();
-    let x = (left - y * left.dot(&y)).normalize();
+    let left = left - y * left.dot(&y);
+    let left = if foreshortening {
+        foreshortened_left(left, &y, joints, rest).unwrap_or(left)
+    } else {
+        left
+    };
+    let x = left.normalize();
     let z = x.cross(&y);
     let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
     let orientation = UnitQuaternion::from_rotation_matrix(&r);
@@ -67,6 +79,59 @@ pub fn guess_root(joints: &[Option<Point3<f32>>; 13], rest: &RestBody) -> Option
         pelvis_mm: sum / n,
         orientation,
     })
+}
+
+/// The largest cosine of the torso's turn from the image plane that foreshortening may set.
+/// The image breadth is read against the model's joint centres, and a detector's shoulders and
+/// hips sit off those by some percent (V2's simulated detections 17% narrower: 34 degrees of
+/// turn read on a person facing the camera); beyond 60 degrees such an error moves the turn by
+/// a few degrees, and side-on is where lifting fails.
+const FORESHORTENED_MAX_COS: f32 = 0.5;
+
+/// The torso's left-right vector with its part along the camera ray rebuilt from the image.
+/// Lifting reads the nearest surface under each detection, so side-on the far shoulder and hip
+/// land on the near side's surface and the vector's depth part shrinks towards nothing: the
+/// guess turns towards the camera (unseen u3 and u5, side-on: 40-45 degrees off, which the
+/// initial fit kept for the pelvis). Its part across the ray comes from the image and holds:
+/// against the rest body's shoulder and hip breadths it gives how far the torso is turned
+/// (the cosine of the yaw), and the depth part keeps only its sign.
+fn foreshortened_left(
+    left: Vector3<f32>,
+    up: &Vector3<f32>,
+    joints: &[Option<Point3<f32>>; 13],
+    rest: &RestBody,
+) -> Option<Vector3<f32>> {
+    let centre = mean(&[
+        joints[L_SHOULDER],
+        joints[R_SHOULDER],
+        joints[L_HIP],
+        joints[R_HIP],
+    ])?;
+    // The ray to the torso, made square to up: the direction the depth part lies along.
+    let ray = centre - up * centre.dot(up);
+    if ray.norm() < 1.0 {
+        return None;
+    }
+    let ray = ray.normalize();
+    let mut breadth = 0.0;
+    for (l, r) in [(L_SHOULDER, R_SHOULDER), (L_HIP, R_HIP)] {
+        if joints[l].is_some() && joints[r].is_some() {
+            breadth += (rest.joints_from_pelvis[l] - rest.joints_from_pelvis[r]).norm();
+        }
+    }
+    let across = left - ray * left.dot(&ray);
+    if breadth < 1.0 || across.norm() < 1.0 {
+        return None;
+    }
+    let cos = (across.norm() / breadth).min(1.0);
+    // Both readings err towards facing the camera (lifting shrinks the depth part; detectors
+    // that mark the shoulders' and hips' surface rather than their centres widen the image
+    // part), so the one turned further from the camera is kept.
+    if cos >= across.norm() / left.norm() || cos > FORESHORTENED_MAX_COS {
+        return None;
+    }
+    let sign = if left.dot(&ray) < 0.0 { -1.0 } else { 1.0 };
+    Some(across.normalize() * cos + ray * (sign * (1.0 - cos * cos).sqrt()))
 }
 
 /// A facing cue at least this long (share of a side-on view) is clear enough to overrule the
@@ -114,9 +179,9 @@ fn mean(points: &[Option<Point3<f32>>]) -> Option<Vector3<f32>> {
 mod tests {
     use super::*;
 
-    #[test]
-    fn recovers_a_turned_and_moved_torso() {
-        let rest = RestBody {
+    /// A rest body with arms out, 360 mm between the shoulders and 180 between the hips.
+    fn test_rest() -> RestBody {
+        RestBody {
             joints_from_pelvis: [
                 Vector3::new(0.0, 500.0, 0.0),
                 Vector3::new(-180.0, 450.0, 0.0),
@@ -132,7 +197,12 @@ mod tests {
                 Vector3::new(90.0, -500.0, 0.0),
                 Vector3::new(90.0, -900.0, 0.0),
             ],
-        };
+        }
+    }
+
+    #[test]
+    fn recovers_a_turned_and_moved_torso() {
+        let rest = test_rest();
         // Camera frame: +Y down. The subject faces the camera (avatar +Z = camera -Z) turned
         // 30 degrees about the vertical.
         let base = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI);
@@ -141,13 +211,51 @@ mod tests {
         let pelvis = Vector3::new(100.0, 200.0, 3000.0);
         let joints: [Option<Point3<f32>>; 13] =
             std::array::from_fn(|i| Some(Point3::from(pelvis + q * rest.joints_from_pelvis[i])));
-        let g = guess_root(&joints, &rest).unwrap();
+        let g = guess_root(&joints, &rest, true).unwrap();
         assert!((g.pelvis_mm - pelvis).norm() < 1.0, "{}", g.pelvis_mm);
         assert!(
             g.orientation.angle_to(&q) < 0.01,
             "{}",
             g.orientation.angle_to(&q)
         );
+    }
+
+    #[test]
+    fn a_side_on_torso_is_turned_by_its_foreshortening() {
+        let rest = test_rest();
+        // Turned 80 degrees from facing the camera; lifting has put the far shoulder and hip
+        // nearly on the near ones' surface (a fifth of their depth apart is left, the sign
+        // that the facing cue otherwise settles).
+        let base = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI);
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 80f32.to_radians());
+        let q = turn * base;
+        let pelvis = Vector3::new(100.0, 200.0, 3000.0);
+        let mut joints: [Option<Point3<f32>>; 13] =
+            std::array::from_fn(|i| Some(Point3::from(pelvis + q * rest.joints_from_pelvis[i])));
+        for (a, b) in [(L_SHOULDER, R_SHOULDER), (L_HIP, R_HIP)] {
+            let (pa, pb) = (joints[a].unwrap(), joints[b].unwrap());
+            let shrink = |z: f32| pa.z.min(pb.z) + 0.2 * (z - pa.z.min(pb.z));
+            joints[a] = Some(Point3::new(pa.x, pa.y, shrink(pa.z)));
+            joints[b] = Some(Point3::new(pb.x, pb.y, shrink(pb.z)));
+        }
+        let err = |f: bool| {
+            guess_root(&joints, &rest, f)
+                .unwrap()
+                .orientation
+                .angle_to(&q)
+                .to_degrees()
+        };
+        assert!(err(true) < 5.0, "{}", err(true));
+        assert!(err(false) > 25.0, "{}", err(false));
+        // Facing the camera (within 60 degrees) the lifted depths are kept: the image breadth
+        // then depends on where a detector marks the joints.
+        let q = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.5) * base;
+        let joints: [Option<Point3<f32>>; 13] = std::array::from_fn(|i| {
+            Some(Point3::from(pelvis + q * rest.joints_from_pelvis[i] * 0.9))
+        });
+        let a = guess_root(&joints, &rest, true).unwrap().orientation;
+        let b = guess_root(&joints, &rest, false).unwrap().orientation;
+        assert!(a.angle_to(&b) < 1e-4);
     }
 
     #[test]
@@ -191,6 +299,6 @@ mod tests {
         let mut joints = [None; 13];
         joints[NECK] = Some(Point3::new(0.0, -500.0, 3000.0));
         joints[L_HIP] = Some(Point3::new(90.0, 0.0, 3000.0));
-        assert!(guess_root(&joints, &rest).is_none());
+        assert!(guess_root(&joints, &rest, true).is_none());
     }
 }

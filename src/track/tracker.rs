@@ -63,6 +63,10 @@ pub struct TrackOptions {
     /// Ignore the lifted depth of an elbow or wrist that lies well in front of its shoulder
     /// in the previous solution: most likely the body in front of a hidden arm.
     pub hidden_joint_gate: bool,
+    /// Turn a fresh start's root guess by how much the image foreshortens the shoulders and
+    /// hips (`init::guess_root`), not only by their lifted depths, which side-on read the near
+    /// side's surface for both.
+    pub foreshortened_start: bool,
     /// Turn a side-on root guess half round when the face and feet detections (nose ahead of
     /// the ears, toes ahead of the heels) say it faces the other way.
     pub facing_cue: bool,
@@ -118,6 +122,7 @@ impl Default for TrackOptions {
             limb_refit: true,
             hold_unseen_limbs: true,
             hidden_joint_gate: true,
+            foreshortened_start: true,
             drop_out_of_view: true,
             facing_cue: true,
             rest_undetected_limbs: true,
@@ -408,7 +413,11 @@ impl Tracker {
                 joints_3d[j] = Some(p[j]);
             }
         }
-        let guess = guess_root(&joints_3d, &self.rest).map(|g| {
+        // The image's foreshortening of the torso sets how far a fresh start is turned; while
+        // tracking, the guess only seeds the swarm and keeps the lifted reading.
+        let foreshortening =
+            self.options.foreshortened_start && (self.previous.is_none() || self.lost);
+        let guess = guess_root(&joints_3d, &self.rest, foreshortening).map(|g| {
             let cue = picked
                 .filter(|_| self.options.facing_cue)
                 .and_then(|(d, p, _)| {
