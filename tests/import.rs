@@ -60,12 +60,15 @@ fn a_tum_folder_imports_with_its_frames_paired_and_depth_to_the_count() {
     let (stdout, stderr) =
         common::ok_with_log(&["import", tum.to_str().unwrap(), "-o", out.to_str().unwrap()]);
     assert!(
-        stdout
-            .contains("imported 4 frames (0 without colour, 1 skipped, 1 colour frames unpaired)"),
+        stdout.contains("imported 4 frames (0 without colour, 1 skipped)"),
         "{stdout}"
     );
     assert!(stdout.contains("TUM freiburg3"), "{stdout}");
     assert!(stderr.contains("missing.png"), "{stderr}");
+    assert!(
+        stderr.contains("1 colour frames have no depth frame"),
+        "{stderr}"
+    );
     let seq = Sequence::open(&out).unwrap();
     assert_eq!(seq.len(), 4);
     assert_eq!(seq.calibration().intrinsics.fx, 535.4);

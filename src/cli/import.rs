@@ -1,7 +1,7 @@
 //! `avatar import REC -o SEQ`: a recording in another layout into the sequence layout.
 
 use crate::io::sequence::SequenceWriter;
-use crate::io::{calib, depth, tum};
+use crate::io::{calib, recording};
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::fmt::Write as _;
@@ -36,81 +36,96 @@ pub struct Args {
 }
 
 pub fn run(args: &Args) -> Result<()> {
-    if !tum::is_tum(&args.recording) {
-        bail!(
-            "{}: not a recording this version reads (a TUM RGB-D folder has rgb.txt and depth.txt)",
-            args.recording.display()
-        );
-    }
     let given = args.calib.as_deref().map(calib::read).transpose()?;
-    let rec = tum::open(&args.recording, given)?;
+    let mut rec = recording::open(&args.recording, given)?;
+    let header = rec.header().clone();
     let mut writer = if args.force {
-        SequenceWriter::create_overwrite(&args.output, &rec.calibration)?
+        SequenceWriter::create_overwrite(&args.output, &header.depth)?
     } else {
-        SequenceWriter::create(&args.output, &rec.calibration)?
+        SequenceWriter::create(&args.output, &header.depth)?
     };
-    let pb = ProgressBar::new(rec.frames.len() as u64);
-    pb.set_style(
-        ProgressStyle::with_template("importing {bar:30} {pos}/{len} frames, eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    if let Some(c) = &header.color {
+        writer.set_color_calibration(c.clone());
+    }
+    let pb = match header.frames_hint {
+        Some(n) => ProgressBar::new(n as u64).with_style(
+            ProgressStyle::with_template("importing {bar:30} {pos}/{len} frames, eta {eta}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ),
+        None => ProgressBar::new_spinner().with_style(
+            ProgressStyle::with_template("importing {spinner} {pos} frames")
+                .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+        ),
+    };
     let mut stamps = String::from("frame;depth_s;color_s\n");
-    let (mut written, mut skipped, mut without_color) = (0usize, 0usize, 0usize);
+    let (mut seen, mut written, mut skipped, mut without_color) = (0usize, 0usize, 0usize, 0usize);
     let mut warnings = Vec::new();
-    for (d, c) in &rec.frames {
+    while let Some(frame) = rec.next_frame() {
         pb.inc(1);
-        let frame = match depth::read(&d.path, tum::DEPTH_UNIT_MM) {
+        seen += 1;
+        let frame = match frame {
             Ok(f) => f,
             Err(e) => {
-                warnings.push(format!("{e:#}: frame skipped"));
+                warnings.push(format!("{e:#}: frame {} skipped", seen - 1));
                 skipped += 1;
                 continue;
             }
         };
-        let color = match c {
-            Some(c) => match depth::read_color(&c.path) {
-                Ok(img) => Some(img),
-                Err(e) => {
-                    warnings.push(format!("{e:#}: frame kept without colour"));
-                    None
-                }
-            },
-            None => None,
-        };
-        without_color += color.is_none() as usize;
+        let dims = (frame.depth.width, frame.depth.height);
+        let want = (
+            header.depth.intrinsics.width,
+            header.depth.intrinsics.height,
+        );
+        if dims != want {
+            warnings.push(format!(
+                "frame {}: depth is {}x{}, the calibration says {}x{}: frame skipped",
+                seen - 1,
+                dims.0,
+                dims.1,
+                want.0,
+                want.1
+            ));
+            skipped += 1;
+            continue;
+        }
+        without_color += frame.color.is_none() as usize;
         writer
-            .write_frame(written, color.as_ref(), &frame, None)
-            .with_context(|| format!("{}", d.path.display()))?;
+            .write_frame(written, frame.color.as_ref(), &frame.depth, None)
+            .with_context(|| format!("frame {} of {}", seen - 1, args.recording.display()))?;
         let _ = writeln!(
             stamps,
             "{written};{:.6};{}",
-            d.time_s,
-            c.as_ref()
-                .filter(|_| color.is_some())
-                .map_or(String::new(), |c| format!("{:.6}", c.time_s))
+            frame.depth_time_s,
+            frame
+                .color_time_s
+                .map_or(String::new(), |t| format!("{t:.6}"))
         );
         written += 1;
     }
     pb.finish_and_clear();
+    warnings.extend(rec.warnings());
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
     if written == 0 {
         bail!(
-            "{}: none of its {} depth frames could be read",
-            args.recording.display(),
-            rec.frames.len()
+            "{}: none of its {seen} depth frames could be read",
+            args.recording.display()
         );
     }
     let out = writer.finish(None)?;
     crate::io::atomic::write_bytes(&out.join("timestamps.csv"), stamps.as_bytes())?;
-    for w in &warnings {
-        eprintln!("warning: {w}");
-    }
     println!(
-        "imported {written} frames ({without_color} without colour, {} skipped, {} colour frames unpaired) from {} \
-         with the {} calibration; wrote {}",
-        skipped,
-        rec.unpaired_color,
+        "imported {written} frames ({without_color} without colour, {skipped} skipped) from {} ({}) \
+         with the {} calibration{}; wrote {}",
         args.recording.display(),
-        rec.calibration_source,
+        header.source,
+        header.calibration_source,
+        if header.color.is_some() {
+            " (colour is its own camera: color.calib)"
+        } else {
+            ""
+        },
         out.display()
     );
     Ok(())

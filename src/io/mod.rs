@@ -12,6 +12,7 @@ pub mod model;
 pub mod obj;
 pub mod openpose;
 pub mod ply;
+pub mod recording;
 pub mod sequence;
 pub mod tracker_csv;
 pub mod tri;

@@ -7,6 +7,8 @@ use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 
 use crate::geom::{Calibration, Intrinsics};
+use crate::io::depth;
+use crate::io::recording::{RecordedFrame, Recording, RecordingHeader};
 
 /// Depth counts per millimetre in TUM's PNGs: 5000 per metre.
 pub const DEPTH_UNIT_MM: f64 = 0.2;
@@ -181,6 +183,75 @@ pub fn open(dir: &Path, calibration: Option<Calibration>) -> Result<TumRecording
         calibration,
         calibration_source,
     })
+}
+
+/// A TUM folder read frame by frame through [`Recording`].
+pub struct TumReader {
+    rec: TumRecording,
+    header: RecordingHeader,
+    next: usize,
+    warnings: Vec<String>,
+}
+
+impl TumReader {
+    pub fn new(rec: TumRecording) -> TumReader {
+        let header = RecordingHeader {
+            depth: rec.calibration.clone(),
+            color: None,
+            frames_hint: Some(rec.frames.len()),
+            source: "TUM RGB-D folder".to_string(),
+            calibration_source: rec.calibration_source.clone(),
+        };
+        let warnings = if rec.unpaired_color > 0 {
+            vec![format!(
+                "{} colour frames have no depth frame within {MAX_PAIR_GAP_S} s",
+                rec.unpaired_color
+            )]
+        } else {
+            Vec::new()
+        };
+        TumReader {
+            rec,
+            header,
+            next: 0,
+            warnings,
+        }
+    }
+}
+
+impl Recording for TumReader {
+    fn header(&self) -> &RecordingHeader {
+        &self.header
+    }
+
+    fn next_frame(&mut self) -> Option<Result<RecordedFrame>> {
+        let (d, c) = self.rec.frames.get(self.next)?.clone();
+        self.next += 1;
+        let depth = match depth::read(&d.path, DEPTH_UNIT_MM) {
+            Ok(f) => f,
+            Err(e) => return Some(Err(e)),
+        };
+        let color = c.and_then(|c| match depth::read_color(&c.path) {
+            Ok(img) => Some((img, c.time_s)),
+            Err(e) => {
+                self.warnings.push(format!(
+                    "{e:#}: frame {} kept without colour",
+                    self.next - 1
+                ));
+                None
+            }
+        });
+        Some(Ok(RecordedFrame {
+            depth,
+            depth_time_s: d.time_s,
+            color_time_s: color.as_ref().map(|c| c.1),
+            color: color.map(|c| c.0),
+        }))
+    }
+
+    fn warnings(&self) -> Vec<String> {
+        self.warnings.clone()
+    }
 }
 
 #[cfg(test)]
