@@ -9,6 +9,7 @@ pub mod detect;
 pub mod eval;
 pub mod geom;
 pub mod io;
+pub mod live;
 pub mod mesh;
 pub mod render;
 pub mod rig;

@@ -125,3 +125,86 @@ fn a_tum_folder_imports_with_its_frames_paired_and_depth_to_the_count() {
         "seq",
     );
 }
+
+fn fixture(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/recordings")
+        .join(name)
+}
+
+/// Depth (mm) at pixel (u, v) of frame `i`, as the sequence reads it.
+fn depth_at(seq: &Sequence, i: usize, u: u32, v: u32) -> f32 {
+    let f = seq.frame(i).unwrap();
+    f.depth.mm[(v * f.depth.width + u) as usize]
+}
+
+#[test]
+fn realsense_bags_import_with_their_units_and_the_colour_cameras_place() {
+    let tmp = tempfile::tempdir().unwrap();
+    for name in ["realsense_d455_lz4.bag", "realsense_d435_bz2.bag"] {
+        let out = tmp.path().join(name);
+        let stdout = common::ok(&[
+            "import",
+            fixture(name).to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ]);
+        assert!(
+            stdout.contains("imported 5 frames (1 without colour, 0 skipped)"),
+            "{stdout}"
+        );
+        let seq = Sequence::open(&out).unwrap();
+        assert_eq!(seq.len(), 5);
+        // 0.1 mm counts carried over, so the written PNGs lose nothing.
+        assert_eq!(seq.calibration().depth_unit_mm, 0.1);
+        assert!((depth_at(&seq, 0, 150, 100) - 1234.5).abs() <= 0.05);
+        assert_eq!(depth_at(&seq, 0, 2, 60), 0.0);
+        // The colour camera is its own, 15 mm beside depth (the bag's tf).
+        let c = seq
+            .color_calibration()
+            .expect("an unregistered colour camera");
+        let t = c.camera_from_world.unwrap().fixed_view::<3, 1>(0, 3).norm();
+        assert!((t - 15.0).abs() < 0.01, "{t} mm");
+        assert_eq!((c.intrinsics.width, c.intrinsics.fx), (320, 305.5));
+    }
+    // A bag cut short is refused by name, never half-imported.
+    let cut = tmp.path().join("cut.bag");
+    let bytes = std::fs::read(fixture("realsense_d455_lz4.bag")).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let out = tmp.path().join("cut");
+    common::fails(
+        &["import", cut.to_str().unwrap(), "-o", out.to_str().unwrap()],
+        "cut.bag",
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn an_azure_kinect_mkv_imports_with_its_factory_calibration() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("k4a");
+    let mkv = fixture("k4a_nfov_binned_720p.mkv");
+    let stdout = common::ok(&["import", mkv.to_str().unwrap(), "-o", out.to_str().unwrap()]);
+    assert!(
+        stdout.contains("imported 4 frames (1 without colour, 0 skipped)"),
+        "{stdout}"
+    );
+    let seq = Sequence::open(&out).unwrap();
+    assert_eq!(seq.len(), 4);
+    let k = seq.calibration().intrinsics;
+    assert_eq!((k.width, k.height), (320, 288));
+    assert!((k.fx - 252.31872).abs() < 0.01, "{k:?}");
+    let c = seq.color_calibration().expect("colour is its own camera");
+    let t = c.camera_from_world.unwrap().fixed_view::<3, 1>(0, 3).norm();
+    assert!((t - 32.3207).abs() < 0.01, "{t} mm");
+    assert_eq!(c.intrinsics.width, 1280);
+    // The raw frames keep their millimetres: the plane, and the box in front of it.
+    let raw = depth::read(&out.join("depth/000000.png"), 1.0).unwrap();
+    assert_eq!(raw.mm[(140 * 320 + 260) as usize], 1500.0);
+    assert_eq!(raw.mm[(140 * 320 + 160) as usize], 1000.0);
+    let info = common::ok(&["info", mkv.to_str().unwrap()]);
+    assert!(
+        info.contains("depth frames: 4 (3 paired") && info.contains("32.3 mm from depth"),
+        "{info}"
+    );
+}

@@ -453,7 +453,7 @@ fn bad_scans_fail_clearly() {
 /// issue's accuracy bounds, turns within half a degree.
 #[test]
 fn scan_runs_end_to_end_on_a_synthetic_person() {
-    let (mean, p95) = scan_synthetic_f1(&[]);
+    let (mean, p95, _) = scan_synthetic_f1(&[]);
     // Four frames a view is noisier than the benchmark's thirty: the bounds still hold.
     assert!(
         mean < 2.5 && p95 < 9.0,
@@ -465,7 +465,7 @@ fn scan_runs_end_to_end_on_a_synthetic_person() {
 /// person alone (before, the furniture was fused in: 4 million vertices, the last view lost).
 #[test]
 fn a_furnished_room_is_left_out_of_the_scan() {
-    let (mean, p95) = scan_synthetic_f1(&["--furnished"]);
+    let (mean, p95, _) = scan_synthetic_f1(&["--furnished"]);
     println!("furnished: Chamfer mean {mean:.2} mm, p95 {p95:.2} mm");
     // Measured 1.11 mm mean, 2.84 p95 (F2 at 10 frames a view: 1.38, against 1.05 bare).
     assert!(
@@ -474,9 +474,27 @@ fn a_furnished_room_is_left_out_of_the_scan() {
     );
 }
 
+/// Colour through its own camera (an unregistered sensor: another lens, 30 mm aside) lands on
+/// the surface where it belongs: each vertex's colour is that of the true surface there, as
+/// closely as through a registered sensor.
+#[test]
+fn an_unregistered_colour_camera_colours_the_surface_where_it_belongs() {
+    let (_, _, registered) = scan_synthetic_f1(&[]);
+    let (mean, _, unregistered) = scan_synthetic_f1(&["--unregistered"]);
+    println!(
+        "colour error: registered {registered:.4}, unregistered {unregistered:.4} (0..1 per channel)"
+    );
+    assert!(mean < 3.0, "Chamfer mean {mean:.2} mm");
+    assert!(
+        unregistered < 1.25 * registered + 0.01,
+        "colour error {unregistered:.4} through its own camera against {registered:.4}"
+    );
+}
+
 /// `synth scan` of F1 (4 frames a view, `extra` flags), `scan`, and the Chamfer distance's mean
-/// and p95 against the true surface; asserts the views registered and the surface is closed.
-fn scan_synthetic_f1(extra: &[&str]) -> (f32, f32) {
+/// and p95 against the true surface, and the mean colour error (0..1 per channel, against the
+/// nearest true vertex); asserts the views registered and the surface is closed.
+fn scan_synthetic_f1(extra: &[&str]) -> (f32, f32, f32) {
     use avatar::mesh::distance::{SurfaceIndex, sample_surface, summary};
     let dir = tempfile::tempdir().unwrap();
     let (scan_dir, out) = (dir.path().join("f1"), dir.path().join("f1.ply"));
@@ -542,7 +560,54 @@ fn scan_synthetic_f1(extra: &[&str]) -> (f32, f32) {
     let gt = avatar::io::ply::read(&scan_dir.join("groundTruth.ply")).unwrap();
     let mut d = SurfaceIndex::new(&gt).distances(&sample_surface(&ours, 4.0));
     d.extend(SurfaceIndex::new(&ours).distances(&sample_surface(&gt, 4.0)));
-    summary(d)
+    let (mean, p95) = summary(d);
+    (mean, p95, colour_error(&ours, &gt))
+}
+
+/// Mean absolute colour difference between each vertex of `ours` and the nearest vertex of
+/// `truth` (a 30 mm grid over the truth's vertices).
+fn colour_error(ours: &avatar::mesh::Mesh, truth: &avatar::mesh::Mesh) -> f32 {
+    let (Some(oc), Some(tc)) = (&ours.colors, &truth.colors) else {
+        panic!("both meshes carry colours")
+    };
+    let cell = |p: &nalgebra::Point3<f32>| {
+        [
+            (p.x / 30.0).floor() as i32,
+            (p.y / 30.0).floor() as i32,
+            (p.z / 30.0).floor() as i32,
+        ]
+    };
+    let mut grid: std::collections::HashMap<[i32; 3], Vec<usize>> = Default::default();
+    for (i, p) in truth.positions.iter().enumerate() {
+        grid.entry(cell(p)).or_default().push(i);
+    }
+    let (mut sum, mut n) = (0.0f32, 0usize);
+    for (p, c) in ours.positions.iter().zip(oc) {
+        let k = cell(p);
+        let mut best = (f32::INFINITY, 0usize);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    for &i in grid
+                        .get(&[k[0] + dx, k[1] + dy, k[2] + dz])
+                        .into_iter()
+                        .flatten()
+                    {
+                        let d = (truth.positions[i] - p).norm_squared();
+                        if d < best.0 {
+                            best = (d, i);
+                        }
+                    }
+                }
+            }
+        }
+        if best.0.is_finite() {
+            let t = tc[best.1];
+            sum += (0..3).map(|ch| (c[ch] - t[ch]).abs()).sum::<f32>() / 3.0;
+            n += 1;
+        }
+    }
+    sum / n.max(1) as f32
 }
 
 /// A subject that moves during a view is reported (the per-pixel spread gives it away).

@@ -9,25 +9,37 @@ use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
 #[command(after_help = "\
-Recordings read: TUM RGB-D folders (rgb.txt and depth.txt with `timestamp filename` lines,
-16-bit depth PNGs at 5000 per metre). Depth frames are paired with the nearest colour frame
-within 0.02 s (TUM's associate.py); a depth frame without one is kept without colour. The
-calibration is the dataset's published one for the Kinect the folder's name gives
-(freiburg1/2/3; ROS's default otherwise) unless --calib names a .calib file. Depth is written in
-TUM's own units (%UNIT 0.2 in depth.calib), so nothing is rounded.
+Recordings read (the format is told from the file's first bytes, not its name):
+  TUM RGB-D folders: rgb.txt and depth.txt with `timestamp filename` lines, 16-bit depth PNGs at
+    5000 per metre. Depth frames are paired with the nearest colour frame within 0.02 s (TUM's
+    associate.py). The calibration is the dataset's published one for the Kinect the folder's
+    name gives (freiburg1/2/3; ROS's default otherwise) unless --calib names a .calib file.
+  Intel RealSense .bag (ROS1 bags from realsense-viewer or rs-record; lz4, bz2 or no
+    compression): the first Depth and Color streams, each camera's camera_info, the colour
+    camera's place from tf, and the Depth Units option.
+  Azure Kinect / Orbbec Femto .mkv (k4arecorder, Orbbec's K4A wrapper): DEPTH (b16g) and COLOR
+    (MJPG, NV12, YUY2 or BGRA) tracks, the factory calibration from the calibration.json
+    attachment for the recording's depth and colour modes.
+A depth frame without a colour partner is kept without colour; one that cannot be decoded is
+skipped and counted. Depth is written in the recording's own unit (%UNIT in depth.calib), so
+nothing is rounded; a colour camera of its own gets its own color.calib (intrinsics,
+distortion, extrinsic).
 
 Writes SEQ/depth/, SEQ/color/, depth.calib, color.calib and timestamps.csv (frame;depth_s;color_s).
 
 Examples:
   avatar import rgbd_dataset_freiburg3_walking_xyz -o seqs/walking
-  avatar detect seqs/walking")]
+  avatar import session.bag -o seqs/session
+  avatar import capture.mkv -o seqs/capture
+  avatar detect seqs/capture")]
 pub struct Args {
-    /// The recording (a TUM RGB-D folder).
+    /// The recording: a TUM RGB-D folder, a RealSense .bag or an Azure Kinect .mkv.
     pub recording: PathBuf,
     /// The sequence folder to write (refused if it exists, unless --force).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// A .calib file for the camera instead of the dataset's published values.
+    /// A .calib file for the depth camera instead of the recording's (or the dataset's)
+    /// calibration; the depth unit stays the recording's.
     #[arg(long)]
     pub calib: Option<PathBuf>,
     /// Replace the output folder if it exists.

@@ -78,6 +78,7 @@ pub fn describe(path: &Path) -> Result<String> {
         "ply" | "obj" | "glb" | "tri" => describe_model(path),
         "bvh" => describe_motion(path),
         "calib" => describe_calib(path),
+        "bag" | "mkv" => describe_recording(path),
         "json" => describe_detections(path),
         "csv" => describe_csv(path),
         "png" | "exr" | "jpg" | "jpeg" => describe_image(path),
@@ -311,6 +312,65 @@ fn describe_image(path: &Path) -> Result<String> {
         c.width(),
         c.height()
     ))
+}
+
+/// A RealSense `.bag` or Azure Kinect `.mkv`: read through once, as `avatar import` would.
+fn describe_recording(path: &Path) -> Result<String> {
+    let mut rec = io::recording::open(path, None)?;
+    let h = rec.header().clone();
+    let mut s = format!(
+        "{}: {} (turn it into a sequence with `avatar import`)\n",
+        path.display(),
+        h.source
+    );
+    let (mut frames, mut with_color, mut broken) = (0usize, 0usize, 0usize);
+    let (mut first, mut last) = (None::<f64>, 0.0f64);
+    while let Some(f) = rec.next_frame() {
+        match f {
+            Ok(f) => {
+                frames += 1;
+                with_color += f.color.is_some() as usize;
+                first.get_or_insert(f.depth_time_s);
+                last = f.depth_time_s;
+            }
+            Err(_) => broken += 1,
+        }
+    }
+    let _ = writeln!(
+        s,
+        "  depth frames: {frames} ({with_color} paired with a colour frame, {broken} unreadable)"
+    );
+    if let Some(t0) = first
+        && frames > 1
+        && last > t0
+    {
+        let _ = writeln!(
+            s,
+            "  duration: {:.2} s, {:.1} depth frames a second",
+            last - t0,
+            (frames - 1) as f64 / (last - t0)
+        );
+    }
+    let _ = writeln!(s, "  calibration: {}", h.calibration_source);
+    let _ = writeln!(s, "  depth camera (reference):");
+    write_calib(&mut s, &h.depth);
+    match &h.color {
+        Some(c) => {
+            let t = c
+                .camera_from_world
+                .map(|m| m.fixed_view::<3, 1>(0, 3).norm())
+                .unwrap_or(0.0);
+            let _ = writeln!(s, "  colour camera (its own, {t:.1} mm from depth):");
+            write_calib(&mut s, c);
+        }
+        None => {
+            let _ = writeln!(s, "  colour: registered to depth");
+        }
+    }
+    for w in rec.warnings() {
+        let _ = writeln!(s, "  warning: {w}");
+    }
+    Ok(s)
 }
 
 fn describe_tum(path: &Path) -> Result<String> {

@@ -68,6 +68,10 @@ pub struct ScanArgs {
     /// the back wall.
     #[arg(long)]
     pub furnished: bool,
+    /// Film colour through a camera of its own beside the depth camera (an unregistered
+    /// sensor, as `synth seq --unregistered`); color.calib then holds it.
+    #[arg(long)]
+    pub unregistered: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -154,6 +158,9 @@ pub fn run(args: &Args) -> Result<()> {
                 distance_mm: a.distance,
                 overwrite: a.common.force,
                 furnished: a.furnished,
+                color_camera: a
+                    .unregistered
+                    .then(crate::synth::scene::unregistered_color_camera),
                 ..ScanOptions::default()
             };
             let pb = bar(4 * a.frames, "rendering views");

@@ -13,8 +13,26 @@ use std::path::PathBuf;
     after_help = "Writes OUT/poses.csv (the 36-D pose per frame), OUT/joints.csv (the 13 evaluation joints,\ncamera frame, mm), OUT/summary.json (frames, fps, budget, failures; and the mean joint error\nwhen SEQ has groundTruth.csv) and, with --log, OUT/log/NNNNNN.svg per frame.\n\nThe first frame, and any frame after the track is lost, starts from the detections: no manual\ninitialisation. Frames without detections are tracked on depth alone (until the subject has\nwalked out of the picture: those frames are left untracked); a frame that fails to read is\nreported and skipped.\n\nExamples:\n  avatar synth seq --person M1 --motion walk --frames 120 -o seq/m1\n  avatar track --model builtin:M1 seq/m1 -o runs/m1\n  avatar track --model person.tri seq/m1 -o runs/m1-joints --w-depth 0     (joints only)\n  avatar eval runs/m1/joints.csv seq/m1/groundTruth.csv"
 )]
 pub struct Args {
-    /// The RGBD sequence folder (depth/, color/, dnnOut/, *.calib).
-    pub sequence: PathBuf,
+    /// The RGBD sequence folder (depth/, color/, dnnOut/, *.calib); not with --live.
+    #[arg(required_unless_present = "live", conflicts_with = "live")]
+    pub sequence: Option<PathBuf>,
+    /// Track a live sensor in real time instead of a folder: sim[:key=value,...] (the
+    /// renderer as a sensor: person=M1,motion=walk,frames=300,fps=30,unregistered,furnished,
+    /// detections=none), openni2[:URI] (Asus Xtion, PrimeSense, an .oni file; build with
+    /// --features openni2), kinect[:INDEX] (Kinect v1; build with --features freenect).
+    /// Frames the tracker has no time for are dropped, not queued; Ctrl-C stops and writes.
+    #[arg(long, value_name = "SOURCE")]
+    pub live: Option<String>,
+    /// With --live: record every captured frame into DIR (the sequence layout, replayable
+    /// with `avatar track DIR`).
+    #[arg(long, value_name = "DIR", requires = "live")]
+    pub record: Option<PathBuf>,
+    /// With --record: replace DIR if it exists.
+    #[arg(long, requires = "record")]
+    pub force_record: bool,
+    /// With --live: stop after this many seconds.
+    #[arg(long, value_name = "SECONDS", requires = "live")]
+    pub duration: Option<f64>,
     /// Output folder.
     #[arg(short, long)]
     pub output: PathBuf,
@@ -84,7 +102,7 @@ pub struct Args {
     /// With --log, log only every N-th frame (from the first).
     #[arg(long, default_value_t = 1, value_name = "N", requires = "log")]
     pub log_every: usize,
-    /// Track only the first N frames.
+    /// Track only the first N frames (with --live: stop after N captured frames).
     #[arg(long)]
     pub frames: Option<usize>,
     /// Seed of the swarm's random numbers (runs are reproducible).
@@ -225,12 +243,16 @@ pub fn run(args: &Args) -> Result<()> {
             args.model
         );
     }
-    let seq = Sequence::open(&args.sequence)?;
+    if let Some(spec) = &args.live {
+        return run_live(args, spec, &model, &options);
+    }
+    let sequence = args
+        .sequence
+        .as_deref()
+        .context("a sequence folder or --live SOURCE is needed")?;
+    let seq = Sequence::open(sequence)?;
     if seq.is_empty() {
-        bail!(
-            "{}: the sequence has no depth frames",
-            args.sequence.display()
-        );
+        bail!("{}: the sequence has no depth frames", sequence.display());
     }
     // Every start is a fit to the detections: without any, the built-in detector makes them.
     let detections = match &args.joints {
@@ -248,7 +270,7 @@ pub fn run(args: &Args) -> Result<()> {
                 "{}: --joints holds no .json file named like a frame of {} (OpenPose BODY_25 or \
                  COCO-18 JSON per colour frame; `*_keypoints.json` names are read)",
                 d.display(),
-                args.sequence.display()
+                sequence.display()
             );
         }
         if !seq.has_color() {
@@ -256,7 +278,7 @@ pub fn run(args: &Args) -> Result<()> {
                 "{}: no 2D joint detections for its frames ({missing}) and no colour frames to \
                  detect them in: the tracker starts from them. Write OpenPose BODY_25 (or COCO-18) \
                  JSON per frame there or pass --joints DIR",
-                args.sequence.display()
+                sequence.display()
             );
         }
         let detector = super::detect::load_detector(args.models.as_deref()).with_context(|| {
@@ -264,17 +286,17 @@ pub fn run(args: &Args) -> Result<()> {
                 "{}: no 2D joint detections for its frames ({missing}), which the tracker starts \
                  from; either install the built-in detector, or write OpenPose BODY_25 (or COCO-18) \
                  JSON per colour frame (OpenPose's `--write_json`) or pass --joints DIR",
-                args.sequence.display()
+                sequence.display()
             )
         })?;
         let out = if args.save_detections {
-            args.sequence.join("dnnOut")
+            sequence.join("dnnOut")
         } else {
             args.output.join("dnnOut")
         };
         eprintln!(
             "{}: no detections; finding the joints with the built-in BlazePose into {}",
-            args.sequence.display(),
+            sequence.display(),
             out.display()
         );
         let line = super::detect::detect_with_progress(&seq, &detector, &out, args.frames)?;
@@ -304,7 +326,7 @@ pub fn run(args: &Args) -> Result<()> {
             pb.set_message(format!("{fps:.1} fps"));
         },
     )
-    .with_context(|| format!("tracking {}", args.sequence.display()))?;
+    .with_context(|| format!("tracking {}", sequence.display()))?;
     pb.finish_and_clear();
     for w in &summary.warnings {
         eprintln!("warning: {w}");
@@ -350,6 +372,104 @@ pub fn run(args: &Args) -> Result<()> {
             "against groundTruth.csv: mean joint error {d:.1} mm over every truth frame (coverage {:.1}%), {:.1}% of joints within 100 mm",
             100.0 * summary.coverage.unwrap_or(0.0),
             100.0 * summary.accuracy_at_100mm.unwrap_or(0.0)
+        );
+    }
+    println!("wrote {}", args.output.display());
+    Ok(())
+}
+
+fn run_live(
+    args: &Args,
+    spec: &str,
+    model: &crate::body::Model,
+    options: &TrackOptions,
+) -> Result<()> {
+    if args.log || args.joints.is_some() || args.save_detections {
+        bail!(
+            "--log, --joints and --save-detections read or write a sequence folder: record the live run with --record DIR and track DIR"
+        );
+    }
+    let max_duration = match args.duration {
+        Some(s) if s.is_finite() && s > 0.0 => Some(std::time::Duration::from_secs_f64(s)),
+        Some(s) => bail!("--duration {s}: expected a number of seconds above 0"),
+        None => None,
+    };
+    let source = crate::live::open(spec)?;
+    let detector = if source.detects() {
+        None
+    } else {
+        Some(super::detect::load_detector(args.models.as_deref()).with_context(|| {
+            format!("--live {spec}: the tracker starts from 2D joints, which the built-in detector finds in each colour frame")
+        })?)
+    };
+    eprintln!("live: {}", source.describe());
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second Ctrl-C while the outputs are written ends the process the usual way.
+        let _ = ctrlc::set_handler(move || {
+            if stop.swap(true, std::sync::atomic::Ordering::Relaxed) {
+                std::process::exit(130);
+            }
+        });
+    }
+    let pb = ProgressBar::new_spinner().with_style(
+        ProgressStyle::with_template("live {spinner} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
+    let live = crate::track::live::LiveOptions {
+        record: args.record.clone(),
+        overwrite_record: args.force_record,
+        max_frames: args.frames,
+        max_duration,
+    };
+    let summary = crate::track::live::run_live(
+        source,
+        model,
+        options,
+        &live,
+        detector.as_ref(),
+        &args.output,
+        &stop,
+        &|p| {
+            pb.set_message(format!(
+                "captured {}, tracked {}, dropped {}, {:.1} fps, latency {:.0} ms (Ctrl-C stops)",
+                p.captured, p.tracked, p.dropped, p.tracked_fps, p.latency_ms
+            ));
+            pb.tick();
+        },
+    )?;
+    pb.finish_and_clear();
+    for w in &summary.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(l) = &summary.live {
+        println!(
+            "live: {} frames captured at {:.0} Hz in {:.1} s; tracked {} ({:.2} fps), dropped {} (the tracker busy), {} skipped by the sensor, {} unreadable; latency mean {:.0} ms, 95% {:.0} ms, max {:.0} ms; detections: {}",
+            l.captured,
+            l.sensor_hz,
+            l.wall_s,
+            summary.tracked,
+            l.tracked_fps,
+            l.dropped,
+            l.sensor_gaps,
+            l.unreadable,
+            l.latency_mean_ms,
+            l.latency_p95_ms,
+            l.latency_max_ms,
+            l.detector
+        );
+        if let Some(d) = &l.record_dir {
+            println!(
+                "recorded {} frames into {d} (replay: avatar track {d} --model ...)",
+                l.recorded
+            );
+        }
+    }
+    if let Some(d) = summary.delta_mm {
+        println!(
+            "against the simulation's truth: mean joint error {d:.1} mm over every captured frame (a dropped frame holds the last pose; coverage {:.1}%)",
+            100.0 * summary.coverage.unwrap_or(0.0)
         );
     }
     println!("wrote {}", args.output.display());

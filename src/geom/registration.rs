@@ -4,6 +4,7 @@
 //! extrinsic, and, because the cameras sit apart, the depth of the point: the same colour
 //! pixel lands on different depth pixels for a near and a far point (parallax).
 
+use image::RgbImage;
 use nalgebra::{Matrix3, Matrix4, Point2, Point3, Vector3};
 
 use super::camera::{Calibration, Intrinsics};
@@ -152,6 +153,59 @@ impl ColorToDepth {
                 }
                 let p = ray * s + depth_from_color_t;
                 depth.project(&Point3::new(p.x as f32, p.y as f32, p.z as f32))
+            }
+        }
+    }
+
+    /// The colour image as the depth camera sees it: each depth pixel with a reading takes the
+    /// colour where its point lies in the colour camera (nearest pixel, through the colour
+    /// lens), so colour and depth share one grid for the scanner's vertex colours and the
+    /// per-frame log; a pixel without a reading has no colour (black). A registered sensor's
+    /// image is only resized.
+    pub fn color_in_depth_grid(&self, depth: &DepthFrame, color: &RgbImage) -> RgbImage {
+        let (w, h) = (depth.width, depth.height);
+        match self {
+            ColorToDepth::Scaled { .. } => {
+                if color.dimensions() == (w, h) {
+                    color.clone()
+                } else {
+                    image::imageops::resize(color, w, h, image::imageops::FilterType::Nearest)
+                }
+            }
+            ColorToDepth::Unregistered(pair) => {
+                let CameraPair {
+                    color: kc,
+                    color_distortion,
+                    depth: kd,
+                    depth_from_color_r,
+                    depth_from_color_t,
+                } = pair.as_ref();
+                let color_from_depth_r = depth_from_color_r.transpose();
+                let (cw, ch) = color.dimensions();
+                let mut out = RgbImage::new(w, h);
+                for (v, row) in out.rows_mut().enumerate() {
+                    for (u, px) in row.enumerate() {
+                        let z = depth.at(u as u32, v as u32) as f64;
+                        if z <= 0.0 {
+                            continue;
+                        }
+                        let p = Vector3::new(
+                            (u as f64 - kd.cx) / kd.fx * z,
+                            (v as f64 - kd.cy) / kd.fy * z,
+                            z,
+                        );
+                        let c = color_from_depth_r * (p - depth_from_color_t);
+                        if c.z <= 1e-6 {
+                            continue;
+                        }
+                        let (xd, yd) = distort(c.x / c.z, c.y / c.z, color_distortion);
+                        let (uc, vc) = ((kc.fx * xd + kc.cx).round(), (kc.fy * yd + kc.cy).round());
+                        if uc >= 0.0 && vc >= 0.0 && uc < cw as f64 && vc < ch as f64 {
+                            *px = *color.get_pixel(uc as u32, vc as u32);
+                        }
+                    }
+                }
+                out
             }
         }
     }
@@ -376,6 +430,41 @@ mod tests {
             let ratio = Point2::new(uv.x * 0.5, uv.y * 480.0 / 720.0);
             assert!((ratio - truth).norm() > 3.0, "{ratio} vs {truth}");
         }
+    }
+
+    #[test]
+    fn the_colour_image_is_carried_onto_the_depth_pixels_through_both_cameras() {
+        let (depth, color) = sensor();
+        let map = ColorToDepth::new(&depth, Some(&color), Some((1280, 720)));
+        // Each colour pixel names itself; a wall at 2.5 m with a hole.
+        let img = RgbImage::from_fn(1280, 720, |u, v| {
+            image::Rgb([(u / 5) as u8, (v / 3) as u8, 7])
+        });
+        let k = depth.intrinsics;
+        let mut frame = DepthFrame::zeros(k.width, k.height);
+        frame.mm.iter_mut().for_each(|d| *d = 2500.0);
+        frame.mm[(100 * k.width + 100) as usize] = 0.0;
+        let out = map.color_in_depth_grid(&frame, &img);
+        assert_eq!(out.dimensions(), (k.width, k.height));
+        for (u, v) in [(320u32, 240u32), (40, 30), (600, 450)] {
+            let p = Point3::new(
+                (u as f64 - k.cx) / k.fx * 2500.0,
+                (v as f64 - k.cy) / k.fy * 2500.0,
+                2500.0,
+            );
+            let uv = to_color(&color, &p);
+            let want = [
+                (uv.x.round() as u32 / 5) as u8,
+                (uv.y.round() as u32 / 3) as u8,
+                7,
+            ];
+            assert_eq!(out.get_pixel(u, v).0, want, "depth pixel ({u}, {v})");
+        }
+        assert_eq!(
+            out.get_pixel(100, 100).0,
+            [0, 0, 0],
+            "no reading, no colour"
+        );
     }
 
     #[test]

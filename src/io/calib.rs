@@ -183,6 +183,16 @@ pub fn parse(text: &str) -> Result<Calibration> {
             if fx <= 0.0 || fy <= 0.0 {
                 bail!("section %I (line {l}): focal lengths fx = {fx}, fy = {fy} must be > 0");
             }
+            // A principal point half an image outside the image is no lens any sensor has:
+            // most often the values of another resolution, or columns swapped.
+            let (w, h) = (width as f64, height as f64);
+            if !(-0.5 * w..=1.5 * w).contains(&k[2]) || !(-0.5 * h..=1.5 * h).contains(&k[5]) {
+                bail!(
+                    "section %I (line {l}): principal point ({}, {}) lies far outside the {width}x{height} image",
+                    k[2],
+                    k[5]
+                );
+            }
             Intrinsics {
                 width,
                 height,
@@ -220,20 +230,46 @@ pub fn parse(text: &str) -> Result<Calibration> {
         }
         calib.depth_unit_mm = u[0];
     }
-    if let Some((_, m)) = get(Section::Matrix) {
-        calib.camera_from_world = Some(Matrix4::from_row_slice(m));
+    if let Some((l, m)) = get(Section::Matrix) {
+        let m = Matrix4::from_row_slice(m);
+        check_rigid(&m, l)?;
+        calib.camera_from_world = Some(m);
     } else {
         let t = get(Section::Translation).map(|(_, t)| Vector3::new(t[0], t[1], t[2]));
         let r = get(Section::Rotation).map(|(_, r)| Vector3::new(r[0], r[1], r[2]));
         if t.is_some() || r.is_some() {
             let rot = transform::rotation_from_rodrigues(r.unwrap_or_else(Vector3::zeros));
-            calib.camera_from_world = Some(transform::from_rotation_translation(
-                &rot,
-                &t.unwrap_or_else(Vector3::zeros),
-            ));
+            let m = transform::from_rotation_translation(&rot, &t.unwrap_or_else(Vector3::zeros));
+            check_rigid(&m, get(Section::Translation).map_or(0, |(l, _)| l))?;
+            calib.camera_from_world = Some(m);
         }
     }
     Ok(calib)
+}
+
+/// Cameras of one sensor, or of one room, are rigidly placed within metres of each other.
+const MAX_BASELINE_MM: f64 = 100_000.0;
+
+/// An extrinsic maps points into the camera: a collapsed or mirrored 3x3 part, or a last row
+/// that is not (0 0 0 1), maps none the way a camera sees them (a general matrix is kept:
+/// some tools fold a scale into it).
+fn check_rigid(m: &Matrix4<f64>, line_no: usize) -> Result<()> {
+    let r = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let det = r.determinant();
+    let bottom = [m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)]];
+    if det <= 1e-9 || bottom != [0.0, 0.0, 0.0, 1.0] {
+        bail!(
+            "the extrinsic (line {line_no}) maps no camera: its 3x3 part has determinant {det:.3e} (collapsed or mirrored) or its last row {bottom:?} is not 0 0 0 1; %RT4*4 is row-major"
+        );
+    }
+    let t = m.fixed_view::<3, 1>(0, 3).norm();
+    if t > MAX_BASELINE_MM {
+        bail!(
+            "the extrinsic (line {line_no}) places the camera {:.0} m away: the translation is in mm",
+            t / 1000.0
+        );
+    }
+    Ok(())
 }
 
 /// Reads and parses a `.calib` file; errors name the file.
@@ -344,6 +380,26 @@ pub fn load_or_default(dir: &Path) -> Result<(Calibration, Option<String>)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn impossible_cameras_are_refused_with_the_section() {
+        let base = "%I\n500 0 320\n0 500 240\n0 0 1\n";
+        assert!(parse(base).is_ok());
+        let far = "%I\n500 0 1500\n0 500 240\n0 0 1\n";
+        let e = parse(far).unwrap_err().to_string();
+        assert!(e.contains("principal point"), "{e}");
+        let mirrored = format!("{base}%RT4*4\n-1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n");
+        let e = parse(&mirrored).unwrap_err().to_string();
+        assert!(e.contains("maps no camera"), "{e}");
+        let column_major = format!("{base}%RT4*4\n1 0 0 0\n0 1 0 0\n0 0 1 0\n25 0 0 1\n");
+        let e = parse(&column_major).unwrap_err().to_string();
+        assert!(e.contains("row-major"), "{e}");
+        let metres_as_mm = format!("{base}%T\n25000000\n0\n0\n");
+        let e = parse(&metres_as_mm).unwrap_err().to_string();
+        assert!(e.contains("in mm"), "{e}");
+        let fine = format!("{base}%T\n25\n0\n0\n%R\n0\n0.02\n0\n");
+        assert!(parse(&fine).unwrap().camera_from_world.is_some());
+    }
 
     #[test]
     fn empty_text_gives_the_default_calibration() {

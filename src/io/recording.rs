@@ -20,6 +20,22 @@ pub struct RecordedFrame {
     pub color_time_s: Option<f64>,
 }
 
+impl RecordedFrame {
+    /// A depth frame and its colour partner (image and time), if it has one.
+    pub fn new(depth: DepthFrame, depth_time_s: f64, color: Option<(RgbImage, f64)>) -> Self {
+        let (color, color_time_s) = match color {
+            Some((img, t)) => (Some(img), Some(t)),
+            None => (None, None),
+        };
+        RecordedFrame {
+            depth,
+            color,
+            depth_time_s,
+            color_time_s,
+        }
+    }
+}
+
 /// What a recording says about its sensor before any frame is read.
 #[derive(Debug, Clone)]
 pub struct RecordingHeader {
@@ -107,14 +123,8 @@ pub fn open(path: &Path, depth_calibration: Option<Calibration>) -> Result<Box<d
             path,
             depth_calibration.clone(),
         )?)),
-        Format::RealSenseBag => bail!(
-            "{}: a ROS bag; RealSense .bag recordings are not read by this version",
-            path.display()
-        ),
-        Format::AzureKinectMkv => bail!(
-            "{}: a Matroska file; Azure Kinect .mkv recordings are not read by this version",
-            path.display()
-        ),
+        Format::RealSenseBag => Box::new(crate::io::realsense_bag::open(path)?),
+        Format::AzureKinectMkv => Box::new(crate::io::k4a_mkv::open(path)?),
     };
     if let Some(given) = depth_calibration {
         let mut header = rec.header().clone();

@@ -421,6 +421,9 @@ pub type NamedJoints = Vec<(String, Point3<f32>)>;
 pub struct ScanFolder {
     pub dir: PathBuf,
     pub calibration: Calibration,
+    /// The colour camera's own calibration (`color.calib` differing from `depth.calib`: an
+    /// unregistered sensor); `None` when colour is registered to depth.
+    pub color_calibration: Option<Calibration>,
     pub views: Vec<Sequence>,
     /// As for `Sequence::warnings`, for the top-level calibration and every view.
     pub warnings: Vec<String>,
@@ -479,6 +482,7 @@ impl ScanFolder {
         Ok(ScanFolder {
             dir: dir.to_path_buf(),
             calibration,
+            color_calibration: calib::load_unregistered_color(dir)?,
             views,
             warnings,
         })
@@ -697,6 +701,8 @@ impl SequenceWriter {
 pub struct ScanWriter {
     folder: AtomicFolder,
     calibration: Calibration,
+    /// `color.calib` when the colour camera is its own.
+    color_calibration: Option<Calibration>,
     /// Frames written per view.
     views: BTreeMap<usize, usize>,
 }
@@ -716,8 +722,14 @@ impl ScanWriter {
         Ok(ScanWriter {
             folder: AtomicFolder::create(dir, overwrite)?,
             calibration: calibration.clone(),
+            color_calibration: None,
             views: BTreeMap::new(),
         })
+    }
+
+    /// The colour camera's own calibration (an unregistered sensor), written as `color.calib`.
+    pub fn set_color_calibration(&mut self, color: Calibration) {
+        self.color_calibration = Some(color);
     }
 
     /// Writes frame `index` of view `view` (`view{view}/depth/{index:06}.png`, colour alike).
@@ -760,6 +772,9 @@ impl ScanWriter {
             bail!("{target}: view{gap} has no frames (views must be 0..N without gaps)");
         }
         write_calibrations(&self.folder, &self.calibration)?;
+        if let Some(c) = &self.color_calibration {
+            calib::write(&self.folder.path("color.calib"), c)?;
+        }
         if let Some(bytes) = ground_truth_ply_bytes {
             atomic::write_bytes(&self.folder.path("groundTruth.ply"), bytes)?;
         }

@@ -241,12 +241,7 @@ impl Recording for TumReader {
                 None
             }
         });
-        Some(Ok(RecordedFrame {
-            depth,
-            depth_time_s: d.time_s,
-            color_time_s: color.as_ref().map(|c| c.1),
-            color: color.map(|c| c.0),
-        }))
+        Some(Ok(RecordedFrame::new(depth, d.time_s, color)))
     }
 
     fn warnings(&self) -> Vec<String> {

@@ -134,6 +134,20 @@ pub fn reconstruct(
             None => None,
         };
         let fv = fuse::fuse_frames(&frames).with_context(|| format!("{}", view.dir().display()))?;
+        // Colour through its own camera (or at another size) is carried onto the depth
+        // pixels once, through the fused depth: the colouring step reads both on one grid.
+        let colour = colour.map(|c| {
+            let map = match &scan.color_calibration {
+                Some(cc) => crate::geom::registration::ColorToDepth::new(
+                    &scan.calibration,
+                    Some(cc),
+                    Some(c.dimensions()),
+                ),
+                // Registered: the same pixels, only perhaps at another size.
+                None => crate::geom::registration::ColorToDepth::Scaled { sx: 1.0, sy: 1.0 },
+            };
+            map.color_in_depth_grid(&fv.depth, &c)
+        });
         fused.push(fv);
         colours.push(colour);
     }

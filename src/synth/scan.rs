@@ -30,6 +30,8 @@ pub struct ScanOptions {
     pub overwrite: bool,
     /// A table, a chair and a shelf beside the person (`Room::furniture`).
     pub furnished: bool,
+    /// Colour through its own camera (an unregistered sensor), written as `color.calib`.
+    pub color_camera: Option<Calibration>,
 }
 
 impl Default for ScanOptions {
@@ -45,6 +47,7 @@ impl Default for ScanOptions {
             camera_height_mm: 1100.0,
             overwrite: false,
             furnished: false,
+            color_camera: None,
         }
     }
 }
@@ -98,12 +101,18 @@ pub fn write_scan(
         },
         ..Room::default()
     };
-    let studio = Studio::new(calibration.clone(), &camera, &room, model)?;
+    let mut studio = Studio::new(calibration.clone(), &camera, &room, model)?;
+    if let Some(c) = &options.color_camera {
+        studio = studio.with_color_camera(c.clone())?;
+    }
     let mut writer = if options.overwrite {
         ScanWriter::create_overwrite(dir, calibration)?
     } else {
         ScanWriter::create(dir, calibration)?
     };
+    if let Some(c) = studio.color_calibration() {
+        writer.set_color_calibration(c.clone());
+    }
     let total = options.views * options.frames_per_view;
     let done = std::sync::atomic::AtomicUsize::new(0);
     for view in 0..options.views {

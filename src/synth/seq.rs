@@ -199,12 +199,15 @@ fn place(mut seq: PoseSequence, face_camera: bool) -> PoseSequence {
     seq
 }
 
-struct Frame {
-    color: RgbImage,
-    depth: DepthFrame,
-    detections: Detections,
-    joints: JointSet,
-    pose: [f32; 36],
+/// One rendered frame: what the sensor and the simulated detector give, and the truth.
+pub struct Frame {
+    pub color: RgbImage,
+    pub depth: DepthFrame,
+    pub detections: Detections,
+    /// The evaluation joints, camera frame (mm).
+    pub joints: JointSet,
+    /// The true pose in the camera frame.
+    pub pose: [f32; 36],
 }
 
 /// Pinhole detections through the colour camera's lens: where the distorted image shows them.
@@ -227,6 +230,125 @@ fn distort_detections(mut d: Detections, c: &Calibration) -> Detections {
     d
 }
 
+/// A person performing a motion in front of the sensor, rendered one frame at a time, so
+/// `synth seq` writes it and the live simulation plays it out on the clock.
+pub struct Filming {
+    model: Model,
+    motion: PoseSequence,
+    calibration: Calibration,
+    options: SeqOptions,
+    studio: Studio,
+}
+
+impl Filming {
+    pub fn new(
+        model: &Model,
+        motion: &PoseSequence,
+        calibration: &Calibration,
+        options: &SeqOptions,
+    ) -> Result<Filming> {
+        let camera = CameraPlacement::aimed(options.camera_height_mm, options.distance_mm, 900.0);
+        let room = Room {
+            occluder: options.occluder.then_some(Occluder {
+                centre_x_mm: 300.0,
+                centre_z_mm: options.distance_mm * 0.3,
+                size_mm: Vector3::new(450.0, 700.0, 350.0),
+            }),
+            props: if options.furnished {
+                Room::furniture(Room::default().wall_behind_mm)
+            } else {
+                Vec::new()
+            },
+            ..Room::default()
+        };
+        let mut studio = Studio::new(calibration.clone(), &camera, &room, model)?;
+        if let Some(c) = &options.color_camera {
+            studio = studio.with_color_camera(c.clone())?;
+        }
+        Ok(Filming {
+            model: model.clone(),
+            motion: motion.clone(),
+            calibration: calibration.clone(),
+            options: options.clone(),
+            studio,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.motion.poses.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.motion.poses.is_empty()
+    }
+
+    /// The depth camera's calibration.
+    pub fn calibration(&self) -> &Calibration {
+        &self.calibration
+    }
+
+    /// The colour camera's own calibration (an unregistered sensor).
+    pub fn color_calibration(&self) -> Option<&Calibration> {
+        self.studio.color_calibration()
+    }
+
+    /// Frame `i`, the same bytes whichever thread renders it and in whatever order (its
+    /// random numbers come from streams keyed by the frame).
+    pub fn frame(&self, i: usize, scratch: &mut StudioScratch) -> Frame {
+        let options = &self.options;
+        let calibration = &self.calibration;
+        let studio = &self.studio;
+        let rig = self.model.rig.as_ref().expect("checked by the studio");
+        let world: &Pose = &self.motion.poses[i];
+        let shot = studio.shoot(world, scratch);
+        let points = body25_points(
+            &rig.skeleton,
+            &shot.globals,
+            &options.detector.hip_offset_mm,
+        )
+        .expect("the studio checked the skeleton");
+        let mut det_rng = stream_rng(options.seed, 100, i as u64);
+        let detections = match (studio.color_calibration(), &shot.color_depth) {
+            (Some(c), Some(color_depth)) => {
+                let m = c
+                    .camera_from_world
+                    .unwrap_or_else(Matrix4::identity)
+                    .cast::<f32>();
+                let in_color = points.map(|p| m.transform_point(&p));
+                let d = options.detector.detect(
+                    &in_color,
+                    &c.intrinsics,
+                    Some(color_depth),
+                    &mut det_rng,
+                );
+                distort_detections(d, c)
+            }
+            _ => options.detector.detect(
+                &points,
+                &calibration.intrinsics,
+                Some(&shot.depth),
+                &mut det_rng,
+            ),
+        };
+        let mut depth = shot.depth;
+        if !options.clean {
+            let mut rng = stream_rng(options.seed, 200, i as u64);
+            options
+                .noise
+                .apply(&mut depth, &calibration.intrinsics, &mut rng);
+        }
+        let eval = studio.pose_map().eval_positions(&shot.globals);
+        let cam = pose_in_camera(&studio.camera_from_world, world);
+        Frame {
+            color: shot.color,
+            depth,
+            detections,
+            joints: eval.map(Some),
+            pose: cam.to_vector(),
+        }
+    }
+}
+
 /// Renders and writes the sequence.
 pub fn write_sequence(
     model: &Model,
@@ -236,34 +358,16 @@ pub fn write_sequence(
     options: &SeqOptions,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<SeqReport> {
-    let camera = CameraPlacement::aimed(options.camera_height_mm, options.distance_mm, 900.0);
-    let room = Room {
-        occluder: options.occluder.then_some(Occluder {
-            centre_x_mm: 300.0,
-            centre_z_mm: options.distance_mm * 0.3,
-            size_mm: Vector3::new(450.0, 700.0, 350.0),
-        }),
-        props: if options.furnished {
-            Room::furniture(Room::default().wall_behind_mm)
-        } else {
-            Vec::new()
-        },
-        ..Room::default()
-    };
-    let mut studio = Studio::new(calibration.clone(), &camera, &room, model)?;
-    if let Some(c) = &options.color_camera {
-        studio = studio.with_color_camera(c.clone())?;
-    }
-    let rig = model.rig.as_ref().expect("checked by the studio");
+    let filming = Filming::new(model, motion, calibration, options)?;
     let mut writer = if options.overwrite {
         SequenceWriter::create_overwrite(dir, calibration)?
     } else {
         SequenceWriter::create(dir, calibration)?
     };
-    if let Some(c) = studio.color_calibration() {
+    if let Some(c) = filming.color_calibration() {
         writer.set_color_calibration(c.clone());
     }
-    let total = motion.poses.len();
+    let total = filming.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let mut track = Vec::with_capacity(total);
     let mut rows = Vec::with_capacity(total);
@@ -274,55 +378,10 @@ pub fn write_sequence(
         let frames: Vec<Frame> = (chunk_start..chunk_end)
             .into_par_iter()
             .map_init(StudioScratch::default, |scratch, i| {
-                let world: &Pose = &motion.poses[i];
-                let shot = studio.shoot(world, scratch);
-                let points = body25_points(
-                    &rig.skeleton,
-                    &shot.globals,
-                    &options.detector.hip_offset_mm,
-                )
-                .expect("the studio checked the skeleton");
-                let mut det_rng = stream_rng(options.seed, 100, i as u64);
-                let detections = match (studio.color_calibration(), &shot.color_depth) {
-                    (Some(c), Some(color_depth)) => {
-                        let m = c
-                            .camera_from_world
-                            .unwrap_or_else(Matrix4::identity)
-                            .cast::<f32>();
-                        let in_color = points.map(|p| m.transform_point(&p));
-                        let d = options.detector.detect(
-                            &in_color,
-                            &c.intrinsics,
-                            Some(color_depth),
-                            &mut det_rng,
-                        );
-                        distort_detections(d, c)
-                    }
-                    _ => options.detector.detect(
-                        &points,
-                        &calibration.intrinsics,
-                        Some(&shot.depth),
-                        &mut det_rng,
-                    ),
-                };
-                let mut depth = shot.depth;
-                if !options.clean {
-                    let mut rng = stream_rng(options.seed, 200, i as u64);
-                    options
-                        .noise
-                        .apply(&mut depth, &calibration.intrinsics, &mut rng);
-                }
-                let eval = studio.pose_map().eval_positions(&shot.globals);
-                let cam = pose_in_camera(&studio.camera_from_world, world);
+                let f = filming.frame(i, scratch);
                 let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                 progress(n, total);
-                Frame {
-                    color: shot.color,
-                    depth,
-                    detections,
-                    joints: eval.map(Some),
-                    pose: cam.to_vector(),
-                }
+                f
             })
             .collect();
         for (k, f) in frames.into_iter().enumerate() {

@@ -7,7 +7,6 @@ use crate::io::ground_truth::JointSet;
 use base64::Engine as _;
 use nalgebra::Point3;
 use std::fmt::Write as _;
-use std::path::Path;
 
 /// Bones between evaluation joints (`pose::EVAL_JOINTS` order) for drawing.
 pub const BONES: [(usize, usize); 14] = [
@@ -27,11 +26,12 @@ pub const BONES: [(usize, usize); 14] = [
     (1, 4),
 ];
 
-/// The SVG of one tracked frame.
+/// The SVG of one tracked frame; `color` is an encoded image (bytes, MIME type) in the depth
+/// camera's pixels.
 pub fn frame_svg(
     stem: &str,
     e: &FrameEstimate,
-    color: Option<&Path>,
+    color: Option<(&[u8], &str)>,
     truth: Option<&JointSet>,
     k: &Intrinsics,
 ) -> String {
@@ -42,17 +42,7 @@ pub fn frame_svg(
         r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}">"#
     );
     let _ = write!(s, r##"<rect width="{w}" height="{h}" fill="#202020"/>"##);
-    if let Some(p) = color
-        && let Ok(bytes) = std::fs::read(p)
-    {
-        let mime = match p
-            .extension()
-            .and_then(|e| e.to_str())
-            .map(str::to_ascii_lowercase)
-        {
-            Some(e) if e == "png" => "image/png",
-            _ => "image/jpeg",
-        };
+    if let Some((bytes, mime)) = color {
         let b64 = base64::engine::general_purpose::STANDARD.encode(bytes);
         let _ = write!(
             s,

@@ -73,6 +73,156 @@ pub struct RunSummary {
     pub warnings: Vec<String>,
     /// Where the GPU scorer's time went (host-side split), when it ran.
     pub gpu: Option<crate::render::gpu::GpuTimings>,
+    /// A live run's sensor, frame drops and latency (`avatar track --live`).
+    pub live: Option<super::live::LiveStats>,
+}
+
+impl RunSummary {
+    /// A run about to start: its settings filled in, its counts zero.
+    pub(crate) fn start(
+        sequence: String,
+        model: &Model,
+        tracker: &Tracker,
+        options: &TrackOptions,
+        frames: usize,
+        warnings: Vec<String>,
+    ) -> RunSummary {
+        RunSummary {
+            sequence,
+            model_triangles: model.mesh.triangles.len(),
+            scorer: tracker.scorer().describe(),
+            frames,
+            tracked: 0,
+            failed_reads: 0,
+            without_detections: 0,
+            untracked: 0,
+            initialisations: 0,
+            losses: 0,
+            initialised_frames: Vec::new(),
+            lost_frames: Vec::new(),
+            unswapped_frames: Vec::new(),
+            particles: options.pso.particles,
+            generations: options.pso.generations,
+            tile: format!(
+                "{}x{}",
+                options.observation.tile_w, options.observation.tile_h
+            ),
+            w_depth: options.weights.w_depth,
+            w_joints: options.weights.w_joints,
+            alpha: options.weights.alpha,
+            perturbed_pso: options.pso.perturb,
+            tracking_s: 0.0,
+            fps: 0.0,
+            evaluations_per_frame: 0.0,
+            delta_mm: None,
+            accuracy_at_100mm: None,
+            coverage: None,
+            warnings,
+            gpu: None,
+            live: None,
+        }
+    }
+}
+
+/// The estimates of a run as they come, recorded or live, and the files they end in.
+pub(crate) struct Accumulator {
+    rows: Vec<PoseRow>,
+    joints: Vec<(u64, JointSet)>,
+    evaluations: usize,
+    pub summary: RunSummary,
+}
+
+impl Accumulator {
+    pub fn new(summary: RunSummary) -> Accumulator {
+        Accumulator {
+            rows: Vec::with_capacity(summary.frames),
+            joints: Vec::with_capacity(summary.frames),
+            evaluations: 0,
+            summary,
+        }
+    }
+
+    /// A frame whose depth could not be read.
+    pub fn unreadable(&mut self, stem: &str, e: &anyhow::Error) {
+        self.summary.failed_reads += 1;
+        self.summary
+            .warnings
+            .push(format!("frame {stem}: skipped: {e:#}"));
+    }
+
+    /// One frame's outcome; the estimate back for the caller's log.
+    pub fn add(
+        &mut self,
+        frame_no: u64,
+        stem: &str,
+        estimate: Result<Option<FrameEstimate>>,
+    ) -> Option<FrameEstimate> {
+        let summary = &mut self.summary;
+        match estimate {
+            Ok(Some(e)) => {
+                summary.tracked += 1;
+                summary.without_detections += (e.detected == 0) as usize;
+                summary.initialisations += e.initialised as usize;
+                summary.losses += e.lost as usize;
+                if e.initialised {
+                    summary.initialised_frames.push(frame_no);
+                }
+                if e.lost {
+                    summary.lost_frames.push(frame_no);
+                }
+                if e.unswapped.iter().any(|&u| u) {
+                    summary.unswapped_frames.push(frame_no);
+                }
+                self.evaluations += e.evaluations;
+                self.rows.push(PoseRow {
+                    frame: frame_no,
+                    values: e.pose.to_vector(),
+                });
+                self.joints.push((frame_no, e.joints.map(Some)));
+                Some(e)
+            }
+            Ok(None) => {
+                summary.untracked += 1;
+                summary.without_detections += 1;
+                None
+            }
+            Err(e) => {
+                self.unreadable(stem, &e);
+                None
+            }
+        }
+    }
+
+    /// Scores against `truth` (never seen by the tracker) and writes `poses.csv`,
+    /// `joints.csv` and `summary.json`.
+    pub fn finish(
+        mut self,
+        tracker: &Tracker,
+        tracking_s: f64,
+        truth: Option<&JointTrack>,
+        out_dir: &Path,
+    ) -> Result<RunSummary> {
+        let summary = &mut self.summary;
+        summary.tracking_s = tracking_s;
+        summary.fps = fps(summary.tracked, tracking_s);
+        summary.scorer = tracker.scorer().describe();
+        summary.gpu = tracker.scorer().gpu_timings();
+        summary.evaluations_per_frame = self.evaluations as f64 / summary.tracked.max(1) as f64;
+        let track = JointTrack::from_frames(self.joints)?;
+        if let Some(truth) = truth
+            && !track.frames.is_empty()
+            && let Ok(ev) = crate::eval::compare(&track, truth)
+        {
+            summary.delta_mm = Some(ev.delta_mm);
+            summary.accuracy_at_100mm = Some(ev.accuracy_at(100.0));
+            summary.coverage = Some(ev.coverage);
+        }
+        tracker_csv::write_poses(&out_dir.join("poses.csv"), &self.rows)?;
+        ground_truth::write(&out_dir.join("joints.csv"), &track)?;
+        let json = serde_json::to_string_pretty(&self.summary)?;
+        crate::io::atomic::write_bytes(&out_dir.join("summary.json"), json.as_bytes())?;
+        Ok(self.summary)
+    }
 }
 
 struct Input {
@@ -124,42 +274,14 @@ pub fn run(
             None => seq.detections_path(i).map(Path::to_path_buf),
         })
         .collect();
-    let mut rows = Vec::with_capacity(total);
-    let mut joints: Vec<(u64, JointSet)> = Vec::with_capacity(total);
-    let mut summary = RunSummary {
-        sequence: seq.dir().display().to_string(),
-        model_triangles: model.mesh.triangles.len(),
-        scorer: tracker.scorer().describe(),
-        frames: total,
-        tracked: 0,
-        failed_reads: 0,
-        without_detections: 0,
-        untracked: 0,
-        initialisations: 0,
-        losses: 0,
-        initialised_frames: Vec::new(),
-        lost_frames: Vec::new(),
-        unswapped_frames: Vec::new(),
-        particles: options.pso.particles,
-        generations: options.pso.generations,
-        tile: format!(
-            "{}x{}",
-            options.observation.tile_w, options.observation.tile_h
-        ),
-        w_depth: options.weights.w_depth,
-        w_joints: options.weights.w_joints,
-        alpha: options.weights.alpha,
-        perturbed_pso: options.pso.perturb,
-        tracking_s: 0.0,
-        fps: 0.0,
-        evaluations_per_frame: 0.0,
-        delta_mm: None,
-        accuracy_at_100mm: None,
-        coverage: None,
-        warnings: seq.warnings().to_vec(),
-        gpu: None,
-    };
-    let mut evaluations = 0usize;
+    let mut acc = Accumulator::new(RunSummary::start(
+        seq.dir().display().to_string(),
+        model,
+        &tracker,
+        options,
+        total,
+        seq.warnings().to_vec(),
+    ));
     let (tx, rx) = mpsc::sync_channel::<Input>(4);
     let reader = |tx: mpsc::SyncSender<Input>| {
         for (i, detection_path) in detection_paths.iter().enumerate() {
@@ -189,10 +311,7 @@ pub fn run(
             let depth = match input.depth {
                 Ok(d) => d,
                 Err(e) => {
-                    summary.failed_reads += 1;
-                    summary
-                        .warnings
-                        .push(format!("frame {}: skipped: {e:#}", input.stem));
+                    acc.unreadable(&input.stem, &e);
                     progress(input.index + 1, total, fps(input.index + 1, tracking));
                     continue;
                 }
@@ -203,7 +322,7 @@ pub fn run(
                 }
                 Some(Ok(d)) => Some(d),
                 Some(Err(e)) => {
-                    summary
+                    acc.summary
                         .warnings
                         .push(format!("frame {}: detections ignored: {e:#}", input.stem));
                     None
@@ -213,78 +332,30 @@ pub fn run(
             let t0 = Instant::now();
             let estimate = tracker.track(&depth, detections.as_ref(), color_scale, frame_no);
             tracking += t0.elapsed().as_secs_f64();
-            match estimate {
-                Ok(Some(e)) => {
-                    summary.tracked += 1;
-                    summary.without_detections += (e.detected == 0) as usize;
-                    summary.initialisations += e.initialised as usize;
-                    summary.losses += e.lost as usize;
-                    if e.initialised {
-                        summary.initialised_frames.push(frame_no);
-                    }
-                    if e.lost {
-                        summary.lost_frames.push(frame_no);
-                    }
-                    if e.unswapped.iter().any(|&u| u) {
-                        summary.unswapped_frames.push(frame_no);
-                    }
-                    evaluations += e.evaluations;
-                    rows.push(PoseRow {
-                        frame: frame_no,
-                        values: e.pose.to_vector(),
-                    });
-                    joints.push((frame_no, e.joints.map(Some)));
-                    if run_options.log && input.index % run_options.log_every.max(1) == 0 {
-                        let truth = seq.ground_truth().and_then(|t| t.get(frame_no));
-                        write_log(
-                            &log_dir,
-                            &input.stem,
-                            &e,
-                            input.color.as_deref(),
-                            truth,
-                            &k,
-                            &mut summary.warnings,
-                        );
-                    }
-                }
-                Ok(None) => {
-                    summary.untracked += 1;
-                    summary.without_detections += 1;
-                }
-                Err(e) => {
-                    summary.failed_reads += 1;
-                    summary
-                        .warnings
-                        .push(format!("frame {}: skipped: {e:#}", input.stem));
-                }
+            if let Some(e) = acc.add(frame_no, &input.stem, estimate)
+                && run_options.log
+                && input.index % run_options.log_every.max(1) == 0
+            {
+                let truth = seq.ground_truth().and_then(|t| t.get(frame_no));
+                write_log(
+                    &log_dir,
+                    &input.stem,
+                    &e,
+                    input.color.as_deref().map(|p| (p, &color_map, &depth)),
+                    truth,
+                    &k,
+                    &mut acc.summary.warnings,
+                );
             }
             progress(input.index + 1, total, fps(input.index + 1, tracking));
         }
         Ok(())
     })?;
     let _ = started;
-    summary.tracking_s = tracking;
-    summary.fps = fps(summary.tracked, tracking);
-    summary.scorer = tracker.scorer().describe();
-    summary.gpu = tracker.scorer().gpu_timings();
-    summary.evaluations_per_frame = evaluations as f64 / summary.tracked.max(1) as f64;
-    let track = JointTrack::from_frames(joints)?;
-    if let Some(truth) = seq.ground_truth()
-        && !track.frames.is_empty()
-        && let Ok(ev) = crate::eval::compare(&track, truth)
-    {
-        summary.delta_mm = Some(ev.delta_mm);
-        summary.accuracy_at_100mm = Some(ev.accuracy_at(100.0));
-        summary.coverage = Some(ev.coverage);
-    }
-    tracker_csv::write_poses(&out_dir.join("poses.csv"), &rows)?;
-    ground_truth::write(&out_dir.join("joints.csv"), &track)?;
-    let json = serde_json::to_string_pretty(&summary)?;
-    crate::io::atomic::write_bytes(&out_dir.join("summary.json"), json.as_bytes())?;
-    Ok(summary)
+    acc.finish(&tracker, tracking, seq.ground_truth(), out_dir)
 }
 
-fn fps(frames: usize, seconds: f64) -> f64 {
+pub(crate) fn fps(frames: usize, seconds: f64) -> f64 {
     if seconds > 0.0 {
         frames as f64 / seconds
     } else {
@@ -294,7 +365,7 @@ fn fps(frames: usize, seconds: f64) -> f64 {
 
 /// Every person's keypoints from colour into depth pixels; a keypoint whose ray misses the
 /// depth camera loses its confidence.
-fn into_depth_pixels(
+pub(crate) fn into_depth_pixels(
     map: &ColorToDepth,
     mut d: Detections,
     depth: &depth::DepthFrame,
@@ -318,16 +389,51 @@ fn into_depth_pixels(
     d
 }
 
-fn write_log(
+/// The frame's colour for its log, in the depth camera's pixels: the file as it is for a
+/// registered sensor, carried through both cameras (`color_in_depth_grid`) for one whose colour
+/// camera is its own, so the drawn joints sit on the person.
+fn log_color(
+    path: &Path,
+    map: &ColorToDepth,
+    depth: &depth::DepthFrame,
+) -> Result<(Vec<u8>, &'static str)> {
+    if map.is_registered() {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let png = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+        return Ok((bytes, if png { "image/png" } else { "image/jpeg" }));
+    }
+    let img = depth::read_color(path)?;
+    let mapped = map.color_in_depth_grid(depth, &img);
+    Ok((depth::color_png_bytes(&mapped)?, "image/png"))
+}
+
+pub(crate) fn write_log(
     dir: &Path,
     stem: &str,
     e: &FrameEstimate,
-    color: Option<&Path>,
+    color: Option<(&Path, &ColorToDepth, &depth::DepthFrame)>,
     truth: Option<&JointSet>,
     k: &crate::geom::Intrinsics,
     warnings: &mut Vec<String>,
 ) {
-    let svg = frame_svg(stem, e, color, truth, k);
+    let color = match color.map(|(p, map, d)| log_color(p, map, d)) {
+        Some(Ok(c)) => Some(c),
+        Some(Err(err)) => {
+            warnings.push(format!("frame {stem}: log without colour: {err:#}"));
+            None
+        }
+        None => None,
+    };
+    let svg = frame_svg(
+        stem,
+        e,
+        color.as_ref().map(|(b, m)| (b.as_slice(), *m)),
+        truth,
+        k,
+    );
     let path = dir.join(format!("{stem}.svg"));
     if let Err(err) = crate::io::atomic::write_bytes(&path, svg.as_bytes()) {
         warnings.push(format!("{}: log not written: {err:#}", path.display()));

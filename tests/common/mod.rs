@@ -37,6 +37,7 @@ pub fn fails(args: &[&str], name: &str) -> String {
     stderr
 }
 
+pub mod detector;
 pub mod gltf;
 pub mod shapes;
 pub mod tracking;
