@@ -169,6 +169,9 @@ impl Sequence {
         let mut seq = Sequence::open_with_calibration(dir, calibration)?;
         seq.warnings.splice(0..0, warning);
         seq.color_calibration = calib::load_unregistered_color(dir)?;
+        if let Some(w) = seq.color_size_warning() {
+            seq.warnings.push(w);
+        }
         Ok(seq)
     }
 
@@ -259,6 +262,38 @@ impl Sequence {
 
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// Colour images whose size is not the colour camera's: its intrinsics are scaled to them
+    /// (the same lens at another resolution), which is wrong if the images come from another
+    /// mode's crop; a registered sensor whose colour has another shape than its depth is most
+    /// likely not registered at all.
+    fn color_size_warning(&self) -> Option<String> {
+        let path = (0..self.len()).find_map(|i| self.color_path(i))?;
+        let (w, h) = image::image_dimensions(path).ok()?;
+        let (cw, ch, what) = match &self.color_calibration {
+            Some(c) => (c.intrinsics.width, c.intrinsics.height, "color.calib"),
+            None => (
+                self.calibration.intrinsics.width,
+                self.calibration.intrinsics.height,
+                "the depth calibration (colour registered to depth)",
+            ),
+        };
+        let aspect = |a: u32, b: u32| a as f64 / b.max(1) as f64;
+        let same_shape = (aspect(w, h) / aspect(cw, ch) - 1.0).abs() < 0.01;
+        if (w, h) == (cw, ch) || (self.color_calibration.is_none() && same_shape) {
+            return None;
+        }
+        Some(format!(
+            "{}: colour images are {w}x{h} but {what} says {cw}x{ch}{}",
+            path.display(),
+            if same_shape {
+                ": its intrinsics are scaled to the images"
+            } else {
+                ": another shape, so detections will not land on the person; give the colour \
+                 camera its own color.calib (intrinsics, distortion, extrinsic)"
+            }
+        ))
     }
 
     /// The colour camera's calibration when it is not the depth camera's (`color.calib` with

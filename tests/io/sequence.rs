@@ -827,3 +827,33 @@ fn depth_exr_with_an_absurd_size_is_refused_before_decoding() {
     let e = err_text(depth::parse_exr(&bytes));
     assert_mentions(&e, &["1000000x1000000", "too large"]);
 }
+
+/// Colour of another shape than a registered sensor's depth is named on opening (detections
+/// scaled by the image sizes would miss the person); the same shape at another size is fine.
+#[test]
+fn colour_of_another_shape_than_its_calibration_is_reported() {
+    let tmp = tempfile::tempdir().unwrap();
+    let calib = Calibration::default();
+    let k = calib.intrinsics;
+    let depth = DepthFrame::new(
+        k.width,
+        k.height,
+        vec![1500.0; (k.width * k.height) as usize],
+    )
+    .unwrap();
+    for (name, (w, h), warned) in [
+        ("wide", (1280u32, 720u32), true),
+        ("double", (2 * k.width, 2 * k.height), false),
+    ] {
+        let dir = tmp.path().join(name);
+        let mut wr = SequenceWriter::create(&dir, &calib).unwrap();
+        wr.write_frame(0, Some(&RgbImage::new(w, h)), &depth, None)
+            .unwrap();
+        wr.finish(None).unwrap();
+        let seq = Sequence::open(&dir).unwrap();
+        let said = seq.warnings().iter().any(|m| {
+            m.contains(&format!("colour images are {w}x{h}")) && m.contains("another shape")
+        });
+        assert_eq!(said, warned, "{name}: {:?}", seq.warnings());
+    }
+}
