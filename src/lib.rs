@@ -7,6 +7,7 @@ pub mod decimate;
 pub mod demo;
 pub mod detect;
 pub mod eval;
+pub mod export;
 pub mod geom;
 pub mod io;
 pub mod live;

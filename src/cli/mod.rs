@@ -6,6 +6,7 @@ pub mod demo;
 pub mod detect;
 pub mod detector;
 pub mod eval;
+pub mod export;
 pub mod import;
 pub mod info;
 pub mod rig;
@@ -50,6 +51,8 @@ pub enum Command {
     Track(track::Args),
     /// Score tracker runs against ground truth: Δ, per-joint errors, A(t) and its plot.
     Eval(eval::Args),
+    /// Write a tracked run's motion for other tools (BVH).
+    Export(export::Args),
 }
 
 /// Runs the parsed command line.
@@ -67,5 +70,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Detector(args) => detector::run(&args),
         Command::Track(args) => track::run(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Export(args) => export::run(&args),
     }
 }
