@@ -126,9 +126,10 @@ fn the_bvh_of_a_run_reproduces_its_joints() {
 }
 
 /// Blender (Debian's, headless) imports the BVH as one armature of the 21 CMU-named bones with
-/// one action over every frame. Skips where Blender is not installed, except on CI.
+/// one action over every frame, and the glTF as one skinned mesh on one armature with its
+/// animation. Skips where Blender is not installed, except on CI.
 #[test]
-fn blender_imports_the_bvh_as_one_armature_with_one_action() {
+fn blender_imports_the_bvh_and_the_gltf_with_their_animation() {
     let blender = std::process::Command::new("blender")
         .arg("--version")
         .output();
@@ -205,4 +206,134 @@ fn blender_imports_the_bvh_as_one_armature_with_one_action() {
     ] {
         assert!(line.contains(name), "{name}: {line}");
     }
+}
+
+/// The glTF export passes the Khronos validator, and its animation, read back with the gltf
+/// crate and composed down the node tree at each keyframe, puts the 13 evaluation joints where
+/// `joints.csv` has them (after the same world transform as the BVH).
+#[test]
+fn the_gltf_animation_reproduces_the_runs_joints_and_validates() {
+    use nalgebra::{Matrix4, Quaternion, Translation3, UnitQuaternion};
+    let tmp = tempfile::tempdir().unwrap();
+    let (seq, run, out) = (
+        tmp.path().join("seq"),
+        tmp.path().join("run"),
+        tmp.path().join("m1.glb"),
+    );
+    let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    common::ok(&[
+        "synth",
+        "seq",
+        "--person",
+        "M1",
+        "--motion",
+        "squat",
+        "--frames",
+        "10",
+        "-o",
+        &s(&seq),
+    ]);
+    common::ok(&[
+        "track",
+        &s(&seq),
+        "--model",
+        "builtin:M1",
+        "-o",
+        &s(&run),
+        "--particles",
+        "16",
+        "--generations",
+        "8",
+        "--device",
+        "cpu",
+    ]);
+    let said = common::ok(&["export", &s(&run), "--model", "builtin:M1", "-o", &s(&out)]);
+    assert!(said.contains("10 frames"), "{said}");
+    if let Some(report) = common::gltf::validate(&out) {
+        assert_eq!(report["issues"]["numErrors"], 0, "{report}");
+    }
+    let bytes = std::fs::read(&out).unwrap();
+    let g = gltf::Gltf::from_slice(&bytes).unwrap();
+    let blob = g.blob.as_deref().unwrap();
+    let doc = &g.document;
+    let anim = doc.animations().next().expect("one animation");
+    let nodes: Vec<gltf::Node> = doc.nodes().collect();
+    let mut parent = vec![None; nodes.len()];
+    for n in &nodes {
+        for c in n.children() {
+            parent[c.index()] = Some(n.index());
+        }
+    }
+    // Keyframe values per node: translation and rotation tracks.
+    let frames = 10;
+    let mut t = vec![vec![[0.0f32; 3]; frames]; nodes.len()];
+    let mut r = vec![vec![[0.0f32, 0.0, 0.0, 1.0]; frames]; nodes.len()];
+    for ch in anim.channels() {
+        let reader = ch.reader(|_| Some(blob));
+        assert_eq!(reader.read_inputs().unwrap().count(), frames);
+        let node = ch.target().node().index();
+        match reader.read_outputs().unwrap() {
+            gltf::animation::util::ReadOutputs::Translations(it) => t[node] = it.collect(),
+            gltf::animation::util::ReadOutputs::Rotations(it) => r[node] = it.into_f32().collect(),
+            _ => panic!("only translation and rotation channels"),
+        }
+    }
+    let joints = ground_truth::read(&run.join("joints.csv")).unwrap();
+    let w = world_from_camera();
+    let (mut sum, mut n, mut worst) = (0.0f32, 0usize, 0.0f32);
+    for (k, (_, set)) in joints.frames.iter().enumerate() {
+        let local = |i: usize| -> Matrix4<f32> {
+            let q = r[i][k];
+            Translation3::new(t[i][k][0], t[i][k][1], t[i][k][2]).to_homogeneous()
+                * UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2]))
+                    .to_homogeneous()
+        };
+        let global = |mut i: usize| {
+            let mut m = local(i);
+            while let Some(p) = parent[i] {
+                m = local(p) * m;
+                i = p;
+            }
+            m
+        };
+        for (ji, name) in avatar::body::pose::EVAL_JOINTS.iter().enumerate() {
+            let node = nodes.iter().position(|nd| nd.name() == Some(name)).unwrap();
+            let m = global(node);
+            let got = nalgebra::Point3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]) * 1000.0;
+            let want = w.transform_point(&set[ji].unwrap());
+            let d = (got - want).norm();
+            sum += d;
+            n += 1;
+            worst = worst.max(d);
+        }
+    }
+    let mean = sum / n as f32;
+    println!("glTF animation against joints.csv: mean {mean:.4} mm, worst {worst:.4} mm");
+    assert!(
+        mean < 1.0 && worst < 3.0,
+        "mean {mean} mm, worst {worst} mm"
+    );
+    // The glTF: 12 frames at 30 fps span 0.367 s, which Blender's default 24 fps scene
+    // shows as frames 0..9.
+    let glb = tmp.path().join("f1.glb");
+    common::ok(&["export", &s(&run), "--model", "builtin:F1", "-o", &s(&glb)]);
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/blender/check_gltf.py");
+    let o = std::process::Command::new("blender")
+        .args(["-b", "--factory-startup", "--python"])
+        .arg(&script)
+        .arg("--")
+        .arg(&glb)
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("meshes="))
+        .unwrap_or_else(|| panic!("Blender did not import it: {text}"));
+    assert_eq!(
+        line, "meshes=1 skinned=1 armatures=1 actions=1 frames=0..9",
+        "{text}"
+    );
 }

@@ -1,4 +1,4 @@
-//! `avatar export RUN --model MODEL -o OUT.bvh`: a tracked run's motion for other tools.
+//! `avatar export RUN --model MODEL -o OUT.bvh|.glb`: a tracked run's motion for other tools.
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
@@ -12,6 +12,8 @@ Writes the run's poses (RUN/poses.csv) on the model's skeleton. Formats, from OU
         LeftUpLeg, LeftLeg, LeftFoot, LeftToeBase and the Right twins), ZXY rotations, root
         position in mm; world: the depth camera turned half a turn about X (+Y up, +Z towards
         the camera). Blender: File > Import > BVH with scale 0.001.
+  .glb  the skinned avatar (as `avatar convert` writes it) with one animation: every joint's
+        translation and rotation per frame (linear), the same frames and world as .bvh, metres.
 The frame rate is --fps, else the run's sequence's (timestamps.csv), else 30.
 
 Examples:
@@ -23,7 +25,7 @@ pub struct Args {
     /// The model the run was tracked with (its skeleton): a file or builtin:M1 ...
     #[arg(short, long)]
     pub model: String,
-    /// The file to write (.bvh).
+    /// The file to write (.bvh or .glb).
     #[arg(short, long)]
     pub output: PathBuf,
     /// Frames per second (default: the sequence's, else 30).
@@ -61,9 +63,9 @@ pub fn run(args: &Args) -> Result<()> {
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
-    if ext != "bvh" {
+    if ext != "bvh" && ext != "glb" {
         bail!(
-            "{}: export writes .bvh files (from the output's extension)",
+            "{}: export writes .bvh and .glb files (from the output's extension)",
             args.output.display()
         );
     }
@@ -88,7 +90,11 @@ pub fn run(args: &Args) -> Result<()> {
         (None, Some(f)) => (f, "the sequence's timestamps"),
         (None, None) => (30.0, "the default"),
     };
-    let report = crate::export::bvh::export_run(&args.run, &rig.skeleton, fps, &args.output)?;
+    let report = if ext == "glb" {
+        crate::export::gltf::export_run(&args.run, &model, fps, &args.output)?
+    } else {
+        crate::export::bvh::export_run(&args.run, &rig.skeleton, fps, &args.output)?
+    };
     println!(
         "wrote {} ({} frames at {fps:.2} fps from {from}; {} frames without a pose hold the one before)",
         args.output.display(),

@@ -1,4 +1,5 @@
-//! Tracked motion out to other tools: a `track` run's poses as a BVH animation in the
-//! CMU/MotionBuilder naming, on the model's own skeleton.
+//! Tracked motion out to other tools: a `track` run's poses on the model's own skeleton, as a
+//! BVH animation in the CMU/MotionBuilder naming or as the skinned avatar's glTF animation.
 
 pub mod bvh;
+pub mod gltf;

@@ -204,8 +204,79 @@ fn vertex_influences(joints: &[u16; 4], weights: &[f32; 4]) -> ([u16; 4], [f32; 
     (j, w)
 }
 
+/// A motion of a model's skeleton: every joint's local transform (mm, rigid) at each time.
+#[derive(Debug, Clone)]
+pub struct JointAnimation {
+    pub name: String,
+    pub times_s: Vec<f32>,
+    /// `[frame][joint]`, the joint's transform in its parent's frame (the root's in the world).
+    pub locals: Vec<Vec<Matrix4<f32>>>,
+}
+
+/// Writes `model` with `animation` as node translation and rotation channels (linear).
+pub fn write_animated(path: &Path, model: &Model, animation: &JointAnimation) -> Result<()> {
+    crate::io::atomic::write_bytes(path, &to_bytes_with(model, Some(animation))?)
+}
+
 /// Serialises `model` as GLB bytes.
 pub fn to_bytes(model: &Model) -> Result<Vec<u8>> {
+    to_bytes_with(model, None)
+}
+
+/// The animation's samplers and channels: per joint one translation (metres) and one rotation
+/// (unit quaternion, each kept in the hemisphere of the one before so linear blending turns the
+/// short way) over one shared time accessor.
+fn animation_json(b: &mut BinBuilder, a: &JointAnimation, joints: usize) -> Result<Value> {
+    let frames = a.times_s.len();
+    if frames == 0 || a.locals.len() != frames || a.locals.iter().any(|f| f.len() != joints) {
+        bail!(
+            "the animation has {frames} times, {} frames, and frames of another joint count than the skeleton's {joints}",
+            a.locals.len()
+        );
+    }
+    if a.times_s.windows(2).any(|w| w[1] <= w[0]) || a.times_s.iter().any(|t| !t.is_finite()) {
+        bail!("the animation's times must be finite and increasing");
+    }
+    let times = b.accessor(
+        &f32_bytes(a.times_s.iter().map(|&t| [t])),
+        None,
+        FLOAT,
+        frames,
+        "SCALAR",
+    );
+    b.accessors[times]["min"] = json!([f64::from(a.times_s[0])]);
+    b.accessors[times]["max"] = json!([f64::from(a.times_s[frames - 1])]);
+    let (mut samplers, mut channels) = (Vec::new(), Vec::new());
+    for j in 0..joints {
+        let mut t = Vec::with_capacity(frames);
+        let mut q: Vec<[f32; 4]> = Vec::with_capacity(frames);
+        for f in 0..frames {
+            let m = to_metres(&a.locals[f][j]);
+            t.push([m[(0, 3)] as f32, m[(1, 3)] as f32, m[(2, 3)] as f32]);
+            let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+            let u = UnitQuaternion::from_matrix(&r);
+            let mut c = [u.i as f32, u.j as f32, u.k as f32, u.w as f32];
+            let n = c.iter().map(|x| x * x).sum::<f32>().sqrt();
+            c.iter_mut().for_each(|x| *x /= n);
+            if let Some(prev) = q.last()
+                && prev.iter().zip(&c).map(|(a, b)| a * b).sum::<f32>() < 0.0
+            {
+                c.iter_mut().for_each(|x| *x = -*x);
+            }
+            q.push(c);
+        }
+        let ta = b.accessor(&f32_bytes(t.into_iter()), None, FLOAT, frames, "VEC3");
+        let qa = b.accessor(&f32_bytes(q.into_iter()), None, FLOAT, frames, "VEC4");
+        for (acc, path) in [(ta, "translation"), (qa, "rotation")] {
+            channels
+                .push(json!({ "sampler": samplers.len(), "target": { "node": j, "path": path } }));
+            samplers.push(json!({ "input": times, "output": acc, "interpolation": "LINEAR" }));
+        }
+    }
+    Ok(json!({ "name": a.name, "samplers": samplers, "channels": channels }))
+}
+
+fn to_bytes_with(model: &Model, animation: Option<&JointAnimation>) -> Result<Vec<u8>> {
     model.validate().context("cannot write an invalid model")?;
     let mesh = &model.mesh;
     let n = mesh.vertex_count();
@@ -325,6 +396,10 @@ pub fn to_bytes(model: &Model) -> Result<Vec<u8>> {
     let mut scene_nodes = Vec::new();
     let mut mesh_node = json!({ "name": "avatar", "mesh": 0 });
     let mut skins = Vec::new();
+    let mut animations = Vec::new();
+    if animation.is_some() && model.rig.is_none() {
+        bail!("an animation needs the model's skeleton: the model has no rig");
+    }
     if let Some(rig) = &model.rig {
         let joints = rig.skeleton.joints();
         let children = rig.skeleton.children();
@@ -357,6 +432,9 @@ pub fn to_bytes(model: &Model) -> Result<Vec<u8>> {
         }
         skins.push(skin);
         mesh_node["skin"] = json!(0);
+        if let Some(a) = animation {
+            animations.push(animation_json(&mut b, a, joints.len())?);
+        }
         scene_nodes.push(nodes.len());
         scene_nodes.extend(roots);
     } else {
@@ -381,6 +459,9 @@ pub fn to_bytes(model: &Model) -> Result<Vec<u8>> {
     });
     if !skins.is_empty() {
         doc["skins"] = json!(skins);
+    }
+    if !animations.is_empty() {
+        doc["animations"] = json!(animations);
     }
     let mut json_bytes = serde_json::to_vec(&doc)?;
     while !json_bytes.len().is_multiple_of(4) {
