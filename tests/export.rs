@@ -206,6 +206,29 @@ fn blender_imports_the_bvh_and_the_gltf_with_their_animation() {
     ] {
         assert!(line.contains(name), "{name}: {line}");
     }
+    // The glTF: 12 frames at 30 fps span 0.367 s, which Blender's default 24 fps scene
+    // shows as frames 0..8 (8.8 rounded down).
+    let glb = tmp.path().join("f1.glb");
+    common::ok(&["export", &s(&run), "--model", "builtin:F1", "-o", &s(&glb)]);
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/blender/check_gltf.py");
+    let o = std::process::Command::new("blender")
+        .args(["-b", "--factory-startup", "--python"])
+        .arg(&script)
+        .arg("--")
+        .arg(&glb)
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("meshes="))
+        .unwrap_or_else(|| panic!("Blender did not import it: {text}"));
+    assert_eq!(
+        line, "meshes=1 skinned=1 armatures=1 actions=1 frames=0..8",
+        "{text}"
+    );
 }
 
 /// The glTF export passes the Khronos validator, and its animation, read back with the gltf
@@ -312,28 +335,5 @@ fn the_gltf_animation_reproduces_the_runs_joints_and_validates() {
     assert!(
         mean < 1.0 && worst < 3.0,
         "mean {mean} mm, worst {worst} mm"
-    );
-    // The glTF: 12 frames at 30 fps span 0.367 s, which Blender's default 24 fps scene
-    // shows as frames 0..9.
-    let glb = tmp.path().join("f1.glb");
-    common::ok(&["export", &s(&run), "--model", "builtin:F1", "-o", &s(&glb)]);
-    let script =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/blender/check_gltf.py");
-    let o = std::process::Command::new("blender")
-        .args(["-b", "--factory-startup", "--python"])
-        .arg(&script)
-        .arg("--")
-        .arg(&glb)
-        .output()
-        .unwrap();
-    let text =
-        String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
-    let line = text
-        .lines()
-        .find(|l| l.starts_with("meshes="))
-        .unwrap_or_else(|| panic!("Blender did not import it: {text}"));
-    assert_eq!(
-        line, "meshes=1 skinned=1 armatures=1 actions=1 frames=0..9",
-        "{text}"
     );
 }
