@@ -95,8 +95,17 @@ fn demo_runs_every_stage_and_writes_a_report_a_browser_renders() {
         "track/joints.csv",
         "track/summary.json",
         "accuracy.svg",
+        "motion.bvh",
+        "motion.glb",
     ] {
         assert!(out.join(f).exists(), "{f} missing");
+    }
+    // The motion as `avatar export` writes it, linked from the report, and a valid glTF.
+    let motion = avatar::io::bvh::read(&out.join("motion.bvh")).unwrap();
+    assert!(motion.joint_index("LeftForeArm").is_some());
+    if let Some(report) = common::gltf::validate(&out.join("motion.glb")) {
+        assert_eq!(report["issues"]["numErrors"], 0, "{report}");
+        assert_eq!(report["info"]["animationCount"], 1, "{report}");
     }
     let model = avatar::io::model::load(&out.join("person.tri")).unwrap();
     assert!(model.rig.is_some());
@@ -111,6 +120,7 @@ fn demo_runs_every_stage_and_writes_a_report_a_browser_renders() {
         "the report fetches from the network"
     );
     assert!(html.contains("id=\"delta\""));
+    assert!(html.contains("href=\"motion.bvh\"") && html.contains("href=\"motion.glb\""));
     assert!(!html.contains("id=\"failure\""));
     check_in_browser(
         &report,

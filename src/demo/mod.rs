@@ -161,6 +161,13 @@ impl Layout {
     pub fn report(&self) -> PathBuf {
         self.dir.join("report.html")
     }
+    /// The tracked motion as `avatar export` writes it.
+    pub fn motion_bvh(&self) -> PathBuf {
+        self.dir.join("motion.bvh")
+    }
+    pub fn motion_glb(&self) -> PathBuf {
+        self.dir.join("motion.glb")
+    }
 }
 
 /// Runs the chain into `dir` and writes `dir/report.html`. On a stage's failure the report of
@@ -621,6 +628,24 @@ impl Demo<'_> {
         for w in &s.warnings {
             self.report.warn(&format!("track: {w}"));
         }
+        // The motion for other tools, as `avatar export` writes it.
+        let rig = model
+            .rig
+            .as_ref()
+            .context("the tracking model has no rig")?;
+        let fps = crate::synth::seq::SeqOptions::default().fps;
+        crate::export::bvh::export_run(
+            &self.layout.track_dir(),
+            &rig.skeleton,
+            fps,
+            &self.layout.motion_bvh(),
+        )?;
+        crate::export::gltf::export_run(
+            &self.layout.track_dir(),
+            &model,
+            fps,
+            &self.layout.motion_glb(),
+        )?;
         let mut figures = Vec::new();
         for i in (0..seq.len()).step_by(every).take(self.options.strip) {
             let stem = &seq.stems()[i];
@@ -645,7 +670,11 @@ impl Demo<'_> {
                 s.model_triangles,
                 s.initialisations
             ))
-            .figures(figures);
+            .figures(figures)
+            .links(&[
+                ("motion.bvh", "the motion as BVH (Blender: import with scale 0.001)"),
+                ("motion.glb", "the avatar with the motion as a glTF animation"),
+            ]);
         let line = format!(
             "{} of {} frames at {:.1} fps ({} x {})",
             s.tracked, s.frames, s.fps, s.particles, s.generations

@@ -89,6 +89,24 @@ impl Section {
         self
     }
 
+    /// Links to files beside the report (relative paths, so the folder can be moved whole).
+    pub fn links(mut self, links: &[(&str, &str)]) -> Section {
+        self.html.push_str("<p>");
+        for (i, (href, what)) in links.iter().enumerate() {
+            if i > 0 {
+                self.html.push_str(" &middot; ");
+            }
+            let _ = write!(
+                self.html,
+                r#"<a href="{}" download>{}</a>"#,
+                escape(href),
+                escape(what)
+            );
+        }
+        self.html.push_str("</p>");
+        self
+    }
+
     pub fn table(mut self, header: &[&str], rows: Vec<Vec<String>>) -> Section {
         self.html.push_str("<table>");
         if header.iter().any(|h| !h.is_empty()) {
