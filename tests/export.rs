@@ -337,3 +337,66 @@ fn the_gltf_animation_reproduces_the_runs_joints_and_validates() {
         "mean {mean} mm, worst {worst} mm"
     );
 }
+
+/// The joint-angle CSV: named columns with units, each angle the run's own in degrees, gaps
+/// held like the BVH's.
+#[test]
+fn the_angles_csv_names_its_columns_and_holds_the_runs_angles() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (seq, run, out) = (
+        tmp.path().join("seq"),
+        tmp.path().join("run"),
+        tmp.path().join("angles.csv"),
+    );
+    let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    common::ok(&[
+        "synth",
+        "seq",
+        "--person",
+        "M1",
+        "--motion",
+        "walk",
+        "--frames",
+        "8",
+        "-o",
+        &s(&seq),
+    ]);
+    common::ok(&[
+        "track",
+        &s(&seq),
+        "--model",
+        "builtin:M1",
+        "-o",
+        &s(&run),
+        "--particles",
+        "16",
+        "--generations",
+        "8",
+        "--device",
+        "cpu",
+    ]);
+    common::ok(&["export", &s(&run), "--model", "builtin:M1", "-o", &s(&out)]);
+    let text = std::fs::read_to_string(&out).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(';').collect();
+    assert_eq!(&header[..3], ["frame", "time_s", "root_x_mm"]);
+    assert!(header.contains(&"l_elbow_yaw_deg") && header.contains(&"r_knee_pitch_deg"));
+    let rows = avatar::io::tracker_csv::read_poses(&run.join("poses.csv")).unwrap();
+    let names = avatar::io::tracker_csv::pose_column_names();
+    let got: Vec<Vec<f64>> = lines
+        .map(|l| l.split(';').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(got.len(), 8);
+    for (row, want) in got.iter().zip(&rows) {
+        assert_eq!(row[0] as u64, want.frame);
+        for angle in ["l_elbow_yaw", "r_knee_pitch", "spine_yaw"] {
+            let c = header
+                .iter()
+                .position(|h| *h == format!("{angle}_deg"))
+                .unwrap();
+            let p = names.iter().position(|n| n == angle).unwrap() - 1;
+            let deg = (want.values[p] as f64).to_degrees();
+            assert!((row[c] - deg).abs() < 1e-3, "{angle}: {} vs {deg}", row[c]);
+        }
+    }
+}

@@ -14,6 +14,9 @@ Writes the run's poses (RUN/poses.csv) on the model's skeleton. Formats, from OU
         the camera). Blender: File > Import > BVH with scale 0.001.
   .glb  the skinned avatar (as `avatar convert` writes it) with one animation: every joint's
         translation and rotation per frame (linear), the same frames and world as .bvh, metres.
+  .csv  per frame: frame; time_s; the root's position (mm) and orientation (quaternion) in the
+        same world; then every angle of the pose vector in degrees (`<angle>_deg`, the names
+        and axes of poses.csv and docs/skeleton.md).
 The frame rate is --fps, else the run's sequence's (timestamps.csv), else 30.
 
 Examples:
@@ -25,7 +28,7 @@ pub struct Args {
     /// The model the run was tracked with (its skeleton): a file or builtin:M1 ...
     #[arg(short, long)]
     pub model: String,
-    /// The file to write (.bvh or .glb).
+    /// The file to write (.bvh, .glb or .csv).
     #[arg(short, long)]
     pub output: PathBuf,
     /// Frames per second (default: the sequence's, else 30).
@@ -63,9 +66,9 @@ pub fn run(args: &Args) -> Result<()> {
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
-    if ext != "bvh" && ext != "glb" {
+    if !["bvh", "glb", "csv"].contains(&ext.as_str()) {
         bail!(
-            "{}: export writes .bvh and .glb files (from the output's extension)",
+            "{}: export writes .bvh, .glb and .csv files (from the output's extension)",
             args.output.display()
         );
     }
@@ -92,6 +95,8 @@ pub fn run(args: &Args) -> Result<()> {
     };
     let report = if ext == "glb" {
         crate::export::gltf::export_run(&args.run, &model, fps, &args.output)?
+    } else if ext == "csv" {
+        crate::export::angles::export_run(&args.run, fps, &args.output)?
     } else {
         crate::export::bvh::export_run(&args.run, &rig.skeleton, fps, &args.output)?
     };

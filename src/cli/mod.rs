@@ -51,7 +51,7 @@ pub enum Command {
     Track(track::Args),
     /// Score tracker runs against ground truth: Δ, per-joint errors, A(t) and its plot.
     Eval(eval::Args),
-    /// Write a tracked run's motion for other tools (BVH, glTF animation).
+    /// Write a tracked run's motion for other tools (BVH, glTF animation, joint angles).
     Export(export::Args),
 }
 
