@@ -6,6 +6,32 @@ mod common;
 
 use avatar::export::bvh::{cmu_name, world_from_camera};
 use avatar::io::ground_truth;
+use std::path::Path;
+
+/// `synth seq` of a built-in person into `seq`, tracked with its own body at a small budget
+/// into `run`.
+fn tracked_run(seq: &Path, run: &Path, person: &str, motion: &str, frames: usize) {
+    let (seq, run) = (seq.to_str().unwrap(), run.to_str().unwrap());
+    let frames = frames.to_string();
+    let model = format!("builtin:{person}");
+    common::ok(&[
+        "synth", "seq", "--person", person, "--motion", motion, "--frames", &frames, "-o", seq,
+    ]);
+    common::ok(&[
+        "track",
+        seq,
+        "--model",
+        &model,
+        "-o",
+        run,
+        "--particles",
+        "16",
+        "--generations",
+        "8",
+        "--device",
+        "cpu",
+    ]);
+}
 
 #[test]
 fn the_bvh_of_a_run_reproduces_its_joints() {
@@ -16,32 +42,7 @@ fn the_bvh_of_a_run_reproduces_its_joints() {
         tmp.path().join("m1.bvh"),
     );
     let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
-    common::ok(&[
-        "synth",
-        "seq",
-        "--person",
-        "M1",
-        "--motion",
-        "walk",
-        "--frames",
-        "20",
-        "-o",
-        &s(&seq),
-    ]);
-    common::ok(&[
-        "track",
-        &s(&seq),
-        "--model",
-        "builtin:M1",
-        "-o",
-        &s(&run),
-        "--particles",
-        "16",
-        "--generations",
-        "8",
-        "--device",
-        "cpu",
-    ]);
+    tracked_run(&seq, &run, "M1", "walk", 20);
     let said = common::ok(&[
         "export",
         &s(&run),
@@ -148,32 +149,7 @@ fn blender_imports_the_bvh_and_the_gltf_with_their_animation() {
         tmp.path().join("f1.bvh"),
     );
     let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
-    common::ok(&[
-        "synth",
-        "seq",
-        "--person",
-        "F1",
-        "--motion",
-        "squat",
-        "--frames",
-        "12",
-        "-o",
-        &s(&seq),
-    ]);
-    common::ok(&[
-        "track",
-        &s(&seq),
-        "--model",
-        "builtin:F1",
-        "-o",
-        &s(&run),
-        "--particles",
-        "16",
-        "--generations",
-        "8",
-        "--device",
-        "cpu",
-    ]);
+    tracked_run(&seq, &run, "F1", "squat", 12);
     common::ok(&["export", &s(&run), "--model", "builtin:F1", "-o", &s(&out)]);
     let script =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/blender/check_bvh.py");
@@ -244,32 +220,7 @@ fn the_gltf_animation_reproduces_the_runs_joints_and_validates() {
         tmp.path().join("m1.glb"),
     );
     let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
-    common::ok(&[
-        "synth",
-        "seq",
-        "--person",
-        "M1",
-        "--motion",
-        "squat",
-        "--frames",
-        "10",
-        "-o",
-        &s(&seq),
-    ]);
-    common::ok(&[
-        "track",
-        &s(&seq),
-        "--model",
-        "builtin:M1",
-        "-o",
-        &s(&run),
-        "--particles",
-        "16",
-        "--generations",
-        "8",
-        "--device",
-        "cpu",
-    ]);
+    tracked_run(&seq, &run, "M1", "squat", 10);
     let said = common::ok(&["export", &s(&run), "--model", "builtin:M1", "-o", &s(&out)]);
     assert!(said.contains("10 frames"), "{said}");
     if let Some(report) = common::gltf::validate(&out) {
@@ -349,32 +300,7 @@ fn the_angles_csv_names_its_columns_and_holds_the_runs_angles() {
         tmp.path().join("angles.csv"),
     );
     let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
-    common::ok(&[
-        "synth",
-        "seq",
-        "--person",
-        "M1",
-        "--motion",
-        "walk",
-        "--frames",
-        "8",
-        "-o",
-        &s(&seq),
-    ]);
-    common::ok(&[
-        "track",
-        &s(&seq),
-        "--model",
-        "builtin:M1",
-        "-o",
-        &s(&run),
-        "--particles",
-        "16",
-        "--generations",
-        "8",
-        "--device",
-        "cpu",
-    ]);
+    tracked_run(&seq, &run, "M1", "walk", 8);
     common::ok(&["export", &s(&run), "--model", "builtin:M1", "-o", &s(&out)]);
     let text = std::fs::read_to_string(&out).unwrap();
     let mut lines = text.lines();

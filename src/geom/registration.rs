@@ -127,6 +127,15 @@ impl ColorToDepth {
         matches!(self, ColorToDepth::Scaled { .. })
     }
 
+    /// The factor the tracker scales detections by: the image-size ratio of a registered sensor;
+    /// 1 for an unregistered one, whose detections are carried into depth pixels beforehand.
+    pub fn detection_scale(&self) -> (f32, f32) {
+        match self {
+            ColorToDepth::Scaled { sx, sy } => (*sx, *sy),
+            ColorToDepth::Unregistered(_) => (1.0, 1.0),
+        }
+    }
+
     /// The depth pixel of colour pixel `uv` for a point `depth_mm` in front of the depth camera
     /// (along its +Z). None when the ray does not reach that depth.
     pub fn map_at_depth(&self, uv: Point2<f32>, depth_mm: f32) -> Option<Point2<f32>> {

@@ -107,7 +107,6 @@ pub fn raw_calibrations() -> (Calibration, Calibration) {
 struct Grabbed {
     depth: DepthFrame,
     color: RgbImage,
-    timestamp: u32,
 }
 
 pub struct FreenectSource {
@@ -190,7 +189,7 @@ fn grab(index: c_int, raw: bool) -> Result<Grabbed> {
     let mut depth_ptr: *mut c_void = std::ptr::null_mut();
     let mut video_ptr: *mut c_void = std::ptr::null_mut();
     let mut ts = 0u32;
-    let mut vts = 0u32;
+    let mut vts = 0u32; // the wrapper's timestamps are not used: frames are counted
     // SAFETY: the wrapper hands back a pointer to its own 640x480 buffer of u16 (depth) or
     // RGB bytes (video), valid until the next call on this thread; both are copied at once.
     let depth = unsafe {
@@ -219,7 +218,6 @@ fn grab(index: c_int, raw: bool) -> Result<Grabbed> {
         depth: DepthFrame::new(WIDTH, HEIGHT, mm)?,
         color: RgbImage::from_raw(WIDTH, HEIGHT, color)
             .context("--live kinect: a colour frame of the wrong size")?,
-        timestamp: ts,
     })
 }
 
@@ -252,24 +250,22 @@ impl LiveSource for FreenectSource {
         if self.ended {
             return None;
         }
-        let g = match self
-            .first
-            .take()
-            .map(Ok)
-            .ok_or(())
-            .or_else(|_| self.frames.recv_timeout(STALL).map_err(|_| ()))
-        {
+        let next = match self.first.take() {
+            Some(g) => Ok(Ok(g)),
+            None => self.frames.recv_timeout(STALL),
+        };
+        let g = match next {
             Ok(Ok(g)) => g,
             Ok(Err(e)) => {
                 self.ended = true;
                 return Some(Err(e));
             }
-            Err(()) => {
+            // A stall: the replay reached its end, or the device went away.
+            Err(_) => {
                 self.ended = true;
                 return None;
             }
         };
-        let _ = g.timestamp;
         self.frame_no += 1;
         Some(Ok(LiveFrame {
             frame_no: self.frame_no - 1,

@@ -32,7 +32,6 @@ struct Opened {
     describe: String,
     calibration: Calibration,
     fps: f64,
-    registered: bool,
 }
 
 struct Grabbed {
@@ -215,7 +214,6 @@ fn capture(
         ),
         calibration,
         fps: mode.fps.max(1) as f64,
-        registered,
     };
     if info.send(Ok(opened)).is_err() {
         return;
@@ -268,7 +266,6 @@ impl LiveSource for OpenNi2Source {
         if self.ended {
             return None;
         }
-        let _ = self.opened.registered;
         match self.frames.recv_timeout(STALL) {
             Ok(Ok(g)) => Some(Ok(LiveFrame {
                 frame_no: g.index,

@@ -93,14 +93,7 @@ pub fn write_scan(
         .distance_mm
         .unwrap_or_else(|| (height * 1.35).clamp(2100.0, 2700.0));
     let camera = CameraPlacement::aimed(options.camera_height_mm, distance, height * 0.5);
-    let room = Room {
-        props: if options.furnished {
-            Room::furniture(Room::default().wall_behind_mm)
-        } else {
-            Vec::new()
-        },
-        ..Room::default()
-    };
+    let room = Room::default().furnished(options.furnished);
     let mut studio = Studio::new(calibration.clone(), &camera, &room, model)?;
     if let Some(c) = &options.color_camera {
         studio = studio.with_color_camera(c.clone())?;

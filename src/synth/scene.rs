@@ -100,6 +100,14 @@ impl Default for Room {
 }
 
 impl Room {
+    /// This room with `Room::furniture` in it when `furnished` (else as it is).
+    pub fn furnished(mut self, furnished: bool) -> Room {
+        if furnished {
+            self.props = Room::furniture(self.wall_behind_mm);
+        }
+        self
+    }
+
     /// A table to the person's left, a chair to the right and a shelf against the back wall:
     /// surfaces at the person's depth and beside the person, which a tracker must tell from
     /// the body (the person stands at the origin facing +Z, the camera on +Z).

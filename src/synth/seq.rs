@@ -254,13 +254,9 @@ impl Filming {
                 centre_z_mm: options.distance_mm * 0.3,
                 size_mm: Vector3::new(450.0, 700.0, 350.0),
             }),
-            props: if options.furnished {
-                Room::furniture(Room::default().wall_behind_mm)
-            } else {
-                Vec::new()
-            },
             ..Room::default()
-        };
+        }
+        .furnished(options.furnished);
         let mut studio = Studio::new(calibration.clone(), &camera, &room, model)?;
         if let Some(c) = &options.color_camera {
             studio = studio.with_color_camera(c.clone())?;

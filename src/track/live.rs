@@ -276,11 +276,12 @@ pub fn run_live(
                     into_depth_pixels(map, d, &depth)
                 }
             });
-            let scale = match map {
-                ColorToDepth::Scaled { sx, sy } => (*sx, *sy),
-                ColorToDepth::Unregistered(_) => (1.0, 1.0),
-            };
-            let estimate = tracker.track(&depth, detections.as_ref(), scale, f.frame_no);
+            let estimate = tracker.track(
+                &depth,
+                detections.as_ref(),
+                map.detection_scale(),
+                f.frame_no,
+            );
             tracking_s += t0.elapsed().as_secs_f64();
             acc.add(f.frame_no, &stem, estimate);
             let latency = f.captured.elapsed().as_secs_f64() * 1e3;

@@ -258,10 +258,7 @@ pub fn run(
     // A registered sensor's detections only scale (the tracker does it); an unregistered one's
     // are carried into the depth camera here, each at the depth the frame reads there.
     let color_map = seq.color_to_depth();
-    let color_scale = match &color_map {
-        ColorToDepth::Scaled { sx, sy } => (*sx, *sy),
-        ColorToDepth::Unregistered(_) => (1.0, 1.0),
-    };
+    let color_scale = color_map.detection_scale();
     // `--joints DIR`: its files matched to the frames as `dnnOut/`'s are (OpenPose's own
     // `*_keypoints.json` names included).
     let mut joints_files = match &run_options.joints_dir {
