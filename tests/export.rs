@@ -326,3 +326,197 @@ fn the_angles_csv_names_its_columns_and_holds_the_runs_angles() {
         }
     }
 }
+
+/// `--map builtin:nao`: NAO's own forward kinematics (written here from its URDF's axes, not
+/// from the map) with the exported angles points NAO's upper arms, forearms, thighs and shins
+/// where the tracked person's point, against the chest (arms) and the pelvis (legs), wherever
+/// no joint of the limb was clamped to NAO's limits.
+#[test]
+fn nao_angles_point_the_robots_limbs_where_the_person_points() {
+    use avatar::body::human::{Pose, PoseMap};
+    use nalgebra::{Matrix3, Rotation3, Vector3};
+    let tmp = tempfile::tempdir().unwrap();
+    let (seq, run, out) = (
+        tmp.path().join("seq"),
+        tmp.path().join("run"),
+        tmp.path().join("nao.csv"),
+    );
+    let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    tracked_run(&seq, &run, "M1", "jumping-jack", 16);
+    let said = common::ok(&[
+        "export",
+        &s(&run),
+        "--model",
+        "builtin:M1",
+        "-o",
+        &s(&out),
+        "--map",
+        "builtin:nao",
+    ]);
+    assert!(said.contains("NAO H25 V5: 24 joints in rad"), "{said}");
+    let text = std::fs::read_to_string(&out).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(';').collect();
+    assert_eq!(
+        &header[..4],
+        ["frame", "time_s", "HeadYaw_rad", "HeadPitch_rad"]
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(';').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 16);
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == format!("{name}_rad"))
+            .unwrap_or_else(|| panic!("{name}"))
+    };
+
+    let model = avatar::io::model::load_spec("builtin:M1").unwrap();
+    let skeleton = &model.rig.as_ref().unwrap().skeleton;
+    let map = PoseMap::new(skeleton).unwrap();
+    let rest = skeleton.rest_globals();
+    let idx = |n: &str| skeleton.find(n).unwrap();
+    let poses = avatar::io::tracker_csv::read_poses(&run.join("poses.csv")).unwrap();
+    // NAO's frame (x forwards, y left, z up) from the avatar frame's (+X left, +Y up, +Z
+    // forwards).
+    let c = Matrix3::new(0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0);
+    let rx = |a: f64| Rotation3::from_axis_angle(&Vector3::x_axis(), a).into_inner();
+    let ry = |a: f64| Rotation3::from_axis_angle(&Vector3::y_axis(), a).into_inner();
+    let rz = |a: f64| Rotation3::from_axis_angle(&Vector3::z_axis(), a).into_inner();
+    let limit_hit = |name: &str, v: f64| {
+        let limits: &[(&str, f64, f64)] = &[
+            ("LShoulderPitch", -2.08567, 2.08567),
+            ("LShoulderRoll", -0.314159, 1.32645),
+            ("LElbowYaw", -2.08567, 2.08567),
+            ("LElbowRoll", -1.54462, -0.0349066),
+            ("RShoulderPitch", -2.08567, 2.08567),
+            ("RShoulderRoll", -1.32645, 0.314159),
+            ("RElbowYaw", -2.08567, 2.08567),
+            ("RElbowRoll", 0.0349066, 1.54462),
+            ("LHipRoll", -0.379435, 0.79046),
+            ("LHipPitch", -1.53589, 0.48398),
+            ("LKneePitch", -0.0923279, 2.11255),
+            ("RHipRoll", -0.79046, 0.379435),
+            ("RHipPitch", -1.53589, 0.48398),
+            ("RKneePitch", -0.0923279, 2.11255),
+        ];
+        let (_, lo, hi) = limits.iter().find(|(n, _, _)| *n == name).unwrap();
+        (v - lo).abs() < 1e-6 || (v - hi).abs() < 1e-6
+    };
+    let (mut checked, mut skipped, mut worst) = (0usize, 0usize, 0.0f64);
+    let mut worst_off_plane = 0.0f64;
+    let mut globals = Vec::new();
+    for (row, pose) in rows.iter().zip(&poses) {
+        let pose = Pose::from_vector(&pose.values).unwrap();
+        map.globals_into(skeleton, &pose, &mut globals);
+        let turned = |i: usize| -> Matrix3<f64> {
+            let g = globals[i]
+                .fixed_view::<3, 3>(0, 0)
+                .into_owned()
+                .cast::<f64>();
+            let r = rest[i].fixed_view::<3, 3>(0, 0).into_owned().cast::<f64>();
+            g * r.transpose()
+        };
+        let at = |i: usize| globals[i].column(3).xyz().cast::<f64>();
+        // The person's bone from joint a to joint b, in the robot's frame of `torso`.
+        let person = |torso: &str, a: &str, b: &str| -> Vector3<f64> {
+            (c * turned(idx(torso)).transpose() * (at(idx(b)) - at(idx(a)))).normalize()
+        };
+        let v = |name: &str| row[col(name)];
+        for side in ["L", "R"] {
+            let t = if side == "L" { "l" } else { "r" };
+            let n = |j: &str| format!("{side}{j}");
+            let shoulder = ry(v(&n("ShoulderPitch"))) * rz(v(&n("ShoulderRoll")));
+            let upper = shoulder * Vector3::x();
+            let fore = shoulder * rx(v(&n("ElbowYaw"))) * rz(v(&n("ElbowRoll"))) * Vector3::x();
+            let hip = rx(v(&n("HipRoll"))) * ry(v(&n("HipPitch")));
+            let thigh = hip * -Vector3::z();
+            let shin = hip * ry(v(&n("KneePitch"))) * -Vector3::z();
+            let person_shin = person("pelvis", &format!("{t}_knee"), &format!("{t}_ankle"));
+            // NAO's knee bends its shin in one plane (its thigh's xz), and it cannot twist
+            // its thigh: the part of the person's shin off that plane is out of its reach.
+            let off_plane = (person_shin.dot(&(hip * Vector3::y())).abs())
+                .asin()
+                .to_degrees();
+            worst_off_plane = worst_off_plane.max(off_plane);
+            let limbs = [
+                (
+                    upper,
+                    person("chest", &format!("{t}_shoulder"), &format!("{t}_elbow")),
+                    0.0,
+                    vec!["ShoulderPitch", "ShoulderRoll"],
+                ),
+                (
+                    fore,
+                    person("chest", &format!("{t}_elbow"), &format!("{t}_wrist")),
+                    0.0,
+                    vec!["ShoulderPitch", "ShoulderRoll", "ElbowYaw", "ElbowRoll"],
+                ),
+                (
+                    thigh,
+                    person("pelvis", &format!("{t}_hip"), &format!("{t}_knee")),
+                    0.0,
+                    vec!["HipRoll", "HipPitch"],
+                ),
+                (
+                    shin,
+                    person_shin,
+                    off_plane,
+                    vec!["HipRoll", "HipPitch", "KneePitch"],
+                ),
+            ];
+            for (robot, person, out_of_reach, joints) in limbs {
+                if joints.iter().any(|j| limit_hit(&n(j), v(&n(j)))) {
+                    skipped += 1;
+                    continue;
+                }
+                let deg = robot.dot(&person).clamp(-1.0, 1.0).acos().to_degrees();
+                worst = worst.max(deg - out_of_reach);
+                checked += 1;
+            }
+        }
+    }
+    println!(
+        "NAO limbs against the person's: {checked} checked, worst {worst:.4} degrees beyond \
+         NAO's reach (shins off NAO's knee plane by up to {worst_off_plane:.2}); {skipped} clamped"
+    );
+    assert!(worst < 0.05, "worst {worst} degrees");
+    assert!(
+        checked >= 16 * 8 / 2,
+        "only {checked} limb directions free of NAO's limits"
+    );
+    // --map only writes .csv; a broken map names its file.
+    common::fails(
+        &[
+            "export",
+            &s(&run),
+            "--model",
+            "builtin:M1",
+            "-o",
+            &s(&tmp.path().join("n.bvh")),
+            "--map",
+            "builtin:nao",
+        ],
+        ".csv",
+    );
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(&bad, "robot = \"x\"\nunit = \"rad\"\naxes = { forward = \"x\", left = \"y\", up = \"z\" }\n[[group]]\nbone = \"LeftElbow\"\nparent = \"Spine1\"\njoints = [{ name = \"a\", axis = \"y\" }]\n").unwrap();
+    let e = common::fails(
+        &[
+            "export",
+            &s(&run),
+            "--model",
+            "builtin:M1",
+            "-o",
+            &s(&out),
+            "--map",
+            &s(&bad),
+        ],
+        "bad.toml",
+    );
+    assert!(e.contains("LeftElbow"), "{e}");
+    // The built-in map prints, for a robot's own to start from.
+    let text = common::ok(&["export", "--print-map", "nao"]);
+    assert!(text.contains("[[group]]") && text.contains("LShoulderPitch"));
+}

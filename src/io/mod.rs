@@ -8,6 +8,7 @@ pub mod calib;
 pub mod depth;
 pub mod glb;
 pub mod ground_truth;
+pub mod joint_map;
 pub mod k4a_mkv;
 pub mod model;
 pub mod obj;

@@ -1,0 +1,503 @@
+//! A tracked run as a robot's joint angles, through a joint map (`io/joint_map.rs`). The method's
+//! own reason for Euler angles was teleoperation (a NAO mirroring the person): the angles are
+//! taken from the pose's bone rotations, not fitted to joint positions. Each group's bone is
+//! measured against its parent bone, turned into the robot's axes and zero pose, and split into
+//! the robot's joints as an Euler product (the group's axes outermost first, the axes the robot
+//! lacks innermost, where they are dropped: the twist a robot cannot make). Of the two Euler
+//! solutions the one inside the limits and nearest the previous frame wins, so a joint does not
+//! flip by half a turn between frames; a joint the solution still puts outside its limits is
+//! clamped there (and counted).
+
+use anyhow::{Context, Result, bail};
+use nalgebra::{Matrix3, Matrix4, Rotation3, Unit, Vector3};
+use std::f64::consts::PI;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use super::bvh::{BvhReport, cmu_name, run_poses};
+use crate::body::Skeleton;
+use crate::body::human::{Pose, PoseMap};
+use crate::io::joint_map::{AngleUnit, JointMap};
+use crate::io::tracker_csv::{self, PoseRow};
+
+/// The robot's joint angles at every frame.
+#[derive(Debug, Clone)]
+pub struct RobotAngles {
+    /// The map's column order.
+    pub columns: Vec<String>,
+    /// Per frame, per column, radians.
+    pub frames: Vec<Vec<f64>>,
+    /// Per column: frames whose angle lay outside the joint's limits and was clamped.
+    pub clamped: Vec<usize>,
+}
+
+/// One of a group's joints: output column, sign, limits (radians).
+type GroupJoint = (usize, f64, Option<(f64, f64)>);
+
+/// A map's group resolved on one skeleton.
+struct Resolved {
+    bone: usize,
+    parent: usize,
+    /// The earlier group whose robot link is this group's parent link, if any.
+    parent_group: Option<usize>,
+    /// For a pointing group: the link's direction at zero (parent link axes) and the bone's
+    /// child joint it points at.
+    points: Option<(Vector3<f64>, usize)>,
+    /// Euler axes, outermost first (the group's, then for a turning group the missing ones).
+    order: [usize; 3],
+    joints: Vec<GroupJoint>,
+}
+
+fn rot3(m: &Matrix4<f32>) -> Matrix3<f64> {
+    m.fixed_view::<3, 3>(0, 0).into_owned().cast::<f64>()
+}
+
+fn axis_rotation(axis: usize, angle: f64) -> Matrix3<f64> {
+    let mut v = Vector3::zeros();
+    v[axis] = 1.0;
+    Rotation3::from_axis_angle(&Unit::new_unchecked(v), angle).into_inner()
+}
+
+fn unit(axis: usize) -> Vector3<f64> {
+    let mut v = Vector3::zeros();
+    v[axis] = 1.0;
+    v
+}
+
+/// Into (-pi, pi].
+fn wrap(a: f64) -> f64 {
+    let w = (a + PI).rem_euclid(2.0 * PI) - PI;
+    if w <= -PI { w + 2.0 * PI } else { w }
+}
+
+/// The angles `(t1, t2, t3)` with `r = R_i(t1) R_j(t2) R_k(t3)` for `order = [i, j, k]` (three
+/// distinct axes): both solutions, or one when `r` is at the gimbal lock (the middle angle at a
+/// quarter turn), where `t1` is taken as `hint` and `t3` carries the rest.
+pub fn euler_solutions(r: &Matrix3<f64>, order: [usize; 3], hint: f64) -> Vec<[f64; 3]> {
+    let [i, j, k] = order;
+    let s = if j == (i + 1) % 3 { 1.0 } else { -1.0 };
+    let (a, b) = (-s * r[(j, k)], r[(k, k)]);
+    let firsts = if a.hypot(b) < 1e-9 {
+        vec![hint]
+    } else {
+        let t = a.atan2(b);
+        vec![t, wrap(t + PI)]
+    };
+    let (k1, k2) = ((k + 1) % 3, (k + 2) % 3);
+    firsts
+        .into_iter()
+        .map(|t1| {
+            let r1 = axis_rotation(i, t1).transpose() * r;
+            let t2 = (s * r1[(i, k)]).atan2(r1[(k, k)]);
+            let r2 = axis_rotation(j, t2).transpose() * r1;
+            let t3 = r2[(k2, k1)].atan2(r2[(k1, k1)]);
+            [t1, t2, t3]
+        })
+        .collect()
+}
+
+/// The turn about `axis` that brings `from` nearest `to` (exactly onto it when both make the
+/// same angle with the axis); `hint` when `to` or `from` lies along the axis.
+fn turn_towards(axis: usize, from: &Vector3<f64>, to: &Vector3<f64>, hint: f64) -> f64 {
+    let a = unit(axis);
+    let (y, x) = (
+        a.dot(&from.cross(to)),
+        from.dot(to) - a.dot(from) * a.dot(to),
+    );
+    if y.hypot(x) < 1e-9 { hint } else { y.atan2(x) }
+}
+
+/// The angles `(t1, t2)` with `R_a1(t1) R_a2(t2) u` along `t` (unit vectors; `order = [a1,
+/// a2]`): both solutions of the inner angle, each with its outer one; where `t` is out of reach
+/// (its angle to `a1` is one no inner turn gives) the inner angle comes as near as it can.
+pub fn pointing_solutions(
+    order: [usize; 2],
+    u: &Vector3<f64>,
+    t: &Vector3<f64>,
+    hint: [f64; 2],
+) -> Vec<[f64; 2]> {
+    let (a1, a2) = (unit(order[0]), unit(order[1]));
+    // a1 . R_a2(t2) u = k + A cos t2 + B sin t2 must equal a1 . t (R_a1 keeps it).
+    let par = a2 * a2.dot(u);
+    let (k, a, b) = (a1.dot(&par), a1.dot(&(u - par)), a1.dot(&a2.cross(u)));
+    let rho = a.hypot(b);
+    let inner = if rho < 1e-9 {
+        vec![hint[1]]
+    } else {
+        let phi = b.atan2(a);
+        let delta = ((a1.dot(t) - k) / rho).clamp(-1.0, 1.0).acos();
+        if delta < 1e-12 {
+            vec![wrap(phi)]
+        } else {
+            vec![wrap(phi + delta), wrap(phi - delta)]
+        }
+    };
+    inner
+        .into_iter()
+        .map(|t2| {
+            let v = axis_rotation(order[1], t2) * u;
+            [turn_towards(order[0], &v, t, hint[0]), t2]
+        })
+        .collect()
+}
+
+/// How far outside `limits` an angle is (radians; 0 inside).
+fn violation(a: f64, limits: Option<(f64, f64)>) -> f64 {
+    match limits {
+        Some((lo, hi)) => (lo - a).max(a - hi).max(0.0),
+        None => 0.0,
+    }
+}
+
+/// The robot's angles for every pose of `poses` (frame order) on `skeleton`. Links are solved
+/// in the map's group order, each against its parent link as the robot holds it (clamped), so
+/// a child joint takes up what a clamped parent could not do.
+pub fn map_poses(map: &JointMap, skeleton: &Skeleton, poses: &[Pose]) -> Result<RobotAngles> {
+    let find = |name: &str| -> Result<usize> {
+        skeleton
+            .joints()
+            .iter()
+            .position(|j| j.name == name || cmu_name(&j.name) == name)
+            .with_context(|| format!("the model's skeleton has no bone {name}"))
+    };
+    let pose_map = PoseMap::new(skeleton)?;
+    let rest_globals = skeleton.rest_globals();
+    let children = skeleton.children();
+    let c = map.robot_from_avatar;
+    let column = |name: &str| map.columns.iter().position(|n| n == name).expect("checked");
+    let mut groups: Vec<Resolved> = Vec::with_capacity(map.groups.len());
+    for g in &map.groups {
+        let (bone, parent) = (find(&g.bone)?, find(&g.parent)?);
+        let points = match g.points {
+            Some((axis, sign)) => {
+                let [child] = children[bone].as_slice() else {
+                    bail!(
+                        "group of bone {}: a pointing group's bone needs exactly one child bone to \
+                         point at, and it has {}",
+                        g.bone,
+                        children[bone].len()
+                    );
+                };
+                Some((unit(axis) * sign, *child))
+            }
+            None => None,
+        };
+        let mut order = [0usize; 3];
+        let mut used = [false; 3];
+        for (slot, j) in g.joints.iter().enumerate() {
+            order[slot] = j.axis;
+            used[j.axis] = true;
+        }
+        // The missing axes innermost, in cyclic order after the last given one.
+        let mut slot = g.joints.len();
+        let mut a = (g.joints[g.joints.len() - 1].axis + 1) % 3;
+        while slot < 3 {
+            if !used[a] {
+                order[slot] = a;
+                used[a] = true;
+                slot += 1;
+            }
+            a = (a + 1) % 3;
+        }
+        groups.push(Resolved {
+            bone,
+            parent,
+            parent_group: groups.iter().position(|o| o.bone == parent),
+            points,
+            order,
+            joints: g
+                .joints
+                .iter()
+                .map(|j| (column(&j.name), j.sign, j.limits))
+                .collect(),
+        });
+    }
+    let zero_of = |bone: usize| -> Matrix3<f64> {
+        map.zero
+            .get(cmu_name(&skeleton.joints()[bone].name))
+            .copied()
+            .unwrap_or_else(Matrix3::identity)
+    };
+    let zeros: Vec<(Matrix3<f64>, Matrix3<f64>)> = groups
+        .iter()
+        .map(|g| (zero_of(g.parent), zero_of(g.bone)))
+        .collect();
+    let fixed: Vec<(usize, f64)> = map
+        .fixed
+        .iter()
+        .map(|f| (column(&f.name), f.value_rad))
+        .collect();
+
+    let mut globals = Vec::new();
+    let mut frames = Vec::with_capacity(poses.len());
+    let mut clamped = vec![0usize; map.columns.len()];
+    // Each group's previous angles (before signs and clamping): the continuity reference.
+    let mut previous: Vec<[f64; 3]> = vec![[0.0; 3]; groups.len()];
+    let mut links: Vec<Matrix3<f64>> = vec![Matrix3::identity(); groups.len()];
+    for pose in poses {
+        pose_map.globals_into(skeleton, pose, &mut globals);
+        // The person's bone as a robot link (camera from link axes): turned since the rest
+        // pose, in the robot's axes, the robot's zero undone.
+        let person_link = |i: usize, zero: &Matrix3<f64>| {
+            rot3(&globals[i])
+                * rot3(&rest_globals[i]).transpose()
+                * c.transpose()
+                * zero.transpose()
+        };
+        let at = |i: usize| globals[i].column(3).xyz().cast::<f64>();
+        let mut row = vec![0.0f64; map.columns.len()];
+        for &(col, v) in &fixed {
+            row[col] = v;
+        }
+        for (gi, g) in groups.iter().enumerate() {
+            let parent_link = match g.parent_group {
+                Some(p) => links[p],
+                None => person_link(g.parent, &zeros[gi].0),
+            };
+            let prev = previous[gi];
+            let cost = |sol: &[f64]| -> f64 {
+                g.joints
+                    .iter()
+                    .enumerate()
+                    .map(|(n, &(_, sign, limits))| {
+                        100.0 * violation(sign * sol[n], limits) + wrap(sol[n] - prev[n]).abs()
+                    })
+                    .sum()
+            };
+            let solutions: Vec<[f64; 3]> = match (g.points, g.joints.len()) {
+                (Some((u, child)), 1) => {
+                    let t = parent_link.transpose() * (at(child) - at(g.bone));
+                    let t = t.try_normalize(1e-9).unwrap_or(u);
+                    vec![[turn_towards(g.order[0], &u, &t, prev[0]), 0.0, 0.0]]
+                }
+                (Some((u, child)), _) => {
+                    let t = parent_link.transpose() * (at(child) - at(g.bone));
+                    let t = t.try_normalize(1e-9).unwrap_or(u);
+                    pointing_solutions([g.order[0], g.order[1]], &u, &t, [prev[0], prev[1]])
+                        .into_iter()
+                        .map(|[a, b]| [a, b, 0.0])
+                        .collect()
+                }
+                (None, _) => {
+                    let r = parent_link.transpose() * person_link(g.bone, &zeros[gi].1);
+                    euler_solutions(&r, g.order, prev[0])
+                }
+            };
+            let best = solutions
+                .into_iter()
+                .min_by(|a, b| cost(a).total_cmp(&cost(b)))
+                .expect("at least one solution");
+            let mut link = parent_link;
+            for (n, &(col, sign, limits)) in g.joints.iter().enumerate() {
+                let mut v = sign * best[n];
+                if let Some((lo, hi)) = limits
+                    && (v < lo || v > hi)
+                {
+                    v = v.clamp(lo, hi);
+                    clamped[col] += 1;
+                }
+                row[col] = v;
+                link *= axis_rotation(g.order[n], sign * v);
+            }
+            links[gi] = link;
+            previous[gi] = best;
+        }
+        frames.push(row);
+    }
+    Ok(RobotAngles {
+        columns: map.columns.clone(),
+        frames,
+        clamped,
+    })
+}
+
+/// The CSV text: `frame;time_s;<joint>_<unit>...`, `;`-separated.
+pub fn to_csv(angles: &RobotAngles, unit: AngleUnit, first_frame: u64, fps: f32) -> String {
+    let mut s = String::from("frame;time_s");
+    for c in &angles.columns {
+        let _ = write!(s, ";{c}_{}", unit.suffix());
+    }
+    s.push('\n');
+    for (k, row) in angles.frames.iter().enumerate() {
+        let _ = write!(s, "{};{}", first_frame + k as u64, k as f32 / fps);
+        for v in row {
+            let _ = write!(s, ";{}", unit.from_rad(*v) as f32);
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// What a mapped export reports besides the frames.
+#[derive(Debug, Clone)]
+pub struct RobotReport {
+    pub frames: BvhReport,
+    pub robot: String,
+    /// `(joint, frames clamped)` for every joint clamped at least once.
+    pub clamped: Vec<(String, usize)>,
+}
+
+/// Writes `out` (.csv) from the run folder's `poses.csv` through `map`.
+pub fn export_run(
+    run_dir: &Path,
+    skeleton: &Skeleton,
+    map: &JointMap,
+    fps: f32,
+    out: &Path,
+) -> Result<RobotReport> {
+    let rows: Vec<PoseRow> = tracker_csv::read_poses(&run_dir.join("poses.csv"))?;
+    let (seq, held) = run_poses(&rows, fps).with_context(|| format!("{}", run_dir.display()))?;
+    let angles = map_poses(map, skeleton, &seq.poses)?;
+    let first = rows.iter().map(|r| r.frame).min().unwrap_or(0);
+    crate::io::atomic::write_bytes(out, to_csv(&angles, map.unit, first, fps).as_bytes())?;
+    Ok(RobotReport {
+        frames: BvhReport {
+            frames: angles.frames.len(),
+            held,
+            fps,
+        },
+        robot: map.robot.clone(),
+        clamped: angles
+            .columns
+            .iter()
+            .zip(&angles.clamped)
+            .filter(|(_, n)| **n > 0)
+            .map(|(c, n)| (c.clone(), *n))
+            .collect(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::body::pose::ANGLE_NAMES;
+    use nalgebra::UnitQuaternion;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn euler_solutions_rebuild_the_rotation_in_every_order() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let orders = [
+            [0, 1, 2],
+            [0, 2, 1],
+            [1, 0, 2],
+            [1, 2, 0],
+            [2, 0, 1],
+            [2, 1, 0],
+        ];
+        for order in orders {
+            for _ in 0..200 {
+                let t: [f64; 3] = [
+                    rng.random_range(-3.0..3.0),
+                    rng.random_range(-1.5..1.5),
+                    rng.random_range(-3.0..3.0),
+                ];
+                let r = axis_rotation(order[0], t[0])
+                    * axis_rotation(order[1], t[1])
+                    * axis_rotation(order[2], t[2]);
+                let sols = euler_solutions(&r, order, 0.0);
+                assert_eq!(sols.len(), 2);
+                for s in &sols {
+                    let back = axis_rotation(order[0], s[0])
+                        * axis_rotation(order[1], s[1])
+                        * axis_rotation(order[2], s[2]);
+                    assert!((back - r).norm() < 1e-9, "{order:?} {t:?} -> {s:?}");
+                }
+                // One of the two is the one built from.
+                assert!(
+                    sols.iter()
+                        .any(|s| (0..3).all(|n| wrap(s[n] - t[n]).abs() < 1e-7)),
+                    "{order:?} {t:?} {sols:?}"
+                );
+            }
+        }
+        // At the gimbal lock the first angle is the hint and the product still holds.
+        let r = axis_rotation(1, 0.3) * axis_rotation(2, PI / 2.0) * axis_rotation(0, -0.2);
+        let sols = euler_solutions(&r, [1, 2, 0], 0.7);
+        assert_eq!(sols.len(), 1);
+        assert!((sols[0][0] - 0.7).abs() < 1e-12);
+        let back = axis_rotation(1, sols[0][0])
+            * axis_rotation(2, sols[0][1])
+            * axis_rotation(0, sols[0][2]);
+        assert!((back - r).norm() < 1e-9);
+    }
+
+    fn nao_at(angles: &[(&str, f32)]) -> Vec<(String, f64)> {
+        let model = crate::body::builtin::by_name("M1").unwrap();
+        let skeleton = &model.rig.as_ref().unwrap().skeleton;
+        let map = JointMap::load("builtin:nao").unwrap();
+        let mut pose = Pose::rest(Vector3::new(0.0, 0.0, 2500.0), UnitQuaternion::identity());
+        for (name, v) in angles {
+            let i = ANGLE_NAMES.iter().position(|n| n == name).unwrap();
+            pose.angles[i] = *v;
+        }
+        let out = map_poses(&map, skeleton, &[pose]).unwrap();
+        out.columns
+            .into_iter()
+            .zip(out.frames[0].iter().map(|v| v.to_degrees()))
+            .collect()
+    }
+
+    fn get(v: &[(String, f64)], name: &str) -> f64 {
+        v.iter().find(|(n, _)| n == name).unwrap().1
+    }
+
+    #[test]
+    fn nao_angles_of_known_poses() {
+        // T-pose: the arms straight out to the sides, past NAO's 76 degrees of shoulder roll;
+        // straight elbows, past its 2 degrees of least elbow roll.
+        let t = nao_at(&[]);
+        assert!((get(&t, "LShoulderRoll") - 76.0).abs() < 0.1, "{t:?}");
+        assert!((get(&t, "RShoulderRoll") + 76.0).abs() < 0.1, "{t:?}");
+        assert!((get(&t, "LElbowRoll") + 2.0).abs() < 0.1, "{t:?}");
+        for j in ["HeadYaw", "HeadPitch", "LHipPitch", "RHipPitch"] {
+            assert!(get(&t, j).abs() < 0.5, "{j}: {t:?}");
+        }
+        // The model stands with its feet apart: NAO's legs spread as much, mirrored, feet flat
+        // (the ankle's roll undoes the hip's, less the knee's share).
+        let spread = get(&t, "LHipRoll");
+        assert!(spread > 1.0 && spread < 10.0, "{t:?}");
+        assert!((get(&t, "RHipRoll") + spread).abs() < 1e-6, "{t:?}");
+        assert!((get(&t, "LAnkleRoll") + spread).abs() < 2.0, "{t:?}");
+        // Arms down at the sides: shoulder pitch a quarter turn, no roll.
+        let down = nao_at(&[("l_shoulder_pitch", 1.5), ("r_shoulder_pitch", 1.5)]);
+        for (j, want) in [
+            ("LShoulderPitch", 90.0),
+            ("RShoulderPitch", 90.0),
+            ("LShoulderRoll", 4.0),
+            ("RShoulderRoll", -4.0),
+        ] {
+            assert!((get(&down, j) - want).abs() < 1.5, "{j}: {down:?}");
+        }
+        // The left arm swung forwards (level): NAO's zero for that arm.
+        let fwd = nao_at(&[("l_shoulder_yaw", -std::f32::consts::FRAC_PI_2)]);
+        assert!(get(&fwd, "LShoulderPitch").abs() < 1.5, "{fwd:?}");
+        assert!(get(&fwd, "LShoulderRoll").abs() < 1.5, "{fwd:?}");
+        // ... with the elbow bent 60 degrees (forwards in the T-pose, so inwards, level, once
+        // the arm points forwards): NAO's elbow roll, its elbow yaw untouched.
+        let bent = nao_at(&[
+            ("l_shoulder_yaw", -std::f32::consts::FRAC_PI_2),
+            ("l_elbow_yaw", -60f32.to_radians()),
+        ]);
+        assert!((get(&bent, "LElbowRoll") + 60.0).abs() < 1.0, "{bent:?}");
+        assert!(get(&bent, "LElbowYaw").abs() < 1.5, "{bent:?}");
+        // Thigh raised forwards 45 degrees, knee bent 60: NAO's hip pitch -45, knee +60.
+        let leg = nao_at(&[
+            ("l_hip_pitch", std::f32::consts::FRAC_PI_4),
+            ("l_knee_pitch", -60f32.to_radians()),
+        ]);
+        assert!((get(&leg, "LHipPitch") + 45.0).abs() < 1.5, "{leg:?}");
+        let knee = get(&leg, "LKneePitch") - get(&t, "LKneePitch");
+        assert!((knee - 60.0).abs() < 1.0, "{leg:?}");
+        assert!(get(&leg, "RHipPitch").abs() < 1.0, "{leg:?}");
+        // Leg out to the side (abduction): + roll on the left.
+        let out = nao_at(&[("l_hip_yaw", -0.35)]);
+        assert!(
+            (get(&out, "LHipRoll") - spread - 20.0).abs() < 1.5,
+            "{out:?}"
+        );
+        // Head nodding forwards 15 degrees: + pitch.
+        let nod = nao_at(&[("neck_pitch", 0.2618)]);
+        assert!((get(&nod, "HeadPitch") - 15.0).abs() < 1.0, "{nod:?}");
+    }
+}
