@@ -327,34 +327,35 @@ fn the_angles_csv_names_its_columns_and_holds_the_runs_angles() {
     }
 }
 
-/// `--map builtin:nao`: NAO's own forward kinematics (written here from its URDF's axes, not
-/// from the map) with the exported angles points NAO's upper arms, forearms, thighs and shins
-/// where the tracked person's point, against the chest (arms) and the pelvis (legs), wherever
-/// no joint of the limb was clamped to NAO's limits.
-#[test]
-fn nao_angles_point_the_robots_limbs_where_the_person_points() {
+/// What [`nao_check`] found.
+struct NaoCheck {
+    checked: usize,
+    skipped: usize,
+    /// Degrees beyond what NAO can reach, worst over the limbs checked.
+    worst: f64,
+    worst_off_plane: f64,
+    held_limbs: usize,
+}
+
+/// Exports `run` (tracked or posed on M1) with the NAO map into `out` and points NAO's limbs by
+/// its own forward kinematics (written here from its URDF's axes, not from the map): upper arms
+/// and forearms against the chest, thighs and shins against the pelvis, against the person's.
+fn nao_check(run: &Path, out: &Path) -> NaoCheck {
     use avatar::body::human::{Pose, PoseMap};
     use nalgebra::{Matrix3, Rotation3, Vector3};
-    let tmp = tempfile::tempdir().unwrap();
-    let (seq, run, out) = (
-        tmp.path().join("seq"),
-        tmp.path().join("run"),
-        tmp.path().join("nao.csv"),
-    );
     let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
-    tracked_run(&seq, &run, "M1", "jumping-jack", 16);
     let said = common::ok(&[
         "export",
-        &s(&run),
+        &s(run),
         "--model",
         "builtin:M1",
         "-o",
-        &s(&out),
+        &s(out),
         "--map",
         "builtin:nao",
     ]);
     assert!(said.contains("NAO H25 V5: 24 joints in rad"), "{said}");
-    let text = std::fs::read_to_string(&out).unwrap();
+    let text = std::fs::read_to_string(out).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(';').collect();
     assert_eq!(
@@ -364,7 +365,6 @@ fn nao_angles_point_the_robots_limbs_where_the_person_points() {
     let rows: Vec<Vec<f64>> = lines
         .map(|l| l.split(';').map(|v| v.parse().unwrap()).collect())
         .collect();
-    assert_eq!(rows.len(), 16);
     let col = |name: &str| {
         header
             .iter()
@@ -378,6 +378,7 @@ fn nao_angles_point_the_robots_limbs_where_the_person_points() {
     let rest = skeleton.rest_globals();
     let idx = |n: &str| skeleton.find(n).unwrap();
     let poses = avatar::io::tracker_csv::read_poses(&run.join("poses.csv")).unwrap();
+    assert_eq!(rows.len(), poses.len(), "one row a frame");
     // NAO's frame (x forwards, y left, z up) from the avatar frame's (+X left, +Y up, +Z
     // forwards).
     let c = Matrix3::new(0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0);
@@ -405,7 +406,7 @@ fn nao_angles_point_the_robots_limbs_where_the_person_points() {
         (v - lo).abs() < 1e-6 || (v - hi).abs() < 1e-6
     };
     let (mut checked, mut skipped, mut worst) = (0usize, 0usize, 0.0f64);
-    let mut worst_off_plane = 0.0f64;
+    let (mut worst_off_plane, mut held_limbs) = (0.0f64, 0usize);
     let mut globals = Vec::new();
     for (row, pose) in rows.iter().zip(&poses) {
         let pose = Pose::from_vector(&pose.values).unwrap();
@@ -440,29 +441,45 @@ fn nao_angles_point_the_robots_limbs_where_the_person_points() {
                 .asin()
                 .to_degrees();
             worst_off_plane = worst_off_plane.max(off_plane);
+            // Near a direction where an outer joint is ill defined (an elbow within 15 degrees
+            // of straight, an arm within 15 of straight out to the side) the map holds that
+            // joint rather than spin it on noise: the limb may be off by twice that angle.
+            let person_upper = person("chest", &format!("{t}_shoulder"), &format!("{t}_elbow"));
+            let person_fore = person("chest", &format!("{t}_elbow"), &format!("{t}_wrist"));
+            let held = |deg: f64| if deg < 15.0 { 2.0 * deg } else { 0.0 };
+            // ... and a thigh within 15 of level forwards or backwards, its roll ill defined.
+            let person_thigh = person("pelvis", &format!("{t}_hip"), &format!("{t}_knee"));
+            let forwards = person_thigh.x.abs().clamp(-1.0, 1.0).acos().to_degrees();
+            let sideways = person_upper.y.abs().clamp(-1.0, 1.0).acos().to_degrees();
+            let bend = person_upper
+                .dot(&person_fore)
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees();
+            held_limbs += usize::from(held(bend) > 0.0);
             let limbs = [
                 (
                     upper,
-                    person("chest", &format!("{t}_shoulder"), &format!("{t}_elbow")),
-                    0.0,
+                    person_upper,
+                    held(sideways),
                     vec!["ShoulderPitch", "ShoulderRoll"],
                 ),
                 (
                     fore,
-                    person("chest", &format!("{t}_elbow"), &format!("{t}_wrist")),
-                    0.0,
+                    person_fore,
+                    held(sideways).max(held(bend)),
                     vec!["ShoulderPitch", "ShoulderRoll", "ElbowYaw", "ElbowRoll"],
                 ),
                 (
                     thigh,
-                    person("pelvis", &format!("{t}_hip"), &format!("{t}_knee")),
-                    0.0,
+                    person_thigh,
+                    held(forwards),
                     vec!["HipRoll", "HipPitch"],
                 ),
                 (
                     shin,
                     person_shin,
-                    off_plane,
+                    off_plane + held(forwards),
                     vec!["HipRoll", "HipPitch", "KneePitch"],
                 ),
             ];
@@ -477,15 +494,79 @@ fn nao_angles_point_the_robots_limbs_where_the_person_points() {
             }
         }
     }
+    NaoCheck {
+        checked,
+        skipped,
+        worst,
+        worst_off_plane,
+        held_limbs,
+    }
+}
+
+/// `--map builtin:nao`: NAO's limbs point where the person's do, wherever no joint of the limb
+/// was clamped to NAO's limits, on a tracked run and on posed frames with bent arms; a map only
+/// writes `.csv`, and a broken map names its file.
+#[test]
+fn nao_angles_point_the_robots_limbs_where_the_person_points() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (seq, run, out) = (
+        tmp.path().join("seq"),
+        tmp.path().join("run"),
+        tmp.path().join("nao.csv"),
+    );
+    let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    tracked_run(&seq, &run, "M1", "jumping-jack", 16);
+    let c = nao_check(&run, &out);
     println!(
-        "NAO limbs against the person's: {checked} checked, worst {worst:.4} degrees beyond \
-         NAO's reach (shins off NAO's knee plane by up to {worst_off_plane:.2}); {skipped} clamped"
+        "tracked: NAO limbs against the person's: {} checked, worst {:.4} degrees beyond NAO's \
+         reach (shins off NAO's knee plane by up to {:.2}, {} forearms held near straight); {} \
+         clamped",
+        c.checked, c.worst, c.worst_off_plane, c.held_limbs, c.skipped
     );
-    assert!(worst < 0.05, "worst {worst} degrees");
+    assert!(c.worst < 0.05, "worst {} degrees", c.worst);
     assert!(
-        checked >= 16 * 8 / 2,
-        "only {checked} limb directions free of NAO's limits"
+        c.checked >= 16 * 8 / 2,
+        "only {} limb directions free of NAO's limits",
+        c.checked
     );
+
+    // Posed frames with the elbows bent 20 to 85 degrees, everything else anywhere in the
+    // tracker's ranges: NAO's whole arm exact where its limits allow.
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(31);
+    let posed = tmp.path().join("posed");
+    std::fs::create_dir(&posed).unwrap();
+    let names = avatar::body::pose::ANGLE_NAMES;
+    let rows: Vec<avatar::io::tracker_csv::PoseRow> = (0..60u64)
+        .map(|frame| {
+            let mut values = [0.0f32; avatar::body::pose::POSE_LEN];
+            values[2] = 2500.0;
+            values[6] = 1.0;
+            for (k, &(lo, hi)) in avatar::body::pose::ANGLE_LIMITS.iter().enumerate() {
+                values[7 + k] = rng.random_range(lo..=hi);
+            }
+            let bend = |rng: &mut rand_chacha::ChaCha8Rng| rng.random_range(0.35f32..1.48);
+            let l = names.iter().position(|n| *n == "l_elbow_yaw").unwrap();
+            let r = names.iter().position(|n| *n == "r_elbow_yaw").unwrap();
+            values[7 + l] = -bend(&mut rng);
+            values[7 + r] = bend(&mut rng);
+            avatar::io::tracker_csv::PoseRow { frame, values }
+        })
+        .collect();
+    avatar::io::tracker_csv::write_poses(&posed.join("poses.csv"), &rows).unwrap();
+    let c = nao_check(&posed, &tmp.path().join("posed.csv"));
+    println!(
+        "posed: {} checked, worst {:.4} degrees beyond NAO's reach, {} held; {} clamped",
+        c.checked, c.worst, c.held_limbs, c.skipped
+    );
+    assert!(c.worst < 0.05, "worst {} degrees", c.worst);
+    assert_eq!(c.held_limbs, 0);
+    assert!(
+        c.checked >= 60,
+        "only {} limb directions free of NAO's limits",
+        c.checked
+    );
+
     // --map only writes .csv; a broken map names its file.
     common::fails(
         &[

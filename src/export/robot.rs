@@ -1,12 +1,14 @@
 //! A tracked run as a robot's joint angles, through a joint map (`io/joint_map.rs`). The method's
-//! own reason for Euler angles was teleoperation (a NAO mirroring the person): the angles are
-//! taken from the pose's bone rotations, not fitted to joint positions. Each group's bone is
-//! measured against its parent bone, turned into the robot's axes and zero pose, and split into
-//! the robot's joints as an Euler product (the group's axes outermost first, the axes the robot
-//! lacks innermost, where they are dropped: the twist a robot cannot make). Of the two Euler
-//! solutions the one inside the limits and nearest the previous frame wins, so a joint does not
-//! flip by half a turn between frames; a joint the solution still puts outside its limits is
-//! clamped there (and counted).
+//! own use of its Euler angles was teleoperation (a NAO mirroring the person), but a robot's
+//! joints are not the person's: NAO's zero points its arms forwards, its shoulder is two motors,
+//! its thigh cannot twist. So the map is solved link by link, in its group order, each link
+//! against its parent link as the robot holds it: a pointing group turns its one or two joints
+//! so the link lies along the person's bone (exact where the limits allow, whatever the model's
+//! rest pose), a turning group splits the bone's own rotation into an Euler product of its axes
+//! (the axes the robot lacks innermost, where they are dropped). Of the solutions (two in
+//! general) the one whose link, clamped to the joints' limits, misses its aim least wins, with a
+//! little weight on moving less since the previous frame; a turn ill defined near a singular
+//! direction (an elbow nearly straight) moves only in part, so a motor does not spin on noise.
 
 use anyhow::{Context, Result, bail};
 use nalgebra::{Matrix3, Matrix4, Rotation3, Unit, Vector3};
@@ -96,15 +98,28 @@ pub fn euler_solutions(r: &Matrix3<f64>, order: [usize; 3], hint: f64) -> Vec<[f
         .collect()
 }
 
+/// How well a turn about an axis is defined, as the product of the sines of the angles `from`
+/// and `to` make with the axis, below which the turn is taken only in part: sin^2 of 15 degrees.
+/// A nearly straight elbow leaves its yaw to the noise of a few millimetres (the V2 validation
+/// run's elbow yaw jumped 160 degrees between frames without it); held, the forearm is off by
+/// at most twice its bend, and a robot's motor is spared the spin.
+pub const SOFT_HOLD: f64 = 0.066_987;
+
 /// The turn about `axis` that brings `from` nearest `to` (exactly onto it when both make the
-/// same angle with the axis); `hint` when `to` or `from` lies along the axis.
+/// same angle with the axis), moved from `hint` only in part where it is ill defined
+/// ([`SOFT_HOLD`]).
 fn turn_towards(axis: usize, from: &Vector3<f64>, to: &Vector3<f64>, hint: f64) -> f64 {
     let a = unit(axis);
     let (y, x) = (
         a.dot(&from.cross(to)),
         from.dot(to) - a.dot(from) * a.dot(to),
     );
-    if y.hypot(x) < 1e-9 { hint } else { y.atan2(x) }
+    let defined = y.hypot(x);
+    if defined < 1e-12 {
+        return hint;
+    }
+    let w = (defined / SOFT_HOLD).min(1.0);
+    wrap(hint + w * wrap(y.atan2(x) - hint))
 }
 
 /// The angles `(t1, t2)` with `R_a1(t1) R_a2(t2) u` along `t` (unit vectors; `order = [a1,
@@ -141,13 +156,11 @@ pub fn pointing_solutions(
         .collect()
 }
 
-/// How far outside `limits` an angle is (radians; 0 inside).
-fn violation(a: f64, limits: Option<(f64, f64)>) -> f64 {
-    match limits {
-        Some((lo, hi)) => (lo - a).max(a - hi).max(0.0),
-        None => 0.0,
-    }
-}
+/// Radians of a link's miss that one radian of joint motion from the previous frame weighs
+/// as: half a turn weighs as a 9-degree miss. Enough to keep two solutions that miss alike
+/// from trading places frame to frame; small enough that a clearly better one wins at once
+/// (0.25 kept V2's elbows straight all run after a first frame chose so).
+const MOTION_WEIGHT: f64 = 0.05;
 
 /// The robot's angles for every pose of `poses` (frame order) on `skeleton`. Links are solved
 /// in the map's group order, each against its parent link as the robot holds it (clamped), so
@@ -255,49 +268,71 @@ pub fn map_poses(map: &JointMap, skeleton: &Skeleton, poses: &[Pose]) -> Result<
                 None => person_link(g.parent, &zeros[gi].0),
             };
             let prev = previous[gi];
-            let cost = |sol: &[f64]| -> f64 {
-                g.joints
-                    .iter()
-                    .enumerate()
-                    .map(|(n, &(_, sign, limits))| {
-                        100.0 * violation(sign * sol[n], limits) + wrap(sol[n] - prev[n]).abs()
-                    })
-                    .sum()
+            // What the group aims at, in the camera frame: the bone's direction (pointing) or
+            // the person's link (turning).
+            enum Aim {
+                Along(Vector3<f64>, Vector3<f64>),
+                Turned(Matrix3<f64>),
+            }
+            let (aim, solutions): (Aim, Vec<[f64; 3]>) = match g.points {
+                Some((u, child)) => {
+                    let world = (at(child) - at(g.bone))
+                        .try_normalize(1e-9)
+                        .unwrap_or(parent_link * u);
+                    let t = parent_link.transpose() * world;
+                    let sols = if g.joints.len() == 1 {
+                        vec![[turn_towards(g.order[0], &u, &t, prev[0]), 0.0, 0.0]]
+                    } else {
+                        pointing_solutions([g.order[0], g.order[1]], &u, &t, [prev[0], prev[1]])
+                            .into_iter()
+                            .map(|[a, b]| [a, b, 0.0])
+                            .collect()
+                    };
+                    (Aim::Along(u, world), sols)
+                }
+                None => {
+                    let target = person_link(g.bone, &zeros[gi].1);
+                    let r = parent_link.transpose() * target;
+                    (Aim::Turned(target), euler_solutions(&r, g.order, prev[0]))
+                }
             };
-            let solutions: Vec<[f64; 3]> = match (g.points, g.joints.len()) {
-                (Some((u, child)), 1) => {
-                    let t = parent_link.transpose() * (at(child) - at(g.bone));
-                    let t = t.try_normalize(1e-9).unwrap_or(u);
-                    vec![[turn_towards(g.order[0], &u, &t, prev[0]), 0.0, 0.0]]
+            // Each solution as the robot would hold it (clamped), scored by how far the link
+            // then is from its aim plus a little for how far the joints move from the previous
+            // frame ([`MOTION_WEIGHT`]), so the solutions do not trade places on noise where the
+            // limits leave both short of the aim.
+            let held = |sol: &[f64; 3]| -> ([f64; 3], Matrix3<f64>, f64, [bool; 3]) {
+                let mut out = [0.0; 3];
+                let mut cut = [false; 3];
+                let mut link = parent_link;
+                for (n, &(_, sign, limits)) in g.joints.iter().enumerate() {
+                    let raw = sign * sol[n];
+                    let v = match limits {
+                        Some((lo, hi)) => raw.clamp(lo, hi),
+                        None => raw,
+                    };
+                    cut[n] = v != raw;
+                    out[n] = sign * v;
+                    link *= axis_rotation(g.order[n], sign * v);
                 }
-                (Some((u, child)), _) => {
-                    let t = parent_link.transpose() * (at(child) - at(g.bone));
-                    let t = t.try_normalize(1e-9).unwrap_or(u);
-                    pointing_solutions([g.order[0], g.order[1]], &u, &t, [prev[0], prev[1]])
-                        .into_iter()
-                        .map(|[a, b]| [a, b, 0.0])
-                        .collect()
-                }
-                (None, _) => {
-                    let r = parent_link.transpose() * person_link(g.bone, &zeros[gi].1);
-                    euler_solutions(&r, g.order, prev[0])
-                }
+                let miss = match &aim {
+                    Aim::Along(u, world) => (link * u).dot(world).clamp(-1.0, 1.0).acos(),
+                    Aim::Turned(target) => (((link.transpose() * target).trace() - 1.0) / 2.0)
+                        .clamp(-1.0, 1.0)
+                        .acos(),
+                };
+                let motion: f64 = (0..g.joints.len())
+                    .map(|n| wrap(out[n] - prev[n]).abs())
+                    .sum();
+                (out, link, miss + MOTION_WEIGHT * motion, cut)
             };
-            let best = solutions
-                .into_iter()
-                .min_by(|a, b| cost(a).total_cmp(&cost(b)))
+            let (best, link, _, cut) = solutions
+                .iter()
+                .map(held)
+                .min_by(|a, b| a.2.total_cmp(&b.2))
                 .expect("at least one solution");
-            let mut link = parent_link;
-            for (n, &(col, sign, limits)) in g.joints.iter().enumerate() {
-                let mut v = sign * best[n];
-                if let Some((lo, hi)) = limits
-                    && (v < lo || v > hi)
-                {
-                    v = v.clamp(lo, hi);
-                    clamped[col] += 1;
-                }
-                row[col] = v;
-                link *= axis_rotation(g.order[n], sign * v);
+            for (n, &(col, sign, _)) in g.joints.iter().enumerate() {
+                row[col] = sign * best[n];
+                clamped[col] += usize::from(cut[n]);
             }
             links[gi] = link;
             previous[gi] = best;
@@ -420,6 +455,52 @@ mod tests {
             * axis_rotation(2, sols[0][1])
             * axis_rotation(0, sols[0][2]);
         assert!((back - r).norm() < 1e-9);
+    }
+
+    /// A nearly straight elbow (3 degrees) whose bend swings 57 degrees about the upper arm each
+    /// frame (the arm's twist, tracker noise): NAO's elbow yaw creeps instead of following.
+    #[test]
+    fn a_nearly_straight_elbow_does_not_spin_the_elbow_yaw() {
+        let model = crate::body::builtin::by_name("M1").unwrap();
+        let skeleton = &model.rig.as_ref().unwrap().skeleton;
+        let map = JointMap::load("builtin:nao").unwrap();
+        let twist = ANGLE_NAMES
+            .iter()
+            .position(|n| *n == "l_shoulder_roll")
+            .unwrap();
+        let elbow = ANGLE_NAMES
+            .iter()
+            .position(|n| *n == "l_elbow_yaw")
+            .unwrap();
+        let down = ANGLE_NAMES
+            .iter()
+            .position(|n| *n == "l_shoulder_pitch")
+            .unwrap();
+        let poses: Vec<Pose> = (0..30)
+            .map(|k| {
+                let mut p = Pose::rest(Vector3::new(0.0, 0.0, 2500.0), UnitQuaternion::identity());
+                p.angles[down] = 1.2;
+                p.angles[elbow] = -3f32.to_radians();
+                p.angles[twist] = if k % 2 == 0 { 0.5 } else { -0.5 };
+                p
+            })
+            .collect();
+        let out = map_poses(&map, skeleton, &poses).unwrap();
+        let yaw = out.columns.iter().position(|c| c == "LElbowYaw").unwrap();
+        let worst = out
+            .frames
+            .windows(2)
+            .map(|w| (w[1][yaw] - w[0][yaw]).abs().to_degrees())
+            .fold(0.0, f64::max);
+        assert!(worst < 5.0, "LElbowYaw moved {worst} degrees in a frame");
+        // A bent elbow's yaw follows at once.
+        let mut bent = poses.clone();
+        for p in &mut bent {
+            p.angles[elbow] = -60f32.to_radians();
+        }
+        let out = map_poses(&map, skeleton, &bent).unwrap();
+        let swing = (out.frames[1][yaw] - out.frames[0][yaw]).abs().to_degrees();
+        assert!(swing > 45.0, "LElbowYaw moved only {swing} degrees");
     }
 
     fn nao_at(angles: &[(&str, f32)]) -> Vec<(String, f64)> {
