@@ -3,6 +3,7 @@
 pub mod builtin;
 pub mod human;
 pub mod makehuman;
+pub mod mocap;
 pub mod model;
 pub mod motion;
 pub mod pose;

@@ -8,7 +8,7 @@
 use super::Skeleton;
 use super::human::{self, DOFS, JOINT_NAMES, JOINT_PARENTS, Pose, PoseMap};
 use super::pose::{ANGLE_COUNT, ANGLE_LIMITS, ANGLE_NAMES};
-use crate::io::bvh::{BvhJoint, Channel, Motion};
+use crate::body::mocap::{BvhJoint, Channel, Motion};
 use anyhow::{Result, bail};
 use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3};
 

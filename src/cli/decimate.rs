@@ -1,16 +1,12 @@
 //! `avatar decimate IN -o OUT [--faces N | --ratio R] [--max-error MM]`: quadric edge collapse
 //! of any model the tool reads, rig and attributes carried.
 
-use crate::decimate::{self, Options, Report, Target};
+use crate::decimate::{self, DEFAULT_FACES, Options, Report, Target};
 use crate::io::model;
 use crate::mesh::Mesh;
 use anyhow::{Context, Result, bail};
 use std::path::PathBuf;
 use std::time::Instant;
-
-/// Triangles kept unless asked otherwise: the method's best speed/accuracy trade (about 1.2k,
-/// its Figure 5.2, for a model rendered thousands of times a frame).
-pub const DEFAULT_FACES: usize = 1200;
 
 #[derive(Debug, clap::Args)]
 #[command(after_help = "\

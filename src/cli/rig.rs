@@ -1,6 +1,6 @@
 //! `avatar rig person.ply -o person.glb`.
 
-use crate::rig::{RigOptions, Template};
+use crate::rig::{RigOptions, Template, joints_path};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 
@@ -25,10 +25,6 @@ pub struct Args {
     pub keep_fit: Option<PathBuf>,
 }
 
-/// `person.glb` -> `person.joints.csv`.
-pub fn joints_path(output: &std::path::Path) -> PathBuf {
-    output.with_extension("joints.csv")
-}
 
 pub fn run(args: &Args) -> Result<()> {
     crate::io::model::ModelFormat::from_path(&args.output)?;

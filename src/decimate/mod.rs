@@ -33,6 +33,10 @@ const OWN_POSE_SHARE: f64 = 0.25;
 /// Largest input `simplify` takes (the working mesh indexes its face lists in 32 bits).
 pub const MAX_TRIANGLES: usize = 1 << 28;
 
+/// Triangles kept unless asked otherwise: the method's best speed/accuracy trade (about 1.2k,
+/// its Figure 5.2, for a model rendered thousands of times a frame).
+pub const DEFAULT_FACES: usize = 1200;
+
 /// How far to simplify.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Target {

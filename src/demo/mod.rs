@@ -56,7 +56,7 @@ impl Default for DemoOptions {
             template: None,
             scan_frames: 30,
             frames: 150,
-            faces: crate::cli::decimate::DEFAULT_FACES,
+            faces: crate::decimate::DEFAULT_FACES,
             particles: 64,
             generations: 64,
             strip: 6,
@@ -449,7 +449,7 @@ impl Demo<'_> {
         let rigged = crate::rig::rig(&scanned.mesh, &template, &crate::rig::RigOptions::default())?;
         crate::io::model::save(&self.layout.rigged(), &rigged.model)?;
         crate::io::ground_truth::write_named_joints(
-            &crate::cli::rig::joints_path(&self.layout.rigged()),
+            &crate::rig::joints_path(&self.layout.rigged()),
             &rigged.eval_joints(),
         )?;
         for w in &rigged.report.warnings {

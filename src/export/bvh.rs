@@ -11,7 +11,7 @@ use std::path::Path;
 use crate::body::Skeleton;
 use crate::body::human::Pose;
 use crate::body::motion::{PoseSequence, to_bvh};
-use crate::io::bvh::Motion;
+use crate::body::mocap::Motion;
 use crate::io::tracker_csv::{self, PoseRow};
 
 /// The tracker's joint names and their CMU/MotionBuilder names.

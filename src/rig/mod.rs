@@ -34,6 +34,12 @@ use std::sync::Arc;
 use std::time::Instant;
 use transfer::{JOINTS, TriangleIndex, Weights};
 
+/// Where `rig` writes the rest-pose evaluation joints beside its model: `person.glb` ->
+/// `person.joints.csv` (the demo and the benchmarks read them there).
+pub fn joints_path(output: &std::path::Path) -> std::path::PathBuf {
+    output.with_extension("joints.csv")
+}
+
 /// What the scan is fitted with.
 #[derive(Debug, Clone)]
 pub enum Template {
