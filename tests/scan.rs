@@ -60,11 +60,21 @@ fn object_distance(p: &Point3<f32>) -> f32 {
 
 /// Depth of the object turned by `turn_deg` on a floor with a wall, seen from `camera`.
 fn view_depth(camera: &CameraPlacement, turn_deg: f32, calib: &Calibration) -> DepthFrame {
+    view_depth_at(camera, turn_deg, Vector3::zeros(), calib)
+}
+
+/// Depth of the object turned by `turn_deg` and then moved by `step` (world, mm).
+fn view_depth_at(
+    camera: &CameraPlacement,
+    turn_deg: f32,
+    step: Vector3<f32>,
+    calib: &Calibration,
+) -> DepthFrame {
     let mut scene = Mesh::default();
     let rot = Rotation3::from_axis_angle(&Vector3::y_axis(), turn_deg.to_radians());
     let mut obj = object();
     for p in &mut obj.positions {
-        *p = rot * *p;
+        *p = rot * *p + step;
     }
     append(&mut scene, &obj);
     // Floor and back wall, as two big quads each split into a grid.
@@ -363,6 +373,120 @@ fn four_views_of_a_box_and_sphere_register_and_close_into_one_surface() {
     );
 }
 
+/// Writes a noisy 4-view scan of the object standing as `stances` say (turn degrees, world x
+/// and z step mm); a view whose stance is `None` shows the empty room.
+fn write_stances(dir: &std::path::Path, stances: &[Option<(f32, f32, f32)>]) {
+    let calib = Calibration::default();
+    let mut w = avatar::io::sequence::ScanWriter::create(dir, &calib).unwrap();
+    for (view, stance) in stances.iter().enumerate() {
+        let clean = match stance {
+            Some((turn, x, z)) => {
+                view_depth_at(&camera(), *turn, Vector3::new(*x, 0.0, *z), &calib)
+            }
+            // The object far off to the side, out of the image.
+            None => view_depth_at(&camera(), 0.0, Vector3::new(6000.0, 0.0, 0.0), &calib),
+        };
+        for f in 0..6 {
+            let mut d = clean.clone();
+            SensorNoise::default().apply(
+                &mut d,
+                &calib.intrinsics,
+                &mut rand_chacha::ChaCha8Rng::seed_from_u64((view * 100 + f) as u64),
+            );
+            w.write_frame(view, f, None, &d).unwrap();
+        }
+    }
+    w.finish(None, None).unwrap();
+}
+
+/// A subject that turns 80, 105 and 95 degrees instead of 90 and steps up to 20 cm off the
+/// spot: every view found and fused (before, such a view was left out: a first guess from the
+/// nominal turn is outside ICP's reach), the turns to half a degree, the surface on the object.
+/// (A box turned by 115 degrees shows its neighbour view hardly a face in common, and looks
+/// alike turned back by 65: the people of `synth scan` cover the wider turns.)
+#[test]
+fn turns_off_the_mark_and_steps_register() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan_dir = dir.path().join("scan");
+    let stances = [
+        (0.0, 0.0, 0.0),
+        (80.0, 200.0, -40.0),
+        (185.0, -120.0, 110.0),
+        (280.0, 60.0, -150.0),
+    ];
+    write_stances(&scan_dir, &stances.map(Some));
+    let folder = avatar::io::sequence::ScanFolder::open(&scan_dir).unwrap();
+    let (mesh, report) =
+        scan::reconstruct(&folder, &scan::ScanOptions::default(), &|_| {}).unwrap();
+    for (v, want) in report.views.iter().zip(stances) {
+        assert!(v.fused, "view {} not fused: {v:?}", v.view);
+        assert!(
+            (v.turn_deg - want.0).abs() < 0.5,
+            "view {} turn {} deg, true {}",
+            v.view,
+            v.turn_deg,
+            want.0
+        );
+    }
+    let a2c = nalgebra::Matrix4::from_row_slice(&report.avatar_to_view0_camera);
+    let w_from_c = camera().camera_from_world().try_inverse().unwrap();
+    let mut d: Vec<f32> = mesh
+        .positions
+        .iter()
+        .map(|p| object_distance(&(w_from_c * a2c).transform_point(p)).abs())
+        .collect();
+    d.sort_by(|a, b| a.total_cmp(b));
+    let mean = d.iter().sum::<f32>() / d.len() as f32;
+    let p95 = d[d.len() * 95 / 100];
+    // Measured 2.09 / 7.76 mm; 2.00 / 6.21 standing still at quarter turns (the steps take the
+    // box farther from the camera and to the image's sides, where the sensor is noisier).
+    assert!(
+        mean < 3.0 && p95 < 9.0,
+        "distance to the true object: mean {mean:.2} mm, p95 {p95:.2} mm"
+    );
+    assert!(
+        report.pairs.iter().all(|p| !p.dropped),
+        "{:?}",
+        report.pairs
+    );
+}
+
+/// A view where the subject is not in the image fails the scan, naming the view; with
+/// `allow_missing_views` the others close the surface and a warning says which view is missing.
+#[test]
+fn a_view_that_does_not_register_fails_the_scan_unless_allowed() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan_dir = dir.path().join("scan");
+    write_stances(
+        &scan_dir,
+        &[
+            Some((0.0, 0.0, 0.0)),
+            Some((90.0, 0.0, 0.0)),
+            None,
+            Some((270.0, 0.0, 0.0)),
+        ],
+    );
+    let folder = avatar::io::sequence::ScanFolder::open(&scan_dir).unwrap();
+    let e = scan::reconstruct(&folder, &scan::ScanOptions::default(), &|_| {}).unwrap_err();
+    let e = format!("{e:#}");
+    assert!(
+        e.contains("view2") && e.contains("--allow-missing-views"),
+        "{e}"
+    );
+    let options = scan::ScanOptions {
+        allow_missing_views: true,
+        ..Default::default()
+    };
+    let (mesh, report) = scan::reconstruct(&folder, &options, &|_| {}).unwrap();
+    assert!(!report.views[2].fused && report.views.iter().filter(|v| v.fused).count() == 3);
+    assert!(
+        report.warnings.iter().any(|w| w.contains("view2")),
+        "{:?}",
+        report.warnings
+    );
+    assert!(mesh.topology().is_watertight_manifold());
+}
+
 #[test]
 fn one_view_still_gives_a_closed_surface() {
     let calib = Calibration::default();
@@ -461,6 +585,23 @@ fn scan_runs_end_to_end_on_a_synthetic_person() {
     );
 }
 
+/// A person who turns 90 degrees give or take 10 (one sigma) and steps 6 cm off the spot
+/// (one sigma per axis) between views, as people do: every view registered, the turns within
+/// half a degree of the true ones, the surface within the still scan's bounds (before, the
+/// views after the first were left out and the surface was closed from one view).
+#[test]
+fn a_person_who_turns_off_the_mark_and_steps_is_scanned() {
+    for seed in ["1", "2"] {
+        let (mean, p95, _) =
+            scan_synthetic_f1(&["--turn-error", "10", "--step", "60", "--seed", seed]);
+        println!("seed {seed}: Chamfer mean {mean:.2} mm, p95 {p95:.2} mm");
+        assert!(
+            mean < 2.5 && p95 < 9.0,
+            "seed {seed}: Chamfer mean {mean:.2} mm, p95 {p95:.2} mm"
+        );
+    }
+}
+
 /// A table, a chair and a shelf beside the person, at the person's depth: the scan keeps the
 /// person alone (before, the furniture was fused in: 4 million vertices, the last view lost).
 #[test]
@@ -535,12 +676,15 @@ fn scan_synthetic_f1(extra: &[&str]) -> (f32, f32, f32) {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("f1.scan.json")).unwrap())
             .unwrap();
-    for (v, want) in json["views"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .zip([0.0, 90.0, 180.0, 270.0])
-    {
+    // The true turns, as synth scan wrote them.
+    let truth = std::fs::read_to_string(scan_dir.join("groundTruthViews.csv")).unwrap();
+    let true_turns: Vec<f64> = truth
+        .lines()
+        .skip(1)
+        .map(|l| l.split(';').nth(1).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(true_turns.len(), 4);
+    for (v, want) in json["views"].as_array().unwrap().iter().zip(true_turns) {
         let turn = v["turn_deg"].as_f64().unwrap();
         assert!((turn - want).abs() < 0.5, "turn {turn} vs {want}");
     }

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Writes the surface (binary PLY, avatar frame, mm: +Y up, facing +Z, origin on the floor\nbelow the pelvis) and beside it <name>.scan.json: the avatar->view0-camera transform, each\nview's turn and ICP residual, the voxel size and the timings.\n\nExample:\n  avatar synth scan --person F2 -o scans/f2 && avatar scan scans/f2 -o f2.ply"
+    after_help = "Writes the surface (binary PLY, avatar frame, mm: +Y up, facing +Z, origin on the floor\nbelow the pelvis) and beside it <name>.scan.json: the avatar->view0-camera transform, each\nview's turn and step and ICP residual, the pairwise registrations, the voxel size and the\ntimings. A view that does not register fails the scan unless --allow-missing-views.\n\nExample:\n  avatar synth scan --person F2 -o scans/f2 && avatar scan scans/f2 -o f2.ply"
 )]
 pub struct Args {
     /// The scan folder (view0/ .. view3/, depth.calib, color.calib).
@@ -23,9 +23,14 @@ pub struct Args {
     /// TSDF truncation distance (mm).
     #[arg(long, default_value_t = 20.0)]
     pub truncation: f32,
-    /// Nominal turn between views (degrees); both directions are tried.
+    /// Nominal turn between views (degrees): turns up to 45 degrees either side of it, in either
+    /// direction, and steps up to 30 cm off the spot are found.
     #[arg(long, default_value_t = 90.0)]
     pub turn: f32,
+    /// Close the surface from the views that register when one does not (default: fail,
+    /// naming the view).
+    #[arg(long)]
+    pub allow_missing_views: bool,
     /// Simplify the surface to at most this many triangles (quadric edge collapse); 0, the
     /// default, keeps the full 5 mm extraction (about 700k triangles for an adult; `avatar
     /// decimate` makes the compact tracking model from it).
@@ -41,6 +46,7 @@ pub fn run(args: &Args) -> Result<()> {
         truncation_mm: args.truncation,
         turn_deg: args.turn,
         max_triangles: (args.faces > 0).then_some(args.faces),
+        allow_missing_views: args.allow_missing_views,
         ..ScanOptions::default()
     };
     if !(options.voxel_mm.is_finite() && (1.0..=50.0).contains(&options.voxel_mm)) {
@@ -69,14 +75,23 @@ pub fn run(args: &Args) -> Result<()> {
         eprintln!("warning: {w}");
     }
     for v in &report.views {
-        println!(
-            "view{}: {} frames, turn {:.2} deg, ICP RMS {:.2} mm, {}",
-            v.view,
-            v.frames,
-            v.turn_deg,
-            v.icp_rms_mm,
-            if v.fused { "fused" } else { "NOT fused" }
-        );
+        if v.fused {
+            println!(
+                "view{}: {} frames, turned {:.1} deg ({:+.1} from the view before), stood {:.0} mm \
+                 from view 0's spot, ICP RMS {:.2} mm, fused",
+                v.view,
+                v.frames,
+                v.turn_deg,
+                v.turn_from_previous_deg,
+                v.step_mm[0].hypot(v.step_mm[1]),
+                v.icp_rms_mm,
+            );
+        } else {
+            println!(
+                "view{}: {} frames, NOT fused: {}",
+                v.view, v.frames, v.problem
+            );
+        }
     }
     let t = topology_words(&model.mesh);
     println!(

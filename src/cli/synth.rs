@@ -72,6 +72,18 @@ pub struct ScanArgs {
     /// sensor, as `synth seq --unregistered`); color.calib then holds it.
     #[arg(long)]
     pub unregistered: bool,
+    /// Each turn misses --turn by a normal error of this sigma (degrees), as a person told to
+    /// turn 90 degrees turns 80 or 100.
+    #[arg(long, default_value_t = 0.0)]
+    pub turn_error: f32,
+    /// Each view after the first stands off the first view's spot by a normal step of this
+    /// sigma per horizontal axis (mm).
+    #[arg(long, default_value_t = 0.0)]
+    pub step: f32,
+    /// Each view after the first changes each shoulder's raise and swing and each elbow's bend
+    /// by up to this many degrees (a T-pose is not held identically four times).
+    #[arg(long, default_value_t = 0.0)]
+    pub arm_drift: f32,
 }
 
 #[derive(Debug, clap::Args)]
@@ -161,8 +173,20 @@ pub fn run(args: &Args) -> Result<()> {
                 color_camera: a
                     .unregistered
                     .then(crate::synth::scene::unregistered_color_camera),
+                turn_error_deg: a.turn_error,
+                step_mm: a.step,
+                arm_drift_deg: a.arm_drift,
                 ..ScanOptions::default()
             };
+            for (name, v) in [
+                ("--turn-error", a.turn_error),
+                ("--step", a.step),
+                ("--arm-drift", a.arm_drift),
+            ] {
+                if !(v.is_finite() && v >= 0.0) {
+                    anyhow::bail!("{name} {v} must be a non-negative number");
+                }
+            }
             let pb = bar(4 * a.frames, "rendering views");
             let report = scan::write_scan(
                 &model,

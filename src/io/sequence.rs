@@ -740,6 +740,8 @@ pub struct ScanWriter {
     color_calibration: Option<Calibration>,
     /// Frames written per view.
     views: BTreeMap<usize, usize>,
+    /// Other files of the folder (name, bytes), written at `finish`.
+    extra: Vec<(String, Vec<u8>)>,
 }
 
 impl ScanWriter {
@@ -759,12 +761,18 @@ impl ScanWriter {
             calibration: calibration.clone(),
             color_calibration: None,
             views: BTreeMap::new(),
+            extra: Vec::new(),
         })
     }
 
     /// The colour camera's own calibration (an unregistered sensor), written as `color.calib`.
     pub fn set_color_calibration(&mut self, color: Calibration) {
         self.color_calibration = Some(color);
+    }
+
+    /// Another file of the folder (e.g. a generator's truth), written at `finish`.
+    pub fn add_file(&mut self, name: &str, bytes: &[u8]) {
+        self.extra.push((name.to_string(), bytes.to_vec()));
     }
 
     /// Writes frame `index` of view `view` (`view{view}/depth/{index:06}.png`, colour alike).
@@ -816,6 +824,9 @@ impl ScanWriter {
         if let Some(joints) = joints {
             check_joint_names(joints)?;
             ground_truth::write_named_joints(&self.folder.path("groundTruthJoints.csv"), joints)?;
+        }
+        for (name, bytes) in &self.extra {
+            atomic::write_bytes(&self.folder.path(name), bytes)?;
         }
         self.folder.commit()
     }

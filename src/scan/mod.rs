@@ -1,21 +1,26 @@
 //! `avatar scan`: four T-pose views of a person into one watertight, coloured surface in the
 //! avatar frame. The steps are separate, testable functions, as Open3D separates integrate /
 //! register / extract: `fuse` (per-view robust averaging), `segment` (floor and subject),
-//! `tsdf` (integration and raycasting), `register` (projective point-to-plane ICP), `surface`
-//! (screened-Poisson-style closure and extraction), `color`.
+//! `global` (each view's stance against its neighbour's from nothing: turn and step searched),
+//! `register` (point-to-plane ICP: pairwise, and against the fused volume), `posegraph` (every
+//! view's stance from all pairs, the loop closed), `tsdf` (integration and raycasting),
+//! `surface` (screened-Poisson-style closure and extraction), `color`.
 
 pub mod color;
 pub mod fuse;
+pub mod global;
+pub mod posegraph;
 pub mod register;
 pub mod segment;
 pub mod surface;
 pub mod tsdf;
 
 use crate::geom::Intrinsics;
+use crate::io::depth::DepthFrame;
 use crate::io::sequence::ScanFolder;
 use crate::mesh::Mesh;
 use anyhow::{Context, Result, bail};
-use nalgebra::{Matrix3, Matrix4, Point3, Rotation3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix4, Point3, Rotation3, Unit, Vector3};
 use register::{IcpCriteria, register};
 use std::time::Instant;
 
@@ -24,12 +29,18 @@ use std::time::Instant;
 pub struct ScanOptions {
     pub voxel_mm: f32,
     pub truncation_mm: f32,
-    /// Nominal turn between views (degrees); both directions are tried.
+    /// Nominal turn between views (degrees); both directions and `global::TURN_SEARCH_DEG` either
+    /// side of it are searched.
     pub turn_deg: f32,
+    /// The refinement of each view against the views before it.
     pub icp: IcpCriteria,
+    /// The pairwise registration of neighbouring views.
+    pub pair_icp: IcpCriteria,
     pub surface: surface::SurfaceOptions,
     /// Simplify the extracted surface to at most this many triangles (quadric edge collapse).
     pub max_triangles: Option<usize>,
+    /// A view that does not register is left out with a warning instead of failing the scan.
+    pub allow_missing_views: bool,
 }
 
 impl Default for ScanOptions {
@@ -39,8 +50,15 @@ impl Default for ScanOptions {
             truncation_mm: 20.0,
             turn_deg: 90.0,
             icp: IcpCriteria::default(),
+            pair_icp: IcpCriteria {
+                pixel_step: vec![4, 2, 1],
+                max_distance_mm: vec![60.0, 25.0, 12.0],
+                iterations: vec![12, 8, 5],
+                ..IcpCriteria::default()
+            },
             surface: surface::SurfaceOptions::default(),
             max_triangles: None,
+            allow_missing_views: false,
         }
     }
 }
@@ -52,10 +70,19 @@ pub struct ViewReport {
     pub frames: usize,
     /// Estimated turn from view 0 about the vertical, degrees (positive: to the subject's left).
     pub turn_deg: f32,
+    /// Turn from the view before, degrees.
+    pub turn_from_previous_deg: f32,
+    /// How far the subject stood from where it stood in view 0: the model frame's origin (on the
+    /// floor below the body's middle) moved by this along the floor (model x and z, mm).
+    pub step_mm: [f32; 2],
+    /// The refinement against the views before it (the pose graph's stance stands where it
+    /// does not converge).
     pub icp_rms_mm: f32,
     pub inlier_fraction: f32,
     pub converged: bool,
     pub fused: bool,
+    /// Why the view was left out (empty when fused).
+    pub problem: String,
     /// Fraction of the subject's pixels whose readings spread more than the sensor explains.
     pub moving_fraction: f32,
 }
@@ -65,6 +92,8 @@ pub struct ScanReport {
     /// Row-major 4x4 (mm): avatar frame to the view-0 camera frame.
     pub avatar_to_view0_camera: [f32; 16],
     pub views: Vec<ViewReport>,
+    /// The pairwise registrations and how far each sits from the stances solved from all of them.
+    pub pairs: Vec<posegraph::EdgeResidual>,
     pub voxel_mm: f32,
     pub truncation_mm: f32,
     pub triangles: usize,
@@ -73,6 +102,42 @@ pub struct ScanReport {
     pub timings_s: std::collections::BTreeMap<String, f64>,
     pub warnings: Vec<String>,
 }
+
+/// One view's frames fused, and its colour carried onto the depth pixels.
+struct View {
+    fused: fuse::FusedView,
+    colour: Option<image::RgbImage>,
+}
+
+/// The subject in each view: the floor they share, per view the mask, the masked depth and
+/// its vertex and normal maps, and how much the subject moved while the view was filmed.
+struct Subjects {
+    floor: segment::Plane,
+    masks: Vec<Vec<bool>>,
+    surface_depth: Vec<DepthFrame>,
+    maps: Vec<fuse::VertexNormalMaps>,
+    moving: Vec<f32>,
+    /// Why a view has no subject (a view after the first may lack one: it is then left out).
+    problems: Vec<Option<String>>,
+}
+
+/// Margins of the volume around the registered subject (mm): a voxel band for the closure
+/// around the outermost reading, and a little below the floor for the soles.
+const VOLUME_MARGIN_MM: f32 = 80.0;
+const BELOW_FLOOR_MM: f32 = 30.0;
+/// With the back unseen (fewer than three views registered), the volume reaches this far
+/// behind the seen surface, or a quarter of the subject's height.
+const UNSEEN_DEPTH_MM: f32 = 450.0;
+/// The band within which a registered pair's points count as agreeing (mm): a few times the
+/// sensor's noise after fusion.
+const PAIR_AGREEMENT_BAND_MM: f32 = 15.0;
+/// The avatar frame's origin lies below the middle of the hips, found as the centre of the
+/// surface's slice at 48-56 % of its height.
+const HIP_SLICE: (f32, f32) = (0.48, 0.56);
+/// A refinement against the views before it moving a view by more than this undoes the pose graph
+/// rather than polishing it: kept as the graph had it (degrees, mm).
+const MAX_REFINE_DEG: f32 = 5.0;
+const MAX_REFINE_MM: f32 = 50.0;
 
 /// Runs the whole scanner on a scan folder. `progress` hears each stage's name as it starts.
 pub fn reconstruct(
@@ -88,17 +153,113 @@ pub fn reconstruct(
         bail!("{}: no views", scan.dir.display());
     }
 
-    // 1. Fuse each view's frames.
     progress("fusing frames");
     let t = Instant::now();
-    let mut fused = Vec::new();
-    let mut colours = Vec::new();
+    let views = fuse_views(scan, &mut warnings)?;
+    timings.insert("fuse".into(), t.elapsed().as_secs_f64());
+
+    progress("finding the floor and the subject");
+    let t = Instant::now();
+    let subjects = find_subjects(&views, &k, &mut warnings)?;
+    timings.insert("segment".into(), t.elapsed().as_secs_f64());
+
+    progress("registering the views");
+    let t = Instant::now();
+    let graph = register_pairs(&views, &subjects, &k, options, progress);
+    timings.insert("register".into(), t.elapsed().as_secs_f64());
+
+    let t = Instant::now();
+    let camera0_from_model = model_frame(&subjects, &graph.view_from_0, &k)?;
+    let (volume, mut reports, camera_from_model) = fuse_registered(
+        &views,
+        &subjects,
+        &graph,
+        &camera0_from_model,
+        &k,
+        options,
+        progress,
+    )?;
+    timings.insert("integrate".into(), t.elapsed().as_secs_f64());
+    check_views(&mut reports, options, &mut warnings)?;
+
+    progress("closing and extracting the surface");
+    let t = Instant::now();
+    let mut mesh = surface::extract_surface_from(volume, 0.0, &options.surface);
+    if mesh.triangles.is_empty() {
+        bail!("the fused volume holds no surface");
+    }
+    timings.insert("surface".into(), t.elapsed().as_secs_f64());
+    if let Some(n) = options.max_triangles.filter(|&n| n < mesh.triangle_count()) {
+        progress("simplifying");
+        let t = Instant::now();
+        let opts = crate::decimate::Options {
+            target: crate::decimate::Target::Triangles(n),
+            ..Default::default()
+        };
+        mesh = crate::decimate::simplify(&crate::body::Model::unrigged(mesh), &opts)?
+            .0
+            .mesh;
+        timings.insert("simplify".into(), t.elapsed().as_secs_f64());
+    }
+    let (shift, h) = centre_on_hips(&mut mesh)?;
+
+    progress("colouring");
+    let t = Instant::now();
+    let model_shift = Matrix4::new_translation(&shift);
+    let colour_views: Vec<color::ColourView> = camera_from_model
+        .iter()
+        .zip(&views)
+        .zip(&reports)
+        .filter(|(_, r)| r.fused)
+        .filter_map(|((c, v), _)| {
+            Some(color::ColourView {
+                camera_from_model: c * model_shift,
+                color: v.colour.as_ref()?,
+                depth: &v.fused.depth,
+            })
+        })
+        .collect();
+    let normals = mesh.normals.clone().unwrap_or_default();
+    mesh.colors = Some(color::colour_vertices(
+        &mesh.positions,
+        &normals,
+        &k,
+        &colour_views,
+    ));
+    timings.insert("colour".into(), t.elapsed().as_secs_f64());
+    timings.insert("total".into(), t_all.elapsed().as_secs_f64());
+
+    let a2c = camera0_from_model * model_shift;
+    let mut row_major = [0.0f32; 16];
+    for r in 0..4 {
+        for col in 0..4 {
+            row_major[r * 4 + col] = a2c[(r, col)];
+        }
+    }
+    let report = ScanReport {
+        avatar_to_view0_camera: row_major,
+        views: reports,
+        pairs: graph.residuals,
+        voxel_mm: options.voxel_mm,
+        truncation_mm: options.truncation_mm,
+        triangles: mesh.triangle_count(),
+        vertices: mesh.vertex_count(),
+        height_mm: h,
+        timings_s: timings,
+        warnings,
+    };
+    Ok((mesh, report))
+}
+
+/// Step 1 for every view: its frames' depth fused (decoded in parallel), its first colour frame
+/// carried onto the fused depth's pixels (the colouring step reads both on one grid).
+fn fuse_views(scan: &ScanFolder, warnings: &mut Vec<String>) -> Result<Vec<View>> {
+    use rayon::prelude::*;
+    let k = scan.calibration.intrinsics;
+    let unit = scan.calibration.depth_unit_mm;
+    let mut out = Vec::new();
     for (vi, view) in scan.views.iter().enumerate() {
-        // Depth of every frame (decoded in parallel); colour only from the first, which is all
-        // the colouring step uses.
-        use rayon::prelude::*;
-        let unit = scan.calibration.depth_unit_mm;
-        let read: Vec<Result<crate::io::depth::DepthFrame>> = (0..view.len())
+        let read: Vec<Result<DepthFrame>> = (0..view.len())
             .into_par_iter()
             .map(|fi| {
                 let path = view.depth_path(fi).context("missing depth path")?;
@@ -133,9 +294,8 @@ pub fn reconstruct(
             },
             None => None,
         };
-        let fv = fuse::fuse_frames(&frames).with_context(|| format!("{}", view.dir().display()))?;
-        // Colour through its own camera (or at another size) is carried onto the depth
-        // pixels once, through the fused depth: the colouring step reads both on one grid.
+        let fused =
+            fuse::fuse_frames(&frames).with_context(|| format!("{}", view.dir().display()))?;
         let colour = colour.map(|c| {
             let map = match &scan.color_calibration {
                 Some(cc) => crate::geom::registration::ColorToDepth::new(
@@ -146,35 +306,46 @@ pub fn reconstruct(
                 // Registered: the same pixels, only perhaps at another size.
                 None => crate::geom::registration::ColorToDepth::Scaled { sx: 1.0, sy: 1.0 },
             };
-            map.color_in_depth_grid(&fv.depth, &c)
+            map.color_in_depth_grid(&fused.depth, &c)
         });
-        fused.push(fv);
-        colours.push(colour);
+        out.push(View { fused, colour });
     }
-    timings.insert("fuse".into(), t.elapsed().as_secs_f64());
+    Ok(out)
+}
 
-    // 2. Floor and subject.
-    progress("finding the floor and the subject");
-    let t = Instant::now();
-    let pts0: Vec<Point3<f32>> = (0..fused[0].depth.mm.len())
-        .filter(|&i| fused[0].depth.mm[i] > 0.0)
+/// Step 2: the floor (from view 0: the camera stays put) and the subject in every view, and how
+/// much of it moved while a view was filmed.
+fn find_subjects(views: &[View], k: &Intrinsics, warnings: &mut Vec<String>) -> Result<Subjects> {
+    let d0 = &views[0].fused.depth;
+    let pts0: Vec<Point3<f32>> = (0..d0.mm.len())
+        .filter(|&i| d0.mm[i] > 0.0)
         .map(|i| {
             k.backproject(
                 (i % k.width as usize) as f32,
                 (i / k.width as usize) as f32,
-                fused[0].depth.mm[i],
+                d0.mm[i],
             )
         })
         .collect();
     let floor = segment::fit_floor(&pts0).context("view0")?;
     let mut masks = Vec::new();
-    for (vi, fv) in fused.iter().enumerate() {
-        let m =
-            segment::segment_subject(&fv.depth, &k, &floor).with_context(|| format!("view{vi}"))?;
-        masks.push(m);
+    let mut problems = Vec::new();
+    for (vi, v) in views.iter().enumerate() {
+        match segment::segment_subject(&v.fused.depth, k, &floor) {
+            Ok(m) => {
+                masks.push(m);
+                problems.push(None);
+            }
+            Err(e) if vi > 0 => {
+                masks.push(vec![false; v.fused.depth.mm.len()]);
+                problems.push(Some(format!("{e:#}")));
+            }
+            Err(e) => return Err(e.context("view0")),
+        }
     }
     let mut moving = Vec::new();
-    for (vi, (fv, m)) in fused.iter().zip(&masks).enumerate() {
+    for (vi, (v, m)) in views.iter().zip(&masks).enumerate() {
+        let fv = &v.fused;
         let (mut n, mut bad) = (0usize, 0usize);
         for ((&on, &z), &spread) in m.iter().zip(&fv.depth.mm).zip(&fv.spread_mm) {
             if on {
@@ -191,22 +362,119 @@ pub fn reconstruct(
         }
         moving.push(frac);
     }
-    timings.insert("segment".into(), t.elapsed().as_secs_f64());
+    let surface_depth: Vec<DepthFrame> = views
+        .iter()
+        .zip(&masks)
+        .map(|(v, m)| masked_depth(&v.fused.depth, m))
+        .collect();
+    let maps = surface_depth
+        .iter()
+        .map(|d| fuse::vertex_normal_maps(d, k))
+        .collect();
+    Ok(Subjects {
+        floor,
+        masks,
+        surface_depth,
+        maps,
+        moving,
+        problems,
+    })
+}
 
-    // The model frame: origin on the floor below the turn axis, +Y up, +Z towards the camera.
+/// Step 4a-c: each view against the next (and the last against the first where the turns go
+/// round), a global first guess then pairwise ICP, and every view's stance from all of them.
+fn register_pairs(
+    views: &[View],
+    subjects: &Subjects,
+    k: &Intrinsics,
+    options: &ScanOptions,
+    progress: &dyn Fn(&str),
+) -> posegraph::Solved {
+    let n = views.len();
+    let up = Unit::new_normalize(subjects.floor.normal);
+    let search: Vec<Option<global::SearchView>> = (0..n)
+        .map(|vi| {
+            let (p, nn) = &subjects.maps[vi];
+            global::SearchView::new(&views[vi].fused.depth, &subjects.masks[vi], p, nn)
+        })
+        .collect();
+    let mut pairs: Vec<(usize, usize)> = (1..n).map(|b| (b - 1, b)).collect();
+    // note: the loop edge only where the turns come round to the first view again (four
+    // quarter turns), so it overlaps the first view as the others overlap their neighbours.
+    let round = n as f32 * options.turn_deg;
+    if n >= 3 && (round.rem_euclid(360.0) < 60.0 || round.rem_euclid(360.0) > 300.0) {
+        pairs.push((n - 1, 0));
+    }
+    // note: a person turns one way round: both directions are searched for every pair and the
+    // direction that explains all pairs best is kept. An object that looks alike from the front
+    // and the back (a box, nearly a T-posed body) can otherwise come out turned back by 65
+    // degrees where it turned on by 115.
+    let guesses: Vec<[Option<global::StanceGuess>; 2]> = pairs
+        .iter()
+        .map(|&(a, b)| {
+            progress(&format!("searching view {b}'s stance against view {a}'s"));
+            match (&search[a], &search[b]) {
+                (Some(sa), Some(sb)) => {
+                    [1.0, -1.0].map(|d| global::search_stance(sa, sb, k, &up, options.turn_deg, d))
+                }
+                _ => [None, None],
+            }
+        })
+        .collect();
+    let total = |d: usize| -> f32 { guesses.iter().map(|g| g[d].map_or(0.0, |s| s.score)).sum() };
+    let direction = if total(0) >= total(1) { 0 } else { 1 };
+    let width = k.width as usize;
+    let mut edges = Vec::new();
+    for (&(a, b), g) in pairs.iter().zip(&guesses) {
+        let Some(guess) = g[direction] else {
+            continue;
+        };
+        progress(&format!("registering view {b} against view {a}"));
+        let (ap, an) = &subjects.maps[a];
+        let (bp, bn) = &subjects.maps[b];
+        let r =
+            register::register_pair(ap, an, bp, bn, width, k, &guess.b_from_a, &options.pair_icp);
+        if let (true, Some(sa), Some(sb)) = (r.converged, &search[a], &search[b]) {
+            edges.push(posegraph::Edge {
+                a,
+                b,
+                b_from_a: r.b_from_a,
+                information: r.information,
+                quality: global::agreement(sa, sb, k, &r.b_from_a, PAIR_AGREEMENT_BAND_MM),
+            });
+        }
+    }
+    posegraph::solve(n, &edges)
+}
+
+/// The model frame: origin on the floor below the middle of every registered view's subject
+/// (brought into view 0's stance), +Y up, +Z towards the camera of view 0.
+fn model_frame(
+    subjects: &Subjects,
+    view_from_0: &[Option<Isometry3<f32>>],
+    k: &Intrinsics,
+) -> Result<Matrix4<f32>> {
+    let floor = &subjects.floor;
     let up = floor.normal;
-    let subject0: Vec<Point3<f32>> = masked_points(&fused[0].depth, &masks[0], &k);
-    let centroid =
-        subject0.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / subject0.len().max(1) as f32;
-    let estimate = estimate_axis(&fused, &masks, &k, &up, options.turn_deg);
-    let axis_guess = estimate.map(|e| e.0).unwrap_or_else(|| {
-        // One view only: the axis stands about a half torso depth behind the front surface.
-        let mut depths: Vec<f32> = subject0.iter().map(|p| p.z).collect();
-        depths.sort_by(|a, b| a.total_cmp(b));
-        let front = depths.get(depths.len() / 4).copied().unwrap_or(centroid.z);
-        Point3::new(centroid.x, centroid.y, front + 110.0)
-    });
-    let origin = axis_guess - up * floor.signed_distance(&axis_guess);
+    let (mut sum, mut count) = (Vector3::zeros(), 0usize);
+    for (vi, stance) in view_from_0.iter().enumerate() {
+        let Some(x) = stance else { continue };
+        let back = x.inverse();
+        for p in masked_points(&subjects.surface_depth[vi], &subjects.masks[vi], k) {
+            sum += (back * p).coords;
+            count += 1;
+        }
+    }
+    if count == 0 {
+        bail!("view0: no subject pixels");
+    }
+    let mut centre = Point3::from(sum / count as f32);
+    if view_from_0.iter().flatten().count() < 3 {
+        // Only the front (and perhaps a side) seen: the middle lies about a half torso depth
+        // behind the seen surface's centre.
+        centre += centre.coords.normalize() * 110.0;
+    }
+    let origin = centre - up * floor.signed_distance(&centre);
     let to_camera = -origin.coords;
     let z_axis = (to_camera - up * up.dot(&to_camera)).normalize();
     let x_axis = up.cross(&z_axis);
@@ -217,175 +485,225 @@ pub fn reconstruct(
     camera0_from_model
         .fixed_view_mut::<3, 1>(0, 3)
         .copy_from(&origin.coords);
+    Ok(camera0_from_model)
+}
+
+/// Step 3-4d: the volume around every registered view's subject, and each view, refined against
+/// the views before it, integrated into it. Returns the volume, the view reports
+/// and each view's camera_from_model.
+#[allow(clippy::type_complexity)]
+fn fuse_registered(
+    views: &[View],
+    subjects: &Subjects,
+    graph: &posegraph::Solved,
+    camera0_from_model: &Matrix4<f32>,
+    k: &Intrinsics,
+    options: &ScanOptions,
+    progress: &dyn Fn(&str),
+) -> Result<(tsdf::Tsdf, Vec<ViewReport>, Vec<Matrix4<f32>>)> {
     let model_from_camera0 = camera0_from_model
         .try_inverse()
         .context("degenerate model frame")?;
-
-    // 3. The volume around the subject.
-    let sub_model: Vec<Point3<f32>> = subject0
-        .iter()
-        .map(|p| model_from_camera0.transform_point(p))
-        .collect();
-    let (mut lo, mut hi) = (
-        Point3::new(f32::INFINITY, 0.0, 0.0),
-        Point3::new(f32::NEG_INFINITY, 0.0, 0.0),
-    );
-    for p in &sub_model {
-        lo = lo.inf(p);
-        hi = hi.sup(p);
+    let mut held_pairs = vec![0usize; views.len()];
+    for p in graph.residuals.iter().filter(|p| !p.dropped) {
+        held_pairs[p.a] += 1;
+        held_pairs[p.b] += 1;
     }
-    if sub_model.is_empty() {
+    let mut camera_from_model: Vec<Option<Matrix4<f32>>> = graph
+        .view_from_0
+        .iter()
+        .map(|s| s.map(|x| x.to_homogeneous() * camera0_from_model))
+        .collect();
+    let (lo, hi) = volume_bounds(subjects, &camera_from_model, k)?;
+    let new_volume = || tsdf::Tsdf::new(lo, hi, options.voxel_mm, options.truncation_mm);
+    let mut reports: Vec<ViewReport> = (0..views.len())
+        .map(|vi| ViewReport {
+            view: vi,
+            frames: views[vi].fused.frames,
+            turn_deg: 0.0,
+            turn_from_previous_deg: 0.0,
+            step_mm: [0.0; 2],
+            icp_rms_mm: 0.0,
+            inlier_fraction: 1.0,
+            converged: true,
+            fused: true,
+            problem: String::new(),
+            moving_fraction: subjects.moving[vi],
+        })
+        .collect();
+    for (rep, cam) in reports.iter_mut().zip(&camera_from_model) {
+        if cam.is_none() {
+            rep.converged = false;
+            rep.fused = false;
+            rep.icp_rms_mm = f32::INFINITY;
+            rep.inlier_fraction = 0.0;
+            rep.problem = subjects.problems[rep.view].clone().unwrap_or_else(|| {
+                "no pairwise registration with a neighbouring view held (did the subject leave \
+                 the image, or turn more than 45 degrees off the nominal turn?)"
+                    .into()
+            });
+        }
+    }
+    // note: each view is polished against the views before it fused (KinectFusion's growing
+    // model, now from the pose graph's stance rather than the nominal turn), not against all
+    // the others: measured on M1 (30 frames a view), polishing against the other three left
+    // 1.31 mm Chamfer mean (1.33 after three rounds), against the ones before 1.04. All of the
+    // ICP's levels run, the 80 mm one too: from the graph's stance of a view turned 103 degrees
+    // the finer two alone stopped on a fit 17 mm off (F1 with turn errors: 1.44 mm, 1.00 with
+    // every level).
+    let mut volume = new_volume();
+    let mut integrated = 0usize;
+    for vi in 0..views.len() {
+        let Some(cam) = camera_from_model[vi] else {
+            continue;
+        };
+        if integrated > 0 {
+            progress(&format!("refining view {vi}"));
+            let (points, normals) = &subjects.maps[vi];
+            let initial = cam.try_inverse().unwrap_or_else(Matrix4::identity);
+            let r = register(
+                points,
+                normals,
+                k.width as usize,
+                k,
+                &volume,
+                &initial,
+                &options.icp,
+            );
+            let rep = &mut reports[vi];
+            rep.icp_rms_mm = r.rms_mm;
+            rep.inlier_fraction = r.inlier_fraction;
+            rep.converged = r.converged;
+            // A refinement that does not converge (a view turned far from those before it
+            // shares little with them) leaves the pose graph's stance where the loop vouches
+            // for it (two pairs held); a view only one pair placed must fit what came before.
+            match r.model_from_camera.try_inverse() {
+                Some(refined) if r.converged => {
+                    let change = refined * initial;
+                    let angle = Rotation3::from_matrix_unchecked(
+                        change.fixed_view::<3, 3>(0, 0).into_owned(),
+                    )
+                    .angle()
+                    .to_degrees();
+                    let moved = change.fixed_view::<3, 1>(0, 3).norm();
+                    if angle <= MAX_REFINE_DEG && moved <= MAX_REFINE_MM {
+                        camera_from_model[vi] = Some(refined);
+                    }
+                }
+                _ if held_pairs[vi] >= 2 => {}
+                _ => {
+                    rep.fused = false;
+                    rep.problem = format!(
+                        "only one pair placed it, and it does not fit the surface of the views \
+                         before it (RMS {:.1} mm, {:.0}% of its points matched)",
+                        r.rms_mm,
+                        r.inlier_fraction * 100.0
+                    );
+                    camera_from_model[vi] = None;
+                    continue;
+                }
+            }
+        }
+        progress(&format!("integrating view {vi}"));
+        let cam = camera_from_model[vi].expect("kept above");
+        volume.integrate(&subjects.surface_depth[vi], &views[vi].fused.depth, k, &cam);
+        integrated += 1;
+    }
+    // Turns and steps from the final stances: rel = view k's stance in the model frame.
+    let origin = Point3::origin();
+    let mut previous = 0.0f32;
+    for (rep, cam) in reports.iter_mut().zip(&camera_from_model) {
+        let Some(cam) = cam else { continue };
+        let rel = model_from_camera0 * cam;
+        let turn = rel[(0, 2)].atan2(rel[(0, 0)]).to_degrees();
+        let turn = if turn < -1.0 { turn + 360.0 } else { turn };
+        let moved = rel.transform_point(&origin);
+        rep.turn_deg = turn;
+        rep.turn_from_previous_deg = turn - previous;
+        rep.step_mm = [moved.x, moved.z];
+        previous = turn;
+    }
+    let cams = camera_from_model
+        .iter()
+        .map(|c| c.unwrap_or_else(Matrix4::identity))
+        .collect();
+    Ok((volume, reports, cams))
+}
+
+/// The volume: every registered view's subject in the model frame, with a margin, from just
+/// below the floor.
+fn volume_bounds(
+    subjects: &Subjects,
+    camera_from_model: &[Option<Matrix4<f32>>],
+    k: &Intrinsics,
+) -> Result<(Point3<f32>, Point3<f32>)> {
+    let (mut lo, mut hi) = (
+        Point3::new(f32::INFINITY, f32::INFINITY, f32::INFINITY),
+        Point3::new(f32::NEG_INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY),
+    );
+    for (vi, cam) in camera_from_model.iter().enumerate() {
+        let Some(m) = cam.and_then(|c| c.try_inverse()) else {
+            continue;
+        };
+        for p in masked_points(&subjects.surface_depth[vi], &subjects.masks[vi], k) {
+            let q = m.transform_point(&p);
+            lo = lo.inf(&q);
+            hi = hi.sup(&q);
+        }
+    }
+    if !lo.x.is_finite() {
         bail!("view0: no subject pixels");
     }
     let height = hi.y.max(100.0);
-    // Depth: what views 0 and 2 say lies before and behind the axis, with a margin; without
-    // them, a generous slab.
-    let (front, back) = estimate
-        .map(|e| (e.1 + 80.0, e.2 + 80.0))
-        .unwrap_or((450.0f32.max(0.25 * height), 450.0f32.max(0.25 * height)));
-    let lo = Point3::new(lo.x - 80.0, -30.0, -back);
-    let hi = Point3::new(hi.x + 80.0, height + 80.0, front);
-    let mut volume = tsdf::Tsdf::new(lo, hi, options.voxel_mm, options.truncation_mm);
-    let t = Instant::now();
-    progress("integrating view 0");
-    let surface_depth = |vi: usize| masked_depth(&fused[vi].depth, &masks[vi]);
-    volume.integrate(&surface_depth(0), &fused[0].depth, &k, &camera0_from_model);
-    timings.insert("integrate".into(), t.elapsed().as_secs_f64());
+    let m = VOLUME_MARGIN_MM;
+    let (mut lo, mut hi) = (
+        Point3::new(lo.x - m, -BELOW_FLOOR_MM, lo.z - m),
+        Point3::new(hi.x + m, height + m, hi.z + m),
+    );
+    if camera_from_model.iter().flatten().count() < 3 {
+        let reach = UNSEEN_DEPTH_MM.max(0.25 * height);
+        lo.z = lo.z.min(-reach);
+        hi.z = hi.z.max(reach);
+    }
+    Ok((lo, hi))
+}
 
-    // 4. Register and integrate the other views.
-    let mut reports = vec![ViewReport {
-        view: 0,
-        frames: fused[0].frames,
-        turn_deg: 0.0,
-        icp_rms_mm: 0.0,
-        inlier_fraction: 1.0,
-        converged: true,
-        fused: true,
-        moving_fraction: moving[0],
-    }];
-    let mut camera_from_model = vec![Some(camera0_from_model)];
-    let t_reg = Instant::now();
-    for vi in 1..fused.len() {
-        progress(&format!("registering view {vi}"));
-        let (points, normals) = fuse::vertex_normal_maps(&surface_depth(vi), &k);
-        let mut best: Option<(register::IcpResult, f32)> = None;
-        debug_assert!(!options.icp.pixel_step.is_empty());
-        let dirs: &[f32] = if (vi as f32 * options.turn_deg).rem_euclid(360.0) == 180.0 {
-            &[1.0]
-        } else {
-            &[1.0, -1.0]
-        };
-        // Both turn directions at the coarsest level; the better one goes on to the finer levels.
-        let coarse = IcpCriteria {
-            pixel_step: options.icp.pixel_step[..1].to_vec(),
-            max_distance_mm: options.icp.max_distance_mm[..1].to_vec(),
-            iterations: options.icp.iterations[..1].to_vec(),
-            ..options.icp.clone()
-        };
-        let fine = IcpCriteria {
-            pixel_step: options.icp.pixel_step[1..].to_vec(),
-            max_distance_mm: options.icp.max_distance_mm[1..].to_vec(),
-            iterations: options.icp.iterations[1..].to_vec(),
-            ..options.icp.clone()
-        };
-        for &s in dirs {
-            let nominal = s * vi as f32 * options.turn_deg;
-            let rot = Rotation3::from_axis_angle(&Vector3::y_axis(), nominal.to_radians())
-                .to_homogeneous();
-            let initial = (camera0_from_model * rot)
-                .try_inverse()
-                .unwrap_or_else(Matrix4::identity);
-            let r = register(
-                &points,
-                &normals,
-                k.width as usize,
-                &k,
-                &volume,
-                &initial,
-                &coarse,
-            );
-            let score = |r: &register::IcpResult| (r.inlier_fraction > 0.02, -r.rms_mm);
-            if best.as_ref().is_none_or(|(b, _)| score(&r) > score(b)) {
-                best = Some((r, nominal));
-            }
+/// A view left out fails the scan unless the options allow it: a surface closed from fewer views
+/// than were filmed is not the person.
+fn check_views(
+    reports: &mut [ViewReport],
+    options: &ScanOptions,
+    warnings: &mut Vec<String>,
+) -> Result<()> {
+    let missing: Vec<String> = reports
+        .iter()
+        .filter(|r| !r.fused)
+        .map(|r| format!("view{} did not register: {}", r.view, r.problem))
+        .collect();
+    if missing.is_empty() {
+        return Ok(());
+    }
+    if options.allow_missing_views {
+        for m in missing {
+            warnings.push(format!("{m}; left out of the surface"));
         }
-        let (coarse_result, _) = best.expect("at least one direction");
-        let r = if fine.pixel_step.is_empty() {
-            coarse_result
-        } else {
-            register(
-                &points,
-                &normals,
-                k.width as usize,
-                &k,
-                &volume,
-                &coarse_result.model_from_camera,
-                &fine,
-            )
-        };
-        // camera_k_from_model = camera0_from_model * R_y(turn): the turn is rel's rotation.
-        let cam_k_from_model = r
-            .model_from_camera
-            .try_inverse()
-            .unwrap_or_else(Matrix4::identity);
-        let rel = model_from_camera0 * cam_k_from_model;
-        let turn = rel[(0, 2)].atan2(rel[(0, 0)]).to_degrees();
-        let turn = if turn < -1.0 { turn + 360.0 } else { turn };
-        let mut rep = ViewReport {
-            view: vi,
-            frames: fused[vi].frames,
-            turn_deg: turn,
-            icp_rms_mm: r.rms_mm,
-            inlier_fraction: r.inlier_fraction,
-            converged: r.converged,
-            fused: false,
-            moving_fraction: moving[vi],
-        };
-        if r.converged {
-            progress(&format!("integrating view {vi}"));
-            volume.integrate(&surface_depth(vi), &fused[vi].depth, &k, &cam_k_from_model);
-            rep.fused = true;
-            camera_from_model.push(Some(cam_k_from_model));
-        } else {
-            warnings.push(format!(
-                "view{vi} did not register (RMS {:.1} mm, {:.0}% of its points matched): left out of the surface",
-                r.rms_mm,
-                r.inlier_fraction * 100.0
-            ));
-            camera_from_model.push(None);
-        }
-        reports.push(rep);
+        return Ok(());
     }
-    timings.insert("register".into(), t_reg.elapsed().as_secs_f64());
+    bail!(
+        "{} (--allow-missing-views closes the surface from the other views)",
+        missing.join("; ")
+    )
+}
 
-    // 5. Surface.
-    progress("closing and extracting the surface");
-    let t = Instant::now();
-    let mut mesh = surface::extract_surface_from(volume, 0.0, &options.surface);
-    if mesh.triangles.is_empty() {
-        bail!("the fused volume holds no surface");
-    }
-    timings.insert("surface".into(), t.elapsed().as_secs_f64());
-    if let Some(n) = options.max_triangles.filter(|&n| n < mesh.triangle_count()) {
-        progress("simplifying");
-        let t = Instant::now();
-        let opts = crate::decimate::Options {
-            target: crate::decimate::Target::Triangles(n),
-            ..Default::default()
-        };
-        mesh = crate::decimate::simplify(&crate::body::Model::unrigged(mesh), &opts)?
-            .0
-            .mesh;
-        timings.insert("simplify".into(), t.elapsed().as_secs_f64());
-    }
-
-    // The avatar frame: origin on the floor below the pelvis (the hips' slice centre).
+/// Moves the surface so the avatar frame's origin lies on the floor below the middle of the
+/// hips; returns the shift and the surface's height.
+fn centre_on_hips(mesh: &mut Mesh) -> Result<(Vector3<f32>, f32)> {
     let b = mesh.bounds().context("empty surface")?;
     let h = b.max.y;
     let slice: Vec<&Point3<f32>> = mesh
         .positions
         .iter()
-        .filter(|p| p.y > 0.48 * h && p.y < 0.56 * h)
+        .filter(|p| p.y > HIP_SLICE.0 * h && p.y < HIP_SLICE.1 * h)
         .collect();
     let c = slice.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / slice.len().max(1) as f32;
     let shift = Vector3::new(c.x, 0.0, c.z);
@@ -394,101 +712,10 @@ pub fn reconstruct(
     }
     mesh.normals = None;
     mesh.compute_normals();
-
-    // 6. Colour.
-    progress("colouring");
-    let t = Instant::now();
-    let model_shift = Matrix4::new_translation(&shift);
-    let views: Vec<color::ColourView> = camera_from_model
-        .iter()
-        .enumerate()
-        .filter_map(|(vi, c)| {
-            let cm = (*c)?;
-            Some(color::ColourView {
-                camera_from_model: cm * model_shift,
-                color: colours[vi].as_ref()?,
-                depth: &fused[vi].depth,
-            })
-        })
-        .collect();
-    let normals = mesh.normals.clone().unwrap_or_default();
-    mesh.colors = Some(color::colour_vertices(
-        &mesh.positions,
-        &normals,
-        &k,
-        &views,
-    ));
-    timings.insert("colour".into(), t.elapsed().as_secs_f64());
-    timings.insert("total".into(), t_all.elapsed().as_secs_f64());
-
-    let a2c = camera0_from_model * model_shift;
-    let mut row_major = [0.0f32; 16];
-    for r in 0..4 {
-        for col in 0..4 {
-            row_major[r * 4 + col] = a2c[(r, col)];
-        }
-    }
-    let report = ScanReport {
-        avatar_to_view0_camera: row_major,
-        views: reports,
-        voxel_mm: options.voxel_mm,
-        truncation_mm: options.truncation_mm,
-        triangles: mesh.triangle_count(),
-        vertices: mesh.vertex_count(),
-        height_mm: h,
-        timings_s: timings,
-        warnings,
-    };
-    Ok((mesh, report))
+    Ok((shift, h))
 }
 
-/// The turn axis from the first three views' extents. In camera terms with `x` horizontal and
-/// `z` the horizontal depth: view 0 spans x in [a - right, a + left] and view 2 (half a turn)
-/// [a - left, a + right], so the axis's x is the mean of their centres; view 0's nearest point
-/// lies `front` before the axis, view 2's `back` before it, and view 1 (a quarter turn) is
-/// `front + back` wide, so the axis's depth is (near0 + near2 + width1) / 2.
-fn estimate_axis(
-    fused: &[fuse::FusedView],
-    masks: &[Vec<bool>],
-    k: &Intrinsics,
-    up: &Vector3<f32>,
-    turn_deg: f32,
-) -> Option<(Point3<f32>, f32, f32)> {
-    if fused.len() < 3 || (turn_deg - 90.0).abs() > 1e-3 {
-        return None;
-    }
-    let x_dir = (Vector3::x() - up * up.dot(&Vector3::x())).normalize();
-    let z_dir = x_dir.cross(up);
-    let z_dir = if z_dir.z < 0.0 { -z_dir } else { z_dir };
-    let stats = |vi: usize| -> Option<(f32, f32, f32, Vector3<f32>)> {
-        let pts = masked_points(&fused[vi].depth, &masks[vi], k);
-        if pts.len() < 100 {
-            return None;
-        }
-        let mut xs: Vec<f32> = pts.iter().map(|p| p.coords.dot(&x_dir)).collect();
-        let mut zs: Vec<f32> = pts.iter().map(|p| p.coords.dot(&z_dir)).collect();
-        xs.sort_by(|a, b| a.total_cmp(b));
-        zs.sort_by(|a, b| a.total_cmp(b));
-        // Extremes matter (a toe tip is a few pixels): skip only a handful of stray readings.
-        let skip = 10.min(pts.len() / 100);
-        let mean = pts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / pts.len() as f32;
-        Some((xs[skip], xs[xs.len() - 1 - skip], zs[skip], mean))
-    };
-    let (x0a, x0b, z0, mean0) = stats(0)?;
-    let (x1a, x1b, _, _) = stats(1)?;
-    let (x2a, x2b, z2, _) = stats(2)?;
-    let ax = ((x0a + x0b) / 2.0 + (x2a + x2b) / 2.0) / 2.0;
-    let az = (z0 + z2 + (x1b - x1a)) / 2.0;
-    // Height along `up` does not matter (the axis is vertical): keep view 0's mean.
-    let h = mean0.dot(up);
-    let (front, back) = (az - z0, az - z2);
-    if !(front > 0.0 && back > 0.0 && front < 2000.0 && back < 2000.0) {
-        return None;
-    }
-    Some((Point3::from(x_dir * ax + z_dir * az + up * h), front, back))
-}
-
-fn masked_depth(d: &crate::io::depth::DepthFrame, mask: &[bool]) -> crate::io::depth::DepthFrame {
+fn masked_depth(d: &DepthFrame, mask: &[bool]) -> DepthFrame {
     let mut out = d.clone();
     for (v, m) in out.mm.iter_mut().zip(mask) {
         if !m {
@@ -498,11 +725,7 @@ fn masked_depth(d: &crate::io::depth::DepthFrame, mask: &[bool]) -> crate::io::d
     out
 }
 
-fn masked_points(
-    d: &crate::io::depth::DepthFrame,
-    mask: &[bool],
-    k: &Intrinsics,
-) -> Vec<Point3<f32>> {
+fn masked_points(d: &DepthFrame, mask: &[bool], k: &Intrinsics) -> Vec<Point3<f32>> {
     let w = d.width as usize;
     (0..d.mm.len())
         .filter(|&i| mask[i] && d.mm[i] > 0.0)

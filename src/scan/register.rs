@@ -3,7 +3,9 @@
 
 use super::tsdf::{LazyRaycast, Tsdf};
 use crate::geom::Intrinsics;
-use nalgebra::{Matrix4, Matrix6, Point3, Rotation3, Vector3, Vector6};
+use nalgebra::{
+    Isometry3, Matrix4, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
+};
 use rayon::prelude::*;
 
 /// Knobs of the registration, one entry per pyramid level (coarse first).
@@ -166,6 +168,151 @@ fn accumulate(
                 );
                 ata += j * j.transpose();
                 atb += j * r;
+                n += 1;
+                sq += r * r;
+            }
+            (ata, atb, n, sq)
+        })
+        .reduce(
+            || (Matrix6::zeros(), Vector6::zeros(), 0, 0.0),
+            |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3),
+        )
+}
+
+/// A pairwise registration: where view `b` saw the subject against where view `a` did.
+#[derive(Debug, Clone)]
+pub struct PairResult {
+    /// Maps view `a`'s subject points onto view `b`'s (camera frame, mm).
+    pub b_from_a: Isometry3<f32>,
+    pub rms_mm: f32,
+    /// Fraction of `a`'s points matched on `b`'s surface at the last level.
+    pub inlier_fraction: f32,
+    /// The point-to-plane normal matrix at the result (left increments, `b`'s camera frame):
+    /// how firmly each direction of the motion is held, for the pose graph.
+    pub information: Matrix6<f64>,
+    pub converged: bool,
+}
+
+/// Registers view `a`'s subject (vertex and normal maps) onto view `b`'s, starting from
+/// `initial` (`b_from_a`): point-to-plane with projective association into `b`'s maps, coarse
+/// to fine, as KinectFusion tracks frame to frame (Open3D's pairwise step of multiway
+/// registration).
+#[allow(clippy::too_many_arguments)]
+pub fn register_pair(
+    a_points: &[Option<Point3<f32>>],
+    a_normals: &[Option<Vector3<f32>>],
+    b_points: &[Option<Point3<f32>>],
+    b_normals: &[Option<Vector3<f32>>],
+    width: usize,
+    k: &Intrinsics,
+    initial: &Isometry3<f32>,
+    criteria: &IcpCriteria,
+) -> PairResult {
+    let mut t = initial.to_homogeneous();
+    let (mut rms, mut frac) = (f32::INFINITY, 0.0);
+    let mut information = Matrix6::zeros();
+    let total = a_points.iter().filter(|p| p.is_some()).count().max(1);
+    let cos_n = criteria.max_normal_deg.to_radians().cos();
+    let height = b_points.len() / width.max(1);
+    for level in 0..criteria.pixel_step.len() {
+        let step = criteria.pixel_step[level];
+        let max_d = criteria.max_distance_mm[level];
+        for _ in 0..criteria.iterations[level] {
+            let (ata, atb, n, sq) = accumulate_pair(
+                a_points, a_normals, b_points, b_normals, width, height, step, &t, k, max_d, cos_n,
+            );
+            if n < 30 {
+                break;
+            }
+            rms = (sq / n as f64).sqrt() as f32;
+            frac = (n * step * step) as f32 / total as f32;
+            information = ata;
+            let Some(x) = ata.cholesky().map(|c| c.solve(&(-atb))) else {
+                break;
+            };
+            let omega = Vector3::new(x[0], x[1], x[2]).cast::<f32>();
+            let trans = Vector3::new(x[3], x[4], x[5]).cast::<f32>();
+            let mut delta = Rotation3::new(omega).to_homogeneous();
+            delta.fixed_view_mut::<3, 1>(0, 3).copy_from(&trans);
+            t = delta * t;
+            if omega.norm() < 1e-5 && trans.norm() < 0.01 {
+                break;
+            }
+        }
+    }
+    let rotation = Rotation3::from_matrix_unchecked(t.fixed_view::<3, 3>(0, 0).into_owned());
+    let b_from_a = Isometry3::from_parts(
+        Translation3::new(t[(0, 3)], t[(1, 3)], t[(2, 3)]),
+        UnitQuaternion::from_rotation_matrix(&rotation),
+    );
+    PairResult {
+        b_from_a,
+        rms_mm: rms,
+        inlier_fraction: frac,
+        information,
+        converged: rms <= criteria.max_rms_mm && frac >= criteria.min_inlier_fraction,
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn accumulate_pair(
+    a_points: &[Option<Point3<f32>>],
+    a_normals: &[Option<Vector3<f32>>],
+    b_points: &[Option<Point3<f32>>],
+    b_normals: &[Option<Vector3<f32>>],
+    width: usize,
+    height: usize,
+    step: usize,
+    b_from_a: &Matrix4<f32>,
+    k: &Intrinsics,
+    max_d: f32,
+    cos_n: f32,
+) -> (Matrix6<f64>, Vector6<f64>, usize, f64) {
+    let rows: Vec<usize> = (0..height).step_by(step).collect();
+    rows.par_iter()
+        .map(|&v| {
+            let mut ata = Matrix6::<f64>::zeros();
+            let mut atb = Vector6::<f64>::zeros();
+            let (mut n, mut sq) = (0usize, 0.0f64);
+            for u in (0..width).step_by(step) {
+                let i = v * width + u;
+                let (Some(p), Some(pn)) = (a_points[i], a_normals[i]) else {
+                    continue;
+                };
+                let q = b_from_a.transform_point(&p);
+                let qn = b_from_a.transform_vector(&pn);
+                if q.z <= 0.0 {
+                    continue;
+                }
+                let mu = (k.fx * q.x as f64 / q.z as f64 + k.cx).round();
+                let mv = (k.fy * q.y as f64 / q.z as f64 + k.cy).round();
+                if mu < 0.0 || mv < 0.0 || mu >= width as f64 || mv >= height as f64 {
+                    continue;
+                }
+                let j = mv as usize * width + mu as usize;
+                let (Some(m), Some(mn)) = (b_points[j], b_normals[j]) else {
+                    continue;
+                };
+                // Both normals face the camera (each view's visible side).
+                if qn.dot(&mn) < cos_n {
+                    continue;
+                }
+                let d = q - m;
+                if d.norm() > max_d {
+                    continue;
+                }
+                let r = d.dot(&mn) as f64;
+                let qc = q.coords.cross(&mn);
+                let jac = Vector6::new(
+                    qc.x as f64,
+                    qc.y as f64,
+                    qc.z as f64,
+                    mn.x as f64,
+                    mn.y as f64,
+                    mn.z as f64,
+                );
+                ata += jac * jac.transpose();
+                atb += jac * r;
                 n += 1;
                 sq += r * r;
             }

@@ -32,6 +32,15 @@ pub struct ScanOptions {
     pub furnished: bool,
     /// Colour through its own camera (an unregistered sensor), written as `color.calib`.
     pub color_camera: Option<Calibration>,
+    /// A person told to turn by `turn_deg` turns by a little more or less: each turn's error
+    /// is drawn from a normal distribution of this sigma (degrees).
+    pub turn_error_deg: f32,
+    /// and steps off the spot: each view after the first stands this far (sigma per horizontal
+    /// axis, mm) from where the first stood.
+    pub step_mm: f32,
+    /// and cannot hold the T-pose identically: each view after the first changes each
+    /// shoulder's raise and swing and each elbow's bend by up to this much (uniform, degrees).
+    pub arm_drift_deg: f32,
 }
 
 impl Default for ScanOptions {
@@ -48,6 +57,9 @@ impl Default for ScanOptions {
             overwrite: false,
             furnished: false,
             color_camera: None,
+            turn_error_deg: 0.0,
+            step_mm: 0.0,
+            arm_drift_deg: 0.0,
         }
     }
 }
@@ -59,6 +71,71 @@ pub struct ScanReport {
     pub distance_mm: f32,
     pub pitch_deg: f32,
     pub frames: usize,
+    /// Each view's true stance against the first (also written as `groundTruthViews.csv`).
+    pub views: Vec<ViewStance>,
+}
+
+/// Where a view's subject stands against the first view's: turned about the vertical by
+/// `turn_deg` (positive: to its left) and moved by `step_mm` on the floor (world x and z, mm),
+/// its shoulders and elbows off the T-pose by `arm_deg` (in `DRIFTING_ANGLES` order).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewStance {
+    pub turn_deg: f32,
+    pub step_mm: [f32; 2],
+    pub arm_deg: [f32; 6],
+}
+
+impl ViewStance {
+    /// The largest change of an arm angle from the T-pose (degrees).
+    pub fn arm_change_deg(&self) -> f32 {
+        self.arm_deg.iter().fold(0.0f32, |a, d| a.max(d.abs()))
+    }
+}
+
+/// The angles an arm drift moves: both shoulders' pitch (raise) and yaw (swing), both elbows.
+pub const DRIFTING_ANGLES: [&str; 6] = [
+    "l_shoulder_pitch",
+    "l_shoulder_yaw",
+    "r_shoulder_pitch",
+    "r_shoulder_yaw",
+    "l_elbow_yaw",
+    "r_elbow_yaw",
+];
+
+/// Each view's stance: nominal turns with their errors accumulated, steps and arm drift drawn
+/// from each view's own random stream (the plain scan's poses come out as they always did).
+pub fn view_stances(options: &ScanOptions) -> Vec<ViewStance> {
+    use rand::Rng;
+    use rand_distr::{Distribution, StandardNormal};
+    let mut turn = 0.0f32;
+    (0..options.views)
+        .map(|view| {
+            if view == 0 {
+                return ViewStance {
+                    turn_deg: 0.0,
+                    step_mm: [0.0; 2],
+                    arm_deg: [0.0; 6],
+                };
+            }
+            let mut rng = stream_rng(options.seed, 1000 + view as u64, 0);
+            let mut normal = || -> f32 { StandardNormal.sample(&mut rng) };
+            let (e, sx, sz) = (normal(), normal(), normal());
+            turn += options.turn_deg + options.turn_error_deg * e;
+            let drift = options.arm_drift_deg.abs();
+            let arm_deg = std::array::from_fn(|_| {
+                if drift > 0.0 {
+                    rng.random_range(-drift..=drift)
+                } else {
+                    0.0
+                }
+            });
+            ViewStance {
+                turn_deg: turn,
+                step_mm: [options.step_mm * sx, options.step_mm * sz],
+                arm_deg,
+            }
+        })
+        .collect()
 }
 
 /// The rest pose standing at the world origin, turned by `turn_deg` about the vertical axis.
@@ -70,6 +147,21 @@ pub fn turned_rest_pose(model: &Model, turn_deg: f32) -> Result<Pose> {
     let pelvis = rig.skeleton.rest_positions()[map.root()];
     let q = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), turn_deg.to_radians());
     Ok(Pose::rest(pelvis.coords, q))
+}
+
+/// The T-pose turned and stepped as `stance` says, its arms drifted.
+fn view_pose(model: &Model, stance: &ViewStance) -> Result<Pose> {
+    let mut pose = turned_rest_pose(model, stance.turn_deg)?;
+    pose.root_mm.x += stance.step_mm[0];
+    pose.root_mm.z += stance.step_mm[1];
+    for (name, d) in DRIFTING_ANGLES.iter().zip(stance.arm_deg) {
+        let i = crate::body::pose::ANGLE_NAMES
+            .iter()
+            .position(|n| n == name)
+            .expect("a pose angle");
+        pose.angles[i] += d.to_radians();
+    }
+    Ok(pose)
 }
 
 /// Writes the scan folder of `model` (rest pose: a T-pose) to `dir`. Progress goes to
@@ -108,8 +200,9 @@ pub fn write_scan(
     }
     let total = options.views * options.frames_per_view;
     let done = std::sync::atomic::AtomicUsize::new(0);
-    for view in 0..options.views {
-        let pose = turned_rest_pose(model, view as f32 * options.turn_deg)?;
+    let stances = view_stances(options);
+    for (view, stance) in stances.iter().enumerate() {
+        let pose = view_pose(model, stance)?;
         let shot = studio.shoot(&pose, &mut StudioScratch::default());
         let frames: Vec<_> = (0..options.frames_per_view)
             .into_par_iter()
@@ -146,11 +239,28 @@ pub fn write_scan(
         .zip(eval)
         .map(|(n, p)| (n.to_string(), p))
         .collect();
+    let mut csv = String::from("view;turn_deg;step_x_mm;step_z_mm");
+    for name in DRIFTING_ANGLES {
+        csv.push_str(&format!(";{name}_deg"));
+    }
+    csv.push('\n');
+    for (view, s) in stances.iter().enumerate() {
+        csv.push_str(&format!(
+            "{view};{:.3};{:.2};{:.2}",
+            s.turn_deg, s.step_mm[0], s.step_mm[1]
+        ));
+        for d in s.arm_deg {
+            csv.push_str(&format!(";{d:.3}"));
+        }
+        csv.push('\n');
+    }
+    writer.add_file("groundTruthViews.csv", csv.as_bytes());
     let dir = writer.finish(Some(&ply), Some(&joints))?;
     Ok(ScanReport {
         dir,
         distance_mm: distance,
         pitch_deg: camera.pitch_deg,
         frames: total,
+        views: stances,
     })
 }
