@@ -20,6 +20,10 @@ Recordings read (the format is told from the file's first bytes, not its name):
   Azure Kinect / Orbbec Femto .mkv (k4arecorder, Orbbec's K4A wrapper): DEPTH (b16g) and COLOR
     (MJPG, NV12, YUY2 or BGRA) tracks, the factory calibration from the calibration.json
     attachment for the recording's depth and colour modes.
+  OpenNI .oni (OpenNI 1.x and OpenNI2 recorders: Asus Xtion, PrimeSense Carmine, Kinect v1):
+    depth (16z, 16zP, 16zT or raw) and colour (JPEG, RGB888, YUV422 or raw), paired by the
+    recorder's timestamps; the depth camera's pinhole from the field of view the recorder
+    stored (else PrimeSense's zero-plane values, else its nominal 58 x 45 degree camera).
 A depth frame without a colour partner is kept without colour; one that cannot be decoded is
 skipped and counted. Depth is written in the recording's own unit (%UNIT in depth.calib), so
 nothing is rounded; a colour camera of its own gets its own color.calib (intrinsics,
@@ -31,9 +35,11 @@ Examples:
   avatar import rgbd_dataset_freiburg3_walking_xyz -o seqs/walking
   avatar import session.bag -o seqs/session
   avatar import capture.mkv -o seqs/capture
+  avatar import xtion.oni -o seqs/xtion
   avatar detect seqs/capture")]
 pub struct Args {
-    /// The recording: a TUM RGB-D folder, a RealSense .bag or an Azure Kinect .mkv.
+    /// The recording: a TUM RGB-D folder, a RealSense .bag, an Azure Kinect .mkv or an OpenNI
+    /// .oni.
     pub recording: PathBuf,
     /// The sequence folder to write (refused if it exists, unless --force).
     #[arg(short, long)]

@@ -78,7 +78,7 @@ pub fn describe(path: &Path) -> Result<String> {
         "ply" | "obj" | "glb" | "tri" => describe_model(path),
         "bvh" => describe_motion(path),
         "calib" => describe_calib(path),
-        "bag" | "mkv" => describe_recording(path),
+        "bag" | "mkv" | "oni" => describe_recording(path),
         "json" => describe_detections(path),
         "csv" => describe_csv(path),
         "png" | "exr" | "jpg" | "jpeg" => describe_image(path),
@@ -314,7 +314,8 @@ fn describe_image(path: &Path) -> Result<String> {
     ))
 }
 
-/// A RealSense `.bag` or Azure Kinect `.mkv`: read through once, as `avatar import` would.
+/// A RealSense `.bag`, Azure Kinect `.mkv` or OpenNI `.oni`: read through once, as `avatar
+/// import` would.
 fn describe_recording(path: &Path) -> Result<String> {
     let mut rec = io::recording::open(path, None)?;
     let h = rec.header().clone();

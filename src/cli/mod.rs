@@ -41,7 +41,7 @@ pub enum Command {
     Rig(rig::Args),
     /// Make synthetic scans and RGBD sequences of the built-in bodies, with exact ground truth.
     Synth(synth::Args),
-    /// Turn a recording (TUM RGB-D folder, RealSense .bag, Azure Kinect .mkv) into a sequence folder.
+    /// Turn a recording (TUM RGB-D folder, RealSense .bag, Azure Kinect .mkv, OpenNI .oni) into a sequence folder.
     Import(import::Args),
     /// Find 2D joints in every colour frame with the built-in BlazePose (OpenPose JSON out).
     Detect(detect::Args),

@@ -12,6 +12,7 @@ pub mod joint_map;
 pub mod k4a_mkv;
 pub mod model;
 pub mod obj;
+pub mod oni;
 pub mod openpose;
 pub mod ply;
 pub mod realsense_bag;

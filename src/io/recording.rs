@@ -1,5 +1,5 @@
-//! Recordings in other tools' layouts (TUM RGB-D folders, RealSense `.bag`, Azure Kinect `.mkv`)
-//! seen through one interface, so `avatar import`, `avatar info` and a live capture's replay
+//! Recordings in other tools' layouts (TUM RGB-D folders, RealSense `.bag`, Azure Kinect `.mkv`,
+//! OpenNI `.oni`) seen through one interface, so `avatar import`, `avatar info` and a live capture's replay
 //! share one loop: a header with the calibration carried over, then frames one at a time (a
 //! recording may be far larger than memory).
 
@@ -73,6 +73,7 @@ pub enum Format {
     Tum,
     RealSenseBag,
     AzureKinectMkv,
+    Oni,
 }
 
 /// Which format `path` is in, from its layout and magic bytes (not only its extension).
@@ -107,9 +108,12 @@ pub fn sniff(path: &Path) -> Result<Format> {
     if head[..n].starts_with(&[0x1A, 0x45, 0xDF, 0xA3]) {
         return Ok(Format::AzureKinectMkv);
     }
+    if head[..n].starts_with(crate::io::oni::MAGIC) {
+        return Ok(Format::Oni);
+    }
     bail!(
         "{}: not a recording this version reads (TUM RGB-D folders, RealSense .bag (ROS1 bag), \
-         Azure Kinect / Orbbec .mkv (Matroska))",
+         Azure Kinect / Orbbec .mkv (Matroska), OpenNI .oni (NI10))",
         path.display()
     )
 }
@@ -125,6 +129,7 @@ pub fn open(path: &Path, depth_calibration: Option<Calibration>) -> Result<Box<d
         )?)),
         Format::RealSenseBag => Box::new(crate::io::realsense_bag::open(path)?),
         Format::AzureKinectMkv => Box::new(crate::io::k4a_mkv::open(path)?),
+        Format::Oni => Box::new(crate::io::oni::open(path)?),
     };
     if let Some(given) = depth_calibration {
         let mut header = rec.header().clone();
