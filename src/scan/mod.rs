@@ -553,7 +553,7 @@ fn fuse_registered(
     // every level).
     let mut volume = new_volume();
     let mut integrated = 0usize;
-    for vi in 0..views.len() {
+    for vi in fusion_order(&graph.view_from_0) {
         let Some(cam) = camera_from_model[vi] else {
             continue;
         };
@@ -628,6 +628,36 @@ fn fuse_registered(
         .map(|c| c.unwrap_or_else(Matrix4::identity))
         .collect();
     Ok((volume, reports, cams))
+}
+
+/// The order views are polished and fused in: view 0, then each time the view turned least
+/// from one already fused (ties to the lower index). note: a view turned 110 degrees from the
+/// first shares a few per cent of its points with it; polished against that alone it stayed
+/// 14 mm off (F1 with turn errors: 1.94 mm Chamfer). Polished after its other neighbour, it has
+/// both to hold on to. Quarter turns keep the plain order 0, 1, 2, 3.
+fn fusion_order(view_from_0: &[Option<Isometry3<f32>>]) -> Vec<usize> {
+    let turn = |x: &Isometry3<f32>| x.rotation.angle().to_degrees();
+    let mut order = vec![0];
+    let mut left: Vec<usize> = (1..view_from_0.len())
+        .filter(|&v| view_from_0[v].is_some())
+        .collect();
+    while !left.is_empty() {
+        let gap = |v: usize| -> f32 {
+            order
+                .iter()
+                .filter_map(|&o| Some((view_from_0[o]?, view_from_0[v]?)))
+                .map(|(a, b)| turn(&(b * a.inverse())))
+                .fold(f32::INFINITY, f32::min)
+        };
+        let (i, _) = left.iter().enumerate().map(|(i, &v)| (i, gap(v))).fold(
+            (0, f32::INFINITY),
+            |best, c| {
+                if c.1 < best.1 - 1e-3 { c } else { best }
+            },
+        );
+        order.push(left.remove(i));
+    }
+    order
 }
 
 /// The volume: every registered view's subject in the model frame, with a margin, from just
