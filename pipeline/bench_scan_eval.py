@@ -3,16 +3,23 @@
 
   bench_scan_eval.py eval --gt SCAN/groundTruth.ply --mesh M.ply [--json M.json]
                           [--frame avatar|camera] [--time S] [--name NAME] [-o RESULT.json]
+                          [--views SCAN/groundTruthViews.csv] [--seed N] [--perturbation TEXT]
       Symmetric Chamfer distance of the mesh to the true surface (both sampled uniformly at
       --density points per mm^2; exact point-to-triangle distances with open3d's
       RaycastingScene), its topology (boundary / non-manifold edges, orientation, components)
-      and the turn-angle errors read from the JSON. --frame avatar (ours): the mesh is in the
-      avatar frame and the JSON's `avatar_to_view0_camera` (16 numbers, row-major, mm) takes it
-      to the view-0 camera frame of groundTruth.ply; --frame camera (the peer): it already is.
+      and the turn-angle errors read from the JSON, against the true turns of --views (by
+      default groundTruthViews.csv beside --gt; without one, the nominal 90, 180, 270). --frame
+      avatar (ours): the mesh is in the avatar frame and the JSON's `avatar_to_view0_camera` (16
+      numbers, row-major, mm) takes it to the view-0 camera frame of groundTruth.ply; --frame
+      camera (the peer): it already is. --seed and --perturbation are only recorded, for the
+      report.
 
   bench_scan_eval.py report --results DIR --command CMD [--doc docs/benchmarks.md]
-      Prints the table of every DIR/*.result.json and rewrites the `## Scanning` section of
-      the doc (the rest of the file is left as it is).
+                            [--section "## Scanning a person who turns off the mark"]
+      Prints the table of every DIR/*.result.json (a row per preset, seed and pipeline) and
+      rewrites the --section section of the doc (default `## Scanning`; the rest of the file is
+      left as it is). A section the doc lacks is added at the end of its scanning part (after
+      the last `## Scanning...` section).
 """
 
 import argparse
@@ -23,13 +30,14 @@ import os
 import platform
 import subprocess
 import sys
+import textwrap
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from doc_section import replace_section  # noqa: E402
 
-TRUE_TURN_DEG = 90.0
+NOMINAL_TURN_DEG = 90.0
 
 
 def load_mesh(path):
@@ -115,14 +123,32 @@ def wrap180(a):
     return (a + 180.0) % 360.0 - 180.0
 
 
-def turn_errors(meta):
-    """Errors (deg) of views 1.. against the true +90, +180, +270 degree turns. turn_deg is the
+def true_turns(path):
+    """The true cumulative turns (deg, view 0 first) from `avatar synth scan`'s
+    groundTruthViews.csv (`view;turn_deg;...`), or None when there is no such file."""
+    if not path or not os.path.exists(path):
+        return None
+    turns = {}
+    with open(path, encoding="utf-8") as f:
+        header = f.readline().strip().split(";")
+        col = header.index("turn_deg")
+        for line in f:
+            cells = line.strip().split(";")
+            if len(cells) > col:
+                turns[int(cells[0])] = float(cells[col])
+    return [turns[k] for k in sorted(turns)]
+
+
+def turn_errors(meta, truth=None):
+    """Errors (deg) of views 1.. against the true turns (`truth`, cumulative from view 0, as
+    groundTruthViews.csv has them; None: the nominal +90, +180, +270). turn_deg is the
     cumulative turn of the view from view 0, positive to the subject's left."""
     out = []
     for k, v in enumerate(meta.get("views", [])):
         if k == 0 or "turn_deg" not in v:
             continue
-        out.append(float(wrap180(float(v["turn_deg"]) - TRUE_TURN_DEG * k)))
+        true = truth[k] if truth is not None and k < len(truth) else NOMINAL_TURN_DEG * k
+        out.append(float(wrap180(float(v["turn_deg"]) - true)))
     return out
 
 
@@ -141,10 +167,15 @@ def cmd_eval(args):
             raise SystemExit(f"{args.json}: no avatar_to_view0_camera (16 numbers, row-major)")
         mesh.transform(np.array(m, float).reshape(4, 4))
     res = {"name": args.name, "mesh": args.mesh, "time_s": args.time, "cpu_s": args.cpu,
-           "load_before": args.load}
+           "load_before": args.load, "seed": args.seed, "perturbation": args.perturbation}
     res.update(chamfer(mesh, gt, args.density))
     res.update(topology(mesh))
-    errs = turn_errors(meta)
+    views = args.views or os.path.join(os.path.dirname(os.path.abspath(args.gt)),
+                                       "groundTruthViews.csv")
+    truth = true_turns(views)
+    errs = turn_errors(meta, truth)
+    res["true_turns_deg"] = truth
+    res["true_turns_from"] = views if truth is not None else "nominal"
     res["turn_errors_deg"] = errs
     res["max_turn_error_deg"] = max((abs(e) for e in errs), default=None)
     res["icp_rms_mm"] = [v.get("icp_rms_mm") for v in meta.get("views", [])]
@@ -195,15 +226,40 @@ def topo(r):
             f"{r['components']}")
 
 
-def row(preset, who, r):
+def row(lead, who, r):
+    """One table row: `lead` the leading cells (preset, and seed / perturbation when shown)."""
+    head = "| " + " | ".join(lead) + f" | {who} |"
     if r is None:
-        return f"| {preset} | {who} | not yet measured | | | | | | |"
+        return head + " not yet measured | | | | | | |"
     if "error" in r:
-        return f"| {preset} | {who} | {r['error']} | | | | | | |"
+        return head + f" {r['error']} | | | | | | |"
     turns = " ".join(f"{e:+.2f}" for e in r["turn_errors_deg"]) or "n/a"
-    return (f"| {preset} | {who} | {fmt(r['chamfer_mean_mm'])} | {fmt(r['chamfer_p95_mm'])} | "
+    return (head + f" {fmt(r['chamfer_mean_mm'])} | {fmt(r['chamfer_p95_mm'])} | "
             f"{fmt(r['accuracy_mean_mm'])} / {fmt(r['completeness_mean_mm'])} | {closed(r)} | "
             f"{topo(r)} | {turns} | {fmt(r['time_s'], '.1f')} ({fmt(r.get('cpu_s'), '.1f')}) |")
+
+
+PRESET_ORDER = ["M1", "F1", "M2", "F2"]
+
+
+def seed_key(seed):
+    try:
+        return (0, int(seed), "")
+    except (TypeError, ValueError):
+        return (1, 0, str(seed))
+
+
+def scanning_part_end(doc):
+    """The heading after the doc's scanning part (its `## Scanning...` sections), where a new
+    scanning section goes; None: the end of the file."""
+    if not doc or not os.path.exists(doc):
+        return None
+    titles = [line[3:].rstrip("\n") for line in open(doc, encoding="utf-8")
+              if line.startswith("## ")]
+    last = max((i for i, t in enumerate(titles) if t.startswith("Scanning")), default=None)
+    if last is None or last + 1 >= len(titles):
+        return None
+    return titles[last + 1]
 
 
 def cmd_report(args):
@@ -214,33 +270,44 @@ def cmd_report(args):
         preset, who = r["name"].split("/")
         if args.presets and preset not in args.presets.split():
             continue
-        results.setdefault(preset, {})[who] = r
+        results.setdefault((preset, r.get("seed")), {})[who] = r
+    # The seed and perturbation columns only when the results record them.
+    every = [r for rs in results.values() for r in rs.values()]
+    show_seed = any(r.get("seed") is not None for r in every)
+    show_pert = any(r.get("perturbation") for r in every)
+    lead_names = ["preset"] + (["seed"] if show_seed else []) + (
+        ["perturbation"] if show_pert else [])
     lines = [
-        "| preset | pipeline | Chamfer mean (mm) | Chamfer p95 (mm) | accuracy / completeness "
-        "mean (mm) | watertight | manifold / outward / components | turn errors (deg) | "
-        "wall (CPU) s |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| " + " | ".join(lead_names) + " | pipeline | Chamfer mean (mm) | Chamfer p95 (mm) | "
+        "accuracy / completeness mean (mm) | watertight | manifold / outward / components | "
+        "turn errors (deg) | wall (CPU) s |",
+        "|" + " --- |" * (len(lead_names) + 8),
     ]
     ratios = []
-    for preset in sorted(results, key=lambda p: ["M1", "F1", "M2", "F2"].index(p)
-                         if p in ("M1", "F1", "M2", "F2") else 9):
-        ours, peer = results[preset].get("ours"), results[preset].get("open3d")
-        lines.append(row(preset, "ours (`avatar scan`)", ours))
-        lines.append(row(preset, "Open3D peer", peer))
+    for key in sorted(results, key=lambda k: (PRESET_ORDER.index(k[0]) if k[0] in PRESET_ORDER
+                                              else 9, k[0], seed_key(k[1]))):
+        preset, seed = key
+        ours, peer = results[key].get("ours"), results[key].get("open3d")
+        any_r = ours or peer
+        lead = [preset] + ([str(seed) if seed is not None else "n/a"] if show_seed else []) + (
+            [any_r.get("perturbation") or "none"] if show_pert else [])
+        lines.append(row(lead, "ours (`avatar scan`)", ours))
+        lines.append(row(lead, "Open3D peer", peer))
         if ours and peer and "error" not in ours and "error" not in peer:
             ratios.append(
-                f"| {preset} | {ours['chamfer_mean_mm'] / peer['chamfer_mean_mm']:.2f} | "
+                "| " + " | ".join(lead[:2] if show_seed else lead[:1]) + " | "
+                f"{ours['chamfer_mean_mm'] / peer['chamfer_mean_mm']:.2f} | "
                 f"{ours['chamfer_p95_mm'] / peer['chamfer_p95_mm']:.2f} | "
                 f"{ours['time_s'] / peer['time_s']:.2f} | "
                 f"{ratio(ours.get('cpu_s'), peer.get('cpu_s'))} |")
     table = "\n".join(lines)
-    loads = [r.get("load_before") for rs in results.values() for r in rs.values()
-             if r.get("load_before") is not None]
+    loads = [r.get("load_before") for r in every if r.get("load_before") is not None]
     load = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "n/a"
     if ratios:
         table += ("\n\nRatios ours / Open3D (below 1 is better for us):\n\n"
-                  "| preset | Chamfer mean | Chamfer p95 | wall time | CPU time |\n"
-                  "| --- | --- | --- | --- | --- |\n"
+                  "| preset |" + (" seed |" if show_seed else "")
+                  + " Chamfer mean | Chamfer p95 | wall time | CPU time |\n"
+                  "|" + " --- |" * (5 + show_seed) + "\n"
                   + "\n".join(ratios))
     else:
         table += "\n\nRatios ours / Open3D: not yet measured (`avatar scan` not available)."
@@ -253,13 +320,32 @@ def cmd_report(args):
         nproc = str(os.cpu_count())
     import open3d as o3d
 
-    section = f"""## Scanning
+    title = args.section[3:] if args.section.startswith("## ") else args.section
+    seeds = args.seed.split()
+    seed_text = f"seed {seeds[0]}" if len(seeds) == 1 else "seeds " + ", ".join(seeds)
+    inputs = f"sensor noise on, {args.frames} frames a view, {seed_text}"
+    if args.perturbation:
+        inputs += f"; {args.perturbation}"
+    intro = (
+        f"`avatar scan` against Open3D {o3d.__version__}'s own best pipeline for this job "
+        "(`pipeline/bench_scan_open3d.py`: per-view robust depth averaging, floor RANSAC, DBSCAN, "
+        "global registration (FPFH features, RANSAC on the feature matches between consecutive "
+        "views and from the last back to the first, each refined by multi-scale point-to-plane "
+        "ICP, then the multiway pose graph optimised by Levenberg-Marquardt), TSDF integration "
+        "in `t.geometry.VoxelBlockGrid`, screened Poisson with density trimming), on the same "
+        f"`avatar synth scan` inputs ({inputs}).")
+    if args.perturbation:
+        intro += (
+            " The subject turns off the mark (`avatar synth scan --turn-error SIGMA_DEG --step "
+            "SIGMA_MM --arm-drift MAX_DEG`): each turn misses 90 degrees by a normal error of "
+            "the turn error's sigma, each view after the first stands off view 0's spot by a "
+            "normal step of the step's sigma along each horizontal axis, and each shoulder's "
+            "raise and swing and each elbow's bend change by up to the arm drift.")
+    # Wrapped as the doc is; a line break inside inline code renders as a space.
+    intro = textwrap.fill(intro, width=96, break_long_words=False, break_on_hyphens=False)
+    section = f"""## {title}
 
-`avatar scan` against Open3D {o3d.__version__}'s own best pipeline for this job
-(`pipeline/bench_scan_open3d.py`: per-view robust depth averaging, floor RANSAC, DBSCAN,
-multi-scale point-to-plane ICP from the nominal turns with both turn directions tried, TSDF
-integration in `t.geometry.VoxelBlockGrid`, screened Poisson with density trimming), on the
-same `avatar synth scan` inputs (sensor noise on, {args.frames} frames a view, seed {args.seed}).
+{intro}
 
 - Machine: {cpu_model()}, {nproc} cores (`nproc`); date {datetime.date.today().isoformat()}.
 - Command: `{args.command}`
@@ -272,7 +358,9 @@ same `avatar synth scan` inputs (sensor noise on, {args.frames} frames a view, s
   list); manifold: open3d `is_edge_manifold` and `is_vertex_manifold`; outward: the two faces
   of every edge traverse it in opposite directions and the signed volume is positive;
   components: `cluster_connected_triangles`.
-- Turn errors: estimated minus true (+90, +180, +270 degrees about the vertical) for views 1-3.
+- Turn errors: estimated minus true for views 1-3, the true turns about the vertical being
+  those of the scan's `groundTruthViews.csv` (+90, +180, +270 degrees unless the subject turns
+  off the mark).
 - Time: wall clock of the whole command (reading the PNGs included), one run at a time, and
   its CPU time (user + sys). The 1-minute load average before the runs was {load}: above
   about 0.5 other work shared the two cores, and the CPU times compare better than the wall.
@@ -280,13 +368,24 @@ same `avatar synth scan` inputs (sensor noise on, {args.frames} frames a view, s
   mean and p95): TSDF voxel 3 mm, truncation 18 mm, Poisson depth 8, trimming below the 2%
   density quantile, colour integrated. Poisson depth 9 or 10 was slower and less complete
   after trimming (more and larger holes), 4-5 mm voxels and 9-12 mm truncation less accurate,
-  and a bilateral filter of the averaged depth maps made it worse.
+  and a bilateral filter of the averaged depth maps made it worse. Registration: FPFH on a
+  15 mm voxel (radius 75 mm), RANSAC (10,000 iterations, 0.999 confidence, edge-length and
+  distance checkers) on the feature matches whose normals a turn of 60, 90 or 120 degrees
+  (each +- 30) about the floor normal carries onto each other, the turn direction chosen once
+  (both tried on the pairs with view 0), results tilted over 5 degrees or turned outside
+  90 +- 45 rejected: plain feature matching laid a side view on the mirror image of the back
+  view (a turn some 190 degrees off), which a body's views overlap better than the true fit;
+  the lowest ICP residual among the hypotheses within 0.7 of the best fitness; no final
+  all-against-all ICP pass (it made M1 worse after the pose graph, 1.42 against 1.34 mm).
+  Fast global registration instead of RANSAC was as accurate where both worked and 15 degrees
+  off on one of six perturbed scans. `--nominal` keeps the former registration (ICP from the
+  nominal turns, both directions tried).
 
 {table}
 """
     doc = args.doc
-    replace_section(doc, "Scanning", section)
-    print(f"rewrote the Scanning section of {doc}", file=sys.stderr)
+    replace_section(doc, title, section, before=scanning_part_end(doc))
+    print(f"rewrote the {title} section of {doc}", file=sys.stderr)
 
 
 def main():
@@ -302,6 +401,10 @@ def main():
     e.add_argument("--load", type=float, help="1-minute load average before the run")
     e.add_argument("--name", default="scan/peer")
     e.add_argument("--density", type=float, default=0.25, help="samples per mm^2")
+    e.add_argument("--views", help="the true turns (default: groundTruthViews.csv beside --gt)")
+    e.add_argument("--seed", help="the scan's seed (recorded for the report)")
+    e.add_argument("--perturbation", default="",
+                   help="how the subject was perturbed (recorded for the report)")
     e.add_argument("-o", "--output")
     r = sub.add_parser("report")
     r.add_argument("--results", required=True)
@@ -309,7 +412,11 @@ def main():
     r.add_argument("--doc")
     r.add_argument("--presets", help="only these (space-separated)")
     r.add_argument("--frames", default="30")
-    r.add_argument("--seed", default="7")
+    r.add_argument("--seed", default="7", help="the seed, or the seeds space-separated")
+    r.add_argument("--perturbation", default="",
+                   help="how the subject was perturbed, for the section's text")
+    r.add_argument("--section", default="## Scanning",
+                   help="the doc section to rewrite (added when missing)")
     args = ap.parse_args()
     cmd_eval(args) if args.cmd == "eval" else cmd_report(args)
 

@@ -7,19 +7,25 @@ Open3D's own best pipeline for a four-view turning scan, as issue 5 describes it
    then the mean of the readings within a band around it; numpy);
 2. a point cloud per view, the floor found by RANSAC (segment_plane) and removed with the back
    wall and everything beyond the subject, DBSCAN to keep the subject's cluster;
-3. multi-scale point-to-plane ICP (20, 10, 5 mm) of each view against the views registered so
-   far, started from the nominal turn about the vertical (the floor normal) through the subject's
-   centre, both turn directions tried and the lower residual kept, then one refinement pass of
-   every view against all the others;
+3. registration of the views, by default (--global) with no initial guess: FPFH features of
+   each view's subject (15 mm voxel), RANSAC on the feature matches between consecutive views
+   and from the last back to the first (restricted to turns a person standing on the floor can
+   make, see register_global), each refined by multi-scale point-to-plane ICP (20, 10, 5 mm),
+   then the multiway pose graph (loop closure uncertain) optimised by Levenberg-Marquardt;
+   with --nominal (the pipeline before the subject was allowed to turn off the mark): ICP of
+   each view against the views registered so far, started from the nominal turn about the
+   vertical (the floor normal) through the subject's centre, both turn directions tried and the
+   lower residual kept, then one refinement pass of every view against all the others;
 4. TSDF integration of the masked, averaged depth maps (and colours) in a
    t.geometry.VoxelBlockGrid (the legacy ScalableTSDFVolume extracts nothing in open3d 0.20),
    point cloud extraction with normals;
 5. screened Poisson reconstruction with density trimming.
 
 Everything is in the view-0 camera frame (mm), like groundTruth.ply. Writes OUT.ply and a JSON
-(OUT with .json) with the estimated turns, ICP residuals and timings.
+(OUT with .json) with the estimated turns, ICP residuals, the pose graph's edges and timings.
 
-Usage: bench_scan_open3d.py SCAN -o OUT.ply [--voxel 4] [--poisson-depth 9] [--trim 0.03]
+Usage: bench_scan_open3d.py SCAN -o OUT.ply [--nominal] [--global-method ransac|fgr]
+                            [--voxel 4] [--poisson-depth 9] [--trim 0.03]
 """
 
 import argparse
@@ -277,6 +283,79 @@ def merged_levels(levels_list, transforms):
     return out
 
 
+class Features:
+    """One view as the global registration sees it: the subject's cloud at the feature voxel,
+    its FPFH features (one row a point) and each normal's azimuth about the vertical and its
+    vertical component."""
+
+    def __init__(self, points, voxel, up):
+        self.pcd = preprocess(points, voxel)
+        self.fpfh = o3d.pipelines.registration.compute_fpfh_feature(
+            self.pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=5.0 * voxel, max_nn=100))
+        self.rows = np.asarray(self.fpfh.data).T
+        n = np.asarray(self.pcd.normals)
+        f, lat = horizontal_frame(up)
+        self.azimuth = np.arctan2(n @ lat, n @ f)
+        self.vertical = n @ up
+        self._tree = None
+
+    def tree(self):
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(self.rows)
+        return self._tree
+
+
+def wrap_rad(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def turn_matches(src, tgt, alpha, tol, knn=10):
+    """FPFH correspondences src -> tgt that a turn of `alpha` (radians about the vertical) could
+    make: per source point, the nearest of its knn feature neighbours whose normal the turn
+    carries within `tol` of the target's (the azimuth; nearly vertical normals, whose azimuth
+    means nothing, only by their vertical component)."""
+    _, nb = tgt.tree().query(src.rows, k=knn)
+    nb = nb.reshape(len(src.rows), knn)
+    d_az = np.abs(wrap_rad(tgt.azimuth[nb] - src.azimuth[:, None] - alpha))
+    flat = (np.sqrt(np.clip(1 - src.vertical ** 2, 0, 1))[:, None]
+            * np.sqrt(np.clip(1 - tgt.vertical[nb] ** 2, 0, 1))) < 0.1
+    ok = ((d_az < tol) | flat) & (np.abs(src.vertical[:, None] - tgt.vertical[nb]) < 0.3)
+    first = np.where(ok.any(1), ok.argmax(1), -1)
+    rows = np.nonzero(first >= 0)[0]
+    return np.stack([rows, nb[rows, first[rows]]], 1).astype(np.int32)
+
+
+def feature_registration(src, tgt, voxel, method, corr=None):
+    """Open3D's global registration of src onto tgt, no initial guess: RANSAC (the global
+    registration tutorial's settings) or fast global registration, on the given FPFH
+    correspondences, or (corr None) on the plain mutual feature matches."""
+    reg = o3d.pipelines.registration
+    dist = 1.5 * voxel
+    if method == "fgr":
+        option = reg.FastGlobalRegistrationOption(maximum_correspondence_distance=0.5 * voxel)
+        if corr is None:
+            return reg.registration_fgr_based_on_feature_matching(
+                src.pcd, tgt.pcd, src.fpfh, tgt.fpfh, option)
+        return reg.registration_fgr_based_on_correspondence(
+            src.pcd, tgt.pcd, o3d.utility.Vector2iVector(corr), option)
+    est = reg.TransformationEstimationPointToPoint(False)
+    checkers = [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+                reg.CorrespondenceCheckerBasedOnDistance(dist)]
+    if corr is None:
+        return reg.registration_ransac_based_on_feature_matching(
+            src.pcd, tgt.pcd, src.fpfh, tgt.fpfh, True, dist, est, 3, checkers,
+            reg.RANSACConvergenceCriteria(100000, 0.999))
+    return reg.registration_ransac_based_on_correspondence(
+        src.pcd, tgt.pcd, o3d.utility.Vector2iVector(corr), dist, est, 3, checkers,
+        reg.RANSACConvergenceCriteria(10000, 0.999))
+
+
+def tilt_deg(t, up):
+    return float(np.degrees(np.arccos(np.clip(t[:3, :3] @ up @ up, -1.0, 1.0))))
+
+
 def turn_of(t, up):
     """The subject's turn (degrees, to its left = counter-clockwise seen from above = positive
     about the up axis) of the view whose view->view0 transform is t."""
@@ -284,6 +363,243 @@ def turn_of(t, up):
     f, lat = horizontal_frame(up)
     v = r @ f
     return float(np.degrees(np.arctan2(np.cross(f, v) @ up, v @ f))) % 360.0
+
+
+def side_views(nv):
+    return [i for i in (1, 3) if i < nv]
+
+
+def axis_from_motions(transforms, up, floor, views, fallback):
+    """The turning axis (a point on it, on the floor) from registered views: the fixed line of
+    each view's rigid motion, (I - R) c = t in the horizontal plane. With the subject stepping
+    off the spot between views there is no one axis, and this is only reported."""
+    fixed = []
+    for i in views:
+        r, tr = transforms[i][:3, :3], transforms[i][:3, 3]
+        a = np.vstack([np.eye(3) - r, up[None]])
+        b = np.concatenate([tr, [-floor[1]]])
+        fixed.append(np.linalg.lstsq(a, b, rcond=None)[0])
+    return np.mean(fixed, 0) if fixed else fallback
+
+
+def register_nominal(levels, up, floor, centre, args):
+    """--nominal: each view's ICP started from the nominal turn (args.turn degrees a view)
+    about the vertical through the subject's centre. Fails when the subject turns 100 degrees
+    or steps off the spot by several centimetres: ICP from 10+ degrees off settles in the
+    nearest local minimum."""
+    nv = len(levels)
+    transforms = [np.eye(4)] * nv
+    results = [None] * nv
+    done = [0]
+
+    def register(i, sign, targets, first=0, last=len(SCALES), init=None):
+        tgt = merged_levels([levels[j] for j in targets], [transforms[j] for j in targets])
+        if init is None:
+            # view i -> view 0 undoes the subject's turn of i * turn degrees.
+            init = rotation_about(up, -sign * np.radians(i * args.turn), centre)
+        return icp_multiscale(levels[i][first:last], tgt[first:last], init, SCALES[first:last])
+
+    # The turn direction, one for the whole scan: both tried on the side views (each against
+    # the front view, on the two coarse levels), the lower mean residual kept.
+    sides = side_views(nv)
+    cands = []
+    for sign in (1.0, -1.0):
+        rs = [register(i, sign, [0], last=2) for i in sides]
+        score = np.mean([r.inlier_rmse for r in rs]) if rs else 0.0
+        fit = np.mean([r.fitness for r in rs]) if rs else 1.0
+        cands.append((score, fit, sign, rs))
+        if args.verbose:
+            print(f"turn sign {sign:+.0f}: mean rmse {score:.2f} mean fitness {fit:.3f} turns "
+                  + " ".join(f"{turn_of(r.transformation, up):.2f}" for r in rs), file=sys.stderr)
+    best_fit = max(c[1] for c in cands)
+    score, fit, sign, rs = min((c for c in cands if c[1] >= 0.7 * best_fit), key=lambda c: c[0])
+    for i, r in zip(sides, rs):
+        r = register(i, sign, [0], first=2, init=r.transformation)
+        transforms[i], results[i] = r.transformation, r
+        done.append(i)
+    # The registered side views give the axis better than the silhouettes did.
+    fixed = axis_from_motions(transforms, up, floor, sides, centre)
+    if args.verbose:
+        print(f"axis from silhouettes {np.round(centre, 1)}, from the side views "
+              f"{np.round(fixed, 1)}", file=sys.stderr)
+    centre = fixed
+    for i in sides + [i for i in range(2, nv) if i not in sides]:
+        if i in done:
+            continue
+        r = register(i, sign, list(done))
+        transforms[i], results[i] = r.transformation, r
+        done.append(i)
+    return transforms, results, centre
+
+
+def register_global(levels, person, up, args):
+    """The default: Open3D's global registration, no initial guess. Each consecutive pair of
+    views and the last back to the first are registered by FPFH feature matching (RANSAC or
+    FGR) and refined by the multi-scale point-to-plane ICP; then Open3D's multiway pose graph
+    (the odometry edges certain, the loop closure uncertain, as its multiway registration
+    tutorial has it) is optimised by Levenberg-Marquardt, which spreads the loop's residual
+    over the edges.
+
+    Plain feature matching (--turn-window 0) fails on a body: two partial views of a person a
+    quarter turn apart share little, and a side view laid on the mirror image of the back view
+    (a turn some 190 degrees off) overlaps more than the true fit does (ICP fitness 0.56 against
+    0.35 on M1, seed 1, turn error 10 degrees, step 60 mm). So, as `avatar scan` does, the
+    matching only looks where a person standing on the floor can have turned: the turn
+    direction is chosen once for the scan (both tried on the two pairs with view 0), the
+    feature correspondences are restricted to those whose normals a turn of 60, 90 or 120
+    degrees (each +- 30) carries onto each other, RANSAC runs on each set, and of the
+    ICP-refined results those tilted less than --max-tilt off the vertical and turned within
+    --turn +- --turn-window are kept (see best() for the choice among them)."""
+    reg = o3d.pipelines.registration
+    nv = len(levels)
+    fv = args.feature_voxel
+    feats = [Features(p, fv, up) for p in person]
+    fine_dist = SCALES[-1][1]
+    window = np.radians(args.turn_window)
+
+    def candidates(s, t, sign):
+        """(valid, ICP result, feature result, turn of s against t in degrees) per hypothesis."""
+        out, seen = [], []
+        bins = (None,) if window == 0 else (60.0, 90.0, 120.0)
+        for c in bins:
+            corr = None if c is None else turn_matches(
+                feats[s], feats[t], sign * np.radians(c * args.turn / 90.0), np.radians(30.0))
+            if corr is not None and len(corr) < 10:
+                continue
+            g = feature_registration(feats[s], feats[t], fv, args.global_method, corr)
+            # Two bins that found the same hypothesis need one ICP.
+            # (ICP converges from 10 degrees and 60 mm off.)
+            if any(np.linalg.norm(g.transformation[:3, 3] - h[:3, 3]) < 60.0 and
+                   abs(wrap_rad(np.radians(turn_of(g.transformation @ np.linalg.inv(h), up))))
+                   < np.radians(10.0) for h in seen):
+                continue
+            seen.append(g.transformation)
+            # The two coarse ICP levels judge a hypothesis; the chosen one gets the fine level.
+            r = icp_multiscale(levels[s][:2], levels[t][:2], g.transformation, SCALES[:2])
+            turn = turn_of(r.transformation, up)
+            # The turn of view s against view t: the subject turned sign * args.turn from s
+            # to t, so s is at -sign * args.turn from t.
+            off = abs(wrap_rad(np.radians(turn + sign * args.turn)))
+            valid = window == 0 or (tilt_deg(r.transformation, up) <= args.max_tilt
+                                    and off <= window)
+            out.append((valid, r, g, turn))
+            if args.verbose:
+                print(f"  {s}->{t} sign {sign:+d} bin {c}: {0 if corr is None else len(corr)} "
+                      f"matches, {args.global_method} turn {turn_of(g.transformation, up):.1f} "
+                      f"fitness {g.fitness:.3f}; ICP turn {turn:.1f} tilt "
+                      f"{tilt_deg(r.transformation, up):.1f} fitness {r.fitness:.3f} rmse "
+                      f"{r.inlier_rmse:.2f}{'' if valid else ' (rejected)'}", file=sys.stderr)
+        return out
+
+    def best(cands):
+        """As the nominal path chooses the turn direction: of the kept hypotheses fitting at
+        least 0.7 of the best one's overlap, the lowest ICP residual (a mirror-image fit of a
+        body can overlap more than the true one, but never as closely)."""
+        pool = [c for c in cands if c[0]] or cands
+        if not pool:
+            return None
+        top = max(c[1].fitness for c in pool)
+        return min((c for c in pool if c[1].fitness >= 0.7 * top),
+                   key=lambda c: c[1].inlier_rmse)
+
+    pairs = [(i, i + 1) for i in range(nv - 1)]
+    if nv > 2:
+        pairs.append((nv - 1, 0))
+    # The turn direction, one for the whole scan, from the two pairs with view 0 (as the
+    # nominal path tries it on the side views): the lower mean residual of their best kept
+    # hypotheses, a direction with a pair lacking any losing.
+    probe = [pr for pr in ((0, 1), (nv - 1, 0)) if pr in pairs]
+    tried = {}
+    for sg in ((1, -1) if window > 0 else (1,)):
+        tried[sg] = {pr: candidates(*pr, sg) for pr in probe}
+
+    def direction_score(sg):
+        picks = [best(tried[sg][pr]) for pr in probe]
+        return (not all(p is not None and p[0] for p in picks),
+                np.mean([p[1].inlier_rmse for p in picks if p is not None] or [np.inf]))
+
+    sign = min(tried, key=direction_score)
+    chosen = {}
+    for s, t in pairs:
+        c = best(tried[sign][(s, t)] if (s, t) in probe else candidates(s, t, sign))
+        if c is not None:
+            r = icp_multiscale(levels[s][2:], levels[t][2:], c[1].transformation, SCALES[2:])
+            c = (c[0], r, c[2], turn_of(r.transformation, up))
+        chosen[(s, t)] = c
+
+    # Pose graph. The node poses map each view into view 0: pose_t = pose_s @ inv(T_s->t),
+    # walked along the kept edges from view 0 (so an edge with no hypothesis within the
+    # window, which is left out, does not break the chain when the loop closure holds).
+    kept = [(s, t) for (s, t) in pairs if chosen[(s, t)] is not None and chosen[(s, t)][0]]
+    if len(kept) < len(pairs):
+        print("global registration: no hypothesis within the turn window for "
+              + ", ".join(f"{s}->{t}" for s, t in pairs if (s, t) not in kept)
+              + "; left out of the pose graph", file=sys.stderr)
+    poses = {0: np.eye(4)}
+    grown = True
+    while grown:
+        grown = False
+        for s, t in kept:
+            tr = chosen[(s, t)][1].transformation
+            if s in poses and t not in poses:
+                poses[t] = poses[s] @ np.linalg.inv(tr)
+                grown = True
+            elif t in poses and s not in poses:
+                poses[s] = poses[t] @ tr
+                grown = True
+    for i in range(nv):
+        if i not in poses:
+            # Cut off from view 0 by rejected edges: the best rejected hypothesis into it.
+            print(f"global registration: view {i} placed by a hypothesis outside the window",
+                  file=sys.stderr)
+            if chosen[(i - 1, i)] is None:
+                sys.exit(f"global registration: no hypothesis at all for view {i}")
+            poses[i] = poses[i - 1] @ np.linalg.inv(chosen[(i - 1, i)][1].transformation)
+            kept.append((i - 1, i))
+    pg = reg.PoseGraph()
+    for i in range(nv):
+        pg.nodes.append(reg.PoseGraphNode(poses[i]))
+    edges = []
+    for s, t in kept:
+        _, r, g, turn = chosen[(s, t)]
+        info = reg.get_information_matrix_from_point_clouds(
+            levels[s][-1], levels[t][-1], fine_dist, r.transformation)
+        loop = t != s + 1
+        pg.edges.append(reg.PoseGraphEdge(s, t, r.transformation, info, uncertain=loop))
+        edges.append({"source": s, "target": t, "loop_closure": loop,
+                      "global_fitness": float(g.fitness), "global_rms_mm": float(g.inlier_rmse),
+                      "icp_fitness": float(r.fitness), "icp_rms_mm": float(r.inlier_rmse),
+                      "turn_deg": turn})
+    option = reg.GlobalOptimizationOption(max_correspondence_distance=fine_dist,
+                                          edge_prune_threshold=0.25, reference_node=0)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        reg.global_optimization(pg, reg.GlobalOptimizationLevenbergMarquardt(),
+                                reg.GlobalOptimizationConvergenceCriteria(), option)
+    for e, pe in zip(edges, pg.edges):
+        # The line process's confidence in an uncertain edge after the optimisation (1 kept,
+        # 0 pruned).
+        e["confidence"] = float(pe.confidence)
+    # View 0 is the reference node; this only removes rounding.
+    base = np.linalg.inv(np.asarray(pg.nodes[0].pose))
+    transforms = [base @ np.asarray(n.pose) for n in pg.nodes]
+    # Each view's residual: the ICP of the edge into it (view 0: none).
+    results = [None] + [chosen[(i - 1, i)][1] if chosen.get((i - 1, i)) else None
+                        for i in range(1, nv)]
+    return transforms, results, edges
+
+
+def refine(levels, transforms, results):
+    """One refinement pass of every view against all the others (on the two fine levels),
+    kept when it does not lose half the overlap."""
+    nv = len(levels)
+    sides = side_views(nv)
+    for i in sides + [i for i in range(2, nv) if i not in sides]:
+        others = [j for j in range(nv) if j != i]
+        tgt = merged_levels([levels[j] for j in others], [transforms[j] for j in others])
+        r = icp_multiscale(levels[i][1:], tgt[1:], transforms[i])
+        if results[i] is None or r.fitness > 0.5 * results[i].fitness:
+            transforms[i] = r.transformation
+            results[i] = r
 
 
 def main():
@@ -305,7 +621,30 @@ def main():
     ap.add_argument("--samples-per-node", type=float, default=1.5)
     ap.add_argument("--point-weight", type=float, default=2.0)
     ap.add_argument("--weight-threshold", type=float, default=0.5)
-    ap.add_argument("--no-refine", action="store_true")
+    # The final pass of every view against all the others: on by default after --nominal (it
+    # mends the order the views were registered in), off after --global, where the pose graph
+    # already balances the views and the pass made M1 (seed 7, unperturbed) worse, Chamfer mean
+    # 1.42 mm against 1.34 mm.
+    ap.add_argument("--refine", dest="refine", action="store_true", default=None,
+                    help="the final pass of every view against all the others (default: "
+                    "with --nominal only)")
+    ap.add_argument("--no-refine", dest="refine", action="store_false")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--global", dest="nominal", action="store_false",
+                      help="global registration: FPFH feature matching, ICP, multiway pose "
+                      "graph (the default)")
+    mode.add_argument("--nominal", dest="nominal", action="store_true",
+                      help="ICP from the nominal turn (--turn) about the subject's axis")
+    ap.set_defaults(nominal=False)
+    ap.add_argument("--global-method", choices=("ransac", "fgr"), default="ransac",
+                    help="feature matching of --global: RANSAC or fast global registration")
+    ap.add_argument("--feature-voxel", type=float, default=15.0,
+                    help="voxel of the clouds FPFH features are computed on, mm (radius 5x)")
+    ap.add_argument("--turn-window", type=float, default=45.0,
+                    help="--global keeps turns within --turn +- this (deg; 0: plain feature "
+                    "matching, no window)")
+    ap.add_argument("--max-tilt", type=float, default=5.0,
+                    help="--global keeps motions tilted less than this off the vertical (deg)")
     args = ap.parse_args()
     o3d.utility.random.seed(1)
     timings = {}
@@ -356,63 +695,14 @@ def main():
 
     levels = [[preprocess(p, s[0]) for s in SCALES] for p in person]
     nv = len(person)
-    transforms = [np.eye(4)] * nv
-    results = [None] * nv
-    done = [0]
-
-    def register(i, sign, targets, first=0, last=len(SCALES), init=None):
-        tgt = merged_levels([levels[j] for j in targets], [transforms[j] for j in targets])
-        if init is None:
-            # view i -> view 0 undoes the subject's turn of i * turn degrees.
-            init = rotation_about(up, -sign * np.radians(i * args.turn), centre)
-        return icp_multiscale(levels[i][first:last], tgt[first:last], init, SCALES[first:last])
-
-    # The turn direction, one for the whole scan: both tried on the side views (each against
-    # the front view, on the two coarse levels), the lower mean residual kept.
-    sides = [i for i in (1, 3) if i < nv]
-    cands = []
-    for sign in (1.0, -1.0):
-        rs = [register(i, sign, [0], last=2) for i in sides]
-        score = np.mean([r.inlier_rmse for r in rs]) if rs else 0.0
-        fit = np.mean([r.fitness for r in rs]) if rs else 1.0
-        cands.append((score, fit, sign, rs))
-        if args.verbose:
-            print(f"turn sign {sign:+.0f}: mean rmse {score:.2f} mean fitness {fit:.3f} turns "
-                  + " ".join(f"{turn_of(r.transformation, up):.2f}" for r in rs), file=sys.stderr)
-    best_fit = max(c[1] for c in cands)
-    score, fit, sign, rs = min((c for c in cands if c[1] >= 0.7 * best_fit), key=lambda c: c[0])
-    for i, r in zip(sides, rs):
-        r = register(i, sign, [0], first=2, init=r.transformation)
-        transforms[i], results[i] = r.transformation, r
-        done.append(i)
-    # The registered side views give the axis better than the silhouettes did: the fixed
-    # line of each view's rigid motion, (I - R) c = t in the horizontal plane.
-    fixed = []
-    for i in sides:
-        r, tr = transforms[i][:3, :3], transforms[i][:3, 3]
-        a = np.vstack([np.eye(3) - r, up[None]])
-        b = np.concatenate([tr, [-floor[1]]])
-        fixed.append(np.linalg.lstsq(a, b, rcond=None)[0])
-    if fixed:
-        if args.verbose:
-            print(f"axis from silhouettes {np.round(centre, 1)}, from the side views "
-                  + " ".join(str(np.round(f, 1)) for f in fixed), file=sys.stderr)
-        centre = np.mean(fixed, 0)
-    order = sides + [i for i in range(2, nv) if i not in sides]
-    for i in order:
-        if i in done:
-            continue
-        r = register(i, sign, list(done))
-        transforms[i], results[i] = r.transformation, r
-        done.append(i)
-    if not args.no_refine:
-        for i in order:
-            others = [j for j in range(nv) if j != i]
-            tgt = merged_levels([levels[j] for j in others], [transforms[j] for j in others])
-            r = icp_multiscale(levels[i][1:], tgt[1:], transforms[i])
-            if r.fitness > 0.5 * results[i].fitness:
-                transforms[i] = r.transformation
-                results[i] = r
+    if args.nominal:
+        transforms, results, centre = register_nominal(levels, up, floor, centre, args)
+        edges = None
+    else:
+        transforms, results, edges = register_global(levels, person, up, args)
+        centre = axis_from_motions(transforms, up, floor, [i for i in (1, 3) if i < nv], centre)
+    if args.refine if args.refine is not None else args.nominal:
+        refine(levels, transforms, results)
     lap("register")
 
     dev = o3d.core.Device("CPU:0")
@@ -469,6 +759,9 @@ def main():
              "view_to_view0_camera": [float(x) for x in transforms[i].reshape(-1)]}
             for i in range(nv)
         ],
+        "registration": "nominal" if args.nominal else "global " + args.global_method,
+        "refined": bool(args.refine if args.refine is not None else args.nominal),
+        "pose_graph_edges": edges,
         "floor_normal": [float(x) for x in up],
         "axis_point": [float(x) for x in centre],
         "voxel_mm": args.voxel,

@@ -25,7 +25,6 @@ pub struct Args {
     pub keep_fit: Option<PathBuf>,
 }
 
-
 pub fn run(args: &Args) -> Result<()> {
     crate::io::model::ModelFormat::from_path(&args.output)?;
     if let Some(k) = &args.keep_fit {

@@ -10,8 +10,8 @@ use std::path::Path;
 
 use crate::body::Skeleton;
 use crate::body::human::Pose;
-use crate::body::motion::{PoseSequence, to_bvh};
 use crate::body::mocap::Motion;
+use crate::body::motion::{PoseSequence, to_bvh};
 use crate::io::tracker_csv::{self, PoseRow};
 
 /// The tracker's joint names and their CMU/MotionBuilder names.
