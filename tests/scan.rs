@@ -602,6 +602,25 @@ fn a_person_who_turns_off_the_mark_and_steps_is_scanned() {
     }
 }
 
+/// A person whose shoulders and elbows drift by up to 10 degrees between views (a T-pose is
+/// not held identically four times): with each view's arms posed against the views before it,
+/// the surface is well within the rigid fusion's error, whose arms lie doubled and carved.
+#[test]
+fn arms_that_drift_between_views_are_posed_not_doubled() {
+    // Drifted arms still pull the trunk's fit a little (measured: view 2 turned 0.94 degrees too
+    // far), hence the wider turn tolerance.
+    let drift = ["--arm-drift", "10", "--seed", "3"];
+    let (posed, posed_p95, _) = scan_synthetic_f1_with(&drift, &[], 2.5);
+    let (rigid, rigid_p95, _) = scan_synthetic_f1_with(&drift, &["--rigid-arms"], 2.5);
+    println!(
+        "arm drift: posed {posed:.2} / {posed_p95:.2} mm, rigid {rigid:.2} / {rigid_p95:.2} mm"
+    );
+    assert!(
+        posed < 0.7 * rigid && posed < 2.5,
+        "posed {posed:.2} mm, rigid {rigid:.2} mm"
+    );
+}
+
 /// A table, a chair and a shelf beside the person, at the person's depth: the scan keeps the
 /// person alone (before, the furniture was fused in: 4 million vertices, the last view lost).
 #[test]
@@ -636,6 +655,16 @@ fn an_unregistered_colour_camera_colours_the_surface_where_it_belongs() {
 /// and p95 against the true surface, and the mean colour error (0..1 per channel, against the
 /// nearest true vertex); asserts the views registered and the surface is closed.
 fn scan_synthetic_f1(extra: &[&str]) -> (f32, f32, f32) {
+    scan_synthetic_f1_with(extra, &[], 0.5)
+}
+
+/// `scan_synthetic_f1`, with `scan_flags` given to `avatar scan` and the turns checked to
+/// `turn_tolerance_deg`.
+fn scan_synthetic_f1_with(
+    extra: &[&str],
+    scan_flags: &[&str],
+    turn_tolerance_deg: f64,
+) -> (f32, f32, f32) {
     use avatar::mesh::distance::{SurfaceIndex, sample_surface, summary};
     let dir = tempfile::tempdir().unwrap();
     let (scan_dir, out) = (dir.path().join("f1"), dir.path().join("f1.ply"));
@@ -668,7 +697,11 @@ fn scan_synthetic_f1(extra: &[&str]) -> (f32, f32, f32) {
         scan_dir.to_str().unwrap(),
         "-o",
         out.to_str().unwrap(),
-    ]);
+    ]
+    .iter()
+    .chain(scan_flags)
+    .copied()
+    .collect::<Vec<_>>());
     assert!(
         said.contains("watertight") && !said.contains("NOT"),
         "{said}"
@@ -686,7 +719,10 @@ fn scan_synthetic_f1(extra: &[&str]) -> (f32, f32, f32) {
     assert_eq!(true_turns.len(), 4);
     for (v, want) in json["views"].as_array().unwrap().iter().zip(true_turns) {
         let turn = v["turn_deg"].as_f64().unwrap();
-        assert!((turn - want).abs() < 0.5, "turn {turn} vs {want}");
+        assert!(
+            (turn - want).abs() < turn_tolerance_deg,
+            "turn {turn} vs {want}"
+        );
     }
     let m: Vec<f32> = json["avatar_to_view0_camera"]
         .as_array()

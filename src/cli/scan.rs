@@ -31,6 +31,10 @@ pub struct Args {
     /// naming the view).
     #[arg(long)]
     pub allow_missing_views: bool,
+    /// Fuse the arms rigidly with the trunk instead of posing each view's arms against the views
+    /// before it (for a subject known to hold the T-pose exactly; the posing costs about 1 s).
+    #[arg(long)]
+    pub rigid_arms: bool,
     /// Simplify the surface to at most this many triangles (quadric edge collapse); 0, the
     /// default, keeps the full 5 mm extraction (about 700k triangles for an adult; `avatar
     /// decimate` makes the compact tracking model from it).
@@ -47,6 +51,7 @@ pub fn run(args: &Args) -> Result<()> {
         turn_deg: args.turn,
         max_triangles: (args.faces > 0).then_some(args.faces),
         allow_missing_views: args.allow_missing_views,
+        pose_arms: !args.rigid_arms,
         ..ScanOptions::default()
     };
     if !(options.voxel_mm.is_finite() && (1.0..=50.0).contains(&options.voxel_mm)) {

@@ -196,6 +196,44 @@ pub fn agreement(
         / 2.0
 }
 
+/// One camera-frame point `q` (outward normal `n`) against a view's depth: +1 (tapering with
+/// distance) on the view's subject within `band_mm` of its reading and facing the camera, -1
+/// where the view saw through it (its reading lies more than `free_mm` beyond), 0 where it
+/// could be hidden, has no reading or falls outside the image.
+pub fn point_agreement(
+    q: &Point3<f32>,
+    n: &Vector3<f32>,
+    depth: &DepthFrame,
+    mask: &[bool],
+    k: &Intrinsics,
+    band_mm: f32,
+    free_mm: f32,
+) -> f32 {
+    if q.z <= 0.0 {
+        return 0.0;
+    }
+    let (w, h) = (depth.width as i64, depth.height as i64);
+    let u = (k.fx * q.x as f64 / q.z as f64 + k.cx).round() as i64;
+    let v = (k.fy * q.y as f64 / q.z as f64 + k.cy).round() as i64;
+    if u < 0 || v < 0 || u >= w || v >= h {
+        return 0.0;
+    }
+    let i = (v * w + u) as usize;
+    let seen = depth.mm[i];
+    if seen <= 0.0 {
+        return 0.0;
+    }
+    let r = q.z - seen;
+    if r < -free_mm {
+        -1.0
+    } else if r.abs() <= band_mm && mask[i] && n.dot(&q.coords) < 0.0 {
+        let x = r / band_mm;
+        1.0 - x * x
+    } else {
+        0.0
+    }
+}
+
 /// Two horizontal unit axes orthogonal to `up`.
 pub fn floor_axes(up: &Unit<Vector3<f32>>) -> (Vector3<f32>, Vector3<f32>) {
     let x = Vector3::x() - up.into_inner() * up.dot(&Vector3::x());
@@ -218,30 +256,17 @@ fn view_agreement(
     k: &Intrinsics,
     band_mm: f32,
 ) -> f32 {
-    let (w, h) = (other.depth.width as i64, other.depth.height as i64);
     let mut sum = 0.0f32;
     for (p, n) in samples {
-        let q = m * p;
-        if q.z <= 0.0 {
-            continue;
-        }
-        let u = (k.fx * q.x as f64 / q.z as f64 + k.cx).round() as i64;
-        let v = (k.fy * q.y as f64 / q.z as f64 + k.cy).round() as i64;
-        if u < 0 || v < 0 || u >= w || v >= h {
-            continue;
-        }
-        let i = (v * w + u) as usize;
-        let seen = other.depth.mm[i];
-        if seen <= 0.0 {
-            continue;
-        }
-        let r = q.z - seen;
-        if r < -band_mm {
-            sum -= 1.0;
-        } else if r.abs() <= band_mm && other.mask[i] && (m * n).dot(&q.coords) < 0.0 {
-            let x = r / band_mm;
-            sum += 1.0 - x * x;
-        }
+        sum += point_agreement(
+            &(m * p),
+            &(m * n),
+            other.depth,
+            other.mask,
+            k,
+            band_mm,
+            band_mm,
+        );
     }
     sum / samples.len().max(1) as f32
 }

@@ -3,9 +3,11 @@
 //! register / extract: `fuse` (per-view robust averaging), `segment` (floor and subject),
 //! `global` (each view's stance against its neighbour's from nothing: turn and step searched),
 //! `register` (point-to-plane ICP: pairwise, and against the fused volume), `posegraph` (every
-//! view's stance from all pairs, the loop closed), `tsdf` (integration and raycasting),
+//! view's stance from all pairs, the loop closed), `arms` (each view's drifted arms posed and
+//! fused through that pose), `tsdf` (integration and raycasting),
 //! `surface` (screened-Poisson-style closure and extraction), `color`.
 
+pub mod arms;
 pub mod color;
 pub mod fuse;
 pub mod global;
@@ -41,6 +43,9 @@ pub struct ScanOptions {
     pub max_triangles: Option<usize>,
     /// A view that does not register is left out with a warning instead of failing the scan.
     pub allow_missing_views: bool,
+    /// Pose each view's arms against the views before it (`arms`) and fuse them through that
+    /// pose.
+    pub pose_arms: bool,
 }
 
 impl Default for ScanOptions {
@@ -59,6 +64,7 @@ impl Default for ScanOptions {
             surface: surface::SurfaceOptions::default(),
             max_triangles: None,
             allow_missing_views: false,
+            pose_arms: true,
         }
     }
 }
@@ -85,6 +91,8 @@ pub struct ViewReport {
     pub problem: String,
     /// Fraction of the subject's pixels whose readings spread more than the sensor explains.
     pub moving_fraction: f32,
+    /// Each arm's drift against view 0 (left, then right, where found), as fused.
+    pub arm_poses: Vec<arms::ArmPose>,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -128,6 +136,8 @@ const BELOW_FLOOR_MM: f32 = 30.0;
 /// With the back unseen (fewer than three views registered), the volume reaches this far
 /// behind the seen surface, or a quarter of the subject's height.
 const UNSEEN_DEPTH_MM: f32 = 450.0;
+/// Rounds of fitting the trunk with the arms brought back, then posing the arms again.
+const ARM_ROUNDS: usize = 1;
 /// The band within which a registered pair's points count as agreeing (mm): a few times the
 /// sensor's noise after fusion.
 const PAIR_AGREEMENT_BAND_MM: f32 = 15.0;
@@ -529,6 +539,7 @@ fn fuse_registered(
             fused: true,
             problem: String::new(),
             moving_fraction: subjects.moving[vi],
+            arm_poses: Vec::new(),
         })
         .collect();
     for (rep, cam) in reports.iter_mut().zip(&camera_from_model) {
@@ -553,6 +564,27 @@ fn fuse_registered(
     // every level).
     let mut volume = new_volume();
     let mut integrated = 0usize;
+    // The arms are found on every view's points in its rigid stance: near the shoulders, where
+    // they are looked for, a drift moves them little, and the front and back views together put
+    // the shoulder in the arm's middle rather than on its front.
+    let arm_rig = if options.pose_arms {
+        let mut pts = Vec::new();
+        for (vi, cam) in camera_from_model.iter().enumerate() {
+            let Some(m) = cam.and_then(|c| c.try_inverse()) else {
+                continue;
+            };
+            pts.extend(
+                masked_points(&subjects.surface_depth[vi], &subjects.masks[vi], k)
+                    .iter()
+                    .map(|p| m.transform_point(p)),
+            );
+        }
+        let height = pts.iter().map(|p| p.y).fold(0.0f32, f32::max);
+        arms::find_arms(&pts, height)
+    } else {
+        arms::Arms::default()
+    };
+    let mut arm_views: Vec<Option<arms::ArmView>> = (0..views.len()).map(|_| None).collect();
     for vi in fusion_order(&graph.view_from_0) {
         let Some(cam) = camera_from_model[vi] else {
             continue;
@@ -604,9 +636,80 @@ fn fuse_registered(
                 }
             }
         }
+        let mut cam = camera_from_model[vi].expect("kept above");
+        let mut poses = Vec::new();
+        if !arm_rig.arms.is_empty() {
+            let (points, normals) = &subjects.maps[vi];
+            let depth = &views[vi].fused.depth;
+            let mask = &subjects.masks[vi];
+            if let Some(mut av) = arms::ArmView::new(&arm_rig, cam, depth, mask, points, normals) {
+                if integrated > 0 {
+                    progress(&format!("posing view {vi}'s arms"));
+                    let before: Vec<&arms::ArmView> = arm_views.iter().flatten().collect();
+                    arms::pose_arms(&arm_rig, &mut av, &before, k);
+                    // note: arms that drifted pull the rigid fit after them (M1 with 10 degrees
+                    // of drift: view 2 turned 2 degrees too far); with them brought back to the
+                    // first stance the trunk is fitted again, and the arms posed from there.
+                    for _ in 0..ARM_ROUNDS {
+                        if av.poses.iter().all(|p| p.is_straight()) {
+                            break;
+                        }
+                        let initial = cam.try_inverse().unwrap_or_else(Matrix4::identity);
+                        let (up, un) = arm_rig.unwarp_maps(&subjects.maps[vi], &initial, &av.poses);
+                        let r = register(
+                            &up,
+                            &un,
+                            k.width as usize,
+                            k,
+                            &volume,
+                            &initial,
+                            &options.icp,
+                        );
+                        if let (true, Some(refined)) =
+                            (r.converged, r.model_from_camera.try_inverse())
+                        {
+                            let change = refined * initial;
+                            let angle = Rotation3::from_matrix_unchecked(
+                                change.fixed_view::<3, 3>(0, 0).into_owned(),
+                            )
+                            .angle()
+                            .to_degrees();
+                            if angle <= MAX_REFINE_DEG
+                                && change.fixed_view::<3, 1>(0, 3).norm() <= MAX_REFINE_MM
+                            {
+                                cam = refined;
+                                camera_from_model[vi] = Some(cam);
+                                reports[vi].icp_rms_mm = r.rms_mm;
+                                reports[vi].inlier_fraction = r.inlier_fraction;
+                                if let Some(again) =
+                                    arms::ArmView::new(&arm_rig, cam, depth, mask, points, normals)
+                                {
+                                    av = again;
+                                    arms::pose_arms(&arm_rig, &mut av, &before, k);
+                                }
+                            }
+                        }
+                    }
+                }
+                poses = av.poses.clone();
+                reports[vi].arm_poses = av.poses.clone();
+                arm_views[vi] = Some(av);
+            }
+        }
         progress(&format!("integrating view {vi}"));
-        let cam = camera_from_model[vi].expect("kept above");
-        volume.integrate(&subjects.surface_depth[vi], &views[vi].fused.depth, k, &cam);
+        let arm_warp = arms::ArmWarp::new(&arm_rig, &poses);
+        let warp = |x: &Point3<f32>| arm_warp.apply(x);
+        volume.integrate_warped(
+            &subjects.surface_depth[vi],
+            &views[vi].fused.depth,
+            k,
+            &cam,
+            if arm_warp.is_empty() {
+                None
+            } else {
+                Some(&warp)
+            },
+        );
         integrated += 1;
     }
     // Turns and steps from the final stances: rel = view k's stance in the model frame.

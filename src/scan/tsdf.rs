@@ -7,6 +7,10 @@ use nalgebra::{Matrix4, Point3, Vector3};
 use rayon::prelude::*;
 use std::sync::OnceLock;
 
+/// Where a view saw the model-frame point that a voxel holds, when not where the rigid stance
+/// puts it (`None`: where it does).
+pub type VoxelWarp<'a> = dyn Fn(&Point3<f32>) -> Option<Point3<f32>> + Sync + 'a;
+
 /// A dense volume over the subject in the model frame. Values are signed distances divided by
 /// the truncation (so -1..1), positive outside; weight 0 means never observed.
 #[derive(Debug, Clone)]
@@ -63,6 +67,19 @@ impl Tsdf {
         k: &Intrinsics,
         camera_from_model: &Matrix4<f32>,
     ) {
+        self.integrate_warped(surface, background, k, camera_from_model, None);
+    }
+
+    /// `integrate`, with the voxels `warp` moves (model frame to model frame: where that part of
+    /// the subject stood in this view, e.g. a drifted arm) looked up where it puts them.
+    pub fn integrate_warped(
+        &mut self,
+        surface: &DepthFrame,
+        background: &DepthFrame,
+        k: &Intrinsics,
+        camera_from_model: &Matrix4<f32>,
+        warp: Option<&VoxelWarp<'_>>,
+    ) {
         let [nx, ny, _] = self.dims;
         let trunc = self.truncation_mm;
         let (origin, voxel) = (self.origin, self.voxel_mm);
@@ -83,19 +100,34 @@ impl Tsdf {
                         project.row(&(origin + Vector3::new(0.0, j as f32, kz as f32) * voxel));
                     row.project(&project, &xs, &mut cam_z, &mut code);
                     for i in 0..nx {
-                        let cz = cam_z[i];
-                        if cz <= 0.0 {
-                            continue;
-                        }
-                        let pix = match code[i] {
-                            -1 => continue,
-                            -2 => {
-                                let Some((u, v)) = project.pixel(&row.at(xs[i])) else {
-                                    continue;
-                                };
-                                v * w as usize + u
+                        let moved = warp.and_then(|f| {
+                            f(&(origin + Vector3::new(i as f32, j as f32, kz as f32) * voxel))
+                        });
+                        let (cz, pix) = if let Some(x) = moved {
+                            let c = camera_from_model.transform_point(&x);
+                            if c.z <= 0.0 {
+                                continue;
                             }
-                            p => p as usize,
+                            let Some((u, v)) = project.pixel(&c) else {
+                                continue;
+                            };
+                            (c.z, v * w as usize + u)
+                        } else {
+                            let cz = cam_z[i];
+                            if cz <= 0.0 {
+                                continue;
+                            }
+                            let pix = match code[i] {
+                                -1 => continue,
+                                -2 => {
+                                    let Some((u, v)) = project.pixel(&row.at(xs[i])) else {
+                                        continue;
+                                    };
+                                    v * w as usize + u
+                                }
+                                p => p as usize,
+                            };
+                            (cz, pix)
                         };
                         let idx = j * nx + i;
                         let d = surface.mm[pix];

@@ -1,0 +1,508 @@
+//! Step 4e: arms that drifted between views. Nobody holds a T-pose identically four times: a
+//! shoulder sags or swings by a few degrees, an elbow bends, and at arm's length that is several
+//! centimetres, so a rigid fusion of the views lays two or three arms over each other and carves
+//! the others away. Each view's arms are posed against the views fused before it (a turn of the
+//! upper arm about the shoulder, of the forearm about the elbow, searched against what those
+//! views saw and saw through), and the view is integrated through that pose: a voxel of the first
+//! view's arm is looked up where the arm was in this view.
+
+use super::global::point_agreement;
+use crate::geom::Intrinsics;
+use crate::io::depth::DepthFrame;
+use nalgebra::{Matrix4, Point3, Rotation3, Vector3};
+use rayon::prelude::*;
+
+/// The largest drift searched (degrees) about each axis: a T-pose held again drifts by less.
+pub const MAX_DRIFT_DEG: f32 = 12.0;
+/// Search steps: coarse, then fine around the best.
+const COARSE_DEG: f32 = 2.0;
+const FINE_DEG: f32 = 0.5;
+/// Agreement band (mm): half a coarse step at arm's length, and the fused sensor's noise.
+const BAND_MM: f32 = 20.0;
+/// Seen-through space counts against a pose only this far in front of a reading (mm): an arm's
+/// edge, seen at a grazing angle from the front and from behind, sits a little off in each,
+/// and a tighter margin pushes the back view's arms away from the front view's edges.
+const FREE_MM: f32 = 40.0;
+/// Upper arm and forearm lengths as fractions of the height (Drillis and Contini: 0.186 and
+/// 0.146); the elbow is taken this far out from the shoulder joint.
+const UPPER_ARM: f32 = 0.186;
+/// The arm starts where the body's section at that width is this thin (fraction of the height):
+/// the torso's is most of the trunk, an arm's its thickness.
+const ARM_SECTION: f32 = 0.12;
+/// The shoulder joint lies this far (fraction of the height) inside the armpit's line.
+const SHOULDER_INSIDE_ARMPIT: f32 = 0.015;
+/// An arm's region: this far (fraction of the height) about the line through the shoulder, the
+/// arm's thickness and a margin.
+const ARM_RADIUS: f32 = 0.06;
+/// The blend across each joint (mm), so the warp leaves no seam.
+const BLEND_MM: f32 = 40.0;
+/// Arm samples per view and side.
+const SAMPLES: usize = 300;
+/// A pose must beat the straight arms by this much agreement (per sample) to be taken: where a
+/// view hardly sees an arm (the far one from the side) any small turn fits as well as none.
+const MIN_GAIN: f32 = 0.05;
+
+/// One arm in the first view's stance (model frame, mm).
+#[derive(Debug, Clone, Copy)]
+pub struct Arm {
+    pub shoulder: Point3<f32>,
+    pub elbow: Point3<f32>,
+    /// +1 for the subject's left (+x), -1 for the right.
+    pub side: f32,
+    /// Lateral offset where the arm region starts, and the radius of its cylinder about the
+    /// line through the shoulder along x: the trunk's sides below the shoulder stay out.
+    pub region_x: f32,
+    pub radius: f32,
+}
+
+/// An arm's drift in one view against the first: turns about the model's axes at the shoulder
+/// (raise: about z; swing: about y) and of the forearm about y at the elbow, degrees.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct ArmPose {
+    pub raise_deg: f32,
+    pub swing_deg: f32,
+    pub elbow_deg: f32,
+}
+
+/// An arm pose's rotations, worked out once for the many points a search moves through them.
+#[derive(Debug, Clone, Copy)]
+struct Turns {
+    s: Rotation3<f32>,
+    si: Rotation3<f32>,
+    e: Rotation3<f32>,
+    ei: Rotation3<f32>,
+}
+
+impl Turns {
+    fn of(pose: &ArmPose) -> Turns {
+        let (s, e) = (pose.shoulder_rotation(), pose.elbow_rotation());
+        Turns {
+            s,
+            si: s.inverse(),
+            e,
+            ei: e.inverse(),
+        }
+    }
+}
+
+impl ArmPose {
+    fn shoulder_rotation(&self) -> Rotation3<f32> {
+        Rotation3::from_axis_angle(&Vector3::y_axis(), self.swing_deg.to_radians())
+            * Rotation3::from_axis_angle(&Vector3::z_axis(), self.raise_deg.to_radians())
+    }
+
+    fn elbow_rotation(&self) -> Rotation3<f32> {
+        Rotation3::from_axis_angle(&Vector3::y_axis(), self.elbow_deg.to_radians())
+    }
+
+    pub fn is_straight(&self) -> bool {
+        *self == ArmPose::default()
+    }
+}
+
+impl Arm {
+    /// How far along the arm (from the shoulder joint, mm) a first-stance point lies, if it is in
+    /// the arm's region.
+    fn reach(&self, x: &Point3<f32>) -> Option<f32> {
+        self.reach_within(x, 0.0)
+    }
+
+    /// `reach`, the arm's cylinder widened into a cone that opens by `spread` (mm across per mm
+    /// along): where a drifted arm's points may lie.
+    fn reach_within(&self, x: &Point3<f32>, spread: f32) -> Option<f32> {
+        let reach = self.side * (x.x - self.shoulder.x);
+        let off = (x.y - self.shoulder.y).hypot(x.z - self.shoulder.z);
+        (self.side * x.x > self.region_x && off < self.radius + spread * reach.max(0.0))
+            .then_some(reach)
+    }
+
+    /// Where the first stance's point `x` lies with the arm posed as `pose` (model frame), if
+    /// it is on the arm: the upper arm turned about the shoulder, the forearm about the elbow
+    /// too, blended over `BLEND_MM` across each joint.
+    pub fn warp(&self, pose: &ArmPose, x: &Point3<f32>) -> Option<Point3<f32>> {
+        self.warp_by(&Turns::of(pose), x)
+    }
+
+    fn upper_len(&self) -> f32 {
+        self.side * (self.elbow.x - self.shoulder.x)
+    }
+
+    fn warp_by(&self, t: &Turns, x: &Point3<f32>) -> Option<Point3<f32>> {
+        let reach = self.reach(x)?;
+        let blend = |at: f32| ((reach - at) / BLEND_MM + 0.5).clamp(0.0, 1.0);
+        let (ws, we) = (blend(BLEND_MM / 2.0), blend(self.upper_len()));
+        let shouldered = self.shoulder + t.s * (x - self.shoulder);
+        let elbowed =
+            self.shoulder + t.s * (self.elbow - self.shoulder) + t.s * (t.e * (x - self.elbow));
+        let moved = x.coords * (1.0 - ws) + shouldered.coords * (ws - we) + elbowed.coords * we;
+        Some(Point3::from(moved))
+    }
+
+    /// The first stance's point and normal for a point `p` (normal `n`) of the arm posed as `t`
+    /// (no blend: the part is told by the distance from the shoulder, which the shoulder's turn
+    /// keeps).
+    fn unwarp_by(
+        &self,
+        t: &Turns,
+        p: &Point3<f32>,
+        n: &Vector3<f32>,
+    ) -> (Point3<f32>, Vector3<f32>) {
+        let back = self.shoulder + t.si * (p - self.shoulder);
+        let nb = t.si * n;
+        if (p - self.shoulder).norm() < self.upper_len() {
+            (back, nb)
+        } else {
+            (self.elbow + t.ei * (back - self.elbow), t.ei * nb)
+        }
+    }
+
+    /// A first-stance point and normal carried into the pose `t` (unchanged off the arm).
+    fn carry(&self, t: &Turns, x: &Point3<f32>, n: &Vector3<f32>) -> (Point3<f32>, Vector3<f32>) {
+        match self.reach(x) {
+            Some(r) => {
+                let q = self.warp_by(t, x).unwrap_or(*x);
+                let qn = if r > self.upper_len() {
+                    t.s * (t.e * n)
+                } else {
+                    t.s * n
+                };
+                (q, qn)
+            }
+            None => (*x, *n),
+        }
+    }
+}
+
+/// Both arms of the first stance, where they were found.
+#[derive(Debug, Clone, Default)]
+pub struct Arms {
+    pub arms: Vec<Arm>,
+}
+
+impl Arms {
+    /// A view's vertex and normal maps (camera frame) with its arms' points brought back to the
+    /// first stance (through `model_from_camera` and the view's arm `poses`).
+    pub fn unwarp_maps(
+        &self,
+        maps: &super::fuse::VertexNormalMaps,
+        model_from_camera: &Matrix4<f32>,
+        poses: &[ArmPose],
+    ) -> super::fuse::VertexNormalMaps {
+        let Some(camera_from_model) = model_from_camera.try_inverse() else {
+            return maps.clone();
+        };
+        let spread = MAX_DRIFT_DEG.to_radians().tan();
+        let turns: Vec<Turns> = poses.iter().map(Turns::of).collect();
+        let (points, normals) = maps;
+        points
+            .par_iter()
+            .zip(normals.par_iter())
+            .map(|(p, n)| {
+                let (Some(p), Some(n)) = (p, n) else {
+                    return (*p, *n);
+                };
+                let q = model_from_camera.transform_point(p);
+                let qn = model_from_camera.transform_vector(n);
+                for (arm, t) in self.arms.iter().zip(&turns) {
+                    if arm.reach_within(&q, spread).is_some() {
+                        let (c, cn) = arm.unwarp_by(t, &q, &qn);
+                        return (
+                            Some(camera_from_model.transform_point(&c)),
+                            Some(camera_from_model.transform_vector(&cn)),
+                        );
+                    }
+                }
+                (Some(*p), Some(*n))
+            })
+            .unzip()
+    }
+}
+
+/// Finds the arms of a T-pose from the subject's points (model frame): walking out
+/// from the middle, the arm starts where the body's vertical section over the upper half
+/// becomes thinner than `ARM_SECTION` of the height.
+pub fn find_arms(points: &[Point3<f32>], height: f32) -> Arms {
+    let upper: Vec<&Point3<f32>> = points.iter().filter(|p| p.y > 0.55 * height).collect();
+    let mut arms = Vec::new();
+    for side in [1.0f32, -1.0] {
+        let bin = 10.0;
+        let (mut lo, mut hi) = (vec![f32::INFINITY; 200], vec![f32::NEG_INFINITY; 200]);
+        for p in &upper {
+            let lateral = side * p.x;
+            if (0.0..2000.0).contains(&lateral) {
+                let b = (lateral / bin) as usize;
+                lo[b] = lo[b].min(p.y);
+                hi[b] = hi[b].max(p.y);
+            }
+        }
+        // The first bin from 5 cm out whose section is thin, with a bin beyond it that holds
+        // points (an arm, not the end of the body).
+        let start = (50.0 / bin) as usize;
+        let Some(armpit) = (start..199).find(|&b| {
+            hi[b] > lo[b] && hi[b] - lo[b] < ARM_SECTION * height && hi[b + 1] > lo[b + 1]
+        }) else {
+            continue;
+        };
+        let tip = (armpit..200)
+            .take_while(|&b| hi[b] > lo[b])
+            .last()
+            .unwrap_or(armpit);
+        let armpit_x = armpit as f32 * bin;
+        if (tip - armpit) as f32 * bin < 0.2 * height {
+            continue; // no arm out to the side: not a T-pose
+        }
+        let near: Vec<&&Point3<f32>> = upper
+            .iter()
+            .filter(|p| {
+                let l = side * p.x;
+                l > armpit_x && l < armpit_x + 100.0
+            })
+            .collect();
+        if near.is_empty() {
+            continue;
+        }
+        let c = near.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / near.len() as f32;
+        let shoulder_x = armpit_x - SHOULDER_INSIDE_ARMPIT * height;
+        let shoulder = Point3::new(side * shoulder_x, c.y, c.z);
+        let elbow = Point3::new(side * (shoulder_x + UPPER_ARM * height), c.y, c.z);
+        arms.push(Arm {
+            shoulder,
+            elbow,
+            side,
+            region_x: shoulder_x,
+            radius: ARM_RADIUS * height,
+        });
+    }
+    Arms { arms }
+}
+
+/// A view as the arm search sees it: its rigid stance, its fused depth and subject mask, and a
+/// sample of each arm's points (model frame, in the view's own stance) with outward normals.
+pub struct ArmView<'a> {
+    pub camera_from_model: Matrix4<f32>,
+    pub depth: &'a DepthFrame,
+    pub mask: &'a [bool],
+    pub samples: Vec<Vec<(Point3<f32>, Vector3<f32>)>>,
+    pub poses: Vec<ArmPose>,
+}
+
+impl<'a> ArmView<'a> {
+    /// `points`/`normals`: the view's subject vertex and normal maps (camera frame).
+    pub fn new(
+        arms: &Arms,
+        camera_from_model: Matrix4<f32>,
+        depth: &'a DepthFrame,
+        mask: &'a [bool],
+        points: &[Option<Point3<f32>>],
+        normals: &[Option<Vector3<f32>>],
+    ) -> Option<ArmView<'a>> {
+        let model_from_camera = camera_from_model.try_inverse()?;
+        let samples = arms
+            .arms
+            .iter()
+            .map(|arm| {
+                let all: Vec<(Point3<f32>, Vector3<f32>)> = points
+                    .iter()
+                    .zip(normals)
+                    .filter_map(|(p, n)| {
+                        let (p, n) = ((*p)?, (*n)?);
+                        let q = model_from_camera.transform_point(&p);
+                        // A margin inside the region: the drifted arm may have left it a bit.
+                        let beyond = arm.side * q.x > arm.region_x + BLEND_MM;
+                        let spread = MAX_DRIFT_DEG.to_radians().tan();
+                        (beyond && arm.reach_within(&q, spread).is_some())
+                            .then(|| (q, model_from_camera.transform_vector(&n)))
+                    })
+                    .collect();
+                let stride = all.len().div_ceil(SAMPLES).max(1);
+                all.into_iter().step_by(stride).collect()
+            })
+            .collect();
+        Some(ArmView {
+            camera_from_model,
+            depth,
+            mask,
+            samples,
+            poses: vec![ArmPose::default(); arms.arms.len()],
+        })
+    }
+
+    fn agreement(&self, q_model: &Point3<f32>, n_model: &Vector3<f32>, k: &Intrinsics) -> f32 {
+        let q = self.camera_from_model.transform_point(q_model);
+        let n = self.camera_from_model.transform_vector(n_model);
+        point_agreement(&q, &n, self.depth, self.mask, k, BAND_MM, FREE_MM)
+    }
+}
+
+/// Poses the arms of `view` against the views `before` it (already posed): for each arm, the
+/// shoulder's raise and swing and the elbow's bend that best explain both ways round (this view's
+/// arm points brought into the others' stances, theirs into this one's).
+pub fn pose_arms(arms: &Arms, view: &mut ArmView, before: &[&ArmView], k: &Intrinsics) {
+    for (ai, arm) in arms.arms.iter().enumerate() {
+        let theirs: Vec<Turns> = before.iter().map(|o| Turns::of(&o.poses[ai])).collect();
+        let score = |pose: &ArmPose| -> f32 {
+            let mine = Turns::of(pose);
+            let (mut sum, mut n) = (0.0f32, 0usize);
+            for (other, t) in before.iter().zip(&theirs) {
+                for (p, nn) in &view.samples[ai] {
+                    let (c, cn) = arm.unwarp_by(&mine, p, nn);
+                    let (q, qn) = arm.carry(t, &c, &cn);
+                    sum += other.agreement(&q, &qn, k);
+                    n += 1;
+                }
+                for (p, nn) in &other.samples[ai] {
+                    let (c, cn) = arm.unwarp_by(t, p, nn);
+                    let (q, qn) = arm.carry(&mine, &c, &cn);
+                    sum += view.agreement(&q, &qn, k);
+                    n += 1;
+                }
+            }
+            sum / n.max(1) as f32
+        };
+        let grid = |centre: ArmPose, step: f32, half: i32| -> Vec<ArmPose> {
+            let mut out = Vec::new();
+            for i in -half..=half {
+                for j in -half..=half {
+                    for l in -half..=half {
+                        let p = ArmPose {
+                            raise_deg: centre.raise_deg + i as f32 * step,
+                            swing_deg: centre.swing_deg + j as f32 * step,
+                            elbow_deg: centre.elbow_deg + l as f32 * step,
+                        };
+                        let limit = MAX_DRIFT_DEG + 1e-3;
+                        if p.raise_deg.abs() <= limit
+                            && p.swing_deg.abs() <= limit
+                            && p.elbow_deg.abs() <= limit
+                        {
+                            out.push(p);
+                        }
+                    }
+                }
+            }
+            out
+        };
+        let best_of = |cands: Vec<ArmPose>| -> (ArmPose, f32) {
+            cands.par_iter().map(|p| (*p, score(p))).reduce(
+                || (ArmPose::default(), f32::NEG_INFINITY),
+                |a, b| if b.1 > a.1 { b } else { a },
+            )
+        };
+        let straight = score(&ArmPose::default());
+        let half = (MAX_DRIFT_DEG / COARSE_DEG).round() as i32;
+        let (coarse, _) = best_of(grid(ArmPose::default(), COARSE_DEG, half));
+        let fine_half = (COARSE_DEG / FINE_DEG).round() as i32;
+        let (best, s) = best_of(grid(coarse, FINE_DEG, fine_half));
+        view.poses[ai] = if s > straight + MIN_GAIN {
+            best
+        } else {
+            ArmPose::default()
+        };
+    }
+}
+
+/// The warp of the first stance into one view's arm poses, for the integration.
+pub struct ArmWarp {
+    parts: Vec<(Arm, Turns)>,
+}
+
+impl ArmWarp {
+    pub fn new(arms: &Arms, poses: &[ArmPose]) -> ArmWarp {
+        ArmWarp {
+            parts: arms
+                .arms
+                .iter()
+                .zip(poses)
+                .filter(|(_, p)| !p.is_straight())
+                .map(|(a, p)| (*a, Turns::of(p)))
+                .collect(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.parts.is_empty()
+    }
+
+    /// Where a first-stance point stood in the view; `None` off the drifted arms.
+    pub fn apply(&self, x: &Point3<f32>) -> Option<Point3<f32>> {
+        self.parts.iter().find_map(|(arm, t)| arm.warp_by(t, x))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn left_arm() -> Arm {
+        Arm {
+            shoulder: Point3::new(180.0, 1450.0, -20.0),
+            elbow: Point3::new(500.0, 1450.0, -20.0),
+            side: 1.0,
+            region_x: 180.0,
+            radius: 100.0,
+        }
+    }
+
+    /// Off the blends, bringing a posed arm's point back undoes the pose: to a micrometre on the
+    /// upper arm and the forearm, with the normal turned alike.
+    #[test]
+    fn unwarping_a_posed_point_gives_the_first_stance_back() {
+        let arm = left_arm();
+        let pose = ArmPose {
+            raise_deg: 8.0,
+            swing_deg: -6.0,
+            elbow_deg: 10.0,
+        };
+        let t = Turns::of(&pose);
+        for x in [
+            Point3::new(330.0, 1480.0, 10.0),
+            Point3::new(700.0, 1420.0, -50.0),
+        ] {
+            let n = Vector3::new(0.0, 0.6, 0.8);
+            let q = arm.warp(&pose, &x).unwrap();
+            assert!((q - x).norm() > 10.0, "the pose moves {x:?}");
+            let qn = arm.carry(&t, &x, &n).1;
+            let (back, bn) = arm.unwarp_by(&t, &q, &qn);
+            assert!((back - x).norm() < 1e-3, "{x:?} -> {q:?} -> {back:?}");
+            assert!((bn - n).norm() < 1e-5);
+        }
+        // Off the arm nothing moves; the straight pose moves nothing.
+        assert!(arm.warp(&pose, &Point3::new(100.0, 1450.0, 0.0)).is_none());
+        assert!(arm.warp(&pose, &Point3::new(300.0, 1100.0, 0.0)).is_none());
+        let x = Point3::new(600.0, 1460.0, 0.0);
+        assert!((arm.warp(&ArmPose::default(), &x).unwrap() - x).norm() < 1e-4);
+    }
+
+    /// A T-posed body's arms are found where they leave the trunk.
+    #[test]
+    fn a_t_poses_arms_are_found_beside_the_trunk() {
+        let mut pts = Vec::new();
+        // Trunk: 340 mm wide from 0.55 to 0.85 of 1700 mm; arms: 100 mm thick at 1450, out
+        // to 850 mm.
+        for i in -17..=17 {
+            for j in 0..60 {
+                pts.push(Point3::new(i as f32 * 10.0, 935.0 + j as f32 * 8.0, 0.0));
+            }
+        }
+        for i in 17..=85 {
+            for j in 0..10 {
+                for s in [1.0, -1.0] {
+                    pts.push(Point3::new(
+                        s * i as f32 * 10.0,
+                        1400.0 + j as f32 * 10.0,
+                        0.0,
+                    ));
+                }
+            }
+        }
+        let arms = find_arms(&pts, 1700.0);
+        assert_eq!(arms.arms.len(), 2);
+        for a in &arms.arms {
+            let armpit = 180.0;
+            let want = armpit - SHOULDER_INSIDE_ARMPIT * 1700.0;
+            assert!((a.side * a.shoulder.x - want).abs() < 11.0, "{a:?}");
+            assert!((a.shoulder.y - 1445.0).abs() < 5.0, "{a:?}");
+            let upper = a.side * (a.elbow.x - a.shoulder.x);
+            assert!((upper - UPPER_ARM * 1700.0).abs() < 1e-3);
+        }
+    }
+}
