@@ -518,12 +518,21 @@ impl Scan {
 pub struct OniRecording {
     file: OniFile,
     header: RecordingHeader,
+    /// The depth stream's frame rate (its video mode's, else from its timestamps).
+    rate_hz: f64,
     depth: Vec<FrameRef>,
     color: Vec<FrameRef>,
     /// For each depth frame, the colour frame paired with it.
     pairs: Vec<Option<usize>>,
     next: usize,
     warnings: Vec<String>,
+}
+
+impl OniRecording {
+    /// The depth stream's frame rate: its video mode's, else the timestamps' usual gap.
+    pub fn frame_rate_hz(&self) -> f64 {
+        self.rate_hz
+    }
 }
 
 /// Opens `path` and walks its records; frames are decoded later, one at a time.
@@ -984,9 +993,16 @@ fn build(file: OniFile, scan: Scan, version: &str) -> Result<OniRecording> {
         ),
         calibration_source,
     };
+    let depth_times: Vec<f64> = scan
+        .depth_frames
+        .iter()
+        .filter_map(|f| f.time_s())
+        .collect();
+    let rate_hz = 1.0 / frame_period_s(fps, &depth_times);
     Ok(OniRecording {
         file,
         header,
+        rate_hz,
         depth: scan.depth_frames,
         color: color_frames,
         pairs,

@@ -8,6 +8,7 @@ pub mod freenect;
 pub mod mailbox;
 #[cfg(feature = "openni2")]
 pub mod openni2;
+pub mod replay;
 pub mod sim;
 
 use anyhow::{Result, bail};
@@ -62,6 +63,13 @@ pub fn open(spec: &str) -> Result<Box<dyn LiveSource>> {
     let (kind, rest) = spec.split_once(':').unwrap_or((spec, ""));
     match kind {
         "sim" => Ok(Box::new(sim::SimSource::new(&sim::SimSpec::parse(rest)?)?)),
+        // A recording is replayed through the Rust reader, with or without the library.
+        "openni2" if rest.to_ascii_lowercase().ends_with(".oni") => {
+            let path = std::path::Path::new(rest);
+            let rec = crate::io::oni::open(path)?;
+            let rate = rec.frame_rate_hz();
+            Ok(Box::new(replay::ReplaySource::new(rec, rest, rate)))
+        }
         "openni2" => open_openni2(rest),
         "kinect" | "freenect" => open_freenect(rest),
         _ => bail!(
