@@ -603,15 +603,16 @@ fn a_person_who_turns_off_the_mark_and_steps_is_scanned() {
 }
 
 /// A person whose shoulders and elbows drift by up to 10 degrees between views (a T-pose is
-/// not held identically four times): with each view's arms posed against the views before it,
-/// the surface is well within the rigid fusion's error, whose arms lie doubled and carved.
+/// not held identically four times): with each view's arms posed against the views before it
+/// (`--pose-arms`), the surface is well within the rigid fusion's error, whose arms lie doubled
+/// and carved.
 #[test]
 fn arms_that_drift_between_views_are_posed_not_doubled() {
     // Drifted arms still pull the trunk's fit a little (measured: view 2 turned 0.94 degrees too
     // far), hence the wider turn tolerance.
     let drift = ["--arm-drift", "10", "--seed", "3"];
-    let (posed, posed_p95, _) = scan_synthetic_f1_with(&drift, &[], 2.5);
-    let (rigid, rigid_p95, _) = scan_synthetic_f1_with(&drift, &["--rigid-arms"], 2.5);
+    let (posed, posed_p95, _) = scan_synthetic_f1_with(&drift, &["--pose-arms"], 2.5);
+    let (rigid, rigid_p95, _) = scan_synthetic_f1_with(&drift, &[], 2.5);
     println!(
         "arm drift: posed {posed:.2} / {posed_p95:.2} mm, rigid {rigid:.2} / {rigid_p95:.2} mm"
     );

@@ -31,10 +31,11 @@ pub struct Args {
     /// naming the view).
     #[arg(long)]
     pub allow_missing_views: bool,
-    /// Fuse the arms rigidly with the trunk instead of posing each view's arms against the views
-    /// before it (for a subject known to hold the T-pose exactly; the posing costs about 1 s).
+    /// Pose each view's arms against the views before it and fuse them through that pose, for a
+    /// subject whose arms drifted between views (shoulders and elbows up to 12 degrees; about
+    /// 1 s more). Off by default: on arms that held still it can find small spurious poses.
     #[arg(long)]
-    pub rigid_arms: bool,
+    pub pose_arms: bool,
     /// Simplify the surface to at most this many triangles (quadric edge collapse); 0, the
     /// default, keeps the full 5 mm extraction (about 700k triangles for an adult; `avatar
     /// decimate` makes the compact tracking model from it).
@@ -51,7 +52,7 @@ pub fn run(args: &Args) -> Result<()> {
         turn_deg: args.turn,
         max_triangles: (args.faces > 0).then_some(args.faces),
         allow_missing_views: args.allow_missing_views,
-        pose_arms: !args.rigid_arms,
+        pose_arms: args.pose_arms,
         ..ScanOptions::default()
     };
     if !(options.voxel_mm.is_finite() && (1.0..=50.0).contains(&options.voxel_mm)) {

@@ -44,7 +44,8 @@ pub struct ScanOptions {
     /// A view that does not register is left out with a warning instead of failing the scan.
     pub allow_missing_views: bool,
     /// Pose each view's arms against the views before it (`arms`) and fuse them through that
-    /// pose.
+    /// pose. Off by default: on scans whose arms held still it found small spurious poses that
+    /// cost more than they gave (turn errors of 10 degrees: Chamfer up to 3.0 mm against 1.4).
     pub pose_arms: bool,
 }
 
@@ -64,7 +65,7 @@ impl Default for ScanOptions {
             surface: surface::SurfaceOptions::default(),
             max_triangles: None,
             allow_missing_views: false,
-            pose_arms: true,
+            pose_arms: false,
         }
     }
 }
