@@ -5,10 +5,11 @@
 //! `cargo bench --bench render` (or `-- --seconds 3` for steadier figures).
 
 use avatar::body::Model;
-use avatar::body::builtin::{self, BodyField, BuildOptions, Preset, Style};
+use avatar::body::builtin::{BodyField, Preset, Style};
 use avatar::body::human::Pose;
 use avatar::body::pose::ANGLE_LIMITS;
 use avatar::geom::camera::Calibration;
+use avatar::models::{BuildBody, BuildOptions};
 use avatar::render::{BatchRenderer, DepthTile, View, Viewport};
 use nalgebra::{UnitQuaternion, Vector3};
 use std::time::{Duration, Instant};
@@ -103,7 +104,7 @@ fn main() {
             })
         })
         .expect("small M1");
-    let large = builtin::by_name("M1").expect("M1");
+    let large = avatar::models::by_name("M1").expect("M1");
     eprintln!("bodies built in {:.1} s", t.elapsed().as_secs_f64());
     let calib = Calibration::default();
     let poses = poses(BATCH);

@@ -12,6 +12,7 @@ pub mod geom;
 pub mod io;
 pub mod live;
 pub mod mesh;
+pub mod models;
 pub mod render;
 pub mod rig;
 pub mod scan;

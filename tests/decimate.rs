@@ -659,7 +659,8 @@ fn bench_dir() -> Option<std::path::PathBuf> {
 #[test]
 #[ignore = "benchmark input writer: AVATAR_BENCH_OUT=dir, run by pipeline/bench-decimate"]
 fn write_bench_inputs() {
-    use avatar::body::builtin::{BodyField, BuildOptions, Preset, Style};
+    use avatar::body::builtin::{BodyField, Preset, Style};
+    use avatar::models::{BuildBody, BuildOptions};
     let Some(dir) = bench_dir() else {
         eprintln!("AVATAR_BENCH_OUT is not set: nothing written");
         return;
@@ -1071,7 +1072,7 @@ fn skinning_figures(
 
 #[test]
 fn skinning_survives_decimation_of_the_builtin_body() {
-    let full = avatar::body::builtin::by_name("M1").unwrap();
+    let full = avatar::models::by_name("M1").unwrap();
     assert_eq!(full.mesh.triangle_count(), 16_000);
     let options = Options {
         target: Target::Triangles(1200),
@@ -1133,7 +1134,7 @@ fn skinning_survives_decimation_of_the_builtin_body() {
 fn pose_quadrics_keep_the_bends_of_a_rigged_body() {
     // The same decimation with quadrics of the rest pose only and with the sample poses' too,
     // both posed in poses the decimation did not see (another seed).
-    let full = avatar::body::builtin::by_name("M1").unwrap();
+    let full = avatar::models::by_name("M1").unwrap();
     let decimate = |pose_samples| {
         let options = Options {
             target: Target::Triangles(1200),
@@ -1170,7 +1171,7 @@ fn pose_quadrics_keep_the_bends_of_a_rigged_body() {
 #[test]
 fn builtin_bodies_stay_watertight_with_weights_summing_to_one() {
     for name in ["F2", "P"] {
-        let full = avatar::body::builtin::by_name(name).unwrap();
+        let full = avatar::models::by_name(name).unwrap();
         assert!(full.mesh.topology().is_watertight_manifold());
         for n in [4000, 1200, 300] {
             let options = Options {

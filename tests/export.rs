@@ -372,7 +372,7 @@ fn nao_check(run: &Path, out: &Path) -> NaoCheck {
             .unwrap_or_else(|| panic!("{name}"))
     };
 
-    let model = avatar::io::model::load_spec("builtin:M1").unwrap();
+    let model = avatar::models::load_spec("builtin:M1").unwrap();
     let skeleton = &model.rig.as_ref().unwrap().skeleton;
     let map = PoseMap::new(skeleton).unwrap();
     let rest = skeleton.rest_globals();

@@ -1,7 +1,7 @@
 //! The built-in bodies: named sizes, closed surfaces, distinct silhouettes, working rigs.
 
 use avatar::body::Model;
-use avatar::body::builtin::{self, Preset};
+use avatar::body::builtin::Preset;
 use avatar::body::human::{Pose, PoseMap};
 use avatar::body::pose::ANGLE_NAMES;
 use avatar::body::skinning::{Blend, Skinner};
@@ -11,7 +11,7 @@ use std::sync::OnceLock;
 fn body(p: Preset) -> &'static Model {
     static CACHE: [OnceLock<Model>; 4] = [const { OnceLock::new() }; 4];
     let i = Preset::ALL.iter().position(|q| *q == p).unwrap();
-    CACHE[i].get_or_init(|| builtin::by_name(p.name()).unwrap())
+    CACHE[i].get_or_init(|| avatar::models::by_name(p.name()).unwrap())
 }
 
 fn components(m: &Model) -> usize {

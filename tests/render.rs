@@ -3,10 +3,10 @@
 
 mod common;
 
+use avatar::body::Model;
 use avatar::body::human::{Pose, PoseMap};
 use avatar::body::pose::ANGLE_LIMITS;
 use avatar::body::skinning::{Blend, Skinner};
-use avatar::body::{Model, builtin};
 use avatar::geom::camera::{Calibration, Intrinsics};
 use avatar::render::{
     self, BatchRenderer, DepthTile, Headlight, Material, RgbdTile, Scratch, View, Viewport,
@@ -82,7 +82,7 @@ fn full_view() -> View {
 
 fn m1() -> &'static Model {
     static M1: OnceLock<Model> = OnceLock::new();
-    M1.get_or_init(|| builtin::by_name("M1").unwrap())
+    M1.get_or_init(|| avatar::models::by_name("M1").unwrap())
 }
 
 /// The ray through full-image pixel-centre coordinates (u, v), scaled to z = 1.

@@ -4,13 +4,14 @@
 
 mod common;
 
-use avatar::body::builtin::{BodyField, BuildOptions, Preset, Style};
+use avatar::body::builtin::{BodyField, Preset, Style};
 use avatar::body::human::{JOINT_NAMES, Pose, PoseMap};
 use avatar::body::pose::{ANGLE_LIMITS, ANGLE_NAMES, EVAL_JOINTS};
 use avatar::body::skinning::{Blend, Skinner};
 use avatar::body::{Model, Rig};
 use avatar::mesh::Mesh;
 use avatar::mesh::distance::SurfaceIndex;
+use avatar::models::{BuildBody, BuildOptions};
 use avatar::rig::{RigOptions, Rigged, Template, rig};
 use common::{fails, ok_with_log as run_ok};
 use nalgebra::{Point3, UnitQuaternion, Vector3};
@@ -374,7 +375,7 @@ fn a_preset_rigged_from_another_presets_template() {
 fn a_template_file_rigs_through_the_embedded_deformation() {
     let dir = tempfile::tempdir().unwrap();
     let template = dir.path().join("f2.tri");
-    avatar::io::model::save(&template, &avatar::body::builtin::by_name("F2").unwrap()).unwrap();
+    avatar::io::model::save(&template, &avatar::models::by_name("F2").unwrap()).unwrap();
     let (scan, truth) = scan_of(Preset::M2, 10.0);
     let f = evaluate(
         "M2",
@@ -524,7 +525,7 @@ fn a_makehuman_template_fits_its_sliders() {
         eprintln!("skipping: no MakeHuman assets (run pipeline/fetch-makehuman)");
         return;
     }
-    let truth = avatar::io::model::load_spec("makehuman:female,weight=0.3,height=0.3").unwrap();
+    let truth = avatar::models::load_spec("makehuman:female,weight=0.3,height=0.3").unwrap();
     let f = evaluate(
         "makehuman:female,weight=0.3,height=0.3",
         &truth.mesh,
@@ -555,7 +556,7 @@ fn a_makehuman_template_fits_its_sliders() {
 #[test]
 fn bad_templates_say_what_is_wrong() {
     let dir = tempfile::tempdir().unwrap();
-    let f1 = avatar::body::builtin::by_name("F1").unwrap();
+    let f1 = avatar::models::by_name("F1").unwrap();
     let plain = dir.path().join("plain.ply");
     avatar::io::model::save(&plain, &f1).unwrap();
     let e = format!(
@@ -830,7 +831,7 @@ fn wrists_and_hips_come_from_the_scans_landmarks() {
 #[test]
 fn cli_refuses_what_is_not_a_t_pose_scan() {
     let dir = tempfile::tempdir().unwrap();
-    let f1 = avatar::body::builtin::by_name("F1").unwrap();
+    let f1 = avatar::models::by_name("F1").unwrap();
     let mut angles = [0.0f32; 29];
     let a = |n: &str| ANGLE_NAMES.iter().position(|m| *m == n).unwrap();
     angles[a("l_shoulder_pitch")] = 1.35;
@@ -975,7 +976,7 @@ fn truth_in_scan_frame(p: Preset, dir: &std::path::Path, stem: &str) -> (Model, 
         .map(|n| to_avatar.transform_point(&cam.iter().find(|(m, _)| m == n).unwrap().1))
         .collect();
     let (r, t) = kabsch(&eval_truth(p), &truth_avatar);
-    let model = avatar::body::builtin::by_name(p.name()).unwrap();
+    let model = avatar::models::by_name(p.name()).unwrap();
     let joints = p.shape().joint_positions().map(|j| r * j + t);
     let mut mesh = model.mesh.clone();
     mesh.positions.iter_mut().for_each(|v| *v = r * *v + t);
@@ -1071,7 +1072,7 @@ fn bench_presets() {
             let file = work.join("makehuman-neutral.tri");
             avatar::io::model::save(
                 &file,
-                &avatar::io::model::load_spec("makehuman:neutral").unwrap(),
+                &avatar::models::load_spec("makehuman:neutral").unwrap(),
             )
             .unwrap();
             file.to_str().unwrap().to_string()
@@ -1086,7 +1087,7 @@ fn bench_presets() {
             .into()
     });
     for spec in bodies.split(';') {
-        let truth = avatar::io::model::load_spec(&format!("makehuman:{spec}")).unwrap();
+        let truth = avatar::models::load_spec(&format!("makehuman:{spec}")).unwrap();
         if part("mh-builtin") {
             evaluate(
                 &format!("makehuman:{spec}"),

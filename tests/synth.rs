@@ -92,7 +92,6 @@ fn noise_drops_readings_at_depth_edges_and_grazing_angles() {
 }
 
 mod scenes {
-    use avatar::body::builtin;
     use avatar::geom::Calibration;
     use avatar::io;
     use avatar::mesh::distance::{SurfaceIndex, summary};
@@ -110,7 +109,7 @@ mod scenes {
     fn scan_views_turned_back_overlay_view0_ground_truth_within_2mm() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("scan");
-        let model = builtin::by_name("F1").unwrap();
+        let model = avatar::models::by_name("F1").unwrap();
         let calib = Calibration::default();
         let opts = ScanOptions {
             frames_per_view: 1,
@@ -184,7 +183,7 @@ mod scenes {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("scan");
         for person in ["M1", "F2", "P"] {
-            let model = builtin::by_name(person).unwrap();
+            let model = avatar::models::by_name(person).unwrap();
             let opts = ScanOptions {
                 frames_per_view: 1,
                 clean: true,
@@ -206,7 +205,7 @@ mod scenes {
     }
 
     fn walk(dir: &Path, seed: u64, frames: usize) -> avatar::synth::seq::SeqReport {
-        let model = builtin::by_name("M2").unwrap();
+        let model = avatar::models::by_name("M2").unwrap();
         let opts = SeqOptions {
             frames: Some(frames),
             seed,
@@ -230,7 +229,7 @@ mod scenes {
     fn sequence_joints_lie_inside_the_rendered_body() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("seq");
-        let model = builtin::by_name("F1").unwrap();
+        let model = avatar::models::by_name("F1").unwrap();
         let opts = SeqOptions {
             frames: Some(40),
             clean: true,
@@ -329,7 +328,7 @@ mod scenes {
         use avatar::synth::scene::unregistered_color_camera;
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("unreg");
-        let model = builtin::by_name("M1").unwrap();
+        let model = avatar::models::by_name("M1").unwrap();
         let opts = SeqOptions {
             frames: Some(3),
             clean: true,
@@ -412,7 +411,7 @@ mod scenes {
     fn a_furnished_room_puts_its_furniture_beside_the_person() {
         use avatar::synth::detector::DetectorModel;
         let dir = tempfile::tempdir().unwrap();
-        let model = builtin::by_name("M1").unwrap();
+        let model = avatar::models::by_name("M1").unwrap();
         let film = |furnished: bool, name: &str| {
             let opts = SeqOptions {
                 frames: Some(1),

@@ -166,43 +166,6 @@ pub enum Style {
     Primitives,
 }
 
-/// Mesh resolution knobs.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct BuildOptions {
-    /// Grid step of the iso-surface extraction, mm.
-    pub grid_mm: f32,
-    /// Triangles of the final mesh (quadric edge collapse from the fine extraction); `None`
-    /// keeps the extraction as it is.
-    pub triangles: Option<usize>,
-}
-
-impl Default for BuildOptions {
-    fn default() -> Self {
-        BuildOptions {
-            grid_mm: 8.0,
-            triangles: Some(DEFAULT_TRIANGLES),
-        }
-    }
-}
-
-/// Triangles of a built-in body unless asked otherwise: enough for hands, feet and face to read
-/// at 640x480 from 3 m, few enough to render thousands of times a frame.
-pub const DEFAULT_TRIANGLES: usize = 16_000;
-
-/// A built-in body by name: `M1`, `F1`, `M2`, `F2`, or `P` (the primitives model, sized like M1)
-/// and `P:<preset>` (the primitives model sized like that preset).
-pub fn by_name(name: &str) -> Result<Model> {
-    let (style, preset) = match name.split_once(':') {
-        Some((p, who)) if p.eq_ignore_ascii_case("P") => (Style::Primitives, who),
-        None if name.eq_ignore_ascii_case("P") => (Style::Primitives, "M1"),
-        _ => (Style::Smooth, name),
-    };
-    let Some(preset) = Preset::parse(preset) else {
-        bail!("no built-in body {name:?}: expected M1, F1, M2, F2, P or P:<M1|F1|M2|F2>");
-    };
-    BodyField::new(&preset.shape(), style)?.build(&BuildOptions::default())
-}
-
 /// Which colour region a part paints.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Paint {
@@ -847,9 +810,10 @@ impl BodyField {
         (w, paint)
     }
 
-    /// Meshes the field into a rigged model.
-    pub fn build(&self, options: &BuildOptions) -> Result<Model> {
-        let step = options.grid_mm;
+    /// The field's surface at the given grid step, as extracted (many triangles: `models`
+    /// decimates it to a working size before [`BodyField::rig_mesh`] rigs it).
+    pub fn surface(&self, grid_mm: f32) -> Result<Mesh> {
+        let step = grid_mm;
         if !(step.is_finite() && (2.0..=40.0).contains(&step)) {
             bail!("grid step {step} mm is outside 2..40 mm");
         }
@@ -876,19 +840,7 @@ impl BodyField {
         let grid = Grid::sample(origin, step, dims, |p| self.distance(&p));
         let mut mesh = extract(&grid, 0.0);
         self.project_to_surface(&mut mesh);
-        if let Some(n) = options.triangles.filter(|&n| n < mesh.triangle_count()) {
-            // Strict order: the bodies stay the same when the decimator gets faster.
-            let opts = crate::decimate::Options {
-                target: crate::decimate::Target::Triangles(n),
-                strict_order: true,
-                ..Default::default()
-            };
-            mesh = crate::decimate::simplify(&Model::unrigged(mesh), &opts)?
-                .0
-                .mesh;
-            mesh.normals = None;
-        }
-        Ok(self.rig_mesh(mesh))
+        Ok(mesh)
     }
 
     /// Newton steps along the field's gradient: marching tetrahedra interpolate linearly between

@@ -230,7 +230,7 @@ mod tests {
 
     #[test]
     fn posed_bones_blend_as_the_skinner_does() {
-        let body = crate::body::builtin::by_name("F1").unwrap();
+        let body = crate::models::by_name("F1").unwrap();
         let rig = body.rig.as_ref().unwrap();
         let map = PoseMap::new(&rig.skeleton).unwrap();
         let mut pose = Pose::rest(Vector3::new(5.0, -20.0, 2500.0), UnitQuaternion::identity());
@@ -264,7 +264,7 @@ mod tests {
 
     #[test]
     fn vertex_transforms_move_the_rest_vertices_where_skinning_does() {
-        let body = crate::body::builtin::by_name("M2").unwrap();
+        let body = crate::models::by_name("M2").unwrap();
         let rig = body.rig.as_ref().unwrap();
         let map = PoseMap::new(&rig.skeleton).unwrap();
         let mut pose = Pose::rest(Vector3::new(10.0, 20.0, 3000.0), UnitQuaternion::identity());

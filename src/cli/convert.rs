@@ -20,7 +20,7 @@ pub struct Args {
 pub fn run(args: &Args) -> Result<()> {
     // Refuse an unknown output format before any work.
     model::ModelFormat::from_path(&args.output)?;
-    let m = model::load_spec(&args.input)?;
+    let m = crate::models::load_spec(&args.input)?;
     let dropped = model::save(&args.output, &m)?;
     println!(
         "wrote {} ({} vertices, {} triangles{})",

@@ -104,7 +104,7 @@ pub fn run(args: &Args) -> Result<()> {
     let output = args.output_path();
     // Refuse an unknown output format before any work.
     let format = model::ModelFormat::from_path(&output)?;
-    let input = model::load_spec(&args.input)?;
+    let input = crate::models::load_spec(&args.input)?;
     let t0 = Instant::now();
     let (out, report) = decimate::simplify(&input, &options).with_context(|| args.input.clone())?;
     let simplify_s = t0.elapsed().as_secs_f64();

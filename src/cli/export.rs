@@ -117,7 +117,7 @@ pub fn run(args: &Args) -> Result<()> {
         Some(spec) => Some(crate::io::joint_map::JointMap::load(spec)?),
         None => None,
     };
-    let model = crate::io::model::load_spec(model_spec)
+    let model = crate::models::load_spec(model_spec)
         .with_context(|| format!("loading the model {model_spec}"))?;
     let Some(rig) = &model.rig else {
         bail!("{model_spec}: the model has no skeleton");

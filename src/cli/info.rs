@@ -22,7 +22,7 @@ pub fn run(args: &Args) -> Result<()> {
     let text = if let Some(name) = spec.strip_prefix("builtin:") {
         describe_builtin(name)?
     } else if spec.starts_with("makehuman:") {
-        let model = crate::io::model::load_spec(spec)?;
+        let model = crate::models::load_spec(spec)?;
         let mut s = format!("{spec}: MakeHuman body\n");
         write_model(&mut s, &model);
         s
@@ -34,7 +34,7 @@ pub fn run(args: &Args) -> Result<()> {
 }
 
 fn describe_builtin(name: &str) -> Result<String> {
-    let model = crate::body::builtin::by_name(name)?;
+    let model = crate::models::by_name(name)?;
     let mut s = format!("builtin:{name}: built-in parametric body\n");
     let b = model.mesh.bounds();
     if let Some(b) = b {

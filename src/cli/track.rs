@@ -235,7 +235,7 @@ pub fn run(args: &Args) -> Result<()> {
     {
         bail!("{}: --joints is not a folder", d.display());
     }
-    let model = crate::io::model::load_spec(&args.model)
+    let model = crate::models::load_spec(&args.model)
         .with_context(|| format!("loading the model {}", args.model))?;
     if model.rig.is_none() {
         bail!(

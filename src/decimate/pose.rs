@@ -285,7 +285,7 @@ mod tests {
 
     #[test]
     fn a_vertex_lies_on_its_own_posed_planes() {
-        let mut body = crate::body::builtin::by_name("F1").unwrap();
+        let mut body = crate::models::by_name("F1").unwrap();
         body.mesh.compute_normals();
         let rig = body.rig.as_ref().unwrap();
         let centre = Point3::new(10.0, 900.0, -5.0);
@@ -314,7 +314,7 @@ mod tests {
 
     #[test]
     fn a_vertex_with_its_own_weights_lies_on_its_posed_faces_and_with_another_bone_does_not() {
-        let body = crate::body::builtin::by_name("F1").unwrap();
+        let body = crate::models::by_name("F1").unwrap();
         let rig = body.rig.as_ref().unwrap();
         let (pos, tris) = (&body.mesh.positions, &body.mesh.triangles);
         let centre = Point3::new(10.0, 900.0, -5.0);
@@ -349,7 +349,7 @@ mod tests {
 
     #[test]
     fn a_merge_across_a_joint_pays_in_the_poses_one_within_a_bone_does_not() {
-        let body = crate::body::builtin::by_name("F1").unwrap();
+        let body = crate::models::by_name("F1").unwrap();
         let rig = body.rig.as_ref().unwrap();
         let (pos, tris) = (&body.mesh.positions, &body.mesh.triangles);
         let centre = Point3::new(10.0, 900.0, -5.0);

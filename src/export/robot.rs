@@ -461,7 +461,7 @@ mod tests {
     /// frame (the arm's twist, tracker noise): NAO's elbow yaw creeps instead of following.
     #[test]
     fn a_nearly_straight_elbow_does_not_spin_the_elbow_yaw() {
-        let model = crate::body::builtin::by_name("M1").unwrap();
+        let model = crate::models::by_name("M1").unwrap();
         let skeleton = &model.rig.as_ref().unwrap().skeleton;
         let map = JointMap::load("builtin:nao").unwrap();
         let twist = ANGLE_NAMES
@@ -504,7 +504,7 @@ mod tests {
     }
 
     fn nao_at(angles: &[(&str, f32)]) -> Vec<(String, f64)> {
-        let model = crate::body::builtin::by_name("M1").unwrap();
+        let model = crate::models::by_name("M1").unwrap();
         let skeleton = &model.rig.as_ref().unwrap().skeleton;
         let map = JointMap::load("builtin:nao").unwrap();
         let mut pose = Pose::rest(Vector3::new(0.0, 0.0, 2500.0), UnitQuaternion::identity());

@@ -74,20 +74,6 @@ impl ModelFormat {
     }
 }
 
-/// A model by what a command line names: a file (`.ply`, `.obj`, `.glb`, `.tri`), a built-in
-/// body (`builtin:M1`, `builtin:F1`, `builtin:M2`, `builtin:F2`, `builtin:P`, `builtin:P:F2`) or
-/// a MakeHuman body once `pipeline/fetch-makehuman` has installed its assets
-/// (`makehuman:female,weight=0.7`).
-pub fn load_spec(spec: &str) -> Result<Model> {
-    if let Some(name) = spec.strip_prefix("builtin:") {
-        return crate::body::builtin::by_name(name);
-    }
-    if let Some(sliders) = spec.strip_prefix("makehuman:") {
-        return crate::body::makehuman::by_spec(sliders);
-    }
-    load(Path::new(spec))
-}
-
 /// Reads a model file of any supported format, validated.
 pub fn load(path: &Path) -> Result<Model> {
     let model = match ModelFormat::from_path(path)? {

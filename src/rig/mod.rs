@@ -19,13 +19,14 @@ pub mod landmarks;
 pub mod morph;
 pub mod transfer;
 
-use crate::body::builtin::{BodyField, BuildOptions, Preset, Shape, Style};
+use crate::body::builtin::{BodyField, Preset, Shape, Style};
 use crate::body::human::{self, JOINT_NAMES, skeleton_from_positions};
 use crate::body::makehuman::{self, Morph, Sliders};
 use crate::body::pose::EVAL_JOINTS;
 use crate::body::{Model, Rig};
 use crate::mesh::Mesh;
 use crate::mesh::distance::sample_surface;
+use crate::models::{BuildBody, BuildOptions};
 use anyhow::{Context, Result, bail};
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
@@ -62,7 +63,7 @@ pub enum Template {
 impl Template {
     /// `builtin` (the built-in body from M1's measurements), `builtin:F2` (from another
     /// preset's), `builtin:P` / `builtin:P:F2` (the primitives model), `makehuman:SPEC` (the
-    /// MakeHuman body, sliders fitted from SPEC's), or any model spec that `io::model::load_spec`
+    /// MakeHuman body, sliders fitted from SPEC's), or any model spec that `models::load_spec`
     /// reads (`file.glb`, `file.tri`).
     pub fn from_spec(spec: &str) -> Result<Template> {
         let builtin = |name: &str, preset: Preset, style: Style| Template::Builtin {
@@ -96,8 +97,7 @@ impl Template {
                 start,
             });
         }
-        let model =
-            crate::io::model::load_spec(spec).with_context(|| format!("template {spec}"))?;
+        let model = crate::models::load_spec(spec).with_context(|| format!("template {spec}"))?;
         transfer::tracker_rig(&model).with_context(|| format!("template {spec}"))?;
         Ok(Template::Model {
             name: spec.to_string(),

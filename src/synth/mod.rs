@@ -29,9 +29,9 @@ pub fn person_model(spec: &str) -> anyhow::Result<crate::body::Model> {
         || spec.eq_ignore_ascii_case("P")
         || spec.to_ascii_uppercase().starts_with("P:");
     let model = if is_builtin {
-        crate::io::model::load_spec(&format!("builtin:{spec}"))?
+        crate::models::load_spec(&format!("builtin:{spec}"))?
     } else {
-        crate::io::model::load_spec(spec)?
+        crate::models::load_spec(spec)?
     };
     if model.rig.is_none() {
         anyhow::bail!("{spec}: the person's model has no skeleton and skin weights");

@@ -2,12 +2,13 @@
 //! frame's depth target around the true pose.
 
 use avatar::body::Model;
-use avatar::body::builtin::{BodyField, BuildOptions, Preset, Style};
+use avatar::body::builtin::{BodyField, Preset, Style};
 use avatar::body::human::Pose;
 use avatar::body::motion::Procedural;
 use avatar::geom::Calibration;
 use avatar::io::sequence::Sequence;
 use avatar::io::tracker_csv;
+use avatar::models::{BuildBody, BuildOptions};
 use avatar::render::BatchRenderer;
 use avatar::synth::seq::{MotionSource, SeqOptions, motion_poses, write_sequence};
 use avatar::track::observation::{DepthTarget, PixelBox, depth_target};
