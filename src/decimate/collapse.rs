@@ -7,6 +7,7 @@
 //! pool. Attributes are not touched in the loop at all: the collapses are logged and replayed
 //! onto them afterwards, one attribute per thread.
 
+use super::geometry::{Skin, blend_skin, cross, dot, face_plane, normal_and_quality, sub};
 use super::quadric::Quadric;
 use rayon::prelude::*;
 
@@ -37,7 +38,7 @@ const PASS_GOAL_SHARE: usize = 8;
 /// Each half is decimated in passes down to this fraction of its triangles (or its share of the
 /// target), then cheapest first (measured on the benchmark's bodies, docs/decimate.md).
 const PASS_STOP_FRACTION: usize = 8;
-const TWO_SQRT3: f64 = 3.464_101_615_137_754_6;
+
 /// Inputs at least this large are decimated in two halves at once (see `Work::run_split`).
 const SPLIT_MIN_TRIANGLES: usize = 20_000;
 /// How many times its share of the target each half keeps before the halves are joined and
@@ -63,9 +64,6 @@ const ALIVE: u8 = 1;
 const LOCKED: u8 = 2;
 /// On a boundary edge; stays set through collapses since no hole may close.
 const BOUNDARY: u8 = 4;
-
-/// Joints and weights per vertex, as in `SkinWeights`.
-pub(super) type Skin = (Vec<[u16; 4]>, Vec<[f32; 4]>);
 
 /// Per-vertex attributes that ride along with the collapses.
 #[derive(Debug, Default)]
@@ -396,49 +394,12 @@ pub(super) struct Work {
     pub(super) pose: Option<super::pose::PoseTerm>,
 }
 
-pub(super) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-pub(super) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-pub(super) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
 fn lerp(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
     [
         a[0] + (b[0] - a[0]) * t,
         a[1] + (b[1] - a[1]) * t,
         a[2] + (b[2] - a[2]) * t,
     ]
-}
-
-/// A triangle's plane as its unit normal, offset (`n.x + d = 0` on it) and area; `None` when it
-/// has no area.
-pub(super) fn face_plane(p0: [f64; 3], p1: [f64; 3], p2: [f64; 3]) -> Option<([f64; 3], f64, f64)> {
-    let n = cross(sub(p1, p0), sub(p2, p0));
-    let len = dot(n, n).sqrt();
-    (len > 0.0).then(|| {
-        let u = [n[0] / len, n[1] / len, n[2] / len];
-        (u, -dot(u, p0), 0.5 * len)
-    })
-}
-
-/// Twice the area vector, its length and the quality of a triangle.
-pub(super) fn normal_and_quality(p0: [f64; 3], p1: [f64; 3], p2: [f64; 3]) -> ([f64; 3], f64, f64) {
-    let (e0, e1, e2) = (sub(p1, p0), sub(p2, p1), sub(p0, p2));
-    let n = cross(e0, sub(p2, p0));
-    let len = dot(n, n).sqrt();
-    let l2 = dot(e0, e0) + dot(e1, e1) + dot(e2, e2);
-    let q = if l2 > 0.0 { TWO_SQRT3 * len / l2 } else { 0.0 };
-    (n, len, q)
 }
 
 /// Asks for the cache line holding `x` ahead of its use: the collapse loop's time goes to
@@ -489,57 +450,6 @@ fn sort_dedup(v: &mut Vec<u32>) {
         }
     }
     v.dedup();
-}
-
-/// `(1 - t) a + t b` merged by joint, strongest four kept (ties to the lower joint), renormalised.
-pub(super) fn blend_skin(
-    ja: [u16; 4],
-    wa: [f32; 4],
-    jb: [u16; 4],
-    wb: [f32; 4],
-    t: f32,
-) -> ([u16; 4], [f32; 4]) {
-    let mut js = [0u16; 8];
-    let mut ws = [0f32; 8];
-    let mut n = 0;
-    let sources = ja
-        .iter()
-        .zip(wa.iter().map(|w| w * (1.0 - t)))
-        .chain(jb.iter().zip(wb.iter().map(|w| w * t)));
-    for (&j, w) in sources {
-        if w.is_nan() || w <= 0.0 {
-            continue;
-        }
-        match js[..n].iter().position(|&k| k == j) {
-            Some(k) => ws[k] += w,
-            None => {
-                js[n] = j;
-                ws[n] = w;
-                n += 1;
-            }
-        }
-    }
-    // Insertion sort: weight descending, joint ascending.
-    for i in 1..n {
-        let mut k = i;
-        while k > 0 && (ws[k] > ws[k - 1] || (ws[k] == ws[k - 1] && js[k] < js[k - 1])) {
-            js.swap(k, k - 1);
-            ws.swap(k, k - 1);
-            k -= 1;
-        }
-    }
-    let kept = n.min(4);
-    let total: f32 = ws[..kept].iter().sum();
-    if total.is_nan() || total <= 0.0 {
-        return (ja, wa);
-    }
-    let mut j = [0u16; 4];
-    let mut w = [0f32; 4];
-    for k in 0..kept {
-        j[k] = js[k];
-        w[k] = ws[k] / total;
-    }
-    (j, w)
 }
 
 /// Every vertex's owner after the logged collapses (of `n` vertices): the survivor of its

@@ -14,6 +14,7 @@
 //! `docs/decimate.md` has the figures.
 
 mod collapse;
+mod geometry;
 pub mod pose;
 mod quadric;
 mod refine;

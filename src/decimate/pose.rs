@@ -4,9 +4,8 @@
 //! those poses too, so vertices stay where the surface bends when the body moves (elbows,
 //! knees, shoulders) although it is flat at rest.
 
-use super::collapse::face_plane;
+use super::geometry::{Compact, Skin, blend_skin, face_plane};
 use super::quadric::Quadric;
-use super::refine::Compact;
 use crate::body::Rig;
 use crate::body::human::{Pose, PoseMap};
 use crate::body::pose::ANGLE_LIMITS;
@@ -157,7 +156,7 @@ impl PoseTerm {
         posed: &Posed,
         tris: &[[u32; 3]],
         owner: &[u32],
-        skin: &super::collapse::Skin,
+        skin: &Skin,
         weight: f64,
     ) -> PoseTerm {
         let mut slot = vec![u32::MAX; owner.len()];
@@ -217,7 +216,7 @@ impl PoseTerm {
         );
         let (ja, wa) = self.skin[sa];
         let (jb, wb) = self.skin[sb];
-        let (j, w) = super::collapse::blend_skin(ja, wa, jb, wb, 0.5);
+        let (j, w) = blend_skin(ja, wa, jb, wb, 0.5);
         let k = self.bones.len();
         let mut total = Quadric::default();
         for (i, bones) in self.bones.iter().enumerate() {
@@ -269,7 +268,7 @@ impl PoseTerm {
         }
         let (ja, wa) = self.skin[sa];
         let (jb, wb) = self.skin[sb];
-        self.skin[sa] = super::collapse::blend_skin(ja, wa, jb, wb, t);
+        self.skin[sa] = blend_skin(ja, wa, jb, wb, t);
     }
 }
 
@@ -406,7 +405,7 @@ mod tests {
             .unwrap();
         let (ja, wa) = (skin.0[a as usize], skin.1[a as usize]);
         let (jb, wb) = (skin.0[b as usize], skin.1[b as usize]);
-        let blended = super::super::collapse::blend_skin(ja, wa, jb, wb, 0.5);
+        let blended = super::super::geometry::blend_skin(ja, wa, jb, wb, 0.5);
         let mut one = rig.clone();
         one.skin = crate::body::SkinWeights {
             joints: vec![blended.0],

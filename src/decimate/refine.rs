@@ -11,7 +11,7 @@
 //! (conjugate gradients, block-Jacobi preconditioned); a move that would turn a face by more
 //! than the collapse loop allows, or make a needle of it, is taken back.
 
-use super::collapse::{cross, dot, normal_and_quality, sub};
+use super::geometry::{Compact, cross, dot, normal_and_quality, sub};
 use super::quadric::Quadric;
 use rayon::prelude::*;
 
@@ -120,41 +120,6 @@ pub(super) fn closest_bary(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -
     let q = [0, 1, 2].map(|k| a[k] * bary[0] + b[k] * bary[1] + c[k] * bary[2]);
     let d = sub(q, p);
     (bary, dot(d, d))
-}
-
-/// Triangles with every vertex's faces in ascending order (compressed rows): the decimated
-/// mesh here, the input in `pose`.
-pub(super) struct Compact<'a> {
-    tris: &'a [[u32; 3]],
-    start: Vec<u32>,
-    faces: Vec<u32>,
-}
-
-impl<'a> Compact<'a> {
-    pub(super) fn new(tris: &'a [[u32; 3]], n: usize) -> Self {
-        let mut start = vec![0u32; n + 1];
-        for t in tris {
-            for &v in t {
-                start[v as usize + 1] += 1;
-            }
-        }
-        for v in 0..n {
-            start[v + 1] += start[v];
-        }
-        let mut fill = start.clone();
-        let mut faces = vec![0u32; start[n] as usize];
-        for (f, t) in tris.iter().enumerate() {
-            for &v in t {
-                faces[fill[v as usize] as usize] = f as u32;
-                fill[v as usize] += 1;
-            }
-        }
-        Compact { tris, start, faces }
-    }
-
-    pub(super) fn faces(&self, v: u32) -> &[u32] {
-        &self.faces[self.start[v as usize] as usize..self.start[v as usize + 1] as usize]
-    }
 }
 
 /// A point of the input surface, the area it stands for and where its projection starts.

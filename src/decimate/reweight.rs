@@ -9,8 +9,9 @@
 //! whichever of the two makes the smaller error in the sample poses. Measured in the skinning
 //! benchmark's 20 poses: `docs/decimate.md`, "Weights read off the surface".
 
+use super::geometry::Compact;
 use super::pose::PoseTerm;
-use super::refine::{Compact, closest_bary};
+use super::refine::closest_bary;
 use crate::body::SkinWeights;
 use rayon::prelude::*;
 
