@@ -122,6 +122,21 @@ fn view_depth_at(
     tile.to_frame()
 }
 
+/// Mean and 95th percentile of the scanned surface's distance to the true object, taken back
+/// into the object's world frame (turn axis at the origin) through view 0's camera.
+fn distance_to_object(mesh: &Mesh, report: &scan::ScanReport) -> (f32, f32) {
+    let a2c = nalgebra::Matrix4::from_row_slice(&report.avatar_to_view0_camera);
+    let w_from_c = camera().camera_from_world().try_inverse().unwrap();
+    let mut d: Vec<f32> = mesh
+        .positions
+        .iter()
+        .map(|p| object_distance(&(w_from_c * a2c).transform_point(p)).abs())
+        .collect();
+    d.sort_by(|a, b| a.total_cmp(b));
+    let mean = d.iter().sum::<f32>() / d.len() as f32;
+    (mean, d[d.len() * 95 / 100])
+}
+
 fn camera() -> CameraPlacement {
     CameraPlacement::aimed(1100.0, 1800.0, 450.0)
 }
@@ -355,17 +370,7 @@ fn four_views_of_a_box_and_sphere_register_and_close_into_one_surface() {
         "{:?}",
         mesh.topology()
     );
-    // Back into the world frame of the object (turn axis at the origin) through view 0's camera.
-    let a2c = nalgebra::Matrix4::from_row_slice(&report.avatar_to_view0_camera);
-    let w_from_c = camera().camera_from_world().try_inverse().unwrap();
-    let mut d: Vec<f32> = mesh
-        .positions
-        .iter()
-        .map(|p| object_distance(&(w_from_c * a2c).transform_point(p)).abs())
-        .collect();
-    d.sort_by(|a, b| a.total_cmp(b));
-    let mean = d.iter().sum::<f32>() / d.len() as f32;
-    let p95 = d[d.len() * 95 / 100];
+    let (mean, p95) = distance_to_object(&mesh, &report);
     // Noise is ~1 mm after fusion; the box's sharp edges round off by a voxel or two.
     assert!(
         mean < 3.0 && p95 < 7.0,
@@ -428,16 +433,7 @@ fn turns_off_the_mark_and_steps_register() {
             want.0
         );
     }
-    let a2c = nalgebra::Matrix4::from_row_slice(&report.avatar_to_view0_camera);
-    let w_from_c = camera().camera_from_world().try_inverse().unwrap();
-    let mut d: Vec<f32> = mesh
-        .positions
-        .iter()
-        .map(|p| object_distance(&(w_from_c * a2c).transform_point(p)).abs())
-        .collect();
-    d.sort_by(|a, b| a.total_cmp(b));
-    let mean = d.iter().sum::<f32>() / d.len() as f32;
-    let p95 = d[d.len() * 95 / 100];
+    let (mean, p95) = distance_to_object(&mesh, &report);
     // Measured 2.09 / 7.76 mm; 2.00 / 6.21 standing still at quarter turns (the steps take the
     // box farther from the camera and to the image's sides, where the sensor is noisier).
     assert!(

@@ -48,6 +48,22 @@ impl Intrinsics {
     }
 
     /// These intrinsics for an image scaled to `width` x `height` (pixel centres kept aligned).
+    /// A centred pinhole from fields of view (radians), as OpenNI converts them; `None` for an
+    /// impossible camera (no pixels, or a field of view outside 0.01..3 rad).
+    pub fn from_fov(width: u32, height: u32, hfov: f64, vfov: f64) -> Option<Intrinsics> {
+        if !(hfov > 0.01 && hfov < 3.0 && vfov > 0.01 && vfov < 3.0) || width == 0 || height == 0 {
+            return None;
+        }
+        Some(Intrinsics {
+            width,
+            height,
+            fx: width as f64 / 2.0 / (hfov / 2.0).tan(),
+            fy: height as f64 / 2.0 / (vfov / 2.0).tan(),
+            cx: (width as f64 - 1.0) / 2.0,
+            cy: (height as f64 - 1.0) / 2.0,
+        })
+    }
+
     pub fn scaled_to(&self, width: u32, height: u32) -> Intrinsics {
         let sx = width as f64 / self.width as f64;
         let sy = height as f64 / self.height as f64;

@@ -705,25 +705,10 @@ fn push_frame(
     }
 }
 
-/// Pinhole intrinsics from fields of view (radians), centred as OpenNI's own conversion.
-fn intrinsics_from_fov(width: u32, height: u32, hfov: f64, vfov: f64) -> Option<Intrinsics> {
-    if !(hfov > 0.01 && hfov < 3.0 && vfov > 0.01 && vfov < 3.0) || width == 0 || height == 0 {
-        return None;
-    }
-    Some(Intrinsics {
-        width,
-        height,
-        fx: width as f64 / 2.0 / (hfov / 2.0).tan(),
-        fy: height as f64 / 2.0 / (vfov / 2.0).tan(),
-        cx: (width as f64 - 1.0) / 2.0,
-        cy: (height as f64 - 1.0) / 2.0,
-    })
-}
-
 /// The stream's field of view and where it came from.
 fn field_of_view(node: &Node, width: u32, height: u32) -> (f64, f64, String) {
     let deg = |h: f64, v: f64| format!("{:.2} x {:.2} degrees", h.to_degrees(), v.to_degrees());
-    let plausible = |h: f64, v: f64| intrinsics_from_fov(width, height, h, v).is_some();
+    let plausible = |h: f64, v: f64| Intrinsics::from_fov(width, height, h, v).is_some();
     if let Some((h, v)) = node.fov.filter(|&(h, v)| plausible(h, v)) {
         return (
             h,
@@ -870,7 +855,7 @@ fn build(file: OniFile, scan: Scan, version: &str) -> Result<OniRecording> {
         }
     };
     let (hfov, vfov, fov_source) = field_of_view(&depth_node, w, h);
-    let Some(k) = intrinsics_from_fov(w, h, hfov, vfov) else {
+    let Some(k) = Intrinsics::from_fov(w, h, hfov, vfov) else {
         return Err(file.err("no usable depth field of view"));
     };
     let mut depth_cal = Calibration::new(k);
@@ -920,7 +905,7 @@ fn build(file: OniFile, scan: Scan, version: &str) -> Result<OniRecording> {
                 Some(_) => field_of_view(c, cw, ch),
                 None => (hfov, vfov, String::new()),
             };
-            if let Some(ck) = intrinsics_from_fov(cw, ch, chf, cvf) {
+            if let Some(ck) = Intrinsics::from_fov(cw, ch, chf, cvf) {
                 let mut cal = Calibration::new(ck);
                 cal.camera_from_world = Some(Matrix4::identity());
                 cal.depth_unit_mm = unit_mm;

@@ -52,18 +52,10 @@ fn status(what: &str, s: Status) -> anyhow::Error {
 
 /// Pinhole intrinsics from OpenNI2's fields of view (radians).
 pub fn intrinsics_from_fov(width: u32, height: u32, hfov: f64, vfov: f64) -> Result<Intrinsics> {
-    if !(hfov > 0.01 && hfov < 3.0 && vfov > 0.01 && vfov < 3.0) || width == 0 || height == 0 {
-        bail!(
+    Intrinsics::from_fov(width, height, hfov, vfov).ok_or_else(|| {
+        anyhow!(
             "--live openni2: the device reports an impossible camera ({width}x{height}, fields of view {hfov:.3} x {vfov:.3} rad)"
-        );
-    }
-    Ok(Intrinsics {
-        width,
-        height,
-        fx: width as f64 / 2.0 / (hfov / 2.0).tan(),
-        fy: height as f64 / 2.0 / (vfov / 2.0).tan(),
-        cx: (width as f64 - 1.0) / 2.0,
-        cy: (height as f64 - 1.0) / 2.0,
+        )
     })
 }
 

@@ -46,6 +46,69 @@ pub struct IcpResult {
     pub iterations: usize,
 }
 
+/// Point-to-plane normal equations (left increments: rotation, then translation) summed over
+/// correspondences, with their count and squared residuals: both ICPs accumulate these.
+#[derive(Clone, Copy)]
+struct NormalEquations {
+    ata: Matrix6<f64>,
+    atb: Vector6<f64>,
+    n: usize,
+    sq: f64,
+}
+
+impl NormalEquations {
+    fn zero() -> Self {
+        NormalEquations {
+            ata: Matrix6::zeros(),
+            atb: Vector6::zeros(),
+            n: 0,
+            sq: 0.0,
+        }
+    }
+
+    /// A point `q` matched to the plane through `m` with unit normal `mn`.
+    fn add(&mut self, q: &Point3<f32>, m: &Point3<f32>, mn: &Vector3<f32>) {
+        let r = (q - m).dot(mn) as f64;
+        let qc = q.coords.cross(mn);
+        let j = Vector6::new(
+            qc.x as f64,
+            qc.y as f64,
+            qc.z as f64,
+            mn.x as f64,
+            mn.y as f64,
+            mn.z as f64,
+        );
+        self.ata += j * j.transpose();
+        self.atb += j * r;
+        self.n += 1;
+        self.sq += r * r;
+    }
+
+    fn merge(self, b: Self) -> Self {
+        NormalEquations {
+            ata: self.ata + b.ata,
+            atb: self.atb + b.atb,
+            n: self.n + b.n,
+            sq: self.sq + b.sq,
+        }
+    }
+
+    fn rms_mm(&self) -> f32 {
+        (self.sq / self.n as f64).sqrt() as f32
+    }
+
+    /// The increment that minimises the residuals (applied on the left), and whether it is
+    /// small enough to stop; `None` when the system is singular.
+    fn increment(&self) -> Option<(Matrix4<f32>, bool)> {
+        let x = self.ata.cholesky().map(|c| c.solve(&(-self.atb)))?;
+        let omega = Vector3::new(x[0], x[1], x[2]).cast::<f32>();
+        let trans = Vector3::new(x[3], x[4], x[5]).cast::<f32>();
+        let mut delta = Rotation3::new(omega).to_homogeneous();
+        delta.fixed_view_mut::<3, 1>(0, 3).copy_from(&trans);
+        Some((delta, omega.norm() < 1e-5 && trans.norm() < 0.01))
+    }
+}
+
 /// Registers a view (camera-frame points and normals of its subject pixels) to the model,
 /// starting from `initial` (model_from_camera). The model is raycast from the current estimate
 /// at the start of each level.
@@ -69,7 +132,7 @@ pub fn register(
         let cos_n = criteria.max_normal_deg.to_radians().cos();
         for _ in 0..criteria.iterations[level] {
             iters += 1;
-            let (ata, atb, n, sq) = accumulate(
+            let eq = accumulate(
                 points,
                 normals,
                 width,
@@ -81,21 +144,16 @@ pub fn register(
                 max_d,
                 cos_n,
             );
-            if n < 30 {
+            if eq.n < 30 {
                 break;
             }
-            rms = (sq / n as f64).sqrt() as f32;
-            frac = (n * step * step) as f32 / total as f32;
-            let Some(x) = ata.cholesky().map(|c| c.solve(&(-atb))) else {
+            rms = eq.rms_mm();
+            frac = (eq.n * step * step) as f32 / total as f32;
+            let Some((delta, done)) = eq.increment() else {
                 break;
             };
-            let omega = Vector3::new(x[0], x[1], x[2]).cast::<f32>();
-            let trans = Vector3::new(x[3], x[4], x[5]).cast::<f32>();
-            let r = Rotation3::new(omega).to_homogeneous();
-            let mut delta = r;
-            delta.fixed_view_mut::<3, 1>(0, 3).copy_from(&trans);
             t = delta * t;
-            if omega.norm() < 1e-5 && trans.norm() < 0.01 {
+            if done {
                 break;
             }
         }
@@ -121,14 +179,12 @@ fn accumulate(
     k: &Intrinsics,
     max_d: f32,
     cos_n: f32,
-) -> (Matrix6<f64>, Vector6<f64>, usize, f64) {
+) -> NormalEquations {
     let height = points.len() / width.max(1);
     let rows: Vec<usize> = (0..height).step_by(step).collect();
     rows.par_iter()
         .map(|&v| {
-            let mut ata = Matrix6::<f64>::zeros();
-            let mut atb = Vector6::<f64>::zeros();
-            let (mut n, mut sq) = (0usize, 0.0f64);
+            let mut eq = NormalEquations::zero();
             for u in (0..width).step_by(step) {
                 let i = v * width + u;
                 let (Some(p), Some(pn)) = (points[i], normals[i]) else {
@@ -152,31 +208,14 @@ fn accumulate(
                 if qn.dot(&mn) < cos_n {
                     continue;
                 }
-                let d = q - m;
-                if d.norm() > max_d {
+                if (q - m).norm() > max_d {
                     continue;
                 }
-                let r = d.dot(&mn) as f64;
-                let qc = q.coords.cross(&mn);
-                let j = Vector6::new(
-                    qc.x as f64,
-                    qc.y as f64,
-                    qc.z as f64,
-                    mn.x as f64,
-                    mn.y as f64,
-                    mn.z as f64,
-                );
-                ata += j * j.transpose();
-                atb += j * r;
-                n += 1;
-                sq += r * r;
+                eq.add(&q, &m, &mn);
             }
-            (ata, atb, n, sq)
+            eq
         })
-        .reduce(
-            || (Matrix6::zeros(), Vector6::zeros(), 0, 0.0),
-            |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3),
-        )
+        .reduce(NormalEquations::zero, NormalEquations::merge)
 }
 
 /// A pairwise registration: where view `b` saw the subject against where view `a` did.
@@ -218,24 +257,20 @@ pub fn register_pair(
         let step = criteria.pixel_step[level];
         let max_d = criteria.max_distance_mm[level];
         for _ in 0..criteria.iterations[level] {
-            let (ata, atb, n, sq) = accumulate_pair(
+            let eq = accumulate_pair(
                 a_points, a_normals, b_points, b_normals, width, height, step, &t, k, max_d, cos_n,
             );
-            if n < 30 {
+            if eq.n < 30 {
                 break;
             }
-            rms = (sq / n as f64).sqrt() as f32;
-            frac = (n * step * step) as f32 / total as f32;
-            information = ata;
-            let Some(x) = ata.cholesky().map(|c| c.solve(&(-atb))) else {
+            rms = eq.rms_mm();
+            frac = (eq.n * step * step) as f32 / total as f32;
+            information = eq.ata;
+            let Some((delta, done)) = eq.increment() else {
                 break;
             };
-            let omega = Vector3::new(x[0], x[1], x[2]).cast::<f32>();
-            let trans = Vector3::new(x[3], x[4], x[5]).cast::<f32>();
-            let mut delta = Rotation3::new(omega).to_homogeneous();
-            delta.fixed_view_mut::<3, 1>(0, 3).copy_from(&trans);
             t = delta * t;
-            if omega.norm() < 1e-5 && trans.norm() < 0.01 {
+            if done {
                 break;
             }
         }
@@ -267,13 +302,11 @@ fn accumulate_pair(
     k: &Intrinsics,
     max_d: f32,
     cos_n: f32,
-) -> (Matrix6<f64>, Vector6<f64>, usize, f64) {
+) -> NormalEquations {
     let rows: Vec<usize> = (0..height).step_by(step).collect();
     rows.par_iter()
         .map(|&v| {
-            let mut ata = Matrix6::<f64>::zeros();
-            let mut atb = Vector6::<f64>::zeros();
-            let (mut n, mut sq) = (0usize, 0.0f64);
+            let mut eq = NormalEquations::zero();
             for u in (0..width).step_by(step) {
                 let i = v * width + u;
                 let (Some(p), Some(pn)) = (a_points[i], a_normals[i]) else {
@@ -297,29 +330,12 @@ fn accumulate_pair(
                 if qn.dot(&mn) < cos_n {
                     continue;
                 }
-                let d = q - m;
-                if d.norm() > max_d {
+                if (q - m).norm() > max_d {
                     continue;
                 }
-                let r = d.dot(&mn) as f64;
-                let qc = q.coords.cross(&mn);
-                let jac = Vector6::new(
-                    qc.x as f64,
-                    qc.y as f64,
-                    qc.z as f64,
-                    mn.x as f64,
-                    mn.y as f64,
-                    mn.z as f64,
-                );
-                ata += jac * jac.transpose();
-                atb += jac * r;
-                n += 1;
-                sq += r * r;
+                eq.add(&q, &m, &mn);
             }
-            (ata, atb, n, sq)
+            eq
         })
-        .reduce(
-            || (Matrix6::zeros(), Vector6::zeros(), 0, 0.0),
-            |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3),
-        )
+        .reduce(NormalEquations::zero, NormalEquations::merge)
 }
