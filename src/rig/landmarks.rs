@@ -267,6 +267,112 @@ pub fn hips_from_thighs(
     (out, missed)
 }
 
+/// The stretch of the leg searched for the calf's bulge and, above it, the narrowest girth
+/// (fractions of the way from ankle to hip): the calf bulges in its lower part on every body,
+/// and the thigh widens into the hip well before its upper quarter.
+const CALF_BAND: (f32, f32) = (0.15, 0.45);
+const NARROW_TOP: f32 = 0.75;
+
+/// Horizontal slices of the leg, mm apart, and the running mean's reach either way: the leg's
+/// narrowest stretch is flat over tens of millimetres, so a scan's rough surface must not pick
+/// its argmin.
+const LEG_STEP_MM: f32 = 3.0;
+const LEG_SMOOTH_MM: f32 = 9.0;
+
+/// Height (mm) of the narrowest girth of each leg between its calf's bulge and
+/// [`NARROW_TOP`] of the way up to its hip, averaged over the legs where both are found (one
+/// person's legs are alike, and one side's scan may be rough); `None` when neither leg gives a
+/// profile (holes, a leg missing).
+pub fn knee_narrowing_y(
+    joints: &[Point3<f32>; JOINTS],
+    scan: &Mesh,
+    use_tri: &[bool],
+    height_mm: f32,
+) -> Option<f32> {
+    let cx = joints[joint_index("pelvis")].x;
+    let ankle_y = (joints[joint_index("l_ankle")].y + joints[joint_index("r_ankle")].y) / 2.0;
+    let hip_y = (joints[joint_index("l_hip")].y + joints[joint_index("r_hip")].y) / 2.0;
+    let leg = hip_y - ankle_y;
+    if leg < 0.2 * height_mm {
+        return None;
+    }
+    let (y0, y1) = (ankle_y + CALF_BAND.0 * leg, ankle_y + NARROW_TOP * leg);
+    let n = ((y1 - y0) / LEG_STEP_MM).floor() as usize + 1;
+    let ys: Vec<f32> = (0..n).map(|k| y0 + k as f32 * LEG_STEP_MM).collect();
+    let mut girth = [vec![0.0f32; n], vec![0.0f32; n]];
+    for (k, &y) in ys.iter().enumerate() {
+        let pts = super::align::cut(scan, use_tri, 1, y);
+        for (g, sign) in girth.iter_mut().zip([1.0f32, -1.0]) {
+            let s: Vec<Point2<f32>> = pts
+                .iter()
+                .filter(|p| (0.0..0.2 * height_mm).contains(&(sign * (p.x - cx))))
+                .map(|p| Point2::new(p.x, p.z))
+                .collect();
+            g[k] = hull_perimeter(&s);
+        }
+    }
+    let half = (LEG_SMOOTH_MM / LEG_STEP_MM).round() as usize;
+    let found: Vec<f32> = girth
+        .iter()
+        .filter_map(|g| {
+            if g.iter().any(|&v| v <= 0.0) {
+                return None;
+            }
+            let smooth: Vec<f32> = (0..n)
+                .map(|k| {
+                    let w = &g[k.saturating_sub(half)..(k + half + 1).min(n)];
+                    w.iter().sum::<f32>() / w.len() as f32
+                })
+                .collect();
+            let calf_top = ys.iter().position(|&y| y > ankle_y + CALF_BAND.1 * leg)?;
+            let calf = (0..calf_top).max_by(|&a, &b| smooth[a].total_cmp(&smooth[b]))?;
+            let narrow = (calf + 1..n).min_by(|&a, &b| smooth[a].total_cmp(&smooth[b]))?;
+            Some(ys[narrow])
+        })
+        .collect();
+    if found.is_empty() {
+        return None;
+    }
+    let y = found.iter().sum::<f32>() / found.len() as f32;
+    Some(y)
+}
+
+/// The knee's height above the floor from the height, the hips' and the leg's narrowest girth
+/// ([`knee_narrowing_y`]), each above the floor: `KNEE_FROM_NARROWING[0] * height +
+/// [1] * hips + [2] * narrowest`. Least squares over the fit set of [`limbs_from_sections`]
+/// (`f01`-`f12`), scale-free (no constant term), so a child's or a tall person's knee scales
+/// with them: residuals 10.2 mm rms, 17 mm worst there, where [`transfer::KNEE_HEIGHT`] alone
+/// leaves 16.2 rms and 35 worst. MakeHuman's knee sits 1-80 mm above the narrowest girth (the
+/// narrowing spans the joint line and the top of the calf, and the height slider moves the
+/// knee against the skin), so the narrowing carries two thirds of the rule and the height and
+/// the thigh's length the rest.
+///
+/// [`transfer::KNEE_HEIGHT`]: super::transfer::KNEE_HEIGHT
+pub const KNEE_FROM_NARROWING: [f32; 3] = [0.3571, -0.4729, 0.6738];
+
+/// Slides each knee along its hip-to-ankle line `weight` of the way to the height that
+/// [`KNEE_FROM_NARROWING`] gives; where no leg gives a profile, to `transfer::KNEE_HEIGHT` of
+/// the height.
+pub fn knees_from_narrowing(
+    joints: &[Point3<f32>; JOINTS],
+    scan: &Mesh,
+    use_tri: &[bool],
+    floor_y_mm: f32,
+    height_mm: f32,
+    weight: f32,
+) -> [Point3<f32>; JOINTS] {
+    use super::transfer::{KNEE_HEIGHT, knees_to_height};
+    if weight <= 0.0 {
+        return *joints;
+    }
+    let fraction = knee_narrowing_y(joints, scan, use_tri, height_mm).map_or(KNEE_HEIGHT, |y| {
+        let hip_y = (joints[joint_index("l_hip")].y + joints[joint_index("r_hip")].y) / 2.0;
+        let [h, hip, narrow] = KNEE_FROM_NARROWING;
+        h + hip * (hip_y - floor_y_mm) / height_mm + narrow * (y - floor_y_mm) / height_mm
+    });
+    knees_to_height(joints, floor_y_mm, height_mm, fraction, weight)
+}
+
 // ---------------------------------------------------------------------------------------------
 // Joints from the scan's sections, across body families.
 //
@@ -621,6 +727,95 @@ mod tests {
         assert!((w.x - want).abs() < 1.0, "left wrist {w}");
         let (half, _) = wrists_at_crease(&j, &m, &all, 1000.0, 0.5);
         assert!((half[joint_index("l_wrist")].x - (300.0 + want) / 2.0).abs() < 1.0);
+    }
+
+    /// Upright tubes (legs) around `(x, 0, 0)` for each of `xs`, from the floor to 880 mm: an
+    /// ankle's 35 mm radius widening to the calf's 55 at y = 330, narrowing to 45 over 460-480
+    /// (the knee's narrowest stretch), then widening to a thigh's 80 at 800; rings every 3 mm.
+    fn legs(xs: &[f32]) -> Mesh {
+        let radius = |y: f32| {
+            let lerp = |a: f32, b: f32, y0: f32, y1: f32| a + (b - a) * ((y - y0) / (y1 - y0));
+            match y {
+                y if y < 100.0 => 35.0,
+                y if y < 330.0 => lerp(35.0, 55.0, 100.0, 330.0),
+                y if y < 460.0 => lerp(55.0, 45.0, 330.0, 460.0),
+                y if y < 480.0 => 45.0,
+                y if y < 800.0 => lerp(45.0, 80.0, 480.0, 800.0),
+                _ => 80.0,
+            }
+        };
+        let (rings, around) = (294usize, 32usize);
+        let mut m = Mesh::default();
+        for &cx in xs {
+            let base = m.positions.len() as u32;
+            for i in 0..rings {
+                let y = i as f32 * 3.0;
+                for j in 0..around {
+                    let a = j as f32 / around as f32 * std::f32::consts::TAU;
+                    m.positions.push(Point3::new(
+                        cx + radius(y) * a.cos(),
+                        y,
+                        radius(y) * a.sin(),
+                    ));
+                }
+            }
+            for i in 0..rings - 1 {
+                for j in 0..around {
+                    let a = base + (i * around + j) as u32;
+                    let b = base + (i * around + (j + 1) % around) as u32;
+                    let (c, d) = (a + around as u32, b + around as u32);
+                    m.triangles.push([a, b, d]);
+                    m.triangles.push([a, d, c]);
+                }
+            }
+        }
+        m
+    }
+
+    /// Hips at 870 mm over ankles at 70, 100 mm either side of the midline.
+    fn leg_joints() -> [Point3<f32>; JOINTS] {
+        let mut j = [Point3::origin(); JOINTS];
+        for (name, x, y) in [
+            ("pelvis", 0.0, 900.0),
+            ("l_hip", 100.0, 870.0),
+            ("r_hip", -100.0, 870.0),
+            ("l_knee", 100.0, 480.0),
+            ("r_knee", -100.0, 480.0),
+            ("l_ankle", 100.0, 70.0),
+            ("r_ankle", -100.0, 70.0),
+        ] {
+            j[joint_index(name)] = Point3::new(x, y, 0.0);
+        }
+        j
+    }
+
+    #[test]
+    fn knees_follow_the_legs_narrowest_girth() {
+        let j = leg_joints();
+        for xs in [&[100.0f32, -100.0][..], &[100.0]] {
+            let m = legs(xs);
+            let all = vec![true; m.triangles.len()];
+            // The narrowest stretch's middle, 470 mm, within the running mean's reach.
+            let y = knee_narrowing_y(&j, &m, &all, 1700.0).unwrap();
+            assert!((y - 470.0).abs() <= LEG_SMOOTH_MM, "narrowest at {y}");
+            let [h, hip, narrow] = KNEE_FROM_NARROWING;
+            let want = h * 1700.0 + hip * 870.0 + narrow * y;
+            let out = knees_from_narrowing(&j, &m, &all, 0.0, 1700.0, 1.0);
+            for k in ["l_knee", "r_knee"] {
+                let p = out[joint_index(k)];
+                assert!(
+                    (p.y - want).abs() < 0.01 && p.x.abs() == 100.0,
+                    "{k} at {p}"
+                );
+            }
+            assert_eq!(knees_from_narrowing(&j, &m, &all, 0.0, 1700.0, 0.0), j);
+        }
+        // No legs in the scan: the height's rule.
+        let none = legs(&[]);
+        assert_eq!(knee_narrowing_y(&j, &none, &[], 1700.0), None);
+        let out = knees_from_narrowing(&j, &none, &[], 0.0, 1700.0, 1.0);
+        let want = super::super::transfer::KNEE_HEIGHT * 1700.0;
+        assert!((out[joint_index("l_knee")].y - want).abs() < 0.01);
     }
 
     #[test]

@@ -167,7 +167,7 @@ pub struct Report {
     pub fit_to_scan_mm: (f32, f32),
     /// How far the limb joints and the neck were moved from the template's proportions
     /// towards the population's heights and the scan's landmarks (0: the template's, 1:
-    /// `transfer::KNEE_HEIGHT`, `transfer::ANKLE_HEIGHT_ACROSS`, the wrist creases, the
+    /// `landmarks::KNEE_FROM_NARROWING`, `transfer::ANKLE_HEIGHT_ACROSS`, the wrist creases, the
     /// thighs' centres and the section rules of `landmarks`): with the built-in template from
     /// `shape_fit_mm` (`transfer::FAMILY_SHAPE_FIT_MM`), else from `scan_to_fit_mm`.
     pub knee_prior: f32,
@@ -402,10 +402,11 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     let scan_to_fit = fit::distances_to(&fit_index, &sample_points);
     let fit_to_scan = fit::distances_to(&scan_index, &positions);
     // The template's knee, ankle, wrist and hip rules hold where its surface explains the
-    // scan; elsewhere knees and ankles go to the population's heights (`transfer::KNEE_HEIGHT`,
-    // `transfer::ANKLE_HEIGHT_ACROSS`), wrists to the scan's wrist creases, hips to their
-    // thighs' centres and the crotch, and shoulders, wrists, ankles, elbows and the neck to the
-    // scan's sections (`landmarks`). The spine is the definition every family shares.
+    // scan; elsewhere knees go to the legs' narrowing (`landmarks::KNEE_FROM_NARROWING`), ankles
+    // to the population's height (`transfer::ANKLE_HEIGHT_ACROSS`), wrists to the scan's wrist
+    // creases, hips to their thighs' centres and the crotch, and shoulders, wrists, ankles,
+    // elbows and the neck to the scan's sections (`landmarks`). The spine is the definition
+    // every family shares.
     // The MakeHuman template's joints are the tracker's definitions (the import moves them
     // there, `docs/makehuman.md`), so a scan it does not explain gets those definitions'
     // rules; every other template gets the rules fitted to bodies' own joints (the spec's),
@@ -450,8 +451,18 @@ pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rig
     );
     let joints =
         transfer::ankles_to_height(&joints, m.floor_y_mm, m.height_mm, ankle_height, knee_prior);
-    let joints =
-        transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_height, knee_prior);
+    let joints = if own {
+        landmarks::knees_from_narrowing(
+            &joints,
+            scan,
+            &inspection.body_triangles,
+            m.floor_y_mm,
+            m.height_mm,
+            knee_prior,
+        )
+    } else {
+        transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_height, knee_prior)
+    };
     let (joints, creaseless) = landmarks::wrists_at_crease(
         &joints,
         scan,

@@ -531,11 +531,11 @@ pub fn hips_above_crotch(
 /// Knee height above the floor as a fraction of the standing height, across families: the mean
 /// of the fit set of `landmarks::limbs_from_sections` (MakeHuman bodies in MPFB2's T-pose,
 /// their knees at MakeHuman's own `LeftLeg`/`RightLeg` heads: 0.276-0.313, spread 0.0098).
-/// No surface landmark tried did better (the narrowest girth, the popliteal hollow, the calf's
-/// bulge, the leg's centre line bending, the crotch height or the thigh:shank proportion: all
-/// spread 0.012-0.03 of the height, and MakeHuman's knee moves against its skin: the skin
-/// vertex that follows it best from body to body still spreads 7 mm). The built-in bodies put
-/// theirs at 0.276-0.292 (Drillis and Contini's 0.285).
+/// No single surface landmark did better (the popliteal hollow, the calf's bulge, the leg's
+/// centre line bending, the crotch height or the thigh:shank proportion: all spread 0.012-0.03
+/// of the height), but the narrowest girth mixed with the height and the hips' height does
+/// (`landmarks::KNEE_FROM_NARROWING`); this stays where a scan's legs give no profile. The
+/// built-in bodies put theirs at 0.276-0.292 (Drillis and Contini's 0.285).
 pub const KNEE_HEIGHT: f32 = 0.291;
 
 /// The knee height of the tracker's definitions (the built-in bodies' and the MakeHuman
