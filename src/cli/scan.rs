@@ -33,7 +33,8 @@ pub struct Args {
     pub allow_missing_views: bool,
     /// Pose each view's arms against the views before it and fuse them through that pose, for a
     /// subject whose arms drifted between views (shoulders and elbows up to 12 degrees; about
-    /// 1 s more). Off by default: on arms that held still it can find small spurious poses.
+    /// 1 s more); the views are then registered on the trunk alone. Off by default: on arms
+    /// that held still it can find small spurious poses.
     #[arg(long)]
     pub pose_arms: bool,
     /// Simplify the surface to at most this many triangles (quadric edge collapse); 0, the

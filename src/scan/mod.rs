@@ -435,14 +435,31 @@ fn register_pairs(
     let total = |d: usize| -> f32 { guesses.iter().map(|g| g[d].map_or(0.0, |s| s.score)).sum() };
     let direction = if total(0) >= total(1) { 0 } else { 1 };
     let width = k.width as usize;
+    // note: arms that drift between views pull a pair's fit after them (M1 with 10 degrees of
+    // drift: the back view 1.5-5 degrees off); where the arms are posed apart, the pairs are
+    // registered on the trunk, head and legs alone.
+    let trunks: Vec<fuse::VertexNormalMaps> = if options.pose_arms {
+        subjects
+            .maps
+            .iter()
+            .map(|m| trunk_only(m, &subjects.floor))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let maps = if options.pose_arms {
+        &trunks
+    } else {
+        &subjects.maps
+    };
     let mut edges = Vec::new();
     for (&(a, b), g) in pairs.iter().zip(&guesses) {
         let Some(guess) = g[direction] else {
             continue;
         };
         progress(&format!("registering view {b} against view {a}"));
-        let (ap, an) = &subjects.maps[a];
-        let (bp, bn) = &subjects.maps[b];
+        let (ap, an) = &maps[a];
+        let (bp, bn) = &maps[b];
         let r =
             register::register_pair(ap, an, bp, bn, width, k, &guess.b_from_a, &options.pair_icp);
         if let (true, Some(sa), Some(sb)) = (r.converged, &search[a], &search[b]) {
@@ -456,6 +473,49 @@ fn register_pairs(
         }
     }
     posegraph::solve(n, &edges)
+}
+
+/// Where the arms begin in a T-pose, as a horizontal distance from the body's vertical axis
+/// (fraction of the height): the shoulders' outer edge lies 0.13-0.15 of the height from the
+/// midline, and the visible surface's centre sits up to 0.06 in front of the axis.
+const TRUNK_RADIUS: f32 = 0.15;
+/// Heights (fractions of the height above the floor): the band whose middle gives the body's
+/// axis (the hips: no arm reaches it in a T-pose), and the height above which points off the
+/// trunk are the arms (below the armpits' 0.72, above the hands' reach of a relaxed drift).
+const AXIS_BAND: (f32, f32) = (0.45, 0.55);
+const ARMS_ABOVE: f32 = 0.6;
+
+/// A view's vertex and normal maps without the arms: points above [`ARMS_ABOVE`] of the
+/// subject's height further than [`TRUNK_RADIUS`] from the vertical line through the middle of
+/// its hips. A view without a hip band (the subject cut off) is kept whole.
+fn trunk_only(maps: &fuse::VertexNormalMaps, floor: &segment::Plane) -> fuse::VertexNormalMaps {
+    let up = floor.normal.normalize();
+    let height_of = |p: &Point3<f32>| floor.signed_distance(p) / floor.normal.norm();
+    let height = maps
+        .0
+        .iter()
+        .flatten()
+        .map(height_of)
+        .fold(0.0f32, f32::max);
+    let horizontal = |p: &Point3<f32>| p.coords - up * p.coords.dot(&up);
+    let (mut sum, mut n) = (Vector3::zeros(), 0usize);
+    for p in maps.0.iter().flatten() {
+        let h = height_of(p) / height;
+        if (AXIS_BAND.0..AXIS_BAND.1).contains(&h) {
+            sum += horizontal(p);
+            n += 1;
+        }
+    }
+    if n == 0 || height <= 0.0 {
+        return maps.clone();
+    }
+    let axis = sum / n as f32;
+    let keep = |p: &Point3<f32>| {
+        height_of(p) < ARMS_ABOVE * height || (horizontal(p) - axis).norm() < TRUNK_RADIUS * height
+    };
+    let points: Vec<Option<Point3<f32>>> = maps.0.iter().map(|p| p.filter(|p| keep(p))).collect();
+    let normals = maps.1.iter().zip(&points).map(|(n, p)| p.and(*n)).collect();
+    (points, normals)
 }
 
 /// The model frame: origin on the floor below the middle of every registered view's subject
@@ -592,7 +652,12 @@ fn fuse_registered(
         };
         if integrated > 0 {
             progress(&format!("refining view {vi}"));
-            let (points, normals) = &subjects.maps[vi];
+            // note: with the arms posed apart, the trunk alone is polished here (as in the
+            // pairs); the arms are posed against the volume afterwards.
+            let trunk = options
+                .pose_arms
+                .then(|| trunk_only(&subjects.maps[vi], &subjects.floor));
+            let (points, normals) = trunk.as_ref().unwrap_or(&subjects.maps[vi]);
             let initial = cam.try_inverse().unwrap_or_else(Matrix4::identity);
             let r = register(
                 points,
@@ -865,4 +930,53 @@ fn masked_points(d: &DepthFrame, mask: &[bool], k: &Intrinsics) -> Vec<Point3<f3
         .filter(|&i| mask[i] && d.mm[i] > 0.0)
         .map(|i| k.backproject((i % w) as f32, (i / w) as f32, d.mm[i]))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A T-posed stick person 1700 mm tall standing on the floor y = 0, 2 m from the camera:
+    /// a trunk and legs 100 mm either side of its axis, arms along x at 1400 mm out to 800 mm.
+    fn t_pose_maps() -> fuse::VertexNormalMaps {
+        let mut points = Vec::new();
+        for h in (0..=1700).step_by(20) {
+            for x in [-100.0, 100.0] {
+                points.push(Some(Point3::new(x, h as f32, 2000.0)));
+            }
+        }
+        for x in (300..=800).step_by(20) {
+            for s in [-1.0, 1.0] {
+                points.push(Some(Point3::new(s * x as f32, 1400.0, 2000.0)));
+            }
+        }
+        points.push(None);
+        let normals = points.iter().map(|p| p.map(|_| -Vector3::z())).collect();
+        (points, normals)
+    }
+
+    #[test]
+    fn the_pairs_see_the_trunk_without_the_arms() {
+        let floor = segment::Plane {
+            normal: Vector3::y(),
+            offset: 0.0,
+        };
+        let maps = t_pose_maps();
+        let (points, normals) = trunk_only(&maps, &floor);
+        for ((before, after), n) in maps.0.iter().zip(&points).zip(&normals) {
+            let Some(p) = before else {
+                assert!(after.is_none() && n.is_none());
+                continue;
+            };
+            // The arms start 300 mm out, past 0.15 of the height (255 mm) from the axis.
+            let arm = p.x.abs() >= 300.0;
+            assert_eq!(after.is_none(), arm, "{p}");
+            assert_eq!(n.is_none(), arm, "{p}");
+        }
+        // Without the hips in view there is no axis to measure from: nothing is dropped.
+        let high: Vec<Option<Point3<f32>>> =
+            maps.0.iter().map(|p| p.filter(|p| p.y > 1100.0)).collect();
+        let n = vec![None; high.len()];
+        assert_eq!(trunk_only(&(high.clone(), n), &floor).0, high);
+    }
 }
