@@ -145,6 +145,11 @@ pub struct Args {
     /// fitting with the lifted 3D joints weighted up and starting from the better of the two.
     #[arg(long)]
     pub no_init_depth_fit: bool,
+    /// Leave each arm's depth branch to the swarm (the plain method) instead of also trying it
+    /// mirrored about its shoulder (reaching towards the camera or as far behind the body,
+    /// which the image cannot tell apart) every frame and after every (re)initialisation.
+    #[arg(long)]
+    pub no_mirror_arms: bool,
     /// Take every frame's detections as labelled (the plain method) instead of putting an arm
     /// or leg pair back to its own sides when the detector swapped them against the track.
     #[arg(long)]
@@ -220,6 +225,7 @@ pub fn run(args: &Args) -> Result<()> {
         reinit_keeps_track: !args.reinit_from_detections,
         reinit_competes: !args.reinit_always,
         init_depth_fit: !args.no_init_depth_fit,
+        mirror_arms: !args.no_mirror_arms,
         unswap_limbs: !args.no_unswap,
         carry_undetected_limbs: !args.no_carry_undetected,
         ..TrackOptions::default()

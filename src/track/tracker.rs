@@ -87,6 +87,11 @@ pub struct TrackOptions {
     /// In a (re)initialisation, also fit the joints with the lifted 3D joints weighted up
     /// (2D share [`INIT_DEPTH_ALPHA`]), and start from whichever fit the full objective prefers.
     pub init_depth_fit: bool,
+    /// Seed each frame's swarm with each arm mirrored in depth about its shoulder (the branch
+    /// the image cannot tell apart: reaching towards the camera or as far behind the body), and
+    /// after a (re)initialisation solve the frame again from each arm mirrored, keeping it when
+    /// the arm changed sides and the full objective prefers it.
+    pub mirror_arms: bool,
     /// While tracking, put back a limb pair (arms, legs) whose detections have left and right
     /// exchanged against the last solution (`observation::unswap_limbs`), for up to
     /// [`UNSWAP_MAX_FRAMES`] frames in a row.
@@ -130,6 +135,7 @@ impl Default for TrackOptions {
             reinit_keeps_track: true,
             reinit_competes: true,
             init_depth_fit: true,
+            mirror_arms: true,
             unswap_limbs: true,
             carry_undetected_limbs: true,
         }
@@ -460,8 +466,27 @@ impl Tracker {
             let Some(centre) = centre else {
                 return Ok(None);
             };
-            let fresh = self.solve(&frame, centre, &runners_up, true, &mut rng)?;
+            let mut fresh = self.solve(&frame, centre, &runners_up, true, &mut rng)?;
             evaluations += fresh.evaluations;
+            if self.options.mirror_arms {
+                for limb in ARMS {
+                    let obs = fresh.obs.clone();
+                    let (mirrored, n) = self.mirror_arm(&fresh.best, limb, &obs, &mut rng);
+                    evaluations += n;
+                    let other = self.solve(&frame, mirrored, &[fresh.best], true, &mut rng)?;
+                    evaluations += other.evaluations;
+                    // Only a real change of branch counts: the second solve alone, from a good
+                    // start, beats the first anywhere.
+                    let side = |j: &EvalJoints| {
+                        LIMB_JOINTS[limb].map_or(0.0, |(s, [_, w])| (j[w].z - j[s].z).signum())
+                    };
+                    let flipped = side(&other.joints) != side(&fresh.joints);
+                    let wins = flipped && self.better(&frame, &other, &fresh)?;
+                    if wins {
+                        fresh = other;
+                    }
+                }
+            }
             match continued {
                 Some(kept) if !self.better(&frame, &fresh, &kept)? => kept,
                 _ => {
@@ -565,6 +590,36 @@ impl Tracker {
         Ok((Some(centre), candidates, evaluations))
     }
 
+    /// `start` with one arm (index into [`LIMBS`]) refitted to its elbow and wrist mirrored in
+    /// depth about its shoulder, each along its own camera ray (so it projects where it did):
+    /// an arm reaching towards the camera and one reaching as far behind the body look alike in
+    /// the image, and where the detection's lifted depth reads the chest beside a forearm (a
+    /// wrist on the silhouette's edge) the joints cannot choose; the depth term can.
+    fn mirror_arm(
+        &mut self,
+        start: &State,
+        limb: usize,
+        obs: &Observation,
+        rng: &mut ChaCha8Rng,
+    ) -> (State, usize) {
+        let Some((shoulder, ends)) = LIMB_JOINTS[limb] else {
+            return (*start, 0);
+        };
+        let pose = state_pose(start).expect("canonical state");
+        let joints = self.scorer.joints(&pose);
+        let mut mirrored = obs.clone();
+        for j in ends {
+            let p = joints[j];
+            let z = 2.0 * joints[shoulder].z - p.z;
+            if p.z <= 0.0 || z <= 0.0 {
+                return (*start, 0);
+            }
+            mirrored.joints_3d_mm[j] = Some(Point3::from(p.coords * (z / p.z)));
+            mirrored.joints_2d_px[j] = obs.joints_2d_px[j].or_else(|| obs.intrinsics.project(&p));
+        }
+        self.refit_limb(start, limb, &mirrored, rng)
+    }
+
     /// One frame's swarm around `centre`: seeds, bounds, the PSO, and the best pose's score.
     /// `fresh`: a (re)initialised start, far from converged (twice the generations, no
     /// history).
@@ -633,6 +688,17 @@ impl Tracker {
             }
             if refitted == 2 {
                 seeds.push(both);
+            }
+            // note: the swarm weighs the mirrored arm with the rest of the body already in
+            // place, where the depth term can tell the branches apart; a seed at a fresh
+            // start cannot (V1's first frame: the left forearm in front of the chest scored
+            // worse than behind before the solve, 27.2 against 32.6 mm of depth after it).
+            if self.options.mirror_arms {
+                for limb in ARMS {
+                    let (m, n) = self.mirror_arm(&centre, limb, &obs, rng);
+                    evaluations += n;
+                    seeds.push(m);
+                }
             }
         }
         let bound = root_spread.map(|s| s.max(self.options.root_bound_mm));
