@@ -728,3 +728,60 @@ fn a_frame_with_the_arms_detections_swapped_is_put_back() {
     assert!(s.unswapped_frames.len() <= 4, "{:?}", s.unswapped_frames);
     assert!(worst < 100.0, "worst wrist {worst:.0} mm");
 }
+
+#[test]
+fn an_arm_reaching_to_the_camera_starts_in_front_of_the_body() {
+    // A frame of M1 with the right forearm bent towards the camera (the wrist 180 mm in front
+    // of its shoulder) and its detected wrist on the silhouette's edge, where the window under
+    // it reads the chest (V1's first frame): the lifted depth cannot pick the branch, and a
+    // start from the detections can put the forearm as far behind the body, which projects
+    // alike. Trying each arm mirrored in depth about its shoulder keeps every start in front.
+    let (person, small) = bodies();
+    let mut truth = common::tracking::first_pose(person, Procedural::WalkInPlace);
+    truth.angles[13] = 1.0; // r_shoulder_pitch: the upper arm down at the side
+    truth.angles[16] = 1.0; // r_elbow_yaw: the forearm forward
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("reach");
+    let how = common::tracking::Filming {
+        seed: 3,
+        clean: false,
+        exact_detector: false,
+    };
+    common::tracking::write_poses(person, &path, vec![truth], how);
+    let seq = Sequence::open(&path).unwrap();
+    let gt = seq.ground_truth().unwrap().get(0).unwrap();
+    let (shoulder, wrist) = (gt[1].unwrap(), gt[3].unwrap());
+    assert!(shoulder.z - wrist.z > 150.0, "{shoulder} {wrist}");
+    let mut frame = seq.frame(0).unwrap();
+    let w_px = seq.calibration().intrinsics.project(&wrist).unwrap();
+    let width = frame.depth.width as usize;
+    for v in (w_px.y as usize - 5)..=(w_px.y as usize + 5) {
+        for u in (w_px.x as usize - 5)..=(w_px.x as usize + 5) {
+            frame.depth.mm[v * width + u] = shoulder.z + 80.0;
+        }
+    }
+    let arm_error = |mirror: bool, seed: u64| -> f32 {
+        let options = TrackOptions {
+            mirror_arms: mirror,
+            ..fast_options()
+        };
+        let mut tracker = Tracker::new(small, seq.calibration().clone(), options).unwrap();
+        let e = tracker
+            .track(&frame.depth, frame.detections.as_ref(), (1.0, 1.0), seed)
+            .unwrap()
+            .expect("tracked");
+        [2usize, 3]
+            .iter()
+            .map(|&j| (e.joints[j] - gt[j].unwrap()).norm())
+            .sum::<f32>()
+            / 2.0
+    };
+    let with: Vec<f32> = (0..6).map(|s| arm_error(true, s)).collect();
+    let without: Vec<f32> = (0..6).map(|s| arm_error(false, s)).collect();
+    eprintln!("right elbow and wrist, six seeds: {with:.0?} mm mirrored, {without:.0?} mm without");
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    let worst = with.iter().copied().fold(0.0f32, f32::max);
+    // Measured: worst 90 mm with (the forearm in front), 187 without (behind).
+    assert!(worst < 120.0, "worst start {worst:.0} mm: {with:.0?}");
+    assert!(mean(&with) < mean(&without), "{with:.0?} vs {without:.0?}");
+}

@@ -106,3 +106,38 @@ pub fn target_around(seq: &Sequence, index: usize, model: &Model, pose: &Pose) -
     )
     .unwrap()
 }
+
+/// Films `poses` of `person` as a sequence at `path` (the renderer, sensor and detector models
+/// as `how` says).
+pub fn write_poses(person: &Model, path: &Path, poses: Vec<Pose>, how: Filming) {
+    let options = SeqOptions {
+        frames: Some(poses.len()),
+        seed: how.seed,
+        clean: how.clean,
+        ..SeqOptions::default()
+    };
+    let motion = avatar::body::motion::PoseSequence { fps: 30.0, poses };
+    write_sequence(
+        person,
+        &motion,
+        path,
+        &Calibration::default(),
+        &options,
+        &|_, _| {},
+    )
+    .unwrap();
+}
+
+/// The first pose of a procedural motion on `person`.
+pub fn first_pose(person: &Model, motion: Procedural) -> Pose {
+    let (poses, _) = motion_poses(
+        person,
+        &MotionSource::Procedural(motion),
+        &SeqOptions {
+            frames: Some(1),
+            ..SeqOptions::default()
+        },
+    )
+    .unwrap();
+    poses.poses[0]
+}
