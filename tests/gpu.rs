@@ -207,11 +207,12 @@ fn track_on_the_gpu_gives_the_cpus_poses() {
                 },
                 device,
                 seed,
-                // The mirrored arms' either-or choices (keep the other side or not) turn the
+                // The mirrored arms' and the swapped start's either-or choices turn the
                 // scorers' last-bit differences into different tracks (measured with them: the
                 // means of two seeds 0.2 mm apart, single seeds 3.2-3.5): the scorers are
                 // compared here, not those choices.
                 mirror_arms: false,
+                swapped_start: false,
                 ..TrackOptions::default()
             };
             let out = dir.path().join(format!("{device:?}-{seed}"));

@@ -150,6 +150,11 @@ pub struct Args {
     /// which the image cannot tell apart) every frame and after every (re)initialisation.
     #[arg(long)]
     pub no_mirror_arms: bool,
+    /// Start (and restart after a loss) from the detections as labelled (the plain method)
+    /// instead of also trying them with the arms' left and right exchanged and keeping the
+    /// start that explains the frame better.
+    #[arg(long)]
+    pub no_swapped_start: bool,
     /// Take every frame's detections as labelled (the plain method) instead of putting an arm
     /// or leg pair back to its own sides when the detector swapped them against the track.
     #[arg(long)]
@@ -226,6 +231,7 @@ pub fn run(args: &Args) -> Result<()> {
         reinit_competes: !args.reinit_always,
         init_depth_fit: !args.no_init_depth_fit,
         mirror_arms: !args.no_mirror_arms,
+        swapped_start: !args.no_swapped_start,
         unswap_limbs: !args.no_unswap,
         carry_undetected_limbs: !args.no_carry_undetected,
         ..TrackOptions::default()

@@ -92,6 +92,12 @@ pub struct TrackOptions {
     /// after a (re)initialisation solve the frame again from each arm mirrored, keeping it when
     /// the arm changed sides and the full objective prefers it.
     pub mirror_arms: bool,
+    /// In a (re)initialisation, also start from the detections with the arms' left and right
+    /// exchanged, and keep whichever start explains the frame better: while tracking a swap is
+    /// told from the last solution (`unswap_limbs`), a fresh start has none, and a detector
+    /// that swaps a side-on person's arms in the first frame set the upper body turned round
+    /// on a right pelvis (unseen u5: shoulders 190-300 mm off for 17-35 frames).
+    pub swapped_start: bool,
     /// While tracking, put back a limb pair (arms, legs) whose detections have left and right
     /// exchanged against the last solution (`observation::unswap_limbs`), for up to
     /// [`UNSWAP_MAX_FRAMES`] frames in a row.
@@ -136,6 +142,7 @@ impl Default for TrackOptions {
             reinit_competes: true,
             init_depth_fit: true,
             mirror_arms: true,
+            swapped_start: true,
             unswap_limbs: true,
             carry_undetected_limbs: true,
         }
@@ -366,7 +373,7 @@ impl Tracker {
             }
         }
         let detected = joints_2d.iter().flatten().count();
-        let detections_px = joints_2d;
+        let mut detections_px = joints_2d;
         let mut carried = [false; 13];
         if self.options.carry_undetected_limbs
             && !self.lost
@@ -436,6 +443,43 @@ impl Tracker {
             }
         });
 
+        // The arms' labels exchanged, for a fresh start to try (a detector that swaps a side-on
+        // person's arms in the first frame would otherwise set the upper body turned round).
+        fn swap_arms<T>(a: &mut [Option<T>; 13]) {
+            for &(r, l) in &LIMB_TWINS[0] {
+                a.swap(r, l);
+            }
+        }
+        let fresh_start = self.previous.is_none() || self.lost;
+        let try_swapped = fresh_start && self.options.swapped_start;
+        let (mut swapped_2d, mut swapped_3d) = (joints_2d, joints_3d);
+        swap_arms(&mut swapped_2d);
+        swap_arms(&mut swapped_3d);
+        let swapped_guess = if try_swapped {
+            guess_root(&swapped_3d, &self.rest, foreshortening).map(|g| {
+                let cue = picked
+                    .filter(|_| self.options.facing_cue)
+                    .and_then(|(d, p, _)| {
+                        let px_per_mm = k.fx as f32 / g.pelvis_mm.z.max(1.0);
+                        facing_cue(p, d.layout, color_scale, opts.min_confidence, px_per_mm)
+                    });
+                match cue {
+                    Some(c) => face_by_cue(g, c, &k),
+                    None => g,
+                }
+            })
+        } else {
+            None
+        };
+        let swapped_frame = FrameInput {
+            depth,
+            joints_2d: &swapped_2d,
+            joints_3d: &swapped_3d,
+            reference: reference.as_ref(),
+            guess: swapped_guess.as_ref(),
+            detected,
+            z_ref,
+        };
         let frame = FrameInput {
             depth,
             joints_2d: &joints_2d,
@@ -460,31 +504,17 @@ impl Tracker {
             _ => None,
         };
         let mut initialised = false;
-        let mut solved = if self.previous.is_none() || self.lost {
-            let (centre, runners_up, n) = self.reinitialise(&frame, &mut rng)?;
-            evaluations += n;
-            let Some(centre) = centre else {
+        let mut solved = if fresh_start {
+            let Some(mut fresh) = self.start_fresh(&frame, &mut rng)? else {
                 return Ok(None);
             };
-            let mut fresh = self.solve(&frame, centre, &runners_up, true, &mut rng)?;
             evaluations += fresh.evaluations;
-            if self.options.mirror_arms {
-                for limb in ARMS {
-                    let obs = fresh.obs.clone();
-                    let (mirrored, n) = self.mirror_arm(&fresh.best, limb, &obs, &mut rng);
-                    evaluations += n;
-                    let other = self.solve(&frame, mirrored, &[fresh.best], true, &mut rng)?;
-                    evaluations += other.evaluations;
-                    // Only a real change of branch counts: the second solve alone, from a good
-                    // start, beats the first anywhere.
-                    let side = |j: &EvalJoints| {
-                        LIMB_JOINTS[limb].map_or(0.0, |(s, [_, w])| (j[w].z - j[s].z).signum())
-                    };
-                    let flipped = side(&other.joints) != side(&fresh.joints);
-                    let wins = flipped && self.better(&frame, &other, &fresh)?;
-                    if wins {
-                        fresh = other;
-                    }
+            if try_swapped && let Some(other) = self.start_fresh(&swapped_frame, &mut rng)? {
+                evaluations += other.evaluations;
+                if other.score.total < fresh.score.total {
+                    fresh = other;
+                    unswapped[0] = true;
+                    swap_arms(&mut detections_px);
                 }
             }
             match continued {
@@ -542,6 +572,41 @@ impl Tracker {
             box_px,
             unswapped,
         }))
+    }
+
+    /// A fresh start on `frame`: the (re)initialisation's fit, its solve, and each arm tried
+    /// mirrored in depth. `None`: nothing to start from.
+    fn start_fresh(
+        &mut self,
+        frame: &FrameInput<'_>,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Option<Solved>> {
+        let (centre, runners_up, mut evaluations) = self.reinitialise(frame, rng)?;
+        let Some(centre) = centre else {
+            return Ok(None);
+        };
+        let mut fresh = self.solve(frame, centre, &runners_up, true, rng)?;
+        evaluations += fresh.evaluations;
+        if self.options.mirror_arms {
+            for limb in ARMS {
+                let obs = fresh.obs.clone();
+                let (mirrored, n) = self.mirror_arm(&fresh.best, limb, &obs, rng);
+                evaluations += n;
+                let other = self.solve(frame, mirrored, &[fresh.best], true, rng)?;
+                evaluations += other.evaluations;
+                // Only a real change of branch counts: the second solve alone, from a good
+                // start, beats the first anywhere.
+                let side = |j: &EvalJoints| {
+                    LIMB_JOINTS[limb].map_or(0.0, |(s, [_, w])| (j[w].z - j[s].z).signum())
+                };
+                let flipped = side(&other.joints) != side(&fresh.joints);
+                if flipped && self.better(frame, &other, &fresh)? {
+                    fresh = other;
+                }
+            }
+        }
+        fresh.evaluations = evaluations;
+        Ok(Some(fresh))
     }
 
     /// The start of a (re)initialisation: a joints-only fit from the detected root and, after
