@@ -430,18 +430,20 @@ impl Tracker {
         // tracking, the guess only seeds the swarm and keeps the lifted reading.
         let foreshortening =
             self.options.foreshortened_start && (self.previous.is_none() || self.lost);
-        let guess = guess_root(&joints_3d, &self.rest, foreshortening).map(|g| {
-            let cue = picked
-                .filter(|_| self.options.facing_cue)
-                .and_then(|(d, p, _)| {
+        let (rest, facing) = (&self.rest, self.options.facing_cue);
+        let guess_from = |lifted: &[Option<Point3<f32>>; 13]| {
+            guess_root(lifted, rest, foreshortening).map(|g| {
+                let cue = picked.filter(|_| facing).and_then(|(d, p, _)| {
                     let px_per_mm = k.fx as f32 / g.pelvis_mm.z.max(1.0);
                     facing_cue(p, d.layout, color_scale, opts.min_confidence, px_per_mm)
                 });
-            match cue {
-                Some(c) => face_by_cue(g, c, &k),
-                None => g,
-            }
-        });
+                match cue {
+                    Some(c) => face_by_cue(g, c, &k),
+                    None => g,
+                }
+            })
+        };
+        let guess = guess_from(&joints_3d);
 
         // The arms' labels exchanged, for a fresh start to try (a detector that swaps a side-on
         // person's arms in the first frame would otherwise set the upper body turned round).
@@ -456,18 +458,7 @@ impl Tracker {
         swap_arms(&mut swapped_2d);
         swap_arms(&mut swapped_3d);
         let swapped_guess = if try_swapped {
-            guess_root(&swapped_3d, &self.rest, foreshortening).map(|g| {
-                let cue = picked
-                    .filter(|_| self.options.facing_cue)
-                    .and_then(|(d, p, _)| {
-                        let px_per_mm = k.fx as f32 / g.pelvis_mm.z.max(1.0);
-                        facing_cue(p, d.layout, color_scale, opts.min_confidence, px_per_mm)
-                    });
-                match cue {
-                    Some(c) => face_by_cue(g, c, &k),
-                    None => g,
-                }
-            })
+            guess_from(&swapped_3d)
         } else {
             None
         };
