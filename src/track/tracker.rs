@@ -428,8 +428,8 @@ impl Tracker {
         }
         // The image's foreshortening of the torso sets how far a fresh start is turned; while
         // tracking, the guess only seeds the swarm and keeps the lifted reading.
-        let foreshortening =
-            self.options.foreshortened_start && (self.previous.is_none() || self.lost);
+        let fresh_start = self.previous.is_none() || self.lost;
+        let foreshortening = self.options.foreshortened_start && fresh_start;
         let (rest, facing) = (&self.rest, self.options.facing_cue);
         let guess_from = |lifted: &[Option<Point3<f32>>; 13]| {
             guess_root(lifted, rest, foreshortening).map(|g| {
@@ -452,25 +452,13 @@ impl Tracker {
                 a.swap(r, l);
             }
         }
-        let fresh_start = self.previous.is_none() || self.lost;
-        let try_swapped = fresh_start && self.options.swapped_start;
-        let (mut swapped_2d, mut swapped_3d) = (joints_2d, joints_3d);
-        swap_arms(&mut swapped_2d);
-        swap_arms(&mut swapped_3d);
-        let swapped_guess = if try_swapped {
-            guess_from(&swapped_3d)
-        } else {
-            None
-        };
-        let swapped_frame = FrameInput {
-            depth,
-            joints_2d: &swapped_2d,
-            joints_3d: &swapped_3d,
-            reference: reference.as_ref(),
-            guess: swapped_guess.as_ref(),
-            detected,
-            z_ref,
-        };
+        let swapped = (fresh_start && self.options.swapped_start).then(|| {
+            let (mut j2, mut j3) = (joints_2d, joints_3d);
+            swap_arms(&mut j2);
+            swap_arms(&mut j3);
+            let g = guess_from(&j3);
+            (j2, j3, g)
+        });
         let frame = FrameInput {
             depth,
             joints_2d: &joints_2d,
@@ -500,7 +488,15 @@ impl Tracker {
                 return Ok(None);
             };
             evaluations += fresh.evaluations;
-            if try_swapped && let Some(other) = self.start_fresh(&swapped_frame, &mut rng)? {
+            let swapped_frame = swapped.as_ref().map(|(j2, j3, g)| FrameInput {
+                joints_2d: j2,
+                joints_3d: j3,
+                guess: g.as_ref(),
+                ..frame
+            });
+            if let Some(sf) = &swapped_frame
+                && let Some(other) = self.start_fresh(sf, &mut rng)?
+            {
                 evaluations += other.evaluations;
                 if other.score.total < fresh.score.total {
                     fresh = other;
@@ -580,8 +576,8 @@ impl Tracker {
         evaluations += fresh.evaluations;
         if self.options.mirror_arms {
             for limb in ARMS {
-                let obs = fresh.obs.clone();
-                let (mirrored, n) = self.mirror_arm(&fresh.best, limb, &obs, rng);
+                let (mirrored, n) =
+                    self.mirror_arm(&fresh.best, &fresh.joints, limb, &fresh.obs, rng);
                 evaluations += n;
                 let other = self.solve(frame, mirrored, &[fresh.best], true, rng)?;
                 evaluations += other.evaluations;
@@ -654,6 +650,7 @@ impl Tracker {
     fn mirror_arm(
         &mut self,
         start: &State,
+        joints: &EvalJoints,
         limb: usize,
         obs: &Observation,
         rng: &mut ChaCha8Rng,
@@ -661,8 +658,6 @@ impl Tracker {
         let Some((shoulder, ends)) = LIMB_JOINTS[limb] else {
             return (*start, 0);
         };
-        let pose = state_pose(start).expect("canonical state");
-        let joints = self.scorer.joints(&pose);
         let mut mirrored = obs.clone();
         for j in ends {
             let p = joints[j];
@@ -750,8 +745,10 @@ impl Tracker {
             // start cannot (V1's first frame: the left forearm in front of the chest scored
             // worse than behind before the solve, 27.2 against 32.6 mm of depth after it).
             if self.options.mirror_arms {
+                let pose = state_pose(&centre).expect("canonical state");
+                let joints = self.scorer.joints(&pose);
                 for limb in ARMS {
-                    let (m, n) = self.mirror_arm(&centre, limb, &obs, rng);
+                    let (m, n) = self.mirror_arm(&centre, &joints, limb, &obs, rng);
                     evaluations += n;
                     seeds.push(m);
                 }
