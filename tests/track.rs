@@ -830,3 +830,46 @@ fn a_first_frame_with_the_arms_detections_swapped_starts_the_right_way_round() {
     }
     assert!(mean(&with) < mean(&without), "{with:.0?} vs {without:.0?}");
 }
+
+#[test]
+fn a_first_frame_with_the_legs_detections_swapped_starts_the_right_way_round() {
+    // As the arms' test above, with the legs' detections exchanged (BODY_25 9-11 and 12-14):
+    // a side-on person's legs overlap in the image, a detector mixes them up, and a fresh
+    // start has no track to tell the swap from.
+    let (seq, _) = side_on_with_truth();
+    let (_, small) = bodies();
+    let error = |i: usize, swapped_start: bool| -> f32 {
+        let mut frame = seq.frame(i).unwrap();
+        let det = frame.detections.as_mut().expect("detections");
+        for k in 0..3 {
+            det.people[0].keypoints.swap(9 + k, 12 + k);
+        }
+        let options = TrackOptions {
+            swapped_start,
+            ..fast_options()
+        };
+        let mut tracker = Tracker::new(small, seq.calibration().clone(), options).unwrap();
+        let e = tracker
+            .track(
+                &frame.depth,
+                frame.detections.as_ref(),
+                (1.0, 1.0),
+                i as u64,
+            )
+            .unwrap()
+            .expect("tracked");
+        let t = seq.ground_truth().unwrap().get(i as u64).unwrap();
+        mean_error_mm(&e.joints, t)
+    };
+    let frames = [40usize, 45, 50, 55];
+    let with: Vec<f32> = frames.iter().map(|&i| error(i, true)).collect();
+    let without: Vec<f32> = frames.iter().map(|&i| error(i, false)).collect();
+    eprintln!(
+        "legs swapped at the start: {with:.0?} mm trying both labellings, {without:.0?} mm as labelled"
+    );
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    for (e, i) in with.iter().zip(frames) {
+        assert!(*e < 60.0, "frame {i}: {e:.0} mm");
+    }
+    assert!(mean(&with) < mean(&without), "{with:.0?} vs {without:.0?}");
+}

@@ -151,8 +151,8 @@ pub struct Args {
     #[arg(long)]
     pub no_mirror_arms: bool,
     /// Start (and restart after a loss) from the detections as labelled (the plain method)
-    /// instead of also trying them with the arms' left and right exchanged and keeping the
-    /// start that explains the frame better.
+    /// instead of also trying them with the arms' left and right exchanged, then the legs', and
+    /// keeping each exchange that explains the frame better.
     #[arg(long)]
     pub no_swapped_start: bool,
     /// Take every frame's detections as labelled (the plain method) instead of putting an arm

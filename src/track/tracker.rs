@@ -93,10 +93,12 @@ pub struct TrackOptions {
     /// the arm changed sides and the full objective prefers it.
     pub mirror_arms: bool,
     /// In a (re)initialisation, also start from the detections with the arms' left and right
-    /// exchanged, and keep whichever start explains the frame better: while tracking a swap is
-    /// told from the last solution (`unswap_limbs`), a fresh start has none, and a detector
-    /// that swaps a side-on person's arms in the first frame set the upper body turned round
-    /// on a right pelvis (unseen u5: shoulders 190-300 mm off for 17-35 frames).
+    /// exchanged, then the legs' (on top of the labels kept so far), and keep each exchange
+    /// whose start explains the frame better: while tracking a swap is told from the last
+    /// solution (`unswap_limbs`), a fresh start has none, and a detector that swaps a side-on
+    /// person's arms in the first frame set the upper body turned round on a right pelvis
+    /// (unseen u5: shoulders 190-300 mm off for 17-35 frames); swapped legs crossed the legs
+    /// and turned the pelvis (100-120 mm mean joint error in the legs' test).
     pub swapped_start: bool,
     /// While tracking, put back a limb pair (arms, legs) whose detections have left and right
     /// exchanged against the last solution (`observation::unswap_limbs`), for up to
@@ -430,9 +432,9 @@ impl Tracker {
         // tracking, the guess only seeds the swarm and keeps the lifted reading.
         let fresh_start = self.previous.is_none() || self.lost;
         let foreshortening = self.options.foreshortened_start && fresh_start;
-        let (rest, facing) = (&self.rest, self.options.facing_cue);
+        let (rest, facing) = (self.rest, self.options.facing_cue);
         let guess_from = |lifted: &[Option<Point3<f32>>; 13]| {
-            guess_root(lifted, rest, foreshortening).map(|g| {
+            guess_root(lifted, &rest, foreshortening).map(|g| {
                 let cue = picked.filter(|_| facing).and_then(|(d, p, _)| {
                     let px_per_mm = k.fx as f32 / g.pelvis_mm.z.max(1.0);
                     facing_cue(p, d.layout, color_scale, opts.min_confidence, px_per_mm)
@@ -445,20 +447,14 @@ impl Tracker {
         };
         let guess = guess_from(&joints_3d);
 
-        // The arms' labels exchanged, for a fresh start to try (a detector that swaps a side-on
-        // person's arms in the first frame would otherwise set the upper body turned round).
-        fn swap_arms<T>(a: &mut [Option<T>; 13]) {
-            for &(r, l) in &LIMB_TWINS[0] {
+        // One limb pair's labels exchanged (arms, then legs), for a fresh start to try: a
+        // detector that swaps a side-on person's arms or legs in the first frame would otherwise
+        // set the body turned round on them.
+        fn swap_limb<T>(a: &mut [Option<T>; 13], limb: usize) {
+            for &(r, l) in &LIMB_TWINS[limb] {
                 a.swap(r, l);
             }
         }
-        let swapped = (fresh_start && self.options.swapped_start).then(|| {
-            let (mut j2, mut j3) = (joints_2d, joints_3d);
-            swap_arms(&mut j2);
-            swap_arms(&mut j3);
-            let g = guess_from(&j3);
-            (j2, j3, g)
-        });
         let frame = FrameInput {
             depth,
             joints_2d: &joints_2d,
@@ -488,20 +484,30 @@ impl Tracker {
                 return Ok(None);
             };
             evaluations += fresh.evaluations;
-            let swapped_frame = swapped.as_ref().map(|(j2, j3, g)| FrameInput {
-                joints_2d: j2,
-                joints_3d: j3,
-                guess: g.as_ref(),
-                ..frame
-            });
-            if let Some(sf) = &swapped_frame
-                && let Some(other) = self.start_fresh(sf, &mut rng)?
-            {
-                evaluations += other.evaluations;
-                if other.score.total < fresh.score.total {
-                    fresh = other;
-                    unswapped[0] = true;
-                    swap_arms(&mut detections_px);
+            // Each pair exchanged on top of the labels kept so far; a start is kept when it
+            // explains its own labels better.
+            if self.options.swapped_start {
+                let (mut j2, mut j3) = (joints_2d, joints_3d);
+                for (limb, exchanged) in unswapped.iter_mut().enumerate() {
+                    let (mut s2, mut s3) = (j2, j3);
+                    swap_limb(&mut s2, limb);
+                    swap_limb(&mut s3, limb);
+                    let g = guess_from(&s3);
+                    let swapped_frame = FrameInput {
+                        joints_2d: &s2,
+                        joints_3d: &s3,
+                        guess: g.as_ref(),
+                        ..frame
+                    };
+                    if let Some(other) = self.start_fresh(&swapped_frame, &mut rng)? {
+                        evaluations += other.evaluations;
+                        if other.score.total < fresh.score.total {
+                            fresh = other;
+                            (j2, j3) = (s2, s3);
+                            *exchanged = !*exchanged;
+                            swap_limb(&mut detections_px, limb);
+                        }
+                    }
                 }
             }
             match continued {
