@@ -41,6 +41,16 @@ const SAMPLES: usize = 300;
 /// A pose must beat the straight arms by this much agreement (per sample) to be taken: where a
 /// view hardly sees an arm (the far one from the side) any small turn fits as well as none.
 const MIN_GAIN: f32 = 0.05;
+/// Forearm length as a fraction of the height (Drillis and Contini): the arm's centre line is
+/// traced to the wrist, not into the hand, whose flat section no circle fits.
+const FOREARM: f32 = 0.146;
+/// The centre line's sections: their width along the arm (mm), the points one needs, and the
+/// radii (mm) a fitted section may have to count as an arm's.
+const CENTRE_BIN_MM: f32 = 20.0;
+const CENTRE_MIN_POINTS: usize = 12;
+const CENTRE_RADIUS_MM: (f32, f32) = (12.0, 80.0);
+/// How much the centre lines' disagreement (per `BAND_MM`) weighs against the surface agreement.
+pub const CENTRE_WEIGHT: f32 = 1.0;
 
 /// One arm in the first view's stance (model frame, mm).
 #[derive(Debug, Clone, Copy)]
@@ -283,6 +293,11 @@ pub struct ArmView<'a> {
     pub depth: &'a DepthFrame,
     pub mask: &'a [bool],
     pub samples: Vec<Vec<(Point3<f32>, Vector3<f32>)>>,
+    /// Each arm's centre line as this view saw it (model frame, its own stance): section by
+    /// section along the arm, the centre of the circle through the section's points. A front
+    /// and a back view see opposite halves of an arm, which no surface point of one matches in
+    /// the other (each hides the other's), but both halves have the same axis.
+    pub centres: Vec<Vec<Point3<f32>>>,
     pub poses: Vec<ArmPose>,
 }
 
@@ -297,6 +312,7 @@ impl<'a> ArmView<'a> {
         normals: &[Option<Vector3<f32>>],
     ) -> Option<ArmView<'a>> {
         let model_from_camera = camera_from_model.try_inverse()?;
+        let mut centres = Vec::new();
         let samples = arms
             .arms
             .iter()
@@ -314,6 +330,7 @@ impl<'a> ArmView<'a> {
                             .then(|| (q, model_from_camera.transform_vector(&n)))
                     })
                     .collect();
+                centres.push(centre_line(arm, &all));
                 let stride = all.len().div_ceil(SAMPLES).max(1);
                 all.into_iter().step_by(stride).collect()
             })
@@ -323,6 +340,7 @@ impl<'a> ArmView<'a> {
             depth,
             mask,
             samples,
+            centres,
             poses: vec![ArmPose::default(); arms.arms.len()],
         })
     }
@@ -332,6 +350,98 @@ impl<'a> ArmView<'a> {
         let n = self.camera_from_model.transform_vector(n_model);
         point_agreement(&q, &n, self.depth, self.mask, k, BAND_MM, FREE_MM)
     }
+}
+
+/// An arm's centre line from its points (model frame): sections [`CENTRE_BIN_MM`] wide from
+/// the region's start to the wrist, each the centre of the least-squares circle (Kasa's fit)
+/// through its points across the arm (y, z), where it has enough points and an arm's radius.
+fn centre_line(arm: &Arm, points: &[(Point3<f32>, Vector3<f32>)]) -> Vec<Point3<f32>> {
+    let start = arm.region_x + BLEND_MM - arm.side * arm.shoulder.x;
+    let end = arm.upper_len() * (1.0 + FOREARM / UPPER_ARM);
+    if end <= start {
+        return Vec::new();
+    }
+    let bins = ((end - start) / CENTRE_BIN_MM).ceil() as usize;
+    let mut sections: Vec<Vec<Point3<f32>>> = vec![Vec::new(); bins];
+    for (p, _) in points {
+        let reach = arm.side * (p.x - arm.shoulder.x) - start;
+        if reach >= 0.0 && reach < end - start {
+            sections[((reach / CENTRE_BIN_MM) as usize).min(bins - 1)].push(*p);
+        }
+    }
+    sections
+        .iter()
+        .filter(|s| s.len() >= CENTRE_MIN_POINTS)
+        .filter_map(|s| {
+            let (c, r) = circle_through(s)?;
+            (CENTRE_RADIUS_MM.0..CENTRE_RADIUS_MM.1)
+                .contains(&r)
+                .then_some(c)
+        })
+        .collect()
+}
+
+/// Kasa's circle fit in the (y, z) plane: the centre (at the points' mean x) and radius of
+/// the circle `y^2 + z^2 + D y + E z + F = 0` that fits the points best algebraically.
+fn circle_through(points: &[Point3<f32>]) -> Option<(Point3<f32>, f32)> {
+    let n = points.len() as f64;
+    let (my, mz, mx) = points.iter().fold((0.0f64, 0.0f64, 0.0f64), |a, p| {
+        (a.0 + p.y as f64, a.1 + p.z as f64, a.2 + p.x as f64)
+    });
+    let (my, mz, mx) = (my / n, mz / n, mx / n);
+    let (mut a, mut b) = (
+        nalgebra::Matrix3::<f64>::zeros(),
+        nalgebra::Vector3::<f64>::zeros(),
+    );
+    for p in points {
+        let (y, z) = (p.y as f64 - my, p.z as f64 - mz);
+        let row = nalgebra::Vector3::new(y, z, 1.0);
+        a += row * row.transpose();
+        b -= row * (y * y + z * z);
+    }
+    let sol = a.lu().solve(&b)?;
+    let (cy, cz) = (-sol.x / 2.0, -sol.y / 2.0);
+    let r2 = cy * cy + cz * cz - sol.z;
+    (r2 > 0.0).then(|| {
+        (
+            Point3::new(mx as f32, (cy + my) as f32, (cz + mz) as f32),
+            r2.sqrt() as f32,
+        )
+    })
+}
+
+/// How far (mm, mean) `mine` (a centre line in its view's stance, posed as `t`) lies from
+/// `theirs` (another view's, posed as `their_t`), both brought back to the first stance and
+/// compared section by section at the same reach, after their mean offset across the arm is
+/// taken out: an arm's section is not round, and the circles through its front and back
+/// halves sit a few millimetres apart along the whole arm, which says nothing of its turn.
+/// `None` when fewer than three sections meet.
+fn centre_disagreement(
+    arm: &Arm,
+    mine: &[Point3<f32>],
+    t: &Turns,
+    theirs: &[Point3<f32>],
+    their_t: &Turns,
+) -> Option<f32> {
+    let zero = Vector3::zeros();
+    let back = |c: &Point3<f32>, t: &Turns| arm.unwarp_by(t, c, &zero).0;
+    let theirs: Vec<Point3<f32>> = theirs.iter().map(|c| back(c, their_t)).collect();
+    let pairs: Vec<Vector3<f32>> = mine
+        .iter()
+        .filter_map(|c| {
+            let m = back(c, t);
+            let o = theirs
+                .iter()
+                .min_by(|a, b| (a.x - m.x).abs().total_cmp(&(b.x - m.x).abs()))?;
+            ((o.x - m.x).abs() <= CENTRE_BIN_MM / 2.0)
+                .then(|| Vector3::new(0.0, m.y - o.y, m.z - o.z))
+        })
+        .collect();
+    if pairs.len() < 3 {
+        return None;
+    }
+    let mean = pairs.iter().sum::<Vector3<f32>>() / pairs.len() as f32;
+    Some(pairs.iter().map(|d| (d - mean).norm()).sum::<f32>() / pairs.len() as f32)
 }
 
 /// Poses the arms of `view` against the views `before` it (already posed): for each arm, the
@@ -357,7 +467,21 @@ pub fn pose_arms(arms: &Arms, view: &mut ArmView, before: &[&ArmView], k: &Intri
                     n += 1;
                 }
             }
-            sum / n.max(1) as f32
+            let surface = sum / n.max(1) as f32;
+            let (mut off, mut m) = (0.0f32, 0usize);
+            for (other, t) in before.iter().zip(&theirs) {
+                if let Some(d) =
+                    centre_disagreement(arm, &view.centres[ai], &mine, &other.centres[ai], t)
+                {
+                    off += d;
+                    m += 1;
+                }
+            }
+            if m == 0 {
+                surface
+            } else {
+                surface - CENTRE_WEIGHT * off / m as f32 / BAND_MM
+            }
         };
         let grid = |centre: ArmPose, step: f32, half: i32| -> Vec<ArmPose> {
             let mut out = Vec::new();
@@ -440,6 +564,60 @@ mod tests {
             region_x: 180.0,
             radius: 100.0,
         }
+    }
+
+    /// The half of a round arm (radius 40 mm) facing `toward` (+1: the front, +z; -1: the back)
+    /// along its axis at the first stance, then posed as `pose`; 2 mm rings.
+    fn half_arm(arm: &Arm, toward: f32, pose: &ArmPose) -> Vec<(Point3<f32>, Vector3<f32>)> {
+        let mut out = Vec::new();
+        let mut reach = 230.0;
+        while reach < 540.0 {
+            for k in 0..=24 {
+                let a = std::f32::consts::PI * k as f32 / 24.0;
+                let (y, z) = (40.0 * a.cos(), toward * 40.0 * a.sin());
+                let x = Point3::new(
+                    arm.shoulder.x + reach,
+                    arm.shoulder.y + y,
+                    arm.shoulder.z + z,
+                );
+                let n = Vector3::new(0.0, y, z) / 40.0;
+                out.push((arm.warp(pose, &x).unwrap(), n));
+            }
+            reach += 2.0;
+        }
+        out
+    }
+
+    /// An arm's front and back halves (what a front and a back view see: no point of one lies
+    /// on the other) give one centre line, to a millimetre; the back view's arm swung by 6
+    /// degrees is 20 mm off it until the swing is undone.
+    #[test]
+    fn the_front_and_back_halves_of_an_arm_share_its_centre_line() {
+        let arm = left_arm();
+        let straight = ArmPose::default();
+        let swung = ArmPose {
+            swing_deg: 6.0,
+            ..straight
+        };
+        let front = centre_line(&arm, &half_arm(&arm, 1.0, &straight));
+        let back = centre_line(&arm, &half_arm(&arm, -1.0, &swung));
+        assert!(
+            front.len() >= 12 && back.len() >= 12,
+            "{} and {} sections",
+            front.len(),
+            back.len()
+        );
+        for c in &front {
+            assert!(
+                (c.y - arm.shoulder.y).abs() < 0.5 && (c.z - arm.shoulder.z).abs() < 0.5,
+                "{c:?}"
+            );
+        }
+        let (t0, t1) = (Turns::of(&straight), Turns::of(&swung));
+        let right = centre_disagreement(&arm, &back, &t1, &front, &t0).unwrap();
+        let wrong = centre_disagreement(&arm, &back, &t0, &front, &t0).unwrap();
+        assert!(right < 1.0, "undone: {right:.2} mm");
+        assert!(wrong > 8.0, "kept: {wrong:.2} mm");
     }
 
     /// Off the blends, bringing a posed arm's point back undoes the pose: to a micrometre on the

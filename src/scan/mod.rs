@@ -150,6 +150,19 @@ const HIP_SLICE: (f32, f32) = (0.48, 0.56);
 const MAX_REFINE_DEG: f32 = 5.0;
 const MAX_REFINE_MM: f32 = 50.0;
 
+/// Whether `change` (a view's camera frame before its refinement to after) is a polish within
+/// [`MAX_REFINE_DEG`] and [`MAX_REFINE_MM`], the move measured at the subject's centre
+/// `centre_mm` (camera frame): a turn about the subject, 2-3 m out, moves the camera frame's
+/// origin by 45 mm a degree, and read there a 3-degree correction of the pose graph's back
+/// view (M1 with drifting arms: 183.4 -> 180.4 against a true 180) was thrown away as a step.
+fn is_polish(change: &Matrix4<f32>, centre_mm: &Point3<f32>) -> bool {
+    let angle = Rotation3::from_matrix_unchecked(change.fixed_view::<3, 3>(0, 0).into_owned())
+        .angle()
+        .to_degrees();
+    let moved = (change.transform_point(centre_mm) - centre_mm).norm();
+    angle <= MAX_REFINE_DEG && moved <= MAX_REFINE_MM
+}
+
 /// Runs the whole scanner on a scan folder. `progress` hears each stage's name as it starts.
 pub fn reconstruct(
     scan: &ScanFolder,
@@ -650,6 +663,16 @@ fn fuse_registered(
         let Some(cam) = camera_from_model[vi] else {
             continue;
         };
+        let centre = {
+            let (sum, n) = subjects.maps[vi]
+                .0
+                .iter()
+                .flatten()
+                .fold((Vector3::zeros(), 0usize), |(s, n), p| {
+                    (s + p.coords, n + 1)
+                });
+            Point3::from(sum / n.max(1) as f32)
+        };
         if integrated > 0 {
             progress(&format!("refining view {vi}"));
             // note: with the arms posed apart, the trunk alone is polished here (as in the
@@ -677,14 +700,7 @@ fn fuse_registered(
             // for it (two pairs held); a view only one pair placed must fit what came before.
             match r.model_from_camera.try_inverse() {
                 Some(refined) if r.converged => {
-                    let change = refined * initial;
-                    let angle = Rotation3::from_matrix_unchecked(
-                        change.fixed_view::<3, 3>(0, 0).into_owned(),
-                    )
-                    .angle()
-                    .to_degrees();
-                    let moved = change.fixed_view::<3, 1>(0, 3).norm();
-                    if angle <= MAX_REFINE_DEG && moved <= MAX_REFINE_MM {
+                    if is_polish(&(refined * initial), &centre) {
                         camera_from_model[vi] = Some(refined);
                     }
                 }
@@ -733,26 +749,17 @@ fn fuse_registered(
                         );
                         if let (true, Some(refined)) =
                             (r.converged, r.model_from_camera.try_inverse())
+                            && is_polish(&(refined * initial), &centre)
                         {
-                            let change = refined * initial;
-                            let angle = Rotation3::from_matrix_unchecked(
-                                change.fixed_view::<3, 3>(0, 0).into_owned(),
-                            )
-                            .angle()
-                            .to_degrees();
-                            if angle <= MAX_REFINE_DEG
-                                && change.fixed_view::<3, 1>(0, 3).norm() <= MAX_REFINE_MM
+                            cam = refined;
+                            camera_from_model[vi] = Some(cam);
+                            reports[vi].icp_rms_mm = r.rms_mm;
+                            reports[vi].inlier_fraction = r.inlier_fraction;
+                            if let Some(again) =
+                                arms::ArmView::new(&arm_rig, cam, depth, mask, points, normals)
                             {
-                                cam = refined;
-                                camera_from_model[vi] = Some(cam);
-                                reports[vi].icp_rms_mm = r.rms_mm;
-                                reports[vi].inlier_fraction = r.inlier_fraction;
-                                if let Some(again) =
-                                    arms::ArmView::new(&arm_rig, cam, depth, mask, points, normals)
-                                {
-                                    av = again;
-                                    arms::pose_arms(&arm_rig, &mut av, &before, k);
-                                }
+                                av = again;
+                                arms::pose_arms(&arm_rig, &mut av, &before, k);
                             }
                         }
                     }
@@ -935,6 +942,25 @@ fn masked_points(d: &DepthFrame, mask: &[bool], k: &Intrinsics) -> Vec<Point3<f3
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A polish turns a view about its subject, 2.5 m out: 3 degrees there is a polish (the
+    /// camera frame's origin moves 130 mm), a 60 mm step is not, nor is a 6-degree turn.
+    #[test]
+    fn a_polish_is_measured_at_the_subject() {
+        let centre = Point3::new(0.0, 0.0, 2500.0);
+        let about_subject = |deg: f32| {
+            let r = Rotation3::from_axis_angle(&Vector3::y_axis(), deg.to_radians());
+            let t = centre.coords - r * centre.coords;
+            let mut m = r.to_homogeneous();
+            m.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+            m
+        };
+        assert!(about_subject(3.0).fixed_view::<3, 1>(0, 3).norm() > 100.0);
+        assert!(is_polish(&about_subject(3.0), &centre));
+        assert!(!is_polish(&about_subject(6.0), &centre));
+        let step = Matrix4::new_translation(&Vector3::new(60.0, 0.0, 0.0));
+        assert!(!is_polish(&step, &centre));
+    }
 
     /// A T-posed stick person 1700 mm tall standing on the floor y = 0, 2 m from the camera:
     /// a trunk and legs 100 mm either side of its axis, arms along x at 1400 mm out to 800 mm.
