@@ -786,20 +786,18 @@ fn an_arm_reaching_to_the_camera_starts_in_front_of_the_body() {
     assert!(mean(&with) < mean(&without), "{with:.0?} vs {without:.0?}");
 }
 
-#[test]
-fn a_first_frame_with_the_arms_detections_swapped_starts_the_right_way_round() {
-    // Side-on frames of the turn with the two arms' detections exchanged (BODY_25 2-4 and 5-7),
-    // as the simulated detector did in unseen u5's first frame: a fresh start has no track to
-    // tell the swap from, and taken as labelled it turns the upper body round on a right
-    // pelvis. Also starting from the arms exchanged back, and keeping the start that explains
-    // the frame better, puts them where they are.
+/// Fresh starts on four side-on frames of the turn with one limb pair's detections exchanged
+/// (BODY_25 keypoints `right..right+3` with `left..left+3`), each frame's mean joint error (mm)
+/// trying both labellings and as labelled; asserts the first under 60 mm each and better on
+/// average.
+fn swapped_start_errors(what: &str, right: usize, left: usize) {
     let (seq, _) = side_on_with_truth();
     let (_, small) = bodies();
     let error = |i: usize, swapped_start: bool| -> f32 {
         let mut frame = seq.frame(i).unwrap();
         let det = frame.detections.as_mut().expect("detections");
         for k in 0..3 {
-            det.people[0].keypoints.swap(2 + k, 5 + k);
+            det.people[0].keypoints.swap(right + k, left + k);
         }
         let options = TrackOptions {
             swapped_start,
@@ -822,54 +820,32 @@ fn a_first_frame_with_the_arms_detections_swapped_starts_the_right_way_round() {
     let with: Vec<f32> = frames.iter().map(|&i| error(i, true)).collect();
     let without: Vec<f32> = frames.iter().map(|&i| error(i, false)).collect();
     eprintln!(
-        "arms swapped at the start: {with:.0?} mm trying both labellings, {without:.0?} mm as labelled"
+        "{what} swapped at the start: {with:.0?} mm trying both labellings, {without:.0?} mm as labelled"
     );
     let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
     for (e, i) in with.iter().zip(frames) {
-        assert!(*e < 60.0, "frame {i}: {e:.0} mm");
+        assert!(*e < 60.0, "{what}, frame {i}: {e:.0} mm");
     }
-    assert!(mean(&with) < mean(&without), "{with:.0?} vs {without:.0?}");
+    assert!(
+        mean(&with) < mean(&without),
+        "{what}: {with:.0?} vs {without:.0?}"
+    );
+}
+
+#[test]
+fn a_first_frame_with_the_arms_detections_swapped_starts_the_right_way_round() {
+    // The arms' detections exchanged (BODY_25 2-4 and 5-7), as the simulated detector did in
+    // unseen u5's first frame: a fresh start has no track to tell the swap from, and taken as
+    // labelled it turns the upper body round on a right pelvis. Also starting from the arms
+    // exchanged back, and keeping the start that explains the frame better, puts them where
+    // they are.
+    swapped_start_errors("arms", 2, 5);
 }
 
 #[test]
 fn a_first_frame_with_the_legs_detections_swapped_starts_the_right_way_round() {
-    // As the arms' test above, with the legs' detections exchanged (BODY_25 9-11 and 12-14):
-    // a side-on person's legs overlap in the image, a detector mixes them up, and a fresh
-    // start has no track to tell the swap from.
-    let (seq, _) = side_on_with_truth();
-    let (_, small) = bodies();
-    let error = |i: usize, swapped_start: bool| -> f32 {
-        let mut frame = seq.frame(i).unwrap();
-        let det = frame.detections.as_mut().expect("detections");
-        for k in 0..3 {
-            det.people[0].keypoints.swap(9 + k, 12 + k);
-        }
-        let options = TrackOptions {
-            swapped_start,
-            ..fast_options()
-        };
-        let mut tracker = Tracker::new(small, seq.calibration().clone(), options).unwrap();
-        let e = tracker
-            .track(
-                &frame.depth,
-                frame.detections.as_ref(),
-                (1.0, 1.0),
-                i as u64,
-            )
-            .unwrap()
-            .expect("tracked");
-        let t = seq.ground_truth().unwrap().get(i as u64).unwrap();
-        mean_error_mm(&e.joints, t)
-    };
-    let frames = [40usize, 45, 50, 55];
-    let with: Vec<f32> = frames.iter().map(|&i| error(i, true)).collect();
-    let without: Vec<f32> = frames.iter().map(|&i| error(i, false)).collect();
-    eprintln!(
-        "legs swapped at the start: {with:.0?} mm trying both labellings, {without:.0?} mm as labelled"
-    );
-    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
-    for (e, i) in with.iter().zip(frames) {
-        assert!(*e < 60.0, "frame {i}: {e:.0} mm");
-    }
-    assert!(mean(&with) < mean(&without), "{with:.0?} vs {without:.0?}");
+    // The legs' detections exchanged (BODY_25 9-11 and 12-14): a side-on person's legs overlap
+    // in the image, a detector mixes them up, and taken as labelled the start crosses them and
+    // turns the pelvis.
+    swapped_start_errors("legs", 9, 12);
 }

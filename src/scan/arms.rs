@@ -166,6 +166,11 @@ impl Arm {
         }
     }
 
+    /// A centre-line point of the arm posed as `t` brought back to the first stance.
+    fn first_stance(&self, t: &Turns, c: &Point3<f32>) -> Point3<f32> {
+        self.unwarp_by(t, c, &Vector3::zeros()).0
+    }
+
     /// A first-stance point and normal carried into the pose `t` (unchanged off the arm).
     fn carry(&self, t: &Turns, x: &Point3<f32>, n: &Vector3<f32>) -> (Point3<f32>, Vector3<f32>) {
         match self.reach(x) {
@@ -411,7 +416,7 @@ fn circle_through(points: &[Point3<f32>]) -> Option<(Point3<f32>, f32)> {
 }
 
 /// How far (mm, mean) `mine` (a centre line in its view's stance, posed as `t`) lies from
-/// `theirs` (another view's, posed as `their_t`), both brought back to the first stance and
+/// `theirs` (another view's, already brought back to the first stance by [`Arm::first_stance`]),
 /// compared section by section at the same reach, after their mean offset across the arm is
 /// taken out: an arm's section is not round, and the circles through its front and back
 /// halves sit a few millimetres apart along the whole arm, which says nothing of its turn.
@@ -421,15 +426,11 @@ fn centre_disagreement(
     mine: &[Point3<f32>],
     t: &Turns,
     theirs: &[Point3<f32>],
-    their_t: &Turns,
 ) -> Option<f32> {
-    let zero = Vector3::zeros();
-    let back = |c: &Point3<f32>, t: &Turns| arm.unwarp_by(t, c, &zero).0;
-    let theirs: Vec<Point3<f32>> = theirs.iter().map(|c| back(c, their_t)).collect();
     let pairs: Vec<Vector3<f32>> = mine
         .iter()
         .filter_map(|c| {
-            let m = back(c, t);
+            let m = arm.first_stance(t, c);
             let o = theirs
                 .iter()
                 .min_by(|a, b| (a.x - m.x).abs().total_cmp(&(b.x - m.x).abs()))?;
@@ -450,6 +451,17 @@ fn centre_disagreement(
 pub fn pose_arms(arms: &Arms, view: &mut ArmView, before: &[&ArmView], k: &Intrinsics) {
     for (ai, arm) in arms.arms.iter().enumerate() {
         let theirs: Vec<Turns> = before.iter().map(|o| Turns::of(&o.poses[ai])).collect();
+        // The other views' centre lines stay put while this view's pose is searched.
+        let their_lines: Vec<Vec<Point3<f32>>> = before
+            .iter()
+            .zip(&theirs)
+            .map(|(o, t)| {
+                o.centres[ai]
+                    .iter()
+                    .map(|c| arm.first_stance(t, c))
+                    .collect()
+            })
+            .collect();
         let score = |pose: &ArmPose| -> f32 {
             let mine = Turns::of(pose);
             let (mut sum, mut n) = (0.0f32, 0usize);
@@ -469,10 +481,8 @@ pub fn pose_arms(arms: &Arms, view: &mut ArmView, before: &[&ArmView], k: &Intri
             }
             let surface = sum / n.max(1) as f32;
             let (mut off, mut m) = (0.0f32, 0usize);
-            for (other, t) in before.iter().zip(&theirs) {
-                if let Some(d) =
-                    centre_disagreement(arm, &view.centres[ai], &mine, &other.centres[ai], t)
-                {
+            for line in &their_lines {
+                if let Some(d) = centre_disagreement(arm, &view.centres[ai], &mine, line) {
                     off += d;
                     m += 1;
                 }
@@ -613,9 +623,10 @@ mod tests {
                 "{c:?}"
             );
         }
+        // The front view's arm is straight: its centre line is already in the first stance.
         let (t0, t1) = (Turns::of(&straight), Turns::of(&swung));
-        let right = centre_disagreement(&arm, &back, &t1, &front, &t0).unwrap();
-        let wrong = centre_disagreement(&arm, &back, &t0, &front, &t0).unwrap();
+        let right = centre_disagreement(&arm, &back, &t1, &front).unwrap();
+        let wrong = centre_disagreement(&arm, &back, &t0, &front).unwrap();
         assert!(right < 1.0, "undone: {right:.2} mm");
         assert!(wrong > 8.0, "kept: {wrong:.2} mm");
     }

@@ -175,6 +175,13 @@ pub fn pick_person_index(
 pub const LIMB_TWINS: [[(usize, usize); 3]; 2] =
     [[(1, 4), (2, 5), (3, 6)], [(7, 10), (8, 11), (9, 12)]];
 
+/// Exchanges the left and right labels of one limb pair (`limb`: 0 the arms, 1 the legs).
+pub fn swap_limb<T>(joints: &mut [Option<T>; 13], limb: usize) {
+    for &(r, l) in &LIMB_TWINS[limb] {
+        joints.swap(r, l);
+    }
+}
+
 /// A swap must explain the prediction at least this much better (its cost over the kept
 /// labels' cost): a side-on person's two arms project near one another, and there either
 /// labelling fits and the detections are left alone.
@@ -214,9 +221,7 @@ pub fn unswap_limbs(
         if n > 0 && crossed < SWAP_COST_RATIO * kept && kept - crossed >= min_gain_px * n as f32 {
             swapped[limb] = true;
             if allowed[limb] {
-                for &(r, l) in twins {
-                    joints.swap(r, l);
-                }
+                swap_limb(joints, limb);
             }
         }
     }

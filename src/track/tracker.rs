@@ -5,7 +5,8 @@ use super::init::{RestBody, RootGuess, face_by_cue, guess_root};
 use super::objective::{CpuScorer, DepthScorer, Objective, Score, Weights, joint_terms};
 use super::observation::{
     DepthTarget, LIMB_TWINS, Observation, ObservationOptions, PixelBox, depth_target,
-    drop_hidden_arm_joints, facing_cue, lift_joints, pick_person, pick_person_index, unswap_limbs,
+    drop_hidden_arm_joints, facing_cue, lift_joints, pick_person, pick_person_index, swap_limb,
+    unswap_limbs,
 };
 use super::pso::{self, Bounds, LIMBS, PsoOptions, State};
 use crate::body::Model;
@@ -447,14 +448,6 @@ impl Tracker {
         };
         let guess = guess_from(&joints_3d);
 
-        // One limb pair's labels exchanged (arms, then legs), for a fresh start to try: a
-        // detector that swaps a side-on person's arms or legs in the first frame would otherwise
-        // set the body turned round on them.
-        fn swap_limb<T>(a: &mut [Option<T>; 13], limb: usize) {
-            for &(r, l) in &LIMB_TWINS[limb] {
-                a.swap(r, l);
-            }
-        }
         let frame = FrameInput {
             depth,
             joints_2d: &joints_2d,
@@ -484,8 +477,10 @@ impl Tracker {
                 return Ok(None);
             };
             evaluations += fresh.evaluations;
-            // Each pair exchanged on top of the labels kept so far; a start is kept when it
-            // explains its own labels better.
+            // Each limb pair's labels exchanged (arms, then legs) on top of those kept so far: a
+            // detector that swaps a side-on person's arms or legs in the first frame would
+            // otherwise set the body turned round on them. A start is kept when it explains its
+            // own labels better.
             if self.options.swapped_start {
                 let (mut j2, mut j3) = (joints_2d, joints_3d);
                 for (limb, exchanged) in unswapped.iter_mut().enumerate() {
