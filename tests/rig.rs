@@ -610,6 +610,35 @@ fn khronos_issues(file: &Path) -> Option<(u64, u64, String)> {
 /// F1 meshed on a 10 mm grid, with a stray blob beside it and two triangles missing, rigged by
 /// the binary from M2's measurements: warnings for both, and a `.glb` (valid, importable,
 /// posing like F1), a `.tri` (with the joint limits), the joints file and the fitted template.
+/// The same scan rigs the same, byte for byte, on one thread or several (the fit's normal
+/// equations were summed where rayon's split fell, which follows the load).
+#[test]
+fn a_rig_is_the_same_on_any_number_of_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let (scan, _) = scan_of(Preset::M2, 10.0);
+    let input = dir.path().join("m2.ply");
+    avatar::io::model::save(&input, &Model::unrigged(scan)).unwrap();
+    let rig = |threads: &str| -> (Vec<u8>, Vec<u8>) {
+        let glb = dir.path().join(format!("t{threads}.glb"));
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_avatar"))
+            .env("RAYON_NUM_THREADS", threads)
+            .args(["rig", input.to_str().unwrap(), "--template", "builtin:F1"])
+            .args(["-o", glb.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let joints = dir.path().join(format!("t{threads}.joints.csv"));
+        (std::fs::read(glb).unwrap(), std::fs::read(joints).unwrap())
+    };
+    let (glb1, joints1) = rig("1");
+    let (glb3, joints3) = rig("3");
+    assert_eq!(
+        String::from_utf8_lossy(&joints1),
+        String::from_utf8_lossy(&joints3)
+    );
+    assert!(glb1 == glb3, "one thread and three wrote different models");
+}
+
 #[test]
 fn cli_writes_a_rigged_glb_tri_joints_and_the_fit() {
     let dir = tempfile::tempdir().unwrap();

@@ -618,6 +618,49 @@ fn arms_that_drift_between_views_are_posed_not_doubled() {
     );
 }
 
+/// The same frames give the same surface byte for byte on one thread or several: the arm
+/// search's 0.5-degree grid turns on differences as small as a sum's rounding, and sums split
+/// where the thread scheduling fell moved one M2 scan from 1.37 to 1.51 mm under load.
+#[test]
+fn a_scan_is_the_same_on_any_number_of_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_avatar");
+    let frames = dir.path().join("m2");
+    let synth = std::process::Command::new(bin)
+        .args([
+            "synth", "scan", "--person", "M2", "--frames", "10", "--seed", "2",
+        ])
+        .args(["--arm-drift", "10", "-o", frames.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        synth.status.success(),
+        "{}",
+        String::from_utf8_lossy(&synth.stderr)
+    );
+    let scan = |threads: &str| -> Vec<u8> {
+        let out = dir.path().join(format!("t{threads}.ply"));
+        let o = std::process::Command::new(bin)
+            .env("RAYON_NUM_THREADS", threads)
+            .args([
+                "scan",
+                frames.to_str().unwrap(),
+                "-o",
+                out.to_str().unwrap(),
+            ])
+            .arg("--pose-arms")
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read(out).unwrap()
+    };
+    let one = scan("1");
+    assert!(
+        one == scan("3"),
+        "one thread and three wrote different surfaces"
+    );
+}
+
 /// A table, a chair and a shelf beside the person, at the person's depth: the scan keeps the
 /// person alone (before, the furniture was fused in: 4 million vertices, the last view lost).
 #[test]

@@ -782,6 +782,30 @@ const NODE: usize = 12;
 const NODES: usize = JOINTS;
 const UNKNOWNS: usize = NODE * NODES;
 
+/// Items per chunk of [`sum_in_order`]: fixed, so the sums' order does not depend on the
+/// number of threads either.
+const SUM_CHUNK: usize = 2048;
+
+/// The normal equations `add` builds from every item, summed chunk by chunk in the items'
+/// order: rayon's fold and reduce split where the thread scheduling lands, and float sums in
+/// another order round differently, so the same scan would not rig byte for byte the same
+/// under another load.
+fn sum_in_order<T: Sync>(items: &[T], add: impl Fn(&mut Normal, usize, &T) + Sync) -> Normal {
+    items
+        .par_chunks(SUM_CHUNK)
+        .enumerate()
+        .map(|(c, chunk)| {
+            let mut acc = Normal::new();
+            for (k, item) in chunk.iter().enumerate() {
+                add(&mut acc, c * SUM_CHUNK + k, item);
+            }
+            acc
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .fold(Normal::new(), Normal::merge)
+}
+
 /// Normal equations of a linear least-squares problem in the nodes' unknowns.
 struct Normal {
     ata: Vec<f64>,
@@ -913,71 +937,61 @@ pub fn embed(
         let normals = vertex_normals(vertices, triangles);
         let current: &[Point3<f32>] = vertices;
         // Template vertices to their closest scan points.
-        let forward = current
-            .par_iter()
-            .enumerate()
-            .fold(Normal::new, |mut acc, (i, v)| {
-                let Some(hit) = scan.closest(v) else {
-                    return acc;
-                };
-                let n = scan.normal(hit.triangle);
-                if hit.distance > options.max_distance_mm
-                    || n.dot(&normals[i]) < options.min_normal_cos
-                {
-                    return acc;
-                }
-                let mut coeffs = Vec::with_capacity(64);
-                let target = hit.point.coords.cast::<f64>();
-                let n64 = n.cast::<f64>();
-                let c = vertex_row(&rest[i], &weights[i], &nodes, &n64, 1.0, &mut coeffs);
-                acc.add(&coeffs, n64.dot(&target) - c, 1.0);
-                for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
-                    coeffs.clear();
-                    let c = vertex_row(&rest[i], &weights[i], &nodes, &axis, 1.0, &mut coeffs);
-                    acc.add(&coeffs, axis.dot(&target) - c, options.point_weight);
-                }
-                acc
-            })
-            .reduce(Normal::new, Normal::merge);
+        let forward = sum_in_order(current, |acc, i, v| {
+            let Some(hit) = scan.closest(v) else {
+                return;
+            };
+            let n = scan.normal(hit.triangle);
+            if hit.distance > options.max_distance_mm || n.dot(&normals[i]) < options.min_normal_cos
+            {
+                return;
+            }
+            let mut coeffs = Vec::with_capacity(64);
+            let target = hit.point.coords.cast::<f64>();
+            let n64 = n.cast::<f64>();
+            let c = vertex_row(&rest[i], &weights[i], &nodes, &n64, 1.0, &mut coeffs);
+            acc.add(&coeffs, n64.dot(&target) - c, 1.0);
+            for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
+                coeffs.clear();
+                let c = vertex_row(&rest[i], &weights[i], &nodes, &axis, 1.0, &mut coeffs);
+                acc.add(&coeffs, axis.dot(&target) - c, options.point_weight);
+            }
+        });
         // Scan samples to their closest template points.
         let index = TriangleIndex::new(current, triangles);
-        let backward = samples
-            .par_iter()
-            .fold(Normal::new, |mut acc, (s, ns)| {
-                let Some(hit) = index.closest(s) else {
-                    return acc;
-                };
-                if hit.distance > options.max_distance_mm
-                    || index.normal(hit.triangle).dot(ns) < options.min_normal_cos
-                {
-                    return acc;
+        let backward = sum_in_order(samples, |acc, _, (s, ns)| {
+            let Some(hit) = index.closest(s) else {
+                return;
+            };
+            if hit.distance > options.max_distance_mm
+                || index.normal(hit.triangle).dot(ns) < options.min_normal_cos
+            {
+                return;
+            }
+            let tri = triangles[hit.triangle];
+            let target = s.coords.cast::<f64>();
+            let mut dirs = vec![(ns.cast::<f64>(), 1.0)];
+            for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
+                dirs.push((axis, options.point_weight));
+            }
+            let mut coeffs = Vec::with_capacity(192);
+            for (dir, w) in dirs {
+                coeffs.clear();
+                let mut c = 0.0;
+                for (k, &vi) in tri.iter().enumerate() {
+                    let vi = vi as usize;
+                    c += vertex_row(
+                        &rest[vi],
+                        &weights[vi],
+                        &nodes,
+                        &dir,
+                        hit.bary[k] as f64,
+                        &mut coeffs,
+                    );
                 }
-                let tri = triangles[hit.triangle];
-                let target = s.coords.cast::<f64>();
-                let mut dirs = vec![(ns.cast::<f64>(), 1.0)];
-                for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
-                    dirs.push((axis, options.point_weight));
-                }
-                let mut coeffs = Vec::with_capacity(192);
-                for (dir, w) in dirs {
-                    coeffs.clear();
-                    let mut c = 0.0;
-                    for (k, &vi) in tri.iter().enumerate() {
-                        let vi = vi as usize;
-                        c += vertex_row(
-                            &rest[vi],
-                            &weights[vi],
-                            &nodes,
-                            &dir,
-                            hit.bary[k] as f64,
-                            &mut coeffs,
-                        );
-                    }
-                    acc.add(&coeffs, dir.dot(&target) - c, w);
-                }
-                acc
-            })
-            .reduce(Normal::new, Normal::merge);
+                acc.add(&coeffs, dir.dot(&target) - c, w);
+            }
+        });
         let mut sys = forward.merge(backward);
         let data = sys.weight.max(1.0);
         // Neighbouring joints agree on where they go.

@@ -182,6 +182,8 @@ fn accumulate(
 ) -> NormalEquations {
     let height = points.len() / width.max(1);
     let rows: Vec<usize> = (0..height).step_by(step).collect();
+    // note: rows are summed in order, not by rayon's reduce, whose split points follow the
+    // thread scheduling: the same frames must give the same registration under any load.
     rows.par_iter()
         .map(|&v| {
             let mut eq = NormalEquations::zero();
@@ -215,7 +217,9 @@ fn accumulate(
             }
             eq
         })
-        .reduce(NormalEquations::zero, NormalEquations::merge)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .fold(NormalEquations::zero(), NormalEquations::merge)
 }
 
 /// A pairwise registration: where view `b` saw the subject against where view `a` did.
@@ -337,5 +341,7 @@ fn accumulate_pair(
             }
             eq
         })
-        .reduce(NormalEquations::zero, NormalEquations::merge)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .fold(NormalEquations::zero(), NormalEquations::merge)
 }
