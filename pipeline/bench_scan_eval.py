@@ -283,7 +283,7 @@ def cmd_report(args):
         "turn errors (deg) | wall (CPU) s |",
         "|" + " --- |" * (len(lead_names) + 8),
     ]
-    ratios = []
+    ratios, drifts = [], []
     for key in sorted(results, key=lambda k: (PRESET_ORDER.index(k[0]) if k[0] in PRESET_ORDER
                                               else 9, k[0], seed_key(k[1]))):
         preset, seed = key
@@ -293,6 +293,10 @@ def cmd_report(args):
             [any_r.get("perturbation") or "none"] if show_pert else [])
         lines.append(row(lead, "ours (`avatar scan`)", ours))
         lines.append(row(lead, "Open3D peer", peer))
+        still = results[key].get("still")
+        if ours and still and "error" not in ours and "error" not in still:
+            drifts.append((" | ".join(lead[:2] if show_seed else lead[:1]),
+                           ours["chamfer_mean_mm"], still["chamfer_mean_mm"]))
         if ours and peer and "error" not in ours and "error" not in peer:
             ratios.append(
                 "| " + " | ".join(lead[:2] if show_seed else lead[:1]) + " | "
@@ -311,6 +315,17 @@ def cmd_report(args):
                   + "\n".join(ratios))
     else:
         table += "\n\nRatios ours / Open3D: not yet measured (`avatar scan` not available)."
+    if drifts:
+        worst = max(d / s for _, d, s in drifts)
+        table += ("\n\nOurs against the same subject scanned with its arms held still (same seed "
+                  "and perturbations, plain `avatar scan`; issue 36: within 1.5x):\n\n"
+                  "| preset |" + (" seed |" if show_seed else "")
+                  + " drifting arms (mm) | arms still (mm) | drifting / still |\n"
+                  "|" + " --- |" * (4 + show_seed) + "\n"
+                  + "\n".join(f"| {lead} | {d:.2f} | {s:.2f} | {d / s:.2f} |"
+                               for lead, d, s in drifts)
+                  + f"\n\nWorst drifting / still: {worst:.2f} "
+                  + ("(within 1.5x)." if worst <= 1.5 else "(MISSES 1.5x)."))
     print(table)
     if not args.doc:
         return

@@ -23,9 +23,16 @@ const BAND_MM: f32 = 20.0;
 /// edge, seen at a grazing angle from the front and from behind, sits a little off in each,
 /// and a tighter margin pushes the back view's arms away from the front view's edges.
 const FREE_MM: f32 = 40.0;
-/// Upper arm and forearm lengths as fractions of the height (Drillis and Contini: 0.186 and
-/// 0.146); the elbow is taken this far out from the shoulder joint.
-const UPPER_ARM: f32 = 0.186;
+/// The hand's length (wrist to fingertip) as a fraction of the height (Drillis and Contini's
+/// 0.108; MakeHuman's bodies have 0.099-0.123): the wrist lies this far in from the arm's tip.
+const HAND: f32 = 0.108;
+/// Where the elbow divides the shoulder-to-wrist line: halfway between the built-in bodies'
+/// 0.56 (Drillis and Contini's upper arm and forearm, 0.186 and 0.146 of the height) and
+/// MakeHuman's 0.512 (`rig::landmarks::ELBOW_SPLIT_ACROSS`, its fit set's): within 12 mm of
+/// either family's elbow on a 0.47 m arm. A fixed fraction of the height (0.186, as before)
+/// put MakeHuman's elbows 47-73 mm too far out (their upper arms are 0.14-0.15 of the height),
+/// and every forearm bend was searched about the wrong point.
+const ELBOW_SPLIT: f32 = 0.536;
 /// The arm starts where the body's section at that width is this thin (fraction of the height):
 /// the torso's is most of the trunk, an arm's its thickness.
 const ARM_SECTION: f32 = 0.12;
@@ -41,9 +48,6 @@ const SAMPLES: usize = 300;
 /// A pose must beat the straight arms by this much agreement (per sample) to be taken: where a
 /// view hardly sees an arm (the far one from the side) any small turn fits as well as none.
 const MIN_GAIN: f32 = 0.05;
-/// Forearm length as a fraction of the height (Drillis and Contini): the arm's centre line is
-/// traced to the wrist, not into the hand, whose flat section no circle fits.
-const FOREARM: f32 = 0.146;
 /// The centre line's sections: their width along the arm (mm), the points one needs, and the
 /// radii (mm) a fitted section may have to count as an arm's.
 const CENTRE_BIN_MM: f32 = 20.0;
@@ -59,6 +63,9 @@ pub struct Arm {
     pub elbow: Point3<f32>,
     /// +1 for the subject's left (+x), -1 for the right.
     pub side: f32,
+    /// The wrist's distance out from the shoulder (mm): the arm's centre line is traced to the
+    /// wrist, not into the hand, whose flat section no circle fits.
+    pub wrist_reach: f32,
     /// Lateral offset where the arm region starts, and the radius of its cylinder about the
     /// line through the shoulder along x: the trunk's sides below the shoulder stay out.
     pub region_x: f32,
@@ -279,11 +286,14 @@ pub fn find_arms(points: &[Point3<f32>], height: f32) -> Arms {
         let c = near.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / near.len() as f32;
         let shoulder_x = armpit_x - SHOULDER_INSIDE_ARMPIT * height;
         let shoulder = Point3::new(side * shoulder_x, c.y, c.z);
-        let elbow = Point3::new(side * (shoulder_x + UPPER_ARM * height), c.y, c.z);
+        let tip_x = (tip + 1) as f32 * bin;
+        let wrist_reach = tip_x - HAND * height - shoulder_x;
+        let elbow = Point3::new(side * (shoulder_x + ELBOW_SPLIT * wrist_reach), c.y, c.z);
         arms.push(Arm {
             shoulder,
             elbow,
             side,
+            wrist_reach,
             region_x: shoulder_x,
             radius: ARM_RADIUS * height,
         });
@@ -362,7 +372,7 @@ impl<'a> ArmView<'a> {
 /// through its points across the arm (y, z), where it has enough points and an arm's radius.
 fn centre_line(arm: &Arm, points: &[(Point3<f32>, Vector3<f32>)]) -> Vec<Point3<f32>> {
     let start = arm.region_x + BLEND_MM - arm.side * arm.shoulder.x;
-    let end = arm.upper_len() * (1.0 + FOREARM / UPPER_ARM);
+    let end = arm.wrist_reach;
     if end <= start {
         return Vec::new();
     }
@@ -571,6 +581,7 @@ mod tests {
             shoulder: Point3::new(180.0, 1450.0, -20.0),
             elbow: Point3::new(500.0, 1450.0, -20.0),
             side: 1.0,
+            wrist_reach: 600.0,
             region_x: 180.0,
             radius: 100.0,
         }
@@ -690,8 +701,14 @@ mod tests {
             let want = armpit - SHOULDER_INSIDE_ARMPIT * 1700.0;
             assert!((a.side * a.shoulder.x - want).abs() < 11.0, "{a:?}");
             assert!((a.shoulder.y - 1445.0).abs() < 5.0, "{a:?}");
+            // The tip at 850 mm, the wrist a hand's length in, the elbow on the way there.
+            let wrist = 860.0 - HAND * 1700.0;
+            assert!(
+                (a.side * a.shoulder.x + a.wrist_reach - wrist).abs() < 1e-3,
+                "{a:?}"
+            );
             let upper = a.side * (a.elbow.x - a.shoulder.x);
-            assert!((upper - UPPER_ARM * 1700.0).abs() < 1e-3);
+            assert!((upper - ELBOW_SPLIT * a.wrist_reach).abs() < 1e-3, "{a:?}");
         }
     }
 }
