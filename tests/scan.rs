@@ -598,6 +598,19 @@ fn a_person_who_turns_off_the_mark_and_steps_is_scanned() {
     }
 }
 
+/// A person who turns 60 degrees each time (or 120) and steps up to 27 cm aside, seen through
+/// 4 frames a view: every view registers to within 1.5 degrees. Four turns of 60 end half a
+/// turn from the first view; the loop edge back to it was searched at 90 +- 45 degrees, came
+/// out wrong, and outvoted a right neighbour's (views 2 and 3 were put at 300 and 0 degrees).
+#[test]
+fn a_person_turning_60_or_120_degrees_and_stepping_is_registered() {
+    for turn in ["60", "120"] {
+        let (mean, _, _) =
+            scan_synthetic_f1_with(&["--turn", turn, "--step", "100", "--seed", "4"], &[], 1.5);
+        println!("turns of {turn} degrees: Chamfer mean {mean:.2} mm");
+    }
+}
+
 /// A person whose shoulders and elbows drift by up to 10 degrees between views (a T-pose is
 /// not held identically four times): with each view's arms posed against the views before it
 /// (`--pose-arms`), the surface is well within the rigid fusion's error, whose arms lie doubled
@@ -760,7 +773,7 @@ fn scan_synthetic_f1_with(
     for (v, want) in json["views"].as_array().unwrap().iter().zip(true_turns) {
         let turn = v["turn_deg"].as_f64().unwrap();
         assert!(
-            (turn - want).abs() < turn_tolerance_deg,
+            ((turn - want + 180.0).rem_euclid(360.0) - 180.0).abs() < turn_tolerance_deg,
             "turn {turn} vs {want}"
         );
     }

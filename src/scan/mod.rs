@@ -423,17 +423,11 @@ fn register_pairs(
         })
         .collect();
     let mut pairs: Vec<(usize, usize)> = (1..n).map(|b| (b - 1, b)).collect();
-    // note: the loop edge only where the turns come round to the first view again (four
-    // quarter turns), so it overlaps the first view as the others overlap their neighbours.
-    let round = n as f32 * options.turn_deg;
-    if n >= 3 && (round.rem_euclid(360.0) < 60.0 || round.rem_euclid(360.0) > 300.0) {
-        pairs.push((n - 1, 0));
-    }
-    // note: a person turns one way round: both directions are searched for every pair and the
-    // direction that explains all pairs best is kept. An object that looks alike from the front
-    // and the back (a box, nearly a T-posed body) can otherwise come out turned back by 65
-    // degrees where it turned on by 115.
-    let guesses: Vec<[Option<global::StanceGuess>; 2]> = pairs
+    // note: a person turns one way round: both directions are searched for every pair of
+    // neighbours and the direction that explains all of them best is kept. An object that looks
+    // alike from the front and the back (a box, nearly a T-posed body) can otherwise come out
+    // turned back by 65 degrees where it turned on by 115.
+    let mut guesses: Vec<[Option<global::StanceGuess>; 2]> = pairs
         .iter()
         .map(|&(a, b)| {
             progress(&format!("searching view {b}'s stance against view {a}'s"));
@@ -445,8 +439,38 @@ fn register_pairs(
             }
         })
         .collect();
-    let total = |d: usize| -> f32 { guesses.iter().map(|g| g[d].map_or(0.0, |s| s.score)).sum() };
-    let direction = if total(0) >= total(1) { 0 } else { 1 };
+    let total = |g: &[[Option<global::StanceGuess>; 2]], d: usize| -> f32 {
+        g.iter().map(|g| g[d].map_or(0.0, |s| s.score)).sum()
+    };
+    let direction = if total(&guesses, 0) >= total(&guesses, 1) {
+        0
+    } else {
+        1
+    };
+    // note: the loop edge only where the turns come round to the first view again (four
+    // quarter turns), so it overlaps the first view as the others overlap their neighbours. It
+    // is searched about the turn the neighbours' leave to close the circle, not the nominal
+    // one: four turns of 60 degrees leave 180, which a search of 90 +- 45 can only get wrong,
+    // and a wrong loop edge that agrees better than a right neighbour's outvotes it.
+    let round = n as f32 * options.turn_deg;
+    if n >= 3 && (round.rem_euclid(360.0) < 60.0 || round.rem_euclid(360.0) > 300.0) {
+        let chain: Option<f32> = guesses
+            .iter()
+            .map(|g| g[direction].map(|s| s.turn_deg))
+            .sum();
+        if let (Some(chain), Some(sa), Some(sb)) = (chain, &search[n - 1], &search[0]) {
+            let sign = if direction == 0 { 1.0 } else { -1.0 };
+            let left = (sign * 360.0 - chain + 180.0).rem_euclid(360.0) - 180.0;
+            progress(&format!(
+                "searching view 0's stance against view {}'s",
+                n - 1
+            ));
+            let mut g = [None, None];
+            g[direction] = global::search_stance(sa, sb, k, &up, left, 1.0);
+            pairs.push((n - 1, 0));
+            guesses.push(g);
+        }
+    }
     let width = k.width as usize;
     // note: arms that drift between views pull a pair's fit after them (M1 with 10 degrees of
     // drift: the back view 1.5-5 degrees off); where the arms are posed apart, the pairs are
