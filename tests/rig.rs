@@ -618,20 +618,24 @@ fn a_rig_is_the_same_on_any_number_of_threads() {
     let (scan, _) = scan_of(Preset::M2, 10.0);
     let input = dir.path().join("m2.ply");
     avatar::io::model::save(&input, &Model::unrigged(scan)).unwrap();
-    let rig = |threads: &str| -> (Vec<u8>, Vec<u8>) {
+    let rig = |threads: usize| -> (Vec<u8>, Vec<u8>) {
         let glb = dir.path().join(format!("t{threads}.glb"));
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_avatar"))
-            .env("RAYON_NUM_THREADS", threads)
-            .args(["rig", input.to_str().unwrap(), "--template", "builtin:F1"])
-            .args(["-o", glb.to_str().unwrap()])
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        common::ok_on_threads(
+            Some(threads),
+            &[
+                "rig",
+                input.to_str().unwrap(),
+                "--template",
+                "builtin:F1",
+                "-o",
+                glb.to_str().unwrap(),
+            ],
+        );
         let joints = dir.path().join(format!("t{threads}.joints.csv"));
         (std::fs::read(glb).unwrap(), std::fs::read(joints).unwrap())
     };
-    let (glb1, joints1) = rig("1");
-    let (glb3, joints3) = rig("3");
+    let (glb1, joints1) = rig(1);
+    let (glb3, joints3) = rig(3);
     assert_eq!(
         String::from_utf8_lossy(&joints1),
         String::from_utf8_lossy(&joints3)

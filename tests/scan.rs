@@ -637,39 +637,34 @@ fn arms_that_drift_between_views_are_posed_not_doubled() {
 #[test]
 fn a_scan_is_the_same_on_any_number_of_threads() {
     let dir = tempfile::tempdir().unwrap();
-    let bin = env!("CARGO_BIN_EXE_avatar");
     let frames = dir.path().join("m2");
-    let synth = std::process::Command::new(bin)
-        .args([
-            "synth", "scan", "--person", "M2", "--frames", "10", "--seed", "2",
-        ])
-        .args(["--arm-drift", "10", "-o", frames.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        synth.status.success(),
-        "{}",
-        String::from_utf8_lossy(&synth.stderr)
-    );
-    let scan = |threads: &str| -> Vec<u8> {
+    let frames = frames.to_str().unwrap();
+    common::ok(&[
+        "synth",
+        "scan",
+        "--person",
+        "M2",
+        "--frames",
+        "10",
+        "--seed",
+        "2",
+        "--arm-drift",
+        "10",
+        "-o",
+        frames,
+    ]);
+    let scan = |threads: usize| -> Vec<u8> {
         let out = dir.path().join(format!("t{threads}.ply"));
-        let o = std::process::Command::new(bin)
-            .env("RAYON_NUM_THREADS", threads)
-            .args([
-                "scan",
-                frames.to_str().unwrap(),
-                "-o",
-                out.to_str().unwrap(),
-            ])
-            .arg("--pose-arms")
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let out_arg = out.to_str().unwrap();
+        common::ok_on_threads(
+            Some(threads),
+            &["scan", frames, "-o", out_arg, "--pose-arms"],
+        );
         std::fs::read(out).unwrap()
     };
-    let one = scan("1");
+    let one = scan(1);
     assert!(
-        one == scan("3"),
+        one == scan(3),
         "one thread and three wrote different surfaces"
     );
 }

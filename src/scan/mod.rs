@@ -439,14 +439,8 @@ fn register_pairs(
             }
         })
         .collect();
-    let total = |g: &[[Option<global::StanceGuess>; 2]], d: usize| -> f32 {
-        g.iter().map(|g| g[d].map_or(0.0, |s| s.score)).sum()
-    };
-    let direction = if total(&guesses, 0) >= total(&guesses, 1) {
-        0
-    } else {
-        1
-    };
+    let total = |d: usize| -> f32 { guesses.iter().map(|g| g[d].map_or(0.0, |s| s.score)).sum() };
+    let direction = if total(0) >= total(1) { 0 } else { 1 };
     // note: the loop edge only where the turns come round to the first view again (four
     // quarter turns), so it overlaps the first view as the others overlap their neighbours. It
     // is searched about the turn the neighbours' leave to close the circle, not the nominal

@@ -4,14 +4,25 @@
 use std::process::{Command, Output};
 
 pub fn avatar(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_avatar"))
-        .args(args)
-        .output()
-        .expect("the avatar binary runs")
+    avatar_on_threads(None, args)
+}
+
+/// Runs the binary, on `threads` worker threads where given (rayon's `RAYON_NUM_THREADS`).
+fn avatar_on_threads(threads: Option<usize>, args: &[&str]) -> Output {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_avatar"));
+    if let Some(n) = threads {
+        command.env("RAYON_NUM_THREADS", n.to_string());
+    }
+    command.args(args).output().expect("the avatar binary runs")
 }
 
 pub fn ok(args: &[&str]) -> String {
-    let out = avatar(args);
+    ok_on_threads(None, args)
+}
+
+/// [`ok`] on `threads` worker threads where given.
+pub fn ok_on_threads(threads: Option<usize>, args: &[&str]) -> String {
+    let out = avatar_on_threads(threads, args);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "avatar {args:?} failed: {stderr}");
     String::from_utf8_lossy(&out.stdout).into_owned()
