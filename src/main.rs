@@ -7,6 +7,8 @@ use clap::Parser;
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() {
+    // SAFETY: nothing else runs yet, so no other thread reads the environment.
+    unsafe { avatar::render::gpu::quiet_headless_probe() };
     let cli = avatar::cli::Cli::parse();
     if let Err(e) = avatar::cli::run(cli) {
         eprintln!("error: {e:#}");

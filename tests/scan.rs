@@ -3,12 +3,12 @@
 
 mod common;
 
+use avatar::geom::SensorNoise;
 use avatar::geom::{Calibration, Intrinsics};
 use avatar::io::depth::DepthFrame;
 use avatar::mesh::Mesh;
 use avatar::render::{DepthTile, View, render_depth};
 use avatar::scan::{self, fuse, segment, surface, tsdf::Tsdf};
-use avatar::synth::noise::SensorNoise;
 use avatar::synth::scene::CameraPlacement;
 use nalgebra::{Point3, Rotation3, Vector3};
 use rand::SeedableRng;

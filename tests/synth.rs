@@ -1,8 +1,8 @@
 //! Synthetic data: sensor noise, the simulated detector, scans and sequences.
 
 use avatar::geom::Intrinsics;
+use avatar::geom::SensorNoise;
 use avatar::io::depth::DepthFrame;
-use avatar::synth::noise::SensorNoise;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

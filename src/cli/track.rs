@@ -3,10 +3,19 @@
 use crate::body::skinning::Blend;
 use crate::io::sequence::Sequence;
 use crate::track::run::{RunOptions, run as run_sequence};
-use crate::track::{Device, ObservationOptions, PsoOptions, TrackOptions, Weights};
+use crate::track::{Device, InvalidOption, ObservationOptions, PsoOptions, TrackOptions, Weights};
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
+
+const INPUT: &str = "Input";
+const LIVE: &str = "Live input";
+const MODEL: &str = "Model";
+const OBJECTIVE: &str = "Objective";
+const OPTIMISER: &str = "Optimiser";
+const DEVICE: &str = "Device";
+const OUTPUT: &str = "Output";
+const ABLATIONS: &str = "The plain method, for comparison";
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -16,157 +25,184 @@ pub struct Args {
     /// The RGBD sequence folder (depth/, color/, dnnOut/, *.calib); not with --live.
     #[arg(required_unless_present = "live", conflicts_with = "live")]
     pub sequence: Option<PathBuf>,
+    /// Detections folder (OpenPose JSON per frame stem) instead of SEQ/dnnOut/.
+    #[arg(help_heading = INPUT, long)]
+    pub joints: Option<PathBuf>,
+    /// When the sequence has no detections, write the built-in detector's into SEQ/dnnOut/
+    /// (for the next run) instead of OUT/dnnOut/.
+    #[arg(help_heading = INPUT, long)]
+    pub save_detections: bool,
+    /// The built-in detector's models folder (default: the cache `avatar detector install`
+    /// fills).
+    #[arg(help_heading = INPUT, long, value_name = "DIR")]
+    pub models: Option<PathBuf>,
+    /// Track only the first N frames (with --live: stop after N captured frames).
+    #[arg(help_heading = INPUT, long)]
+    pub frames: Option<usize>,
     /// Track a live sensor in real time instead of a folder: sim[:key=value,...] (the
     /// renderer as a sensor: person=M1,motion=walk,frames=300,fps=30,unregistered,furnished,
     /// detections=none), openni2[:URI] (Asus Xtion, PrimeSense, an .oni file; build with
     /// --features openni2), kinect[:INDEX] (Kinect v1; build with --features freenect).
     /// Frames the tracker has no time for are dropped, not queued; Ctrl-C stops and writes.
-    #[arg(long, value_name = "SOURCE")]
+    #[arg(long, help_heading = LIVE, value_name = "SOURCE")]
     pub live: Option<String>,
     /// With --live: record every captured frame into DIR (the sequence layout, replayable
     /// with `avatar track DIR`).
-    #[arg(long, value_name = "DIR", requires = "live")]
+    #[arg(long, help_heading = LIVE, value_name = "DIR", requires = "live")]
     pub record: Option<PathBuf>,
     /// With --record: replace DIR if it exists.
-    #[arg(long, requires = "record")]
+    #[arg(long, help_heading = LIVE, requires = "record")]
     pub force_record: bool,
     /// With --live: stop after this many seconds.
-    #[arg(long, value_name = "SECONDS", requires = "live")]
+    #[arg(long, help_heading = LIVE, value_name = "SECONDS", requires = "live")]
     pub duration: Option<f64>,
-    /// Output folder.
-    #[arg(short, long)]
-    pub output: PathBuf,
     /// The rigged model: a .tri, .glb, ... file, or builtin:M1 / F1 / M2 / F2 / P.
-    #[arg(short, long)]
+    #[arg(help_heading = MODEL, short, long)]
     pub model: String,
-    /// Detections folder (OpenPose JSON per frame stem) instead of SEQ/dnnOut/.
-    #[arg(long)]
-    pub joints: Option<PathBuf>,
-    /// When the sequence has no detections, write the built-in detector's into SEQ/dnnOut/
-    /// (for the next run) instead of OUT/dnnOut/.
-    #[arg(long)]
-    pub save_detections: bool,
-    /// The built-in detector's models folder (default: the cache `avatar detector install`
-    /// fills).
-    #[arg(long, value_name = "DIR")]
-    pub models: Option<PathBuf>,
+    /// Dual-quaternion skinning instead of linear blend (slower, truer at twisted joints).
+    #[arg(help_heading = MODEL, long)]
+    pub dqs: bool,
+    /// Output folder.
+    #[arg(help_heading = OUTPUT, short, long)]
+    pub output: PathBuf,
     /// PSO particles per generation.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = PsoOptions::default().particles, help_heading = OPTIMISER)]
     pub particles: usize,
     /// PSO generations per frame.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = PsoOptions::default().generations, help_heading = OPTIMISER)]
     pub generations: usize,
     /// Weight of the depth term E_D (0: joints only).
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = Weights::default().w_depth, help_heading = OBJECTIVE)]
     pub w_depth: f32,
     /// Weight of the joint term E_J (0: depth only).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = Weights::default().w_joints, help_heading = OBJECTIVE)]
     pub w_joints: f32,
     /// Share of the 2D joint distance in E_J (the rest is 3D).
-    #[arg(long, default_value_t = 0.97)]
+    #[arg(long, default_value_t = Weights::default().alpha, help_heading = OBJECTIVE)]
     pub alpha: f32,
     /// Tile side (px) each hypothesis is rendered into: WxH or W (square).
-    #[arg(long, default_value = "64")]
+    #[arg(long, default_value_t = default_tile(), help_heading = OBJECTIVE)]
     pub tile: String,
     /// Canonical PSO: no perturbation of the limbs during the run.
-    #[arg(long)]
+    #[arg(help_heading = OPTIMISER, long)]
     pub canonical_pso: bool,
     /// Perturbed PSO: share of the particles that become a copy of the swarm's best with one
     /// limb disturbed, every 3rd generation.
-    #[arg(long, default_value_t = PsoOptions::default().perturb_share)]
+    #[arg(help_heading = OPTIMISER, long, default_value_t = PsoOptions::default().perturb_share)]
     pub perturb_share: f32,
     /// Perturbed PSO: largest disturbance of one angle (radians).
-    #[arg(long, default_value_t = PsoOptions::default().perturb_rad)]
+    #[arg(help_heading = OPTIMISER, long, default_value_t = PsoOptions::default().perturb_rad)]
     pub perturb_rad: f32,
     /// Perturbed PSO: disturb only the limbs whose end joint is detected (and the head and
     /// spine), not the unseen ones.
-    #[arg(long)]
+    #[arg(help_heading = OPTIMISER, long)]
     pub perturb_seen_only: bool,
     /// Perturb only in this first share of each frame's generations (1: all of them).
-    #[arg(long, default_value_t = PsoOptions::default().perturb_until, value_name = "SHARE")]
+    #[arg(help_heading = OPTIMISER, long, default_value_t = PsoOptions::default().perturb_until, value_name = "SHARE")]
     pub perturb_until: f32,
     /// Perturbed PSO: disturb the particle's own position instead of a copy of the swarm's
-    /// best pose (the scheme before 2026-12-13).
-    #[arg(long)]
+    /// best pose.
+    #[arg(help_heading = OPTIMISER, long)]
     pub perturb_in_place: bool,
-    /// Dual-quaternion skinning instead of linear blend (slower, truer at twisted joints).
-    #[arg(long)]
-    pub dqs: bool,
     /// Where hypotheses are rendered and scored: cpu, gpu (wgpu: Vulkan, or GL), or auto (a
     /// hardware GPU when one is found, else the CPU).
-    #[arg(long, default_value = "auto", value_parser = parse_device)]
+    #[arg(help_heading = DEVICE, long, default_value = "auto", value_parser = parse_device)]
     pub device: Device,
     /// Write a per-frame SVG log into OUT/log/.
-    #[arg(long)]
+    #[arg(help_heading = OUTPUT, long)]
     pub log: bool,
     /// With --log, log only every N-th frame (from the first).
-    #[arg(long, default_value_t = 1, value_name = "N", requires = "log")]
+    #[arg(help_heading = OUTPUT, long, default_value_t = 1, value_name = "N", requires = "log")]
     pub log_every: usize,
-    /// Track only the first N frames (with --live: stop after N captured frames).
-    #[arg(long)]
-    pub frames: Option<usize>,
     /// Seed of the swarm's random numbers (runs are reproducible).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = TrackOptions::default().seed, help_heading = OPTIMISER)]
     pub seed: u64,
     /// Do not seed each frame's swarm with the arms refitted to their detected joints (the
     /// plain method, for comparison).
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub no_limb_refit: bool,
     /// Let the swarm move limbs that have left the image (the plain method, for comparison)
     /// instead of holding them until they are seen again.
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub no_hold_unseen: bool,
     /// Keep the lifted depth of every detected elbow and wrist (the plain method, for
     /// comparison) instead of ignoring those well in front of their shoulder (hidden arms).
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub no_hidden_gate: bool,
     /// Turn a fresh start's root by the shoulders' and hips' lifted depths alone (the plain
     /// method, for comparison) instead of also by how much the image foreshortens them.
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub no_foreshortened_start: bool,
     /// Keep the root guess's facing from the torso alone (the plain method, for comparison)
     /// instead of turning it when the face and feet detections say the side-on person looks
     /// the other way.
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub no_facing_cue: bool,
     /// Fit limbs without a detected joint to nothing in a (re)initialisation (the plain
     /// method, for comparison) instead of starting them in the relaxed standing pose.
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub no_rest_undetected: bool,
     /// After a loss, restart from the detections alone (the plain method) instead of letting
     /// the lost solution's own root compete with the detected one.
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub reinit_from_detections: bool,
     /// After a loss, take the re-initialisation whatever it scores (the plain method) instead
     /// of keeping it only when it explains the frame better than the continued track.
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub reinit_always: bool,
     /// (Re)initialise from the image-led joints fit alone (the plain method) instead of also
     /// fitting with the lifted 3D joints weighted up and starting from the better of the two.
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub no_init_depth_fit: bool,
     /// Leave each arm's depth branch to the swarm (the plain method) instead of also trying it
     /// mirrored about its shoulder (reaching towards the camera or as far behind the body,
     /// which the image cannot tell apart) every frame and after every (re)initialisation.
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub no_mirror_arms: bool,
     /// Start (and restart after a loss) from the detections as labelled (the plain method)
     /// instead of also trying them with the arms' left and right exchanged, then the legs', and
     /// keeping each exchange that explains the frame better.
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub no_swapped_start: bool,
     /// Take every frame's detections as labelled (the plain method) instead of putting an arm
     /// or leg pair back to its own sides when the detector swapped them against the track.
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub no_unswap: bool,
     /// Let the swarm move an arm or leg none of whose joints is detected (the plain method)
     /// instead of holding its elbow and wrist (knee and ankle) where the last frame had them.
-    #[arg(long)]
+    #[arg(help_heading = ABLATIONS, long)]
     pub no_carry_undetected: bool,
     /// Keep reporting the last solution after the subject has walked out of the picture (no
     /// detection, torso outside the image) instead of leaving those frames untracked.
-    #[arg(long)]
+    #[arg(help_heading = OUTPUT, long)]
     pub track_out_of_view: bool,
+}
+
+fn default_tile() -> String {
+    let o = ObservationOptions::default();
+    if o.tile_w == o.tile_h {
+        o.tile_w.to_string()
+    } else {
+        format!("{}x{}", o.tile_w, o.tile_h)
+    }
+}
+
+/// The flag that sets a field of `TrackOptions`, for the library's refusals.
+fn flag_of(field: &str) -> &str {
+    match field {
+        "pso.particles" => "--particles",
+        "pso.generations" => "--generations",
+        "pso.perturb_until" => "--perturb-until",
+        "weights.w_depth" => "--w-depth",
+        "weights.w_joints" => "--w-joints",
+        "weights.alpha" => "--alpha",
+        "observation.tile" => "--tile",
+        other => other,
+    }
+}
+
+fn flag_error(e: InvalidOption) -> anyhow::Error {
+    anyhow::anyhow!("{}: {}", flag_of(e.field), e.problem)
 }
 
 fn parse_device(s: &str) -> Result<Device, String> {
@@ -241,7 +277,7 @@ pub fn run(args: &Args) -> Result<()> {
             "--dqs is CPU only (the GPU scorer skins with linear blending): drop --dqs or use --device cpu"
         );
     }
-    options.validate()?;
+    options.validate().map_err(flag_error)?;
     if let Some(d) = &args.joints
         && !d.is_dir()
     {

@@ -1,7 +1,7 @@
 //! Step 1: many frames of a still subject into one denoised depth map, then vertex and normal
 //! maps for registration.
 
-use crate::geom::Intrinsics;
+use crate::geom::{Intrinsics, SensorNoise};
 use crate::io::depth::DepthFrame;
 use anyhow::{Result, bail};
 use nalgebra::{Point3, Vector3};
@@ -194,7 +194,16 @@ pub fn vertex_normal_maps(depth: &DepthFrame, k: &Intrinsics) -> VertexNormalMap
     (points, normals)
 }
 
+/// The sensor's axial noise at `z_mm`: the one model (`SensorNoise`), squaring the offset
+/// first. `SensorNoise::sigma_mm` multiplies left to right, which differs in the last bit, and
+/// the scan's surfaces and every figure measured on them were made with this order.
+pub(crate) fn sensor_sigma_mm(noise: &SensorNoise, z_mm: f32) -> f32 {
+    let dz = z_mm / 1000.0 - noise.sigma_offset_m;
+    noise.sigma_base_mm + noise.sigma_quadratic_mm * (dz * dz)
+}
+
 fn bilateral(depth: &DepthFrame) -> Vec<f32> {
+    let noise = SensorNoise::default();
     let (w, h) = (depth.width as i64, depth.height as i64);
     (0..(w * h) as usize)
         .into_par_iter()
@@ -204,7 +213,7 @@ fn bilateral(depth: &DepthFrame) -> Vec<f32> {
                 return 0.0;
             }
             let (u, v) = (i as i64 % w, i as i64 / w);
-            let sigma = 2.5 * (1.2 + 1.9 * (z / 1000.0 - 0.4).powi(2));
+            let sigma = 2.5 * sensor_sigma_mm(&noise, z);
             let (mut sum, mut wsum) = (0.0f32, 0.0f32);
             for dv in -2..=2 {
                 for du in -2..=2 {

@@ -17,7 +17,7 @@ pub mod segment;
 pub mod surface;
 pub mod tsdf;
 
-use crate::geom::Intrinsics;
+use crate::geom::{Intrinsics, SensorNoise};
 use crate::io::depth::DepthFrame;
 use crate::io::sequence::ScanFolder;
 use crate::mesh::Mesh;
@@ -374,7 +374,7 @@ fn find_subjects(views: &[View], k: &Intrinsics, warnings: &mut Vec<String>) -> 
         for ((&on, &z), &spread) in m.iter().zip(&fv.depth.mm).zip(&fv.spread_mm) {
             if on {
                 n += 1;
-                let sigma = 1.2 + 1.9 * (z / 1000.0 - 0.4).powi(2);
+                let sigma = fuse::sensor_sigma_mm(&SensorNoise::default(), z);
                 if fv.frames > 2 && spread > 2.5 * sigma {
                     bad += 1;
                 }

@@ -2,7 +2,6 @@
 //! moving, through a Kinect-like sensor and a simulated 2D detector.
 
 pub mod detector;
-pub mod noise;
 pub mod scan;
 pub mod scene;
 pub mod seq;

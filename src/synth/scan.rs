@@ -1,12 +1,12 @@
 //! `avatar synth scan`: the four-view T-pose scan of a body, as a person turning in front of a
 //! static camera would give it, with the true surface and joints.
 
-use super::noise::SensorNoise;
 use super::scene::{CameraPlacement, Room, Studio, StudioScratch};
 use super::stream_rng;
 use crate::body::Model;
 use crate::body::human::{Pose, PoseMap};
 use crate::geom::Calibration;
+use crate::geom::SensorNoise;
 use crate::io::sequence::ScanWriter;
 use anyhow::{Result, bail};
 use nalgebra::{Point3, UnitQuaternion, Vector3};

@@ -2,13 +2,13 @@
 //! Kinect-like sensor, with 2D detections from the simulated detector and the true joints.
 
 use super::detector::{DetectorModel, body25_points};
-use super::noise::SensorNoise;
 use super::scene::{CameraPlacement, Occluder, Room, Studio, StudioScratch, pose_in_camera};
 use super::stream_rng;
 use crate::body::Model;
 use crate::body::human::Pose;
 use crate::body::motion::{self, PoseSequence, Procedural};
 use crate::geom::Calibration;
+use crate::geom::SensorNoise;
 use crate::io::depth::DepthFrame;
 use crate::io::ground_truth::{JointSet, JointTrack};
 use crate::io::openpose::Detections;

@@ -4,8 +4,9 @@
 //! time however slow the machine. Every captured frame can still be recorded (`--record`, the
 //! sequence layout) so the capture replays through `avatar track` at full budget.
 
+use super::options::TrackOptions;
 use super::run::{Accumulator, RunSummary, fps, into_depth_pixels};
-use super::tracker::{TrackOptions, Tracker};
+use super::tracker::Tracker;
 use crate::body::Model;
 use crate::detect::blazepose::{BlazePose, PoseTracker};
 use crate::detect::body25::to_body25;

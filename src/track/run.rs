@@ -2,7 +2,8 @@
 //! frame reported and skipped, results written atomically at the end, and a summary.
 
 use super::log::frame_svg;
-use super::tracker::{FrameEstimate, TrackOptions, Tracker};
+use super::options::TrackOptions;
+use super::tracker::{FrameEstimate, Tracker};
 use crate::body::Model;
 use crate::geom::registration::ColorToDepth;
 use crate::io::depth;
