@@ -1,0 +1,345 @@
+//! One frame's swarm: seeds, bounds, the PSO over the hybrid objective, and the observation it
+//! is scored on.
+
+use super::limbs::*;
+use crate::body::human::Pose;
+use crate::body::pose::POSE_LEN;
+use crate::io::depth::DepthFrame;
+use crate::io::openpose::Detections;
+use crate::track::objective::{Objective, Score};
+use crate::track::observation::{
+    DepthTarget, Observation, PixelBox, depth_target, lift_joints, pick_person,
+};
+use crate::track::pso::{self, Bounds, LIMBS, PsoOptions, State};
+use anyhow::Result;
+use nalgebra::{Point2, Point3, UnitQuaternion, Vector3};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+use super::{FrameInput, Solved, Tracker};
+
+impl Tracker {
+    /// One frame's swarm around `centre`: seeds, bounds, the PSO, and the best pose's score.
+    /// `fresh`: a (re)initialised start, far from converged (twice the generations, no
+    /// history).
+    pub(super) fn solve(
+        &mut self,
+        frame: &FrameInput<'_>,
+        centre: State,
+        runners_up: &[State],
+        fresh: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Solved> {
+        let k = self.calibration.intrinsics;
+        let (joints_2d, joints_3d) = (frame.joints_2d, frame.joints_3d);
+        let obs = self.observation_for(frame, &centre)?;
+        let box_px = viewport_box(&obs);
+        let mut evaluations = 0;
+
+        // Seeds: the previous solution, the last few, and the previous moved onto the detected
+        // root.
+        let mut seeds: Vec<State> = vec![centre];
+        seeds.extend_from_slice(runners_up);
+        if !fresh {
+            seeds.extend(self.history.iter().rev().copied());
+        }
+        let mut root_spread = [self.options.root_spread_mm; 3];
+        if let Some(g) = frame.guess {
+            // The detected root, the detected facing, and both: ways out of a solution that
+            // drifted off or leans where the detections say upright.
+            let q = g.orientation.quaternion();
+            let mut q = [q.i, q.j, q.k, q.w];
+            if q.iter().zip(&centre[3..7]).map(|(a, b)| a * b).sum::<f32>() < 0.0 {
+                q = q.map(|v| -v);
+            }
+            let mut moved = centre;
+            moved[..3].copy_from_slice(g.pelvis_mm.as_slice());
+            let mut turned = centre;
+            turned[3..7].copy_from_slice(&q);
+            let mut both = moved;
+            both[3..7].copy_from_slice(&q);
+            seeds.extend([moved, turned, both]);
+            for (d, s) in root_spread.iter_mut().enumerate() {
+                *s = s.max(1.2 * (g.pelvis_mm[d] - centre[d]).abs());
+            }
+        }
+        // Each arm refitted to its detected joints alone, over the whole range of its angles:
+        // a way out of a twist branch that puts the forearm at the wrong depth (which the
+        // clamped depth term cannot see once it is 300 mm off).
+        if self.options.limb_refit && frame.detected > 0 {
+            let mut both = centre;
+            let mut refitted = 0;
+            for limb in ARMS {
+                // Without a lifted elbow or wrist (hidden, or not detected) the depth branch has
+                // nothing to choose it, and a fit to the 2D detections alone only adds noise.
+                let lifted = LIMB_JOINTS[limb]
+                    .is_some_and(|(_, ends)| ends.iter().any(|&j| joints_3d[j].is_some()));
+                if !lifted {
+                    continue;
+                }
+                let (fit, n) = self.refit_limb(&centre, limb, &obs, rng);
+                evaluations += n;
+                for &a in LIMBS[limb] {
+                    both[7 + a] = fit[7 + a];
+                }
+                seeds.push(fit);
+                refitted += 1;
+            }
+            if refitted == 2 {
+                seeds.push(both);
+            }
+            // note: the swarm weighs the mirrored arm with the rest of the body already in
+            // place, where the depth term can tell the branches apart; a seed at a fresh
+            // start cannot (V1's first frame: the left forearm in front of the chest scored
+            // worse than behind before the solve, 27.2 against 32.6 mm of depth after it).
+            if self.options.mirror_arms {
+                let pose = state_pose(&centre).expect("canonical state");
+                let joints = self.scorer.joints(&pose);
+                for limb in ARMS {
+                    let (m, n) = self.mirror_arm(&centre, &joints, limb, &obs, rng);
+                    evaluations += n;
+                    seeds.push(m);
+                }
+            }
+        }
+        let bound = root_spread.map(|s| s.max(self.options.root_bound_mm));
+        let mut bounds = Bounds::around(&centre, bound, 3.0 * self.options.quat_spread);
+        // A limb that has left the image (its undetected end joints project outside it) has
+        // nothing to fit: no depth, no detection. Left free, the swarm moves it at random, and
+        // over frames it wanders off (a leg raised a metre outside the picture); held, it
+        // stays where it was last seen until it comes back.
+        let unseen = if self.options.hold_unseen_limbs {
+            unseen_limbs(joints_2d, frame.reference, k.width, k.height)
+        } else {
+            [false; LIMBS.len()]
+        };
+        for (limb, _) in unseen.iter().enumerate().filter(|(_, u)| **u) {
+            for &a in LIMBS[limb] {
+                bounds.lo[7 + a] = centre[7 + a];
+                bounds.hi[7 + a] = centre[7 + a];
+            }
+        }
+        let mut spread = [self.options.angle_spread_rad; POSE_LEN];
+        spread[..3].copy_from_slice(&root_spread);
+        spread[3..7].fill(self.options.quat_spread);
+        // The rest of the swarm: the previous solution jittered a little everywhere and a lot
+        // in one limb (or in the root), so each particle explores one part of the body while
+        // the rest stays where it fits. Fully random particles in 36 dimensions are almost all
+        // far worse than the previous solution, and 20 generations cannot bring them back.
+        while seeds.len() < self.options.pso.particles {
+            let mut p = centre;
+            for d in 0..POSE_LEN {
+                p[d] += 0.15 * spread[d] * (2.0 * rng.random::<f32>() - 1.0);
+            }
+            let part = rng.random_range(0..=LIMBS.len());
+            if part == LIMBS.len() {
+                for d in 0..7 {
+                    p[d] += spread[d] * (2.0 * rng.random::<f32>() - 1.0);
+                }
+            } else {
+                for &a in LIMBS[part] {
+                    p[7 + a] += spread[7 + a] * (2.0 * rng.random::<f32>() - 1.0);
+                }
+            }
+            seeds.push(p);
+        }
+        let mut pso_options = self.options.pso;
+        if self.options.perturb_seen_limbs_only {
+            pso_options.perturb_limbs = (0..LIMBS.len())
+                .filter(|&l| undetected_angles(l, joints_2d).is_empty())
+                .fold(0u8, |m, l| m | (1 << l));
+        }
+        if fresh {
+            // A fresh start is far from converged: give it twice the generations.
+            pso_options.generations *= 2;
+        }
+        let out = self.optimise(&pso_options, &bounds, &centre, &spread, &seeds, &obs, rng);
+        evaluations += out.evaluations;
+        let best = canonical(out.best);
+        let pose = state_pose(&best).expect("PSO keeps the quaternion away from zero");
+        let joints = self.scorer.joints(&pose);
+        let mut objective = Objective::new(self.scorer.as_mut(), self.options.weights);
+        let mut sc = [Score::default()];
+        objective.evaluate(&[pose], &obs, &mut sc);
+        Ok(Solved {
+            best,
+            pose,
+            joints,
+            score: sc[0],
+            obs,
+            box_px,
+            evaluations,
+        })
+    }
+
+    /// Whether `fresh` explains the frame better than `kept`: both scored by the full
+    /// objective on the observations around each of them (the box and the depth band follow
+    /// the solution, so one observation alone favours the pose it was built around), the
+    /// totals added.
+    pub(super) fn better(
+        &mut self,
+        frame: &FrameInput<'_>,
+        fresh: &Solved,
+        kept: &Solved,
+    ) -> Result<bool> {
+        let poses = [fresh.pose, kept.pose];
+        let mut total = [0.0f32; 2];
+        for around in [&fresh.best, &kept.best] {
+            let obs = self.observation_for(frame, around)?;
+            let mut sc = [Score::default(); 2];
+            Objective::new(self.scorer.as_mut(), self.options.weights)
+                .evaluate(&poses, &obs, &mut sc);
+            total[0] += sc[0].total;
+            total[1] += sc[1].total;
+        }
+        Ok(total[0] < total[1])
+    }
+
+    /// [`Self::observation`] of one frame's input.
+    pub(super) fn observation_for(
+        &mut self,
+        frame: &FrameInput<'_>,
+        around: &State,
+    ) -> Result<Observation> {
+        self.observation(
+            frame.depth,
+            frame.joints_2d,
+            frame.joints_3d,
+            around,
+            frame.z_ref,
+        )
+    }
+
+    /// Scores `poses` on a frame with the observation built around `around` (as a frame
+    /// tracked from `around` would see it): for diagnostics and tests of the objective.
+    pub fn score_poses(
+        &mut self,
+        depth: &DepthFrame,
+        detections: Option<&Detections>,
+        color_scale: (f32, f32),
+        around: &Pose,
+        poses: &[Pose],
+    ) -> Result<Vec<Score>> {
+        if self.options.floor && !self.floor_tried {
+            self.floor_tried = true;
+            self.floor = estimate_floor(depth, &self.calibration);
+        }
+        let k = self.calibration.intrinsics;
+        let centre = canonical(around.to_vector());
+        let j = self.scorer.joints(around).map(|p| k.project(&p));
+        let opts = self.options.observation;
+        let joints_2d = detections
+            .and_then(|d| pick_person(d, color_scale, opts.min_confidence, Some(&j)))
+            .unwrap_or([None; 13]);
+        let joints_3d = lift_joints(&joints_2d, depth, &k, Some(centre[2]), opts.depth_band_mm);
+        let obs = self.observation(depth, &joints_2d, &joints_3d, &centre, centre[2])?;
+        let mut objective = Objective::new(self.scorer.as_mut(), self.options.weights);
+        let mut out = vec![Score::default(); poses.len()];
+        objective.evaluate(poses, &obs, &mut out);
+        Ok(out)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn optimise(
+        &mut self,
+        pso: &PsoOptions,
+        bounds: &Bounds,
+        centre: &State,
+        spread: &State,
+        seeds: &[State],
+        obs: &Observation,
+        rng: &mut ChaCha8Rng,
+    ) -> pso::Outcome {
+        let mut objective = Objective::new(self.scorer.as_mut(), self.options.weights);
+        run_pso(pso, bounds, centre, spread, seeds, obs, &mut objective, rng)
+    }
+
+    /// The frame's observation around the solution `around`.
+    pub(super) fn observation(
+        &mut self,
+        depth: &DepthFrame,
+        joints_2d: &[Option<Point2<f32>>; 13],
+        joints_3d: &[Option<Point3<f32>>; 13],
+        around: &State,
+        z_ref: f32,
+    ) -> Result<Observation> {
+        let k = self.calibration.intrinsics;
+        let pose = state_pose(around).expect("a tracked state has a quaternion");
+        self.scorer.posed_vertices(&pose, &mut self.vertices);
+        let step = (self.vertices.len() / 2000).max(1);
+        let model_box = PixelBox::of(
+            self.vertices
+                .iter()
+                .step_by(step)
+                .filter_map(|p| k.project(p))
+                .map(|q| (q.x, q.y)),
+        );
+        let det_box = PixelBox::of(joints_2d.iter().flatten().map(|p| (p.x, p.y))).map(|b| {
+            // Joints are inside the silhouette: grow by the head above the neck and the feet
+            // below the ankles.
+            let m = 0.15 * b.height().max(40.0);
+            PixelBox {
+                min: (b.min.0 - m, b.min.1 - m),
+                max: (b.max.0 + m, b.max.1 + m),
+            }
+        });
+        let b = match (model_box, det_box) {
+            (Some(a), Some(b)) => a.union(b),
+            (Some(a), None) | (None, Some(a)) => a,
+            (None, None) => PixelBox {
+                min: (0.0, 0.0),
+                max: (k.width as f32 - 1.0, k.height as f32 - 1.0),
+            },
+        };
+        let target: DepthTarget = depth_target(
+            depth,
+            &self.calibration,
+            b,
+            if around[2] > 0.0 { around[2] } else { z_ref },
+            self.floor.as_ref(),
+            &self.options.observation,
+        )?;
+        Ok(Observation {
+            intrinsics: k,
+            joints_2d_px: *joints_2d,
+            joints_3d_mm: *joints_3d,
+            target,
+            detected: joints_2d.iter().flatten().count(),
+        })
+    }
+}
+
+/// The image area the observation's tile covers.
+pub(super) fn viewport_box(obs: &Observation) -> PixelBox {
+    let v = obs.target.view.viewport();
+    PixelBox {
+        min: (v.x0 as f32, v.y0 as f32),
+        max: ((v.x0 + v.width) as f32, (v.y0 + v.height) as f32),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(super) fn run_pso(
+    pso: &PsoOptions,
+    bounds: &Bounds,
+    centre: &State,
+    spread: &State,
+    seeds: &[State],
+    obs: &Observation,
+    objective: &mut Objective<'_>,
+    rng: &mut ChaCha8Rng,
+) -> pso::Outcome {
+    let mut poses: Vec<Pose> = Vec::with_capacity(pso.particles);
+    let mut scores: Vec<Score> = Vec::with_capacity(pso.particles);
+    let fallback =
+        state_pose(centre).unwrap_or(Pose::rest(Vector3::zeros(), UnitQuaternion::identity()));
+    pso::minimise(pso, bounds, centre, spread, seeds, rng, |xs, out| {
+        poses.clear();
+        poses.extend(xs.iter().map(|x| state_pose(x).unwrap_or(fallback)));
+        scores.resize(xs.len(), Score::default());
+        objective.evaluate(&poses, obs, &mut scores);
+        for (o, s) in out.iter_mut().zip(&scores) {
+            *o = s.total;
+        }
+    })
+}
