@@ -78,7 +78,7 @@ pub const ELBOW_SPLIT: f32 = 0.186 / (0.186 + 0.146);
 /// the top of the thorax, 40-50 mm above the line between the shoulder centres on an adult;
 /// 0.0235 is 41 mm at 1.75 m, the mean of MakeHuman's cmu_mb necks over the rig's fit set,
 /// 0.0209-0.0266, `rig::landmarks::NECK_ABOVE_SHOULDERS_ACROSS`). The built-in bodies, the MakeHuman import and the rig all put it
-/// there. (Until 2026-12-23 the built-in bodies had 0.010, level with the suprasternal notch.)
+/// there, not at the suprasternal notch (about 0.010), which is OpenPose's neck keypoint.
 pub const NECK_ABOVE_SHOULDERS: f32 = 0.0235;
 
 /// Height of the ankle joints above the floor, as a fraction of the standing height: the

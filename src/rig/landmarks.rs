@@ -197,8 +197,8 @@ pub const HIPS_OWN: HipOffsets = HipOffsets {
 };
 
 /// The tracker's definitions as the built-in bodies and the MakeHuman import (`makehuman:SPEC`,
-/// `JointSet::Tracker`) share them: the offsets of 2026-12-20, which split the built-in
-/// presets' (0.0073-0.0077 inside, 0.0026 in front) and the import's moved hips; the height
+/// `JointSet::Tracker`) share them: offsets that split the built-in presets' (0.0073-0.0077
+/// inside, 0.0026 in front) and the import's moved hips; the height
 /// stays at `transfer::HIP_ABOVE_CROTCH`. The rule for the MakeHuman template, whose joints
 /// are those definitions.
 pub const HIPS_TRACKER: HipOffsets = HipOffsets {

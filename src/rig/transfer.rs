@@ -539,8 +539,7 @@ pub fn hips_above_crotch(
 pub const KNEE_HEIGHT: f32 = 0.291;
 
 /// The knee height of the tracker's definitions (the built-in bodies' and the MakeHuman
-/// import's, least squares over the eight benchmark bodies of 2026-12-20: Drillis and
-/// Contini's 0.285), for the MakeHuman template, whose joints follow those definitions.
+/// import's, least squares over the eight benchmark bodies: Drillis and Contini's 0.285), for the MakeHuman template, whose joints follow those definitions.
 pub const KNEE_HEIGHT_TRACKER: f32 = 0.285;
 
 /// Mean scan-to-fit distances (mm) between which the knees go over from the template's

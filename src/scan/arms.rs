@@ -29,9 +29,9 @@ const HAND: f32 = 0.108;
 /// Where the elbow divides the shoulder-to-wrist line: halfway between the built-in bodies'
 /// 0.56 (Drillis and Contini's upper arm and forearm, 0.186 and 0.146 of the height) and
 /// MakeHuman's 0.512 (`rig::landmarks::ELBOW_SPLIT_ACROSS`, its fit set's): within 12 mm of
-/// either family's elbow on a 0.47 m arm. A fixed fraction of the height (0.186, as before)
-/// put MakeHuman's elbows 47-73 mm too far out (their upper arms are 0.14-0.15 of the height),
-/// and every forearm bend was searched about the wrong point.
+/// either family's elbow on a 0.47 m arm. A fixed fraction of the height (Drillis and Contini's
+/// 0.186) would put MakeHuman's elbows 47-73 mm too far out (their upper arms are 0.14-0.15 of the height),
+/// and search every forearm bend about the wrong point.
 const ELBOW_SPLIT: f32 = 0.536;
 /// The arm starts where the body's section at that width is this thin (fraction of the height):
 /// the torso's is most of the trunk, an arm's its thickness.

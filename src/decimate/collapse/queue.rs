@@ -17,8 +17,8 @@ impl Entry {
     /// The lowest bit of the cost marks an entry whose cost already includes the quality
     /// penalty (see `Work::run`); it moves the cost by one part in 2^23 at most. With a pose
     /// term (`Work::pose`), the next bit marks an entry whose cost includes it (without, the
-    /// cost is a lower bound); `None` leaves that bit to the cost, as it was before there was
-    /// a pose term, so that unrigged input decimates as it did.
+    /// cost is a lower bound); `None` leaves that bit to the cost, so that unrigged input, which
+    /// has no pose term, keeps the cost's full precision.
     pub(super) fn with_flags(
         cost: f64,
         a: u32,
