@@ -137,16 +137,7 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
     if input == 0 {
         bail!("cannot simplify an empty mesh: it has no triangles");
     }
-    let target = options.target.triangles(input)?;
-    if let Some(e) = options.max_error_mm
-        && !(e.is_finite() && e >= 0.0)
-    {
-        bail!("max_error_mm {e} is not a non-negative number");
-    }
-    let bw = options.boundary_weight;
-    if !(bw.is_finite() && bw >= 0.0) {
-        bail!("boundary_weight {bw} is not a non-negative number");
-    }
+    let target = check_options(options, input)?;
     let mut report = Report {
         input_triangles: input,
         ..Report::default()
@@ -161,7 +152,115 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
         ));
         return Ok((model.clone(), report));
     }
+    let tris = distinct_triangles(mesh, &mut report)?;
+    // Work relative to the centre so that the quadrics' constant terms stay small.
+    let centre = mesh
+        .bounds()
+        .map(|b| nalgebra::center(&b.min, &b.max).cast::<f64>())
+        .unwrap_or_else(Point3::origin);
+    let input_pos: Vec<[f64; 3]> = mesh
+        .positions
+        .iter()
+        .map(|p| {
+            let d = p.cast::<f64>() - centre;
+            [d.x, d.y, d.z]
+        })
+        .collect();
+    let input_tris = tris.clone();
+    let (mut work, stats) = Work::new(input_pos.clone(), tris, f64::from(options.boundary_weight));
+    report.input_non_manifold_edges = stats.non_manifold_edges;
+    report.input_boundary_edges = stats.boundary_edges;
+    if stats.non_manifold_edges > 0 {
+        report.notes.push(format!(
+            "the input is not manifold: {} edges are shared by three or more triangles; their \
+             vertices were kept in place",
+            stats.non_manifold_edges
+        ));
+    }
+    let pose_input =
+        add_pose_quadrics(model, options, centre, &input_tris, &mut work, &mut report)?;
 
+    let max_error_sq = options.max_error_mm.map(|e| f64::from(e) * f64::from(e));
+    let mut attrs = attributes_of(model);
+    let outcome = work.run_split(
+        target,
+        max_error_sq,
+        &mut attrs,
+        !options.strict_order,
+        pose_input.as_ref(),
+    );
+    report.collapses = outcome.collapses;
+    report.max_error_mm = outcome.max_error_sq.sqrt() as f32;
+    report.rejected_flips = outcome.rejected_flips;
+    report.rejected_topology = outcome.rejected_topology;
+    report.output_triangles = work.live_triangles();
+    let owner = (outcome.collapses > 0).then(|| {
+        let owner = collapse::owners(work.vertex_count(), work.log());
+        work.refine_positions(
+            &input_pos,
+            &input_tris,
+            &owner,
+            &refine::Params {
+                light_passes: if options.strict_order { 2 } else { 1 },
+                centroid_stride: if options.strict_order { 1 } else { 2 },
+                ..refine::Params::default()
+            },
+        );
+        owner
+    });
+    note_early_stop(&outcome, &work, target, options, &mut report);
+
+    let kept = kept_vertices(&work);
+    let skin = output_skin(
+        model,
+        &attrs,
+        &kept,
+        owner.as_deref(),
+        &work,
+        &input_pos,
+        &input_tris,
+    );
+    let out = compact(&work, &attrs, &kept, centre, model.rig.as_ref(), skin);
+    Ok((out, report))
+}
+
+/// The attributes that ride along with the collapses: the mesh's normals, colours and texture
+/// coordinates and the rig's skin.
+fn attributes_of(model: &Model) -> Attributes {
+    let mesh = &model.mesh;
+    Attributes {
+        normals: mesh
+            .normals
+            .as_ref()
+            .map(|n| n.iter().map(|v| [v.x, v.y, v.z]).collect()),
+        colors: mesh.colors.clone(),
+        uvs: mesh.uvs.clone(),
+        skin: model
+            .rig
+            .as_ref()
+            .map(|r| (r.skin.joints.clone(), r.skin.weights.clone())),
+    }
+}
+
+/// The target in triangles, once the options are known to make sense.
+fn check_options(options: &Options, input: usize) -> Result<usize> {
+    let target = options.target.triangles(input)?;
+    if let Some(e) = options.max_error_mm
+        && !(e.is_finite() && e >= 0.0)
+    {
+        bail!("max_error_mm {e} is not a non-negative number");
+    }
+    let bw = options.boundary_weight;
+    if !(bw.is_finite() && bw >= 0.0) {
+        bail!("boundary_weight {bw} is not a non-negative number");
+    }
+    Ok(target)
+}
+
+/// The triangles with three distinct vertices (the others have no area to keep), within what
+/// the loop's u32 face lists and queue entries can index.
+fn distinct_triangles(mesh: &Mesh, report: &mut Report) -> Result<Vec<[u32; 3]>> {
+    let input = mesh.triangle_count();
     let tris: Vec<[u32; 3]> = mesh
         .triangles
         .iter()
@@ -184,120 +283,82 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
             input - tris.len()
         ));
     }
-    // Work relative to the centre so that the quadrics' constant terms stay small.
-    let centre = mesh
-        .bounds()
-        .map(|b| nalgebra::center(&b.min, &b.max).cast::<f64>())
-        .unwrap_or_else(Point3::origin);
-    let pos: Vec<[f64; 3]> = mesh
-        .positions
-        .iter()
-        .map(|p| {
-            let d = p.cast::<f64>() - centre;
-            [d.x, d.y, d.z]
-        })
-        .collect();
-    let input_pos = pos.clone();
-    let input_tris = tris.clone();
-    let (mut work, stats) = Work::new(pos, tris, f64::from(bw));
-    report.input_non_manifold_edges = stats.non_manifold_edges;
-    report.input_boundary_edges = stats.boundary_edges;
-    if stats.non_manifold_edges > 0 {
-        report.notes.push(format!(
-            "the input is not manifold: {} edges are shared by three or more triangles; their \
-             vertices were kept in place",
-            stats.non_manifold_edges
-        ));
-    }
+    Ok(tris)
+}
 
-    let mut pose_input = None;
-    if let (Some(rig), true) = (model.rig.as_ref(), options.pose_samples > 0) {
-        let pw = f64::from(options.pose_weight);
-        if !(pw.is_finite() && pw >= 0.0) {
-            bail!("pose_weight {pw} is not a non-negative number");
-        }
-        let poses = pose::sample_poses(options.pose_samples);
-        match pose::pose_quadrics(rig, &mesh.positions, centre, &input_tris, &poses) {
-            Ok((extra, posed)) => {
-                for (q, e) in work.quad.iter_mut().zip(extra) {
-                    *q += e.scaled(pw * OWN_POSE_SHARE);
-                }
-                pose_input = Some(pose::PoseInput {
-                    posed,
-                    tris: &input_tris,
-                    weight: pw,
-                });
-            }
-            Err(e) => report.notes.push(format!(
-                "quadrics measure the rest pose only: the rig cannot be posed ({e:#})"
-            )),
-        }
-    }
-
-    let max_error_sq = options.max_error_mm.map(|e| f64::from(e) * f64::from(e));
-    let mut attrs = Attributes {
-        normals: mesh
-            .normals
-            .as_ref()
-            .map(|n| n.iter().map(|v| [v.x, v.y, v.z]).collect()),
-        colors: mesh.colors.clone(),
-        uvs: mesh.uvs.clone(),
-        skin: model
-            .rig
-            .as_ref()
-            .map(|r| (r.skin.joints.clone(), r.skin.weights.clone())),
+/// A rigged model's sample poses: each vertex's quadric gets its posed surfaces' share, and the
+/// posed input is returned for the joined phase to cost its merges in. `None` without a rig,
+/// without samples, or when the rig cannot be posed (said in a note).
+fn add_pose_quadrics<'a>(
+    model: &Model,
+    options: &Options,
+    centre: Point3<f64>,
+    input_tris: &'a [[u32; 3]],
+    work: &mut Work,
+    report: &mut Report,
+) -> Result<Option<pose::PoseInput<'a>>> {
+    let (Some(rig), true) = (model.rig.as_ref(), options.pose_samples > 0) else {
+        return Ok(None);
     };
-    let outcome = work.run_split(
-        target,
-        max_error_sq,
-        &mut attrs,
-        !options.strict_order,
-        pose_input.as_ref(),
-    );
-    report.collapses = outcome.collapses;
-    report.max_error_mm = outcome.max_error_sq.sqrt() as f32;
-    report.rejected_flips = outcome.rejected_flips;
-    report.rejected_topology = outcome.rejected_topology;
-    report.output_triangles = work.live_tris;
-    let mut owner = None;
-    if outcome.collapses > 0 {
-        let owner = owner.insert(collapse::owners(work.vertex_count(), &work.log));
-        let live: Vec<[u32; 3]> = work
-            .tris
-            .iter()
-            .copied()
-            .filter(|t| t[0] != collapse::DEAD)
-            .collect();
-        refine::refine(
-            &input_pos,
-            &input_tris,
-            owner,
-            &mut work.pos,
-            &live,
-            &work.quad,
-            &refine::Params {
-                light_passes: if options.strict_order { 2 } else { 1 },
-                centroid_stride: if options.strict_order { 1 } else { 2 },
-                ..refine::Params::default()
-            },
-        );
+    let pw = f64::from(options.pose_weight);
+    if !(pw.is_finite() && pw >= 0.0) {
+        bail!("pose_weight {pw} is not a non-negative number");
     }
+    let poses = pose::sample_poses(options.pose_samples);
+    match pose::pose_quadrics(rig, &model.mesh.positions, centre, input_tris, &poses) {
+        Ok((extra, posed)) => {
+            work.add_quadrics(extra, pw * OWN_POSE_SHARE);
+            Ok(Some(pose::PoseInput {
+                posed,
+                tris: input_tris,
+                weight: pw,
+            }))
+        }
+        Err(e) => {
+            report.notes.push(format!(
+                "quadrics measure the rest pose only: the rig cannot be posed ({e:#})"
+            ));
+            Ok(None)
+        }
+    }
+}
+
+/// Says why the loop stopped above the target, when it did.
+fn note_early_stop(
+    outcome: &collapse::Outcome,
+    work: &Work,
+    target: usize,
+    options: &Options,
+    report: &mut Report,
+) {
+    let left = work.live_triangles();
     if outcome.stopped_by_error {
         report.notes.push(format!(
-            "stopped at {} triangles (target {target}): the next collapse would exceed the \
+            "stopped at {left} triangles (target {target}): the next collapse would exceed the \
              maximum error of {} mm",
-            work.live_tris,
             options.max_error_mm.unwrap_or(0.0)
         ));
-    } else if work.live_tris > target {
+    } else if left > target {
         report.notes.push(format!(
-            "stopped at {} triangles (target {target}): no remaining collapse keeps the surface \
-             manifold and unfolded",
-            work.live_tris
+            "stopped at {left} triangles (target {target}): no remaining collapse keeps the \
+             surface manifold and unfolded"
         ));
     }
+}
 
-    let kept = kept_vertices(&work);
+/// The kept vertices' skin weights. Where the merges were costed in the poses, each vertex
+/// keeps the better of the replayed blend and the weights of the surface under it. Without the
+/// poses' term there is nothing to choose by, and the surface's weights alone were no better
+/// (docs/decimate.md).
+fn output_skin(
+    model: &Model,
+    attrs: &Attributes,
+    kept: &[usize],
+    owner: Option<&[u32]>,
+    work: &Work,
+    input_pos: &[[f64; 3]],
+    input_tris: &[[u32; 3]],
+) -> Option<SkinWeights> {
     let replayed = attrs.skin.as_ref().map(|(joints, weights)| {
         let lists: Vec<Vec<(usize, f32)>> = kept
             .iter()
@@ -311,21 +372,23 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
             .collect();
         SkinWeights::from_lists(&lists, 0)
     });
-    // Where the merges were costed in the poses, each vertex keeps the better of the replayed
-    // blend and the weights of the surface under it. Without the poses' term there is nothing
-    // to choose by, and the surface's weights alone were no better (docs/decimate.md).
-    let skin = match (&owner, model.rig.as_ref(), replayed, work.pose.as_ref()) {
+    match (owner, model.rig.as_ref(), replayed, work.pose_term()) {
         (Some(owner), Some(rig), Some(replayed), Some(pose)) => Some(reweight::choose(
-            reweight::surface_weights(&input_pos, &input_tris, &rig.skin, owner, &work.pos, &kept),
+            reweight::surface_weights(
+                input_pos,
+                input_tris,
+                &rig.skin,
+                owner,
+                work.positions(),
+                kept,
+            ),
             replayed,
-            &kept,
-            &work.pos,
+            kept,
+            work.positions(),
             pose,
         )),
         (_, _, replayed, _) => replayed,
-    };
-    let out = compact(&work, &attrs, &kept, centre, model.rig.as_ref(), skin);
-    Ok((out, report))
+    }
 }
 
 /// The working mesh's vertices that a live face uses, in their original order: the output's
@@ -333,7 +396,7 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
 fn kept_vertices(work: &Work) -> Vec<usize> {
     let n = work.vertex_count();
     let mut used = vec![false; n];
-    for t in work.tris.iter().filter(|t| t[0] != collapse::DEAD) {
+    for t in work.live_faces() {
         for &v in t {
             used[v as usize] = true;
         }
@@ -351,12 +414,14 @@ fn compact(
     rig: Option<&Rig>,
     skin: Option<SkinWeights>,
 ) -> Model {
-    let live = || work.tris.iter().filter(|t| t[0] != collapse::DEAD);
     let mut new_index = vec![u32::MAX; work.vertex_count()];
     for (i, &v) in kept.iter().enumerate() {
         new_index[v] = i as u32;
     }
-    let triangles = live().map(|t| t.map(|v| new_index[v as usize])).collect();
+    let triangles = work
+        .live_faces()
+        .map(|t| t.map(|v| new_index[v as usize]))
+        .collect();
     let positions = kept
         .iter()
         .map(|&v| {

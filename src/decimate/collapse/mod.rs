@@ -150,8 +150,8 @@ struct State {
 
 pub(super) struct Work {
     /// Relative to the input's bounds centre, mm.
-    pub(super) pos: Vec<[f64; 3]>,
-    pub(super) quad: Vec<Quadric>,
+    pos: Vec<[f64; 3]>,
+    quad: Vec<Quadric>,
     state: Vec<State>,
     /// Per vertex, the collapse count when it last moved or grew, `u32::MAX` once removed: what
     /// tells a stale queue entry, kept apart from `state` so that the check (on every pop, and
@@ -160,15 +160,15 @@ pub(super) struct Work {
     /// Every vertex's live faces, in slots.
     pool: Vec<u32>,
     /// `[DEAD; 3]` once removed.
-    pub tris: Vec<[u32; 3]>,
+    tris: Vec<[u32; 3]>,
     /// Collapses so far.
     clock: u32,
-    pub live_tris: usize,
+    live_tris: usize,
     /// Every collapse in order: `b` merged into `a`, placed at parameter `t` from `a` to `b`.
-    pub(super) log: Vec<(u32, u32, f32)>,
+    log: Vec<(u32, u32, f32)>,
     scratch: [Vec<u32>; 2],
     /// The sample poses' error, costed at each merge (rigged input, the joined phase).
-    pub(super) pose: Option<super::pose::PoseTerm>,
+    pose: Option<super::pose::PoseTerm>,
 }
 
 fn lerp(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
@@ -377,6 +377,60 @@ impl Work {
     /// Where `v` is now, relative to the bounds centre.
     pub fn position(&self, v: usize) -> [f64; 3] {
         self.pos[v]
+    }
+
+    /// Every vertex's position now, relative to the bounds centre.
+    pub fn positions(&self) -> &[[f64; 3]] {
+        &self.pos
+    }
+
+    /// Triangles still in the mesh.
+    pub fn live_triangles(&self) -> usize {
+        self.live_tris
+    }
+
+    /// The triangles still in the mesh, in their input order.
+    pub fn live_faces(&self) -> impl Iterator<Item = &[u32; 3]> + '_ {
+        self.tris.iter().filter(|t| t[0] != DEAD)
+    }
+
+    /// Every collapse so far, in order: `b` merged into `a` at parameter `t` from `a` to `b`.
+    pub fn log(&self) -> &[(u32, u32, f32)] {
+        &self.log
+    }
+
+    /// The sample poses' term the joined phase costed its merges with, if any.
+    pub fn pose_term(&self) -> Option<&super::pose::PoseTerm> {
+        self.pose.as_ref()
+    }
+
+    /// Adds `scale` times each of `extra` to the vertices' quadrics (the rest pose's), before
+    /// the loop: the sample poses' own error, so each vertex also fits its posed surfaces.
+    pub fn add_quadrics(&mut self, extra: Vec<Quadric>, scale: f64) {
+        for (q, e) in self.quad.iter_mut().zip(extra) {
+            *q += e.scaled(scale);
+        }
+    }
+
+    /// After the loop, the surviving vertices moved to fit the input surface (`refine`): the
+    /// collapses placed each vertex greedily and never revisited it.
+    pub fn refine_positions(
+        &mut self,
+        input_pos: &[[f64; 3]],
+        input_tris: &[[u32; 3]],
+        owner: &[u32],
+        params: &super::refine::Params,
+    ) {
+        let live: Vec<[u32; 3]> = self.live_faces().copied().collect();
+        super::refine::refine(
+            input_pos,
+            input_tris,
+            owner,
+            &mut self.pos,
+            &live,
+            &self.quad,
+            params,
+        );
     }
 
     fn faces(&self, v: u32) -> &[u32] {

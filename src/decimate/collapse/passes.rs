@@ -2,6 +2,16 @@
 //! and the split of a large mesh into two halves decimated in parallel before the whole goes on.
 
 use super::*;
+use crate::decimate::pose::{PoseInput, PoseTerm};
+
+/// A mesh cut in two: per half its triangles and its vertices (ids in the whole, in order),
+/// each whole vertex's id in its half, and the vertices on triangles across the cut.
+struct Split {
+    faces: [Vec<u32>; 2],
+    verts: [Vec<u32>; 2],
+    frozen: Vec<bool>,
+    local: Vec<u32>,
+}
 
 impl Work {
     /// `run`, with most of the work done on two halves of the mesh in parallel.
@@ -20,7 +30,7 @@ impl Work {
         max_error_sq: Option<f64>,
         attrs: &mut Attributes,
         in_passes: bool,
-        pose: Option<&crate::decimate::pose::PoseInput>,
+        pose: Option<&PoseInput>,
     ) -> Outcome {
         let live = self.live_tris;
         let (num, den) = if in_passes {
@@ -29,46 +39,110 @@ impl Work {
             SPLIT_MARGIN
         };
         let keep = (target.saturating_mul(num) / den).max(live / SPLIT_MIN_KEEP);
-        let whole = |w: &mut Work, attrs: &mut Attributes| {
-            let out = w.run(target, max_error_sq);
-            replay(&w.log, attrs);
-            out
-        };
-        // The poses' term for what is left to do, after the collapses of `log`. It needs the
-        // weights as they left them, so it takes the skin out of `attrs` and returns it with
-        // `log` replayed onto it (the other attributes are replayed later).
-        let with_pose = |w: &mut Work, attrs: &mut Attributes, log: &[(u32, u32, f32)]| {
-            let input = pose?;
-            let skin = attrs.skin.take()?;
-            let mut now = Attributes {
-                skin: Some(skin),
-                ..Attributes::default()
-            };
-            replay(log, &mut now);
-            let skin = now.skin?;
-            w.pose = Some(crate::decimate::pose::PoseTerm::build(
-                &input.posed,
-                input.tris,
-                &owners(w.pos.len(), log),
-                &skin,
-                input.weight,
-            ));
-            Some(skin)
-        };
-        let one_phase = |w: &mut Work, attrs: &mut Attributes| {
-            if let Some(skin) = with_pose(w, attrs, &[]) {
-                attrs.skin = Some(skin);
-            }
-            whole(w, attrs)
-        };
         if live < SPLIT_MIN_TRIANGLES || keep >= live / 2 {
-            return one_phase(self, attrs);
+            return self.run_whole(target, max_error_sq, attrs, pose);
         }
-        let n = self.pos.len();
         let Some(side) = self.halves() else {
-            return one_phase(self, attrs);
+            return self.run_whole(target, max_error_sq, attrs, pose);
         };
-        // Per half: its triangles (ids here), and its vertices (ids here) in order.
+        let split = self.split_at(&side);
+        let run_part = |h: usize| {
+            let (mut w, share) = self.half_work(&split, h, keep, live);
+            // Most of the way in passes, the rest cheapest first.
+            let (quick, edges) = if in_passes {
+                let (o, e) =
+                    w.run_passes((w.live_tris / PASS_STOP_FRACTION).max(share), max_error_sq);
+                (o, Some(e))
+            } else {
+                (Outcome::default(), None)
+            };
+            let mut out = w.run_from(share, max_error_sq, edges);
+            out.absorb(&quick);
+            (w, out)
+        };
+        let (first, second) = rayon::join(|| run_part(0), || run_part(1));
+        let mut out = self.join_halves(&split, [first, second]);
+        // Whole again: on to the target (at once when a half already stopped on the error).
+        let halves_log = std::mem::take(&mut self.log);
+        // With a pose term, the skin is already replayed to here, and is out of `attrs` until
+        // the other attributes are.
+        let skin = self.take_pose_term(attrs, &halves_log, pose);
+        let rest = if out.stopped_by_error {
+            replay(&halves_log, attrs);
+            Outcome {
+                stopped_by_error: true,
+                passes: 1,
+                ..Outcome::default()
+            }
+        } else {
+            rayon::join(
+                || self.run(target, max_error_sq),
+                || replay(&halves_log, attrs),
+            )
+            .0
+        };
+        if skin.is_some() {
+            attrs.skin = skin;
+        }
+        // The whole's collapses come after the halves' in the log, as they happened.
+        replay(&self.log, attrs);
+        let mut log = halves_log;
+        log.append(&mut self.log);
+        self.log = log;
+        out.absorb(&rest);
+        out.passes = rest.passes;
+        out
+    }
+
+    /// The whole mesh to the target in one phase (with the poses' term from the start), the
+    /// collapses replayed onto `attrs`.
+    fn run_whole(
+        &mut self,
+        target: usize,
+        max_error_sq: Option<f64>,
+        attrs: &mut Attributes,
+        pose: Option<&PoseInput>,
+    ) -> Outcome {
+        if let Some(skin) = self.take_pose_term(attrs, &[], pose) {
+            attrs.skin = Some(skin);
+        }
+        let out = self.run(target, max_error_sq);
+        replay(&self.log, attrs);
+        out
+    }
+
+    /// Sets the poses' term for what is left to do, after the collapses of `log`. It needs the
+    /// weights as they left them, so it takes the skin out of `attrs` and returns it with `log`
+    /// replayed onto it (the other attributes are replayed later). `None`, and `attrs` as it
+    /// was, without poses or without a skin.
+    fn take_pose_term(
+        &mut self,
+        attrs: &mut Attributes,
+        log: &[(u32, u32, f32)],
+        pose: Option<&PoseInput>,
+    ) -> Option<Skin> {
+        let input = pose?;
+        let skin = attrs.skin.take()?;
+        let mut now = Attributes {
+            skin: Some(skin),
+            ..Attributes::default()
+        };
+        replay(log, &mut now);
+        let skin = now.skin?;
+        self.pose = Some(PoseTerm::build(
+            &input.posed,
+            input.tris,
+            &owners(self.pos.len(), log),
+            &skin,
+            input.weight,
+        ));
+        Some(skin)
+    }
+
+    /// The two halves of `side`: each one's triangles and vertices, and the vertices on
+    /// triangles that cross the cut, which neither half may move.
+    fn split_at(&self, side: &[bool]) -> Split {
+        let n = self.pos.len();
         let mut faces: [Vec<u32>; 2] = [Vec::new(), Vec::new()];
         let mut frozen = vec![false; n];
         for (f, t) in self.tris.iter().enumerate() {
@@ -98,49 +172,49 @@ impl Work {
             local[v] = list.len() as u32;
             list.push(v as u32);
         }
-        let part = |h: usize| -> (Work, usize) {
-            let vs = &verts[h];
-            let flags: Vec<u8> = vs
-                .iter()
-                .map(|&v| {
-                    let f = self.state[v as usize].flags;
-                    if frozen[v as usize] { f | LOCKED } else { f }
-                })
-                .collect();
-            let tris = faces[h]
-                .iter()
-                .map(|&f| self.tris[f as usize].map(|v| local[v as usize]))
-                .collect();
-            let work = Work::from_parts(
-                vs.iter().map(|&v| self.pos[v as usize]).collect(),
-                vs.iter().map(|&v| self.quad[v as usize]).collect(),
-                &flags,
-                tris,
-            );
-            // Its share of `keep`, by triangle count.
-            let share = (keep as u128 * faces[h].len() as u128).div_ceil(live as u128) as usize;
-            (work, share)
-        };
-        let run_part = |h: usize| {
-            let (mut w, share) = part(h);
-            // Most of the way in passes, the rest cheapest first.
-            let (quick, edges) = if in_passes {
-                let (o, e) =
-                    w.run_passes((w.live_tris / PASS_STOP_FRACTION).max(share), max_error_sq);
-                (o, Some(e))
-            } else {
-                (Outcome::default(), None)
-            };
-            let mut out = w.run_from(share, max_error_sq, edges);
-            out.absorb(&quick);
-            (w, out)
-        };
-        let ((w0, o0), (w1, o1)) = rayon::join(|| run_part(0), || run_part(1));
+        Split {
+            faces,
+            verts,
+            frozen,
+            local,
+        }
+    }
 
-        // Back into one mesh.
+    /// Half `h` as a mesh of its own (the cut's vertices locked), and its share of `keep` by
+    /// triangle count (of `live`).
+    fn half_work(&self, split: &Split, h: usize, keep: usize, live: usize) -> (Work, usize) {
+        let vs = &split.verts[h];
+        let flags: Vec<u8> = vs
+            .iter()
+            .map(|&v| {
+                let f = self.state[v as usize].flags;
+                if split.frozen[v as usize] {
+                    f | LOCKED
+                } else {
+                    f
+                }
+            })
+            .collect();
+        let tris = split.faces[h]
+            .iter()
+            .map(|&f| self.tris[f as usize].map(|v| split.local[v as usize]))
+            .collect();
+        let work = Work::from_parts(
+            vs.iter().map(|&v| self.pos[v as usize]).collect(),
+            vs.iter().map(|&v| self.quad[v as usize]).collect(),
+            &flags,
+            tris,
+        );
+        let share = (keep as u128 * split.faces[h].len() as u128).div_ceil(live as u128) as usize;
+        (work, share)
+    }
+
+    /// The decimated halves back into this mesh (positions, quadrics, flags, triangles, the
+    /// log in the whole's vertex ids), its face lists rebuilt; the halves' outcomes summed.
+    fn join_halves(&mut self, split: &Split, halves: [(Work, Outcome); 2]) -> Outcome {
         let mut out = Outcome::default();
-        for (h, (w, o)) in [(w0, o0), (w1, o1)].into_iter().enumerate() {
-            let vs = &verts[h];
+        for (h, (w, o)) in halves.into_iter().enumerate() {
+            let vs = &split.verts[h];
             for (i, &v) in vs.iter().enumerate() {
                 let v = v as usize;
                 self.pos[v] = w.pos[i];
@@ -149,7 +223,7 @@ impl Work {
                 let s = &mut self.state[v];
                 s.flags = (s.flags & !(ALIVE | BOUNDARY)) | keep_flags;
             }
-            for (k, &f) in faces[h].iter().enumerate() {
+            for (k, &f) in split.faces[h].iter().enumerate() {
                 self.tris[f as usize] = match w.tris[k] {
                     t if t[0] == DEAD => [DEAD; 3],
                     t => t.map(|v| vs[v as usize]),
@@ -171,35 +245,6 @@ impl Work {
             std::mem::take(&mut self.tris),
         );
         self.log = log;
-        // Whole again: on to the target (at once when a half already stopped on the error).
-        let halves_log = std::mem::take(&mut self.log);
-        // With a pose term, the skin is already replayed to here, and is out of `attrs` until
-        // the other attributes are.
-        let skin = with_pose(self, attrs, &halves_log);
-        let rest = if out.stopped_by_error {
-            replay(&halves_log, attrs);
-            Outcome {
-                stopped_by_error: true,
-                passes: 1,
-                ..Outcome::default()
-            }
-        } else {
-            rayon::join(
-                || self.run(target, max_error_sq),
-                || replay(&halves_log, attrs),
-            )
-            .0
-        };
-        if skin.is_some() {
-            attrs.skin = skin;
-        }
-        // The whole's collapses come after the halves' in the log, as they happened.
-        replay(&self.log, attrs);
-        let mut log = halves_log;
-        log.append(&mut self.log);
-        self.log = log;
-        out.absorb(&rest);
-        out.passes = rest.passes;
         out
     }
 
