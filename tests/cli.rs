@@ -263,3 +263,24 @@ fn malformed_inputs_fail_with_one_clear_line() {
         "x.stl",
     );
 }
+
+#[test]
+fn every_command_takes_threads_and_refuses_zero() {
+    for command in [
+        "scan", "rig", "decimate", "track", "synth", "demo", "detect",
+    ] {
+        let help = ok(&[command, "--help"]);
+        assert!(help.contains("--threads <N>"), "{command} --help: {help}");
+    }
+    fails(&["--threads", "0", "info", "README.md"], "--threads 0");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m1.ply");
+    ok(&[
+        "--threads",
+        "1",
+        "convert",
+        "builtin:M1",
+        out.to_str().unwrap(),
+    ]);
+    assert!(out.exists());
+}

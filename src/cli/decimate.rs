@@ -106,7 +106,14 @@ pub fn run(args: &Args) -> Result<()> {
     let format = model::ModelFormat::from_path(&output)?;
     let input = crate::models::load_spec(&args.input)?;
     let t0 = Instant::now();
-    let (out, report) = decimate::simplify(&input, &options).with_context(|| args.input.clone())?;
+    let spinner = super::spinner(&format!(
+        "simplifying {} triangles of {}",
+        input.mesh.triangle_count(),
+        args.input
+    ));
+    let simplified = decimate::simplify(&input, &options).with_context(|| args.input.clone());
+    spinner.finish_and_clear();
+    let (out, report) = simplified?;
     let simplify_s = t0.elapsed().as_secs_f64();
     println!(
         "read {}: {} vertices, {} triangles ({})",

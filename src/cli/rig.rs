@@ -32,8 +32,12 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let template = Template::from_spec(&args.template)?;
     let scan = crate::io::model::load(&args.scan)?.mesh;
-    let rigged = crate::rig::rig(&scan, &template, &RigOptions::default())
-        .with_context(|| format!("rigging {}", args.scan.display()))?;
+    let spinner = super::spinner(&format!("rigging {}", args.scan.display()));
+    let rigged = crate::rig::rig_with_progress(&scan, &template, &RigOptions::default(), &|done| {
+        spinner.set_message(format!("rigging {}: {done} done", args.scan.display()))
+    })
+    .with_context(|| format!("rigging {}", args.scan.display()))?;
+    spinner.finish_and_clear();
     let dropped = crate::io::model::save(&args.output, &rigged.model)?;
     let joints_csv = joints_path(&args.output);
     crate::io::ground_truth::write_named_joints(&joints_csv, &rigged.eval_joints())?;

@@ -248,12 +248,23 @@ struct PlacedTemplate {
 
 /// Rigs a scan (avatar frame: mm, +Y up, facing +Z, in a T-pose) with a template.
 pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rigged> {
+    rig_with_progress(scan, template, options, &|_| {})
+}
+
+/// [`rig`], calling `progress` with each stage's name as it finishes (for a progress line).
+pub fn rig_with_progress(
+    scan: &Mesh,
+    template: &Template,
+    options: &RigOptions,
+    progress: &dyn Fn(&str),
+) -> Result<Rigged> {
     let t_all = Instant::now();
     let mut timings = BTreeMap::new();
     let mut lap = {
         let mut t = Instant::now();
         move |name: &str, timings: &mut BTreeMap<String, f64>| {
             timings.insert(name.to_string(), t.elapsed().as_secs_f64());
+            progress(name);
             t = Instant::now();
         }
     };
