@@ -30,62 +30,18 @@ pub(super) fn fuse_registered(
         .map(|s| s.map(|x| x.to_homogeneous() * camera0_from_model))
         .collect();
     let (lo, hi) = volume_bounds(subjects, &camera_from_model, k)?;
-    let new_volume = || tsdf::Tsdf::new(lo, hi, options.voxel_mm, options.truncation_mm);
-    let mut reports: Vec<ViewReport> = (0..views.len())
-        .map(|vi| ViewReport {
-            view: vi,
-            frames: views[vi].fused.frames,
-            turn_deg: 0.0,
-            turn_from_previous_deg: 0.0,
-            step_mm: [0.0; 2],
-            icp_rms_mm: 0.0,
-            inlier_fraction: 1.0,
-            converged: true,
-            fused: true,
-            problem: String::new(),
-            moving_fraction: subjects.moving[vi],
-            arm_poses: Vec::new(),
-        })
-        .collect();
-    for (rep, cam) in reports.iter_mut().zip(&camera_from_model) {
-        if cam.is_none() {
-            rep.converged = false;
-            rep.fused = false;
-            rep.icp_rms_mm = f32::INFINITY;
-            rep.inlier_fraction = 0.0;
-            rep.problem = subjects.problems[rep.view].clone().unwrap_or_else(|| {
-                "no pairwise registration with a neighbouring view held (did the subject leave \
-                 the image, or turn more than 45 degrees off the nominal turn?)"
-                    .into()
-            });
-        }
-    }
+    let mut reports = initial_reports(views, subjects, &camera_from_model);
     // note: each view is polished against the views before it fused (KinectFusion's growing
-    // model, now from the pose graph's stance rather than the nominal turn), not against all
+    // model, from the pose graph's stance rather than the nominal turn), not against all
     // the others: measured on M1 (30 frames a view), polishing against the other three left
     // 1.31 mm Chamfer mean (1.33 after three rounds), against the ones before 1.04. All of the
     // ICP's levels run, the 80 mm one too: from the graph's stance of a view turned 103 degrees
     // the finer two alone stopped on a fit 17 mm off (F1 with turn errors: 1.44 mm, 1.00 with
     // every level).
-    let mut volume = new_volume();
+    let mut volume = tsdf::Tsdf::new(lo, hi, options.voxel_mm, options.truncation_mm);
     let mut integrated = 0usize;
-    // The arms are found on every view's points in its rigid stance: near the shoulders, where
-    // they are looked for, a drift moves them little, and the front and back views together put
-    // the shoulder in the arm's middle rather than on its front.
     let arm_rig = if options.pose_arms {
-        let mut pts = Vec::new();
-        for (vi, cam) in camera_from_model.iter().enumerate() {
-            let Some(m) = cam.and_then(|c| c.try_inverse()) else {
-                continue;
-            };
-            pts.extend(
-                masked_points(&subjects.surface_depth[vi], &subjects.masks[vi], k)
-                    .iter()
-                    .map(|p| m.transform_point(p)),
-            );
-        }
-        let height = pts.iter().map(|p| p.y).fold(0.0f32, f32::max);
-        arms::find_arms(&pts, height)
+        find_arm_rig(subjects, &camera_from_model, k)
     } else {
         arms::Arms::default()
     };
@@ -94,44 +50,20 @@ pub(super) fn fuse_registered(
         let Some(cam) = camera_from_model[vi] else {
             continue;
         };
-        let centre = {
-            let (sum, n) = subjects.maps[vi]
-                .0
-                .iter()
-                .flatten()
-                .fold((Vector3::zeros(), 0usize), |(s, n), p| {
-                    (s + p.coords, n + 1)
-                });
-            Point3::from(sum / n.max(1) as f32)
-        };
+        let centre = subject_centre(&subjects.maps[vi]);
         if integrated > 0 {
             progress(&format!("refining view {vi}"));
-            // note: with the arms posed apart, the trunk alone is polished here (as in the
-            // pairs); the arms are posed against the volume afterwards.
-            let trunk = options
-                .pose_arms
-                .then(|| trunk_only(&subjects.maps[vi], &subjects.floor));
-            let (points, normals) = trunk.as_ref().unwrap_or(&subjects.maps[vi]);
-            let initial = cam.try_inverse().unwrap_or_else(Matrix4::identity);
-            let r = register(
-                points,
-                normals,
-                k.width as usize,
-                k,
-                &volume,
-                &initial,
-                &options.icp,
-            );
+            let polish = polish_view(vi, cam, subjects, &volume, k, options);
             let rep = &mut reports[vi];
-            rep.icp_rms_mm = r.rms_mm;
-            rep.inlier_fraction = r.inlier_fraction;
-            rep.converged = r.converged;
+            rep.icp_rms_mm = polish.rms_mm;
+            rep.inlier_fraction = polish.inlier_fraction;
+            rep.converged = polish.converged;
             // A refinement that does not converge (a view turned far from those before it
             // shares little with them) leaves the pose graph's stance where the loop vouches
             // for it (two pairs held); a view only one pair placed must fit what came before.
-            match r.model_from_camera.try_inverse() {
-                Some(refined) if r.converged => {
-                    if is_polish(&(refined * initial), &centre) {
+            match polish.refined {
+                Some(refined) if polish.converged => {
+                    if is_polish(&(refined * polish.initial), &centre) {
                         camera_from_model[vi] = Some(refined);
                     }
                 }
@@ -141,8 +73,8 @@ pub(super) fn fuse_registered(
                     rep.problem = format!(
                         "only one pair placed it, and it does not fit the surface of the views \
                          before it (RMS {:.1} mm, {:.0}% of its points matched)",
-                        r.rms_mm,
-                        r.inlier_fraction * 100.0
+                        polish.rms_mm,
+                        polish.inlier_fraction * 100.0
                     );
                     camera_from_model[vi] = None;
                     continue;
@@ -152,49 +84,24 @@ pub(super) fn fuse_registered(
         let mut cam = camera_from_model[vi].expect("kept above");
         let mut poses = Vec::new();
         if !arm_rig.arms.is_empty() {
-            let (points, normals) = &subjects.maps[vi];
-            let depth = &views[vi].fused.depth;
-            let mask = &subjects.masks[vi];
-            if let Some(mut av) = arms::ArmView::new(&arm_rig, cam, depth, mask, points, normals) {
-                if integrated > 0 {
-                    progress(&format!("posing view {vi}'s arms"));
-                    let before: Vec<&arms::ArmView> = arm_views.iter().flatten().collect();
-                    arms::pose_arms(&arm_rig, &mut av, &before, k);
-                    // note: arms that drifted pull the rigid fit after them (M1 with 10 degrees
-                    // of drift: view 2 turned 2 degrees too far); with them brought back to the
-                    // first stance the trunk is fitted again, and the arms posed from there.
-                    for _ in 0..ARM_ROUNDS {
-                        if av.poses.iter().all(|p| p.is_straight()) {
-                            break;
-                        }
-                        let initial = cam.try_inverse().unwrap_or_else(Matrix4::identity);
-                        let (up, un) = arm_rig.unwarp_maps(&subjects.maps[vi], &initial, &av.poses);
-                        let r = register(
-                            &up,
-                            &un,
-                            k.width as usize,
-                            k,
-                            &volume,
-                            &initial,
-                            &options.icp,
-                        );
-                        if let (true, Some(refined)) =
-                            (r.converged, r.model_from_camera.try_inverse())
-                            && is_polish(&(refined * initial), &centre)
-                        {
-                            cam = refined;
-                            camera_from_model[vi] = Some(cam);
-                            reports[vi].icp_rms_mm = r.rms_mm;
-                            reports[vi].inlier_fraction = r.inlier_fraction;
-                            if let Some(again) =
-                                arms::ArmView::new(&arm_rig, cam, depth, mask, points, normals)
-                            {
-                                av = again;
-                                arms::pose_arms(&arm_rig, &mut av, &before, k);
-                            }
-                        }
-                    }
-                }
+            let seen = ViewArms {
+                rig: &arm_rig,
+                view: &views[vi],
+                subjects,
+                vi,
+            };
+            if let Some(av) = seen.pose(
+                &mut cam,
+                integrated > 0,
+                &arm_views,
+                &volume,
+                k,
+                options,
+                &centre,
+                &mut reports[vi],
+                progress,
+            ) {
+                camera_from_model[vi] = Some(cam);
                 poses = av.poses.clone();
                 reports[vi].arm_poses = av.poses.clone();
                 arm_views[vi] = Some(av);
@@ -216,10 +123,216 @@ pub(super) fn fuse_registered(
         );
         integrated += 1;
     }
-    // Turns and steps from the final stances: rel = view k's stance in the model frame.
+    report_stances(&mut reports, &camera_from_model, &model_from_camera0);
+    let cams = camera_from_model
+        .iter()
+        .map(|c| c.unwrap_or_else(Matrix4::identity))
+        .collect();
+    Ok((volume, reports, cams))
+}
+
+/// Every view's report before fusion: a view the pose graph could not place is not fused, and
+/// says why.
+fn initial_reports(
+    views: &[View],
+    subjects: &Subjects,
+    camera_from_model: &[Option<Matrix4<f32>>],
+) -> Vec<ViewReport> {
+    let mut reports: Vec<ViewReport> = (0..views.len())
+        .map(|vi| ViewReport {
+            view: vi,
+            frames: views[vi].fused.frames,
+            turn_deg: 0.0,
+            turn_from_previous_deg: 0.0,
+            step_mm: [0.0; 2],
+            icp_rms_mm: 0.0,
+            inlier_fraction: 1.0,
+            converged: true,
+            fused: true,
+            problem: String::new(),
+            moving_fraction: subjects.moving[vi],
+            arm_poses: Vec::new(),
+        })
+        .collect();
+    for (rep, cam) in reports.iter_mut().zip(camera_from_model) {
+        if cam.is_none() {
+            rep.converged = false;
+            rep.fused = false;
+            rep.icp_rms_mm = f32::INFINITY;
+            rep.inlier_fraction = 0.0;
+            rep.problem = subjects.problems[rep.view].clone().unwrap_or_else(|| {
+                "no pairwise registration with a neighbouring view held (did the subject leave \
+                 the image, or turn more than 45 degrees off the nominal turn?)"
+                    .into()
+            });
+        }
+    }
+    reports
+}
+
+/// The arms, found on every view's points in its rigid stance: near the shoulders, where they
+/// are looked for, a drift moves them little, and the front and back views together put the
+/// shoulder in the arm's middle rather than on its front.
+fn find_arm_rig(
+    subjects: &Subjects,
+    camera_from_model: &[Option<Matrix4<f32>>],
+    k: &Intrinsics,
+) -> arms::Arms {
+    let mut pts = Vec::new();
+    for (vi, cam) in camera_from_model.iter().enumerate() {
+        let Some(m) = cam.and_then(|c| c.try_inverse()) else {
+            continue;
+        };
+        pts.extend(
+            masked_points(&subjects.surface_depth[vi], &subjects.masks[vi], k)
+                .iter()
+                .map(|p| m.transform_point(p)),
+        );
+    }
+    let height = pts.iter().map(|p| p.y).fold(0.0f32, f32::max);
+    arms::find_arms(&pts, height)
+}
+
+/// The mean of a view's subject points (camera frame): what a polish may not move far.
+fn subject_centre(maps: &fuse::VertexNormalMaps) -> Point3<f32> {
+    let (sum, n) = maps
+        .0
+        .iter()
+        .flatten()
+        .fold((Vector3::zeros(), 0usize), |(s, n), p| {
+            (s + p.coords, n + 1)
+        });
+    Point3::from(sum / n.max(1) as f32)
+}
+
+/// One view's ICP against the volume fused so far, from its stance `cam`.
+struct Polish {
+    initial: Matrix4<f32>,
+    /// camera_from_model after the ICP (`None`: degenerate).
+    refined: Option<Matrix4<f32>>,
+    converged: bool,
+    rms_mm: f32,
+    inlier_fraction: f32,
+}
+
+/// View `vi` registered against the volume of the views before it. note: with the arms posed
+/// apart, the trunk alone is polished here (as in the pairs); the arms are posed against the
+/// volume afterwards.
+fn polish_view(
+    vi: usize,
+    cam: Matrix4<f32>,
+    subjects: &Subjects,
+    volume: &tsdf::Tsdf,
+    k: &Intrinsics,
+    options: &ScanOptions,
+) -> Polish {
+    let trunk = options
+        .pose_arms
+        .then(|| trunk_only(&subjects.maps[vi], &subjects.floor));
+    let (points, normals) = trunk.as_ref().unwrap_or(&subjects.maps[vi]);
+    let initial = cam.try_inverse().unwrap_or_else(Matrix4::identity);
+    let r = register(
+        points,
+        normals,
+        k.width as usize,
+        k,
+        volume,
+        &initial,
+        &options.icp,
+    );
+    Polish {
+        initial,
+        refined: r.model_from_camera.try_inverse(),
+        converged: r.converged,
+        rms_mm: r.rms_mm,
+        inlier_fraction: r.inlier_fraction,
+    }
+}
+
+/// One view's arms as the fusion poses them.
+struct ViewArms<'a> {
+    rig: &'a arms::Arms,
+    view: &'a View,
+    subjects: &'a Subjects,
+    vi: usize,
+}
+
+impl<'a> ViewArms<'a> {
+    /// The view's arms posed against the views before it (none before the first view: its arms
+    /// are the straight reference). `cam` may be refitted on the way. `None` where the view
+    /// shows no arm to pose.
+    #[allow(clippy::too_many_arguments)]
+    fn pose(
+        &self,
+        cam: &mut Matrix4<f32>,
+        after_first: bool,
+        arm_views: &[Option<arms::ArmView<'a>>],
+        volume: &tsdf::Tsdf,
+        k: &Intrinsics,
+        options: &ScanOptions,
+        centre: &Point3<f32>,
+        report: &mut ViewReport,
+        progress: &dyn Fn(&str),
+    ) -> Option<arms::ArmView<'a>> {
+        let vi = self.vi;
+        let (view, subjects): (&'a View, &'a Subjects) = (self.view, self.subjects);
+        let maps = &subjects.maps[vi];
+        let (points, normals) = maps;
+        let depth = &view.fused.depth;
+        let mask = &subjects.masks[vi];
+        let mut av = arms::ArmView::new(self.rig, *cam, depth, mask, points, normals)?;
+        if !after_first {
+            return Some(av);
+        }
+        progress(&format!("posing view {vi}'s arms"));
+        let before: Vec<&arms::ArmView> = arm_views.iter().flatten().collect();
+        arms::pose_arms(self.rig, &mut av, &before, k);
+        // note: arms that drifted pull the rigid fit after them (M1 with 10 degrees of drift:
+        // view 2 turned 2 degrees too far); with them brought back to the first stance the
+        // trunk is fitted again, and the arms posed from there.
+        for _ in 0..ARM_ROUNDS {
+            if av.poses.iter().all(|p| p.is_straight()) {
+                break;
+            }
+            let initial = cam.try_inverse().unwrap_or_else(Matrix4::identity);
+            let (up, un) = self.rig.unwarp_maps(maps, &initial, &av.poses);
+            let r = register(
+                &up,
+                &un,
+                k.width as usize,
+                k,
+                volume,
+                &initial,
+                &options.icp,
+            );
+            if let (true, Some(refined)) = (r.converged, r.model_from_camera.try_inverse())
+                && is_polish(&(refined * initial), centre)
+            {
+                *cam = refined;
+                report.icp_rms_mm = r.rms_mm;
+                report.inlier_fraction = r.inlier_fraction;
+                if let Some(again) =
+                    arms::ArmView::new(self.rig, *cam, depth, mask, points, normals)
+                {
+                    av = again;
+                    arms::pose_arms(self.rig, &mut av, &before, k);
+                }
+            }
+        }
+        Some(av)
+    }
+}
+
+/// Turns and steps from the final stances: each view's stance in the model frame, turned
+/// about +Y from view 0 and stepped on the floor.
+fn report_stances(
+    reports: &mut [ViewReport],
+    camera_from_model: &[Option<Matrix4<f32>>],
+    model_from_camera0: &Matrix4<f32>,
+) {
     let origin = Point3::origin();
     let mut previous = 0.0f32;
-    for (rep, cam) in reports.iter_mut().zip(&camera_from_model) {
+    for (rep, cam) in reports.iter_mut().zip(camera_from_model) {
         let Some(cam) = cam else { continue };
         let rel = model_from_camera0 * cam;
         let turn = rel[(0, 2)].atan2(rel[(0, 0)]).to_degrees();
@@ -230,11 +343,6 @@ pub(super) fn fuse_registered(
         rep.step_mm = [moved.x, moved.z];
         previous = turn;
     }
-    let cams = camera_from_model
-        .iter()
-        .map(|c| c.unwrap_or_else(Matrix4::identity))
-        .collect();
-    Ok((volume, reports, cams))
 }
 
 /// The order views are polished and fused in: view 0, then each time the view turned least
