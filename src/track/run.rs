@@ -245,13 +245,7 @@ pub fn run(
     progress: &(dyn Fn(usize, usize, f64) + Sync),
 ) -> Result<RunSummary> {
     let mut tracker = Tracker::new(model, seq.calibration().clone(), options.clone())?;
-    std::fs::create_dir_all(out_dir)
-        .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
-    let log_dir = out_dir.join("log");
-    if run_options.log {
-        std::fs::create_dir_all(&log_dir)
-            .with_context(|| format!("{}: cannot create the log folder", log_dir.display()))?;
-    }
+    let log_dir = prepare_output(out_dir, run_options.log)?;
     let total = run_options
         .max_frames
         .map_or(seq.len(), |m| m.min(seq.len()));
@@ -260,18 +254,7 @@ pub fn run(
     // are carried into the depth camera here, each at the depth the frame reads there.
     let color_map = seq.color_to_depth();
     let color_scale = color_map.detection_scale();
-    // `--joints DIR`: its files matched to the frames as `dnnOut/`'s are (OpenPose's own
-    // `*_keypoints.json` names included).
-    let mut joints_files = match &run_options.joints_dir {
-        Some(d) => Some(crate::io::sequence::list_detections(d)?),
-        None => None,
-    };
-    let detection_paths: Vec<Option<PathBuf>> = (0..total)
-        .map(|i| match &mut joints_files {
-            Some(files) => crate::io::sequence::take_detection(files, &seq.stems()[i]),
-            None => seq.detections_path(i).map(Path::to_path_buf),
-        })
-        .collect();
+    let detection_paths = detection_paths(seq, run_options, total)?;
     let mut acc = Accumulator::new(RunSummary::start(
         seq.dir().display().to_string(),
         model,
@@ -281,29 +264,9 @@ pub fn run(
         seq.warnings().to_vec(),
     ));
     let (tx, rx) = mpsc::sync_channel::<Input>(4);
-    let reader = |tx: mpsc::SyncSender<Input>| {
-        for (i, detection_path) in detection_paths.iter().enumerate() {
-            let stem = seq.stems()[i].clone();
-            // Checked against the calibration's size, and undistorted when depth.calib says so.
-            let depth = seq.read_depth(i);
-            let detections = detection_path.as_deref().map(openpose::read);
-            let color = seq.color_path(i).map(Path::to_path_buf);
-            let input = Input {
-                index: i,
-                stem,
-                depth,
-                detections,
-                color,
-            };
-            if tx.send(input).is_err() {
-                return;
-            }
-        }
-    };
-    let started = Instant::now();
     let mut tracking = 0.0f64;
     std::thread::scope(|scope| -> Result<()> {
-        scope.spawn(move || reader(tx));
+        scope.spawn(|| read_ahead(seq, &detection_paths, tx));
         for input in rx {
             let frame_no: u64 = input.stem.parse().unwrap_or(input.index as u64);
             let depth = match input.depth {
@@ -349,8 +312,56 @@ pub fn run(
         }
         Ok(())
     })?;
-    let _ = started;
     acc.finish(&tracker, tracking, seq.ground_truth(), out_dir)
+}
+
+/// The output folder, and its `log/` folder when the run writes logs (returned either way).
+fn prepare_output(out_dir: &Path, log: bool) -> Result<PathBuf> {
+    std::fs::create_dir_all(out_dir)
+        .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
+    let log_dir = out_dir.join("log");
+    if log {
+        std::fs::create_dir_all(&log_dir)
+            .with_context(|| format!("{}: cannot create the log folder", log_dir.display()))?;
+    }
+    Ok(log_dir)
+}
+
+/// Each of the first `total` frames' detections file: `--joints DIR`'s matched to the frames as
+/// `dnnOut/`'s are (OpenPose's own `*_keypoints.json` names included), else the sequence's.
+fn detection_paths(
+    seq: &Sequence,
+    run_options: &RunOptions,
+    total: usize,
+) -> Result<Vec<Option<PathBuf>>> {
+    let mut joints_files = match &run_options.joints_dir {
+        Some(d) => Some(crate::io::sequence::list_detections(d)?),
+        None => None,
+    };
+    Ok((0..total)
+        .map(|i| match &mut joints_files {
+            Some(files) => crate::io::sequence::take_detection(files, &seq.stems()[i]),
+            None => seq.detections_path(i).map(Path::to_path_buf),
+        })
+        .collect())
+}
+
+/// Reads the frames ahead of the tracker, in order, until the tracker stops taking them: each
+/// frame's depth (checked against the calibration's size, undistorted when depth.calib says
+/// so), detections and colour path. A frame that fails to read is sent as its error.
+fn read_ahead(seq: &Sequence, detection_paths: &[Option<PathBuf>], tx: mpsc::SyncSender<Input>) {
+    for (i, detection_path) in detection_paths.iter().enumerate() {
+        let input = Input {
+            index: i,
+            stem: seq.stems()[i].clone(),
+            depth: seq.read_depth(i),
+            detections: detection_path.as_deref().map(openpose::read),
+            color: seq.color_path(i).map(Path::to_path_buf),
+        };
+        if tx.send(input).is_err() {
+            return;
+        }
+    }
 }
 
 pub(crate) fn fps(frames: usize, seconds: f64) -> f64 {
