@@ -346,10 +346,65 @@ pub(super) fn refine(
         return;
     }
     let mesh = Compact::new(tris, n);
-
-    // Samples: the input's vertices, each with a third of its faces' area, and (optionally)
-    // its faces' centroids; each with the decimated vertex its projection starts from.
     let live_verts = (0..n).filter(|&v| !mesh.faces(v as u32).is_empty()).count();
+    let samples = take_samples(input_pos, input_tris, owner, &mesh, live_verts, params);
+    let mut hits: Vec<Option<Hit>> = vec![None; samples.len()];
+
+    // The vertices that move, and their index among the unknowns.
+    let mut index = vec![u32::MAX; n];
+    let mut verts = Vec::new();
+    for (v, slot) in index.iter_mut().enumerate() {
+        if !mesh.faces(v as u32).is_empty() {
+            *slot = verts.len() as u32;
+            verts.push(v as u32);
+        }
+    }
+    let unknowns = Unknowns {
+        rows: Rows::new(&mesh, &verts, &index),
+        verts,
+        index,
+    };
+
+    // A light decimation leaves its vertices close to the input already: one round is enough
+    // (measured at 20k of 107k and of 200k triangles: the same mean errors as two or three
+    // rounds; a third round was 1% better at 2k, where it is kept).
+    let passes = if input_pos.len() < LIGHT_BELOW * live_verts {
+        params.passes.min(params.light_passes)
+    } else {
+        params.passes
+    };
+    for _ in 0..passes {
+        // Project every sample, starting from its last face (or its owner's faces). The
+        // faces' corners and planes are gathered first: the projections read them many times
+        // over.
+        let faces: Vec<Face> = tris
+            .par_iter()
+            .map(|t| Face::new(t.map(|v| pos[v as usize])))
+            .collect();
+        samples
+            .par_iter()
+            .zip(hits.par_iter_mut())
+            .for_each(|(s, hit)| {
+                *hit = match hit {
+                    Some(h) => project(&mesh, &faces, s.p, &[h.tri], 8),
+                    None => project(&mesh, &faces, s.p, mesh.faces(s.start), 8),
+                }
+            });
+        let x = solve_moves(&samples, &hits, tris, pos, quad, &unknowns, params);
+        apply_moves(&x, tris, pos, &unknowns);
+    }
+}
+
+/// The samples of the input surface: its vertices, each with a third of its faces' area, and
+/// (optionally) its faces' centroids; each with the decimated vertex its projection starts from.
+fn take_samples(
+    input_pos: &[[f64; 3]],
+    input_tris: &[[u32; 3]],
+    owner: &[u32],
+    mesh: &Compact,
+    live_verts: usize,
+    params: &Params,
+) -> Vec<Sample> {
     let centroids = params.centroids || input_pos.len() < CENTROIDS_BELOW * live_verts;
     let share = if centroids { 0.5 } else { 1.0 };
     // Twice each input face's area.
@@ -403,190 +458,191 @@ pub(super) fn refine(
             }
         }
     }
-    let mut hits: Vec<Option<Hit>> = vec![None; samples.len()];
+    samples
+}
 
-    // The vertices that move, and their index among the unknowns.
-    let mut index = vec![u32::MAX; n];
-    let mut verts = Vec::new();
-    for (v, slot) in index.iter_mut().enumerate() {
-        if !mesh.faces(v as u32).is_empty() {
-            *slot = verts.len() as u32;
-            verts.push(v as u32);
-        }
-    }
+/// The moving vertices (`verts`), each vertex's index among them (`index`, `u32::MAX` for one
+/// that does not move), and the sparse rows of their coupling.
+struct Unknowns {
+    rows: Rows,
+    verts: Vec<u32>,
+    index: Vec<u32>,
+}
+
+/// One round's moves of the vertices: the normal equations of the samples' squared distances
+/// to their projections plus the quadrics' share, damped, solved by preconditioned conjugate
+/// gradients from zero.
+fn solve_moves(
+    samples: &[Sample],
+    hits: &[Option<Hit>],
+    tris: &[[u32; 3]],
+    pos: &[[f64; 3]],
+    quad: &[Quadric],
+    unknowns: &Unknowns,
+    params: &Params,
+) -> Vec<[f64; 3]> {
+    let Unknowns { rows, verts, index } = unknowns;
     let m = verts.len();
     let qw = params.quadric_weight;
-    let rows = Rows::new(&mesh, &verts, &index);
-
-    // A light decimation leaves its vertices close to the input already: one round is enough
-    // (measured at 20k of 107k and of 200k triangles: the same mean errors as two or three
-    // rounds; a third round was 1% better at 2k, where it is kept).
-    let passes = if input_pos.len() < LIGHT_BELOW * live_verts {
-        params.passes.min(params.light_passes)
-    } else {
-        params.passes
-    };
-    for _ in 0..passes {
-        // Project every sample, starting from its last face (or its owner's faces). The
-        // faces' corners and planes are gathered first: the projections read them many times
-        // over.
-        let faces: Vec<Face> = tris
-            .par_iter()
-            .map(|t| Face::new(t.map(|v| pos[v as usize])))
-            .collect();
-        samples
-            .par_iter()
-            .zip(hits.par_iter_mut())
-            .for_each(|(s, hit)| {
-                *hit = match hit {
-                    Some(h) => project(&mesh, &faces, s.p, &[h.tri], 8),
-                    None => project(&mesh, &faces, s.p, mesh.faces(s.start), 8),
-                }
-            });
-
-        // The samples enter the normal equations only through the face they project onto,
-        // and the same way in x, y and z: per face `M = sum w b b^T` (its corners coupled)
-        // and `g = sum w b p`. The system is then `(K (x) I3 + blocks) x = rhs` with `K` the
-        // scalar vertex-by-vertex sum of the `M`s: a product with it is a pass over the
-        // vertices' rings instead of the (up to 16 times more) samples.
-        let mut coupling = vec![[0.0f64; 6]; tris.len()];
-        let mut pulls = vec![[[0.0f64; 3]; 3]; tris.len()];
-        for (s, h) in samples.iter().zip(&hits) {
-            let Some(h) = h else { continue };
-            let (w, b) = (s.w, h.bary);
-            add_outer(&mut coupling[h.tri as usize], w, b);
-            let g = &mut pulls[h.tri as usize];
-            for (j, gj) in g.iter_mut().enumerate() {
-                let wb = w * b[j];
-                for (g, &pk) in gj.iter_mut().zip(&s.p) {
-                    *g += wb * pk;
-                }
+    // The samples enter the normal equations only through the face they project onto,
+    // and the same way in x, y and z: per face `M = sum w b b^T` (its corners coupled)
+    // and `g = sum w b p`. The system is then `(K (x) I3 + blocks) x = rhs` with `K` the
+    // scalar vertex-by-vertex sum of the `M`s: a product with it is a pass over the
+    // vertices' rings instead of the (up to 16 times more) samples.
+    let mut coupling = vec![[0.0f64; 6]; tris.len()];
+    let mut pulls = vec![[[0.0f64; 3]; 3]; tris.len()];
+    for (s, h) in samples.iter().zip(hits) {
+        let Some(h) = h else { continue };
+        let (w, b) = (s.w, h.bary);
+        add_outer(&mut coupling[h.tri as usize], w, b);
+        let g = &mut pulls[h.tri as usize];
+        for (j, gj) in g.iter_mut().enumerate() {
+            let wb = w * b[j];
+            for (g, &pk) in gj.iter_mut().zip(&s.p) {
+                *g += wb * pk;
             }
         }
-        let k_mat = rows.values(&coupling);
-        let diag: Vec<f64> = (0..m).map(|i| k_mat[rows.diag[i] as usize]).collect();
-        // Right-hand side: minus the gradient, `sum g - K pos`, less the quadric's pull.
-        let mut rhs = vec![[0.0f64; 3]; m];
-        for (f, t) in tris.iter().enumerate() {
-            for (j, &v) in t.iter().enumerate() {
-                let g = pulls[f][j];
-                let r = &mut rhs[index[v as usize] as usize];
-                for k in 0..3 {
-                    r[k] += g[k];
-                }
-            }
-        }
-        let here: Vec<[f64; 3]> = verts.iter().map(|&v| pos[v as usize]).collect();
-        rhs.par_iter_mut().enumerate().for_each(|(i, r)| {
-            let kp = rows.times(&k_mat, &here, i);
-            let q = quad[verts[i] as usize].half_gradient(here[i]);
+    }
+    let k_mat = rows.values(&coupling);
+    let diag: Vec<f64> = (0..m).map(|i| k_mat[rows.diag[i] as usize]).collect();
+    // Right-hand side: minus the gradient, `sum g - K pos`, less the quadric's pull.
+    let mut rhs = vec![[0.0f64; 3]; m];
+    for (f, t) in tris.iter().enumerate() {
+        for (j, &v) in t.iter().enumerate() {
+            let g = pulls[f][j];
+            let r = &mut rhs[index[v as usize] as usize];
             for k in 0..3 {
-                r[k] -= kp[k] + qw * q[k];
+                r[k] += g[k];
+            }
+        }
+    }
+    let here: Vec<[f64; 3]> = verts.iter().map(|&v| pos[v as usize]).collect();
+    rhs.par_iter_mut().enumerate().for_each(|(i, r)| {
+        let kp = rows.times(&k_mat, &here, i);
+        let q = quad[verts[i] as usize].half_gradient(here[i]);
+        for k in 0..3 {
+            r[k] -= kp[k] + qw * q[k];
+        }
+    });
+    let mean_diag = diag.iter().sum::<f64>() / m.max(1) as f64;
+    let lambda: Vec<f64> = diag
+        .iter()
+        .map(|&d| params.damping * d + 1e-6 * mean_diag)
+        .collect();
+    let qmat: Vec<[[f64; 3]; 3]> = verts.iter().map(|&v| quad[v as usize].matrix()).collect();
+    let block = |i: usize| -> [[f64; 3]; 3] {
+        let mut b = [[0.0; 3]; 3];
+        for r in 0..3 {
+            for c in 0..3 {
+                b[r][c] = qw * qmat[i][r][c];
+            }
+            b[r][r] += diag[i] + lambda[i];
+        }
+        b
+    };
+    let blocks: Vec<[[f64; 3]; 3]> = (0..m).map(block).collect();
+    // A x: `K` couples the vertices; the blocks hold the quadric and damping.
+    let apply = |x: &[[f64; 3]], out: &mut [[f64; 3]]| {
+        out.par_iter_mut().enumerate().for_each(|(i, o)| {
+            let y = rows.times(&k_mat, x, i);
+            let (q, l) = (&qmat[i], lambda[i]);
+            for r in 0..3 {
+                o[r] = qw * dot(q[r], x[i]) + l * x[i][r] + y[r];
             }
         });
-        let mean_diag = diag.iter().sum::<f64>() / m.max(1) as f64;
-        let lambda: Vec<f64> = diag
-            .iter()
-            .map(|&d| params.damping * d + 1e-6 * mean_diag)
-            .collect();
-        let qmat: Vec<[[f64; 3]; 3]> = verts.iter().map(|&v| quad[v as usize].matrix()).collect();
-        let block = |i: usize| -> [[f64; 3]; 3] {
-            let mut b = [[0.0; 3]; 3];
-            for r in 0..3 {
-                for c in 0..3 {
-                    b[r][c] = qw * qmat[i][r][c];
-                }
-                b[r][r] += diag[i] + lambda[i];
-            }
-            b
-        };
-        let blocks: Vec<[[f64; 3]; 3]> = (0..m).map(block).collect();
-        // A x: `K` couples the vertices; the blocks hold the quadric and damping.
-        let apply = |x: &[[f64; 3]], out: &mut [[f64; 3]]| {
-            out.par_iter_mut().enumerate().for_each(|(i, o)| {
-                let y = rows.times(&k_mat, x, i);
-                let (q, l) = (&qmat[i], lambda[i]);
-                for r in 0..3 {
-                    o[r] = qw * dot(q[r], x[i]) + l * x[i][r] + y[r];
-                }
-            });
-        };
-        let precondition = |r: &[[f64; 3]]| -> Vec<[f64; 3]> {
-            r.iter().zip(&blocks).map(|(r, b)| solve3(b, *r)).collect()
-        };
-        let vdot =
-            |a: &[[f64; 3]], b: &[[f64; 3]]| a.iter().zip(b).map(|(x, y)| dot(*x, *y)).sum::<f64>();
-        // Preconditioned conjugate gradients from zero.
-        let mut x = vec![[0.0f64; 3]; m];
-        let mut r = rhs;
-        let mut z = precondition(&r);
-        let mut p = z.clone();
-        let mut rz = vdot(&r, &z);
-        let mut ap = vec![[0.0f64; 3]; m];
-        for _ in 0..params.cg_iterations {
-            if rz.is_nan() || rz <= 0.0 {
-                break;
-            }
-            apply(&p, &mut ap);
-            let pap = vdot(&p, &ap);
-            if pap.is_nan() || pap <= 0.0 {
-                break;
-            }
-            let alpha = rz / pap;
-            for i in 0..m {
-                for k in 0..3 {
-                    x[i][k] += alpha * p[i][k];
-                    r[i][k] -= alpha * ap[i][k];
-                }
-            }
-            z = precondition(&r);
-            let rz_new = vdot(&r, &z);
-            let beta = rz_new / rz;
-            rz = rz_new;
-            for i in 0..m {
-                for k in 0..3 {
-                    p[i][k] = z[i][k] + beta * p[i][k];
-                }
-            }
-        }
+    };
+    let precondition = |r: &[[f64; 3]]| -> Vec<[f64; 3]> {
+        r.iter().zip(&blocks).map(|(r, b)| solve3(b, *r)).collect()
+    };
+    conjugate_gradients(rhs, apply, precondition, params.cg_iterations)
+}
 
-        // Move, then take back the moves of any face that would fold or become a needle.
-        let old: Vec<[f64; 3]> = verts.iter().map(|&v| pos[v as usize]).collect();
-        for (i, &v) in verts.iter().enumerate() {
-            if x[i].iter().all(|c| c.is_finite()) {
-                let p = &mut pos[v as usize];
-                for k in 0..3 {
-                    p[k] += x[i][k];
-                }
+/// Preconditioned conjugate gradients for `A x = rhs` from zero, `apply` giving `A p` and
+/// `precondition` the preconditioned residual; stops early where the system stops being
+/// positive (a NaN or a direction of no curvature).
+fn conjugate_gradients(
+    rhs: Vec<[f64; 3]>,
+    apply: impl Fn(&[[f64; 3]], &mut [[f64; 3]]),
+    precondition: impl Fn(&[[f64; 3]]) -> Vec<[f64; 3]>,
+    iterations: usize,
+) -> Vec<[f64; 3]> {
+    let vdot =
+        |a: &[[f64; 3]], b: &[[f64; 3]]| a.iter().zip(b).map(|(x, y)| dot(*x, *y)).sum::<f64>();
+    let m = rhs.len();
+    let mut x = vec![[0.0f64; 3]; m];
+    let mut r = rhs;
+    let mut z = precondition(&r);
+    let mut p = z.clone();
+    let mut rz = vdot(&r, &z);
+    let mut ap = vec![[0.0f64; 3]; m];
+    for _ in 0..iterations {
+        if rz.is_nan() || rz <= 0.0 {
+            break;
+        }
+        apply(&p, &mut ap);
+        let pap = vdot(&p, &ap);
+        if pap.is_nan() || pap <= 0.0 {
+            break;
+        }
+        let alpha = rz / pap;
+        for i in 0..m {
+            for k in 0..3 {
+                x[i][k] += alpha * p[i][k];
+                r[i][k] -= alpha * ap[i][k];
             }
         }
-        let before: Vec<([f64; 3], f64, f64)> = tris
-            .iter()
-            .map(|t| {
-                let p = t.map(|v| old[index[v as usize] as usize]);
-                normal_and_quality(p[0], p[1], p[2])
-            })
-            .collect();
-        loop {
-            let mut reverted = false;
-            for (t, &(n0, l0, q0)) in tris.iter().zip(&before) {
-                let p = t.map(|v| pos[v as usize]);
-                let (n1, l1, q1) = normal_and_quality(p[0], p[1], p[2]);
-                let bad = (l0 > 0.0 && dot(n0, n1) < MIN_FACE_COS * l0 * l1)
-                    || (q1 < MIN_QUALITY && q1 < q0);
-                if bad {
-                    for &v in t {
-                        let o = old[index[v as usize] as usize];
-                        if pos[v as usize] != o {
-                            pos[v as usize] = o;
-                            reverted = true;
-                        }
+        z = precondition(&r);
+        let rz_new = vdot(&r, &z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for i in 0..m {
+            for k in 0..3 {
+                p[i][k] = z[i][k] + beta * p[i][k];
+            }
+        }
+    }
+    x
+}
+
+/// Moves the vertices by `x`, then takes back the moves of any face that would fold or become
+/// a needle, until none does.
+fn apply_moves(x: &[[f64; 3]], tris: &[[u32; 3]], pos: &mut [[f64; 3]], unknowns: &Unknowns) {
+    let Unknowns { verts, index, .. } = unknowns;
+    let old: Vec<[f64; 3]> = verts.iter().map(|&v| pos[v as usize]).collect();
+    for (i, &v) in verts.iter().enumerate() {
+        if x[i].iter().all(|c| c.is_finite()) {
+            let p = &mut pos[v as usize];
+            for k in 0..3 {
+                p[k] += x[i][k];
+            }
+        }
+    }
+    let before: Vec<([f64; 3], f64, f64)> = tris
+        .iter()
+        .map(|t| {
+            let p = t.map(|v| old[index[v as usize] as usize]);
+            normal_and_quality(p[0], p[1], p[2])
+        })
+        .collect();
+    loop {
+        let mut reverted = false;
+        for (t, &(n0, l0, q0)) in tris.iter().zip(&before) {
+            let p = t.map(|v| pos[v as usize]);
+            let (n1, l1, q1) = normal_and_quality(p[0], p[1], p[2]);
+            let bad =
+                (l0 > 0.0 && dot(n0, n1) < MIN_FACE_COS * l0 * l1) || (q1 < MIN_QUALITY && q1 < q0);
+            if bad {
+                for &v in t {
+                    let o = old[index[v as usize] as usize];
+                    if pos[v as usize] != o {
+                        pos[v as usize] = o;
+                        reverted = true;
                     }
                 }
             }
-            if !reverted {
-                break;
-            }
+        }
+        if !reverted {
+            break;
         }
     }
 }
