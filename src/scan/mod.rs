@@ -211,6 +211,47 @@ pub fn reconstruct(
     timings.insert("integrate".into(), t.elapsed().as_secs_f64());
     check_views(&mut reports, options, &mut warnings)?;
 
+    let mut mesh = extract_mesh(volume, options, progress, &mut timings)?;
+    let (shift, h) = centre_on_hips(&mut mesh)?;
+
+    progress("colouring");
+    let t = Instant::now();
+    let model_shift = Matrix4::new_translation(&shift);
+    colour_mesh(
+        &mut mesh,
+        &views,
+        &reports,
+        &camera_from_model,
+        &model_shift,
+        &k,
+    );
+    timings.insert("colour".into(), t.elapsed().as_secs_f64());
+    timings.insert("total".into(), t_all.elapsed().as_secs_f64());
+
+    let a2c = camera0_from_model * model_shift;
+    let report = ScanReport {
+        avatar_to_view0_camera: std::array::from_fn(|i| a2c[(i / 4, i % 4)]),
+        views: reports,
+        pairs: graph.residuals,
+        voxel_mm: options.voxel_mm,
+        truncation_mm: options.truncation_mm,
+        triangles: mesh.triangle_count(),
+        vertices: mesh.vertex_count(),
+        height_mm: h,
+        timings_s: timings,
+        warnings,
+    };
+    Ok((mesh, report))
+}
+
+/// Step 5: the surface closed and extracted from the volume, and simplified when the options
+/// set a triangle budget.
+fn extract_mesh(
+    volume: tsdf::Tsdf,
+    options: &ScanOptions,
+    progress: &dyn Fn(&str),
+    timings: &mut std::collections::BTreeMap<String, f64>,
+) -> Result<Mesh> {
     progress("closing and extracting the surface");
     let t = Instant::now();
     let mut mesh = surface::extract_surface_from(volume, 0.0, &options.surface);
@@ -230,15 +271,23 @@ pub fn reconstruct(
             .mesh;
         timings.insert("simplify".into(), t.elapsed().as_secs_f64());
     }
-    let (shift, h) = centre_on_hips(&mut mesh)?;
+    Ok(mesh)
+}
 
-    progress("colouring");
-    let t = Instant::now();
-    let model_shift = Matrix4::new_translation(&shift);
+/// Step 6: every vertex coloured from the fused views' colour frames (`model_shift` moves the
+/// mesh's frame, centred on the hips, back to the model frame the stances are in).
+fn colour_mesh(
+    mesh: &mut Mesh,
+    views: &[View],
+    reports: &[ViewReport],
+    camera_from_model: &[Matrix4<f32>],
+    model_shift: &Matrix4<f32>,
+    k: &Intrinsics,
+) {
     let colour_views: Vec<color::ColourView> = camera_from_model
         .iter()
-        .zip(&views)
-        .zip(&reports)
+        .zip(views)
+        .zip(reports)
         .filter(|(_, r)| r.fused)
         .filter_map(|((c, v), _)| {
             Some(color::ColourView {
@@ -252,32 +301,9 @@ pub fn reconstruct(
     mesh.colors = Some(color::colour_vertices(
         &mesh.positions,
         &normals,
-        &k,
+        k,
         &colour_views,
     ));
-    timings.insert("colour".into(), t.elapsed().as_secs_f64());
-    timings.insert("total".into(), t_all.elapsed().as_secs_f64());
-
-    let a2c = camera0_from_model * model_shift;
-    let mut row_major = [0.0f32; 16];
-    for r in 0..4 {
-        for col in 0..4 {
-            row_major[r * 4 + col] = a2c[(r, col)];
-        }
-    }
-    let report = ScanReport {
-        avatar_to_view0_camera: row_major,
-        views: reports,
-        pairs: graph.residuals,
-        voxel_mm: options.voxel_mm,
-        truncation_mm: options.truncation_mm,
-        triangles: mesh.triangle_count(),
-        vertices: mesh.vertex_count(),
-        height_mm: h,
-        timings_s: timings,
-        warnings,
-    };
-    Ok((mesh, report))
 }
 
 /// Step 1 for every view: its frames' depth fused (decoded in parallel), its first colour frame

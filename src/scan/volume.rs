@@ -1,4 +1,4 @@
-//! Steps 3-5: the registered views fused into one TSDF volume in an order that polishes each
+//! Steps 3-4: the registered views fused into one TSDF volume in an order that polishes each
 //! view against those before it, the volume's bounds, and the checks of the views that went in.
 
 use super::*;
