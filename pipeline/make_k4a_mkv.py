@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Makes fixtures/recordings/k4a_nfov_binned_720p.mkv: a small recording in the layout the Azure
 Kinect Sensor SDK's recorder (k4arecorder, k4a_record_*) writes, for the tests of
-src/io/k4a_mkv.rs.
+src/io/k4a_mkv/.
 
 Microsoft's recorder needs the device, so the file is made by the Matroska ecosystem's own writers
 instead: ffmpeg wraps the frames in AVI (which carries a BITMAPINFOHEADER, the codec private data

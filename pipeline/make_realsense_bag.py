@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Writes the Intel RealSense `.bag` fixtures that `src/io/realsense_bag.rs`'s tests read.
+"""Writes the Intel RealSense `.bag` fixtures that `src/io/realsense_bag/tests.rs` read.
 
 The bags follow what librealsense's recorder (realsense-viewer, rs-record, `rs2::recorder`)
 writes: ROS1 bag v2.0, its topic names (`/device_0/sensor_N/<Stream>_<index>/...`), its

@@ -1,4 +1,4 @@
-//! MakeHuman bodies (`src/body/makehuman.rs`, `docs/makehuman.md`).
+//! MakeHuman bodies (`src/body/makehuman/`, `docs/makehuman.md`).
 //!
 //! The parsers and the whole build run on small assets the tests write themselves. The checks on
 //! the real MPFB2 assets need the cache made by `pipeline/fetch-makehuman`; without it they print

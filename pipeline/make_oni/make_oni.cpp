@@ -1,7 +1,7 @@
 // Makes the OpenNI `.oni` test recordings in fixtures/recordings/ with OpenNI2's own Recorder
 // (the code that writes every OpenNI2 .oni), recording OpenNI2's built-in `Dummy` device, and
 // dumps the frames exactly as the live streams delivered them beside each recording, so the
-// tests of src/io/oni.rs can compare what they decode with the truth pixel for pixel.
+// tests of src/io/oni/ can compare what they decode with the truth pixel for pixel.
 //
 // Rerun (from the repository root; Debian's libopenni2-dev and libpng-dev):
 //

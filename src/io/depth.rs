@@ -353,6 +353,21 @@ pub fn write_color_png(path: &Path, img: &RgbImage) -> Result<()> {
     atomic::write_bytes(path, &bytes)
 }
 
+/// A YUV pixel as RGB: BT.601 limited range in the usual 8-bit fixed point, as librealsense
+/// unpacks a colour sensor's YUY2 and OpenNI its YUV422 (the Azure Kinect's NV12 and YUY2 go
+/// through libyuv's float coefficients instead, `k4a_mkv`).
+pub fn yuv601_to_rgb(y: u8, u: u8, v: u8) -> [u8; 3] {
+    let c = 298 * (y as i32 - 16);
+    let d = u as i32 - 128;
+    let e = v as i32 - 128;
+    let clamp = |x: i32| ((x + 128) >> 8).clamp(0, 255) as u8;
+    [
+        clamp(c + 409 * e),
+        clamp(c - 100 * d - 208 * e),
+        clamp(c + 516 * d),
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

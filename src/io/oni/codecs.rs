@@ -2,6 +2,7 @@
 //! (`16zP`, `16zT`), and colour as JPEG, RGB888 or YUV422.
 
 use super::*;
+use crate::io::depth::yuv601_to_rgb;
 
 /// How a stream's frames are stored (the node's codec FourCC).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -241,18 +242,6 @@ pub(super) fn decode_depth_values(f: &FrameRef, data: &[u8]) -> Result<Vec<u16>>
     }
 }
 
-pub(super) fn yuv_to_rgb(y: u8, u: u8, v: u8) -> [u8; 3] {
-    let c = 298 * (y as i32 - 16);
-    let d = u as i32 - 128;
-    let e = v as i32 - 128;
-    let clamp = |x: i32| ((x + 128) >> 8).clamp(0, 255) as u8;
-    [
-        clamp(c + 409 * e),
-        clamp(c - 100 * d - 208 * e),
-        clamp(c + 516 * d),
-    ]
-}
-
 pub(super) fn decode_color(f: &FrameRef, data: &[u8]) -> Result<RgbImage> {
     let (w, h) = (f.width, f.height);
     let pixels = w as usize * h as usize;
@@ -303,7 +292,7 @@ pub(super) fn decode_color(f: &FrameRef, data: &[u8]) -> Result<RgbImage> {
                     } else {
                         (q[0], q[1], q[2], q[3])
                     };
-                    let (a, b) = (yuv_to_rgb(y0, u, v), yuv_to_rgb(y1, u, v));
+                    let (a, b) = (yuv601_to_rgb(y0, u, v), yuv601_to_rgb(y1, u, v));
                     [a[0], a[1], a[2], b[0], b[1], b[2]]
                 })
                 .collect();

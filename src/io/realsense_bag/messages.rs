@@ -3,6 +3,7 @@
 //! coefficients.
 
 use super::*;
+use crate::io::depth::yuv601_to_rgb;
 
 // ROS1 message serialisation: little-endian, strings and arrays prefixed by a u32 count.
 
@@ -117,19 +118,6 @@ pub(super) fn decode_depth(img: &ImageMsg<'_>, unit_mm: f64) -> Result<DepthFram
     DepthFrame::new(img.width, img.height, mm)
 }
 
-/// BT.601 limited range, as librealsense unpacks the colour sensor's YUY2.
-pub(super) fn yuv_to_rgb(y: u8, u: u8, v: u8) -> [u8; 3] {
-    let c = 298 * (y as i32 - 16);
-    let d = u as i32 - 128;
-    let e = v as i32 - 128;
-    let clamp = |x: i32| ((x + 128) >> 8).clamp(0, 255) as u8;
-    [
-        clamp(c + 409 * e),
-        clamp(c - 100 * d - 208 * e),
-        clamp(c + 516 * d),
-    ]
-}
-
 pub(super) fn decode_color(img: &ImageMsg<'_>) -> Result<RgbImage> {
     #[derive(Clone, Copy)]
     enum Px {
@@ -177,12 +165,12 @@ pub(super) fn decode_color(img: &ImageMsg<'_>) -> Result<RgbImage> {
                 .for_each(|p| rgb.extend([p[2], p[1], p[0]])),
             Px::Grey => row.iter().for_each(|g| rgb.extend([*g, *g, *g])),
             Px::Yuyv => row.chunks_exact(4).for_each(|p| {
-                rgb.extend(yuv_to_rgb(p[0], p[1], p[3]));
-                rgb.extend(yuv_to_rgb(p[2], p[1], p[3]));
+                rgb.extend(yuv601_to_rgb(p[0], p[1], p[3]));
+                rgb.extend(yuv601_to_rgb(p[2], p[1], p[3]));
             }),
             Px::Uyvy => row.chunks_exact(4).for_each(|p| {
-                rgb.extend(yuv_to_rgb(p[1], p[0], p[2]));
-                rgb.extend(yuv_to_rgb(p[3], p[0], p[2]));
+                rgb.extend(yuv601_to_rgb(p[1], p[0], p[2]));
+                rgb.extend(yuv601_to_rgb(p[3], p[0], p[2]));
             }),
         }
     }

@@ -6,14 +6,15 @@ use super::*;
 /// Keeps the GPU probe silent on a machine with no desktop session: Mesa's device-selection
 /// layer connects to a Wayland display while the adapters are listed, and without one it prints
 /// "error: XDG_RUNTIME_DIR is invalid" once per listing, although nothing is wrong and it then
-/// keeps the loader's order anyway. So where no session is set and the user has not chosen,
-/// the layer is switched off (`NODEVICE_SELECT=1`, Mesa's own switch).
+/// keeps the loader's order anyway. So where no session is set and the user has not chosen
+/// (neither `NODEVICE_SELECT` nor the layer's own `MESA_VK_DEVICE_SELECT`), the layer is
+/// switched off (`NODEVICE_SELECT=1`, Mesa's own switch).
 ///
 /// # Safety
 /// Changes the process environment: call it before any other thread starts.
 pub unsafe fn quiet_headless_probe() {
     let unset = |name: &str| std::env::var_os(name).is_none_or(|v| v.is_empty());
-    if unset("XDG_RUNTIME_DIR") && unset("NODEVICE_SELECT") {
+    if unset("XDG_RUNTIME_DIR") && unset("NODEVICE_SELECT") && unset("MESA_VK_DEVICE_SELECT") {
         // SAFETY: the caller guarantees no other thread is running.
         unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
     }
