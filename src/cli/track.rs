@@ -2,11 +2,11 @@
 
 use crate::body::skinning::Blend;
 use crate::io::sequence::Sequence;
-use crate::track::run::{RunOptions, run as run_sequence};
+use crate::track::run::{RunOptions, RunSummary, run as run_sequence};
 use crate::track::{Device, InvalidOption, ObservationOptions, PsoOptions, TrackOptions, Weights};
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 const INPUT: &str = "Input";
 const LIVE: &str = "Live input";
@@ -225,8 +225,72 @@ fn parse_tile(s: &str) -> Result<(u32, u32)> {
 }
 
 pub fn run(args: &Args) -> Result<()> {
+    let options = track_options(args)?;
+    if args.dqs && args.device == Device::Gpu {
+        bail!(
+            "--dqs is CPU only (the GPU scorer skins with linear blending): drop --dqs or use --device cpu"
+        );
+    }
+    options.validate().map_err(flag_error)?;
+    if let Some(d) = &args.joints
+        && !d.is_dir()
+    {
+        bail!("{}: --joints is not a folder", d.display());
+    }
+    let model = crate::models::load_spec(&args.model)
+        .with_context(|| format!("loading the model {}", args.model))?;
+    if model.rig.is_none() {
+        bail!(
+            "{}: the model has no skeleton and skin weights (rig it with `avatar rig`)",
+            args.model
+        );
+    }
+    if let Some(spec) = &args.live {
+        return run_live(args, spec, &model, &options);
+    }
+    let sequence = args
+        .sequence
+        .as_deref()
+        .context("a sequence folder or --live SOURCE is needed")?;
+    let seq = Sequence::open(sequence)?;
+    if seq.is_empty() {
+        bail!("{}: the sequence has no depth frames", sequence.display());
+    }
+    let joints_dir = detections_dir(args, &seq, sequence)?;
+    let total = args.frames.map_or(seq.len(), |n| n.min(seq.len()));
+    let pb = ProgressBar::new(total as u64);
+    pb.set_style(
+        ProgressStyle::with_template("tracking {bar:30} {pos}/{len} frames, {msg}, eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let run_options = RunOptions {
+        joints_dir,
+        log: args.log,
+        log_every: args.log_every,
+        max_frames: args.frames,
+    };
+    let summary = run_sequence(
+        &seq,
+        &model,
+        &options,
+        &run_options,
+        &args.output,
+        &|done, _, fps| {
+            pb.set_position(done as u64);
+            pb.set_message(format!("{fps:.1} fps"));
+        },
+    )
+    .with_context(|| format!("tracking {}", sequence.display()))?;
+    pb.finish_and_clear();
+    print_summary(&summary);
+    println!("wrote {}", args.output.display());
+    Ok(())
+}
+
+/// The tracker's options from the flags.
+fn track_options(args: &Args) -> Result<TrackOptions> {
     let (tile_w, tile_h) = parse_tile(&args.tile)?;
-    let options = TrackOptions {
+    Ok(TrackOptions {
         pso: PsoOptions {
             particles: args.particles,
             generations: args.generations,
@@ -271,43 +335,17 @@ pub fn run(args: &Args) -> Result<()> {
         unswap_limbs: !args.no_unswap,
         carry_undetected_limbs: !args.no_carry_undetected,
         ..TrackOptions::default()
-    };
-    if args.dqs && args.device == Device::Gpu {
-        bail!(
-            "--dqs is CPU only (the GPU scorer skins with linear blending): drop --dqs or use --device cpu"
-        );
-    }
-    options.validate().map_err(flag_error)?;
-    if let Some(d) = &args.joints
-        && !d.is_dir()
-    {
-        bail!("{}: --joints is not a folder", d.display());
-    }
-    let model = crate::models::load_spec(&args.model)
-        .with_context(|| format!("loading the model {}", args.model))?;
-    if model.rig.is_none() {
-        bail!(
-            "{}: the model has no skeleton and skin weights (rig it with `avatar rig`)",
-            args.model
-        );
-    }
-    if let Some(spec) = &args.live {
-        return run_live(args, spec, &model, &options);
-    }
-    let sequence = args
-        .sequence
-        .as_deref()
-        .context("a sequence folder or --live SOURCE is needed")?;
-    let seq = Sequence::open(sequence)?;
-    if seq.is_empty() {
-        bail!("{}: the sequence has no depth frames", sequence.display());
-    }
+    })
+}
+
+/// Where the frames' detections are read from: `--joints DIR`, the sequence's `dnnOut/`
+/// (`None`), or, when it has none, the built-in detector's, made here.
+fn detections_dir(args: &Args, seq: &Sequence, sequence: &Path) -> Result<Option<PathBuf>> {
     // Every start is a fit to the detections: without any, the built-in detector makes them.
     let detections = match &args.joints {
         Some(d) => crate::io::sequence::list_detections(d)?.len(),
         None => seq.detections_count(),
     };
-    let mut joints_dir = args.joints.clone();
     if detections == 0 {
         let missing = match &args.joints {
             Some(d) => format!("{} holds no .json file", d.display()),
@@ -347,35 +385,15 @@ pub fn run(args: &Args) -> Result<()> {
             sequence.display(),
             out.display()
         );
-        let line = super::detect::detect_with_progress(&seq, &detector, &out, args.frames)?;
+        let line = super::detect::detect_with_progress(seq, &detector, &out, args.frames)?;
         eprintln!("{line}");
-        joints_dir = Some(out);
+        return Ok(Some(out));
     }
-    let total = args.frames.map_or(seq.len(), |n| n.min(seq.len()));
-    let pb = ProgressBar::new(total as u64);
-    pb.set_style(
-        ProgressStyle::with_template("tracking {bar:30} {pos}/{len} frames, {msg}, eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    let run_options = RunOptions {
-        joints_dir,
-        log: args.log,
-        log_every: args.log_every,
-        max_frames: args.frames,
-    };
-    let summary = run_sequence(
-        &seq,
-        &model,
-        &options,
-        &run_options,
-        &args.output,
-        &|done, _, fps| {
-            pb.set_position(done as u64);
-            pb.set_message(format!("{fps:.1} fps"));
-        },
-    )
-    .with_context(|| format!("tracking {}", sequence.display()))?;
-    pb.finish_and_clear();
+    Ok(args.joints.clone())
+}
+
+/// The run's outcome in a few lines: frames, scorer, GPU timings, and Δ where there is truth.
+fn print_summary(summary: &RunSummary) {
     for w in &summary.warnings {
         eprintln!("warning: {w}");
     }
@@ -422,8 +440,6 @@ pub fn run(args: &Args) -> Result<()> {
             100.0 * summary.accuracy_at_100mm.unwrap_or(0.0)
         );
     }
-    println!("wrote {}", args.output.display());
-    Ok(())
 }
 
 fn run_live(
