@@ -3,9 +3,7 @@
 use crate::io::sequence::ScanFolder;
 use crate::scan::{self, ScanOptions};
 use anyhow::{Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
-use std::time::Duration;
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -62,12 +60,7 @@ pub fn run(args: &Args) -> Result<()> {
     if !(options.truncation_mm.is_finite() && options.truncation_mm >= 2.0 * options.voxel_mm) {
         anyhow::bail!("--truncation must be at least two voxels");
     }
-    let spinner = ProgressBar::new_spinner();
-    spinner.set_style(
-        ProgressStyle::with_template("{spinner} {msg} ({elapsed})")
-            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
-    );
-    spinner.enable_steady_tick(Duration::from_millis(120));
+    let spinner = super::spinner("scanning");
     let (mesh, report) = scan::reconstruct(&folder, &options, &|stage| {
         spinner.set_message(stage.to_string())
     })

@@ -616,7 +616,8 @@ fn stem(index: usize) -> String {
     format!("{index:06}")
 }
 
-fn check_frame_size(calibration: &Calibration, depth: &DepthFrame) -> Result<()> {
+/// Refuses a depth frame of another size than the calibration's.
+pub(crate) fn check_frame_size(calibration: &Calibration, depth: &DepthFrame) -> Result<()> {
     let k = &calibration.intrinsics;
     if (depth.width, depth.height) != (k.width, k.height) {
         bail!(

@@ -16,7 +16,7 @@ use crate::io::depth::DepthFrame;
 use crate::io::openpose::{Detections, Person};
 use crate::render::EvalJoints;
 use crate::scan::segment::Plane;
-use anyhow::{Result, bail};
+use anyhow::Result;
 use nalgebra::{Point2, Point3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -222,16 +222,7 @@ impl Tracker {
 
     /// Refuses a frame of another size than the calibration's, and finds the floor in the first.
     fn check_frame(&mut self, depth: &DepthFrame) -> Result<()> {
-        let k = self.calibration.intrinsics;
-        if (depth.width, depth.height) != (k.width, k.height) {
-            bail!(
-                "depth frame is {}x{} but the calibration says {}x{}",
-                depth.width,
-                depth.height,
-                k.width,
-                k.height
-            );
-        }
+        crate::io::sequence::check_frame_size(&self.calibration, depth)?;
         if self.options.floor && !self.floor_tried {
             self.floor_tried = true;
             self.floor = estimate_floor(depth, &self.calibration);
