@@ -1,5 +1,8 @@
 //! Names and limits of the 36-D pose vector (`docs/formats.md`) and of the 13 evaluation joints.
 
+use crate::body::human::Pose;
+use nalgebra::{UnitQuaternion, Vector3};
+
 /// Number of joint angles after the 3 position and 4 quaternion components.
 pub const ANGLE_COUNT: usize = 29;
 /// Total length of the pose vector.
@@ -90,3 +93,148 @@ pub const EVAL_JOINTS: [&str; 13] = [
     "l_knee",
     "l_ankle",
 ];
+
+/// The pose vector as the optimiser moves it: the root (mm), the quaternion (x, y, z, w) and
+/// the 29 angles, each part read through its name instead of an offset into 36 numbers.
+/// note: between steps the quaternion is not kept unit, so this is not yet a
+/// [`Pose`](crate::body::human::Pose); [`PoseVec::pose`] makes one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseVec(pub [f32; POSE_LEN]);
+
+/// Where the parts start in the 36 numbers (`formats.md`).
+const QUAT_AT: usize = 3;
+const ANGLES_AT: usize = 7;
+
+impl PoseVec {
+    pub const ZERO: PoseVec = PoseVec([0.0; POSE_LEN]);
+
+    /// Every component `v` (a spread or bound the same in each dimension).
+    pub fn splat(v: f32) -> Self {
+        PoseVec([v; POSE_LEN])
+    }
+
+    /// Position of the pelvis joint in the camera frame, mm.
+    pub fn root_mm(&self) -> &[f32; 3] {
+        part(&self.0, 0)
+    }
+
+    pub fn root_mm_mut(&mut self) -> &mut [f32; 3] {
+        part_mut(&mut self.0, 0)
+    }
+
+    /// The orientation's quaternion as (x, y, z, w), possibly not unit.
+    pub fn quat_xyzw(&self) -> &[f32; 4] {
+        part(&self.0, QUAT_AT)
+    }
+
+    pub fn quat_xyzw_mut(&mut self) -> &mut [f32; 4] {
+        part_mut(&mut self.0, QUAT_AT)
+    }
+
+    /// The joint angles (radians) in [`ANGLE_NAMES`] order.
+    pub fn angles(&self) -> &[f32; ANGLE_COUNT] {
+        part(&self.0, ANGLES_AT)
+    }
+
+    pub fn angles_mut(&mut self) -> &mut [f32; ANGLE_COUNT] {
+        part_mut(&mut self.0, ANGLES_AT)
+    }
+
+    /// The root and the orientation: the seven numbers that place the body as a whole.
+    pub fn placement(&self) -> &[f32; ANGLES_AT] {
+        part(&self.0, 0)
+    }
+
+    pub fn placement_mut(&mut self) -> &mut [f32; ANGLES_AT] {
+        part_mut(&mut self.0, 0)
+    }
+
+    pub fn set_root_mm(&mut self, root: &Vector3<f32>) {
+        *self.root_mm_mut() = [root.x, root.y, root.z];
+    }
+
+    pub fn set_orientation(&mut self, q: &UnitQuaternion<f32>) {
+        let q = q.quaternion();
+        *self.quat_xyzw_mut() = [q.i, q.j, q.k, q.w];
+    }
+
+    /// The same rotation with a unit quaternion whose w is not negative, so that successive
+    /// solutions (and the bounds around them) stay in one hemisphere.
+    pub fn canonical(mut self) -> Self {
+        let q = self.quat_xyzw_mut();
+        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+        if n > 1e-6 {
+            let sign = if q[3] < 0.0 { -1.0 } else { 1.0 };
+            for v in q.iter_mut() {
+                *v *= sign / n;
+            }
+        }
+        self
+    }
+
+    /// The pose this stands for (its quaternion normalised); `None` for a zero quaternion.
+    pub fn pose(&self) -> Option<Pose> {
+        Pose::from_vector(&self.0).ok()
+    }
+}
+
+impl From<&Pose> for PoseVec {
+    fn from(pose: &Pose) -> Self {
+        PoseVec(pose.to_vector())
+    }
+}
+
+fn part<const N: usize>(v: &[f32; POSE_LEN], at: usize) -> &[f32; N] {
+    v[at..at + N]
+        .try_into()
+        .expect("a part inside the pose vector")
+}
+
+fn part_mut<const N: usize>(v: &mut [f32; POSE_LEN], at: usize) -> &mut [f32; N] {
+    (&mut v[at..at + N])
+        .try_into()
+        .expect("a part inside the pose vector")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The parts land where `formats.md` puts them: x y z, qx qy qz qw, then the angles.
+    #[test]
+    fn parts_follow_the_file_layout() {
+        let mut v = PoseVec::ZERO;
+        v.set_root_mm(&Vector3::new(1.0, 2.0, 3.0));
+        *v.quat_xyzw_mut() = [0.1, 0.2, 0.3, 0.4];
+        v.angles_mut()[ANGLE_COUNT - 1] = 5.0;
+        assert_eq!(&v.0[..7], &[1.0, 2.0, 3.0, 0.1, 0.2, 0.3, 0.4]);
+        assert_eq!(v.0[POSE_LEN - 1], 5.0);
+        assert_eq!(v.angles()[0], 0.0);
+    }
+
+    /// A quaternion with a negative w is flipped and scaled to unit length: the same rotation.
+    #[test]
+    fn canonical_is_unit_with_w_not_negative() {
+        let mut v = PoseVec::ZERO;
+        *v.quat_xyzw_mut() = [0.0, 0.0, 0.6, -0.8];
+        v.quat_xyzw_mut().iter_mut().for_each(|c| *c *= 2.0);
+        let c = v.canonical();
+        let q = c.quat_xyzw();
+        assert!(
+            (q[2] + 0.6).abs() < 1e-6 && (q[3] - 0.8).abs() < 1e-6,
+            "{q:?}"
+        );
+        let angle = c
+            .pose()
+            .unwrap()
+            .orientation
+            .angle_to(&v.pose().unwrap().orientation);
+        assert!(angle < 1e-3, "{angle} rad");
+        assert!(PoseVec::ZERO.pose().is_none());
+        assert_eq!(
+            PoseVec::ZERO.canonical(),
+            PoseVec::ZERO,
+            "a zero quaternion stays"
+        );
+    }
+}

@@ -2,44 +2,50 @@
 //! (c1 = 2.8, c2 = 1.3), positions and velocities kept inside the bounds, and the method's
 //! perturbations of the limbs (section 4.1.3) to escape local minima.
 
-use crate::body::pose::{ANGLE_COUNT, ANGLE_LIMITS, POSE_LEN};
+use crate::body::pose::{ANGLE_LIMITS, POSE_LEN, PoseVec};
 use rand::Rng;
-
-/// A point of the search space: the pose vector of `formats.md` (the quaternion unnormalised).
-pub type State = [f32; POSE_LEN];
 
 /// Lower and upper bound of every dimension.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Bounds {
-    pub lo: State,
-    pub hi: State,
+    pub lo: PoseVec,
+    pub hi: PoseVec,
 }
 
 impl Bounds {
     /// The Table 5.1 limits for the angles, `centre +- root_mm` for the position and
     /// `centre +- quat` (within -1..1) for the quaternion components.
-    pub fn around(centre: &State, root_mm: [f32; 3], quat: f32) -> Bounds {
-        let mut lo = [0.0; POSE_LEN];
-        let mut hi = [0.0; POSE_LEN];
-        for d in 0..3 {
-            lo[d] = centre[d] - root_mm[d];
-            hi[d] = centre[d] + root_mm[d];
+    pub fn around(centre: &PoseVec, root_mm: [f32; 3], quat: f32) -> Bounds {
+        let mut lo = PoseVec::ZERO;
+        let mut hi = PoseVec::ZERO;
+        *lo.root_mm_mut() = std::array::from_fn(|d| centre.root_mm()[d] - root_mm[d]);
+        *hi.root_mm_mut() = std::array::from_fn(|d| centre.root_mm()[d] + root_mm[d]);
+        *lo.quat_xyzw_mut() = centre.quat_xyzw().map(|c| (c - quat).max(-1.0));
+        *hi.quat_xyzw_mut() = centre.quat_xyzw().map(|c| (c + quat).min(1.0));
+        let mut bounds = Bounds { lo, hi };
+        for a in 0..ANGLE_LIMITS.len() {
+            bounds.free_angle(a);
         }
-        for d in 3..7 {
-            lo[d] = (centre[d] - quat).max(-1.0);
-            hi[d] = (centre[d] + quat).min(1.0);
-        }
-        for (i, &(l, h)) in ANGLE_LIMITS.iter().enumerate() {
-            lo[7 + i] = l;
-            hi[7 + i] = h;
-        }
-        Bounds { lo, hi }
+        bounds
     }
 
-    pub fn clamp(&self, s: &mut State) {
-        for ((v, lo), hi) in s.iter_mut().zip(&self.lo).zip(&self.hi) {
+    pub fn clamp(&self, s: &mut PoseVec) {
+        for ((v, lo), hi) in s.0.iter_mut().zip(&self.lo.0).zip(&self.hi.0) {
             *v = v.clamp(*lo, *hi);
         }
+    }
+
+    /// Angle `a` over its whole Table 5.1 range.
+    pub fn free_angle(&mut self, a: usize) {
+        let (lo, hi) = ANGLE_LIMITS[a];
+        self.lo.angles_mut()[a] = lo;
+        self.hi.angles_mut()[a] = hi;
+    }
+
+    /// Angle `a` held at `value`: the swarm does not move it.
+    pub fn hold_angle(&mut self, a: usize, value: f32) {
+        self.lo.angles_mut()[a] = value;
+        self.hi.angles_mut()[a] = value;
     }
 }
 
@@ -111,26 +117,28 @@ impl PsoOptions {
 /// The result of one optimisation.
 #[derive(Debug, Clone, Copy)]
 pub struct Outcome {
-    pub best: State,
+    pub best: PoseVec,
     pub score: f32,
     pub evaluations: usize,
 }
 
 /// Minimises `eval` (which scores a batch of states into a slice) starting from `seeds` (used
 /// as the first particles) and from random states `centre +- spread` for the rest.
+/// note: the swarm's updates treat every dimension alike, so here (and only here) the pose is
+/// 36 raw numbers; everything that places seeds and bounds names the part it moves.
 #[allow(clippy::too_many_arguments)]
-pub fn minimise<R: Rng, F: FnMut(&[State], &mut [f32])>(
+pub fn minimise<R: Rng, F: FnMut(&[PoseVec], &mut [f32])>(
     opts: &PsoOptions,
     bounds: &Bounds,
-    centre: &State,
-    spread: &State,
-    seeds: &[State],
+    centre: &PoseVec,
+    spread: &PoseVec,
+    seeds: &[PoseVec],
     rng: &mut R,
     mut eval: F,
 ) -> Outcome {
     let n = opts.particles.max(1);
     let chi = opts.constriction();
-    let mut x: Vec<State> = Vec::with_capacity(n);
+    let mut x: Vec<PoseVec> = Vec::with_capacity(n);
     for s in seeds.iter().take(n) {
         let mut s = *s;
         bounds.clamp(&mut s);
@@ -139,38 +147,40 @@ pub fn minimise<R: Rng, F: FnMut(&[State], &mut [f32])>(
     while x.len() < n {
         let mut s = *centre;
         for d in 0..POSE_LEN {
-            s[d] += spread[d] * (2.0 * rng.random::<f32>() - 1.0);
+            s.0[d] += spread.0[d] * (2.0 * rng.random::<f32>() - 1.0);
         }
         bounds.clamp(&mut s);
         x.push(s);
     }
-    let mut v: Vec<State> = vec![[0.0; POSE_LEN]; n];
+    let mut v: Vec<PoseVec> = vec![PoseVec::ZERO; n];
     let mut scores = vec![0.0f32; n];
     eval(&x, &mut scores);
     let mut evaluations = n;
     let mut p = x.clone();
     let mut p_score = scores.clone();
     let mut g = argmin(&p_score);
-    let vmax: State = std::array::from_fn(|d| 0.5 * (bounds.hi[d] - bounds.lo[d]));
+    let vmax: [f32; POSE_LEN] = std::array::from_fn(|d| 0.5 * (bounds.hi.0[d] - bounds.lo.0[d]));
     // The limbs a perturbation may pick (all of them: the index is the limb).
     let allowed: Vec<usize> = (0..LIMBS.len())
         .filter(|l| opts.perturb_limbs & (1 << l) != 0)
         .collect();
     for generation in 1..opts.generations.max(1) {
         for i in 0..n {
-            let (xi, vi) = (&mut x[i], &mut v[i]);
+            let (xi, vi) = (&mut x[i].0, &mut v[i].0);
+            let (pi, pg) = (&p[i].0, &p[g].0);
+            let (lo, hi) = (&bounds.lo.0, &bounds.hi.0);
             for d in 0..POSE_LEN {
                 let r1: f32 = rng.random();
                 let r2: f32 = rng.random();
-                let mut vel = chi
-                    * (vi[d] + opts.c1 * r1 * (p[i][d] - xi[d]) + opts.c2 * r2 * (p[g][d] - xi[d]));
+                let mut vel =
+                    chi * (vi[d] + opts.c1 * r1 * (pi[d] - xi[d]) + opts.c2 * r2 * (pg[d] - xi[d]));
                 vel = vel.clamp(-vmax[d], vmax[d]);
                 // Shorten the step so the particle stays inside the bounds.
                 let next = xi[d] + vel;
-                if next > bounds.hi[d] {
-                    vel = bounds.hi[d] - xi[d];
-                } else if next < bounds.lo[d] {
-                    vel = bounds.lo[d] - xi[d];
+                if next > hi[d] {
+                    vel = hi[d] - xi[d];
+                } else if next < lo[d] {
+                    vel = lo[d] - xi[d];
                 }
                 vi[d] = vel;
                 xi[d] += vel;
@@ -192,14 +202,13 @@ pub fn minimise<R: Rng, F: FnMut(&[State], &mut [f32])>(
                 }
                 if opts.perturb_from_best {
                     *xi = best;
-                    v[i] = [0.0; POSE_LEN];
+                    v[i] = PoseVec::ZERO;
                 }
                 for &a in LIMBS[limb] {
-                    let d = 7 + a;
-                    debug_assert!(a < ANGLE_COUNT);
                     let delta = opts.perturb_rad * (2.0 * rng.random::<f32>() - 1.0);
-                    xi[d] = (xi[d] + delta).clamp(bounds.lo[d], bounds.hi[d]);
-                    v[i][d] = 0.0;
+                    let angle = &mut xi.angles_mut()[a];
+                    *angle = (*angle + delta).clamp(bounds.lo.angles()[a], bounds.hi.angles()[a]);
+                    v[i].angles_mut()[a] = 0.0;
                 }
             }
         }
@@ -244,20 +253,18 @@ mod tests {
     #[test]
     #[allow(clippy::needless_range_loop)]
     fn finds_the_minimum_of_a_shifted_bowl_inside_the_bounds() {
-        let mut target = [0.0f32; POSE_LEN];
-        target[0] = 40.0;
-        target[1] = -25.0;
-        target[2] = 3010.0;
-        target[6] = 1.0;
-        for (i, t) in target[7..].iter_mut().enumerate() {
+        let mut target = PoseVec::ZERO;
+        *target.root_mm_mut() = [40.0, -25.0, 3010.0];
+        target.quat_xyzw_mut()[3] = 1.0;
+        for (i, t) in target.angles_mut().iter_mut().enumerate() {
             let (lo, hi) = ANGLE_LIMITS[i];
             *t = lo + 0.3 * (hi - lo);
         }
-        let mut centre = [0.0f32; POSE_LEN];
-        centre[2] = 3000.0;
-        centre[6] = 1.0;
+        let mut centre = PoseVec::ZERO;
+        centre.root_mm_mut()[2] = 3000.0;
+        centre.quat_xyzw_mut()[3] = 1.0;
         let bounds = Bounds::around(&centre, [200.0; 3], 0.2);
-        let spread: State = std::array::from_fn(|d| if d < 3 { 100.0 } else { 0.3 });
+        let spread = PoseVec(std::array::from_fn(|d| if d < 3 { 100.0 } else { 0.3 }));
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         // Canonical PSO: on a smooth bowl the perturbations only add noise.
         let opts = PsoOptions {
@@ -275,44 +282,41 @@ mod tests {
             &mut rng,
             |xs, out| {
                 for (x, o) in xs.iter().zip(out.iter_mut()) {
-                    let pos: f32 = (0..3).map(|d| ((x[d] - target[d]) / 100.0).powi(2)).sum();
+                    let (x, t) = (&x.0, &target.0);
+                    let (lo, hi) = (&bounds.lo.0, &bounds.hi.0);
+                    let pos: f32 = (0..3).map(|d| ((x[d] - t[d]) / 100.0).powi(2)).sum();
                     // Each angle scaled by its range, so every dimension matters alike.
                     let ang: f32 = (7..POSE_LEN)
-                        .map(|d| ((x[d] - target[d]) / (bounds.hi[d] - bounds.lo[d])).powi(2))
+                        .map(|d| ((x[d] - t[d]) / (hi[d] - lo[d])).powi(2))
                         .sum();
                     *o = pos + ang;
                 }
             },
         );
         assert_eq!(out.evaluations, 48 * 200);
+        let (best, target) = (&out.best.0, &target.0);
+        let (lo, hi) = (&bounds.lo.0, &bounds.hi.0);
         for d in 0..3 {
-            assert!(
-                (out.best[d] - target[d]).abs() < 2.0,
-                "dim {d}: {}",
-                out.best[d]
-            );
+            assert!((best[d] - target[d]).abs() < 2.0, "dim {d}: {}", best[d]);
         }
         for d in 7..POSE_LEN {
-            let range = bounds.hi[d] - bounds.lo[d];
+            let range = hi[d] - lo[d];
             assert!(
-                (out.best[d] - target[d]).abs() < 0.05 * range,
+                (best[d] - target[d]).abs() < 0.05 * range,
                 "angle {d}: {} vs {}",
-                out.best[d],
+                best[d],
                 target[d]
             );
-            assert!(out.best[d] >= bounds.lo[d] && out.best[d] <= bounds.hi[d]);
+            assert!(best[d] >= lo[d] && best[d] <= hi[d]);
         }
     }
 
     #[test]
     fn a_minimum_outside_the_bounds_ends_on_the_bound() {
-        let centre = {
-            let mut c = [0.0f32; POSE_LEN];
-            c[6] = 1.0;
-            c
-        };
+        let mut centre = PoseVec::ZERO;
+        centre.quat_xyzw_mut()[3] = 1.0;
         let bounds = Bounds::around(&centre, [50.0; 3], 0.1);
-        let spread = [0.1f32; POSE_LEN];
+        let spread = PoseVec::splat(0.1);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let out = minimise(
             &PsoOptions::default(),
@@ -323,19 +327,20 @@ mod tests {
             &mut rng,
             |xs, out| {
                 for (x, o) in xs.iter().zip(out.iter_mut()) {
-                    *o = (x[0] - 500.0).abs();
+                    *o = (x.root_mm()[0] - 500.0).abs();
                 }
             },
         );
-        assert!((out.best[0] - 50.0).abs() < 1e-3, "{}", out.best[0]);
+        let x = out.best.root_mm()[0];
+        assert!((x - 50.0).abs() < 1e-3, "{x}");
     }
 
     #[test]
     fn a_perturbation_disturbs_one_limb_of_a_copy_of_the_best() {
-        let mut centre = [0.0f32; POSE_LEN];
-        centre[6] = 1.0;
+        let mut centre = PoseVec::ZERO;
+        centre.quat_xyzw_mut()[3] = 1.0;
         let bounds = Bounds::around(&centre, [100.0; 3], 0.2);
-        let spread = [0.2f32; POSE_LEN];
+        let spread = PoseVec::splat(0.2);
         let opts = PsoOptions {
             particles: 16,
             generations: 4,
@@ -345,7 +350,7 @@ mod tests {
         };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
         // The best state evaluated so far is the swarm's best when generation 3 perturbs.
-        let mut best: (f32, State) = (f32::INFINITY, centre);
+        let mut best: (f32, PoseVec) = (f32::INFINITY, centre);
         let mut calls = 0;
         minimise(
             &opts,
@@ -363,7 +368,7 @@ mod tests {
                         .iter()
                         .filter(|x| {
                             let differs: Vec<usize> =
-                                (0..POSE_LEN).filter(|&d| x[d] != best.1[d]).collect();
+                                (0..POSE_LEN).filter(|&d| x.0[d] != best.1.0[d]).collect();
                             LIMBS
                                 .iter()
                                 .any(|l| differs.iter().all(|&d| d >= 7 && l.contains(&(d - 7))))
@@ -372,7 +377,7 @@ mod tests {
                     assert!(one_limb >= xs.len() - 1, "{one_limb} of {}", xs.len());
                 }
                 for (x, o) in xs.iter().zip(out.iter_mut()) {
-                    *o = x.iter().map(|v| v * v).sum::<f32>() + x[0].sin();
+                    *o = x.0.iter().map(|v| v * v).sum::<f32>() + x.0[0].sin();
                     if *o < best.0 {
                         best = (*o, *x);
                     }

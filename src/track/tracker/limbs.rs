@@ -1,12 +1,11 @@
 //! The limbs as the tracker handles them (which joints end which limb, which angles move only
 //! undetected joints, the relaxed pose), the tracker's constants, and small state helpers.
 
-use crate::body::human::Pose;
 use crate::body::pose::ANGLE_COUNT;
 use crate::geom::{Calibration, Intrinsics};
 use crate::io::depth::DepthFrame;
 use crate::scan::segment::{Plane, fit_floor};
-use crate::track::pso::{LIMBS, State};
+use crate::track::pso::LIMBS;
 use nalgebra::Point2;
 
 /// The base joint (shoulder, hip) and the end joints (evaluation indices) of each of
@@ -118,24 +117,6 @@ pub(super) fn outside_image(p: &Point2<f32>, k: &Intrinsics) -> bool {
     p.x < 0.0 || p.y < 0.0 || p.x >= k.width as f32 || p.y >= k.height as f32
 }
 
-/// The pose a state stands for (its quaternion normalised); `None` for a zero quaternion.
-pub fn state_pose(s: &State) -> Option<Pose> {
-    Pose::from_vector(s).ok()
-}
-
-/// The state with a unit quaternion whose w is not negative, so that successive solutions (and
-/// the bounds around them) stay in one hemisphere.
-pub(super) fn canonical(mut s: State) -> State {
-    let n = (s[3] * s[3] + s[4] * s[4] + s[5] * s[5] + s[6] * s[6]).sqrt();
-    if n > 1e-6 {
-        let sign = if s[6] < 0.0 { -1.0 } else { 1.0 };
-        for v in &mut s[3..7] {
-            *v *= sign / n;
-        }
-    }
-    s
-}
-
 /// The median depth under the detected joints (the subject's distance before any solution).
 pub(super) fn median_depth_at(
     joints: &[Option<Point2<f32>>; 13],
@@ -186,7 +167,6 @@ pub fn estimate_floor(depth: &DepthFrame, calibration: &Calibration) -> Option<P
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::body::pose::POSE_LEN;
 
     #[test]
     fn each_limbs_outer_angles_are_its_own_and_twists_belong_to_limbs() {
@@ -212,24 +192,6 @@ mod tests {
         assert!(
             undetected_angles(0, &j).is_empty(),
             "the head has no end joint"
-        );
-    }
-
-    #[test]
-    fn the_canonical_state_has_a_unit_quaternion_with_w_not_negative() {
-        let mut s: State = [0.0; POSE_LEN];
-        s[3..7].copy_from_slice(&[0.0, 0.0, 0.6, -0.8]);
-        s[3..7].iter_mut().for_each(|v| *v *= 2.0);
-        let c = canonical(s);
-        let q = &c[3..7];
-        assert!(
-            (q[2] + 0.6).abs() < 1e-6 && (q[3] - 0.8).abs() < 1e-6,
-            "{q:?}"
-        );
-        assert_eq!(
-            canonical([0.0; POSE_LEN]),
-            [0.0; POSE_LEN],
-            "a zero quaternion stays"
         );
     }
 

@@ -7,9 +7,9 @@ use super::observation::{
     LIMB_TWINS, Observation, PixelBox, drop_hidden_arm_joints, facing_cue, lift_joints,
     pick_person_index, swap_limb, unswap_limbs,
 };
-use super::pso::State;
 use crate::body::Model;
 use crate::body::human::Pose;
+use crate::body::pose::PoseVec;
 use crate::body::skinning::Blend;
 use crate::geom::{Calibration, Intrinsics};
 use crate::io::depth::DepthFrame;
@@ -29,7 +29,7 @@ mod solve;
 mod start;
 
 use limbs::*;
-pub use limbs::{INIT_DEPTH_ALPHA, UNSWAP_MAX_FRAMES, estimate_floor, state_pose, unseen_limbs};
+pub use limbs::{INIT_DEPTH_ALPHA, UNSWAP_MAX_FRAMES, estimate_floor, unseen_limbs};
 
 /// What the tracker made of one frame.
 #[derive(Debug, Clone)]
@@ -61,8 +61,8 @@ pub struct Tracker {
     rest: RestBody,
     floor: Option<Plane>,
     floor_tried: bool,
-    previous: Option<State>,
-    history: VecDeque<State>,
+    previous: Option<PoseVec>,
+    history: VecDeque<PoseVec>,
     lost: bool,
     misses: usize,
     /// Frames in a row whose arms' and legs' detections came crossed.
@@ -105,7 +105,7 @@ impl Tracker {
         let rest = RestBody {
             joints_from_pelvis: rest_joints.map(|p| p.coords),
         };
-        let previous = options.initial_pose.map(|p| p.to_vector());
+        let previous = options.initial_pose.map(|p| PoseVec::from(&p));
         Ok(Tracker {
             scorer,
             options,
@@ -165,7 +165,7 @@ impl Tracker {
         let k = self.calibration.intrinsics;
         let previous_joints = self
             .previous
-            .and_then(|s| state_pose(&s))
+            .and_then(|s| s.pose())
             .map(|pose| self.scorer.joints(&pose));
         let reference = previous_joints.map(|j| j.map(|p| k.project(&p)));
         let mut seen = self.read_detections(detections, color_scale, reference.as_ref());
@@ -174,7 +174,7 @@ impl Tracker {
             return Ok(None);
         }
         let z_ref = match self.previous {
-            Some(s) => Some(s[2]),
+            Some(s) => Some(s.root_mm()[2]),
             None => median_depth_at(&seen.joints_2d, depth),
         };
         let Some(z_ref) = z_ref else {
@@ -543,7 +543,7 @@ struct Restarted {
 
 /// One swarm's answer and the observation it was scored on.
 struct Solved {
-    best: State,
+    best: PoseVec,
     pose: Pose,
     joints: EvalJoints,
     score: Score,

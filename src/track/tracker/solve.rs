@@ -3,14 +3,14 @@
 
 use super::limbs::*;
 use crate::body::human::Pose;
-use crate::body::pose::POSE_LEN;
+use crate::body::pose::PoseVec;
 use crate::io::depth::DepthFrame;
 use crate::io::openpose::Detections;
 use crate::track::objective::{Objective, Score};
 use crate::track::observation::{
     DepthTarget, Observation, PixelBox, depth_target, lift_joints, pick_person,
 };
-use crate::track::pso::{self, Bounds, LIMBS, PsoOptions, State};
+use crate::track::pso::{self, Bounds, LIMBS, PsoOptions};
 use anyhow::Result;
 use nalgebra::{Point2, Point3, UnitQuaternion, Vector3};
 use rand::Rng;
@@ -25,8 +25,8 @@ impl Tracker {
     pub(super) fn solve(
         &mut self,
         frame: &FrameInput<'_>,
-        centre: State,
-        runners_up: &[State],
+        centre: PoseVec,
+        runners_up: &[PoseVec],
         fresh: bool,
         rng: &mut ChaCha8Rng,
     ) -> Result<Solved> {
@@ -38,7 +38,7 @@ impl Tracker {
 
         // Seeds: the previous solution, the last few, and the previous moved onto the detected
         // root.
-        let mut seeds: Vec<State> = vec![centre];
+        let mut seeds: Vec<PoseVec> = vec![centre];
         seeds.extend_from_slice(runners_up);
         if !fresh {
             seeds.extend(self.history.iter().rev().copied());
@@ -49,18 +49,23 @@ impl Tracker {
             // drifted off or leans where the detections say upright.
             let q = g.orientation.quaternion();
             let mut q = [q.i, q.j, q.k, q.w];
-            if q.iter().zip(&centre[3..7]).map(|(a, b)| a * b).sum::<f32>() < 0.0 {
+            if q.iter()
+                .zip(centre.quat_xyzw())
+                .map(|(a, b)| a * b)
+                .sum::<f32>()
+                < 0.0
+            {
                 q = q.map(|v| -v);
             }
             let mut moved = centre;
-            moved[..3].copy_from_slice(g.pelvis_mm.as_slice());
+            moved.set_root_mm(&g.pelvis_mm);
             let mut turned = centre;
-            turned[3..7].copy_from_slice(&q);
+            *turned.quat_xyzw_mut() = q;
             let mut both = moved;
-            both[3..7].copy_from_slice(&q);
+            *both.quat_xyzw_mut() = q;
             seeds.extend([moved, turned, both]);
             for (d, s) in root_spread.iter_mut().enumerate() {
-                *s = s.max(1.2 * (g.pelvis_mm[d] - centre[d]).abs());
+                *s = s.max(1.2 * (g.pelvis_mm[d] - centre.root_mm()[d]).abs());
             }
         }
         // Each arm refitted to its detected joints alone, over the whole range of its angles:
@@ -80,7 +85,7 @@ impl Tracker {
                 let (fit, n) = self.refit_limb(&centre, limb, &obs, rng);
                 evaluations += n;
                 for &a in LIMBS[limb] {
-                    both[7 + a] = fit[7 + a];
+                    both.angles_mut()[a] = fit.angles()[a];
                 }
                 seeds.push(fit);
                 refitted += 1;
@@ -93,7 +98,7 @@ impl Tracker {
             // start cannot (V1's first frame: the left forearm in front of the chest scored
             // worse than behind before the solve, 27.2 against 32.6 mm of depth after it).
             if self.options.mirror_arms {
-                let pose = state_pose(&centre).expect("canonical state");
+                let pose = centre.pose().expect("canonical state");
                 let joints = self.scorer.joints(&pose);
                 for limb in ARMS {
                     let (m, n) = self.mirror_arm(&centre, &joints, limb, &obs, rng);
@@ -115,30 +120,29 @@ impl Tracker {
         };
         for (limb, _) in unseen.iter().enumerate().filter(|(_, u)| **u) {
             for &a in LIMBS[limb] {
-                bounds.lo[7 + a] = centre[7 + a];
-                bounds.hi[7 + a] = centre[7 + a];
+                bounds.hold_angle(a, centre.angles()[a]);
             }
         }
-        let mut spread = [self.options.angle_spread_rad; POSE_LEN];
-        spread[..3].copy_from_slice(&root_spread);
-        spread[3..7].fill(self.options.quat_spread);
+        let mut spread = PoseVec::splat(self.options.angle_spread_rad);
+        *spread.root_mm_mut() = root_spread;
+        spread.quat_xyzw_mut().fill(self.options.quat_spread);
         // The rest of the swarm: the previous solution jittered a little everywhere and a lot
         // in one limb (or in the root), so each particle explores one part of the body while
         // the rest stays where it fits. Fully random particles in 36 dimensions are almost all
         // far worse than the previous solution, and 20 generations cannot bring them back.
         while seeds.len() < self.options.pso.particles {
             let mut p = centre;
-            for d in 0..POSE_LEN {
-                p[d] += 0.15 * spread[d] * (2.0 * rng.random::<f32>() - 1.0);
+            for (x, s) in p.0.iter_mut().zip(&spread.0) {
+                *x += 0.15 * s * (2.0 * rng.random::<f32>() - 1.0);
             }
             let part = rng.random_range(0..=LIMBS.len());
             if part == LIMBS.len() {
-                for d in 0..7 {
-                    p[d] += spread[d] * (2.0 * rng.random::<f32>() - 1.0);
+                for (x, s) in p.placement_mut().iter_mut().zip(spread.placement()) {
+                    *x += s * (2.0 * rng.random::<f32>() - 1.0);
                 }
             } else {
                 for &a in LIMBS[part] {
-                    p[7 + a] += spread[7 + a] * (2.0 * rng.random::<f32>() - 1.0);
+                    p.angles_mut()[a] += spread.angles()[a] * (2.0 * rng.random::<f32>() - 1.0);
                 }
             }
             seeds.push(p);
@@ -155,8 +159,10 @@ impl Tracker {
         }
         let out = self.optimise(&pso_options, &bounds, &centre, &spread, &seeds, &obs, rng);
         evaluations += out.evaluations;
-        let best = canonical(out.best);
-        let pose = state_pose(&best).expect("PSO keeps the quaternion away from zero");
+        let best = out.best.canonical();
+        let pose = best
+            .pose()
+            .expect("PSO keeps the quaternion away from zero");
         let joints = self.scorer.joints(&pose);
         let mut objective = Objective::new(self.scorer.as_mut(), self.options.weights);
         let mut sc = [Score::default()];
@@ -199,7 +205,7 @@ impl Tracker {
     pub(super) fn observation_for(
         &mut self,
         frame: &FrameInput<'_>,
-        around: &State,
+        around: &PoseVec,
     ) -> Result<Observation> {
         self.observation(
             frame.depth,
@@ -225,14 +231,15 @@ impl Tracker {
             self.floor = estimate_floor(depth, &self.calibration);
         }
         let k = self.calibration.intrinsics;
-        let centre = canonical(around.to_vector());
+        let centre = PoseVec::from(around).canonical();
         let j = self.scorer.joints(around).map(|p| k.project(&p));
         let opts = self.options.observation;
         let joints_2d = detections
             .and_then(|d| pick_person(d, color_scale, opts.min_confidence, Some(&j)))
             .unwrap_or([None; 13]);
-        let joints_3d = lift_joints(&joints_2d, depth, &k, Some(centre[2]), opts.depth_band_mm);
-        let obs = self.observation(depth, &joints_2d, &joints_3d, &centre, centre[2])?;
+        let z_mm = centre.root_mm()[2];
+        let joints_3d = lift_joints(&joints_2d, depth, &k, Some(z_mm), opts.depth_band_mm);
+        let obs = self.observation(depth, &joints_2d, &joints_3d, &centre, z_mm)?;
         let mut objective = Objective::new(self.scorer.as_mut(), self.options.weights);
         let mut out = vec![Score::default(); poses.len()];
         objective.evaluate(poses, &obs, &mut out);
@@ -244,9 +251,9 @@ impl Tracker {
         &mut self,
         pso: &PsoOptions,
         bounds: &Bounds,
-        centre: &State,
-        spread: &State,
-        seeds: &[State],
+        centre: &PoseVec,
+        spread: &PoseVec,
+        seeds: &[PoseVec],
         obs: &Observation,
         rng: &mut ChaCha8Rng,
     ) -> pso::Outcome {
@@ -260,11 +267,11 @@ impl Tracker {
         depth: &DepthFrame,
         joints_2d: &[Option<Point2<f32>>; 13],
         joints_3d: &[Option<Point3<f32>>; 13],
-        around: &State,
+        around: &PoseVec,
         z_ref: f32,
     ) -> Result<Observation> {
         let k = self.calibration.intrinsics;
-        let pose = state_pose(around).expect("a tracked state has a quaternion");
+        let pose = around.pose().expect("a tracked state has a quaternion");
         self.scorer.posed_vertices(&pose, &mut self.vertices);
         let step = (self.vertices.len() / 2000).max(1);
         let model_box = PixelBox::of(
@@ -295,7 +302,10 @@ impl Tracker {
             depth,
             &self.calibration,
             b,
-            if around[2] > 0.0 { around[2] } else { z_ref },
+            match around.root_mm()[2] {
+                z if z > 0.0 => z,
+                _ => z_ref,
+            },
             self.floor.as_ref(),
             &self.options.observation,
         )?;
@@ -322,20 +332,21 @@ pub(super) fn viewport_box(obs: &Observation) -> PixelBox {
 pub(super) fn run_pso(
     pso: &PsoOptions,
     bounds: &Bounds,
-    centre: &State,
-    spread: &State,
-    seeds: &[State],
+    centre: &PoseVec,
+    spread: &PoseVec,
+    seeds: &[PoseVec],
     obs: &Observation,
     objective: &mut Objective<'_>,
     rng: &mut ChaCha8Rng,
 ) -> pso::Outcome {
     let mut poses: Vec<Pose> = Vec::with_capacity(pso.particles);
     let mut scores: Vec<Score> = Vec::with_capacity(pso.particles);
-    let fallback =
-        state_pose(centre).unwrap_or(Pose::rest(Vector3::zeros(), UnitQuaternion::identity()));
+    let fallback = centre
+        .pose()
+        .unwrap_or(Pose::rest(Vector3::zeros(), UnitQuaternion::identity()));
     pso::minimise(pso, bounds, centre, spread, seeds, rng, |xs, out| {
         poses.clear();
-        poses.extend(xs.iter().map(|x| state_pose(x).unwrap_or(fallback)));
+        poses.extend(xs.iter().map(|x| x.pose().unwrap_or(fallback)));
         scores.resize(xs.len(), Score::default());
         objective.evaluate(&poses, obs, &mut scores);
         for (o, s) in out.iter_mut().zip(&scores) {

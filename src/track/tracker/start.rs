@@ -4,14 +4,14 @@
 use super::limbs::*;
 use super::solve::run_pso;
 use crate::body::human::Pose;
-use crate::body::pose::{ANGLE_LIMITS, POSE_LEN};
+use crate::body::pose::{ANGLE_LIMITS, PoseVec};
 use crate::render::EvalJoints;
 use crate::track::init::RootGuess;
 use crate::track::objective::{Objective, Score};
 use crate::track::observation::Observation;
-use crate::track::pso::{Bounds, LIMBS, PsoOptions, State};
+use crate::track::pso::{Bounds, LIMBS, PsoOptions};
 use anyhow::Result;
-use nalgebra::Point3;
+use nalgebra::{Point3, UnitQuaternion};
 use rand_chacha::ChaCha8Rng;
 
 use super::{FrameInput, Solved, Tracker};
@@ -60,7 +60,7 @@ impl Tracker {
         &mut self,
         frame: &FrameInput<'_>,
         rng: &mut ChaCha8Rng,
-    ) -> Result<(Option<State>, Vec<State>, usize)> {
+    ) -> Result<(Option<PoseVec>, Vec<PoseVec>, usize)> {
         let lost_track = self.previous.filter(|_| self.options.reinit_keeps_track);
         let Some(start) = self.initial_state(frame.guess) else {
             return Ok((None, Vec::new(), 0));
@@ -83,7 +83,7 @@ impl Tracker {
             let obs = self.observation_for(frame, &fit)?;
             let poses: Vec<Pose> = candidates
                 .iter()
-                .map(|s| state_pose(s).expect("canonical state"))
+                .map(|s| s.pose().expect("canonical state"))
                 .collect();
             let mut sc = vec![Score::default(); poses.len()];
             Objective::new(self.scorer.as_mut(), self.options.weights)
@@ -105,12 +105,12 @@ impl Tracker {
     /// wrist on the silhouette's edge) the joints cannot choose; the depth term can.
     pub(super) fn mirror_arm(
         &mut self,
-        start: &State,
+        start: &PoseVec,
         joints: &EvalJoints,
         limb: usize,
         obs: &Observation,
         rng: &mut ChaCha8Rng,
-    ) -> (State, usize) {
+    ) -> (PoseVec, usize) {
         let Some((shoulder, ends)) = LIMB_JOINTS[limb] else {
             return (*start, 0);
         };
@@ -129,37 +129,36 @@ impl Tracker {
 
     /// The state a (re)initialisation starts from: the detected root with the previous angles,
     /// or a relaxed standing pose.
-    pub(super) fn initial_state(&self, guess: Option<&RootGuess>) -> Option<State> {
+    pub(super) fn initial_state(&self, guess: Option<&RootGuess>) -> Option<PoseVec> {
         let mut s = match self.previous {
             Some(p) => p,
             None => {
-                let mut s = [0.0; POSE_LEN];
-                s[6] = 1.0;
-                s[7..].copy_from_slice(&RELAXED);
+                let mut s = PoseVec::ZERO;
+                s.set_orientation(&UnitQuaternion::identity());
+                *s.angles_mut() = RELAXED;
                 s
             }
         };
         match guess {
             Some(g) => {
-                s[..3].copy_from_slice(g.pelvis_mm.as_slice());
-                let q = g.orientation.quaternion();
-                s[3..7].copy_from_slice(&[q.i, q.j, q.k, q.w]);
+                s.set_root_mm(&g.pelvis_mm);
+                s.set_orientation(&g.orientation);
             }
             None if self.previous.is_none() => return None,
             None => {}
         }
-        Some(canonical(s))
+        Some(s.canonical())
     }
 
     /// A joints-only fit over the whole range of every angle: cheap (no rendering), so it can
     /// afford a large swarm, and it puts the limbs where the detections are.
     pub(super) fn fit_joints(
         &mut self,
-        start: &State,
+        start: &PoseVec,
         obs: &Observation,
         alpha: f32,
         rng: &mut ChaCha8Rng,
-    ) -> (State, usize) {
+    ) -> (PoseVec, usize) {
         let pso = PsoOptions {
             particles: self.options.init_particles,
             generations: self.options.init_generations,
@@ -169,15 +168,15 @@ impl Tracker {
         // the camera, so it may not turn far from it.
         let mut bounds = Bounds::around(start, [300.0; 3], 0.12);
         let mut centre = *start;
-        let mut spread = [0.0; POSE_LEN];
-        spread[..3].fill(150.0);
-        spread[3..7].fill(0.05);
+        let mut spread = PoseVec::ZERO;
+        spread.root_mm_mut().fill(150.0);
+        spread.quat_xyzw_mut().fill(0.05);
         // Around the standing pose, wide for the swings the joints reveal, narrow for the
         // twists about a limb's own axis, which joint positions hardly constrain (a wide start
         // there leaves limbs twisted and bent the wrong way).
         for (i, &(lo, hi)) in ANGLE_LIMITS.iter().enumerate() {
-            centre[7 + i] = 0.0f32.clamp(lo, hi);
-            spread[7 + i] = if TWISTS.contains(&i) {
+            centre.angles_mut()[i] = 0.0f32.clamp(lo, hi);
+            spread.angles_mut()[i] = if TWISTS.contains(&i) {
                 0.3
             } else {
                 (0.5 * (hi - lo)).min(1.2)
@@ -189,17 +188,15 @@ impl Tracker {
         if self.options.rest_undetected_limbs {
             for limb in 0..LIMBS.len() {
                 for &a in undetected_angles(limb, &obs.joints_2d_px) {
-                    let d = 7 + a;
-                    centre[d] = RELAXED[a];
-                    spread[d] = 0.0;
-                    bounds.lo[d] = RELAXED[a];
-                    bounds.hi[d] = RELAXED[a];
+                    centre.angles_mut()[a] = RELAXED[a];
+                    spread.angles_mut()[a] = 0.0;
+                    bounds.hold_angle(a, RELAXED[a]);
                 }
             }
         }
         // Keep the start and its T-pose among the particles.
         let mut t_pose = *start;
-        t_pose[7..].fill(0.0);
+        t_pose.angles_mut().fill(0.0);
         let seeds = [*start, t_pose];
         let mut weights = self.options.weights;
         weights.w_depth = 0.0;
@@ -218,7 +215,7 @@ impl Tracker {
             &mut objective,
             rng,
         );
-        (canonical(out.best), out.evaluations)
+        (out.best.canonical(), out.evaluations)
     }
 
     /// A joints-only fit of one limb's angles (index into [`LIMBS`]), the rest of `start` held:
@@ -227,11 +224,11 @@ impl Tracker {
     /// lifted 3D joints count more than in the tracking objective so that they pick the depth.
     pub(super) fn refit_limb(
         &mut self,
-        start: &State,
+        start: &PoseVec,
         limb: usize,
         obs: &Observation,
         rng: &mut ChaCha8Rng,
-    ) -> (State, usize) {
+    ) -> (PoseVec, usize) {
         let pso = PsoOptions {
             particles: LIMB_PARTICLES,
             generations: LIMB_GENERATIONS,
@@ -239,19 +236,18 @@ impl Tracker {
             ..self.options.pso
         };
         let mut bounds = Bounds::around(start, [0.0; 3], 0.0);
-        let mut spread = [0.0; POSE_LEN];
+        let mut spread = PoseVec::ZERO;
         let mut seeds = vec![*start];
         for &a in LIMBS[limb] {
             let (lo, hi) = ANGLE_LIMITS[a];
-            bounds.lo[7 + a] = lo;
-            bounds.hi[7 + a] = hi;
-            spread[7 + a] = (0.5 * (hi - lo)).min(1.2);
+            bounds.free_angle(a);
+            spread.angles_mut()[a] = (0.5 * (hi - lo)).min(1.2);
         }
         for &a in LIMBS[limb] {
             if TWISTS.contains(&a) {
                 for turn in [-std::f32::consts::PI, std::f32::consts::PI] {
                     let mut s = *start;
-                    s[7 + a] += turn;
+                    s.angles_mut()[a] += turn;
                     seeds.push(s);
                 }
             }
@@ -271,6 +267,6 @@ impl Tracker {
             &mut objective,
             rng,
         );
-        (canonical(out.best), out.evaluations)
+        (out.best.canonical(), out.evaluations)
     }
 }
