@@ -94,6 +94,117 @@ pub const EVAL_JOINTS: [&str; 13] = [
     "l_ankle",
 ];
 
+/// One of the 13 evaluation joints; its discriminant is its place in [`EVAL_JOINTS`] and in
+/// every per-joint array, which it indexes directly (`joints[EvalJoint::LWrist]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum EvalJoint {
+    Neck,
+    RShoulder,
+    RElbow,
+    RWrist,
+    LShoulder,
+    LElbow,
+    LWrist,
+    RHip,
+    RKnee,
+    RAnkle,
+    LHip,
+    LKnee,
+    LAnkle,
+}
+
+impl EvalJoint {
+    /// Every joint, in file order.
+    pub const ALL: [EvalJoint; 13] = {
+        use EvalJoint::*;
+        [
+            Neck, RShoulder, RElbow, RWrist, LShoulder, LElbow, LWrist, RHip, RKnee, RAnkle, LHip,
+            LKnee, LAnkle,
+        ]
+    };
+
+    pub const fn index(self) -> usize {
+        self as usize
+    }
+
+    /// The name `formats.md` gives the joint (CSV headers).
+    pub fn name(self) -> &'static str {
+        EVAL_JOINTS[self.index()]
+    }
+}
+
+impl<T> std::ops::Index<EvalJoint> for [T; 13] {
+    type Output = T;
+    fn index(&self, j: EvalJoint) -> &T {
+        &self[j.index()]
+    }
+}
+
+impl<T> std::ops::IndexMut<EvalJoint> for [T; 13] {
+    fn index_mut(&mut self, j: EvalJoint) -> &mut T {
+        &mut self[j.index()]
+    }
+}
+
+/// A part of the body whose angles move together: what a PSO perturbation disturbs at once,
+/// what the tracker holds when it has left the image or refits on its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Limb {
+    Head,
+    Spine,
+    LeftArm,
+    RightArm,
+    LeftLeg,
+    RightLeg,
+}
+
+impl Limb {
+    pub const COUNT: usize = 6;
+    pub const ALL: [Limb; Limb::COUNT] = [
+        Limb::Head,
+        Limb::Spine,
+        Limb::LeftArm,
+        Limb::RightArm,
+        Limb::LeftLeg,
+        Limb::RightLeg,
+    ];
+    pub const ARMS: [Limb; 2] = [Limb::LeftArm, Limb::RightArm];
+
+    pub const fn index(self) -> usize {
+        self as usize
+    }
+
+    /// The limb's bit in a set of limbs kept as a mask (`PsoOptions::perturb_limbs`).
+    pub const fn bit(self) -> u8 {
+        1 << self as usize
+    }
+
+    /// Its angles, as indices into the 29 of [`ANGLE_NAMES`].
+    pub fn angles(self) -> &'static [usize] {
+        match self {
+            Limb::Head => &[0, 1],
+            Limb::Spine => &[2, 3, 4],
+            Limb::LeftArm => &[5, 6, 9, 10, 11, 15],
+            Limb::RightArm => &[7, 8, 12, 13, 14, 16],
+            Limb::LeftLeg => &[17, 18, 19, 23, 25, 26],
+            Limb::RightLeg => &[20, 21, 22, 24, 27, 28],
+        }
+    }
+
+    /// The joint it hangs from (shoulder, hip) and its middle and end joints (elbow and wrist,
+    /// knee and ankle); the head and spine have none.
+    pub fn joints(self) -> Option<(EvalJoint, [EvalJoint; 2])> {
+        use EvalJoint::*;
+        match self {
+            Limb::Head | Limb::Spine => None,
+            Limb::LeftArm => Some((LShoulder, [LElbow, LWrist])),
+            Limb::RightArm => Some((RShoulder, [RElbow, RWrist])),
+            Limb::LeftLeg => Some((LHip, [LKnee, LAnkle])),
+            Limb::RightLeg => Some((RHip, [RKnee, RAnkle])),
+        }
+    }
+}
+
 /// The pose vector as the optimiser moves it: the root (mm), the quaternion (x, y, z, w) and
 /// the 29 angles, each part read through its name instead of an offset into 36 numbers.
 /// note: between steps the quaternion is not kept unit, so this is not yet a
@@ -210,6 +321,37 @@ mod tests {
         assert_eq!(&v.0[..7], &[1.0, 2.0, 3.0, 0.1, 0.2, 0.3, 0.4]);
         assert_eq!(v.0[POSE_LEN - 1], 5.0);
         assert_eq!(v.angles()[0], 0.0);
+    }
+
+    /// The enums agree with the name tables: joints with `EVAL_JOINTS`, limbs' joints with
+    /// their sides, and every angle in exactly one limb.
+    #[test]
+    fn joints_and_limbs_agree_with_the_tables() {
+        for (i, j) in EvalJoint::ALL.iter().enumerate() {
+            assert_eq!(j.index(), i);
+            assert_eq!(j.name(), EVAL_JOINTS[i]);
+        }
+        for limb in Limb::ALL {
+            if let Some((base, ends)) = limb.joints() {
+                let side = &base.name()[..2];
+                assert!(ends.iter().all(|e| e.name().starts_with(side)), "{limb:?}");
+            }
+        }
+        let mut owners = [0; ANGLE_COUNT];
+        for limb in Limb::ALL {
+            for &a in limb.angles() {
+                owners[a] += 1;
+                let name = ANGLE_NAMES[a];
+                let side_ok = match limb {
+                    Limb::LeftArm | Limb::LeftLeg => name.starts_with("l_"),
+                    Limb::RightArm | Limb::RightLeg => name.starts_with("r_"),
+                    Limb::Head => name.starts_with("neck"),
+                    Limb::Spine => name.starts_with("spine"),
+                };
+                assert!(side_ok, "{limb:?} has {name}");
+            }
+        }
+        assert_eq!(owners, [1; ANGLE_COUNT]);
     }
 
     /// A quaternion with a negative w is flipped and scaled to unit length: the same rotation.

@@ -349,20 +349,20 @@ impl Demo<'_> {
             &self.layout.scan_ply().with_extension("scan.json"),
             json.as_bytes(),
         )?;
-        let avatar_to_camera = Matrix4::from_row_slice(&r.avatar_to_view0_camera);
-        let camera_to_avatar = avatar_to_camera
+        let camera_from_avatar = Matrix4::from_row_slice(&r.avatar_to_view0_camera);
+        let avatar_from_camera = camera_from_avatar
             .try_inverse()
             .ok_or_else(|| anyhow!("the scan's avatar-to-camera transform is singular"))?;
         let truth_path = folder
             .ground_truth_ply()
             .ok_or_else(|| anyhow!("{}: no groundTruth.ply", folder.dir.display()))?;
         let mut truth = crate::io::model::load(&truth_path)?.mesh;
-        transform(&mut truth, &camera_to_avatar);
+        transform(&mut truth, &avatar_from_camera);
         let truth_joints = folder
             .ground_truth_joints()?
             .unwrap_or_default()
             .into_iter()
-            .map(|(n, p)| (n, camera_to_avatar.transform_point(&p)))
+            .map(|(n, p)| (n, avatar_from_camera.transform_point(&p)))
             .collect();
 
         // Chamfer distance both ways, on points spread evenly over each surface.

@@ -228,9 +228,9 @@ pub fn reconstruct(
     timings.insert("colour".into(), t.elapsed().as_secs_f64());
     timings.insert("total".into(), t_all.elapsed().as_secs_f64());
 
-    let a2c = camera0_from_model * model_shift;
+    let camera0_from_avatar = camera0_from_model * model_shift;
     let report = ScanReport {
-        avatar_to_view0_camera: std::array::from_fn(|i| a2c[(i / 4, i % 4)]),
+        avatar_to_view0_camera: std::array::from_fn(|i| camera0_from_avatar[(i / 4, i % 4)]),
         views: reports,
         pairs: graph.residuals,
         voxel_mm: options.voxel_mm,

@@ -1,15 +1,15 @@
 //! Automatic initialisation: a first guess of where the body is and which way it faces, from the
 //! lifted detections alone, so that no frame ever needs a manual start.
 
+use crate::body::pose::EvalJoint;
 use crate::geom::Intrinsics;
 use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector2, Vector3};
 
-// Evaluation joint indices (`pose::EVAL_JOINTS` order).
-const NECK: usize = 0;
-const R_SHOULDER: usize = 1;
-const L_SHOULDER: usize = 4;
-const R_HIP: usize = 7;
-const L_HIP: usize = 10;
+const NECK: EvalJoint = EvalJoint::Neck;
+const R_SHOULDER: EvalJoint = EvalJoint::RShoulder;
+const L_SHOULDER: EvalJoint = EvalJoint::LShoulder;
+const R_HIP: EvalJoint = EvalJoint::RHip;
+const L_HIP: EvalJoint = EvalJoint::LHip;
 
 /// Where the rest-pose body's pelvis and evaluation joints are, relative to each other: what a
 /// guess needs to place the model's pelvis from detected joints.
@@ -37,7 +37,7 @@ pub fn guess_root(
     rest: &RestBody,
     foreshortening: bool,
 ) -> Option<RootGuess> {
-    let pair = |l: usize, r: usize| Some(joints[l]? - joints[r]?);
+    let pair = |l: EvalJoint, r: EvalJoint| Some(joints[l]? - joints[r]?);
     let mut left = Vector3::zeros();
     let mut pairs = 0;
     for (l, r) in [(L_SHOULDER, R_SHOULDER), (L_HIP, R_HIP)] {

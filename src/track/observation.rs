@@ -1,7 +1,7 @@
 //! One frame as the objective sees it: the subject's box B, the observed depth resampled into the
 //! hypotheses' tile and classified, and the detected joints in 2D and lifted to 3D.
 
-use crate::body::pose::EVAL_JOINTS;
+use crate::body::pose::{EVAL_JOINTS, EvalJoint};
 use crate::geom::{Calibration, Intrinsics};
 use crate::io::depth::DepthFrame;
 use crate::io::openpose::{Detections, KeypointLayout, Person};
@@ -172,13 +172,18 @@ pub fn pick_person_index(
 
 /// The evaluation joints' left-right twins, limb by limb as (right, left): the arms, then the
 /// legs. A detector that confuses the sides does so for a whole limb pair at once.
-pub const LIMB_TWINS: [[(usize, usize); 3]; 2] =
-    [[(1, 4), (2, 5), (3, 6)], [(7, 10), (8, 11), (9, 12)]];
+pub const LIMB_TWINS: [[(EvalJoint, EvalJoint); 3]; 2] = {
+    use EvalJoint::*;
+    [
+        [(RShoulder, LShoulder), (RElbow, LElbow), (RWrist, LWrist)],
+        [(RHip, LHip), (RKnee, LKnee), (RAnkle, LAnkle)],
+    ]
+};
 
 /// Exchanges the left and right labels of one limb pair (`limb`: 0 the arms, 1 the legs).
 pub fn swap_limb<T>(joints: &mut [Option<T>; 13], limb: usize) {
     for &(r, l) in &LIMB_TWINS[limb] {
-        joints.swap(r, l);
+        joints.swap(r.index(), l.index());
     }
 }
 
@@ -515,7 +520,7 @@ mod tests {
             predicted.map(|p| p.map(|p| p + Vector2::new(4.0, 1.0)));
         let mut seen = truth;
         for (r, l) in LIMB_TWINS[0] {
-            seen.swap(r, l);
+            seen.swap(r.index(), l.index());
         }
         seen[6] = None;
         let mut expected = truth;
@@ -545,7 +550,7 @@ mod tests {
         }
         let mut crossed = side_on;
         for (r, l) in LIMB_TWINS[0] {
-            crossed.swap(r, l);
+            crossed.swap(r.index(), l.index());
         }
         assert_eq!(
             unswap_limbs(&mut crossed, &side_on, 10.0, [true; 2]),

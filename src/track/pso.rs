@@ -2,7 +2,7 @@
 //! (c1 = 2.8, c2 = 1.3), positions and velocities kept inside the bounds, and the method's
 //! perturbations of the limbs (section 4.1.3) to escape local minima.
 
-use crate::body::pose::{ANGLE_LIMITS, POSE_LEN, PoseVec};
+use crate::body::pose::{ANGLE_LIMITS, Limb, POSE_LEN, PoseVec};
 use rand::Rng;
 
 /// Lower and upper bound of every dimension.
@@ -49,16 +49,6 @@ impl Bounds {
     }
 }
 
-/// Groups of angle indices (into the 29 angles) that a perturbation disturbs together.
-pub const LIMBS: [&[usize]; 6] = [
-    &[0, 1],                   // head
-    &[2, 3, 4],                // spine
-    &[5, 6, 9, 10, 11, 15],    // left arm
-    &[7, 8, 12, 13, 14, 16],   // right arm
-    &[17, 18, 19, 23, 25, 26], // left leg
-    &[20, 21, 22, 24, 27, 28], // right leg
-];
-
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PsoOptions {
     pub particles: usize,
@@ -75,7 +65,7 @@ pub struct PsoOptions {
     pub perturb_rad: f32,
     /// Perturb only in this first share of the generations, so the swarm converges undisturbed.
     pub perturb_until: f32,
-    /// Which of [`LIMBS`] perturbations may disturb (bit `i` for `LIMBS[i]`).
+    /// Which limbs perturbations may disturb ([`Limb::bit`] of each).
     pub perturb_limbs: u8,
     /// Perturb a copy of the swarm's best instead of the particle's own position, so that a
     /// better placement of the one limb shows in the score with every other limb held at the
@@ -85,8 +75,8 @@ pub struct PsoOptions {
     pub perturb_from_best: bool,
 }
 
-/// Every one of [`LIMBS`].
-pub const ALL_LIMBS: u8 = (1 << LIMBS.len()) - 1;
+/// Every [`Limb`].
+pub const ALL_LIMBS: u8 = (1 << Limb::COUNT) - 1;
 
 impl Default for PsoOptions {
     fn default() -> Self {
@@ -160,9 +150,9 @@ pub fn minimise<R: Rng, F: FnMut(&[PoseVec], &mut [f32])>(
     let mut p_score = scores.clone();
     let mut g = argmin(&p_score);
     let vmax: [f32; POSE_LEN] = std::array::from_fn(|d| 0.5 * (bounds.hi.0[d] - bounds.lo.0[d]));
-    // The limbs a perturbation may pick (all of them: the index is the limb).
-    let allowed: Vec<usize> = (0..LIMBS.len())
-        .filter(|l| opts.perturb_limbs & (1 << l) != 0)
+    let allowed: Vec<Limb> = Limb::ALL
+        .into_iter()
+        .filter(|l| opts.perturb_limbs & l.bit() != 0)
         .collect();
     for generation in 1..opts.generations.max(1) {
         for i in 0..n {
@@ -204,7 +194,7 @@ pub fn minimise<R: Rng, F: FnMut(&[PoseVec], &mut [f32])>(
                     *xi = best;
                     v[i] = PoseVec::ZERO;
                 }
-                for &a in LIMBS[limb] {
+                for &a in limb.angles() {
                     let delta = opts.perturb_rad * (2.0 * rng.random::<f32>() - 1.0);
                     let angle = &mut xi.angles_mut()[a];
                     *angle = (*angle + delta).clamp(bounds.lo.angles()[a], bounds.hi.angles()[a]);
@@ -369,9 +359,11 @@ mod tests {
                         .filter(|x| {
                             let differs: Vec<usize> =
                                 (0..POSE_LEN).filter(|&d| x.0[d] != best.1.0[d]).collect();
-                            LIMBS
-                                .iter()
-                                .any(|l| differs.iter().all(|&d| d >= 7 && l.contains(&(d - 7))))
+                            Limb::ALL.iter().any(|l| {
+                                differs
+                                    .iter()
+                                    .all(|&d| d >= 7 && l.angles().contains(&(d - 7)))
+                            })
                         })
                         .count();
                     assert!(one_limb >= xs.len() - 1, "{one_limb} of {}", xs.len());

@@ -1,29 +1,17 @@
 //! The limbs as the tracker handles them (which joints end which limb, which angles move only
 //! undetected joints, the relaxed pose), the tracker's constants, and small state helpers.
 
-use crate::body::pose::ANGLE_COUNT;
+use crate::body::pose::{ANGLE_COUNT, Limb};
 use crate::geom::{Calibration, Intrinsics};
 use crate::io::depth::DepthFrame;
 use crate::scan::segment::{Plane, fit_floor};
-use crate::track::pso::LIMBS;
 use nalgebra::Point2;
-
-/// The base joint (shoulder, hip) and the end joints (evaluation indices) of each of
-/// [`LIMBS`]; the head and spine have none.
-pub(super) const LIMB_JOINTS: [Option<(usize, [usize; 2])>; 6] = [
-    None,
-    None,
-    Some((4, [5, 6])),
-    Some((1, [2, 3])),
-    Some((10, [11, 12])),
-    Some((7, [8, 9])),
-];
 
 /// How near the image border (px) a limb's base joint must be for the limb to have left the
 /// image rather than merely been put outside it by a wrong solution.
 pub(super) const BORDER_PX: f32 = 48.0;
 
-/// Which of [`LIMBS`] have left the image: in the previous solution (`reference`, pixels) the
+/// Which limbs (by [`Limb::index`]) have left the image: in the previous solution (`reference`, pixels) the
 /// limb's base joint is at the image border and its end joints outside the image, and no end
 /// joint is detected.
 pub fn unseen_limbs(
@@ -31,16 +19,16 @@ pub fn unseen_limbs(
     reference: Option<&[Option<Point2<f32>>; 13]>,
     width: u32,
     height: u32,
-) -> [bool; LIMBS.len()] {
+) -> [bool; Limb::COUNT] {
     let Some(r) = reference else {
-        return [false; LIMBS.len()];
+        return [false; Limb::COUNT];
     };
     let (w, h) = (width as f32, height as f32);
     let within = |p: &Option<Point2<f32>>, m: f32| {
         p.is_some_and(|p| p.x < m || p.y < m || p.x >= w - m || p.y >= h - m)
     };
-    std::array::from_fn(|limb| {
-        LIMB_JOINTS[limb].is_some_and(|(base, ends)| {
+    Limb::ALL.map(|limb| {
+        limb.joints().is_some_and(|(base, ends)| {
             within(&r[base], BORDER_PX)
                 && ends
                     .iter()
@@ -49,32 +37,33 @@ pub fn unseen_limbs(
     })
 }
 
-/// The angles of limb `limb` (index into [`LIMBS`]) that move only joints nobody detected: all
-/// of them without the middle and end joint, the [`OUTER`] ones without the end joint.
+/// The angles of `limb` that move only joints nobody detected: all of them without the middle
+/// and end joint, the [`outer_angles`] without the end joint.
 pub(super) fn undetected_angles(
-    limb: usize,
+    limb: Limb,
     joints_2d: &[Option<Point2<f32>>; 13],
 ) -> &'static [usize] {
-    let Some((_, [middle, end])) = LIMB_JOINTS[limb] else {
+    let Some((_, [middle, end])) = limb.joints() else {
         return &[];
     };
     match (joints_2d[middle].is_some(), joints_2d[end].is_some()) {
         (_, true) => &[],
-        (true, false) => OUTER[limb],
-        (false, false) => LIMBS[limb],
+        (true, false) => outer_angles(limb),
+        (false, false) => limb.angles(),
     }
 }
 
-/// The angles of each of [`LIMBS`] that move only its end joint (wrist, ankle) and not its
-/// middle one (elbow, knee): the twist of the upper limb, the elbow or knee, the ankle.
-pub(super) const OUTER: [&[usize]; 6] = [
-    &[],
-    &[],
-    &[11, 15],
-    &[14, 16],
-    &[19, 23, 25, 26],
-    &[22, 24, 27, 28],
-];
+/// The angles of `limb` that move only its end joint (wrist, ankle) and not its middle one
+/// (elbow, knee): the twist of the upper limb, the elbow or knee, the ankle.
+pub(super) fn outer_angles(limb: Limb) -> &'static [usize] {
+    match limb {
+        Limb::Head | Limb::Spine => &[],
+        Limb::LeftArm => &[11, 15],
+        Limb::RightArm => &[14, 16],
+        Limb::LeftLeg => &[19, 23, 25, 26],
+        Limb::RightLeg => &[22, 24, 27, 28],
+    }
+}
 
 /// The relaxed standing pose's angles: straight, the arms halfway down (a fair middle between
 /// a T-pose and at the side).
@@ -88,8 +77,6 @@ pub(super) const RELAXED: [f32; ANGLE_COUNT] = {
 /// How far in front of its shoulder a lifted elbow or wrist may be before it counts as hidden.
 pub(super) const HIDDEN_MARGIN_MM: f32 = 150.0;
 
-/// The arms among [`LIMBS`]: refitted to their joints every frame.
-pub(super) const ARMS: [usize; 2] = [2, 3];
 /// Budget and 2D share of the joints-only refit of one limb (forward kinematics only).
 pub(super) const LIMB_PARTICLES: usize = 32;
 pub(super) const LIMB_GENERATIONS: usize = 30;
@@ -167,30 +154,34 @@ pub fn estimate_floor(depth: &DepthFrame, calibration: &Calibration) -> Option<P
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::body::pose::EvalJoint;
 
     #[test]
     fn each_limbs_outer_angles_are_its_own_and_twists_belong_to_limbs() {
-        for (limb, outer) in OUTER.iter().enumerate() {
-            for a in *outer {
-                assert!(LIMBS[limb].contains(a), "limb {limb}: angle {a}");
+        for limb in Limb::ALL {
+            for a in outer_angles(limb) {
+                assert!(limb.angles().contains(a), "{limb:?}: angle {a}");
             }
         }
         for t in TWISTS {
-            assert!(LIMBS.iter().any(|l| l.contains(&t)), "twist {t}");
+            assert!(
+                Limb::ALL.iter().any(|l| l.angles().contains(&t)),
+                "twist {t}"
+            );
         }
     }
 
     #[test]
     fn a_limb_whose_end_is_detected_frees_no_angle() {
         let mut j = [None; 13];
-        let arm = 2; // left arm: shoulder 4, elbow 5, wrist 6
-        assert_eq!(undetected_angles(arm, &j), LIMBS[arm]);
-        j[5] = Some(Point2::new(10.0, 10.0));
-        assert_eq!(undetected_angles(arm, &j), OUTER[arm]);
-        j[6] = Some(Point2::new(12.0, 30.0));
+        let arm = Limb::LeftArm;
+        assert_eq!(undetected_angles(arm, &j), arm.angles());
+        j[EvalJoint::LElbow] = Some(Point2::new(10.0, 10.0));
+        assert_eq!(undetected_angles(arm, &j), outer_angles(arm));
+        j[EvalJoint::LWrist] = Some(Point2::new(12.0, 30.0));
         assert!(undetected_angles(arm, &j).is_empty());
         assert!(
-            undetected_angles(0, &j).is_empty(),
+            undetected_angles(Limb::Head, &j).is_empty(),
             "the head has no end joint"
         );
     }

@@ -3,14 +3,14 @@
 
 use super::limbs::*;
 use crate::body::human::Pose;
-use crate::body::pose::PoseVec;
+use crate::body::pose::{Limb, PoseVec};
 use crate::io::depth::DepthFrame;
 use crate::io::openpose::Detections;
 use crate::track::objective::{Objective, Score};
 use crate::track::observation::{
     DepthTarget, Observation, PixelBox, depth_target, lift_joints, pick_person,
 };
-use crate::track::pso::{self, Bounds, LIMBS, PsoOptions};
+use crate::track::pso::{self, Bounds, PsoOptions};
 use anyhow::Result;
 use nalgebra::{Point2, Point3, UnitQuaternion, Vector3};
 use rand::Rng;
@@ -74,17 +74,18 @@ impl Tracker {
         if self.options.limb_refit && frame.detected > 0 {
             let mut both = centre;
             let mut refitted = 0;
-            for limb in ARMS {
+            for limb in Limb::ARMS {
                 // Without a lifted elbow or wrist (hidden, or not detected) the depth branch has
                 // nothing to choose it, and a fit to the 2D detections alone only adds noise.
-                let lifted = LIMB_JOINTS[limb]
+                let lifted = limb
+                    .joints()
                     .is_some_and(|(_, ends)| ends.iter().any(|&j| joints_3d[j].is_some()));
                 if !lifted {
                     continue;
                 }
                 let (fit, n) = self.refit_limb(&centre, limb, &obs, rng);
                 evaluations += n;
-                for &a in LIMBS[limb] {
+                for &a in limb.angles() {
                     both.angles_mut()[a] = fit.angles()[a];
                 }
                 seeds.push(fit);
@@ -100,7 +101,7 @@ impl Tracker {
             if self.options.mirror_arms {
                 let pose = centre.pose().expect("canonical state");
                 let joints = self.scorer.joints(&pose);
-                for limb in ARMS {
+                for limb in Limb::ARMS {
                     let (m, n) = self.mirror_arm(&centre, &joints, limb, &obs, rng);
                     evaluations += n;
                     seeds.push(m);
@@ -116,10 +117,10 @@ impl Tracker {
         let unseen = if self.options.hold_unseen_limbs {
             unseen_limbs(joints_2d, frame.reference, k.width, k.height)
         } else {
-            [false; LIMBS.len()]
+            [false; Limb::COUNT]
         };
-        for (limb, _) in unseen.iter().enumerate().filter(|(_, u)| **u) {
-            for &a in LIMBS[limb] {
+        for limb in Limb::ALL.into_iter().filter(|l| unseen[l.index()]) {
+            for &a in limb.angles() {
                 bounds.hold_angle(a, centre.angles()[a]);
             }
         }
@@ -135,23 +136,28 @@ impl Tracker {
             for (x, s) in p.0.iter_mut().zip(&spread.0) {
                 *x += 0.15 * s * (2.0 * rng.random::<f32>() - 1.0);
             }
-            let part = rng.random_range(0..=LIMBS.len());
-            if part == LIMBS.len() {
-                for (x, s) in p.placement_mut().iter_mut().zip(spread.placement()) {
-                    *x += s * (2.0 * rng.random::<f32>() - 1.0);
+            // One limb, or (one chance more) the placement of the whole body.
+            match Limb::ALL.get(rng.random_range(0..=Limb::COUNT)) {
+                Some(limb) => {
+                    for &a in limb.angles() {
+                        let s = spread.angles()[a];
+                        p.angles_mut()[a] += s * (2.0 * rng.random::<f32>() - 1.0);
+                    }
                 }
-            } else {
-                for &a in LIMBS[part] {
-                    p.angles_mut()[a] += spread.angles()[a] * (2.0 * rng.random::<f32>() - 1.0);
+                None => {
+                    for (x, s) in p.placement_mut().iter_mut().zip(spread.placement()) {
+                        *x += s * (2.0 * rng.random::<f32>() - 1.0);
+                    }
                 }
             }
             seeds.push(p);
         }
         let mut pso_options = self.options.pso;
         if self.options.perturb_seen_limbs_only {
-            pso_options.perturb_limbs = (0..LIMBS.len())
+            pso_options.perturb_limbs = Limb::ALL
+                .into_iter()
                 .filter(|&l| undetected_angles(l, joints_2d).is_empty())
-                .fold(0u8, |m, l| m | (1 << l));
+                .fold(0u8, |m, l| m | l.bit());
         }
         if fresh {
             // A fresh start is far from converged: give it twice the generations.

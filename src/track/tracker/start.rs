@@ -4,12 +4,12 @@
 use super::limbs::*;
 use super::solve::run_pso;
 use crate::body::human::Pose;
-use crate::body::pose::{ANGLE_LIMITS, PoseVec};
+use crate::body::pose::{ANGLE_LIMITS, Limb, PoseVec};
 use crate::render::EvalJoints;
 use crate::track::init::RootGuess;
 use crate::track::objective::{Objective, Score};
 use crate::track::observation::Observation;
-use crate::track::pso::{Bounds, LIMBS, PsoOptions};
+use crate::track::pso::{Bounds, PsoOptions};
 use anyhow::Result;
 use nalgebra::{Point3, UnitQuaternion};
 use rand_chacha::ChaCha8Rng;
@@ -31,7 +31,7 @@ impl Tracker {
         let mut fresh = self.solve(frame, centre, &runners_up, true, rng)?;
         evaluations += fresh.evaluations;
         if self.options.mirror_arms {
-            for limb in ARMS {
+            for limb in Limb::ARMS {
                 let (mirrored, n) =
                     self.mirror_arm(&fresh.best, &fresh.joints, limb, &fresh.obs, rng);
                 evaluations += n;
@@ -40,7 +40,8 @@ impl Tracker {
                 // Only a real change of branch counts: the second solve alone, from a good
                 // start, beats the first anywhere.
                 let side = |j: &EvalJoints| {
-                    LIMB_JOINTS[limb].map_or(0.0, |(s, [_, w])| (j[w].z - j[s].z).signum())
+                    limb.joints()
+                        .map_or(0.0, |(s, [_, w])| (j[w].z - j[s].z).signum())
                 };
                 let flipped = side(&other.joints) != side(&fresh.joints);
                 if flipped && self.better(frame, &other, &fresh)? {
@@ -98,7 +99,7 @@ impl Tracker {
         Ok((Some(centre), candidates, evaluations))
     }
 
-    /// `start` with one arm (index into [`LIMBS`]) refitted to its elbow and wrist mirrored in
+    /// `start` with one arm refitted to its elbow and wrist mirrored in
     /// depth about its shoulder, each along its own camera ray (so it projects where it did):
     /// an arm reaching towards the camera and one reaching as far behind the body look alike in
     /// the image, and where the detection's lifted depth reads the chest beside a forearm (a
@@ -107,11 +108,11 @@ impl Tracker {
         &mut self,
         start: &PoseVec,
         joints: &EvalJoints,
-        limb: usize,
+        limb: Limb,
         obs: &Observation,
         rng: &mut ChaCha8Rng,
     ) -> (PoseVec, usize) {
-        let Some((shoulder, ends)) = LIMB_JOINTS[limb] else {
+        let Some((shoulder, ends)) = limb.joints() else {
             return (*start, 0);
         };
         let mut mirrored = obs.clone();
@@ -186,7 +187,7 @@ impl Tracker {
         // it anywhere (a leg a metre behind the body), and the depth term cannot always undo
         // that (the leg behind the other one, or outside the image).
         if self.options.rest_undetected_limbs {
-            for limb in 0..LIMBS.len() {
+            for limb in Limb::ALL {
                 for &a in undetected_angles(limb, &obs.joints_2d_px) {
                     centre.angles_mut()[a] = RELAXED[a];
                     spread.angles_mut()[a] = 0.0;
@@ -218,14 +219,14 @@ impl Tracker {
         (out.best.canonical(), out.evaluations)
     }
 
-    /// A joints-only fit of one limb's angles (index into [`LIMBS`]), the rest of `start` held:
+    /// A joints-only fit of one limb's angles, the rest of `start` held:
     /// cheap (forward kinematics only). Its start includes the twist turned half a turn either
     /// way, the branch a limb hidden in depth tends to get stuck on the wrong side of, and the
     /// lifted 3D joints count more than in the tracking objective so that they pick the depth.
     pub(super) fn refit_limb(
         &mut self,
         start: &PoseVec,
-        limb: usize,
+        limb: Limb,
         obs: &Observation,
         rng: &mut ChaCha8Rng,
     ) -> (PoseVec, usize) {
@@ -238,12 +239,12 @@ impl Tracker {
         let mut bounds = Bounds::around(start, [0.0; 3], 0.0);
         let mut spread = PoseVec::ZERO;
         let mut seeds = vec![*start];
-        for &a in LIMBS[limb] {
+        for &a in limb.angles() {
             let (lo, hi) = ANGLE_LIMITS[a];
             bounds.free_angle(a);
             spread.angles_mut()[a] = (0.5 * (hi - lo)).min(1.2);
         }
-        for &a in LIMBS[limb] {
+        for &a in limb.angles() {
             if TWISTS.contains(&a) {
                 for turn in [-std::f32::consts::PI, std::f32::consts::PI] {
                     let mut s = *start;
