@@ -33,8 +33,10 @@ use crate::io::recording::{RecordedFrame, Recording, RecordingHeader};
 
 mod calibration;
 mod ebml;
+mod header;
 pub use calibration::*;
 use ebml::*;
+use header::*;
 
 // EBML / Matroska element IDs (with their length markers, as they appear in the file).
 const ID_EBML: u32 = 0x1A45_DFA3;
@@ -180,327 +182,69 @@ pub struct K4aRecording {
     warnings: Vec<String>,
 }
 
-fn fourcc(private: &[u8]) -> Option<([u8; 4], i32, i32)> {
-    if private.len() < 40 {
-        return None;
-    }
-    let i32_at =
-        |i: usize| i32::from_le_bytes([private[i], private[i + 1], private[i + 2], private[i + 3]]);
-    let mut cc = [0u8; 4];
-    cc.copy_from_slice(&private[16..20]);
-    Some((cc, i32_at(4), i32_at(8)))
-}
-
-fn tag<'a>(tags: &'a [Tag], name: &str) -> Option<&'a Tag> {
-    tags.iter().find(|t| t.name == name)
-}
-
-/// The track the SDK would pick: the one whose UID a `K4A_*_TRACK` tag names, else by name.
-fn find_track<'a>(
-    tracks: &'a [Track],
-    tags: &[Tag],
-    name: &str,
-    tag_name: &str,
-) -> Option<&'a Track> {
-    tag(tags, tag_name)
-        .and_then(|t| t.value.trim().parse::<u64>().ok())
-        .and_then(|uid| tracks.iter().find(|t| t.uid == uid))
-        .or_else(|| tracks.iter().find(|t| t.name == name))
-}
-
-fn signed_tag(tags: &[Tag], name: &str, path: &str) -> Result<Option<i64>> {
-    tag(tags, name)
-        .map(|t| {
-            t.value
-                .trim()
-                .parse::<i64>()
-                .map_err(|_| anyhow!("{path}: tag {name} = {:?} is not a number", t.value))
-        })
-        .transpose()
-}
-
 /// Opens a recording: header, tracks, calibration and clocks; frames are read by `next_frame`.
 pub fn open(path: &Path) -> Result<K4aRecording> {
     let mut src = Src::open(path)?;
     let p = path.display().to_string();
     let layout = read_layout(&mut src)?;
     let mut warnings = Vec::new();
-    let declared_end = layout.declared_end;
-    let truncated = declared_end.is_some_and(|e| e > src.len);
-    if truncated {
-        warnings.push(format!(
-            "{p}: truncated: the recording declares {} bytes, the file holds {}; frames past the \
-             end are lost",
-            declared_end.unwrap_or(0),
-            src.len
-        ));
-    }
-    let lost = |what: &str| {
-        if layout.lost.is_empty() {
-            format!("{p}: {what}")
-        } else {
-            format!(
-                "{p}: {what} (the file is cut short: its {} lie past the end)",
-                layout.lost.join(" and ")
-            )
-        }
-    };
+    let truncated = check_truncation(&layout, &src, &p, &mut warnings);
     let tracks = layout
         .tracks
         .as_deref()
-        .ok_or_else(|| anyhow!(lost("no track list")))?;
+        .ok_or_else(|| anyhow!(lost_message(&layout, &p, "no track list")))?;
     let scale_ns = layout.timestamp_scale.unwrap_or(1_000_000);
     let tags = &layout.tags;
     if tags.is_empty() {
-        warnings.push(lost(
+        warnings.push(lost_message(
+            &layout,
+            &p,
             "no K4A tags; depth mode taken from the image size, clock offset and depth delay as 0",
         ));
     }
+    let depth = read_depth_track(tracks, tags, &p)?;
+    let factory = read_factory_calibration(&mut src, &layout, &p)?;
+    let (depth_cal, depth_fit) = calibrate_depth(&factory, depth.mode, &p)?;
+    let color = read_color_stream(tracks, tags, &factory, &p, &mut warnings)?;
+    let clocks = read_clocks(tags, depth.track, &p, &mut warnings)?;
 
-    // Depth: the track, its mode and its encoding.
-    let depth = find_track(tracks, tags, "DEPTH", "K4A_DEPTH_TRACK").ok_or_else(|| {
-        let mode = tag(tags, "K4A_DEPTH_MODE").map(|t| t.value.as_str());
-        if mode == Some("PASSIVE_IR") {
-            anyhow!("{p}: a PASSIVE_IR recording has no DEPTH track: nothing to track")
-        } else {
-            anyhow!(
-                "{p}: no DEPTH track (tracks: {}): not an Azure Kinect depth recording",
-                tracks
-                    .iter()
-                    .map(|t| format!("{:?}", t.name))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            )
-        }
-    })?;
-    if depth.encoded {
-        bail!("{p}: the DEPTH track is compressed (ContentEncoding), which k4arecorder never does");
-    }
-    let (cc, bw, bh) = fourcc(&depth.private)
-        .filter(|_| depth.codec == "V_MS/VFW/FOURCC")
-        .ok_or_else(|| {
-            anyhow!(
-                "{p}: DEPTH track has codec {:?} without a BITMAPINFOHEADER; k4arecorder writes \
-                 V_MS/VFW/FOURCC b16g",
-                depth.codec
-            )
-        })?;
-    let depth_bytes = match &cc {
-        b"b16g" => DepthBytes::BigEndian,
-        b"YUY2" => DepthBytes::LittleEndian,
-        _ => bail!(
-            "{p}: DEPTH track FourCC {:?}, expected b16g (16-bit big-endian)",
-            String::from_utf8_lossy(&cc)
-        ),
+    let (color, color_cal, color_fit) = match color {
+        Some(c) => (Some(c.stream), Some(c.calibration), Some(c.fit)),
+        None => (None, None, None),
     };
-    let (w, h) = (depth.width, depth.height);
-    if (bw.unsigned_abs(), bh.unsigned_abs()) != (w, h) {
-        bail!(
-            "{p}: DEPTH track is {w}x{h} but its BITMAPINFOHEADER says {}x{}",
-            bw,
-            bh.unsigned_abs()
-        );
-    }
-    let mode = match tag(tags, "K4A_DEPTH_MODE") {
-        Some(t) => {
-            let m = DepthMode::from_name(t.value.trim())
-                .ok_or_else(|| anyhow!("{p}: unknown depth mode {:?}", t.value))?;
-            if m.size() != (w, h) && !(m == DepthMode::PassiveIr && (w, h) == (1024, 1024)) {
-                bail!(
-                    "{p}: depth mode {} is {}x{}, the DEPTH track is {w}x{h}",
-                    m.name(),
-                    m.size().0,
-                    m.size().1
-                );
-            }
-            m
-        }
-        None => DepthMode::from_size(w, h).ok_or_else(|| {
-            anyhow!("{p}: no K4A_DEPTH_MODE tag and {w}x{h} is no Azure Kinect depth mode")
-        })?,
-    };
-
-    // Calibration.
-    let attachments = layout.attachments.as_deref().unwrap_or(&[]);
-    let calib_tag = tag(tags, "K4A_CALIBRATION_FILE");
-    let calib = calib_tag
-        .and_then(|t| {
-            t.attachment_uids
-                .iter()
-                .find_map(|uid| attachments.iter().find(|a| a.uid == *uid))
-                .or_else(|| attachments.iter().find(|a| a.name == t.value))
-        })
-        .or_else(|| attachments.iter().find(|a| a.name == "calibration.json"))
-        .ok_or_else(|| {
-            anyhow!(lost(
-                "no calibration.json attachment (the device's calibration)"
-            ))
-        })?;
-    let data = calib
-        .data
-        .with_context(|| format!("{p}: attachment {:?} has no data", calib.name))?;
-    let json = src.body(&data, MAX_CALIBRATION, "calibration.json")?;
-    let factory = parse_calibration(&json).with_context(|| format!("{p}: calibration.json"))?;
-
-    let depth_k = factory.depth.depth_intrinsics(mode);
-    let depth_fit = fit_opencv5(
-        &factory.depth.lens,
-        &depth_k,
-        Some(depth_field_of_view(mode)),
-    )
-    .with_context(|| format!("{p}: calibration.json: depth camera"))?;
-    let mut depth_cal = Calibration::new(depth_k);
-    depth_cal.distortion = depth_fit.distortion;
-    depth_cal.depth_unit_mm = 1.0;
-
-    // Colour: its own camera, placed by the factory extrinsics.
-    let mut color = None;
-    let mut color_cal = None;
-    let mut color_fit = None;
-    if let Some(t) = find_track(tracks, tags, "COLOR", "K4A_COLOR_TRACK") {
-        let format = match (t.codec.as_str(), fourcc(&t.private)) {
-            ("V_MS/VFW/FOURCC", Some((cc, _, _))) => match &cc {
-                b"MJPG" => Some(ColorFormat::Mjpg),
-                b"NV12" => Some(ColorFormat::Nv12),
-                b"YUY2" => Some(ColorFormat::Yuy2),
-                b"BGRA" => Some(ColorFormat::Bgra),
-                _ => None,
-            },
-            ("V_MJPEG", _) => Some(ColorFormat::Mjpg),
-            _ => None,
-        };
-        match (format, &factory.color) {
-            (None, _) => warnings.push(format!(
-                "{p}: COLOR track codec {:?} is not one k4arecorder writes; colour not read",
-                t.codec
-            )),
-            (_, None) => warnings.push(format!(
-                "{p}: calibration.json has no colour camera (PV0); colour not read"
-            )),
-            (Some(_), _) if t.encoded => warnings.push(format!(
-                "{p}: the COLOR track is compressed (ContentEncoding); colour not read"
-            )),
-            (Some(format), Some(cam)) => {
-                let k = cam
-                    .color_intrinsics(t.width, t.height)
-                    .with_context(|| format!("{p}: COLOR track"))?;
-                let fit = fit_opencv5(&cam.lens, &k, None)
-                    .with_context(|| format!("{p}: calibration.json: colour camera"))?;
-                let known = [
-                    (1280, 720),
-                    (1920, 1080),
-                    (2560, 1440),
-                    (2048, 1536),
-                    (3840, 2160),
-                    (4096, 3072),
-                ];
-                if !known.contains(&(t.width, t.height)) {
-                    warnings.push(format!(
-                        "{p}: colour {}x{} is no Azure Kinect mode; its calibration follows the \
-                         SDK's scale-and-crop rule",
-                        t.width, t.height
-                    ));
-                }
-                let depth_from_ref = factory.depth.camera_from_reference;
-                let ref_from_depth = depth_from_ref
-                    .try_inverse()
-                    .with_context(|| format!("{p}: depth Rt is singular"))?;
-                let mut c = Calibration::new(k);
-                c.distortion = fit.distortion;
-                c.camera_from_world = Some(cam.camera_from_reference * ref_from_depth);
-                c.depth_unit_mm = 1.0;
-                color_cal = Some(c);
-                color_fit = Some(fit);
-                color = Some(ColorStream {
-                    number: t.number,
-                    format,
-                    width: t.width,
-                    height: t.height,
-                });
-            }
-        }
-    }
-
-    // Clocks.
-    let start_offset_ns = signed_tag(tags, "K4A_START_OFFSET_NS", &p)?.unwrap_or(0);
-    let depth_delay_ns = signed_tag(tags, "K4A_DEPTH_DELAY_NS", &p)?.unwrap_or(0);
-    if depth_delay_ns.unsigned_abs() > 1_000_000_000 {
-        bail!("{p}: K4A_DEPTH_DELAY_NS = {depth_delay_ns}: more than a second is impossible");
-    }
-    let frame_period_ns = depth
-        .default_duration_ns
-        .filter(|&d| (1_000_000..=1_000_000_000).contains(&d))
-        .map(|d| d as i64)
-        .unwrap_or_else(|| {
-            warnings.push(format!(
-                "{p}: the DEPTH track gives no frame period; pairing colour within 1/60 s"
-            ));
-            33_333_333
-        });
-    // As the SDK's playback: colour is shifted by a positive delay, depth by a negative one,
-    // and blocks within half a frame period of each other form one capture.
-    let (depth_sync_ns, color_sync_ns) = if depth_delay_ns >= 0 {
-        (0, depth_delay_ns)
-    } else {
-        (-depth_delay_ns, 0)
-    };
-
-    let serial = factory
-        .serial
-        .as_deref()
-        .map(|s| format!(", serial {s}"))
-        .unwrap_or_default();
-    let device = factory.device.clone().unwrap_or_else(|| "device".into());
-    let (fov_h, fov_v) = depth_field_of_view(mode);
-    let mut fits = format!(
-        "depth worst {:.3} px (RMS {:.3} px; {:.3} px within its lit {fov_h}x{fov_v} degree \
-         field of view)",
-        depth_fit.max_residual_px, depth_fit.rms_residual_px, depth_fit.max_residual_in_view_px
-    );
-    if let Some(f) = &color_fit {
-        fits += &format!(
-            "; colour worst {:.3} px (RMS {:.3} px) over its image",
-            f.max_residual_px, f.rms_residual_px
-        );
-    }
-    let color_text = color
-        .as_ref()
-        .map(|c| format!(", colour {} {}x{}", c.format.name(), c.width, c.height))
-        .unwrap_or_default();
     let header = RecordingHeader {
         depth: depth_cal,
         color: color_cal,
         frames_hint: None,
-        source: format!(
-            "Azure Kinect / Orbbec K4A .mkv: depth {} {w}x{h}{color_text}",
-            mode.name()
-        ),
-        calibration_source: format!(
-            "calibration.json in the recording ({device}{serial} factory calibration); its \
-             rational lens model fitted to OpenCV's k1 k2 p1 p2 k3 over each image: {fits}"
+        source: describe_source(&depth, color.as_ref()),
+        calibration_source: describe_calibration(
+            &factory,
+            depth.mode,
+            &depth_fit,
+            color_fit.as_ref(),
         ),
     };
     let info = K4aInfo {
-        depth_mode: mode,
+        depth_mode: depth.mode,
         color_format: color.as_ref().map(|c| c.format),
-        start_offset_ns,
-        depth_delay_ns,
-        frame_period_ns,
+        start_offset_ns: clocks.start_offset_ns,
+        depth_delay_ns: clocks.depth_delay_ns,
+        frame_period_ns: clocks.frame_period_ns,
         depth_fit,
         color_fit,
         calibration: factory,
     };
     let first = layout.first_cluster.unwrap_or(src.len);
-    let segment_end = declared_end.unwrap_or(src.len).min(src.len);
+    let segment_end = layout.declared_end.unwrap_or(src.len).min(src.len);
     Ok(K4aRecording {
-        depth_track: depth.number,
-        depth_bytes,
-        depth_size: (w, h),
+        depth_track: depth.track.number,
+        depth_bytes: depth.bytes,
+        depth_size: depth.size(),
         color,
         scale_ns,
-        depth_sync_ns,
-        color_sync_ns,
-        half_period_ns: frame_period_ns / 2,
+        depth_sync_ns: clocks.depth_sync_ns,
+        color_sync_ns: clocks.color_sync_ns,
+        half_period_ns: clocks.frame_period_ns / 2,
         segment_end,
         truncated,
         cursor: Cursor {
