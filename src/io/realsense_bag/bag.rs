@@ -35,7 +35,186 @@ pub(super) struct RecordHead {
     pub(super) next: u64,
 }
 
+/// Each connection's topic and message type, by connection id.
+pub(super) type Connections = BTreeMap<u32, (String, String)>;
+
+/// What the bag header record says: where the index lies and what it must hold.
+pub(super) struct BagHeader {
+    pub(super) index_pos: u64,
+    pub(super) conn_count: u32,
+    pub(super) chunk_count: u32,
+    /// Where the bag header record ends: no chunk or index can lie before it.
+    pub(super) end: u64,
+}
+
 impl BagFile {
+    /// The file, once its magic line says it is a bag.
+    pub(super) fn open(path: &Path) -> Result<BagFile> {
+        let file = File::open(path).map_err(|e| anyhow!("cannot open {}: {e}", path.display()))?;
+        let len = file
+            .metadata()
+            .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?
+            .len();
+        let mut bag = BagFile {
+            path: path.to_path_buf(),
+            file: BufReader::new(file),
+            len,
+        };
+        if len < MAGIC.len() as u64
+            || bag.read_at(0, MAGIC.len() as u64, "the magic line")? != MAGIC
+        {
+            return Err(bag.err("not a ROS bag v2.0 (no `#ROSBAG V2.0` line at its start)"));
+        }
+        Ok(bag)
+    }
+
+    /// The bag header, refused when its index is missing (a recording not closed), past the
+    /// end (a cut file) or inside the header itself.
+    pub(super) fn read_bag_header(&mut self) -> Result<BagHeader> {
+        let len = self.len;
+        let head = self.record_at(MAGIC.len() as u64, len)?;
+        let fields =
+            Fields::parse(&head.header).map_err(|e| self.err(format!("bag header: {e}")))?;
+        let (index_pos, conn_count, chunk_count) = (|| -> Result<_> {
+            if fields.op()? != OP_BAG_HEADER {
+                bail!("the first record is not a bag header");
+            }
+            Ok((
+                fields.u64("index_pos")?,
+                fields.u32("conn_count")?,
+                fields.u32("chunk_count")?,
+            ))
+        })()
+        .map_err(|e| self.err(format!("bag header: {e}")))?;
+        if index_pos == 0 {
+            return Err(self.err(
+                "the bag has no index: the recording was not closed (`rosbag reindex` rebuilds it)",
+            ));
+        }
+        if index_pos > len {
+            return Err(self.err(format!(
+                "truncated: its index should start at byte {index_pos}, the file is {len} bytes"
+            )));
+        }
+        if index_pos < head.next {
+            return Err(self.err(format!(
+                "the index position {index_pos} lies inside the bag header: damaged"
+            )));
+        }
+        Ok(BagHeader {
+            index_pos,
+            conn_count,
+            chunk_count,
+            end: head.next,
+        })
+    }
+
+    /// The index: every connection's topic and type, and where each chunk lies (sorted, each
+    /// once), checked against the counts the bag header announces.
+    pub(super) fn read_index(&mut self, header: &BagHeader) -> Result<(Connections, Vec<u64>)> {
+        let len = self.len;
+        let mut connections: Connections = BTreeMap::new();
+        let mut chunk_pos = Vec::new();
+        let mut pos = header.index_pos;
+        while pos < len {
+            let rec = self.record_at(pos, len)?;
+            let at = pos;
+            let what = |e: anyhow::Error| anyhow!("the index record at byte {at}: {e}");
+            let f = Fields::parse(&rec.header)
+                .map_err(what)
+                .map_err(|e| self.err(e))?;
+            match f.op().map_err(what).map_err(|e| self.err(e))? {
+                OP_CONNECTION => {
+                    let data = self.read_at(rec.data_pos, rec.data_len, "a connection header")?;
+                    let parsed = (|| -> Result<_> {
+                        let conn = f.u32("conn")?;
+                        let topic = f.string("topic")?;
+                        let c = Fields::parse(&data)?;
+                        Ok((conn, topic, c.string("type")?))
+                    })();
+                    let (conn, topic, ty) = parsed.map_err(what).map_err(|e| self.err(e))?;
+                    connections.insert(conn, (topic, ty));
+                }
+                OP_CHUNK_INFO => {
+                    chunk_pos.push(f.u64("chunk_pos").map_err(what).map_err(|e| self.err(e))?);
+                }
+                _ => {}
+            }
+            pos = rec.next;
+        }
+        chunk_pos.sort_unstable();
+        chunk_pos.dedup();
+        let (conn_count, chunk_count) = (header.conn_count, header.chunk_count);
+        if connections.len() != conn_count as usize || chunk_pos.len() != chunk_count as usize {
+            return Err(self.err(format!(
+                "truncated or damaged: the bag header announces {conn_count} connections and \
+                 {chunk_count} chunks, its index holds {} and {}",
+                connections.len(),
+                chunk_pos.len()
+            )));
+        }
+        Ok((connections, chunk_pos))
+    }
+
+    /// The chunk records at `chunk_pos`, each checked to lie between the bag header and the
+    /// index and to claim a size this reader accepts.
+    pub(super) fn read_chunk_locations(
+        &mut self,
+        chunk_pos: &[u64],
+        header: &BagHeader,
+    ) -> Result<Vec<ChunkLoc>> {
+        let mut chunks = Vec::with_capacity(chunk_pos.len());
+        for &p in chunk_pos {
+            if p < header.end {
+                return Err(self.err(format!(
+                    "the index places a chunk at byte {p}, inside the bag header: damaged"
+                )));
+            }
+            chunks.push(self.read_chunk_location(p, header.index_pos)?);
+        }
+        Ok(chunks)
+    }
+
+    fn read_chunk_location(&mut self, p: u64, index_pos: u64) -> Result<ChunkLoc> {
+        let rec = self.record_at(p, index_pos)?;
+        let f =
+            Fields::parse(&rec.header).map_err(|e| self.err(format!("chunk at byte {p}: {e}")))?;
+        let parsed = (|| -> Result<_> {
+            if f.op()? != OP_CHUNK {
+                bail!("not a chunk record");
+            }
+            let compression = match f.get("compression")? {
+                b"none" => Compression::None,
+                b"lz4" => Compression::Lz4,
+                b"bz2" => Compression::Bz2,
+                other => bail!(
+                    "compression {:?} is not none, lz4 or bz2",
+                    String::from_utf8_lossy(other)
+                ),
+            };
+            let size = f.u32("size")? as u64;
+            if size > MAX_CHUNK_BYTES {
+                bail!("it claims {size} bytes uncompressed, more than this reader accepts");
+            }
+            if compression == Compression::None && size != rec.data_len {
+                bail!(
+                    "uncompressed, it holds {} bytes but claims {size}",
+                    rec.data_len
+                );
+            }
+            Ok((compression, size))
+        })();
+        let (compression, size) =
+            parsed.map_err(|e| self.err(format!("chunk at byte {p}: {e}")))?;
+        Ok(ChunkLoc {
+            record_pos: p,
+            data_pos: rec.data_pos,
+            data_len: rec.data_len,
+            size,
+            compression,
+        })
+    }
+
     pub(super) fn err(&self, msg: impl Display) -> anyhow::Error {
         anyhow!("{}: {msg}", self.path.display())
     }

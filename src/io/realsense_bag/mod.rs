@@ -203,138 +203,23 @@ impl Scan {
 /// Opens a RealSense `.bag`: its index read, every chunk passed over once for the frames' time
 /// stamps and the calibration, depth frames paired with colour frames.
 pub fn open(path: &Path) -> Result<RealSenseBag> {
-    let file = File::open(path).map_err(|e| anyhow!("cannot open {}: {e}", path.display()))?;
-    let len = file
-        .metadata()
-        .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?
-        .len();
-    let mut bag = BagFile {
-        path: path.to_path_buf(),
-        file: BufReader::new(file),
-        len,
-    };
-    if len < MAGIC.len() as u64 || bag.read_at(0, MAGIC.len() as u64, "the magic line")? != MAGIC {
-        return Err(bag.err("not a ROS bag v2.0 (no `#ROSBAG V2.0` line at its start)"));
-    }
-
-    let head = bag.record_at(MAGIC.len() as u64, len)?;
-    let fields = Fields::parse(&head.header).map_err(|e| bag.err(format!("bag header: {e}")))?;
-    let (index_pos, conn_count, chunk_count) = (|| -> Result<_> {
-        if fields.op()? != OP_BAG_HEADER {
-            bail!("the first record is not a bag header");
-        }
-        Ok((
-            fields.u64("index_pos")?,
-            fields.u32("conn_count")?,
-            fields.u32("chunk_count")?,
-        ))
-    })()
-    .map_err(|e| bag.err(format!("bag header: {e}")))?;
-    if index_pos == 0 {
-        return Err(bag.err(
-            "the bag has no index: the recording was not closed (`rosbag reindex` rebuilds it)",
-        ));
-    }
-    if index_pos > len {
-        return Err(bag.err(format!(
-            "truncated: its index should start at byte {index_pos}, the file is {len} bytes"
-        )));
-    }
-    if index_pos < head.next {
-        return Err(bag.err(format!(
-            "the index position {index_pos} lies inside the bag header: damaged"
-        )));
-    }
-
-    // The index: every connection, and where each chunk lies.
-    let mut connections: BTreeMap<u32, (String, String)> = BTreeMap::new();
-    let mut chunk_pos = Vec::new();
-    let mut pos = index_pos;
-    while pos < len {
-        let rec = bag.record_at(pos, len)?;
-        let at = pos;
-        let what = |e: anyhow::Error| anyhow!("the index record at byte {at}: {e}");
-        let f = Fields::parse(&rec.header)
-            .map_err(what)
-            .map_err(|e| bag.err(e))?;
-        match f.op().map_err(what).map_err(|e| bag.err(e))? {
-            OP_CONNECTION => {
-                let data = bag.read_at(rec.data_pos, rec.data_len, "a connection header")?;
-                let parsed = (|| -> Result<_> {
-                    let conn = f.u32("conn")?;
-                    let topic = f.string("topic")?;
-                    let c = Fields::parse(&data)?;
-                    Ok((conn, topic, c.string("type")?))
-                })();
-                let (conn, topic, ty) = parsed.map_err(what).map_err(|e| bag.err(e))?;
-                connections.insert(conn, (topic, ty));
-            }
-            OP_CHUNK_INFO => {
-                chunk_pos.push(f.u64("chunk_pos").map_err(what).map_err(|e| bag.err(e))?);
-            }
-            _ => {}
-        }
-        pos = rec.next;
-    }
-    chunk_pos.sort_unstable();
-    chunk_pos.dedup();
-    if connections.len() != conn_count as usize || chunk_pos.len() != chunk_count as usize {
-        return Err(bag.err(format!(
-            "truncated or damaged: the bag header announces {conn_count} connections and \
-             {chunk_count} chunks, its index holds {} and {}",
-            connections.len(),
-            chunk_pos.len()
-        )));
-    }
-
-    let mut chunks = Vec::with_capacity(chunk_pos.len());
-    for &p in &chunk_pos {
-        if p < head.next {
-            return Err(bag.err(format!(
-                "the index places a chunk at byte {p}, inside the bag header: damaged"
-            )));
-        }
-        let rec = bag.record_at(p, index_pos)?;
-        let f =
-            Fields::parse(&rec.header).map_err(|e| bag.err(format!("chunk at byte {p}: {e}")))?;
-        let parsed = (|| -> Result<_> {
-            if f.op()? != OP_CHUNK {
-                bail!("not a chunk record");
-            }
-            let compression = match f.get("compression")? {
-                b"none" => Compression::None,
-                b"lz4" => Compression::Lz4,
-                b"bz2" => Compression::Bz2,
-                other => bail!(
-                    "compression {:?} is not none, lz4 or bz2",
-                    String::from_utf8_lossy(other)
-                ),
-            };
-            let size = f.u32("size")? as u64;
-            if size > MAX_CHUNK_BYTES {
-                bail!("it claims {size} bytes uncompressed, more than this reader accepts");
-            }
-            if compression == Compression::None && size != rec.data_len {
-                bail!(
-                    "uncompressed, it holds {} bytes but claims {size}",
-                    rec.data_len
-                );
-            }
-            Ok((compression, size))
-        })();
-        let (compression, size) = parsed.map_err(|e| bag.err(format!("chunk at byte {p}: {e}")))?;
-        chunks.push(ChunkLoc {
-            record_pos: p,
-            data_pos: rec.data_pos,
-            data_len: rec.data_len,
-            size,
-            compression,
-        });
-    }
-
+    let mut bag = BagFile::open(path)?;
+    let header = bag.read_bag_header()?;
+    let (connections, chunk_pos) = bag.read_index(&header)?;
+    let chunks = bag.read_chunk_locations(&chunk_pos, &header)?;
     let roles = assign_roles(&bag, &connections)?;
+    let scan = scan_chunks(&mut bag, &chunks, &connections, &roles)?;
+    build(bag, chunks, &connections, roles, scan)
+}
 
-    // One pass over the chunks, one decompressed at a time.
+/// One pass over the chunks, one decompressed at a time, keeping where each message of a
+/// connection with a role lies and what the small ones say.
+fn scan_chunks(
+    bag: &mut BagFile,
+    chunks: &[ChunkLoc],
+    connections: &BTreeMap<u32, (String, String)>,
+    roles: &HashMap<u32, Role>,
+) -> Result<Scan> {
     let mut scan = Scan::default();
     for (ci, c) in chunks.iter().enumerate() {
         let data = bag.chunk(c)?;
@@ -380,7 +265,7 @@ pub fn open(path: &Path) -> Result<RealSenseBag> {
             })?;
         }
     }
-    build(bag, chunks, &connections, roles, scan)
+    Ok(scan)
 }
 
 /// Which connection carries what: the depth stream is the first `.../Depth_N/image/data`
@@ -480,22 +365,83 @@ fn build(
             .map_or("(none)", |c| c.0.as_str())
     };
     let mut warnings = Vec::new();
+    let (mut depth_cal, depth_note) = calibrate_depth(&bag, &scan, topic_of(Role::Image(true)))?;
+    depth_cal.depth_unit_mm = choose_depth_unit(&scan, &mut warnings);
+
+    let mut notes = Vec::new();
+    if let Some(n) = depth_note {
+        notes.push(format!("depth distortion: {n}"));
+    }
+    let color_topic = topic_of(Role::Image(false));
+    let (color, color_frames) = calibrate_color(
+        &bag,
+        &scan,
+        &depth_cal,
+        color_topic,
+        &mut notes,
+        &mut warnings,
+    )?;
+    let color_size = scan
+        .color_info
+        .as_ref()
+        .filter(|_| !color_frames.is_empty())
+        .map(|i| (i.width, i.height));
+    let frames = plan_frames(&scan, color_frames, &mut warnings);
+
+    let source = format!(
+        "{} .bag",
+        scan.device_name.as_deref().unwrap_or("Intel RealSense")
+    );
+    let mut calibration_source =
+        "the bag's camera_info and tf (librealsense's record of the device calibration)"
+            .to_string();
+    for n in notes {
+        calibration_source.push_str("; ");
+        calibration_source.push_str(&n);
+    }
+    let header = RecordingHeader {
+        depth: depth_cal,
+        color,
+        frames_hint: Some(frames.len()),
+        source,
+        calibration_source,
+    };
+    Ok(RealSenseBag {
+        bag,
+        header,
+        chunks,
+        frames,
+        next: 0,
+        cache: Vec::new(),
+        units: scan.units,
+        color_size,
+        warnings,
+    })
+}
+
+/// The depth camera's calibration, refused when the stream has no frames or no camera_info,
+/// since neither can be made up.
+fn calibrate_depth(
+    bag: &BagFile,
+    scan: &Scan,
+    depth_topic: &str,
+) -> Result<(Calibration, Option<String>)> {
     if scan.depth.is_empty() {
-        return Err(bag.err(format!(
-            "the depth stream {} holds no frames",
-            topic_of(Role::Image(true))
-        )));
+        return Err(bag.err(format!("the depth stream {depth_topic} holds no frames")));
     }
     let Some(depth_info) = &scan.depth_info else {
         return Err(bag.err(format!(
-            "no camera_info for the depth stream {} (librealsense writes it beside the \
-             stream's image topic, as .../info/camera_info)",
-            topic_of(Role::Image(true))
+            "no camera_info for the depth stream {depth_topic} (librealsense writes it beside \
+             the stream's image topic, as .../info/camera_info)"
         )));
     };
-    let (mut depth_cal, depth_note) =
-        calibration_from(depth_info).map_err(|e| bag.err(format!("depth camera_info: {e}")))?;
+    calibration_from(depth_info).map_err(|e| bag.err(format!("depth camera_info: {e}")))
+}
 
+/// The sequence's depth unit (mm per count): the first `Depth Units` option, else the first
+/// frame's own, else the D400 default; a change over the recording is warned about because
+/// frames are then converted with their own unit.
+fn choose_depth_unit(scan: &Scan, warnings: &mut Vec<String>) -> f64 {
     let unit_mm = match (scan.units.first(), scan.first_frame_units) {
         (Some(&(_, u)), _) => u,
         (None, Some(u)) => u,
@@ -513,56 +459,56 @@ fn build(
              converted with its own unit, the sequence's is the first"
         ));
     }
-    depth_cal.depth_unit_mm = unit_mm;
+    unit_mm
+}
 
-    let mut notes = Vec::new();
-    if let Some(n) = depth_note {
-        notes.push(format!("depth distortion: {n}"));
-    }
-
-    let mut color = None;
+/// The colour camera's calibration (`None` when colour is registered to depth, so the depth
+/// camera's serves) and the colour frames to pair; without a camera_info colour is dropped
+/// rather than guessed.
+fn calibrate_color(
+    bag: &BagFile,
+    scan: &Scan,
+    depth_cal: &Calibration,
+    color_topic: &str,
+    notes: &mut Vec<String>,
+    warnings: &mut Vec<String>,
+) -> Result<(Option<Calibration>, Vec<MsgRef>)> {
     let mut color_frames = scan.color.clone();
-    if !scan.color.is_empty() {
-        match &scan.color_info {
-            None => {
-                warnings.push(format!(
-                    "no camera_info for the colour stream {}: frames read without colour",
-                    topic_of(Role::Image(false))
-                ));
-                color_frames.clear();
-            }
-            Some(info) => {
-                let (mut cal, note) = calibration_from(info)
-                    .map_err(|e| bag.err(format!("colour camera_info: {e}")))?;
-                if let Some(n) = note {
-                    notes.push(format!("colour distortion: {n}"));
-                }
-                let extrinsic = color_from_depth(&scan, &mut notes, &mut warnings);
-                let registered = cal.intrinsics == depth_cal.intrinsics
-                    && cal.distortion == depth_cal.distortion
-                    && (extrinsic - Matrix4::identity()).abs().max() < 1e-6;
-                if registered {
-                    notes.push("colour registered to depth (same camera)".to_string());
-                } else {
-                    cal.camera_from_world = Some(extrinsic);
-                    cal.depth_unit_mm = unit_mm;
-                    color = Some(cal);
-                }
-            }
-        }
+    if scan.color.is_empty() {
+        return Ok((None, color_frames));
     }
-    let color_size = scan
-        .color_info
-        .as_ref()
-        .filter(|_| !color_frames.is_empty())
-        .map(|i| (i.width, i.height));
+    let Some(info) = &scan.color_info else {
+        warnings.push(format!(
+            "no camera_info for the colour stream {color_topic}: frames read without colour"
+        ));
+        color_frames.clear();
+        return Ok((None, color_frames));
+    };
+    let (mut cal, note) =
+        calibration_from(info).map_err(|e| bag.err(format!("colour camera_info: {e}")))?;
+    if let Some(n) = note {
+        notes.push(format!("colour distortion: {n}"));
+    }
+    let extrinsic = color_from_depth(scan, notes, warnings);
+    let registered = cal.intrinsics == depth_cal.intrinsics
+        && cal.distortion == depth_cal.distortion
+        && (extrinsic - Matrix4::identity()).abs().max() < 1e-6;
+    if registered {
+        notes.push("colour registered to depth (same camera)".to_string());
+        return Ok((None, color_frames));
+    }
+    cal.camera_from_world = Some(extrinsic);
+    cal.depth_unit_mm = depth_cal.depth_unit_mm;
+    Ok((Some(cal), color_frames))
+}
 
-    // The frames' own stamps pair them: they are when the sensor exposed each frame (the SDK's
-    // frame timestamp, one clock for the device's streams), while the bag time is when the
-    // recorder got the frame off USB, which jitters by milliseconds and differs by the streams'
-    // processing. Bag time is the fallback when a stamp is missing or the two streams' stamps
-    // do not overlap (different clocks).
-    let stamps_usable = scan.depth.iter().all(|m| m.stamp_s.is_some())
+/// Whether the frames' own stamps can order and pair them: they are when the sensor exposed
+/// each frame (the SDK's frame timestamp, one clock for the device's streams), while the bag
+/// time is when the recorder got the frame off USB, which jitters by milliseconds and differs
+/// by the streams' processing. Bag time is the fallback when a stamp is missing or the two
+/// streams' stamps do not overlap (different clocks).
+fn stamps_usable(depth: &[MsgRef], color_frames: &[MsgRef]) -> bool {
+    depth.iter().all(|m| m.stamp_s.is_some())
         && color_frames.iter().all(|m| m.stamp_s.is_some())
         && {
             let range = |v: &[MsgRef]| {
@@ -572,10 +518,19 @@ fn build(
                         (a.min(t), b.max(t))
                     })
             };
-            let (d0, d1) = range(&scan.depth);
-            let (c0, c1) = range(&color_frames);
+            let (d0, d1) = range(depth);
+            let (c0, c1) = range(color_frames);
             color_frames.is_empty() || (c0 <= d1 + 1.0 && d0 <= c1 + 1.0)
-        };
+        }
+}
+
+/// The depth frames in time order, each with the colour frame within half a frame period.
+fn plan_frames(
+    scan: &Scan,
+    mut color_frames: Vec<MsgRef>,
+    warnings: &mut Vec<String>,
+) -> Vec<Planned> {
+    let stamps_usable = stamps_usable(&scan.depth, &color_frames);
     if !stamps_usable {
         warnings.push(
             "the frames' timestamps are missing or on different clocks for depth and colour: \
@@ -622,7 +577,7 @@ fn build(
             ));
         }
     }
-    let frames: Vec<Planned> = depth
+    depth
         .iter()
         .zip(&pairs)
         .map(|(d, p)| Planned {
@@ -630,37 +585,7 @@ fn build(
             depth_time_s: time_of(d),
             color: p.map(|ci| (color_frames[ci], time_of(&color_frames[ci]))),
         })
-        .collect();
-
-    let source = format!(
-        "{} .bag",
-        scan.device_name.as_deref().unwrap_or("Intel RealSense")
-    );
-    let mut calibration_source =
-        "the bag's camera_info and tf (librealsense's record of the device calibration)"
-            .to_string();
-    for n in notes {
-        calibration_source.push_str("; ");
-        calibration_source.push_str(&n);
-    }
-    let header = RecordingHeader {
-        depth: depth_cal,
-        color,
-        frames_hint: Some(frames.len()),
-        source,
-        calibration_source,
-    };
-    Ok(RealSenseBag {
-        bag,
-        header,
-        chunks,
-        frames,
-        next: 0,
-        cache: Vec::new(),
-        units: scan.units,
-        color_size,
-        warnings,
-    })
+        .collect()
 }
 
 /// The depth -> colour extrinsic (mm): both tf's map a common reference stream's points into
