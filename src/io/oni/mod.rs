@@ -252,6 +252,142 @@ fn color_readable(codec: Codec, format: PixelFormat) -> std::result::Result<(), 
 
 fn build(file: OniFile, scan: Scan, version: &str) -> Result<OniRecording> {
     let mut warnings = Vec::new();
+    let depth = read_depth_stream(&file, &scan)?;
+    let (w, h, fps) = (depth.width, depth.height, depth.fps);
+    let color_node = readable_color_node(&file, &scan, &mut warnings);
+    let color_frames = if color_node.is_some() {
+        scan.color_frames.clone()
+    } else {
+        Vec::new()
+    };
+    let mut color_cal = None;
+    let mut color_text = ", no colour".to_string();
+    let mut pairs = vec![None; scan.depth_frames.len()];
+    if let Some(c) = &color_node {
+        let (cw, ch, cfps) = c.mode.unwrap_or((w, h, 0));
+        color_text = format!(
+            ", colour '{}' {cw}x{ch} {} ({})",
+            c.name,
+            c.format().name(),
+            c.codec.name()
+        );
+        color_cal = calibrate_color(c, &depth);
+        pairs = pair_color(&scan.depth_frames, &color_frames, cfps);
+        warn_unpaired(&file, &pairs, color_frames.len(), &mut warnings);
+    }
+    if let Some(at) = scan.cut_at {
+        warnings.push(format!(
+            "{}: the recording stops at byte {at} without OpenNI's end record (cut short, or its \
+             recorder was never closed): the frames before are read",
+            file.path.display()
+        ));
+    }
+    let device = depth
+        .node
+        .device
+        .as_ref()
+        .map(|d| format!(" of {d}"))
+        .unwrap_or_default();
+    let mut calibration_source =
+        format!("{}, as a pinhole without lens distortion", depth.fov_source);
+    if color_node.is_some() {
+        calibration_source.push_str(
+            "; colour taken to be seen from the depth camera (an .oni does not say whether the \
+             device registered them)",
+        );
+    }
+    let header = RecordingHeader {
+        depth: depth.calibration,
+        color: color_cal,
+        frames_hint: Some(scan.depth_frames.len()),
+        source: format!(
+            "OpenNI .oni (format {version}{device}): depth '{}' {w}x{h} at {fps} fps ({}){color_text}",
+            depth.node.name,
+            depth.node.codec.name()
+        ),
+        calibration_source,
+    };
+    let depth_times: Vec<f64> = scan
+        .depth_frames
+        .iter()
+        .filter_map(|f| f.time_s())
+        .collect();
+    let rate_hz = 1.0 / frame_period_s(fps, &depth_times);
+    Ok(OniRecording {
+        file,
+        header,
+        rate_hz,
+        depth: scan.depth_frames,
+        color: color_frames,
+        pairs,
+        next: 0,
+        warnings,
+    })
+}
+
+/// The depth stream's node as its first frame saw it, its video mode and its pinhole.
+struct DepthStream {
+    node: Node,
+    width: u32,
+    height: u32,
+    fps: u32,
+    /// The field of view (radians), which a colour stream of another size that states none
+    /// borrows.
+    hfov: f64,
+    vfov: f64,
+    fov_source: String,
+    calibration: Calibration,
+}
+
+/// The depth stream, refused when it is missing, in a codec or unit this reader does not
+/// decode, or without a usable video mode: there is nothing to track without it.
+fn read_depth_stream(file: &OniFile, scan: &Scan) -> Result<DepthStream> {
+    let depth_node = find_depth_node(file, scan)?;
+    let Some((w, h, fps)) = depth_node.mode else {
+        return Err(file.err(format!(
+            "depth stream '{}' has no video mode (no xnMapOutputMode before its first frame)",
+            depth_node.name
+        )));
+    };
+    if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {
+        return Err(file.err(format!(
+            "depth stream '{}' records an impossible video mode of {w}x{h}",
+            depth_node.name
+        )));
+    }
+    let unit_mm = match depth_node.format() {
+        PixelFormat::Depth1Mm => 1.0,
+        PixelFormat::Depth100Um => 0.1,
+        other => {
+            return Err(file.err(format!(
+                "depth stream '{}' holds {}, not millimetres or 100 um (the sensor's raw shift \
+                 values are not converted)",
+                depth_node.name,
+                other.name()
+            )));
+        }
+    };
+    let (hfov, vfov, fov_source) = field_of_view(&depth_node, w, h);
+    let Some(k) = Intrinsics::from_fov(w, h, hfov, vfov) else {
+        return Err(file.err("no usable depth field of view"));
+    };
+    let mut calibration = Calibration::new(k);
+    calibration.depth_unit_mm = unit_mm;
+    Ok(DepthStream {
+        node: depth_node,
+        width: w,
+        height: h,
+        fps,
+        hfov,
+        vfov,
+        fov_source,
+        calibration,
+    })
+}
+
+/// The depth node with its properties at its first frame, if its codec is one this reader
+/// decodes.
+fn find_depth_node(file: &OniFile, scan: &Scan) -> Result<Node> {
     let Some(di) = scan.depth else {
         let held: Vec<String> = scan
             .nodes
@@ -282,170 +418,102 @@ fn build(file: OniFile, scan: Scan, version: &str) -> Result<OniRecording> {
             depth_node.codec.name()
         )));
     }
-    let Some((w, h, fps)) = depth_node.mode else {
-        return Err(file.err(format!(
-            "depth stream '{}' has no video mode (no xnMapOutputMode before its first frame)",
-            depth_node.name
-        )));
-    };
-    if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {
-        return Err(file.err(format!(
-            "depth stream '{}' records an impossible video mode of {w}x{h}",
-            depth_node.name
-        )));
-    }
-    let unit_mm = match depth_node.format() {
-        PixelFormat::Depth1Mm => 1.0,
-        PixelFormat::Depth100Um => 0.1,
-        other => {
-            return Err(file.err(format!(
-                "depth stream '{}' holds {}, not millimetres or 100 um (the sensor's raw shift \
-                 values are not converted)",
-                depth_node.name,
-                other.name()
-            )));
-        }
-    };
-    let (hfov, vfov, fov_source) = field_of_view(&depth_node, w, h);
-    let Some(k) = Intrinsics::from_fov(w, h, hfov, vfov) else {
-        return Err(file.err("no usable depth field of view"));
-    };
-    let mut depth_cal = Calibration::new(k);
-    depth_cal.depth_unit_mm = unit_mm;
+    Ok(depth_node)
+}
 
-    // The colour stream, if this reader decodes it.
-    let mut color_node = scan.color.map(|ci| {
+/// The colour node as its first frame saw it, if this reader decodes it; one it cannot is
+/// warned about and left out, since depth alone still tracks.
+fn readable_color_node(file: &OniFile, scan: &Scan, warnings: &mut Vec<String>) -> Option<Node> {
+    let c = scan.color.map(|ci| {
         scan.color_at_first
             .clone()
             .unwrap_or_else(|| scan.nodes[ci].clone())
-    });
-    if let Some(c) = &color_node {
-        let readable = match c.mode {
-            Some((cw, ch, _)) if cw > 0 && ch > 0 && cw <= MAX_SIDE && ch <= MAX_SIDE => {
-                color_readable(c.codec, c.format())
-            }
-            Some((cw, ch, _)) => Err(format!("it records an impossible video mode of {cw}x{ch}")),
-            None => Err("it has no video mode (no xnMapOutputMode)".to_string()),
-        };
-        if let Err(why) = readable {
-            warnings.push(format!(
-                "{}: colour stream '{}' left out: {why}",
-                file.path.display(),
-                c.name
-            ));
-            color_node = None;
+    })?;
+    let readable = match c.mode {
+        Some((cw, ch, _)) if cw > 0 && ch > 0 && cw <= MAX_SIDE && ch <= MAX_SIDE => {
+            color_readable(c.codec, c.format())
         }
-    }
-    let color_frames = if color_node.is_some() {
-        scan.color_frames.clone()
-    } else {
-        Vec::new()
+        Some((cw, ch, _)) => Err(format!("it records an impossible video mode of {cw}x{ch}")),
+        None => Err("it has no video mode (no xnMapOutputMode)".to_string()),
     };
-    let mut color_cal = None;
-    let mut color_text = ", no colour".to_string();
-    let mut pairs = vec![None; scan.depth_frames.len()];
-    if let Some(c) = &color_node {
-        let (cw, ch, cfps) = c.mode.unwrap_or((w, h, 0));
-        color_text = format!(
-            ", colour '{}' {cw}x{ch} {} ({})",
-            c.name,
-            c.format().name(),
-            c.codec.name()
-        );
-        if (cw, ch) != (w, h) {
-            let (chf, cvf, _) = match c.fov {
-                Some(_) => field_of_view(c, cw, ch),
-                None => (hfov, vfov, String::new()),
-            };
-            if let Some(ck) = Intrinsics::from_fov(cw, ch, chf, cvf) {
-                let mut cal = Calibration::new(ck);
-                cal.camera_from_world = Some(Matrix4::identity());
-                cal.depth_unit_mm = unit_mm;
-                color_cal = Some(cal);
-            }
-        }
-        let times: Vec<f64> = color_frames.iter().filter_map(|f| f.time_s()).collect();
-        let period = frame_period_s(cfps, &times);
-        let stamp = |t: f64| Stamped {
-            time_s: t,
-            path: PathBuf::new(),
-        };
-        // Depth frames without a timestamp (cut short) stand at -inf, where nothing pairs.
-        let depth_stamps: Vec<Stamped> = scan
-            .depth_frames
-            .iter()
-            .map(|f| stamp(f.time_s().unwrap_or(f64::NEG_INFINITY)))
-            .collect();
-        let mut color_order: Vec<usize> = (0..color_frames.len()).collect();
-        color_order.sort_by(|&a, &b| {
-            let t = |i: usize| color_frames[i].time_s().unwrap_or(f64::NEG_INFINITY);
-            t(a).total_cmp(&t(b))
-        });
-        let color_stamps: Vec<Stamped> = color_order
-            .iter()
-            .map(|&i| stamp(color_frames[i].time_s().unwrap_or(f64::NEG_INFINITY)))
-            .collect();
-        // Depth in file order may step back in time; associate wants colour sorted only.
-        pairs = associate(&depth_stamps, &color_stamps, period / 2.0)
-            .into_iter()
-            .map(|p| p.map(|j| color_order[j]))
-            .collect();
-        let paired = pairs.iter().flatten().count();
-        if paired < color_frames.len() {
-            warnings.push(format!(
-                "{}: {} colour frames had no depth frame within half a frame period and were \
-                 left out",
-                file.path.display(),
-                color_frames.len() - paired
-            ));
-        }
-    }
-    if let Some(at) = scan.cut_at {
+    if let Err(why) = readable {
         warnings.push(format!(
-            "{}: the recording stops at byte {at} without OpenNI's end record (cut short, or its \
-             recorder was never closed): the frames before are read",
-            file.path.display()
+            "{}: colour stream '{}' left out: {why}",
+            file.path.display(),
+            c.name
+        ));
+        return None;
+    }
+    Some(c)
+}
+
+/// A pinhole of colour's own field of view when its size differs from depth's; of the same
+/// size colour is read through the depth camera's calibration (`None`).
+fn calibrate_color(c: &Node, depth: &DepthStream) -> Option<Calibration> {
+    let (w, h) = (depth.width, depth.height);
+    let (cw, ch, _) = c.mode.unwrap_or((w, h, 0));
+    if (cw, ch) == (w, h) {
+        return None;
+    }
+    let (chf, cvf, _) = match c.fov {
+        Some(_) => field_of_view(c, cw, ch),
+        None => (depth.hfov, depth.vfov, String::new()),
+    };
+    let ck = Intrinsics::from_fov(cw, ch, chf, cvf)?;
+    let mut cal = Calibration::new(ck);
+    cal.camera_from_world = Some(Matrix4::identity());
+    cal.depth_unit_mm = depth.calibration.depth_unit_mm;
+    Some(cal)
+}
+
+fn warn_unpaired(
+    file: &OniFile,
+    pairs: &[Option<usize>],
+    color_frames: usize,
+    warnings: &mut Vec<String>,
+) {
+    let paired = pairs.iter().flatten().count();
+    if paired < color_frames {
+        warnings.push(format!(
+            "{}: {} colour frames had no depth frame within half a frame period and were \
+             left out",
+            file.path.display(),
+            color_frames - paired
         ));
     }
-    let device = depth_node
-        .device
-        .as_ref()
-        .map(|d| format!(" of {d}"))
-        .unwrap_or_default();
-    let mut calibration_source = format!("{fov_source}, as a pinhole without lens distortion");
-    if color_node.is_some() {
-        calibration_source.push_str(
-            "; colour taken to be seen from the depth camera (an .oni does not say whether the \
-             device registered them)",
-        );
-    }
-    let header = RecordingHeader {
-        depth: depth_cal,
-        color: color_cal,
-        frames_hint: Some(scan.depth_frames.len()),
-        source: format!(
-            "OpenNI .oni (format {version}{device}): depth '{}' {w}x{h} at {fps} fps ({}){color_text}",
-            depth_node.name,
-            depth_node.codec.name()
-        ),
-        calibration_source,
+}
+
+/// For each depth frame, the colour frame within half a colour frame period.
+fn pair_color(
+    depth_frames: &[FrameRef],
+    color_frames: &[FrameRef],
+    cfps: u32,
+) -> Vec<Option<usize>> {
+    let times: Vec<f64> = color_frames.iter().filter_map(|f| f.time_s()).collect();
+    let period = frame_period_s(cfps, &times);
+    let stamp = |t: f64| Stamped {
+        time_s: t,
+        path: PathBuf::new(),
     };
-    let depth_times: Vec<f64> = scan
-        .depth_frames
+    // Depth frames without a timestamp (cut short) stand at -inf, where nothing pairs.
+    let depth_stamps: Vec<Stamped> = depth_frames
         .iter()
-        .filter_map(|f| f.time_s())
+        .map(|f| stamp(f.time_s().unwrap_or(f64::NEG_INFINITY)))
         .collect();
-    let rate_hz = 1.0 / frame_period_s(fps, &depth_times);
-    Ok(OniRecording {
-        file,
-        header,
-        rate_hz,
-        depth: scan.depth_frames,
-        color: color_frames,
-        pairs,
-        next: 0,
-        warnings,
-    })
+    let mut color_order: Vec<usize> = (0..color_frames.len()).collect();
+    color_order.sort_by(|&a, &b| {
+        let t = |i: usize| color_frames[i].time_s().unwrap_or(f64::NEG_INFINITY);
+        t(a).total_cmp(&t(b))
+    });
+    let color_stamps: Vec<Stamped> = color_order
+        .iter()
+        .map(|&i| stamp(color_frames[i].time_s().unwrap_or(f64::NEG_INFINITY)))
+        .collect();
+    // Depth in file order may step back in time; associate wants colour sorted only.
+    associate(&depth_stamps, &color_stamps, period / 2.0)
+        .into_iter()
+        .map(|p| p.map(|j| color_order[j]))
+        .collect()
 }
 
 impl OniRecording {
