@@ -242,6 +242,44 @@ pub(super) fn animation_json(
 }
 
 pub(super) fn to_bytes_with(model: &Model, animation: Option<&JointAnimation>) -> Result<Vec<u8>> {
+    check_writable(model)?;
+    let mut b = BinBuilder::default();
+    let mut attributes = write_mesh_attributes(&mut b, &model.mesh)?;
+    if let Some(rig) = &model.rig {
+        write_skin_attributes(&mut b, rig, model.mesh.vertex_count(), &mut attributes)?;
+    }
+    let indices = write_indices(&mut b, &model.mesh);
+    if animation.is_some() && model.rig.is_none() {
+        bail!("an animation needs the model's skeleton: the model has no rig");
+    }
+    let scene = write_scene(&mut b, model, animation)?;
+
+    while !b.bin.len().is_multiple_of(4) {
+        b.bin.push(0);
+    }
+    let mut doc = json!({
+        "asset": { "version": "2.0", "generator": "avatar" },
+        "scene": 0,
+        "scenes": [{ "nodes": scene.scene_nodes }],
+        "nodes": scene.nodes,
+        "meshes": [{
+            "primitives": [{ "attributes": attributes, "indices": indices, "mode": TRIANGLES }]
+        }],
+        "accessors": b.accessors,
+        "bufferViews": b.views,
+        "buffers": [{ "byteLength": b.bin.len() }],
+    });
+    if !scene.skins.is_empty() {
+        doc["skins"] = json!(scene.skins);
+    }
+    if !scene.animations.is_empty() {
+        doc["animations"] = json!(scene.animations);
+    }
+    assemble_glb(&doc, &b.bin)
+}
+
+/// Refuses what glTF cannot hold before anything is written.
+fn check_writable(model: &Model) -> Result<()> {
     model.validate().context("cannot write an invalid model")?;
     let mesh = &model.mesh;
     let n = mesh.vertex_count();
@@ -254,34 +292,17 @@ pub(super) fn to_bytes_with(model: &Model, animation: Option<&JointAnimation>) -
     if n > u32::MAX as usize {
         bail!("{n} vertices are more than 32-bit glTF indices can address");
     }
-    let mut b = BinBuilder::default();
-    let mut attributes = serde_json::Map::new();
+    Ok(())
+}
 
-    // POSITION, metres; min/max are required and must match the f32 data exactly, so they are
-    // taken from the written values and printed as the f64 of those f32.
-    let pos_m: Vec<[f32; 3]> = mesh
-        .positions
-        .iter()
-        .map(|p| [p.x / 1000.0, p.y / 1000.0, p.z / 1000.0])
-        .collect();
-    let mut min = [f32::INFINITY; 3];
-    let mut max = [f32::NEG_INFINITY; 3];
-    for p in &pos_m {
-        for k in 0..3 {
-            min[k] = min[k].min(p[k]);
-            max[k] = max[k].max(p[k]);
-        }
-    }
-    let acc = b.accessor(
-        &f32_bytes(pos_m.iter().copied()),
-        Some(ARRAY_BUFFER),
-        FLOAT,
-        n,
-        "VEC3",
-    );
-    b.accessors[acc]["min"] = json!(min.map(f64::from));
-    b.accessors[acc]["max"] = json!(max.map(f64::from));
-    attributes.insert("POSITION".into(), json!(acc));
+/// POSITION, NORMAL, COLOR_0 and TEXCOORD_0, each as the validator accepts it.
+fn write_mesh_attributes(
+    b: &mut BinBuilder,
+    mesh: &Mesh,
+) -> Result<serde_json::Map<String, Value>> {
+    let n = mesh.vertex_count();
+    let mut attributes = serde_json::Map::new();
+    attributes.insert("POSITION".into(), json!(write_positions(b, mesh)));
 
     if let Some(normals) = &mesh.normals {
         // The validator wants unit length: renormalise in f32, and give degenerate normals +Y.
@@ -314,125 +335,169 @@ pub(super) fn to_bytes_with(model: &Model, animation: Option<&JointAnimation>) -
         let acc = b.accessor(&f32_bytes(flipped), Some(ARRAY_BUFFER), FLOAT, n, "VEC2");
         attributes.insert("TEXCOORD_0".into(), json!(acc));
     }
-    if let Some(rig) = &model.rig {
-        if rig.skeleton.len() > usize::from(u16::MAX) + 1 {
-            bail!(
-                "{} joints are more than 16-bit JOINTS_0 can address",
-                rig.skeleton.len()
-            );
-        }
-        let (joints, weights): (Vec<[u16; 4]>, Vec<[f32; 4]>) = rig
-            .skin
-            .joints
-            .iter()
-            .zip(&rig.skin.weights)
-            .map(|(j, w)| vertex_influences(j, w))
-            .unzip();
-        let joint_bytes: Vec<u8> = joints
-            .iter()
-            .flat_map(|j| j.iter().flat_map(|x| x.to_le_bytes()))
-            .collect();
-        let acc = b.accessor(&joint_bytes, Some(ARRAY_BUFFER), UNSIGNED_SHORT, n, "VEC4");
-        attributes.insert("JOINTS_0".into(), json!(acc));
-        let acc = b.accessor(
-            &f32_bytes(weights.into_iter()),
-            Some(ARRAY_BUFFER),
-            FLOAT,
-            n,
-            "VEC4",
-        );
-        attributes.insert("WEIGHTS_0".into(), json!(acc));
-    }
+    Ok(attributes)
+}
 
+fn write_positions(b: &mut BinBuilder, mesh: &Mesh) -> usize {
+    // note: min/max are required and must match the f32 data exactly, so they are taken from
+    // the written values and printed as the f64 of those f32.
+    let pos_m: Vec<[f32; 3]> = mesh
+        .positions
+        .iter()
+        .map(|p| [p.x / 1000.0, p.y / 1000.0, p.z / 1000.0])
+        .collect();
+    let mut min = [f32::INFINITY; 3];
+    let mut max = [f32::NEG_INFINITY; 3];
+    for p in &pos_m {
+        for k in 0..3 {
+            min[k] = min[k].min(p[k]);
+            max[k] = max[k].max(p[k]);
+        }
+    }
+    let acc = b.accessor(
+        &f32_bytes(pos_m.iter().copied()),
+        Some(ARRAY_BUFFER),
+        FLOAT,
+        mesh.vertex_count(),
+        "VEC3",
+    );
+    b.accessors[acc]["min"] = json!(min.map(f64::from));
+    b.accessors[acc]["max"] = json!(max.map(f64::from));
+    acc
+}
+
+fn write_skin_attributes(
+    b: &mut BinBuilder,
+    rig: &Rig,
+    n: usize,
+    attributes: &mut serde_json::Map<String, Value>,
+) -> Result<()> {
+    if rig.skeleton.len() > usize::from(u16::MAX) + 1 {
+        bail!(
+            "{} joints are more than 16-bit JOINTS_0 can address",
+            rig.skeleton.len()
+        );
+    }
+    let (joints, weights): (Vec<[u16; 4]>, Vec<[f32; 4]>) = rig
+        .skin
+        .joints
+        .iter()
+        .zip(&rig.skin.weights)
+        .map(|(j, w)| vertex_influences(j, w))
+        .unzip();
+    let joint_bytes: Vec<u8> = joints
+        .iter()
+        .flat_map(|j| j.iter().flat_map(|x| x.to_le_bytes()))
+        .collect();
+    let acc = b.accessor(&joint_bytes, Some(ARRAY_BUFFER), UNSIGNED_SHORT, n, "VEC4");
+    attributes.insert("JOINTS_0".into(), json!(acc));
+    let acc = b.accessor(
+        &f32_bytes(weights.into_iter()),
+        Some(ARRAY_BUFFER),
+        FLOAT,
+        n,
+        "VEC4",
+    );
+    attributes.insert("WEIGHTS_0".into(), json!(acc));
+    Ok(())
+}
+
+fn write_indices(b: &mut BinBuilder, mesh: &Mesh) -> usize {
     let index_bytes: Vec<u8> = mesh
         .triangles
         .iter()
         .flat_map(|t| t.iter().flat_map(|i| i.to_le_bytes()))
         .collect();
-    let indices = b.accessor(
+    b.accessor(
         &index_bytes,
         Some(ELEMENT_ARRAY_BUFFER),
         UNSIGNED_INT,
         mesh.triangles.len() * 3,
         "SCALAR",
-    );
+    )
+}
 
-    let mut nodes = Vec::new();
-    let mut scene_nodes = Vec::new();
+/// The document's nodes (the joints, then the mesh), the scene's roots, the skin and the
+/// animation.
+#[derive(Default)]
+struct SceneJson {
+    nodes: Vec<Value>,
+    scene_nodes: Vec<usize>,
+    skins: Vec<Value>,
+    animations: Vec<Value>,
+}
+
+fn write_scene(
+    b: &mut BinBuilder,
+    model: &Model,
+    animation: Option<&JointAnimation>,
+) -> Result<SceneJson> {
+    let mut scene = SceneJson::default();
     let mut mesh_node = json!({ "name": "avatar", "mesh": 0 });
-    let mut skins = Vec::new();
-    let mut animations = Vec::new();
-    if animation.is_some() && model.rig.is_none() {
-        bail!("an animation needs the model's skeleton: the model has no rig");
-    }
     if let Some(rig) = &model.rig {
-        let joints = rig.skeleton.joints();
-        let children = rig.skeleton.children();
-        for (i, joint) in joints.iter().enumerate() {
-            let mut node = json!({ "name": joint.name });
-            node_transform(&joint.rest_local, &mut node);
-            if !children[i].is_empty() {
-                node["children"] = json!(children[i]);
-            }
-            nodes.push(node);
-        }
-        let roots: Vec<usize> = (0..joints.len())
-            .filter(|&i| joints[i].parent.is_none())
-            .collect();
-        let ibm: Vec<f32> = rig
-            .inverse_bind
-            .iter()
-            .flat_map(|m| column_major(&to_metres(m)))
-            .collect();
-        let ibm_bytes: Vec<u8> = ibm.iter().flat_map(|v| v.to_le_bytes()).collect();
-        // No target: inverse bind matrices are not vertex data.
-        let ibm_acc = b.accessor(&ibm_bytes, None, FLOAT, joints.len(), "MAT4");
-        let mut skin = json!({
-            "joints": (0..joints.len()).collect::<Vec<_>>(),
-            "inverseBindMatrices": ibm_acc,
-        });
-        // `skeleton` must be a common root of all joints: only one exists with a single root.
-        if let [root] = roots[..] {
-            skin["skeleton"] = json!(root);
-        }
-        skins.push(skin);
+        write_skeleton(b, rig, animation, &mut scene)?;
         mesh_node["skin"] = json!(0);
-        if let Some(a) = animation {
-            animations.push(animation_json(&mut b, a, joints.len())?);
-        }
-        scene_nodes.push(nodes.len());
-        scene_nodes.extend(roots);
     } else {
-        scene_nodes.push(0);
+        scene.scene_nodes.push(0);
     }
-    nodes.push(mesh_node);
+    scene.nodes.push(mesh_node);
+    Ok(scene)
+}
 
-    while !b.bin.len().is_multiple_of(4) {
-        b.bin.push(0);
+/// The joints as nodes, the skin over them with its inverse binds, and the animation; the
+/// scene's roots are the mesh node (next after the joints) and the skeleton's roots.
+fn write_skeleton(
+    b: &mut BinBuilder,
+    rig: &Rig,
+    animation: Option<&JointAnimation>,
+    scene: &mut SceneJson,
+) -> Result<()> {
+    let joints = rig.skeleton.joints();
+    let children = rig.skeleton.children();
+    for (i, joint) in joints.iter().enumerate() {
+        let mut node = json!({ "name": joint.name });
+        node_transform(&joint.rest_local, &mut node);
+        if !children[i].is_empty() {
+            node["children"] = json!(children[i]);
+        }
+        scene.nodes.push(node);
     }
-    let mut doc = json!({
-        "asset": { "version": "2.0", "generator": "avatar" },
-        "scene": 0,
-        "scenes": [{ "nodes": scene_nodes }],
-        "nodes": nodes,
-        "meshes": [{
-            "primitives": [{ "attributes": attributes, "indices": indices, "mode": TRIANGLES }]
-        }],
-        "accessors": b.accessors,
-        "bufferViews": b.views,
-        "buffers": [{ "byteLength": b.bin.len() }],
+    let roots: Vec<usize> = (0..joints.len())
+        .filter(|&i| joints[i].parent.is_none())
+        .collect();
+    let ibm: Vec<f32> = rig
+        .inverse_bind
+        .iter()
+        .flat_map(|m| column_major(&to_metres(m)))
+        .collect();
+    let ibm_bytes: Vec<u8> = ibm.iter().flat_map(|v| v.to_le_bytes()).collect();
+    // No target: inverse bind matrices are not vertex data.
+    let ibm_acc = b.accessor(&ibm_bytes, None, FLOAT, joints.len(), "MAT4");
+    let mut skin = json!({
+        "joints": (0..joints.len()).collect::<Vec<_>>(),
+        "inverseBindMatrices": ibm_acc,
     });
-    if !skins.is_empty() {
-        doc["skins"] = json!(skins);
+    // `skeleton` must be a common root of all joints: only one exists with a single root.
+    if let [root] = roots[..] {
+        skin["skeleton"] = json!(root);
     }
-    if !animations.is_empty() {
-        doc["animations"] = json!(animations);
+    scene.skins.push(skin);
+    if let Some(a) = animation {
+        scene.animations.push(animation_json(b, a, joints.len())?);
     }
-    let mut json_bytes = serde_json::to_vec(&doc)?;
+    scene.scene_nodes.push(scene.nodes.len());
+    scene.scene_nodes.extend(roots);
+    Ok(())
+}
+
+/// The JSON chunk is padded with spaces, not zeros, so that it stays valid JSON; the
+/// spec wants every chunk 4-byte aligned.
+fn assemble_glb(doc: &Value, bin: &[u8]) -> Result<Vec<u8>> {
+    let mut json_bytes = serde_json::to_vec(doc)?;
     while !json_bytes.len().is_multiple_of(4) {
         json_bytes.push(b' ');
     }
-    let total = HEADER_BYTES + 2 * CHUNK_HEADER_BYTES + json_bytes.len() + b.bin.len();
+    let total = HEADER_BYTES + 2 * CHUNK_HEADER_BYTES + json_bytes.len() + bin.len();
     let total32 =
         u32::try_from(total).map_err(|_| anyhow!("{total} bytes are too many for a GLB file"))?;
     let mut out = Vec::with_capacity(total);
@@ -442,8 +507,8 @@ pub(super) fn to_bytes_with(model: &Model, animation: Option<&JointAnimation>) -
     out.extend_from_slice(&(json_bytes.len() as u32).to_le_bytes());
     out.extend_from_slice(&CHUNK_JSON.to_le_bytes());
     out.extend_from_slice(&json_bytes);
-    out.extend_from_slice(&(b.bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
     out.extend_from_slice(&CHUNK_BIN.to_le_bytes());
-    out.extend_from_slice(&b.bin);
+    out.extend_from_slice(bin);
     Ok(out)
 }
