@@ -246,161 +246,20 @@ impl JointMap {
         if f.robot.trim().is_empty() {
             bail!("robot: give the robot's name");
         }
-        let unit = match f.unit.as_str() {
-            "rad" | "radians" => AngleUnit::Radians,
-            "deg" | "degrees" => AngleUnit::Degrees,
-            u => bail!("unit {u:?}: expected \"rad\" or \"deg\""),
-        };
-        // Columns of robot_from_avatar: where the avatar's +X (left), +Y (up), +Z (forwards) go.
-        let axis = |what: &str, s: &str| -> Result<Vector3<f64>> {
-            let (a, sign) = parse_axis(s).with_context(|| format!("axes.{what}"))?;
-            Ok(unit_vector(a, sign))
-        };
-        let m = Matrix3::from_columns(&[
-            axis("left", &f.axes.left)?,
-            axis("up", &f.axes.up)?,
-            axis("forward", &f.axes.forward)?,
-        ]);
-        let det = m.determinant();
-        if (det - 1.0).abs() > 1e-9 {
-            bail!(
-                "axes: forward {:?}, left {:?}, up {:?} {}",
-                f.axes.forward,
-                f.axes.left,
-                f.axes.up,
-                if det.abs() < 0.5 {
-                    "name an axis twice"
-                } else {
-                    "make a left-handed frame (robot frames are right-handed: forward x, left y, up z)"
-                }
-            );
-        }
-        let mut zero = BTreeMap::new();
-        for (bone, turns) in &f.zero {
-            let r = parse_turns(turns).with_context(|| format!("zero.{bone}"))?;
-            zero.insert(bone_name(bone).with_context(|| format!("zero.{bone}"))?, r);
-        }
-        let mut names: Vec<String> = Vec::new();
-        let mut claim = |name: &str, what: &str| -> Result<()> {
-            if name.trim().is_empty() || name.contains([';', '\n', '"']) {
-                bail!("{what}: joint name {name:?} is empty or has a ';', '\"' or a line break");
-            }
-            if names.iter().any(|n| n == name) {
-                bail!("{what}: joint {name:?} appears twice");
-            }
-            names.push(name.to_string());
-            Ok(())
-        };
+        let unit = parse_unit(&f.unit)?;
+        let m = parse_axes(&f.axes)?;
+        let zero = parse_zero(&f.zero)?;
+        let mut names = JointNames::default();
         let mut groups = Vec::with_capacity(f.groups.len());
-        for (g_i, g) in f.groups.iter().enumerate() {
-            let what = format!("group {} (bone {})", g_i + 1, g.bone);
-            let bone = bone_name(&g.bone).with_context(|| what.clone())?;
-            let parent = bone_name(&g.parent).with_context(|| what.clone())?;
-            if bone == parent {
-                bail!("{what}: the bone is its own parent");
-            }
-            if g.joints.is_empty() || g.joints.len() > 3 {
-                bail!(
-                    "{what}: a group drives one to three joints, not {}",
-                    g.joints.len()
-                );
-            }
-            let points = match &g.points {
-                Some(p) => Some(parse_axis(p).with_context(|| format!("{what}, points"))?),
-                None => None,
-            };
-            if points.is_some() && g.joints.len() > 2 {
-                bail!(
-                    "{what}: a pointing group drives one or two joints (a direction has two \
-                     degrees of freedom); give the twist to the next group"
-                );
-            }
-            if groups.iter().any(|o: &Group| o.bone == bone) {
-                bail!("{what}: another group drives the bone {bone} already");
-            }
-            if let Some(later) = f.groups[g_i + 1..]
-                .iter()
-                .find(|o| bone_name(&o.bone).ok().as_deref() == Some(parent.as_str()))
-            {
-                bail!(
-                    "{what}: its parent {parent} is driven by a later group (bone {}); put the \
-                     parent's group first",
-                    later.bone
-                );
-            }
-            let mut joints = Vec::with_capacity(g.joints.len());
-            for j in &g.joints {
-                let (axis, sign) =
-                    parse_axis(&j.axis).with_context(|| format!("{what}, joint {}", j.name))?;
-                if joints.iter().any(|o: &MappedJoint| o.axis == axis) {
-                    bail!(
-                        "{what}: two of its joints turn about the {} axis",
-                        ["x", "y", "z"][axis]
-                    );
-                }
-                let limits = match (j.min, j.max) {
-                    (None, None) => None,
-                    (Some(lo), Some(hi)) if lo.is_finite() && hi.is_finite() && lo <= hi => {
-                        Some((unit.to_rad(lo), unit.to_rad(hi)))
-                    }
-                    (Some(_), Some(_)) => {
-                        bail!(
-                            "{what}, joint {}: min must be at most max, both finite",
-                            j.name
-                        )
-                    }
-                    _ => bail!(
-                        "{what}, joint {}: give both min and max, or neither",
-                        j.name
-                    ),
-                };
-                claim(&j.name, &what)?;
-                joints.push(MappedJoint {
-                    name: j.name.clone(),
-                    axis,
-                    sign,
-                    limits,
-                });
-            }
-            groups.push(Group {
-                bone,
-                parent,
-                points,
-                joints,
-            });
+        for g_i in 0..f.groups.len() {
+            let group = parse_group(&f.groups, g_i, &groups, unit, &mut names)?;
+            groups.push(group);
         }
-        let mut fixed = Vec::with_capacity(f.fixed.len());
-        for x in &f.fixed {
-            if !x.value.is_finite() {
-                bail!("fixed joint {}: value must be finite", x.name);
-            }
-            claim(&x.name, "fixed")?;
-            fixed.push(FixedJoint {
-                name: x.name.clone(),
-                value_rad: unit.to_rad(x.value),
-            });
-        }
-        if names.is_empty() {
+        let fixed = parse_fixed(&f.fixed, unit, &mut names)?;
+        if names.0.is_empty() {
             bail!("the map has no joint: add [[group]] or [[fixed]] tables");
         }
-        let columns = if f.columns.is_empty() {
-            names
-        } else {
-            for c in &f.columns {
-                if !names.contains(c) {
-                    bail!("columns: {c:?} is not a joint of the map");
-                }
-            }
-            if let Some(missing) = names.iter().find(|n| !f.columns.contains(n)) {
-                bail!(
-                    "columns: {missing:?} is missing (list every joint once, or leave columns out)"
-                );
-            }
-            if f.columns.len() != names.len() {
-                bail!("columns: a joint is listed twice");
-            }
-            f.columns.clone()
-        };
+        let columns = order_columns(&f.columns, names.0)?;
         Ok(JointMap {
             robot: f.robot,
             unit,
@@ -411,6 +270,207 @@ impl JointMap {
             columns,
         })
     }
+}
+
+fn parse_unit(unit: &str) -> Result<AngleUnit> {
+    Ok(match unit {
+        "rad" | "radians" => AngleUnit::Radians,
+        "deg" | "degrees" => AngleUnit::Degrees,
+        u => bail!("unit {u:?}: expected \"rad\" or \"deg\""),
+    })
+}
+
+/// `robot_from_avatar`, refused unless it is a rotation: a frame that names an axis twice or
+/// is left-handed would mirror the robot's angles.
+fn parse_axes(axes: &FileAxes) -> Result<Matrix3<f64>> {
+    // Columns of robot_from_avatar: where the avatar's +X (left), +Y (up), +Z (forwards) go.
+    let axis = |what: &str, s: &str| -> Result<Vector3<f64>> {
+        let (a, sign) = parse_axis(s).with_context(|| format!("axes.{what}"))?;
+        Ok(unit_vector(a, sign))
+    };
+    let m = Matrix3::from_columns(&[
+        axis("left", &axes.left)?,
+        axis("up", &axes.up)?,
+        axis("forward", &axes.forward)?,
+    ]);
+    let det = m.determinant();
+    if (det - 1.0).abs() > 1e-9 {
+        bail!(
+            "axes: forward {:?}, left {:?}, up {:?} {}",
+            axes.forward,
+            axes.left,
+            axes.up,
+            if det.abs() < 0.5 {
+                "name an axis twice"
+            } else {
+                "make a left-handed frame (robot frames are right-handed: forward x, left y, up z)"
+            }
+        );
+    }
+    Ok(m)
+}
+
+fn parse_zero(zero: &BTreeMap<String, String>) -> Result<BTreeMap<String, Matrix3<f64>>> {
+    let mut out = BTreeMap::new();
+    for (bone, turns) in zero {
+        let r = parse_turns(turns).with_context(|| format!("zero.{bone}"))?;
+        out.insert(bone_name(bone).with_context(|| format!("zero.{bone}"))?, r);
+    }
+    Ok(out)
+}
+
+/// The map's joint names so far, in the order the file gives them: the default column order.
+#[derive(Default)]
+struct JointNames(Vec<String>);
+
+impl JointNames {
+    /// Takes a new joint name; a name that is empty, would break the CSV output, or is taken
+    /// already is refused.
+    fn claim(&mut self, name: &str, what: &str) -> Result<()> {
+        if name.trim().is_empty() || name.contains([';', '\n', '"']) {
+            bail!("{what}: joint name {name:?} is empty or has a ';', '\"' or a line break");
+        }
+        if self.0.iter().any(|n| n == name) {
+            bail!("{what}: joint {name:?} appears twice");
+        }
+        self.0.push(name.to_string());
+        Ok(())
+    }
+}
+
+/// Group `g_i` of the file, checked against the groups before it (`done`) and after it: a
+/// parent must be driven before its child, since the child is measured against it.
+fn parse_group(
+    file_groups: &[FileGroup],
+    g_i: usize,
+    done: &[Group],
+    unit: AngleUnit,
+    names: &mut JointNames,
+) -> Result<Group> {
+    let g = &file_groups[g_i];
+    let what = format!("group {} (bone {})", g_i + 1, g.bone);
+    let bone = bone_name(&g.bone).with_context(|| what.clone())?;
+    let parent = bone_name(&g.parent).with_context(|| what.clone())?;
+    if bone == parent {
+        bail!("{what}: the bone is its own parent");
+    }
+    if g.joints.is_empty() || g.joints.len() > 3 {
+        bail!(
+            "{what}: a group drives one to three joints, not {}",
+            g.joints.len()
+        );
+    }
+    let points = match &g.points {
+        Some(p) => Some(parse_axis(p).with_context(|| format!("{what}, points"))?),
+        None => None,
+    };
+    if points.is_some() && g.joints.len() > 2 {
+        bail!(
+            "{what}: a pointing group drives one or two joints (a direction has two \
+             degrees of freedom); give the twist to the next group"
+        );
+    }
+    if done.iter().any(|o: &Group| o.bone == bone) {
+        bail!("{what}: another group drives the bone {bone} already");
+    }
+    if let Some(later) = file_groups[g_i + 1..]
+        .iter()
+        .find(|o| bone_name(&o.bone).ok().as_deref() == Some(parent.as_str()))
+    {
+        bail!(
+            "{what}: its parent {parent} is driven by a later group (bone {}); put the \
+             parent's group first",
+            later.bone
+        );
+    }
+    let mut joints = Vec::with_capacity(g.joints.len());
+    for j in &g.joints {
+        let joint = parse_group_joint(j, &joints, &what, unit)?;
+        names.claim(&j.name, &what)?;
+        joints.push(joint);
+    }
+    Ok(Group {
+        bone,
+        parent,
+        points,
+        joints,
+    })
+}
+
+/// One joint of a group; two joints of a group about one axis would be one degree of freedom.
+fn parse_group_joint(
+    j: &FileJoint,
+    done: &[MappedJoint],
+    what: &str,
+    unit: AngleUnit,
+) -> Result<MappedJoint> {
+    let (axis, sign) = parse_axis(&j.axis).with_context(|| format!("{what}, joint {}", j.name))?;
+    if done.iter().any(|o: &MappedJoint| o.axis == axis) {
+        bail!(
+            "{what}: two of its joints turn about the {} axis",
+            ["x", "y", "z"][axis]
+        );
+    }
+    let limits = match (j.min, j.max) {
+        (None, None) => None,
+        (Some(lo), Some(hi)) if lo.is_finite() && hi.is_finite() && lo <= hi => {
+            Some((unit.to_rad(lo), unit.to_rad(hi)))
+        }
+        (Some(_), Some(_)) => {
+            bail!(
+                "{what}, joint {}: min must be at most max, both finite",
+                j.name
+            )
+        }
+        _ => bail!(
+            "{what}, joint {}: give both min and max, or neither",
+            j.name
+        ),
+    };
+    Ok(MappedJoint {
+        name: j.name.clone(),
+        axis,
+        sign,
+        limits,
+    })
+}
+
+fn parse_fixed(
+    fixed: &[FileFixed],
+    unit: AngleUnit,
+    names: &mut JointNames,
+) -> Result<Vec<FixedJoint>> {
+    let mut out = Vec::with_capacity(fixed.len());
+    for x in fixed {
+        if !x.value.is_finite() {
+            bail!("fixed joint {}: value must be finite", x.name);
+        }
+        names.claim(&x.name, "fixed")?;
+        out.push(FixedJoint {
+            name: x.name.clone(),
+            value_rad: unit.to_rad(x.value),
+        });
+    }
+    Ok(out)
+}
+
+/// The output columns: the file's order when it gives one, which must list every joint once.
+fn order_columns(columns: &[String], names: Vec<String>) -> Result<Vec<String>> {
+    if columns.is_empty() {
+        return Ok(names);
+    }
+    for c in columns {
+        if !names.contains(c) {
+            bail!("columns: {c:?} is not a joint of the map");
+        }
+    }
+    if let Some(missing) = names.iter().find(|n| !columns.contains(n)) {
+        bail!("columns: {missing:?} is missing (list every joint once, or leave columns out)");
+    }
+    if columns.len() != names.len() {
+        bail!("columns: a joint is listed twice");
+    }
+    Ok(columns.to_vec())
 }
 
 #[cfg(test)]
