@@ -290,35 +290,78 @@ pub(super) fn read_primitive(
     what: &str,
     buffers: &Buffers,
 ) -> Result<PrimitiveData> {
-    use DataType::{F32, U8, U16, U32};
-    use Dimensions::{Scalar, Vec2, Vec3, Vec4};
-    let get = |b: gltf::Buffer| {
-        buffers
-            .get(b.index())
-            .and_then(|r| r.as_ref().ok().copied())
-    };
-    let reader = p.reader(get);
-    // The readers return exactly `count` items once check_accessor has passed; anything else
-    // means a bug, reported rather than trusted.
-    fn exact<T>(v: Option<Vec<T>>, n: usize, what: &str, attr: &str) -> Result<Vec<T>> {
-        match v {
-            Some(v) if v.len() == n => Ok(v),
-            _ => bail!("{what}: could not read {n} {attr} values"),
-        }
-    }
-
     let Some(pos) = p.get(&Semantic::Positions) else {
         bail!("{what} has no POSITION attribute");
     };
-    check_accessor(&pos, &format!("{what} POSITION"), &[(F32, Vec3)], buffers)?;
+    check_accessor(
+        &pos,
+        &format!("{what} POSITION"),
+        &[(DataType::F32, Dimensions::Vec3)],
+        buffers,
+    )?;
     let n = pos.count();
+    let src = PrimitiveSource {
+        p,
+        what,
+        buffers,
+        n,
+    };
     let positions = exact(
-        reader.read_positions().map(|r| r.collect()),
+        src.reader().read_positions().map(|r| r.collect()),
         n,
         what,
         "POSITION",
     )?;
-    let count_ok = |acc: &gltf::Accessor, attr: &str| -> Result<()> {
+    Ok(PrimitiveData {
+        positions,
+        normals: src.read_normals()?,
+        colors: src.read_colors()?,
+        uvs: src.read_uvs()?,
+        skin: src.read_skin()?,
+        triangles: src.read_triangles()?,
+    })
+}
+
+/// The readers return exactly `count` items once check_accessor has passed; anything else
+/// means a bug, reported rather than trusted.
+fn exact<T>(v: Option<Vec<T>>, n: usize, what: &str, attr: &str) -> Result<Vec<T>> {
+    match v {
+        Some(v) if v.len() == n => Ok(v),
+        _ => bail!("{what}: could not read {n} {attr} values"),
+    }
+}
+
+fn buffer_data<'s>(buffers: &Buffers<'s>, b: gltf::Buffer) -> Option<&'s [u8]> {
+    buffers
+        .get(b.index())
+        .and_then(|r| r.as_ref().ok().copied())
+}
+
+/// One primitive as its attributes are read: its name in messages, its buffers, and the
+/// vertex count (POSITION's) every other attribute must match.
+struct PrimitiveSource<'p, 'a, 's> {
+    p: &'p gltf::Primitive<'a>,
+    what: &'p str,
+    buffers: &'p Buffers<'s>,
+    n: usize,
+}
+
+impl<'p, 's> PrimitiveSource<'p, '_, 's> {
+    fn reader(
+        &self,
+    ) -> gltf::mesh::Reader<'p, 's, impl Clone + Fn(gltf::Buffer<'p>) -> Option<&'s [u8]>> {
+        let buffers = self.buffers;
+        self.p.reader(move |b| buffer_data(buffers, b))
+    }
+
+    fn check(
+        &self,
+        acc: &gltf::Accessor,
+        attr: &str,
+        allowed: &[(DataType, Dimensions)],
+    ) -> Result<()> {
+        let (what, n) = (self.what, self.n);
+        check_accessor(acc, &format!("{what} {attr}"), allowed, self.buffers)?;
         if acc.count() != n {
             bail!(
                 "{what}: {attr} has {} values for {n} positions",
@@ -326,141 +369,120 @@ pub(super) fn read_primitive(
             );
         }
         Ok(())
-    };
+    }
 
-    let normals = match p.get(&Semantic::Normals) {
-        Some(acc) => {
-            check_accessor(&acc, &format!("{what} NORMAL"), &[(F32, Vec3)], buffers)?;
-            count_ok(&acc, "NORMAL")?;
-            Some(exact(
-                reader.read_normals().map(|r| r.collect()),
-                n,
-                what,
-                "NORMAL",
-            )?)
-        }
-        None => None,
-    };
-    let colors = match p.get(&Semantic::Colors(0)) {
-        Some(acc) => {
-            let allowed = [
-                (U8, Vec3),
-                (U16, Vec3),
-                (F32, Vec3),
-                (U8, Vec4),
-                (U16, Vec4),
-                (F32, Vec4),
-            ];
-            check_accessor(&acc, &format!("{what} COLOR_0"), &allowed, buffers)?;
-            count_ok(&acc, "COLOR_0")?;
-            let c = reader.read_colors(0).map(|c| c.into_rgb_f32().collect());
-            Some(exact(c, n, what, "COLOR_0")?)
-        }
-        None => None,
-    };
-    let uvs = match p.get(&Semantic::TexCoords(0)) {
-        Some(acc) => {
-            let allowed = [(U8, Vec2), (U16, Vec2), (F32, Vec2)];
-            check_accessor(&acc, &format!("{what} TEXCOORD_0"), &allowed, buffers)?;
-            count_ok(&acc, "TEXCOORD_0")?;
-            let t = reader.read_tex_coords(0).map(|t| t.into_f32().collect());
-            Some(exact(t, n, what, "TEXCOORD_0")?)
-        }
-        None => None,
-    };
-    let skin = match (p.get(&Semantic::Joints(0)), p.get(&Semantic::Weights(0))) {
-        (Some(ja), Some(wa)) => {
-            check_accessor(
-                &ja,
-                &format!("{what} JOINTS_0"),
-                &[(U8, Vec4), (U16, Vec4)],
-                buffers,
-            )?;
-            count_ok(&ja, "JOINTS_0")?;
-            let allowed = [(U8, Vec4), (U16, Vec4), (F32, Vec4)];
-            check_accessor(&wa, &format!("{what} WEIGHTS_0"), &allowed, buffers)?;
-            count_ok(&wa, "WEIGHTS_0")?;
-            let j = reader.read_joints(0).map(|j| j.into_u16().collect());
-            let w = reader.read_weights(0).map(|w| w.into_f32().collect());
-            Some((
-                exact(j, n, what, "JOINTS_0")?,
-                exact(w, n, what, "WEIGHTS_0")?,
-            ))
-        }
-        (None, None) => None,
-        _ => bail!("{what} has only one of JOINTS_0 and WEIGHTS_0"),
-    };
-    let indices: Vec<u32> = match p.indices() {
-        Some(acc) => {
-            let allowed = [(U8, Scalar), (U16, Scalar), (U32, Scalar)];
-            check_accessor(&acc, &format!("{what} indices"), &allowed, buffers)?;
-            let i = reader.read_indices().map(|i| i.into_u32().collect());
-            exact(i, acc.count(), what, "index")?
-        }
-        None => (0..n as u32).collect(),
-    };
-    if !indices.len().is_multiple_of(3) {
-        bail!(
-            "{what}: {} indices do not make whole triangles",
-            indices.len()
-        );
+    fn read_normals(&self) -> Result<Option<Vec<[f32; 3]>>> {
+        let Some(acc) = self.p.get(&Semantic::Normals) else {
+            return Ok(None);
+        };
+        self.check(&acc, "NORMAL", &[(DataType::F32, Dimensions::Vec3)])?;
+        let v = self.reader().read_normals().map(|r| r.collect());
+        Ok(Some(exact(v, self.n, self.what, "NORMAL")?))
     }
-    if let Some(&bad) = indices.iter().find(|&&i| i as usize >= n) {
-        bail!("{what}: index {bad} is out of range for {n} vertices");
+
+    fn read_colors(&self) -> Result<Option<Vec<[f32; 3]>>> {
+        use DataType::{F32, U8, U16};
+        use Dimensions::{Vec3, Vec4};
+        let Some(acc) = self.p.get(&Semantic::Colors(0)) else {
+            return Ok(None);
+        };
+        let allowed = [
+            (U8, Vec3),
+            (U16, Vec3),
+            (F32, Vec3),
+            (U8, Vec4),
+            (U16, Vec4),
+            (F32, Vec4),
+        ];
+        self.check(&acc, "COLOR_0", &allowed)?;
+        let c = self
+            .reader()
+            .read_colors(0)
+            .map(|c| c.into_rgb_f32().collect());
+        Ok(Some(exact(c, self.n, self.what, "COLOR_0")?))
     }
-    let triangles = indices
-        .chunks_exact(3)
-        .map(|c| [c[0], c[1], c[2]])
-        .collect();
-    Ok(PrimitiveData {
-        positions,
-        normals,
-        colors,
-        uvs,
-        triangles,
-        skin,
-    })
+
+    fn read_uvs(&self) -> Result<Option<Vec<[f32; 2]>>> {
+        use DataType::{F32, U8, U16};
+        let Some(acc) = self.p.get(&Semantic::TexCoords(0)) else {
+            return Ok(None);
+        };
+        let allowed = [
+            (U8, Dimensions::Vec2),
+            (U16, Dimensions::Vec2),
+            (F32, Dimensions::Vec2),
+        ];
+        self.check(&acc, "TEXCOORD_0", &allowed)?;
+        let t = self
+            .reader()
+            .read_tex_coords(0)
+            .map(|t| t.into_f32().collect());
+        Ok(Some(exact(t, self.n, self.what, "TEXCOORD_0")?))
+    }
+
+    /// JOINTS_0 and WEIGHTS_0, which only make sense together.
+    fn read_skin(&self) -> Result<Option<Influences>> {
+        use DataType::{F32, U8, U16};
+        use Dimensions::Vec4;
+        let (ja, wa) = match (
+            self.p.get(&Semantic::Joints(0)),
+            self.p.get(&Semantic::Weights(0)),
+        ) {
+            (Some(ja), Some(wa)) => (ja, wa),
+            (None, None) => return Ok(None),
+            _ => bail!("{} has only one of JOINTS_0 and WEIGHTS_0", self.what),
+        };
+        self.check(&ja, "JOINTS_0", &[(U8, Vec4), (U16, Vec4)])?;
+        self.check(&wa, "WEIGHTS_0", &[(U8, Vec4), (U16, Vec4), (F32, Vec4)])?;
+        let reader = self.reader();
+        let j = reader.read_joints(0).map(|j| j.into_u16().collect());
+        let w = reader.read_weights(0).map(|w| w.into_f32().collect());
+        Ok(Some((
+            exact(j, self.n, self.what, "JOINTS_0")?,
+            exact(w, self.n, self.what, "WEIGHTS_0")?,
+        )))
+    }
+
+    /// The triangles, from the indices or, without them, from the vertices in order.
+    fn read_triangles(&self) -> Result<Vec<[u32; 3]>> {
+        use DataType::{U8, U16, U32};
+        let (what, n) = (self.what, self.n);
+        let indices: Vec<u32> = match self.p.indices() {
+            Some(acc) => {
+                let allowed = [
+                    (U8, Dimensions::Scalar),
+                    (U16, Dimensions::Scalar),
+                    (U32, Dimensions::Scalar),
+                ];
+                check_accessor(&acc, &format!("{what} indices"), &allowed, self.buffers)?;
+                let i = self.reader().read_indices().map(|i| i.into_u32().collect());
+                exact(i, acc.count(), what, "index")?
+            }
+            None => (0..n as u32).collect(),
+        };
+        if !indices.len().is_multiple_of(3) {
+            bail!(
+                "{what}: {} indices do not make whole triangles",
+                indices.len()
+            );
+        }
+        if let Some(&bad) = indices.iter().find(|&&i| i as usize >= n) {
+            bail!("{what}: index {bad} is out of range for {n} vertices");
+        }
+        Ok(indices
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect())
+    }
 }
 
 /// Parses GLB bytes into a model (millimetres).
 pub fn parse(bytes: &[u8]) -> Result<Model> {
     let chunks = check_container(bytes)?;
-    let root: gltf::json::Root = gltf::json::deserialize::from_slice(chunks.json)
-        .map_err(|e| anyhow!("the JSON chunk is not valid glTF JSON: {e}"))?;
-    // gltf-json's validation indexes the POSITION accessor before checking it exists.
-    for (m, mesh) in root.meshes.iter().enumerate() {
-        for (p, prim) in mesh.primitives.iter().enumerate() {
-            for (semantic, index) in &prim.attributes {
-                if index.value() >= root.accessors.len() {
-                    bail!(
-                        "mesh {m} primitive {p}: attribute {semantic:?} refers to accessor {}, \
-                         but there are {}",
-                        index.value(),
-                        root.accessors.len()
-                    );
-                }
-            }
-        }
-    }
-    let document = gltf::Document::from_json(root).map_err(|e| anyhow!("{e}"))?;
+    let document = parse_document(chunks.json)?;
     let doc = &document;
     let buffers = resolve_buffers(doc, chunks.bin);
-
-    // The first mesh with a triangle primitive; all its triangle primitives are concatenated.
-    let Some(mesh) = doc
-        .meshes()
-        .find(|m| m.primitives().any(|p| p.mode() == Mode::Triangles))
-    else {
-        if doc.meshes().len() == 0 {
-            bail!("the file has no mesh");
-        }
-        bail!("no mesh has a primitive in triangle mode (only points, lines or strips)");
-    };
-    let mut prims = Vec::new();
-    for p in mesh.primitives().filter(|p| p.mode() == Mode::Triangles) {
-        let what = format!("mesh {} primitive {}", mesh.index(), p.index());
-        prims.push(read_primitive(&p, &what, &buffers)?);
-    }
+    let (mesh, prims) = read_triangle_mesh(doc, &buffers)?;
 
     let parents = node_parents(doc)?;
     let locals = doc
@@ -472,85 +494,14 @@ pub fn parse(bytes: &[u8]) -> Result<Model> {
         .find(|n| n.mesh().is_some_and(|m| m.index() == mesh.index()));
     let skin = node.as_ref().and_then(|n| n.skin());
 
-    // Concatenate, keeping an attribute only when every primitive has it.
-    let all = |f: &dyn Fn(&PrimitiveData) -> bool| prims.iter().all(f);
-    let has_normals = all(&|p| p.normals.is_some());
-    let has_colors = all(&|p| p.colors.is_some());
-    let has_uvs = all(&|p| p.uvs.is_some());
-    let mut out = Mesh {
-        normals: has_normals.then(Vec::new),
-        colors: has_colors.then(Vec::new),
-        uvs: has_uvs.then(Vec::new),
-        ..Mesh::default()
-    };
-    let mut influences: Vec<([u16; 4], [f32; 4])> = Vec::new();
-    for (k, p) in prims.iter().enumerate() {
-        let base = u32::try_from(out.positions.len())
-            .map_err(|_| anyhow!("more vertices than 32-bit indices can address"))?;
-        out.triangles
-            .extend(p.triangles.iter().map(|t| t.map(|i| i + base)));
-        out.positions
-            .extend(p.positions.iter().map(|&[x, y, z]| Point3::new(x, y, z)));
-        if let (Some(dst), Some(src)) = (&mut out.normals, &p.normals) {
-            dst.extend(src.iter().map(|&[x, y, z]| Vector3::new(x, y, z)));
-        }
-        if let (Some(dst), Some(src)) = (&mut out.colors, &p.colors) {
-            dst.extend_from_slice(src);
-        }
-        if let (Some(dst), Some(src)) = (&mut out.uvs, &p.uvs) {
-            dst.extend(src.iter().map(|&[u, v]| [u, 1.0 - v]));
-        }
-        if skin.is_some() {
-            match &p.skin {
-                Some((j, w)) => influences.extend(j.iter().copied().zip(w.iter().copied())),
-                None => bail!(
-                    "mesh {} primitive {k} has no JOINTS_0/WEIGHTS_0, but the mesh is skinned",
-                    mesh.index()
-                ),
-            }
-        }
-    }
-    if let Some(i) = out
-        .positions
-        .iter()
-        .position(|p| !p.coords.iter().all(|c| c.is_finite()))
-    {
-        bail!(
-            "vertex {i} has a non-finite position {:?}",
-            out.positions[i]
-        );
-    }
-    if let Some(colors) = &out.colors
-        && let Some(i) = colors.iter().position(|c| !c.iter().all(|v| v.is_finite()))
-    {
-        bail!("vertex {i} has a non-finite colour");
-    }
-    if let Some(uvs) = &out.uvs
-        && let Some(i) = uvs.iter().position(|c| !c.iter().all(|v| v.is_finite()))
-    {
-        bail!("vertex {i} has non-finite texture coordinates");
-    }
-
+    let (mut out, influences) = concatenate_primitives(&prims, mesh.index(), skin.is_some())?;
+    check_finite(&out)?;
     let rig = match skin {
         None => {
             // Unskinned: bake the node's world transform into the vertices.
             if let Some(node) = &node {
                 let (world, _) = transform_up_to(doc, &locals, &parents, node.index(), |_| false)?;
-                for p in &mut out.positions {
-                    *p = world.transform_point(&p.cast::<f64>()).cast::<f32>();
-                }
-                if let Some(normals) = &mut out.normals {
-                    let linear: Matrix3<f64> = world.fixed_view::<3, 3>(0, 0).into_owned();
-                    let normal_matrix = linear.try_inverse().map(|m| m.transpose());
-                    match normal_matrix {
-                        Some(nm) => {
-                            for v in normals.iter_mut() {
-                                *v = (nm * v.cast::<f64>()).cast::<f32>();
-                            }
-                        }
-                        None => out.normals = None,
-                    }
-                }
+                bake_transform(&world, &mut out);
             }
             None
         }
@@ -580,6 +531,143 @@ pub fn parse(bytes: &[u8]) -> Result<Model> {
     Ok(model)
 }
 
+fn parse_document(json: &[u8]) -> Result<gltf::Document> {
+    let root: gltf::json::Root = gltf::json::deserialize::from_slice(json)
+        .map_err(|e| anyhow!("the JSON chunk is not valid glTF JSON: {e}"))?;
+    // gltf-json's validation indexes the POSITION accessor before checking it exists.
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, prim) in mesh.primitives.iter().enumerate() {
+            for (semantic, index) in &prim.attributes {
+                if index.value() >= root.accessors.len() {
+                    bail!(
+                        "mesh {m} primitive {p}: attribute {semantic:?} refers to accessor {}, \
+                         but there are {}",
+                        index.value(),
+                        root.accessors.len()
+                    );
+                }
+            }
+        }
+    }
+    gltf::Document::from_json(root).map_err(|e| anyhow!("{e}"))
+}
+
+/// The first mesh with a triangle primitive, and all its triangle primitives read.
+fn read_triangle_mesh<'a>(
+    doc: &'a gltf::Document,
+    buffers: &Buffers,
+) -> Result<(gltf::Mesh<'a>, Vec<PrimitiveData>)> {
+    let Some(mesh) = doc
+        .meshes()
+        .find(|m| m.primitives().any(|p| p.mode() == Mode::Triangles))
+    else {
+        if doc.meshes().len() == 0 {
+            bail!("the file has no mesh");
+        }
+        bail!("no mesh has a primitive in triangle mode (only points, lines or strips)");
+    };
+    let mut prims = Vec::new();
+    for p in mesh.primitives().filter(|p| p.mode() == Mode::Triangles) {
+        let what = format!("mesh {} primitive {}", mesh.index(), p.index());
+        prims.push(read_primitive(&p, &what, buffers)?);
+    }
+    Ok((mesh, prims))
+}
+
+/// One vertex's JOINTS_0 and WEIGHTS_0.
+type VertexInfluence = ([u16; 4], [f32; 4]);
+
+/// The primitives as one mesh (file units), keeping an attribute only when every primitive has
+/// it, and each vertex's influences when the mesh is skinned.
+fn concatenate_primitives(
+    prims: &[PrimitiveData],
+    mesh_index: usize,
+    skinned: bool,
+) -> Result<(Mesh, Vec<VertexInfluence>)> {
+    let all = |f: &dyn Fn(&PrimitiveData) -> bool| prims.iter().all(f);
+    let has_normals = all(&|p| p.normals.is_some());
+    let has_colors = all(&|p| p.colors.is_some());
+    let has_uvs = all(&|p| p.uvs.is_some());
+    let mut out = Mesh {
+        normals: has_normals.then(Vec::new),
+        colors: has_colors.then(Vec::new),
+        uvs: has_uvs.then(Vec::new),
+        ..Mesh::default()
+    };
+    let mut influences: Vec<VertexInfluence> = Vec::new();
+    for (k, p) in prims.iter().enumerate() {
+        let base = u32::try_from(out.positions.len())
+            .map_err(|_| anyhow!("more vertices than 32-bit indices can address"))?;
+        out.triangles
+            .extend(p.triangles.iter().map(|t| t.map(|i| i + base)));
+        out.positions
+            .extend(p.positions.iter().map(|&[x, y, z]| Point3::new(x, y, z)));
+        if let (Some(dst), Some(src)) = (&mut out.normals, &p.normals) {
+            dst.extend(src.iter().map(|&[x, y, z]| Vector3::new(x, y, z)));
+        }
+        if let (Some(dst), Some(src)) = (&mut out.colors, &p.colors) {
+            dst.extend_from_slice(src);
+        }
+        if let (Some(dst), Some(src)) = (&mut out.uvs, &p.uvs) {
+            dst.extend(src.iter().map(|&[u, v]| [u, 1.0 - v]));
+        }
+        if skinned {
+            match &p.skin {
+                Some((j, w)) => influences.extend(j.iter().copied().zip(w.iter().copied())),
+                None => bail!(
+                    "mesh {mesh_index} primitive {k} has no JOINTS_0/WEIGHTS_0, but the mesh is \
+                     skinned"
+                ),
+            }
+        }
+    }
+    Ok((out, influences))
+}
+
+fn check_finite(out: &Mesh) -> Result<()> {
+    if let Some(i) = out
+        .positions
+        .iter()
+        .position(|p| !p.coords.iter().all(|c| c.is_finite()))
+    {
+        bail!(
+            "vertex {i} has a non-finite position {:?}",
+            out.positions[i]
+        );
+    }
+    if let Some(colors) = &out.colors
+        && let Some(i) = colors.iter().position(|c| !c.iter().all(|v| v.is_finite()))
+    {
+        bail!("vertex {i} has a non-finite colour");
+    }
+    if let Some(uvs) = &out.uvs
+        && let Some(i) = uvs.iter().position(|c| !c.iter().all(|v| v.is_finite()))
+    {
+        bail!("vertex {i} has non-finite texture coordinates");
+    }
+    Ok(())
+}
+
+/// Moves an unskinned mesh by its node's world transform; normals go through the inverse
+/// transpose, and are dropped when the transform is singular.
+fn bake_transform(world: &Matrix4<f64>, out: &mut Mesh) {
+    for p in &mut out.positions {
+        *p = world.transform_point(&p.cast::<f64>()).cast::<f32>();
+    }
+    if let Some(normals) = &mut out.normals {
+        let linear: Matrix3<f64> = world.fixed_view::<3, 3>(0, 0).into_owned();
+        let normal_matrix = linear.try_inverse().map(|m| m.transpose());
+        match normal_matrix {
+            Some(nm) => {
+                for v in normals.iter_mut() {
+                    *v = (nm * v.cast::<f64>()).cast::<f32>();
+                }
+            }
+            None => out.normals = None,
+        }
+    }
+}
+
 /// Skeleton, weights and inverse binds of a skin, reordered parents-first.
 pub(super) fn read_rig(
     doc: &gltf::Document,
@@ -589,6 +677,23 @@ pub(super) fn read_rig(
     influences: &[([u16; 4], [f32; 4])],
     buffers: &Buffers,
 ) -> Result<Rig> {
+    let (joint_nodes, joint_of_node) = index_skin_joints(skin)?;
+    let count = joint_nodes.len();
+    let joints = read_joints(doc, locals, parents, &joint_nodes, &joint_of_node)?;
+    let (skeleton, new_index) = Skeleton::from_unordered(joints)?;
+    let inverse_bind = read_inverse_binds(skin, count, &new_index, buffers)?;
+    let lists = weight_lists(influences, count, &new_index)?;
+    // Index 0 is a root after reordering: unweighted vertices follow it.
+    let skin_weights = SkinWeights::from_lists(&lists, 0);
+    Ok(Rig {
+        skeleton,
+        skin: skin_weights,
+        inverse_bind,
+    })
+}
+
+/// The skin's joint nodes in its order, and each one's joint index.
+fn index_skin_joints(skin: &gltf::Skin) -> Result<(Vec<usize>, HashMap<usize, usize>)> {
     let joint_nodes: Vec<usize> = skin.joints().map(|n| n.index()).collect();
     let count = joint_nodes.len();
     if count == 0 {
@@ -606,8 +711,19 @@ pub(super) fn read_rig(
             bail!("skin {} lists node {n} twice", skin.index());
         }
     }
+    Ok((joint_nodes, joint_of_node))
+}
 
-    let mut joints = Vec::with_capacity(count);
+/// The joints in the skin's order, each named uniquely, with its parent joint and its rest
+/// transform (mm) relative to that parent.
+fn read_joints(
+    doc: &gltf::Document,
+    locals: &[Matrix4<f64>],
+    parents: &[Option<usize>],
+    joint_nodes: &[usize],
+    joint_of_node: &HashMap<usize, usize>,
+) -> Result<Vec<Joint>> {
+    let mut joints = Vec::with_capacity(joint_nodes.len());
     let mut used_names: HashMap<String, ()> = HashMap::new();
     for (k, &n) in joint_nodes.iter().enumerate() {
         // A joint's parent is its nearest ancestor that is a joint of this skin; the transforms
@@ -636,33 +752,46 @@ pub(super) fn read_rig(
             limits: None,
         });
     }
-    let (skeleton, new_index) = Skeleton::from_unordered(joints)?;
+    Ok(joints)
+}
 
+/// The inverse bind matrices (mm) by reordered joint; the identity for a skin that gives none.
+fn read_inverse_binds(
+    skin: &gltf::Skin,
+    count: usize,
+    new_index: &[usize],
+    buffers: &Buffers,
+) -> Result<Vec<Matrix4<f32>>> {
     let mut inverse_bind = vec![Matrix4::<f32>::identity(); count];
-    if let Some(acc) = skin.inverse_bind_matrices() {
-        let what = format!("skin {} inverseBindMatrices", skin.index());
-        check_accessor(&acc, &what, &[(DataType::F32, Dimensions::Mat4)], buffers)?;
-        if acc.count() < count {
-            bail!("{what}: {} matrices for {count} joints", acc.count());
-        }
-        let get = |b: gltf::Buffer| {
-            buffers
-                .get(b.index())
-                .and_then(|r| r.as_ref().ok().copied())
-        };
-        let reader = skin.reader(get);
-        let Some(mats) = reader.read_inverse_bind_matrices() else {
-            bail!("{what}: could not be read");
-        };
-        for (k, m) in mats.take(count).enumerate() {
-            let m = Matrix4::from_fn(|r, c| m[c][r] as f64);
-            if !m.iter().all(|v| v.is_finite()) {
-                bail!("{what}: matrix {k} is not finite");
-            }
-            inverse_bind[new_index[k]] = to_mm(&m);
-        }
+    let Some(acc) = skin.inverse_bind_matrices() else {
+        return Ok(inverse_bind);
+    };
+    let what = format!("skin {} inverseBindMatrices", skin.index());
+    check_accessor(&acc, &what, &[(DataType::F32, Dimensions::Mat4)], buffers)?;
+    if acc.count() < count {
+        bail!("{what}: {} matrices for {count} joints", acc.count());
     }
+    let reader = skin.reader(|b| buffer_data(buffers, b));
+    let Some(mats) = reader.read_inverse_bind_matrices() else {
+        bail!("{what}: could not be read");
+    };
+    for (k, m) in mats.take(count).enumerate() {
+        let m = Matrix4::from_fn(|r, c| m[c][r] as f64);
+        if !m.iter().all(|v| v.is_finite()) {
+            bail!("{what}: matrix {k} is not finite");
+        }
+        inverse_bind[new_index[k]] = to_mm(&m);
+    }
+    Ok(inverse_bind)
+}
 
+/// Each vertex's weighted joints (reordered), refusing weights that are negative or not finite
+/// and joints the skin does not have.
+fn weight_lists(
+    influences: &[([u16; 4], [f32; 4])],
+    count: usize,
+    new_index: &[usize],
+) -> Result<Vec<Vec<(usize, f32)>>> {
     let mut lists = Vec::with_capacity(influences.len());
     for (v, (j, w)) in influences.iter().enumerate() {
         let mut list = Vec::with_capacity(4);
@@ -682,11 +811,5 @@ pub(super) fn read_rig(
         }
         lists.push(list);
     }
-    // Index 0 is a root after reordering: unweighted vertices follow it.
-    let skin_weights = SkinWeights::from_lists(&lists, 0);
-    Ok(Rig {
-        skeleton,
-        skin: skin_weights,
-        inverse_bind,
-    })
+    Ok(lists)
 }
