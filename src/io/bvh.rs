@@ -274,12 +274,28 @@ fn strip_prefix_ci<'a>(line: &'a str, prefix: &str) -> Option<&'a str> {
 pub fn parse(text: &str) -> Result<Motion> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
+    let (toks, motion_line, last_line) = read_hierarchy_tokens(&mut lines)?;
+    let joints = parse_hierarchy(toks, motion_line.unwrap_or(last_line))?;
+    let motion_line = motion_line.ok_or_else(|| anyhow!("no MOTION section"))?;
+    let (declared, frame_time_s) = read_frame_header(&mut lines, motion_line)?;
+    let channel_count: usize = joints.iter().map(|j| j.channels.len()).sum();
+    let frames = read_frames(lines, declared, channel_count)?;
+    Ok(Motion {
+        joints,
+        frame_time_s,
+        frames,
+    })
+}
 
-    // Hierarchy: everything before the line that starts with MOTION.
+/// The hierarchy's words: everything before the line that starts with MOTION; with that line's
+/// number (`None` when there is none) and the last line read.
+fn read_hierarchy_tokens<'a>(
+    lines: &mut impl Iterator<Item = (usize, &'a str)>,
+) -> Result<(Vec<Tok<'a>>, Option<usize>, usize)> {
     let mut toks = Vec::new();
     let mut motion_line = None;
     let mut last_line = 1;
-    for (no, line) in lines.by_ref() {
+    for (no, line) in lines {
         last_line = no;
         if line
             .split_whitespace()
@@ -294,10 +310,15 @@ pub fn parse(text: &str) -> Result<Motion> {
         }
         tokenize(line, no, &mut toks);
     }
+    Ok((toks, motion_line, last_line))
+}
+
+/// The joints of every ROOT after `HIERARCHY`, parents first.
+fn parse_hierarchy(toks: Vec<Tok>, end_line: usize) -> Result<Vec<BvhJoint>> {
     let mut p = Parser {
         toks,
         pos: 0,
-        end_line: motion_line.unwrap_or(last_line),
+        end_line,
         joints: Vec::new(),
     };
     match p.peek() {
@@ -326,9 +347,14 @@ pub fn parse(text: &str) -> Result<Motion> {
     if p.joints.is_empty() {
         bail!("line {}: the hierarchy has no ROOT joint", p.end_line);
     }
-    let joints = p.joints;
-    let motion_line = motion_line.ok_or_else(|| anyhow!("no MOTION section"))?;
+    Ok(p.joints)
+}
 
+/// The `Frames:` count and the `Frame Time:` (seconds) that follow MOTION.
+fn read_frame_header<'a>(
+    lines: &mut impl Iterator<Item = (usize, &'a str)>,
+    motion_line: usize,
+) -> Result<(usize, f32)> {
     let mut next_nonblank = |what: &str| -> Result<(usize, &str)> {
         for (no, line) in lines.by_ref() {
             let line = line.trim();
@@ -357,8 +383,15 @@ pub fn parse(text: &str) -> Result<Motion> {
     if !(frame_time_s.is_finite() && frame_time_s > 0.0) {
         bail!("line {no}: frame time {frame_time_s} s is not a positive number");
     }
+    Ok((declared, frame_time_s))
+}
 
-    let channel_count: usize = joints.iter().map(|j| j.channels.len()).sum();
+/// The frame rows, exactly as many as `Frames:` declares.
+fn read_frames<'a>(
+    lines: impl Iterator<Item = (usize, &'a str)>,
+    declared: usize,
+    channel_count: usize,
+) -> Result<Vec<Vec<f32>>> {
     let rest: Vec<(usize, &str)> = lines.filter(|(_, l)| !l.trim().is_empty()).collect();
     // Capacity from the rows that are there, not from the header's claim.
     let mut frames = Vec::with_capacity(declared.min(rest.len()));
@@ -366,29 +399,7 @@ pub fn parse(text: &str) -> Result<Motion> {
         if frames.len() == declared {
             bail!("line {no}: more frame rows than the {declared} declared by 'Frames:'");
         }
-        let mut row = Vec::with_capacity(channel_count);
-        for word in line.split_whitespace() {
-            if row.len() == channel_count {
-                let found = line.split_whitespace().count();
-                bail!(
-                    "line {no}: {found} values in a frame row; the hierarchy has {channel_count} channels"
-                );
-            }
-            let v: f32 = word
-                .parse()
-                .map_err(|_| anyhow!("line {no}: '{word}' is not a number"))?;
-            if !v.is_finite() {
-                bail!("line {no}: '{word}' is not a finite number");
-            }
-            row.push(v);
-        }
-        if row.len() != channel_count {
-            bail!(
-                "line {no}: {} values in a frame row; the hierarchy has {channel_count} channels",
-                row.len()
-            );
-        }
-        frames.push(row);
+        frames.push(parse_frame_row(no, line, channel_count)?);
     }
     if frames.len() < declared {
         bail!(
@@ -396,11 +407,34 @@ pub fn parse(text: &str) -> Result<Motion> {
             frames.len()
         );
     }
-    Ok(Motion {
-        joints,
-        frame_time_s,
-        frames,
-    })
+    Ok(frames)
+}
+
+/// One frame row: a finite value for each channel of the hierarchy.
+fn parse_frame_row(no: usize, line: &str, channel_count: usize) -> Result<Vec<f32>> {
+    let mut row = Vec::with_capacity(channel_count);
+    for word in line.split_whitespace() {
+        if row.len() == channel_count {
+            let found = line.split_whitespace().count();
+            bail!(
+                "line {no}: {found} values in a frame row; the hierarchy has {channel_count} channels"
+            );
+        }
+        let v: f32 = word
+            .parse()
+            .map_err(|_| anyhow!("line {no}: '{word}' is not a number"))?;
+        if !v.is_finite() {
+            bail!("line {no}: '{word}' is not a finite number");
+        }
+        row.push(v);
+    }
+    if row.len() != channel_count {
+        bail!(
+            "line {no}: {} values in a frame row; the hierarchy has {channel_count} channels",
+            row.len()
+        );
+    }
+    Ok(row)
 }
 
 /// Formats a motion as BVH text (tab-indented, shortest round-trip floats). Joints are written

@@ -103,12 +103,51 @@ fn parse_side(v: f64, what: &str, line_no: usize) -> Result<u32> {
 /// Parses the text of a `.calib` file. Missing sections keep their defaults (the default sensor
 /// of `Intrinsics::DEFAULT`, no distortion, reference camera, default near/far, unit 1 mm).
 pub fn parse(text: &str) -> Result<Calibration> {
-    // Values per section, with the line each section started on (for error messages).
-    let mut values: [Option<(usize, Vec<f64>)>; 9] = Default::default();
-    let mut comment_width: Option<u32> = None;
-    let mut comment_height: Option<u32> = None;
-    let mut current: Option<Section> = None;
+    let sections = read_sections(text)?;
+    sections.check_complete()?;
+    let (width, height) = sections.image_size()?;
+    let intrinsics = sections.intrinsics(width, height)?;
 
+    let mut calib = Calibration::new(intrinsics);
+    if let Some((_, d)) = sections.get(Section::Distortion) {
+        calib.distortion.copy_from_slice(d);
+    }
+    if let Some((l, nf)) = sections.get(Section::NearFar) {
+        let (near, far) = (nf[0], nf[1]);
+        if near < 0.0 || near >= far {
+            bail!("section %NF (line {l}): near {near} mm must be >= 0 and below far {far} mm");
+        }
+        calib.near_mm = near;
+        calib.far_mm = far;
+    }
+    if let Some((l, u)) = sections.get(Section::Unit) {
+        if u[0] <= 0.0 {
+            bail!(
+                "section %UNIT (line {l}): depth unit {} mm must be > 0",
+                u[0]
+            );
+        }
+        calib.depth_unit_mm = u[0];
+    }
+    calib.camera_from_world = sections.extrinsic()?;
+    Ok(calib)
+}
+
+/// The values of each section as read, with the line each section started on (for error
+/// messages), and the image size `%ImageWidth=` / `%ImageHeight=` comments give.
+struct Sections {
+    values: [Option<(usize, Vec<f64>)>; 9],
+    comment_width: Option<u32>,
+    comment_height: Option<u32>,
+}
+
+fn read_sections(text: &str) -> Result<Sections> {
+    let mut sections = Sections {
+        values: Default::default(),
+        comment_width: None,
+        comment_height: None,
+    };
+    let mut current: Option<Section> = None;
     for (i, raw) in text.lines().enumerate() {
         let line_no = i + 1;
         let line = raw.trim();
@@ -118,27 +157,16 @@ pub fn parse(text: &str) -> Result<Calibration> {
         if let Some(comment) = line.strip_prefix('%') {
             current = Section::from_tag(line);
             if let Some(s) = current {
-                values[s.index()] = Some((line_no, Vec::with_capacity(s.count())));
+                sections.values[s.index()] = Some((line_no, Vec::with_capacity(s.count())));
             } else if let Some((key, value)) = comment.split_once('=') {
-                let key = key.trim();
-                let is_width = key.eq_ignore_ascii_case("ImageWidth");
-                let is_height = key.eq_ignore_ascii_case("ImageHeight");
-                if is_width || is_height {
-                    let what = if is_width { "width" } else { "height" };
-                    let side = parse_side(parse_number(value.trim(), line_no)?, what, line_no)?;
-                    if is_width {
-                        comment_width = Some(side);
-                    } else {
-                        comment_height = Some(side);
-                    }
-                }
+                sections.read_size_comment(key, value, line_no)?;
             }
             continue;
         }
         let Some(section) = current else {
             bail!("line {line_no}: value '{line}' outside any section");
         };
-        let Some((_, list)) = values[section.index()].as_mut() else {
+        let Some((_, list)) = sections.values[section.index()].as_mut() else {
             bail!("line {line_no}: value '{line}' outside any section");
         };
         for token in line.split_whitespace() {
@@ -153,98 +181,118 @@ pub fn parse(text: &str) -> Result<Calibration> {
             list.push(v);
         }
     }
+    Ok(sections)
+}
 
-    for s in Section::ALL {
-        if let Some((line_no, list)) = &values[s.index()]
-            && list.len() < s.count()
-        {
-            bail!(
-                "section {} (line {line_no}) has {} values, needs {}",
-                s.tag(),
-                list.len(),
-                s.count()
-            );
-        }
-    }
-    let get = |s: Section| values[s.index()].as_ref().map(|(l, v)| (*l, v.as_slice()));
-
-    let width = match get(Section::Width) {
-        Some((l, v)) => parse_side(v[0], "width", l)?,
-        None => comment_width.unwrap_or(Intrinsics::DEFAULT.width),
-    };
-    let height = match get(Section::Height) {
-        Some((l, v)) => parse_side(v[0], "height", l)?,
-        None => comment_height.unwrap_or(Intrinsics::DEFAULT.height),
-    };
-
-    let intrinsics = match get(Section::Intrinsics) {
-        Some((l, k)) => {
-            let (fx, fy) = (k[0], k[4]);
-            if fx <= 0.0 || fy <= 0.0 {
-                bail!("section %I (line {l}): focal lengths fx = {fx}, fy = {fy} must be > 0");
+impl Sections {
+    /// A `%key=value` comment; only the image size ones are read, other comments are free text.
+    fn read_size_comment(&mut self, key: &str, value: &str, line_no: usize) -> Result<()> {
+        let key = key.trim();
+        let is_width = key.eq_ignore_ascii_case("ImageWidth");
+        let is_height = key.eq_ignore_ascii_case("ImageHeight");
+        if is_width || is_height {
+            let what = if is_width { "width" } else { "height" };
+            let side = parse_side(parse_number(value.trim(), line_no)?, what, line_no)?;
+            if is_width {
+                self.comment_width = Some(side);
+            } else {
+                self.comment_height = Some(side);
             }
-            // A principal point half an image outside the image is no lens any sensor has:
-            // most often the values of another resolution, or columns swapped.
-            let (w, h) = (width as f64, height as f64);
-            if !(-0.5 * w..=1.5 * w).contains(&k[2]) || !(-0.5 * h..=1.5 * h).contains(&k[5]) {
+        }
+        Ok(())
+    }
+
+    fn check_complete(&self) -> Result<()> {
+        for s in Section::ALL {
+            if let Some((line_no, list)) = &self.values[s.index()]
+                && list.len() < s.count()
+            {
                 bail!(
-                    "section %I (line {l}): principal point ({}, {}) lies far outside the {width}x{height} image",
-                    k[2],
-                    k[5]
+                    "section {} (line {line_no}) has {} values, needs {}",
+                    s.tag(),
+                    list.len(),
+                    s.count()
                 );
             }
-            Intrinsics {
-                width,
-                height,
-                fx,
-                fy,
-                cx: k[2],
-                cy: k[5],
-            }
         }
-        // The default sensor, rescaled when the file names another image size.
-        None if (width, height) == (Intrinsics::DEFAULT.width, Intrinsics::DEFAULT.height) => {
-            Intrinsics::DEFAULT
-        }
-        None => Intrinsics::DEFAULT.scaled_to(width, height),
-    };
+        Ok(())
+    }
 
-    let mut calib = Calibration::new(intrinsics);
-    if let Some((_, d)) = get(Section::Distortion) {
-        calib.distortion.copy_from_slice(d);
+    fn get(&self, s: Section) -> Option<(usize, &[f64])> {
+        self.values[s.index()]
+            .as_ref()
+            .map(|(l, v)| (*l, v.as_slice()))
     }
-    if let Some((l, nf)) = get(Section::NearFar) {
-        let (near, far) = (nf[0], nf[1]);
-        if near < 0.0 || near >= far {
-            bail!("section %NF (line {l}): near {near} mm must be >= 0 and below far {far} mm");
+
+    /// `%Width` and `%Height`, else the size comments, else the default sensor's.
+    fn image_size(&self) -> Result<(u32, u32)> {
+        let width = match self.get(Section::Width) {
+            Some((l, v)) => parse_side(v[0], "width", l)?,
+            None => self.comment_width.unwrap_or(Intrinsics::DEFAULT.width),
+        };
+        let height = match self.get(Section::Height) {
+            Some((l, v)) => parse_side(v[0], "height", l)?,
+            None => self.comment_height.unwrap_or(Intrinsics::DEFAULT.height),
+        };
+        Ok((width, height))
+    }
+
+    fn intrinsics(&self, width: u32, height: u32) -> Result<Intrinsics> {
+        Ok(match self.get(Section::Intrinsics) {
+            Some((l, k)) => {
+                let (fx, fy) = (k[0], k[4]);
+                if fx <= 0.0 || fy <= 0.0 {
+                    bail!("section %I (line {l}): focal lengths fx = {fx}, fy = {fy} must be > 0");
+                }
+                // A principal point half an image outside the image is no lens any sensor has:
+                // most often the values of another resolution, or columns swapped.
+                let (w, h) = (width as f64, height as f64);
+                if !(-0.5 * w..=1.5 * w).contains(&k[2]) || !(-0.5 * h..=1.5 * h).contains(&k[5]) {
+                    bail!(
+                        "section %I (line {l}): principal point ({}, {}) lies far outside the {width}x{height} image",
+                        k[2],
+                        k[5]
+                    );
+                }
+                Intrinsics {
+                    width,
+                    height,
+                    fx,
+                    fy,
+                    cx: k[2],
+                    cy: k[5],
+                }
+            }
+            // The default sensor, rescaled when the file names another image size.
+            None if (width, height) == (Intrinsics::DEFAULT.width, Intrinsics::DEFAULT.height) => {
+                Intrinsics::DEFAULT
+            }
+            None => Intrinsics::DEFAULT.scaled_to(width, height),
+        })
+    }
+
+    /// The `%RT4*4` matrix, else one from `%T` and `%R` (Rodrigues), else none (the
+    /// reference camera).
+    fn extrinsic(&self) -> Result<Option<Matrix4<f64>>> {
+        if let Some((l, m)) = self.get(Section::Matrix) {
+            let m = Matrix4::from_row_slice(m);
+            check_rigid(&m, l)?;
+            return Ok(Some(m));
         }
-        calib.near_mm = near;
-        calib.far_mm = far;
-    }
-    if let Some((l, u)) = get(Section::Unit) {
-        if u[0] <= 0.0 {
-            bail!(
-                "section %UNIT (line {l}): depth unit {} mm must be > 0",
-                u[0]
-            );
+        let t = self
+            .get(Section::Translation)
+            .map(|(_, t)| Vector3::new(t[0], t[1], t[2]));
+        let r = self
+            .get(Section::Rotation)
+            .map(|(_, r)| Vector3::new(r[0], r[1], r[2]));
+        if t.is_none() && r.is_none() {
+            return Ok(None);
         }
-        calib.depth_unit_mm = u[0];
+        let rot = transform::rotation_from_rodrigues(r.unwrap_or_else(Vector3::zeros));
+        let m = transform::from_rotation_translation(&rot, &t.unwrap_or_else(Vector3::zeros));
+        check_rigid(&m, self.get(Section::Translation).map_or(0, |(l, _)| l))?;
+        Ok(Some(m))
     }
-    if let Some((l, m)) = get(Section::Matrix) {
-        let m = Matrix4::from_row_slice(m);
-        check_rigid(&m, l)?;
-        calib.camera_from_world = Some(m);
-    } else {
-        let t = get(Section::Translation).map(|(_, t)| Vector3::new(t[0], t[1], t[2]));
-        let r = get(Section::Rotation).map(|(_, r)| Vector3::new(r[0], r[1], r[2]));
-        if t.is_some() || r.is_some() {
-            let rot = transform::rotation_from_rodrigues(r.unwrap_or_else(Vector3::zeros));
-            let m = transform::from_rotation_translation(&rot, &t.unwrap_or_else(Vector3::zeros));
-            check_rigid(&m, get(Section::Translation).map_or(0, |(l, _)| l))?;
-            calib.camera_from_world = Some(m);
-        }
-    }
-    Ok(calib)
 }
 
 /// Cameras of one sensor, or of one room, are rigidly placed within metres of each other.
