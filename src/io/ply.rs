@@ -230,63 +230,13 @@ fn parse_header(bytes: &[u8]) -> Result<Header> {
         match keyword {
             "ply" if line_no == 1 => {}
             "comment" | "obj_info" => {}
-            "format" => {
-                format = Some(match rest.first().copied() {
-                    Some("ascii") => Format::Ascii,
-                    Some("binary_little_endian") => Format::Binary { big_endian: false },
-                    Some("binary_big_endian") => Format::Binary { big_endian: true },
-                    other => bail!(
-                        "PLY header line {line_no}: unknown format {:?}",
-                        other.unwrap_or("")
-                    ),
-                });
-            }
-            "element" => {
-                let [name, count] = rest.as_slice() else {
-                    bail!(
-                        "PLY header line {line_no}: expected \"element NAME COUNT\", got {line:?}"
-                    );
-                };
-                let count = count.parse::<usize>().map_err(|_| {
-                    anyhow!(
-                        "PLY header line {line_no}: element {name} count {count:?} is not a number"
-                    )
-                })?;
-                elements.push(Element {
-                    name: name.to_string(),
-                    count,
-                    properties: Vec::new(),
-                });
-            }
+            "format" => format = Some(parse_format(&rest, line_no)?),
+            "element" => elements.push(parse_element(&rest, line, line_no)?),
             "property" => {
                 let Some(el) = elements.last_mut() else {
                     bail!("PLY header line {line_no}: property before any element");
                 };
-                let ty = |name: &str| {
-                    Scalar::from_name(name).ok_or_else(|| {
-                        anyhow!("PLY header line {line_no}: unknown property type {name:?}")
-                    })
-                };
-                let (kind, name) = match rest.as_slice() {
-                    ["list", count, item, name] => (
-                        Kind::List {
-                            count: ty(count)?,
-                            item: ty(item)?,
-                        },
-                        name,
-                    ),
-                    [t, name] if *t != "list" => (Kind::Scalar(ty(t)?), name),
-                    _ => bail!("PLY header line {line_no}: malformed property line {line:?}"),
-                };
-                if let Kind::List { count, .. } = kind
-                    && !count.is_integer()
-                {
-                    bail!("PLY header line {line_no}: list count type must be an integer");
-                }
-                el.properties.push(Property {
-                    name: name.to_string(),
-                    kind,
-                });
+                el.properties.push(parse_property(&rest, line, line_no)?);
             }
             "end_header" => break,
             other => bail!("PLY header line {line_no}: unknown keyword {other:?}"),
@@ -300,6 +250,61 @@ fn parse_header(bytes: &[u8]) -> Result<Header> {
         elements,
         body_start: pos,
         lines: line_no,
+    })
+}
+
+fn parse_format(rest: &[&str], line_no: usize) -> Result<Format> {
+    Ok(match rest.first().copied() {
+        Some("ascii") => Format::Ascii,
+        Some("binary_little_endian") => Format::Binary { big_endian: false },
+        Some("binary_big_endian") => Format::Binary { big_endian: true },
+        other => bail!(
+            "PLY header line {line_no}: unknown format {:?}",
+            other.unwrap_or("")
+        ),
+    })
+}
+
+fn parse_element(rest: &[&str], line: &str, line_no: usize) -> Result<Element> {
+    let [name, count] = rest else {
+        bail!("PLY header line {line_no}: expected \"element NAME COUNT\", got {line:?}");
+    };
+    let count = count.parse::<usize>().map_err(|_| {
+        anyhow!("PLY header line {line_no}: element {name} count {count:?} is not a number")
+    })?;
+    Ok(Element {
+        name: name.to_string(),
+        count,
+        properties: Vec::new(),
+    })
+}
+
+/// A `property TYPE NAME` or `property list COUNT ITEM NAME` line; a list's count must be an
+/// integer type, since it says how many items follow.
+fn parse_property(rest: &[&str], line: &str, line_no: usize) -> Result<Property> {
+    let ty = |name: &str| {
+        Scalar::from_name(name)
+            .ok_or_else(|| anyhow!("PLY header line {line_no}: unknown property type {name:?}"))
+    };
+    let (kind, name) = match rest {
+        ["list", count, item, name] => (
+            Kind::List {
+                count: ty(count)?,
+                item: ty(item)?,
+            },
+            name,
+        ),
+        [t, name] if *t != "list" => (Kind::Scalar(ty(t)?), name),
+        _ => bail!("PLY header line {line_no}: malformed property line {line:?}"),
+    };
+    if let Kind::List { count, .. } = kind
+        && !count.is_integer()
+    {
+        bail!("PLY header line {line_no}: list count type must be an integer");
+    }
+    Ok(Property {
+        name: name.to_string(),
+        kind,
     })
 }
 

@@ -477,12 +477,61 @@ pub fn fit_opencv5(
     k: &Intrinsics,
     fov_deg: Option<(f64, f64)>,
 ) -> Result<LensFit> {
-    const STEPS: u32 = 48;
+    let rays = sample_rays(lens, k, fov_deg);
+    let n = rays.len();
+    if n < 64 || !rays.iter().any(|r| r.inside) {
+        bail!(
+            "the lens model sends only {n} of {} sampled pixels to rays: impossible calibration",
+            (FIT_STEPS + 1) * (FIT_STEPS + 1)
+        );
+    }
+    let d = solve_opencv5(&rays, k)?;
+    let (mut worst, mut worst_in_view, mut sum2) = (0.0f64, 0.0f64, 0.0f64);
+    for r in &rays {
+        let (bu, bv) = opencv5_basis(r.x, r.y);
+        let fu: f64 = r.x + bu.iter().zip(&d).map(|(p, q)| p * q).sum::<f64>();
+        let fv: f64 = r.y + bv.iter().zip(&d).map(|(p, q)| p * q).sum::<f64>();
+        let e = (k.fx * (fu - r.xd)).hypot(k.fy * (fv - r.yd));
+        worst = worst.max(e);
+        sum2 += e * e;
+        if r.inside {
+            worst_in_view = worst_in_view.max(e);
+        }
+    }
+    let distortion = [d[0], d[1], d[2], d[3], d[4]];
+    if distortion.iter().any(|v| !v.is_finite()) || !worst.is_finite() {
+        bail!("lens fit gave no finite coefficients: impossible calibration");
+    }
+    Ok(LensFit {
+        distortion,
+        max_residual_px: worst,
+        rms_residual_px: (sum2 / n as f64).sqrt(),
+        max_residual_in_view_px: worst_in_view,
+        samples: n,
+    })
+}
+
+/// Grid steps across each image side for the lens fit.
+const FIT_STEPS: u32 = 48;
+
+/// One sampled pixel: its ideal ray (`x`, `y`) and distorted point (`xd`, `yd`) on the z = 1
+/// plane, and whether the ray is within the given field of view.
+struct SampledRay {
+    x: f64,
+    y: f64,
+    xd: f64,
+    yd: f64,
+    inside: bool,
+}
+
+/// The rays of a grid of pixels through the factory model, less pixels outside the
+/// calibrated lens.
+fn sample_rays(lens: &AzureLens, k: &Intrinsics, fov_deg: Option<(f64, f64)>) -> Vec<SampledRay> {
     let mut rays = Vec::new();
-    for j in 0..=STEPS {
-        for i in 0..=STEPS {
-            let u = (k.width.saturating_sub(1)) as f64 * i as f64 / STEPS as f64;
-            let v = (k.height.saturating_sub(1)) as f64 * j as f64 / STEPS as f64;
+    for j in 0..=FIT_STEPS {
+        for i in 0..=FIT_STEPS {
+            let u = (k.width.saturating_sub(1)) as f64 * i as f64 / FIT_STEPS as f64;
+            let v = (k.height.saturating_sub(1)) as f64 * j as f64 / FIT_STEPS as f64;
             let (xd, yd) = ((u - k.cx) / k.fx, (v - k.cy) / k.fy);
             if let Some((x, y)) = lens.unproject(xd, yd) {
                 let inside = fov_deg.is_none_or(|(h, w)| {
@@ -492,46 +541,53 @@ pub fn fit_opencv5(
                     );
                     ax * ax + ay * ay <= 1.0
                 });
-                rays.push((x, y, xd, yd, inside));
+                rays.push(SampledRay {
+                    x,
+                    y,
+                    xd,
+                    yd,
+                    inside,
+                });
             }
         }
     }
+    rays
+}
+
+/// What each of k1 k2 p1 p2 k3 adds to the distorted x and y of an ideal point.
+fn opencv5_basis(x: f64, y: f64) -> ([f64; 5], [f64; 5]) {
+    let r2 = x * x + y * y;
+    (
+        [
+            x * r2,
+            x * r2 * r2,
+            2.0 * x * y,
+            r2 + 2.0 * x * x,
+            x * r2 * r2 * r2,
+        ],
+        [
+            y * r2,
+            y * r2 * r2,
+            r2 + 2.0 * y * y,
+            2.0 * x * y,
+            y * r2 * r2 * r2,
+        ],
+    )
+}
+
+/// k1 k2 p1 p2 k3 by linear least squares in pixels over the sampled rays.
+fn solve_opencv5(rays: &[SampledRay], k: &Intrinsics) -> Result<Vec<f64>> {
     let n = rays.len();
-    if n < 64 || !rays.iter().any(|r| r.4) {
-        bail!(
-            "the lens model sends only {n} of {} sampled pixels to rays: impossible calibration",
-            (STEPS + 1) * (STEPS + 1)
-        );
-    }
-    let basis = |x: f64, y: f64| {
-        let r2 = x * x + y * y;
-        (
-            [
-                x * r2,
-                x * r2 * r2,
-                2.0 * x * y,
-                r2 + 2.0 * x * x,
-                x * r2 * r2 * r2,
-            ],
-            [
-                y * r2,
-                y * r2 * r2,
-                r2 + 2.0 * y * y,
-                2.0 * x * y,
-                y * r2 * r2 * r2,
-            ],
-        )
-    };
     let mut a = DMatrix::<f64>::zeros(2 * n, 5);
     let mut b = DVector::<f64>::zeros(2 * n);
-    for (i, &(x, y, xd, yd, _)) in rays.iter().enumerate() {
-        let (bu, bv) = basis(x, y);
+    for (i, r) in rays.iter().enumerate() {
+        let (bu, bv) = opencv5_basis(r.x, r.y);
         for (c, (pu, pv)) in bu.iter().zip(&bv).enumerate() {
             a[(2 * i, c)] = k.fx * pu;
             a[(2 * i + 1, c)] = k.fy * pv;
         }
-        b[2 * i] = k.fx * (xd - x);
-        b[2 * i + 1] = k.fy * (yd - y);
+        b[2 * i] = k.fx * (r.xd - r.x);
+        b[2 * i + 1] = k.fy * (r.yd - r.y);
     }
     // Columns span r² to r⁶: scale them alike so the solve is well conditioned.
     let scale: Vec<f64> = (0..5)
@@ -547,28 +603,5 @@ pub fn fit_opencv5(
         .svd(true, true)
         .solve(&b, 1e-12)
         .map_err(|e| anyhow!("lens fit failed: {e}"))?;
-    let d: Vec<f64> = (0..5).map(|c| sol[c] / scale[c]).collect();
-    let (mut worst, mut worst_in_view, mut sum2) = (0.0f64, 0.0f64, 0.0f64);
-    for &(x, y, xd, yd, inside) in &rays {
-        let (bu, bv) = basis(x, y);
-        let fu: f64 = x + bu.iter().zip(&d).map(|(p, q)| p * q).sum::<f64>();
-        let fv: f64 = y + bv.iter().zip(&d).map(|(p, q)| p * q).sum::<f64>();
-        let e = (k.fx * (fu - xd)).hypot(k.fy * (fv - yd));
-        worst = worst.max(e);
-        sum2 += e * e;
-        if inside {
-            worst_in_view = worst_in_view.max(e);
-        }
-    }
-    let distortion = [d[0], d[1], d[2], d[3], d[4]];
-    if distortion.iter().any(|v| !v.is_finite()) || !worst.is_finite() {
-        bail!("lens fit gave no finite coefficients: impossible calibration");
-    }
-    Ok(LensFit {
-        distortion,
-        max_residual_px: worst,
-        rms_residual_px: (sum2 / n as f64).sqrt(),
-        max_residual_in_view_px: worst_in_view,
-        samples: n,
-    })
+    Ok((0..5).map(|c| sol[c] / scale[c]).collect())
 }

@@ -420,6 +420,24 @@ pub(super) fn seek_entries(buf: &[u8], segment_data: u64) -> Result<Vec<(u32, u6
 /// SeekHead, by walking on over the clusters.
 pub(super) fn read_layout(src: &mut Src) -> Result<Layout> {
     let path = src.path.display().to_string();
+    let head = read_ebml_header(src, &path)?;
+    let segment = find_segment(src, &head, &path)?;
+    let mut layout = Layout {
+        declared_end: segment.end(),
+        ..Layout::default()
+    };
+    let limit = layout.declared_end.unwrap_or(u64::MAX).min(src.len);
+    let seeks = layout.read_up_to_clusters(src, &segment, limit)?;
+    let had_seek_head = !seeks.is_empty();
+    layout.follow_seeks(src, seeks, segment.data)?;
+    if !layout.complete() && !had_seek_head {
+        // No SeekHead to say where the rest is: walk on over the clusters by their sizes.
+        layout.read_between_clusters(src, limit)?;
+    }
+    Ok(layout)
+}
+
+fn read_ebml_header(src: &mut Src, path: &str) -> Result<Element> {
     let head = src
         .element(0)?
         .filter(|e| e.id == ID_EBML)
@@ -434,100 +452,127 @@ pub(super) fn read_layout(src: &mut Src) -> Result<Layout> {
     if doc != "matroska" && doc != "webm" {
         bail!("{path}: an EBML file of type {doc:?}, not Matroska");
     }
+    Ok(head)
+}
+
+fn find_segment(src: &mut Src, head: &Element, path: &str) -> Result<Element> {
     let mut at = head.end().unwrap_or(src.len);
-    let segment = loop {
+    loop {
         let e = src
             .element(at)?
             .with_context(|| format!("{path}: no Matroska segment"))?;
         if e.id == ID_SEGMENT {
-            break e;
+            return Ok(e);
         }
         at = e
             .end()
             .with_context(|| format!("{path}: no Matroska segment"))?;
-    };
-    let mut layout = Layout {
-        declared_end: segment.end(),
-        ..Layout::default()
-    };
-    let limit = layout.declared_end.unwrap_or(u64::MAX).min(src.len);
-    let mut seeks: Vec<(u32, u64)> = Vec::new();
-    let mut at = segment.data;
-    while at < limit {
-        let Some(e) = src.element(at)? else { break };
-        if e.id == ID_CLUSTER {
-            layout.first_cluster = Some(e.start);
-            break;
-        }
-        if e.id == ID_SEEK_HEAD {
-            let buf = src.body(&e, MAX_HEADER_ELEMENT, "seek head")?;
-            seeks.extend(
-                seek_entries(&buf, segment.data).with_context(|| format!("{path}: seek head"))?,
-            );
-        } else {
-            layout.take(src, &e)?;
-        }
-        at = e.end().with_context(|| {
-            format!(
-                "{path}: header element {:#x} at byte {} has no size",
-                e.id, e.start
-            )
-        })?;
     }
-    let had_seek_head = !seeks.is_empty();
-    let mut followed = Vec::new();
-    while let Some((id, pos)) = seeks.pop() {
-        if id == ID_SEEK_HEAD {
-            // mkvmerge's first SeekHead may point to a second one at the end of the file.
-            if followed.contains(&pos) || followed.len() > 8 {
-                continue;
+}
+
+impl Layout {
+    /// Takes the header elements before the first cluster, noting where that cluster starts;
+    /// returns the SeekHead entries met on the way.
+    fn read_up_to_clusters(
+        &mut self,
+        src: &mut Src,
+        segment: &Element,
+        limit: u64,
+    ) -> Result<Vec<(u32, u64)>> {
+        let path = src.path.display().to_string();
+        let mut seeks: Vec<(u32, u64)> = Vec::new();
+        let mut at = segment.data;
+        while at < limit {
+            let Some(e) = src.element(at)? else { break };
+            if e.id == ID_CLUSTER {
+                self.first_cluster = Some(e.start);
+                break;
             }
-            followed.push(pos);
-            if let Ok(Some(e)) = src.element(pos)
-                && e.id == ID_SEEK_HEAD
-                && e.end().is_some_and(|end| end <= src.len)
-            {
+            if e.id == ID_SEEK_HEAD {
                 let buf = src.body(&e, MAX_HEADER_ELEMENT, "seek head")?;
                 seeks.extend(
                     seek_entries(&buf, segment.data)
                         .with_context(|| format!("{path}: seek head"))?,
                 );
+            } else {
+                self.take(src, &e)?;
             }
-            continue;
+            at = e.end().with_context(|| {
+                format!(
+                    "{path}: header element {:#x} at byte {} has no size",
+                    e.id, e.start
+                )
+            })?;
         }
-        let name = match id {
-            ID_INFO if layout.timestamp_scale.is_none() => "segment info",
-            ID_TRACKS if layout.tracks.is_none() => "track list",
-            ID_TAGS if layout.tags.is_empty() => "tags",
-            ID_ATTACHMENTS if layout.attachments.is_none() => "attachments",
-            _ => continue,
-        };
-        if pos >= src.len {
-            layout.lost.push(name);
-            continue;
-        }
-        match src.element(pos) {
-            Ok(Some(e)) if e.id == id && e.end().is_some_and(|end| end <= src.len) => {
-                layout.take(src, &e)?;
-            }
-            // An element cut by the file's end, or a stale SeekHead: as good as lost.
-            _ => layout.lost.push(name),
-        }
+        Ok(seeks)
     }
-    if !layout.complete() && !had_seek_head {
-        // No SeekHead to say where the rest is: walk on over the clusters by their sizes.
-        if let Some(mut at) = layout.first_cluster {
-            while at < limit && !layout.complete() {
+
+    /// Takes the header elements the SeekHead entries point to (following further SeekHeads),
+    /// and notes those that lie past the end of a cut file as lost.
+    fn follow_seeks(
+        &mut self,
+        src: &mut Src,
+        mut seeks: Vec<(u32, u64)>,
+        segment_data: u64,
+    ) -> Result<()> {
+        let path = src.path.display().to_string();
+        let mut followed = Vec::new();
+        while let Some((id, pos)) = seeks.pop() {
+            if id == ID_SEEK_HEAD {
+                // mkvmerge's first SeekHead may point to a second one at the end of the file.
+                if followed.contains(&pos) || followed.len() > 8 {
+                    continue;
+                }
+                followed.push(pos);
+                if let Ok(Some(e)) = src.element(pos)
+                    && e.id == ID_SEEK_HEAD
+                    && e.end().is_some_and(|end| end <= src.len)
+                {
+                    let buf = src.body(&e, MAX_HEADER_ELEMENT, "seek head")?;
+                    seeks.extend(
+                        seek_entries(&buf, segment_data)
+                            .with_context(|| format!("{path}: seek head"))?,
+                    );
+                }
+                continue;
+            }
+            let name = match id {
+                ID_INFO if self.timestamp_scale.is_none() => "segment info",
+                ID_TRACKS if self.tracks.is_none() => "track list",
+                ID_TAGS if self.tags.is_empty() => "tags",
+                ID_ATTACHMENTS if self.attachments.is_none() => "attachments",
+                _ => continue,
+            };
+            if pos >= src.len {
+                self.lost.push(name);
+                continue;
+            }
+            match src.element(pos) {
+                Ok(Some(e)) if e.id == id && e.end().is_some_and(|end| end <= src.len) => {
+                    self.take(src, &e)?;
+                }
+                // An element cut by the file's end, or a stale SeekHead: as good as lost.
+                _ => self.lost.push(name),
+            }
+        }
+        Ok(())
+    }
+
+    /// Walks the top level from the first cluster on, by element sizes, taking header elements
+    /// until the layout is complete or the walk meets an element cut by the file's end.
+    fn read_between_clusters(&mut self, src: &mut Src, limit: u64) -> Result<()> {
+        if let Some(mut at) = self.first_cluster {
+            while at < limit && !self.complete() {
                 let Ok(Some(e)) = src.element(at) else { break };
                 match e.end() {
                     Some(end) if end <= src.len => {
-                        layout.take(src, &e)?;
+                        self.take(src, &e)?;
                         at = end;
                     }
                     _ => break,
                 }
             }
         }
+        Ok(())
     }
-    Ok(layout)
 }
