@@ -4,7 +4,7 @@
 mod common;
 
 use avatar::body::{Joint, Model, Rig, Skeleton, SkinWeights};
-use avatar::decimate::{Options, Report, Target, simplify};
+use avatar::decimate::{DecimateError, Options, Report, Target, simplify};
 use avatar::mesh::Mesh;
 use nalgebra::{Point3, Translation3, Vector3};
 use std::collections::HashMap;
@@ -484,7 +484,7 @@ fn max_error_stops_early_and_says_so() {
 #[test]
 fn empty_mesh_is_an_error() {
     let e = simplify(&Model::default(), &Options::default()).unwrap_err();
-    assert!(format!("{e:#}").contains("empty mesh"), "{e:#}");
+    assert!(matches!(e, DecimateError::EmptyMesh), "{e}");
 }
 
 #[test]
@@ -492,27 +492,36 @@ fn invalid_models_and_options_are_errors() {
     let mut m = Mesh::cuboid(Point3::origin(), Vector3::new(1.0, 1.0, 1.0));
     m.positions[2].y = f32::NAN;
     let e = simplify(&Model::unrigged(m), &Options::default()).unwrap_err();
+    // The model's own check says what is wrong; the error says it is the model.
+    let e = anyhow::Error::from(e);
+    assert!(e.is::<DecimateError>());
     assert!(format!("{e:#}").contains("non-finite"), "{e:#}");
 
     let mut m = Mesh::cuboid(Point3::origin(), Vector3::new(1.0, 1.0, 1.0));
     m.triangles[5][0] = 99;
     let e = simplify(&Model::unrigged(m), &Options::default()).unwrap_err();
+    let DecimateError::InvalidModel(cause) = e else {
+        panic!("{e}");
+    };
     assert!(
-        format!("{e:#}").contains("triangle 5 uses vertex 99"),
-        "{e:#}"
+        format!("{cause:#}").contains("triangle 5 uses vertex 99"),
+        "{cause:#}"
     );
 
     let m = Model::unrigged(Mesh::cuboid(Point3::origin(), Vector3::new(1.0, 1.0, 1.0)));
     let bad = |options: Options, what: &str| {
         let e = simplify(&m, &options).unwrap_err();
-        assert!(format!("{e:#}").contains(what), "{e:#}");
+        assert!(
+            matches!(e, DecimateError::BadOption { option, .. } if option == what),
+            "{e}"
+        );
     };
     bad(
         Options {
             target: Target::Ratio(f32::NAN),
             ..Options::default()
         },
-        "ratio",
+        "target ratio",
     );
     bad(
         Options {
@@ -636,8 +645,8 @@ fn triangles_repeating_a_vertex_are_dropped_with_a_note() {
     )
     .unwrap_err();
     assert!(
-        format!("{e:#}").contains("three distinct vertices"),
-        "{e:#}"
+        matches!(e, DecimateError::NoDistinctTriangles { input: 2 }),
+        "{e}"
     );
 }
 

@@ -14,16 +14,18 @@
 //! `docs/decimate.md` has the figures.
 
 mod collapse;
+mod error;
 mod geometry;
 pub mod pose;
+pub use error::DecimateError;
 mod quadric;
 mod refine;
 mod reweight;
 
 use crate::body::{Model, Rig, SkinWeights};
 use crate::mesh::Mesh;
-use anyhow::{Context, Result, bail};
-use collapse::{Attributes, Work};
+use anyhow::Result;
+use collapse::{Attributes, Decimated, Work};
 use nalgebra::{Point3, Vector3};
 
 /// The share of `Options::pose_weight` that the per-vertex pose quadrics of the first phase
@@ -111,12 +113,15 @@ pub struct Report {
 }
 
 impl Target {
-    fn triangles(self, input: usize) -> Result<usize> {
+    fn triangles(self, input: usize) -> Result<usize, DecimateError> {
         match self {
             Target::Triangles(n) => Ok(n),
             Target::Ratio(r) => {
                 if !(r.is_finite() && r >= 0.0) {
-                    bail!("target ratio {r} is not a non-negative number");
+                    return Err(DecimateError::BadOption {
+                        option: "target ratio",
+                        value: r,
+                    });
                 }
                 Ok((f64::from(r) * input as f64).round() as usize)
             }
@@ -128,14 +133,12 @@ impl Target {
 /// manifold, boundaries in place and the rig valid. Deterministic: the same input gives the same
 /// output. Errors on an invalid model (non-finite values, indices out of range), an empty mesh
 /// or nonsensical options.
-pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
-    model
-        .validate()
-        .context("cannot simplify an invalid model")?;
+pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report), DecimateError> {
+    model.validate().map_err(DecimateError::InvalidModel)?;
     let mesh = &model.mesh;
     let input = mesh.triangle_count();
     if input == 0 {
-        bail!("cannot simplify an empty mesh: it has no triangles");
+        return Err(DecimateError::EmptyMesh);
     }
     let target = check_options(options, input)?;
     let mut report = Report {
@@ -210,18 +213,20 @@ pub fn simplify(model: &Model, options: &Options) -> Result<(Model, Report)> {
     });
     note_early_stop(&outcome, &work, target, options, &mut report);
 
-    let kept = kept_vertices(&work);
+    let out = work.finish();
     let skin = output_skin(
         model,
         &attrs,
-        &kept,
+        &out.kept,
         owner.as_deref(),
         &work,
         &input_pos,
         &input_tris,
     );
-    let out = compact(&work, &attrs, &kept, centre, model.rig.as_ref(), skin);
-    Ok((out, report))
+    Ok((
+        to_model(out, &attrs, centre, model.rig.as_ref(), skin),
+        report,
+    ))
 }
 
 /// The attributes that ride along with the collapses: the mesh's normals, colours and texture
@@ -243,23 +248,29 @@ fn attributes_of(model: &Model) -> Attributes {
 }
 
 /// The target in triangles, once the options are known to make sense.
-fn check_options(options: &Options, input: usize) -> Result<usize> {
+fn check_options(options: &Options, input: usize) -> Result<usize, DecimateError> {
     let target = options.target.triangles(input)?;
     if let Some(e) = options.max_error_mm
         && !(e.is_finite() && e >= 0.0)
     {
-        bail!("max_error_mm {e} is not a non-negative number");
+        return Err(DecimateError::BadOption {
+            option: "max_error_mm",
+            value: e,
+        });
     }
     let bw = options.boundary_weight;
     if !(bw.is_finite() && bw >= 0.0) {
-        bail!("boundary_weight {bw} is not a non-negative number");
+        return Err(DecimateError::BadOption {
+            option: "boundary_weight",
+            value: bw,
+        });
     }
     Ok(target)
 }
 
 /// The triangles with three distinct vertices (the others have no area to keep), within what
 /// the loop's u32 face lists and queue entries can index.
-fn distinct_triangles(mesh: &Mesh, report: &mut Report) -> Result<Vec<[u32; 3]>> {
+fn distinct_triangles(mesh: &Mesh, report: &mut Report) -> Result<Vec<[u32; 3]>, DecimateError> {
     let input = mesh.triangle_count();
     let tris: Vec<[u32; 3]> = mesh
         .triangles
@@ -268,14 +279,14 @@ fn distinct_triangles(mesh: &Mesh, report: &mut Report) -> Result<Vec<[u32; 3]>>
         .filter(|t| t[0] != t[1] && t[1] != t[2] && t[2] != t[0])
         .collect();
     if tris.is_empty() {
-        bail!("cannot simplify: none of the {input} triangles has three distinct vertices");
+        return Err(DecimateError::NoDistinctTriangles { input });
     }
     // Face lists and queue entries index in u32 with room to grow.
     if tris.len() > MAX_TRIANGLES {
-        bail!(
-            "cannot simplify {} triangles: at most {MAX_TRIANGLES} fit",
-            tris.len()
-        );
+        return Err(DecimateError::TooManyTriangles {
+            count: tris.len(),
+            max: MAX_TRIANGLES,
+        });
     }
     if tris.len() < input {
         report.notes.push(format!(
@@ -296,13 +307,16 @@ fn add_pose_quadrics<'a>(
     input_tris: &'a [[u32; 3]],
     work: &mut Work,
     report: &mut Report,
-) -> Result<Option<pose::PoseInput<'a>>> {
+) -> Result<Option<pose::PoseInput<'a>>, DecimateError> {
     let (Some(rig), true) = (model.rig.as_ref(), options.pose_samples > 0) else {
         return Ok(None);
     };
     let pw = f64::from(options.pose_weight);
     if !(pw.is_finite() && pw >= 0.0) {
-        bail!("pose_weight {pw} is not a non-negative number");
+        return Err(DecimateError::BadOption {
+            option: "pose_weight",
+            value: options.pose_weight,
+        });
     }
     let poses = pose::sample_poses(options.pose_samples);
     match pose::pose_quadrics(rig, &model.mesh.positions, centre, input_tris, &poses) {
@@ -391,43 +405,23 @@ fn output_skin(
     }
 }
 
-/// The working mesh's vertices that a live face uses, in their original order: the output's
-/// vertices.
-fn kept_vertices(work: &Work) -> Vec<usize> {
-    let n = work.vertex_count();
-    let mut used = vec![false; n];
-    for t in work.live_faces() {
-        for &v in t {
-            used[v as usize] = true;
-        }
-    }
-    (0..n).filter(|&v| used[v] && work.alive(v)).collect()
-}
-
-/// The live part of the working mesh with vertices renumbered in their original order (`kept`,
-/// from `kept_vertices`); `skin` the weights of the kept vertices.
-fn compact(
-    work: &Work,
+/// The decimated mesh as a model: positions moved back from the centred frame, the kept
+/// vertices' attributes, `skin` the weights of the kept vertices.
+fn to_model(
+    out: Decimated,
     attrs: &Attributes,
-    kept: &[usize],
     centre: Point3<f64>,
     rig: Option<&Rig>,
     skin: Option<SkinWeights>,
 ) -> Model {
-    let mut new_index = vec![u32::MAX; work.vertex_count()];
-    for (i, &v) in kept.iter().enumerate() {
-        new_index[v] = i as u32;
-    }
-    let triangles = work
-        .live_faces()
-        .map(|t| t.map(|v| new_index[v as usize]))
-        .collect();
-    let positions = kept
+    let Decimated {
+        kept,
+        positions,
+        triangles,
+    } = out;
+    let positions = positions
         .iter()
-        .map(|&v| {
-            let p = work.position(v);
-            Point3::new(p[0] + centre.x, p[1] + centre.y, p[2] + centre.z).cast::<f32>()
-        })
+        .map(|p| Point3::new(p[0] + centre.x, p[1] + centre.y, p[2] + centre.z).cast::<f32>())
         .collect();
     let pick = |v: &Vec<[f32; 3]>| kept.iter().map(|&k| v[k]).collect::<Vec<_>>();
     let mesh = Mesh {

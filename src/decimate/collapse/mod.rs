@@ -135,6 +135,28 @@ enum Verdict {
     Topology,
 }
 
+/// The simplified mesh: the live faces over the vertices they use, renumbered in their
+/// original order (so that the output keeps the input's vertex order).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decimated {
+    /// The working mesh's index of each output vertex.
+    pub kept: Vec<usize>,
+    /// Output vertices, in the working (centred) frame.
+    pub positions: Vec<[f64; 3]>,
+    pub triangles: Vec<[u32; 3]>,
+}
+
+/// One logged collapse: `removed` merged into `kept`, whose attributes (normals, colours,
+/// texture coordinates, skin) move `t` of the way towards `removed`'s.
+/// note: the log is what lets the attributes be blended after the loop, in parallel, instead
+/// of inside it for every collapse.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Merge {
+    pub kept: u32,
+    pub removed: u32,
+    pub t: f32,
+}
+
 /// A vertex's flags, second time stamp and face list (`pool[start..start + len]`, room for
 /// `cap`).
 #[derive(Debug, Clone, Copy, Default)]
@@ -165,7 +187,7 @@ pub(super) struct Work {
     clock: u32,
     live_tris: usize,
     /// Every collapse in order: `b` merged into `a`, placed at parameter `t` from `a` to `b`.
-    log: Vec<(u32, u32, f32)>,
+    log: Vec<Merge>,
     scratch: [Vec<u32>; 2],
     /// The sample poses' error, costed at each merge (rigged input, the joined phase).
     pose: Option<super::pose::PoseTerm>,
@@ -365,6 +387,32 @@ impl Work {
         (work, stats)
     }
 
+    /// The result of the collapses, compacted: only the vertices a live face uses.
+    pub fn finish(&self) -> Decimated {
+        let n = self.vertex_count();
+        let mut used = vec![false; n];
+        for t in self.live_faces() {
+            for &v in t {
+                used[v as usize] = true;
+            }
+        }
+        let kept: Vec<usize> = (0..n).filter(|&v| used[v] && self.alive(v)).collect();
+        let mut new_index = vec![u32::MAX; n];
+        for (i, &v) in kept.iter().enumerate() {
+            new_index[v] = i as u32;
+        }
+        let triangles = self
+            .live_faces()
+            .map(|t| t.map(|v| new_index[v as usize]))
+            .collect();
+        let positions = kept.iter().map(|&v| self.position(v)).collect();
+        Decimated {
+            kept,
+            positions,
+            triangles,
+        }
+    }
+
     pub fn vertex_count(&self) -> usize {
         self.pos.len()
     }
@@ -395,7 +443,7 @@ impl Work {
     }
 
     /// Every collapse so far, in order: `b` merged into `a` at parameter `t` from `a` to `b`.
-    pub fn log(&self) -> &[(u32, u32, f32)] {
+    pub fn log(&self) -> &[Merge] {
         &self.log
     }
 
@@ -735,7 +783,11 @@ impl Work {
         if let Some(pose) = &mut self.pose {
             pose.merge(a, b, t as f32);
         }
-        self.log.push((a, b, t as f32));
+        self.log.push(Merge {
+            kept: a,
+            removed: b,
+            t: t as f32,
+        });
     }
 
     /// Queues every edge around `a`, stamped now.

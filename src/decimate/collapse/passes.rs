@@ -118,7 +118,7 @@ impl Work {
     fn take_pose_term(
         &mut self,
         attrs: &mut Attributes,
-        log: &[(u32, u32, f32)],
+        log: &[Merge],
         pose: Option<&PoseInput>,
     ) -> Option<Skin> {
         let input = pose?;
@@ -229,11 +229,11 @@ impl Work {
                     t => t.map(|v| vs[v as usize]),
                 };
             }
-            self.log.extend(
-                w.log
-                    .iter()
-                    .map(|&(a, b, t)| (vs[a as usize], vs[b as usize], t)),
-            );
+            self.log.extend(w.log.iter().map(|m| Merge {
+                kept: vs[m.kept as usize],
+                removed: vs[m.removed as usize],
+                t: m.t,
+            }));
             out.absorb(&o);
         }
         let flags: Vec<u8> = self.state.iter().map(|s| s.flags).collect();

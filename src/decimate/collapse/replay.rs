@@ -5,9 +5,14 @@ use super::*;
 
 /// Every vertex's owner after the logged collapses (of `n` vertices): the survivor of its
 /// chain of merges.
-pub(in crate::decimate) fn owners(n: usize, log: &[(u32, u32, f32)]) -> Vec<u32> {
+pub(in crate::decimate) fn owners(n: usize, log: &[Merge]) -> Vec<u32> {
     let mut owner: Vec<u32> = (0..n as u32).collect();
-    for &(a, b, _) in log.iter().rev() {
+    for &Merge {
+        kept: a,
+        removed: b,
+        ..
+    } in log.iter().rev()
+    {
         owner[b as usize] = owner[a as usize];
     }
     owner
@@ -15,9 +20,14 @@ pub(in crate::decimate) fn owners(n: usize, log: &[(u32, u32, f32)]) -> Vec<u32>
 
 /// Applies the logged collapses to the attributes, in order, one attribute per thread: each
 /// surviving vertex ends with the blend its collapses made.
-pub(in crate::decimate) fn replay(log: &[(u32, u32, f32)], attrs: &mut Attributes) {
-    fn mix<const N: usize>(values: &mut [[f32; N]], log: &[(u32, u32, f32)]) {
-        for &(a, b, t) in log {
+pub(in crate::decimate) fn replay(log: &[Merge], attrs: &mut Attributes) {
+    fn mix<const N: usize>(values: &mut [[f32; N]], log: &[Merge]) {
+        for &Merge {
+            kept: a,
+            removed: b,
+            t,
+        } in log
+        {
             let (x, y) = (values[a as usize], values[b as usize]);
             values[a as usize] = std::array::from_fn(|k| x[k] + (y[k] - x[k]) * t);
         }
@@ -31,7 +41,12 @@ pub(in crate::decimate) fn replay(log: &[(u32, u32, f32)], attrs: &mut Attribute
     rayon::scope(|s| {
         if let Some(n) = normals {
             s.spawn(move |_| {
-                for &(a, b, t) in log {
+                for &Merge {
+                    kept: a,
+                    removed: b,
+                    t,
+                } in log
+                {
                     let (na, nb) = (n[a as usize], n[b as usize]);
                     let m: [f32; 3] = std::array::from_fn(|k| na[k] + (nb[k] - na[k]) * t);
                     let len = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
@@ -50,7 +65,12 @@ pub(in crate::decimate) fn replay(log: &[(u32, u32, f32)], attrs: &mut Attribute
         }
         if let Some((j, w)) = skin {
             s.spawn(move |_| {
-                for &(a, b, t) in log {
+                for &Merge {
+                    kept: a,
+                    removed: b,
+                    t,
+                } in log
+                {
                     let (a, b) = (a as usize, b as usize);
                     (j[a], w[a]) = blend_skin(j[a], w[a], j[b], w[b], t);
                 }

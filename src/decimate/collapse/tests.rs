@@ -96,7 +96,8 @@ fn replay_blends_in_collapse_order() {
         ..Attributes::default()
     };
     // 1 into 0 halfway, then 2 into 0 a quarter of the way.
-    replay(&[(0, 1, 0.5), (0, 2, 0.25)], &mut attrs);
+    let merge = |kept, removed, t| Merge { kept, removed, t };
+    replay(&[merge(0, 1, 0.5), merge(0, 2, 0.25)], &mut attrs);
     let c = attrs.colors.unwrap()[0];
     assert!((c[0] - 0.5).abs() < 1e-6, "{c:?}");
     let uv = attrs.uvs.unwrap()[0];
