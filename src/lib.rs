@@ -6,6 +6,7 @@ pub mod cli;
 pub mod decimate;
 pub mod demo;
 pub mod detect;
+pub mod error;
 pub mod eval;
 pub mod export;
 pub mod geom;

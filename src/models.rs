@@ -5,7 +5,7 @@
 
 use crate::body::Model;
 use crate::body::builtin::{BodyField, Preset, Style};
-use anyhow::{Result, bail};
+use anyhow::Result;
 use std::path::Path;
 
 /// Mesh resolution knobs of a built-in body.
@@ -64,7 +64,9 @@ pub fn by_name(name: &str) -> Result<Model> {
         _ => (Style::Smooth, name),
     };
     let Some(preset) = Preset::parse(preset) else {
-        bail!("no built-in body {name:?}: expected M1, F1, M2, F2, P or P:<M1|F1|M2|F2>");
+        crate::bail_input!(
+            "no built-in body {name:?}: expected M1, F1, M2, F2, P or P:<M1|F1|M2|F2>"
+        );
     };
     BodyField::new(&preset.shape(), style)?.build(&BuildOptions::default())
 }

@@ -22,11 +22,15 @@ fn ok(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-/// Runs a command that must fail: exit code 1, one `error:` line naming `name`, no panic.
+/// Runs a command that must fail on bad input: exit code 2, one `error:` line naming `name`, no panic.
 fn fails(args: &[&str], name: &str) -> String {
     let out = avatar(args);
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert_eq!(out.status.code(), Some(1), "avatar {args:?}: {stderr}");
+    assert_eq!(
+        out.status.code(),
+        Some(avatar::error::EXIT_BAD_INPUT),
+        "avatar {args:?}: {stderr}"
+    );
     assert!(stderr.starts_with("error: "), "{stderr}");
     assert!(stderr.contains(name), "error should name {name}: {stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");

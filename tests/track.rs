@@ -429,7 +429,11 @@ fn cli_track_bad_input_gives_one_clear_error() {
         args.extend_from_slice(extra);
         let o = avatar_cmd(&args);
         let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+        assert_eq!(
+            o.status.code(),
+            Some(avatar::error::EXIT_BAD_INPUT),
+            "{args:?}: {err}"
+        );
         assert!(
             err.contains("error:") && err.contains(needle),
             "{args:?}: {err}"

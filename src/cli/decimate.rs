@@ -4,7 +4,7 @@
 use crate::decimate::{self, DEFAULT_FACES, Options, Report, Target};
 use crate::io::model;
 use crate::mesh::Mesh;
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -63,7 +63,9 @@ impl Args {
             (Some(n), _) => Target::Triangles(n),
             (None, Some(r)) => {
                 if !(r.is_finite() && r > 0.0 && r <= 1.0) {
-                    bail!("--ratio {r} is not a fraction in 0..1 (above 0, at most 1)");
+                    crate::bail_input!(
+                        "--ratio {r} is not a fraction in 0..1 (above 0, at most 1)"
+                    );
                 }
                 Target::Ratio(r)
             }
@@ -72,11 +74,11 @@ impl Args {
         if let Some(e) = self.max_error
             && !(e.is_finite() && e >= 0.0)
         {
-            bail!("--max-error {e} is not a non-negative number of mm");
+            crate::bail_input!("--max-error {e} is not a non-negative number of mm");
         }
         let w = self.pose_weight;
         if !(w.is_finite() && w >= 0.0) {
-            bail!("--pose-weight {w} is not a non-negative number");
+            crate::bail_input!("--pose-weight {w} is not a non-negative number");
         }
         Ok(Options {
             target,

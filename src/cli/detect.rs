@@ -2,7 +2,7 @@
 
 use crate::detect::{BlazePose, install, run::detect_sequence};
 use crate::io::sequence::Sequence;
-use anyhow::{Result, bail};
+use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
@@ -34,7 +34,7 @@ pub struct Args {
 pub fn load_detector(models: Option<&Path>) -> Result<BlazePose> {
     let dir = install::models_dir(models)?;
     if install::installed(&dir).is_none() {
-        bail!(
+        crate::bail_input!(
             "the built-in detector is not installed in {}: run `avatar detector install` (or pass --models DIR)",
             dir.display()
         );
@@ -76,7 +76,7 @@ pub fn detect_with_progress(
 pub fn run(args: &Args) -> Result<()> {
     let seq = Sequence::open(&args.sequence)?;
     if !seq.has_color() {
-        bail!(
+        crate::bail_input!(
             "{}: the sequence has no colour frames (color/) to detect joints in",
             args.sequence.display()
         );

@@ -4,7 +4,7 @@
 
 use crate::eval::{self, Evaluation, HEADLINE_THRESHOLDS_MM, JointStats};
 use crate::io::ground_truth::{self, JointTrack};
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -72,17 +72,17 @@ impl Args {
         let (runs, truth) = match (&self.truth, self.inputs.as_slice()) {
             (Some(truth), runs) => (runs.to_vec(), truth.clone()),
             (None, [run, truth]) => (vec![run.clone()], truth.clone()),
-            (None, [_]) => bail!(
+            (None, [_]) => crate::bail_input!(
                 "no ground truth: give it as a second path (avatar eval RUN GROUND_TRUTH) or \
                  with --truth SEQ/groundTruth.csv"
             ),
-            (None, many) => bail!(
+            (None, many) => crate::bail_input!(
                 "{} paths and no --truth: with several runs, name the ground truth with --truth",
                 many.len()
             ),
         };
         if self.label.len() > runs.len() {
-            bail!(
+            crate::bail_input!(
                 "{} --label values for {} run(s): give at most one per run",
                 self.label.len(),
                 runs.len()

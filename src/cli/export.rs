@@ -1,5 +1,6 @@
 //! `avatar export RUN --model MODEL -o OUT.bvh|.glb`: a tracked run's motion for other tools.
 
+use crate::error::InputResult;
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 
@@ -77,7 +78,7 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(name) = &args.print_map {
         let name = name.strip_prefix("builtin:").unwrap_or(name);
         let Some(text) = crate::io::joint_map::JointMap::builtin_text(name) else {
-            bail!("--print-map {name}: no such built-in joint map (there is: nao)");
+            crate::bail_input!("--print-map {name}: no such built-in joint map (there is: nao)");
         };
         print!("{text}");
         return Ok(());
@@ -90,13 +91,13 @@ pub fn run(args: &Args) -> Result<()> {
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
     if !["bvh", "glb", "csv"].contains(&ext.as_str()) {
-        bail!(
+        crate::bail_input!(
             "{}: export writes .bvh, .glb and .csv files (from the output's extension)",
             output.display()
         );
     }
     if args.map.is_some() && ext != "csv" {
-        bail!(
+        crate::bail_input!(
             "--map writes a robot's joint angles as .csv, not .{ext} ({})",
             output.display()
         );
@@ -104,23 +105,23 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(f) = args.fps
         && !(f > 0.0 && f <= 1000.0)
     {
-        bail!("--fps {f}: expected frames per second in (0, 1000]");
+        crate::bail_input!("--fps {f}: expected frames per second in (0, 1000]");
     }
     if !run.join("poses.csv").is_file() {
-        bail!(
+        crate::bail_input!(
             "{}: not a track output folder (no poses.csv)",
             run.display()
         );
     }
     // The map before the model: a mistake in a hand-written file is the likelier one.
     let map = match &args.map {
-        Some(spec) => Some(crate::io::joint_map::JointMap::load(spec)?),
+        Some(spec) => Some(crate::io::joint_map::JointMap::load(spec).bad_input()?),
         None => None,
     };
     let model = crate::models::load_spec(model_spec)
         .with_context(|| format!("loading the model {model_spec}"))?;
     let Some(rig) = &model.rig else {
-        bail!("{model_spec}: the model has no skeleton");
+        crate::bail_input!("{model_spec}: the model has no skeleton");
     };
     let (fps, from) = match (args.fps, sequence_fps(run)) {
         (Some(f), _) => (f, "--fps"),

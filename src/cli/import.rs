@@ -2,7 +2,7 @@
 
 use crate::io::sequence::SequenceWriter;
 use crate::io::{calib, recording};
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -126,7 +126,7 @@ pub fn run(args: &Args) -> Result<()> {
         eprintln!("warning: {w}");
     }
     if written == 0 {
-        bail!(
+        crate::bail_input!(
             "{}: none of its {seen} depth frames could be read",
             args.recording.display()
         );

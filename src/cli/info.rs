@@ -1,8 +1,9 @@
 //! `avatar info PATH`: what a file or folder is and what it holds.
 
 use crate::body::Model;
+use crate::error::InputResult;
 use crate::io;
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -18,19 +19,24 @@ pub struct Args {
 }
 
 pub fn run(args: &Args) -> Result<()> {
-    let spec = args.path.to_str().unwrap_or("");
-    let text = if let Some(name) = spec.strip_prefix("builtin:") {
-        describe_builtin(name)?
+    // note: `info` only reads what it is given, so whatever stops it is the input's fault.
+    let text = describe_spec(&args.path).bad_input()?;
+    print!("{text}");
+    Ok(())
+}
+
+fn describe_spec(path: &Path) -> Result<String> {
+    let spec = path.to_str().unwrap_or("");
+    if let Some(name) = spec.strip_prefix("builtin:") {
+        describe_builtin(name)
     } else if spec.starts_with("makehuman:") {
         let model = crate::models::load_spec(spec)?;
         let mut s = format!("{spec}: MakeHuman body\n");
         write_model(&mut s, &model);
-        s
+        Ok(s)
     } else {
-        describe(&args.path)?
-    };
-    print!("{text}");
-    Ok(())
+        describe(path)
+    }
 }
 
 fn describe_builtin(name: &str) -> Result<String> {
@@ -62,13 +68,13 @@ pub fn describe(path: &Path) -> Result<String> {
         if path.join("depth").is_dir() {
             return describe_sequence(path);
         }
-        bail!(
+        crate::bail_input!(
             "{}: a folder, but neither an RGBD sequence (no depth/) nor a scan (no view0/)",
             path.display()
         );
     }
     if !path.exists() {
-        bail!("{}: no such file or folder", path.display());
+        crate::bail_input!("{}: no such file or folder", path.display());
     }
     let ext = path
         .extension()
@@ -82,7 +88,7 @@ pub fn describe(path: &Path) -> Result<String> {
         "json" => describe_detections(path),
         "csv" => describe_csv(path),
         "png" | "exr" | "jpg" | "jpeg" => describe_image(path),
-        _ => bail!("{}: unknown kind of file {ext:?}", path.display()),
+        _ => crate::bail_input!("{}: unknown kind of file {ext:?}", path.display()),
     }
 }
 

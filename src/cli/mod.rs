@@ -76,12 +76,12 @@ pub enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     if let Some(n) = cli.threads {
         if n == 0 {
-            anyhow::bail!("--threads 0: at least one worker thread is needed");
+            crate::bail_input!("--threads 0: at least one worker thread is needed");
         }
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build_global()
-            .map_err(|e| anyhow::anyhow!("--threads {n}: {e}"))?;
+            .map_err(|e| crate::error::bad_input(anyhow::anyhow!("--threads {n}: {e}")))?;
     }
     match cli.command {
         Command::Demo(args) => demo::run(&args),

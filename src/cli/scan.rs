@@ -55,10 +55,10 @@ pub fn run(args: &Args) -> Result<()> {
         ..ScanOptions::default()
     };
     if !(options.voxel_mm.is_finite() && (1.0..=50.0).contains(&options.voxel_mm)) {
-        anyhow::bail!("--voxel {} mm is outside 1..50 mm", options.voxel_mm);
+        crate::bail_input!("--voxel {} mm is outside 1..50 mm", options.voxel_mm);
     }
     if !(options.truncation_mm.is_finite() && options.truncation_mm >= 2.0 * options.voxel_mm) {
-        anyhow::bail!("--truncation must be at least two voxels");
+        crate::bail_input!("--truncation must be at least two voxels");
     }
     let spinner = super::spinner("scanning");
     let (mesh, report) = scan::reconstruct(&folder, &options, &|stage| {

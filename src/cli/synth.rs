@@ -184,7 +184,7 @@ pub fn run(args: &Args) -> Result<()> {
                 ("--arm-drift", a.arm_drift),
             ] {
                 if !(v.is_finite() && v >= 0.0) {
-                    anyhow::bail!("{name} {v} must be a non-negative number");
+                    crate::bail_input!("{name} {v} must be a non-negative number");
                 }
             }
             let pb = bar(4 * a.frames, "rendering views");

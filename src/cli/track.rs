@@ -1,10 +1,11 @@
 //! `avatar track --model person.tri SEQ -o OUT/`.
 
 use crate::body::skinning::Blend;
+use crate::error::InputResult;
 use crate::io::sequence::Sequence;
 use crate::track::run::{RunOptions, RunSummary, run as run_sequence};
 use crate::track::{Device, InvalidOption, ObservationOptions, PsoOptions, TrackOptions, Weights};
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
@@ -202,7 +203,7 @@ fn flag_of(field: &str) -> &str {
 }
 
 fn flag_error(e: InvalidOption) -> anyhow::Error {
-    anyhow::anyhow!("{}: {}", flag_of(e.field), e.problem)
+    crate::error::bad_input(anyhow::anyhow!("{}: {}", flag_of(e.field), e.problem))
 }
 
 fn parse_device(s: &str) -> Result<Device, String> {
@@ -214,6 +215,7 @@ fn parse_tile(s: &str) -> Result<(u32, u32)> {
         v.trim()
             .parse::<u32>()
             .with_context(|| format!("--tile {s:?}: expected W or WxH in pixels"))
+            .bad_input()
     };
     match s.split_once(['x', 'X']) {
         Some((w, h)) => Ok((parse(w)?, parse(h)?)),
@@ -227,7 +229,7 @@ fn parse_tile(s: &str) -> Result<(u32, u32)> {
 pub fn run(args: &Args) -> Result<()> {
     let options = track_options(args)?;
     if args.dqs && args.device == Device::Gpu {
-        bail!(
+        crate::bail_input!(
             "--dqs is CPU only (the GPU scorer skins with linear blending): drop --dqs or use --device cpu"
         );
     }
@@ -235,12 +237,12 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(d) = &args.joints
         && !d.is_dir()
     {
-        bail!("{}: --joints is not a folder", d.display());
+        crate::bail_input!("{}: --joints is not a folder", d.display());
     }
     let model = crate::models::load_spec(&args.model)
         .with_context(|| format!("loading the model {}", args.model))?;
     if model.rig.is_none() {
-        bail!(
+        crate::bail_input!(
             "{}: the model has no skeleton and skin weights (rig it with `avatar rig`)",
             args.model
         );
@@ -254,7 +256,7 @@ pub fn run(args: &Args) -> Result<()> {
         .context("a sequence folder or --live SOURCE is needed")?;
     let seq = Sequence::open(sequence)?;
     if seq.is_empty() {
-        bail!("{}: the sequence has no depth frames", sequence.display());
+        crate::bail_input!("{}: the sequence has no depth frames", sequence.display());
     }
     let joints_dir = detections_dir(args, &seq, sequence)?;
     let total = args.frames.map_or(seq.len(), |n| n.min(seq.len()));
@@ -352,7 +354,7 @@ fn detections_dir(args: &Args, seq: &Sequence, sequence: &Path) -> Result<Option
             None => "no dnnOut/ folder, or no .json file in it named like a frame".into(),
         };
         if let Some(d) = &args.joints {
-            bail!(
+            crate::bail_input!(
                 "{}: --joints holds no .json file named like a frame of {} (OpenPose BODY_25 or \
                  COCO-18 JSON per colour frame; `*_keypoints.json` names are read)",
                 d.display(),
@@ -360,7 +362,7 @@ fn detections_dir(args: &Args, seq: &Sequence, sequence: &Path) -> Result<Option
             );
         }
         if !seq.has_color() {
-            bail!(
+            crate::bail_input!(
                 "{}: no 2D joint detections for its frames ({missing}) and no colour frames to \
                  detect them in: the tracker starts from them. Write OpenPose BODY_25 (or COCO-18) \
                  JSON per frame there or pass --joints DIR",
@@ -449,13 +451,13 @@ fn run_live(
     options: &TrackOptions,
 ) -> Result<()> {
     if args.log || args.joints.is_some() || args.save_detections {
-        bail!(
+        crate::bail_input!(
             "--log, --joints and --save-detections read or write a sequence folder: record the live run with --record DIR and track DIR"
         );
     }
     let max_duration = match args.duration {
         Some(s) if s.is_finite() && s > 0.0 => Some(std::time::Duration::from_secs_f64(s)),
-        Some(s) => bail!("--duration {s}: expected a number of seconds above 0"),
+        Some(s) => crate::bail_input!("--duration {s}: expected a number of seconds above 0"),
         None => None,
     };
     let source = crate::live::open(spec)?;

@@ -17,7 +17,7 @@ use crate::mesh::distance::{SurfaceIndex, sample_surface, summary};
 use crate::mesh::{Aabb, Mesh};
 use crate::render::BatchRenderer;
 use crate::render::snapshot::{self, Snapshot};
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow};
 use nalgebra::Matrix4;
 use report::{Figure, Report, Section};
 use std::path::{Path, PathBuf};
@@ -85,25 +85,25 @@ impl DemoOptions {
 
     fn validate(&self) -> Result<()> {
         if self.scan_frames == 0 {
-            bail!("--scan-frames must be at least 1");
+            crate::bail_input!("--scan-frames must be at least 1");
         }
         if self.frames < 2 {
-            bail!("--frames must be at least 2");
+            crate::bail_input!("--frames must be at least 2");
         }
         if self.faces < 100 {
-            bail!(
+            crate::bail_input!(
                 "--faces {} is too few for a body (at least 100)",
                 self.faces
             );
         }
         if self.particles == 0 || self.generations == 0 {
-            bail!("--particles and --generations must be at least 1");
+            crate::bail_input!("--particles and --generations must be at least 1");
         }
         if let crate::synth::seq::MotionSource::Bvh(path) =
             crate::synth::seq::MotionSource::parse(&self.motion)?
             && !path.is_file()
         {
-            bail!("{}: no such motion file", path.display());
+            crate::bail_input!("{}: no such motion file", path.display());
         }
         Ok(())
     }
@@ -228,7 +228,7 @@ pub fn run(
 fn prepare_folder(dir: &Path, overwrite: bool) -> Result<bool> {
     if dir.exists() {
         if !dir.is_dir() {
-            bail!("{}: exists and is not a folder", dir.display());
+            crate::bail_input!("{}: exists and is not a folder", dir.display());
         }
         let non_empty = std::fs::read_dir(dir)
             .with_context(|| format!("cannot list {}", dir.display()))?
@@ -236,7 +236,7 @@ fn prepare_folder(dir: &Path, overwrite: bool) -> Result<bool> {
             .is_some();
         let earlier_demo = dir.join("report.html").is_file();
         if non_empty && !overwrite && !earlier_demo {
-            bail!(
+            crate::bail_input!(
                 "{}: the folder holds files already (give another folder, or --force to overwrite the demo's files in it)",
                 dir.display()
             );

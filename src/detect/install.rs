@@ -7,6 +7,7 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use crate::error::InputResult;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
@@ -232,8 +233,9 @@ fn rewrite_and_check(
     file: &str,
     reference: &verify::Reference,
 ) -> Result<(Vec<u8>, ModelReport)> {
-    let (out, stats): (Vec<u8>, RewriteStats) =
-        rewrite_tflite(bytes).with_context(|| format!("{source}: rewriting it"))?;
+    let (out, stats): (Vec<u8>, RewriteStats) = rewrite_tflite(bytes)
+        .with_context(|| format!("{source}: rewriting it"))
+        .bad_input()?;
     let network = Network::from_tflite(&out)
         .with_context(|| format!("{source}: loading the rewritten model"))?;
     let max_relative_error = verify::check(&network, reference)
@@ -289,7 +291,7 @@ pub fn install(source: &Source, dir: &Path, log: &mut dyn FnMut(&str)) -> Result
                     .file_name()
                     .map(|n| n.to_string_lossy().into_owned())
                     .unwrap_or_default();
-                (name, read_source(path)?)
+                (name, read_source(path).bad_input()?)
             }
         };
         let mut models = Vec::new();

@@ -186,7 +186,7 @@ pub fn compare(run: &JointTrack, truth: &JointTrack) -> Result<Evaluation> {
     }
     let frames_missing_in_run = truth.frames.len() - frames_matched;
     if frames_matched == 0 {
-        bail!(
+        crate::bail_input!(
             "no frame matches: the run has {}, the truth {}",
             frame_span(run),
             frame_span(truth)

@@ -6,6 +6,7 @@
 //! with [`Motion::scaled`], possibly after inferring the unit from [`Motion::rest_height`].
 //! Rotation channels are in degrees, as in every BVH file.
 
+use crate::error::InputResult;
 use anyhow::{Context, Result, anyhow, bail};
 use nalgebra::Vector3;
 use std::fmt::Write as _;
@@ -23,7 +24,9 @@ pub use crate::body::mocap::{BvhJoint, Channel, Motion};
 /// Reads a BVH file.
 pub fn read(path: &Path) -> Result<Motion> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-    parse(&text).with_context(|| format!("{}", path.display()))
+    parse(&text)
+        .with_context(|| format!("{}", path.display()))
+        .bad_input()
 }
 
 /// Writes a BVH file atomically.

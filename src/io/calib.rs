@@ -3,6 +3,7 @@
 //! Numbers always use a dot as decimal separator; `f64::from_str` is locale-free, and a comma is
 //! refused with a message rather than silently misread.
 
+use crate::error::InputResult;
 use crate::geom::camera::{Calibration, Intrinsics};
 use crate::geom::transform;
 use anyhow::{Context, Result, bail};
@@ -327,6 +328,7 @@ pub fn read(path: &Path) -> Result<Calibration> {
         .map_err(|e| anyhow::anyhow!("not UTF-8 text ({e})"))
         .and_then(parse)
         .with_context(|| format!("{}", path.display()))
+        .bad_input()
 }
 
 /// The `.calib` text of a calibration: shortest round-tripping decimals, so parse(to_string(c))

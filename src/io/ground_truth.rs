@@ -7,6 +7,7 @@
 //! as decimal separator whatever the locale.
 
 use crate::body::pose::EVAL_JOINTS;
+use crate::error::InputResult;
 use anyhow::{Context, Result, anyhow, bail};
 use nalgebra::Point3;
 use std::fmt::Write as _;
@@ -135,6 +136,10 @@ pub(crate) fn frame_number(text: &str, line: usize) -> Result<u64> {
 
 /// Reads `groundTruth.csv` or the tracker's `joints.csv`.
 pub fn read(path: &Path) -> Result<JointTrack> {
+    read_unmarked(path).bad_input()
+}
+
+fn read_unmarked(path: &Path) -> Result<JointTrack> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
     parse(&text).with_context(|| format!("{}", path.display()))
 }

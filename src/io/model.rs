@@ -1,7 +1,8 @@
 //! Models by file extension: one entry point for every command that takes or writes a model.
 
 use crate::body::Model;
-use anyhow::{Result, bail};
+use crate::error::InputResult;
+use anyhow::Result;
 use std::path::Path;
 
 /// The model formats the tool reads and writes.
@@ -24,7 +25,7 @@ impl ModelFormat {
             "obj" => ModelFormat::Obj,
             "glb" => ModelFormat::Glb,
             "tri" => ModelFormat::Tri,
-            _ => bail!(
+            _ => crate::bail_input!(
                 "{}: unknown model format {ext:?} (expected .ply, .obj, .glb or .tri)",
                 path.display()
             ),
@@ -76,6 +77,10 @@ impl ModelFormat {
 
 /// Reads a model file of any supported format, validated.
 pub fn load(path: &Path) -> Result<Model> {
+    load_unmarked(path).bad_input()
+}
+
+fn load_unmarked(path: &Path) -> Result<Model> {
     let model = match ModelFormat::from_path(path)? {
         ModelFormat::Ply => Model::unrigged(super::ply::read(path)?),
         ModelFormat::Obj => Model::unrigged(super::obj::read(path)?),

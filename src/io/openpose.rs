@@ -3,6 +3,7 @@
 //!
 //! Only `pose_keypoints_2d` is read; face and hand keypoints and any other members are ignored.
 
+use crate::error::InputResult;
 use anyhow::{Context, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -163,6 +164,10 @@ struct PersonOut<'a> {
 
 /// Reads one OpenPose JSON file.
 pub fn read(path: &Path) -> Result<Detections> {
+    read_unmarked(path).bad_input()
+}
+
+fn read_unmarked(path: &Path) -> Result<Detections> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
     parse(&text).with_context(|| format!("{}", path.display()))
 }

@@ -3,6 +3,7 @@
 //! share one loop: a header with the calibration carried over, then frames one at a time (a
 //! recording may be far larger than memory).
 
+use crate::error::InputResult;
 use anyhow::{Result, bail};
 use image::RgbImage;
 use std::path::Path;
@@ -122,6 +123,13 @@ pub fn sniff(path: &Path) -> Result<Format> {
 /// calibration the recording carries (or, for TUM, the dataset's published one); the depth
 /// unit stays the recording's.
 pub fn open(path: &Path, depth_calibration: Option<Calibration>) -> Result<Box<dyn Recording>> {
+    open_unmarked(path, depth_calibration).bad_input()
+}
+
+fn open_unmarked(
+    path: &Path,
+    depth_calibration: Option<Calibration>,
+) -> Result<Box<dyn Recording>> {
     let mut rec: Box<dyn Recording> = match sniff(path)? {
         Format::Tum => Box::new(crate::io::tum::TumReader::new(crate::io::tum::open(
             path,

@@ -3,6 +3,7 @@
 //! long run can report a bad frame and go on; and writers that build such folders beside the
 //! target and rename them into place only when complete.
 
+use crate::error::InputResult;
 use crate::geom::camera::Calibration;
 use crate::io::depth::DepthFrame;
 use crate::io::ground_truth::{self, JointSet, JointTrack};
@@ -154,6 +155,10 @@ impl Sequence {
     /// Opens a recording folder with its own calibration (`depth.calib`/`color.calib`, or the
     /// default sensor, with a warning).
     pub fn open(dir: &Path) -> Result<Sequence> {
+        Self::open_unmarked(dir).bad_input()
+    }
+
+    fn open_unmarked(dir: &Path) -> Result<Sequence> {
         if !dir.is_dir() {
             bail!("{}: no such folder", dir.display());
         }
@@ -178,6 +183,10 @@ impl Sequence {
     /// Opens a recording folder with a calibration given by the caller (the views of a scan
     /// share the scan's top-level calibration).
     pub fn open_with_calibration(dir: &Path, calibration: Calibration) -> Result<Sequence> {
+        Self::open_with_calibration_unmarked(dir, calibration).bad_input()
+    }
+
+    fn open_with_calibration_unmarked(dir: &Path, calibration: Calibration) -> Result<Sequence> {
         let depth_dir = dir.join("depth");
         if !depth_dir.is_dir() {
             bail!(
@@ -467,6 +476,10 @@ pub struct ScanFolder {
 impl ScanFolder {
     /// Opens a scan folder; the views must be `view0`, `view1`, ... without gaps.
     pub fn open(dir: &Path) -> Result<ScanFolder> {
+        Self::open_unmarked(dir).bad_input()
+    }
+
+    fn open_unmarked(dir: &Path) -> Result<ScanFolder> {
         if !dir.is_dir() {
             bail!("{}: no such folder", dir.display());
         }
@@ -552,7 +565,7 @@ struct AtomicFolder {
 impl AtomicFolder {
     fn create(target: &Path, overwrite: bool) -> Result<AtomicFolder> {
         if target.exists() && !overwrite {
-            bail!(
+            crate::bail_input!(
                 "{} already exists; refusing to overwrite it",
                 target.display()
             );
@@ -580,7 +593,7 @@ impl AtomicFolder {
     fn commit(&mut self) -> Result<PathBuf> {
         if self.target.exists() {
             if !self.overwrite {
-                bail!(
+                crate::bail_input!(
                     "{} already exists; refusing to overwrite it",
                     self.target.display()
                 );

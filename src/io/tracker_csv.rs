@@ -9,6 +9,7 @@
 //! [`crate::io::ground_truth::write`].
 
 use crate::body::pose::{ANGLE_NAMES, POSE_LEN, ROOT_NAMES};
+use crate::error::InputResult;
 use crate::io::ground_truth::{field, fields, frame_number, locate, number, numbered_lines};
 use anyhow::{Context, Result, anyhow, bail};
 use std::collections::HashMap;
@@ -33,6 +34,10 @@ pub fn pose_column_names() -> Vec<String> {
 
 /// Reads `poses.csv`.
 pub fn read_poses(path: &Path) -> Result<Vec<PoseRow>> {
+    read_poses_unmarked(path).bad_input()
+}
+
+fn read_poses_unmarked(path: &Path) -> Result<Vec<PoseRow>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
     parse_poses(&text).with_context(|| format!("{}", path.display()))
 }

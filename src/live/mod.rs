@@ -11,7 +11,8 @@ pub mod openni2;
 pub mod replay;
 pub mod sim;
 
-use anyhow::{Result, bail};
+use crate::error::InputResult;
+use anyhow::Result;
 use image::RgbImage;
 use std::time::Instant;
 
@@ -62,17 +63,19 @@ pub trait LiveSource: Send {
 pub fn open(spec: &str) -> Result<Box<dyn LiveSource>> {
     let (kind, rest) = spec.split_once(':').unwrap_or((spec, ""));
     match kind {
-        "sim" => Ok(Box::new(sim::SimSource::new(&sim::SimSpec::parse(rest)?)?)),
+        "sim" => Ok(Box::new(sim::SimSource::new(
+            &sim::SimSpec::parse(rest).bad_input()?,
+        )?)),
         // A recording is replayed through the Rust reader, with or without the library.
         "openni2" if rest.to_ascii_lowercase().ends_with(".oni") => {
             let path = std::path::Path::new(rest);
-            let rec = crate::io::oni::open(path)?;
+            let rec = crate::io::oni::open(path).bad_input()?;
             let rate = rec.frame_rate_hz();
             Ok(Box::new(replay::ReplaySource::new(rec, rest, rate)))
         }
         "openni2" => open_openni2(rest),
         "kinect" | "freenect" => open_freenect(rest),
-        _ => bail!(
+        _ => crate::bail_input!(
             "--live {spec:?}: unknown source (sim[:key=value,...], openni2[:URI] for Asus Xtion / \
              PrimeSense / .oni files, kinect[:INDEX] for a Kinect v1)"
         ),
@@ -86,7 +89,7 @@ fn open_openni2(uri: &str) -> Result<Box<dyn LiveSource>> {
 
 #[cfg(not(feature = "openni2"))]
 fn open_openni2(_uri: &str) -> Result<Box<dyn LiveSource>> {
-    bail!(
+    crate::bail_input!(
         "--live openni2: this avatar was built without OpenNI2; install libopenni2-dev and build \
          with `cargo build --release --features openni2`"
     )
@@ -99,7 +102,7 @@ fn open_freenect(index: &str) -> Result<Box<dyn LiveSource>> {
 
 #[cfg(not(feature = "freenect"))]
 fn open_freenect(_index: &str) -> Result<Box<dyn LiveSource>> {
-    bail!(
+    crate::bail_input!(
         "--live kinect: this avatar was built without libfreenect; install libfreenect-dev and \
          build with `cargo build --release --features freenect`"
     )

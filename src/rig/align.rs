@@ -7,7 +7,7 @@
 //! the ratios match like with like even where a landmark misses the anatomical spot a little.
 
 use crate::mesh::Mesh;
-use anyhow::{Result, bail};
+use anyhow::Result;
 use nalgebra::{Point2, Point3};
 
 /// What the scan's connectivity says, and which triangles the fit may trust.
@@ -28,7 +28,9 @@ const MIN_COMPONENT_FRACTION: f32 = 0.05;
 /// Connected components (through shared vertices) and holes.
 pub fn inspect(mesh: &Mesh) -> Result<Inspection> {
     if mesh.triangles.is_empty() {
-        bail!("the scan has no triangles (a surface mesh is needed, not a point cloud)");
+        crate::bail_input!(
+            "the scan has no triangles (a surface mesh is needed, not a point cloud)"
+        );
     }
     let n = mesh.positions.len();
     let mut parent: Vec<u32> = (0..n as u32).collect();
@@ -284,7 +286,7 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
         ));
     }
     if !(800.0..=2500.0).contains(&h) {
-        bail!(
+        crate::bail_input!(
             "the scan is {h:.0} mm tall along +Y; a person of 0.8-2.5 m is expected, in \
              millimetres, +Y up (the avatar frame that `avatar scan` writes)"
         );
@@ -294,12 +296,12 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
     let span_z = hi.z - lo.z;
     if span_x < 0.75 * h {
         if span_z >= 0.75 * h {
-            bail!(
+            crate::bail_input!(
                 "the arms lie along Z: the subject faces +-X, but the avatar frame has the \
                  subject facing +Z with +X to the subject's left"
             );
         }
-        bail!(
+        crate::bail_input!(
             "not a T-pose: the scan is {span_x:.0} mm wide for a height of {h:.0} mm (arms \
              held out to the sides span about the height); are the arms down?"
         );
@@ -319,7 +321,7 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
             } else {
                 ""
             };
-            bail!(
+            crate::bail_input!(
                 "not a T-pose: the {side} extremity is at {:.0}% of the height, but hands held \
                  out level with the shoulders are at about 81%{hint}",
                 100.0 * y
@@ -334,7 +336,7 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
         .filter(|p| (p.x - (lo.x + hi.x) / 2.0).abs() < 0.2 * h)
         .collect();
     if hips.len() < 8 {
-        bail!("the scan has no closed cross-section at hip height");
+        crate::bail_input!("the scan has no closed cross-section at hip height");
     }
     let (mut hx0, mut hx1, mut hz0, mut hz1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
     for p in &hips {
@@ -357,14 +359,14 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
             .map(|p| frac(p.y))
             .collect();
         if band.is_empty() {
-            bail!(
+            crate::bail_input!(
                 "not a T-pose: nothing of the {side} arm between a fifth and two fifths of the \
                  height out from the centre line, above the hips"
             );
         }
         let y = band.iter().sum::<f32>() / band.len() as f32;
         if !(0.72..=0.90).contains(&y) {
-            bail!(
+            crate::bail_input!(
                 "not a T-pose: the {side} arm is not held out level (its middle is at {:.0}% of \
                  the height, the shoulders at about 81%)",
                 100.0 * y
@@ -381,7 +383,7 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
         .filter(|p| (p.x - cx).abs() < 0.012 * h)
         .count();
     if shins.is_empty() || between as f32 > 0.01 * shins.len() as f32 {
-        bail!(
+        crate::bail_input!(
             "not a T-pose: the legs touch or cross between the ankles and the knees; the scan \
              needs the feet apart"
         );
@@ -394,7 +396,7 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
         .collect();
     let toes = feet.iter().sum::<f32>() / feet.len().max(1) as f32;
     if toes < 0.0 {
-        bail!(
+        crate::bail_input!(
             "the scan faces -Z (the feet point backwards); the avatar frame has the subject \
              facing +Z: turn it 180 degrees about Y"
         );

@@ -24,10 +24,11 @@ use crate::body::human::{self, JOINT_NAMES, skeleton_from_positions};
 use crate::body::makehuman::{self, Morph, Sliders};
 use crate::body::pose::EVAL_JOINTS;
 use crate::body::{Model, Rig};
+use crate::error::InputResult;
 use crate::mesh::Mesh;
 use crate::mesh::distance::sample_surface;
 use crate::models::{BuildBody, BuildOptions};
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
@@ -81,7 +82,7 @@ impl Template {
                 _ => (Style::Smooth, rest),
             };
             let Some(preset) = Preset::parse(who) else {
-                bail!(
+                crate::bail_input!(
                     "template {spec:?}: no built-in body {rest:?} (expected builtin, \
                      builtin:M1|F1|M2|F2, builtin:P or builtin:P:<preset>)"
                 );
@@ -89,7 +90,9 @@ impl Template {
             return Ok(builtin(spec, preset, style));
         }
         if let Some(rest) = spec.strip_prefix("makehuman:") {
-            let start = makehuman::parse_spec(rest).with_context(|| format!("template {spec}"))?;
+            let start = makehuman::parse_spec(rest)
+                .with_context(|| format!("template {spec}"))
+                .bad_input()?;
             let morph = Morph::from_cache().with_context(|| format!("template {spec}"))?;
             return Ok(Template::MakeHuman {
                 name: spec.to_string(),

@@ -41,7 +41,7 @@ impl MotionSource {
             return Ok(MotionSource::Bvh(path));
         }
         let names: Vec<&str> = Procedural::ALL.iter().map(|m| m.name()).collect();
-        bail!(
+        crate::bail_input!(
             "motion {s:?} is neither a .bvh file nor one of {}",
             names.join(", ")
         )

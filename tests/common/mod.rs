@@ -36,11 +36,15 @@ pub fn ok_with_log(args: &[&str]) -> (String, String) {
     (String::from_utf8_lossy(&out.stdout).into_owned(), stderr)
 }
 
-/// Runs a command that must fail: exit code 1, one `error:` line naming `name`, no panic.
+/// Runs a command that must fail on bad input: exit code 2, one `error:` line naming `name`, no panic.
 pub fn fails(args: &[&str], name: &str) -> String {
     let out = avatar(args);
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert_eq!(out.status.code(), Some(1), "avatar {args:?}: {stderr}");
+    assert_eq!(
+        out.status.code(),
+        Some(avatar::error::EXIT_BAD_INPUT),
+        "avatar {args:?}: {stderr}"
+    );
     assert!(stderr.starts_with("error: "), "{stderr}");
     assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
     assert!(stderr.contains(name), "error should name {name}: {stderr}");
