@@ -448,7 +448,7 @@ def run_report(args):
         "(`cargo test --release --test decimate bench_measure -- --ignored`): each surface "
         "sampled uniformly (about 500k points on the input's area, the same spacing on both) "
         "plus its vertices, exact point-to-triangle distances to the other "
-        "(`mesh::distance::SurfaceIndex`); mean = the average of the two one-way means over "
+        "(`mesh::closest::TriangleIndex`); mean = the average of the two one-way means over "
         "the area samples, max = the largest distance either way."
     )
     out.append(

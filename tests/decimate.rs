@@ -822,8 +822,8 @@ fn loop_subdivide(model: &Model) -> Model {
 /// One direction of a Hausdorff distance: mean over area-uniform samples of `from`, max over
 /// those and `from`'s vertices, of the exact distance to `to`'s surface (mm).
 fn one_way(from: &Mesh, to: &Mesh, spacing_mm: f32) -> (f64, f64) {
-    use avatar::mesh::distance::{SurfaceIndex, sample_surface};
-    let index = SurfaceIndex::new(to);
+    use avatar::mesh::{closest::TriangleIndex, distance::sample_surface};
+    let index = TriangleIndex::of_mesh(to);
     let samples = sample_surface(from, spacing_mm);
     let d = index.distances(&samples);
     let mean = d.iter().map(|&x| f64::from(x)).sum::<f64>() / d.len().max(1) as f64;
@@ -953,7 +953,7 @@ fn posed(model: &Model, pose: &avatar::body::human::Pose) -> Mesh {
 /// point (barycentric over the closest triangle; `SkinWeights::from_lists` merges them by
 /// joint and keeps the four strongest).
 fn rigged_by_closest_point(full: &Model, mesh: Mesh) -> Model {
-    use avatar::rig::transfer::TriangleIndex;
+    use avatar::mesh::closest::TriangleIndex;
     use rayon::prelude::*;
     let rig = full.rig.as_ref().expect("a rigged model");
     let index = TriangleIndex::new(&full.mesh.positions, &full.mesh.triangles);
@@ -1040,7 +1040,7 @@ fn skinning_figures(
     samples: f64,
     direct: bool,
 ) -> SkinningFigures {
-    use avatar::mesh::distance::SurfaceIndex;
+    use avatar::mesh::closest::TriangleIndex;
     let spacing = spacing_for(&full.mesh, samples);
     let rest = hausdorff(&full.mesh, &small.mesh, spacing);
     let target = Options {
@@ -1056,7 +1056,7 @@ fn skinning_figures(
     for pose in poses {
         let (big, little) = (posed(full, pose), posed(small, pose));
         figures.posed.push(hausdorff(&big, &little, spacing));
-        let off = SurfaceIndex::new(&big).distances(&little.positions);
+        let off = TriangleIndex::of_mesh(&big).distances(&little.positions);
         figures
             .vertex_max_mm
             .push(off.iter().fold(0.0f64, |m, &d| m.max(f64::from(d))));

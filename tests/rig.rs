@@ -10,7 +10,7 @@ use avatar::body::pose::{ANGLE_LIMITS, ANGLE_NAMES, EVAL_JOINTS};
 use avatar::body::skinning::{Blend, Skinner};
 use avatar::body::{Model, Rig};
 use avatar::mesh::Mesh;
-use avatar::mesh::distance::SurfaceIndex;
+use avatar::mesh::closest::TriangleIndex;
 use avatar::models::{BuildBody, BuildOptions};
 use avatar::rig::{RigOptions, Rigged, Template, rig};
 use common::{fails, ok_with_log as run_ok};
@@ -90,7 +90,7 @@ fn posed_distance(rigged: &Model, truth: &Model, poses: &[[f32; 29]]) -> (f32, f
     for a in poses {
         let mut t = truth.mesh.clone();
         t.positions = posed(truth, a);
-        let idx = SurfaceIndex::new(&t);
+        let idx = TriangleIndex::of_mesh(&t);
         let s = posed(rigged, a);
         all.extend(idx.distances(&s));
     }

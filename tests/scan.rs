@@ -7,6 +7,8 @@ use avatar::geom::SensorNoise;
 use avatar::geom::{Calibration, Intrinsics};
 use avatar::io::depth::DepthFrame;
 use avatar::mesh::Mesh;
+use avatar::mesh::closest::TriangleIndex;
+use avatar::mesh::distance::{sample_surface, summary};
 use avatar::render::{DepthTile, View, render_depth};
 use avatar::scan::{self, fuse, segment, surface, tsdf::Tsdf};
 use avatar::synth::scene::CameraPlacement;
@@ -713,7 +715,6 @@ fn scan_synthetic_f1_with(
     scan_flags: &[&str],
     turn_tolerance_deg: f64,
 ) -> (f32, f32, f32) {
-    use avatar::mesh::distance::{SurfaceIndex, sample_surface, summary};
     let dir = tempfile::tempdir().unwrap();
     let (scan_dir, out) = (dir.path().join("f1"), dir.path().join("f1.ply"));
     let bin = env!("CARGO_BIN_EXE_avatar");
@@ -786,8 +787,8 @@ fn scan_synthetic_f1_with(
         *p = a2c.transform_point(p);
     }
     let gt = avatar::io::ply::read(&scan_dir.join("groundTruth.ply")).unwrap();
-    let mut d = SurfaceIndex::new(&gt).distances(&sample_surface(&ours, 4.0));
-    d.extend(SurfaceIndex::new(&ours).distances(&sample_surface(&gt, 4.0)));
+    let mut d = TriangleIndex::of_mesh(&gt).distances(&sample_surface(&ours, 4.0));
+    d.extend(TriangleIndex::of_mesh(&ours).distances(&sample_surface(&gt, 4.0)));
     let (mean, p95) = summary(d);
     (mean, p95, colour_error(&ours, &gt))
 }
@@ -885,7 +886,6 @@ fn a_subject_that_moved_is_reported() {
 #[test]
 #[ignore]
 fn chamfer_of_a_scan() {
-    use avatar::mesh::distance::{SurfaceIndex, sample_surface, summary};
     let (Ok(dir), Ok(mesh)) = (std::env::var("SCAN_DIR"), std::env::var("SCAN_MESH")) else {
         eprintln!("set SCAN_DIR and SCAN_MESH");
         return;
@@ -911,8 +911,8 @@ fn chamfer_of_a_scan() {
     let gt = avatar::io::ply::read(&std::path::Path::new(&dir).join("groundTruth.ply")).unwrap();
     let (ours, json) = in_camera(&mesh);
     let t = ours.topology();
-    let acc = SurfaceIndex::new(&gt).distances(&sample_surface(&ours, 2.0));
-    let comp = SurfaceIndex::new(&ours).distances(&sample_surface(&gt, 2.0));
+    let acc = TriangleIndex::of_mesh(&gt).distances(&sample_surface(&ours, 2.0));
+    let comp = TriangleIndex::of_mesh(&ours).distances(&sample_surface(&gt, 2.0));
     let (am, _) = summary(acc.clone());
     let (cm, _) = summary(comp.clone());
     let (mean, p95) = summary([acc, comp].concat());
@@ -930,8 +930,8 @@ fn chamfer_of_a_scan() {
     );
     if let Ok(base) = std::env::var("SCAN_BASE") {
         let (other, _) = in_camera(&base);
-        let there = SurfaceIndex::new(&other).distances(&sample_surface(&ours, 2.0));
-        let back = SurfaceIndex::new(&ours).distances(&sample_surface(&other, 2.0));
+        let there = TriangleIndex::of_mesh(&other).distances(&sample_surface(&ours, 2.0));
+        let back = TriangleIndex::of_mesh(&ours).distances(&sample_surface(&other, 2.0));
         let max = there.iter().chain(&back).cloned().fold(0.0f32, f32::max);
         let (m, p) = summary([there, back].concat());
         println!("  against {base}: mean {m:.4} mm, p95 {p:.4} mm, max {max:.3} mm");

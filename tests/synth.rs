@@ -94,7 +94,7 @@ fn noise_drops_readings_at_depth_edges_and_grazing_angles() {
 mod scenes {
     use avatar::geom::Calibration;
     use avatar::io;
-    use avatar::mesh::distance::{SurfaceIndex, summary};
+    use avatar::mesh::{closest::TriangleIndex, distance::summary};
     use avatar::synth::scan::{ScanOptions, write_scan};
     use avatar::synth::scene::CameraPlacement;
     use avatar::synth::seq::{MotionSource, SeqOptions, motion_poses, write_sequence};
@@ -125,7 +125,7 @@ mod scenes {
         let c_from_w = cam.camera_from_world();
         let w_from_c = c_from_w.try_inverse().unwrap();
         let gt = io::ply::read(&out.join("groundTruth.ply")).unwrap();
-        let index = SurfaceIndex::new(&gt);
+        let index = TriangleIndex::of_mesh(&gt);
         let k = calib.intrinsics;
         for view in 0..4 {
             let depth =

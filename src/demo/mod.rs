@@ -13,7 +13,8 @@ use crate::body::human::Pose;
 use crate::body::motion::Procedural;
 use crate::geom::Calibration;
 use crate::io::sequence::{ScanFolder, Sequence};
-use crate::mesh::distance::{SurfaceIndex, sample_surface, summary};
+use crate::mesh::closest::TriangleIndex;
+use crate::mesh::distance::{sample_surface, summary};
 use crate::mesh::{Aabb, Mesh};
 use crate::render::BatchRenderer;
 use crate::render::snapshot::{self, Snapshot};
@@ -367,8 +368,8 @@ impl Demo<'_> {
 
         // Chamfer distance both ways, on points spread evenly over each surface.
         let (to_truth, to_scan) = rayon::join(
-            || SurfaceIndex::new(&truth).distances(&sample_surface(&mesh, 4.0)),
-            || SurfaceIndex::new(&mesh).distances(&sample_surface(&truth, 4.0)),
+            || TriangleIndex::of_mesh(&truth).distances(&sample_surface(&mesh, 4.0)),
+            || TriangleIndex::of_mesh(&mesh).distances(&sample_surface(&truth, 4.0)),
         );
         let (a_mean, a_p95) = summary(to_truth);
         let (b_mean, b_p95) = summary(to_scan);

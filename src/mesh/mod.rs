@@ -1,5 +1,6 @@
 //! Triangle meshes in millimetres, with the optional per-vertex attributes the formats carry.
 
+pub mod closest;
 pub mod distance;
 pub mod iso;
 

@@ -25,6 +25,7 @@ use crate::body::makehuman::{self, Morph, Sliders};
 use crate::body::pose::EVAL_JOINTS;
 use crate::body::{Model, Rig};
 use crate::mesh::Mesh;
+use crate::mesh::closest::TriangleIndex;
 use crate::mesh::distance::sample_surface;
 use crate::models::{BuildBody, BuildOptions};
 use anyhow::{Context, Result, bail};
@@ -33,7 +34,7 @@ use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
-use transfer::{JOINTS, TriangleIndex, Weights};
+use transfer::{JOINTS, Weights};
 
 /// Where `rig` writes the rest-pose evaluation joints beside its model: `person.glb` ->
 /// `person.joints.csv` (the demo and the benchmarks read them there).

@@ -6,9 +6,9 @@
 //! rigs them; embedded deformation and refinement (`fit.rs`) take the rest.
 
 use super::align::Measurements;
-use super::transfer::TriangleIndex;
 use crate::body::Model;
 use crate::body::makehuman::{Morph, SLIDER_NAMES, Sliders};
+use crate::mesh::closest::TriangleIndex;
 use anyhow::{Result, bail};
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;

@@ -5,9 +5,10 @@
 //! stiffness falls from pass to pass).
 
 use super::align::{self, Landmark, Measurements};
-use super::transfer::{JOINTS, TriangleIndex, Weights};
+use super::transfer::{JOINTS, Weights};
 use crate::body::builtin::{BodyField, Shape, Style};
 use crate::body::human::JOINT_PARENTS;
+use crate::mesh::closest::TriangleIndex;
 use anyhow::{Result, bail};
 use nalgebra::{DMatrix, DVector, Point2, Point3, Rotation3, Vector3};
 use rayon::prelude::*;

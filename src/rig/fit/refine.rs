@@ -139,9 +139,5 @@ pub fn refine(
 
 /// Mean and 95th percentile of the distances from points to a surface, mm.
 pub fn distances_to(index: &TriangleIndex, points: &[Point3<f32>]) -> (f32, f32) {
-    let d: Vec<f32> = points
-        .par_iter()
-        .map(|p| index.closest(p).map_or(f32::INFINITY, |h| h.distance))
-        .collect();
-    crate::mesh::distance::summary(d)
+    crate::mesh::distance::summary(index.distances(points))
 }
