@@ -345,3 +345,212 @@ fn accumulate_pair(
         .into_iter()
         .fold(NormalEquations::zero(), NormalEquations::merge)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 160x120 depth camera, 60 degrees across: 7 mm pixels at 1 m, fine enough for the
+    /// pixel grid not to limit the answer, small enough to be quick.
+    const K: Intrinsics = Intrinsics {
+        width: 160,
+        height: 120,
+        fx: 140.0,
+        fy: 140.0,
+        cx: 79.5,
+        cy: 59.5,
+    };
+
+    /// Three balls about 1 m in front of the scene's camera (centre, radius, mm): three centres
+    /// hold a rigid motion in every direction.
+    const BALLS: [([f32; 3], f32); 3] = [
+        ([-150.0, -80.0, 1000.0], 120.0),
+        ([170.0, 40.0, 950.0], 140.0),
+        ([0.0, 160.0, 1050.0], 100.0),
+    ];
+
+    /// The wall behind the balls, tilted, through (0, 0, `WALL_MM`): its normal towards the
+    /// camera. Balls alone let the first, coarse steps slide off them.
+    const WALL_MM: f32 = 1180.0;
+
+    fn wall_normal() -> Vector3<f32> {
+        Vector3::new(0.2, 0.1, -1.0).normalize()
+    }
+
+    /// Where a unit ray first meets the balls and the wall, with the normal facing back along
+    /// the ray.
+    fn cast(eye: &Point3<f32>, dir: &Vector3<f32>) -> Option<(Point3<f32>, Vector3<f32>)> {
+        let mut best: Option<(f32, Vector3<f32>)> = None;
+        for (c, r) in BALLS {
+            let c = Point3::from(c);
+            let oc = eye - c;
+            let b = oc.dot(dir);
+            let disc = b * b - (oc.norm_squared() - r * r);
+            let t = -b - disc.max(0.0).sqrt();
+            if disc >= 0.0 && t > 0.0 && best.is_none_or(|(bt, _)| t < bt) {
+                best = Some((t, (eye + dir * t - c) / r));
+            }
+        }
+        let n = wall_normal();
+        let den = n.dot(dir);
+        let t = (n.z * WALL_MM - n.dot(&eye.coords)) / den;
+        if den.abs() > 1e-6 && t > 0.0 && best.is_none_or(|(bt, _)| t < bt) {
+            best = Some((t, if den < 0.0 { n } else { -n }));
+        }
+        best.map(|(t, n)| (eye + dir * t, n))
+    }
+
+    type Maps = (Vec<Option<Point3<f32>>>, Vec<Option<Vector3<f32>>>);
+
+    /// The vertex and normal maps (camera frame) of a view whose camera sits at `scene_from_view`.
+    fn view(scene_from_view: &Isometry3<f32>) -> Maps {
+        let eye = scene_from_view * Point3::origin();
+        let view_from_scene = scene_from_view.inverse();
+        (0..K.height * K.width)
+            .map(|i| {
+                let (u, v) = ((i % K.width) as f64, (i / K.width) as f64);
+                let ray = Vector3::new(((u - K.cx) / K.fx) as f32, ((v - K.cy) / K.fy) as f32, 1.0);
+                let hit = cast(&eye, &(scene_from_view * ray).normalize());
+                (
+                    hit.map(|(p, _)| view_from_scene * p),
+                    hit.map(|(_, n)| view_from_scene * n),
+                )
+            })
+            .unzip()
+    }
+
+    /// A motion of 3 degrees and 27 mm, about what hand-held views differ by frame to frame.
+    fn motion() -> Isometry3<f32> {
+        Isometry3::new(
+            Vector3::new(20.0, -10.0, 15.0),
+            Vector3::new(0.3, 1.0, 0.2).normalize() * 3f32.to_radians(),
+        )
+    }
+
+    /// How far apart two rigid motions are: degrees and mm.
+    fn apart(a: &Isometry3<f32>, b: &Isometry3<f32>) -> (f32, f32) {
+        let d = a.inverse() * b;
+        (
+            d.rotation.angle().to_degrees(),
+            (a.translation.vector - b.translation.vector).norm(),
+        )
+    }
+
+    #[test]
+    fn a_pair_is_registered_within_half_a_mm_and_a_tenth_of_a_degree() {
+        let truth = motion();
+        let (bp, bn) = view(&Isometry3::identity());
+        let (ap, an) = view(&truth);
+        let criteria = IcpCriteria::default();
+        let r = register_pair(
+            &ap,
+            &an,
+            &bp,
+            &bn,
+            160,
+            &K,
+            &Isometry3::identity(),
+            &criteria,
+        );
+        let (deg, mm) = apart(&truth, &r.b_from_a);
+        assert!(deg < 0.1 && mm < 0.5, "{deg} degrees, {mm} mm off");
+        assert!(r.converged && r.rms_mm < 0.2, "rms {} mm", r.rms_mm);
+        assert!(r.inlier_fraction > 0.8, "{}", r.inlier_fraction);
+        // The start is 3 degrees off: that must have been worth correcting.
+        assert!(apart(&truth, &Isometry3::identity()).0 > 2.9);
+    }
+
+    #[test]
+    fn a_view_is_registered_onto_the_model_volume_within_half_a_mm() {
+        // The scene's signed distances in a volume, as fusion would have left them (the wall
+        // as far as the volume reaches).
+        let mut model = Tsdf::new(
+            Point3::new(-330.0, -260.0, 760.0),
+            Point3::new(370.0, 320.0, 1300.0),
+            4.0,
+            16.0,
+        );
+        let [nx, ny, nz] = model.dims;
+        for (k, j, i) in
+            (0..nz).flat_map(|k| (0..ny).flat_map(move |j| (0..nx).map(move |i| (k, j, i))))
+        {
+            let p = model.voxel_centre(i, j, k);
+            let d = BALLS
+                .iter()
+                .map(|(c, r)| (p - Point3::from(*c)).norm() - r)
+                .fold(
+                    wall_normal().dot(&p.coords) - wall_normal().z * WALL_MM,
+                    f32::min,
+                );
+            let at = model.index(i, j, k);
+            model.value[at] = (d / model.truncation_mm).clamp(-1.0, 1.0);
+            model.weight[at] = 1.0;
+        }
+        let truth = motion();
+        let (points, normals) = view(&truth);
+        let criteria = IcpCriteria::default();
+        let r = register(
+            &points,
+            &normals,
+            160,
+            &K,
+            &model,
+            &Matrix4::identity(),
+            &criteria,
+        );
+        let m = r.model_from_camera;
+        let found = Isometry3::from_parts(
+            Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(
+                &m.fixed_view::<3, 3>(0, 0).into_owned(),
+            )),
+        );
+        let (deg, mm) = apart(&truth, &found);
+        assert!(deg < 0.1 && mm < 0.5, "{deg} degrees, {mm} mm off");
+        assert!(r.converged && r.rms_mm < 0.5, "{r:?}");
+    }
+
+    #[test]
+    fn too_few_correspondences_leave_the_start_unconverged() {
+        let truth = motion();
+        let (bp, bn) = view(&Isometry3::identity());
+        let (mut ap, an) = view(&truth);
+        // 20 points: fewer than the 30 that one step of the solve needs.
+        ap.iter_mut()
+            .filter(|p| p.is_some())
+            .skip(20)
+            .for_each(|p| *p = None);
+        let start = Isometry3::translation(5.0, 0.0, 0.0);
+        let criteria = IcpCriteria::default();
+        let r = register_pair(&ap, &an, &bp, &bn, 160, &K, &start, &criteria);
+        assert!(!r.converged && r.rms_mm.is_infinite(), "{r:?}");
+        let (deg, mm) = apart(&start, &r.b_from_a);
+        assert!(deg < 1e-4 && mm < 1e-4, "moved {deg} degrees, {mm} mm");
+        // Nothing to register onto: an empty second view, and a volume never observed.
+        let nothing = vec![None; ap.len()];
+        let (all, _) = view(&truth);
+        let r = register_pair(
+            &all,
+            &an,
+            &nothing,
+            &vec![None; ap.len()],
+            160,
+            &K,
+            &start,
+            &criteria,
+        );
+        assert!(!r.converged && r.inlier_fraction == 0.0, "{r:?}");
+        let empty = Tsdf::new(
+            Point3::new(-300.0, -300.0, 700.0),
+            Point3::new(300.0, 300.0, 1300.0),
+            8.0,
+            24.0,
+        );
+        let r = register(&all, &an, 160, &K, &empty, &Matrix4::identity(), &criteria);
+        assert!(
+            !r.converged && r.iterations <= criteria.pixel_step.len(),
+            "{r:?}"
+        );
+        assert_eq!(r.model_from_camera, Matrix4::identity());
+    }
+}
