@@ -339,3 +339,202 @@ impl<'a> Objective<'a> {
         &self.joints
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::body::builtin::{BodyField, Preset, Style};
+    use crate::geom::Calibration;
+    use crate::models::{BuildBody, BuildOptions};
+    use crate::render::{View, Viewport};
+    use crate::track::observation::PixelBox;
+    use nalgebra::{UnitQuaternion, Vector2, Vector3};
+
+    /// A target that only supplies E_D's normaliser: the joint terms never read its pixels.
+    fn blank_target(subject_pixels: u32) -> DepthTarget {
+        let view = View::zoomed(
+            &Calibration::default(),
+            Viewport::new(0.0, 0.0, 4.0, 4.0),
+            4,
+            4,
+        )
+        .unwrap();
+        DepthTarget {
+            view,
+            depth_mm: vec![0.0; 16],
+            class: vec![PixelClass::Unknown; 16],
+            subject_pixels,
+        }
+    }
+
+    #[test]
+    fn joint_terms_are_weighted_means_over_the_detected_joints_only() {
+        let k = Calibration::default().intrinsics;
+        // The 13 joints on a 100 mm grid, 2.5 m from the camera.
+        let joints: EvalJoints = std::array::from_fn(|i| {
+            Point3::new(
+                (i % 4) as f32 * 100.0 - 150.0,
+                (i / 4) as f32 * 100.0 - 200.0,
+                2500.0,
+            )
+        });
+        // In 3D every detection is 5 mm off, the left wrist (weight 1.8) 50 mm; the right hip
+        // (0.4 of 16.6) is missing: (5 * (16.2 - 1.8) + 50 * 1.8) / 16.2 = 10 mm.
+        let mut j3 = joints.map(|p| Some(p + Vector3::new(3.0, 4.0, 0.0)));
+        j3[6] = Some(joints[6] + Vector3::new(0.0, 0.0, 50.0));
+        j3[7] = None;
+        // In the image 10 px off, the right wrist (1.8) 30 px; the neck (1.0) is missing:
+        // (10 * (15.6 - 1.8) + 30 * 1.8) / 15.6 px.
+        let mut j2 = joints.map(|p| k.project(&p).map(|q| q + Vector2::new(6.0, 8.0)));
+        j2[3] = k.project(&joints[3]).map(|q| q + Vector2::new(18.0, 24.0));
+        j2[0] = None;
+        let obs = Observation {
+            intrinsics: k,
+            joints_2d_px: j2,
+            joints_3d_mm: j3,
+            target: blank_target(20),
+            detected: 12,
+        };
+        let (e2, e3) = joint_terms(&joints, &obs);
+        let want_2d = 192.0 / 15.6;
+        assert!((e2 - want_2d).abs() < 1e-3, "E_J2D {e2} px");
+        assert!((e3 - 10.0).abs() < 1e-3, "E_J3D {e3} mm");
+
+        // E_D = (1000 + 0.5 * 2 * 300 + 0.5 * 4 * 300) / 20 = 95 mm, weighted 3 against the
+        // joints' 0.97 * E_J2D + 0.03 * E_J3D.
+        let sums = DepthSums {
+            matched_mm: 1000.0,
+            matched: 10,
+            rendered_only: 2,
+            observed_only: 4,
+            rendered: 12,
+            floor_mm: 0.0,
+        };
+        let w = Weights::default();
+        let s = score(&sums, &joints, &obs, &w);
+        assert!((s.depth_mm - 95.0).abs() < 1e-3, "{s:?}");
+        let want = 3.0 * 95.0 + 0.97 * want_2d + 0.03 * 10.0;
+        assert!((s.total - want).abs() < 1e-2, "{s:?} vs {want}");
+        // Without the depth term only the joints count; without detections nothing does.
+        let joints_only = score(&sums, &joints, &obs, &Weights { w_depth: 0.0, ..w });
+        assert_eq!(joints_only.depth_mm, 0.0);
+        assert!((joints_only.total - (want - 285.0)).abs() < 1e-3);
+        let none = Observation {
+            joints_2d_px: [None; 13],
+            joints_3d_mm: [None; 13],
+            detected: 0,
+            ..obs
+        };
+        assert_eq!(joint_terms(&joints, &none), (0.0, 0.0));
+    }
+
+    #[test]
+    fn the_true_pose_scores_zero_and_an_arm_lowered_20_degrees_costs_its_joints_chords() {
+        // M1 meshed coarsely (20 mm): a body to render, fast to build.
+        let model = BodyField::new(&Preset::M1.shape(), Style::Smooth)
+            .unwrap()
+            .build(&BuildOptions {
+                grid_mm: 20.0,
+                triangles: None,
+            })
+            .unwrap();
+        let mut scorer = CpuScorer::new(&model, Blend::Linear).unwrap();
+        let calib = Calibration::default();
+        let k = calib.intrinsics;
+        let facing = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI);
+        let truth = Pose::rest(Vector3::new(0.0, 0.0, 3000.0), facing);
+        let mut lowered = truth;
+        lowered.angles[10] += 20f32.to_radians(); // l_shoulder_pitch
+
+        // The observation: the true pose's depth in a 64x64 tile around the body (subject where
+        // the body shows, background elsewhere) and its own joints as the detections.
+        let mut verts = Vec::new();
+        scorer.posed_vertices(&truth, &mut verts);
+        let b = PixelBox::of(
+            verts
+                .iter()
+                .filter_map(|p| k.project(p))
+                .map(|q| (q.x, q.y)),
+        )
+        .unwrap();
+        let viewport = Viewport::enclosing(
+            (b.min.0 as f64, b.min.1 as f64),
+            (b.max.0 as f64, b.max.1 as f64),
+            0.1 * b.height() as f64,
+        );
+        let view = View::zoomed(&calib, viewport, 64, 64)
+            .unwrap()
+            .with_backface_culling(true);
+        let mut depth_mm = vec![0.0; view.pixels()];
+        scorer
+            .renderer_mut()
+            .render_depth_batch(&[truth], &view, &mut depth_mm);
+        let class: Vec<PixelClass> = depth_mm
+            .iter()
+            .map(|&d| {
+                if d > 0.0 {
+                    PixelClass::Subject
+                } else {
+                    PixelClass::Background
+                }
+            })
+            .collect();
+        let subject_pixels = class.iter().filter(|c| **c == PixelClass::Subject).count() as u32;
+        let joints = scorer.joints(&truth);
+        let obs = Observation {
+            intrinsics: k,
+            joints_2d_px: joints.map(|p| k.project(&p)),
+            joints_3d_mm: joints.map(Some),
+            target: DepthTarget {
+                view,
+                depth_mm,
+                class,
+                subject_pixels,
+            },
+            detected: 13,
+        };
+
+        // Lowering the arm turns the elbow and wrist about the shoulder in the image plane
+        // (the avatar's Z is the optical axis): each moves a chord 2 r sin(10 degrees), r its
+        // distance from the shoulder across that axis, and fx / z times that in pixels.
+        let (shoulder, elbow, wrist) = (4, 5, 6);
+        let chord = |j: usize| {
+            let d = joints[j] - joints[shoulder];
+            2.0 * d.xy().norm() * 10f32.to_radians().sin()
+        };
+        let total_weight: f32 = JOINT_WEIGHTS.iter().sum();
+        let want_3d = (JOINT_WEIGHTS[elbow] * chord(elbow) + JOINT_WEIGHTS[wrist] * chord(wrist))
+            / total_weight;
+        let px = |j: usize| k.fx as f32 * chord(j) / joints[j].z;
+        let want_2d =
+            (JOINT_WEIGHTS[elbow] * px(elbow) + JOINT_WEIGHTS[wrist] * px(wrist)) / total_weight;
+
+        let mut objective = Objective::new(&mut scorer, Weights::default());
+        let mut out = [Score::default(); 2];
+        assert_eq!(objective.evaluate(&[truth, lowered], &obs, &mut out), 2);
+        let [at_truth, arm] = out;
+        assert!(
+            at_truth.depth_mm < 1e-3
+                && at_truth.joints_2d_px < 1e-3
+                && at_truth.joints_3d_mm < 1e-3,
+            "{at_truth:?}"
+        );
+        assert!(
+            (arm.joints_3d_mm - want_3d).abs() < 0.5,
+            "E_J3D {} mm, want {want_3d}",
+            arm.joints_3d_mm
+        );
+        assert!(
+            (arm.joints_2d_px - want_2d).abs() < 0.1,
+            "E_J2D {} px, want {want_2d}",
+            arm.joints_2d_px
+        );
+        // Every tile pixel the arm leaves or newly covers costs half the 300 mm clamp over the
+        // ~530 subject pixels; 20 degrees of arm at 3 m move a few dozen of them (20.6 mm).
+        assert!(arm.depth_mm > 10.0, "{arm:?}");
+        assert!(
+            arm.total > 3.0 * arm.depth_mm && arm.total > at_truth.total + 30.0,
+            "{arm:?}"
+        );
+    }
+}
