@@ -26,6 +26,7 @@ use crate::body::pose::EVAL_JOINTS;
 use crate::body::{Model, Rig};
 use crate::error::InputResult;
 use crate::mesh::Mesh;
+use crate::mesh::closest::TriangleIndex;
 use crate::mesh::distance::sample_surface;
 use crate::models::{BuildBody, BuildOptions};
 use anyhow::{Context, Result};
@@ -34,7 +35,7 @@ use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
-use transfer::{JOINTS, TriangleIndex, Weights};
+use transfer::{JOINTS, Weights};
 
 /// Where `rig` writes the rest-pose evaluation joints beside its model: `person.glb` ->
 /// `person.joints.csv` (the demo and the benchmarks read them there).
