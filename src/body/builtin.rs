@@ -227,6 +227,318 @@ pub struct BodyField {
     groups: Vec<Group>,
 }
 
+/// The parts of a body and their blending groups, as they are added.
+#[derive(Default)]
+struct Parts {
+    parts: Vec<Part>,
+    groups: Vec<Group>,
+}
+
+impl Parts {
+    /// Adds `parts_of` as one group blending with the torso by `k_torso` and among itself by
+    /// `k_chain` (mm), its bounds padded by the blend so the field's culling stays exact.
+    fn add_group(&mut self, parts_of: Vec<Part>, k_torso: f32, k_chain: f32) {
+        let parts = &mut self.parts;
+        let first = parts.len();
+        parts.extend(parts_of);
+        let idx: Vec<usize> = (first..parts.len()).collect();
+        let (mut min, mut max) = parts[first].shape.bounds();
+        for &i in &idx {
+            let (a, b) = parts[i].shape.bounds();
+            min = min.inf(&a);
+            max = max.sup(&b);
+        }
+        let pad = Vector3::repeat(k_torso.max(k_chain) + 5.0);
+        self.groups.push(Group {
+            parts: idx,
+            k_torso,
+            k_chain,
+            min: min - pad,
+            max: max + pad,
+        });
+    }
+}
+
+fn part(shape: Primitive, name: &str, paint: Paint) -> Part {
+    Part {
+        shape,
+        joint: joint(name),
+        paint,
+    }
+}
+
+/// Radius of a circle of the given girth.
+fn r_of(girth: f32) -> f32 {
+    girth / (2.0 * PI)
+}
+
+/// `l_NAME` for the left side (+1), `r_NAME` for the right (-1).
+fn side_name(side: f32, name: &str) -> String {
+    if side > 0.0 {
+        format!("l_{name}")
+    } else {
+        format!("r_{name}")
+    }
+}
+
+/// The torso loft's cross-sections, crotch to shoulders.
+fn torso_sections(shape: &Shape, j: &[Point3<f32>; 21]) -> Vec<Section> {
+    let h = shape.height_mm;
+    let hip_a = shape.hip_width_mm / 2.0;
+    let waist_a = ellipse_a(shape.waist_girth_mm, 0.74);
+    let belly_a = ellipse_a(shape.belly_girth_mm, 0.80);
+    let chest_a = ellipse_a(shape.chest_girth_mm, 0.68);
+    let top_a = (shape.shoulder_width_mm / 2.0 - 0.03 * h).max(chest_a * 0.8);
+    vec![
+        Section {
+            y: j[13].y - 0.045 * h,
+            a: hip_a * 0.80,
+            b: hip_a * 0.55,
+            z: -0.004 * h,
+        },
+        Section {
+            y: j[13].y,
+            a: hip_a,
+            b: hip_a * 0.70,
+            z: -0.008 * h,
+        },
+        Section {
+            y: 0.575 * h,
+            a: belly_a,
+            b: belly_a * 0.80,
+            z: 0.004 * h,
+        },
+        Section {
+            y: 0.625 * h,
+            a: waist_a,
+            b: waist_a * 0.74,
+            z: 0.0,
+        },
+        Section {
+            y: 0.72 * h,
+            a: chest_a,
+            b: chest_a * 0.68,
+            z: 0.004 * h,
+        },
+        Section {
+            y: 0.77 * h,
+            a: (chest_a + top_a) / 2.0,
+            b: chest_a * 0.64,
+            z: 0.0,
+        },
+        Section {
+            y: 0.812 * h,
+            a: top_a * 0.92,
+            b: chest_a * 0.50,
+            z: -0.008 * h,
+        },
+    ]
+}
+
+/// Neck, head, jaw and nose.
+fn head_parts(shape: &Shape, j: &[Point3<f32>; 21]) -> Vec<Part> {
+    let h = shape.height_mm;
+    let hs = shape.head_scale;
+    let head_r = Vector3::new(0.044 * h * hs, 0.066 * h * hs, 0.056 * h * hs);
+    let head_c = Point3::new(0.0, h - head_r.y, 0.006 * h);
+    let neck_r = r_of(shape.neck_girth_mm);
+    vec![
+        part(
+            Primitive::RoundCone {
+                // From the root of the neck (0.808 of the height, the shoulders'
+                // level), below the neck joint: the cervical joint sits inside the
+                // neck's base, above where its surface widens into the shoulders.
+                a: Point3::new(j[3].x, 0.808 * h, j[3].z),
+                b: j[4] + Vector3::new(0.0, 0.02 * h, 0.004 * h),
+                ra: neck_r * 1.08,
+                rb: neck_r * 0.95,
+            },
+            "neck",
+            Paint::Skin,
+        ),
+        part(Primitive::ellipsoid(head_c, head_r), "head", Paint::Skin),
+        part(
+            Primitive::ellipsoid(
+                head_c + Vector3::new(0.0, -0.042 * h * hs, 0.018 * h * hs),
+                Vector3::new(0.032 * h * hs, 0.030 * h * hs, 0.036 * h * hs),
+            ),
+            "head",
+            Paint::Skin,
+        ),
+        part(
+            Primitive::ellipsoid(
+                head_c + Vector3::new(0.0, -0.004 * h * hs, head_r.z - 0.002 * h),
+                Vector3::new(0.008 * h, 0.014 * h, 0.010 * h),
+            ),
+            "head",
+            Paint::Skin,
+        ),
+    ]
+}
+
+/// One arm (`side` +1 left, -1 right): collar, shoulder, upper arm, forearm, hand, thumb.
+fn arm_parts(shape: &Shape, j: &[Point3<f32>; 21], side: f32) -> Vec<Part> {
+    let h = shape.height_mm;
+    let (collar, sh, el, wr) = if side > 0.0 {
+        (j[5], j[6], j[7], j[8])
+    } else {
+        (j[9], j[10], j[11], j[12])
+    };
+    let ua = r_of(shape.upper_arm_girth_mm);
+    let fa = r_of(shape.forearm_girth_mm);
+    let dir = Vector3::new(side, 0.0, 0.0);
+    let hand_c = wr + dir * (0.052 * h);
+    vec![
+        part(
+            Primitive::capsule(
+                collar + Vector3::new(0.0, 0.004 * h, -0.01 * h),
+                sh + Vector3::new(-side * 0.01 * h, 0.008 * h, 0.0),
+                0.035 * h * 0.7,
+            ),
+            &side_name(side, "collar"),
+            Paint::Shirt,
+        ),
+        part(
+            Primitive::ellipsoid(
+                sh + Vector3::new(side * 0.004 * h, 0.002 * h, 0.0),
+                Vector3::new(ua * 1.25, ua * 1.2, ua * 1.15),
+            ),
+            &side_name(side, "shoulder"),
+            Paint::Shirt,
+        ),
+        part(
+            Primitive::RoundCone {
+                a: sh,
+                b: el,
+                ra: ua * 1.02,
+                rb: fa * 0.82,
+            },
+            &side_name(side, "shoulder"),
+            Paint::Shirt,
+        ),
+        part(
+            Primitive::RoundCone {
+                a: el,
+                b: el + dir * (0.05 * h),
+                ra: fa * 0.82,
+                rb: fa,
+            },
+            &side_name(side, "elbow"),
+            Paint::Skin,
+        ),
+        part(
+            Primitive::RoundCone {
+                a: el + dir * (0.05 * h),
+                b: wr,
+                ra: fa,
+                rb: fa * 0.58,
+            },
+            &side_name(side, "elbow"),
+            Paint::Skin,
+        ),
+        part(
+            Primitive::ellipsoid(hand_c, Vector3::new(0.05 * h, 0.012 * h, 0.023 * h)),
+            &side_name(side, "wrist"),
+            Paint::Skin,
+        ),
+        part(
+            Primitive::RoundCone {
+                a: wr + Vector3::new(side * 0.012 * h, -0.002 * h, 0.014 * h),
+                b: wr + Vector3::new(side * 0.04 * h, -0.004 * h, 0.032 * h),
+                ra: 0.0075 * h,
+                rb: 0.0055 * h,
+            },
+            &side_name(side, "wrist"),
+            Paint::Skin,
+        ),
+    ]
+}
+
+/// One leg (`side` +1 left, -1 right): thigh, knee to calf, calf to ankle, foot, toes.
+fn leg_parts(shape: &Shape, j: &[Point3<f32>; 21], side: f32) -> Vec<Part> {
+    let h = shape.height_mm;
+    let (hip, knee, ankle, toe) = if side > 0.0 {
+        (j[13], j[14], j[15], j[16])
+    } else {
+        (j[17], j[18], j[19], j[20])
+    };
+    let th = r_of(shape.thigh_girth_mm);
+    let ca = r_of(shape.calf_girth_mm);
+    let calf_max = knee + (ankle - knee) * 0.28 + Vector3::new(0.0, 0.0, -0.006 * h);
+    let foot_len = 0.152 * h;
+    let heel_z = ankle.z - 0.03 * h;
+    let foot_c = Point3::new((ankle.x + toe.x) / 2.0, 0.021 * h, heel_z + foot_len / 2.0);
+    vec![
+        part(
+            Primitive::RoundCone {
+                a: hip + Vector3::new(0.0, 0.012 * h, -0.004 * h),
+                b: knee,
+                ra: th * 1.0,
+                rb: ca * 0.90,
+            },
+            &side_name(side, "hip"),
+            Paint::Trousers,
+        ),
+        part(
+            Primitive::RoundCone {
+                a: knee,
+                b: calf_max,
+                ra: ca * 0.88,
+                rb: ca,
+            },
+            &side_name(side, "knee"),
+            Paint::Trousers,
+        ),
+        part(
+            Primitive::RoundCone {
+                a: calf_max,
+                b: ankle + Vector3::new(0.0, 0.3 * ca, 0.0),
+                ra: ca,
+                rb: ca * 0.55,
+            },
+            &side_name(side, "knee"),
+            Paint::Trousers,
+        ),
+        part(
+            Primitive::ellipsoid(foot_c, Vector3::new(0.030 * h, 0.024 * h, foot_len / 2.0)),
+            &side_name(side, "ankle"),
+            Paint::Shoes,
+        ),
+        part(
+            Primitive::ellipsoid(
+                Point3::new(toe.x, 0.016 * h, toe.z),
+                Vector3::new(0.030 * h, 0.017 * h, 0.03 * h),
+            ),
+            &side_name(side, "toe"),
+            Paint::Shoes,
+        ),
+    ]
+}
+
+/// The two breasts of a body with a bust.
+fn bust_parts(shape: &Shape) -> Vec<Part> {
+    let h = shape.height_mm;
+    let chest_a = ellipse_a(shape.chest_girth_mm, 0.68);
+    let chest_b = chest_a * 0.68;
+    let r = 0.035 * h + shape.bust_mm * 0.3;
+    let mut bust = Vec::new();
+    for side in [1.0f32, -1.0] {
+        bust.push(part(
+            Primitive::ellipsoid(
+                Point3::new(
+                    side * 0.052 * h,
+                    0.715 * h,
+                    0.004 * h + chest_b + shape.bust_mm - r * 0.9,
+                ),
+                Vector3::new(r * 1.05, r, r * 0.9),
+            ),
+            "chest",
+            Paint::Shirt,
+        ));
+    }
+    bust
+}
+
 fn joint(name: &str) -> usize {
     JOINT_NAMES
         .iter()
@@ -310,327 +622,31 @@ impl Shape {
 }
 
 impl BodyField {
+    /// The field of a body of `shape`: the torso loft and the head, arm, leg (and bust) parts
+    /// in their blending groups.
     pub fn new(shape: &Shape, style: Style) -> Result<Self> {
         shape.validate()?;
         let h = shape.height_mm;
         let j = shape.joint_positions();
-        let mut parts: Vec<Part> = Vec::new();
-        let mut groups: Vec<Group> = Vec::new();
-        let r_of = |girth: f32| girth / (2.0 * PI);
-
-        // Torso loft, crotch to shoulders.
-        let hip_a = shape.hip_width_mm / 2.0;
-        let waist_a = ellipse_a(shape.waist_girth_mm, 0.74);
-        let belly_a = ellipse_a(shape.belly_girth_mm, 0.80);
-        let chest_a = ellipse_a(shape.chest_girth_mm, 0.68);
-        let top_a = (shape.shoulder_width_mm / 2.0 - 0.03 * h).max(chest_a * 0.8);
-        let sections = vec![
-            Section {
-                y: j[13].y - 0.045 * h,
-                a: hip_a * 0.80,
-                b: hip_a * 0.55,
-                z: -0.004 * h,
-            },
-            Section {
-                y: j[13].y,
-                a: hip_a,
-                b: hip_a * 0.70,
-                z: -0.008 * h,
-            },
-            Section {
-                y: 0.575 * h,
-                a: belly_a,
-                b: belly_a * 0.80,
-                z: 0.004 * h,
-            },
-            Section {
-                y: 0.625 * h,
-                a: waist_a,
-                b: waist_a * 0.74,
-                z: 0.0,
-            },
-            Section {
-                y: 0.72 * h,
-                a: chest_a,
-                b: chest_a * 0.68,
-                z: 0.004 * h,
-            },
-            Section {
-                y: 0.77 * h,
-                a: (chest_a + top_a) / 2.0,
-                b: chest_a * 0.64,
-                z: 0.0,
-            },
-            Section {
-                y: 0.812 * h,
-                a: top_a * 0.92,
-                b: chest_a * 0.50,
-                z: -0.008 * h,
-            },
-        ];
-
-        let mut add_group =
-            |parts_of: Vec<Part>, k_torso: f32, k_chain: f32, parts: &mut Vec<Part>| {
-                let first = parts.len();
-                parts.extend(parts_of);
-                let idx: Vec<usize> = (first..parts.len()).collect();
-                let (mut min, mut max) = parts[first].shape.bounds();
-                for &i in &idx {
-                    let (a, b) = parts[i].shape.bounds();
-                    min = min.inf(&a);
-                    max = max.sup(&b);
-                }
-                let pad = Vector3::repeat(k_torso.max(k_chain) + 5.0);
-                groups.push(Group {
-                    parts: idx,
-                    k_torso,
-                    k_chain,
-                    min: min - pad,
-                    max: max + pad,
-                });
-            };
-
-        // Head and neck.
-        let hs = shape.head_scale;
-        let head_r = Vector3::new(0.044 * h * hs, 0.066 * h * hs, 0.056 * h * hs);
-        let head_c = Point3::new(0.0, h - head_r.y, 0.006 * h);
-        let neck_r = r_of(shape.neck_girth_mm);
-        let part = |shape: Primitive, name: &str, paint: Paint| Part {
-            shape,
-            joint: joint(name),
-            paint,
-        };
-        add_group(
-            vec![
-                part(
-                    Primitive::RoundCone {
-                        // From the root of the neck (0.808 of the height, the shoulders'
-                        // level), below the neck joint: the cervical joint sits inside the
-                        // neck's base, above where its surface widens into the shoulders.
-                        a: Point3::new(j[3].x, 0.808 * h, j[3].z),
-                        b: j[4] + Vector3::new(0.0, 0.02 * h, 0.004 * h),
-                        ra: neck_r * 1.08,
-                        rb: neck_r * 0.95,
-                    },
-                    "neck",
-                    Paint::Skin,
-                ),
-                part(Primitive::ellipsoid(head_c, head_r), "head", Paint::Skin),
-                part(
-                    Primitive::ellipsoid(
-                        head_c + Vector3::new(0.0, -0.042 * h * hs, 0.018 * h * hs),
-                        Vector3::new(0.032 * h * hs, 0.030 * h * hs, 0.036 * h * hs),
-                    ),
-                    "head",
-                    Paint::Skin,
-                ),
-                part(
-                    Primitive::ellipsoid(
-                        head_c + Vector3::new(0.0, -0.004 * h * hs, head_r.z - 0.002 * h),
-                        Vector3::new(0.008 * h, 0.014 * h, 0.010 * h),
-                    ),
-                    "head",
-                    Paint::Skin,
-                ),
-            ],
-            0.045 * h * 0.5,
-            0.02 * h,
-            &mut parts,
-        );
-
-        // Arms, hands.
+        let sections = torso_sections(shape, &j);
+        let mut body = Parts::default();
+        body.add_group(head_parts(shape, &j), 0.045 * h * 0.5, 0.02 * h);
         for side in [1.0f32, -1.0] {
-            let n = |s: &str| {
-                if side > 0.0 {
-                    format!("l_{s}")
-                } else {
-                    format!("r_{s}")
-                }
-            };
-            let (collar, sh, el, wr) = if side > 0.0 {
-                (j[5], j[6], j[7], j[8])
-            } else {
-                (j[9], j[10], j[11], j[12])
-            };
-            let ua = r_of(shape.upper_arm_girth_mm);
-            let fa = r_of(shape.forearm_girth_mm);
-            let dir = Vector3::new(side, 0.0, 0.0);
-            let hand_c = wr + dir * (0.052 * h);
-            add_group(
-                vec![
-                    part(
-                        Primitive::capsule(
-                            collar + Vector3::new(0.0, 0.004 * h, -0.01 * h),
-                            sh + Vector3::new(-side * 0.01 * h, 0.008 * h, 0.0),
-                            0.035 * h * 0.7,
-                        ),
-                        &n("collar"),
-                        Paint::Shirt,
-                    ),
-                    part(
-                        Primitive::ellipsoid(
-                            sh + Vector3::new(side * 0.004 * h, 0.002 * h, 0.0),
-                            Vector3::new(ua * 1.25, ua * 1.2, ua * 1.15),
-                        ),
-                        &n("shoulder"),
-                        Paint::Shirt,
-                    ),
-                    part(
-                        Primitive::RoundCone {
-                            a: sh,
-                            b: el,
-                            ra: ua * 1.02,
-                            rb: fa * 0.82,
-                        },
-                        &n("shoulder"),
-                        Paint::Shirt,
-                    ),
-                    part(
-                        Primitive::RoundCone {
-                            a: el,
-                            b: el + dir * (0.05 * h),
-                            ra: fa * 0.82,
-                            rb: fa,
-                        },
-                        &n("elbow"),
-                        Paint::Skin,
-                    ),
-                    part(
-                        Primitive::RoundCone {
-                            a: el + dir * (0.05 * h),
-                            b: wr,
-                            ra: fa,
-                            rb: fa * 0.58,
-                        },
-                        &n("elbow"),
-                        Paint::Skin,
-                    ),
-                    part(
-                        Primitive::ellipsoid(hand_c, Vector3::new(0.05 * h, 0.012 * h, 0.023 * h)),
-                        &n("wrist"),
-                        Paint::Skin,
-                    ),
-                    part(
-                        Primitive::RoundCone {
-                            a: wr + Vector3::new(side * 0.012 * h, -0.002 * h, 0.014 * h),
-                            b: wr + Vector3::new(side * 0.04 * h, -0.004 * h, 0.032 * h),
-                            ra: 0.0075 * h,
-                            rb: 0.0055 * h,
-                        },
-                        &n("wrist"),
-                        Paint::Skin,
-                    ),
-                ],
-                0.022 * h,
-                0.014 * h,
-                &mut parts,
-            );
+            body.add_group(arm_parts(shape, &j, side), 0.022 * h, 0.014 * h);
         }
-
-        // Legs, feet.
         for side in [1.0f32, -1.0] {
-            let n = |s: &str| {
-                if side > 0.0 {
-                    format!("l_{s}")
-                } else {
-                    format!("r_{s}")
-                }
-            };
-            let (hip, knee, ankle, toe) = if side > 0.0 {
-                (j[13], j[14], j[15], j[16])
-            } else {
-                (j[17], j[18], j[19], j[20])
-            };
-            let th = r_of(shape.thigh_girth_mm);
-            let ca = r_of(shape.calf_girth_mm);
-            let calf_max = knee + (ankle - knee) * 0.28 + Vector3::new(0.0, 0.0, -0.006 * h);
-            let foot_len = 0.152 * h;
-            let heel_z = ankle.z - 0.03 * h;
-            let foot_c = Point3::new((ankle.x + toe.x) / 2.0, 0.021 * h, heel_z + foot_len / 2.0);
-            add_group(
-                vec![
-                    part(
-                        Primitive::RoundCone {
-                            a: hip + Vector3::new(0.0, 0.012 * h, -0.004 * h),
-                            b: knee,
-                            ra: th * 1.0,
-                            rb: ca * 0.90,
-                        },
-                        &n("hip"),
-                        Paint::Trousers,
-                    ),
-                    part(
-                        Primitive::RoundCone {
-                            a: knee,
-                            b: calf_max,
-                            ra: ca * 0.88,
-                            rb: ca,
-                        },
-                        &n("knee"),
-                        Paint::Trousers,
-                    ),
-                    part(
-                        Primitive::RoundCone {
-                            a: calf_max,
-                            b: ankle + Vector3::new(0.0, 0.3 * ca, 0.0),
-                            ra: ca,
-                            rb: ca * 0.55,
-                        },
-                        &n("knee"),
-                        Paint::Trousers,
-                    ),
-                    part(
-                        Primitive::ellipsoid(
-                            foot_c,
-                            Vector3::new(0.030 * h, 0.024 * h, foot_len / 2.0),
-                        ),
-                        &n("ankle"),
-                        Paint::Shoes,
-                    ),
-                    part(
-                        Primitive::ellipsoid(
-                            Point3::new(toe.x, 0.016 * h, toe.z),
-                            Vector3::new(0.030 * h, 0.017 * h, 0.03 * h),
-                        ),
-                        &n("toe"),
-                        Paint::Shoes,
-                    ),
-                ],
-                0.03 * h,
-                0.012 * h,
-                &mut parts,
-            );
+            body.add_group(leg_parts(shape, &j, side), 0.03 * h, 0.012 * h);
         }
-
-        // Bust.
         if shape.bust_mm > 0.0 {
-            let chest_b = chest_a * 0.68;
-            let r = 0.035 * h + shape.bust_mm * 0.3;
-            let mut bust = Vec::new();
-            for side in [1.0f32, -1.0] {
-                bust.push(part(
-                    Primitive::ellipsoid(
-                        Point3::new(
-                            side * 0.052 * h,
-                            0.715 * h,
-                            0.004 * h + chest_b + shape.bust_mm - r * 0.9,
-                        ),
-                        Vector3::new(r * 1.05, r, r * 0.9),
-                    ),
-                    "chest",
-                    Paint::Shirt,
-                ));
-            }
-            add_group(bust, 0.03 * h, 0.0, &mut parts);
+            body.add_group(bust_parts(shape), 0.03 * h, 0.0);
         }
-
         Ok(BodyField {
             shape: *shape,
             style,
             joints: j,
             sections,
-            parts,
-            groups,
+            parts: body.parts,
+            groups: body.groups,
         })
     }
 

@@ -10,6 +10,7 @@ use super::tracker::Tracker;
 use crate::body::Model;
 use crate::detect::blazepose::{BlazePose, PoseTracker};
 use crate::detect::body25::to_body25;
+use crate::geom::Calibration;
 use crate::geom::registration::{ColorToDepth, DepthUndistorter};
 use crate::io::ground_truth::{JointSet, JointTrack};
 use crate::io::openpose::{Detections, KeypointLayout};
@@ -17,6 +18,7 @@ use crate::io::sequence::SequenceWriter;
 use crate::live::mailbox::Latest;
 use crate::live::{LiveFrame, LiveSource};
 use anyhow::{Context, Result, bail};
+use image::RgbImage;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -106,20 +108,7 @@ pub fn run_live(
     let mut tracker = Tracker::new(model, calibration.clone(), options.clone())?;
     std::fs::create_dir_all(out_dir)
         .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
-    let mut recorder = match &live.record {
-        Some(dir) => {
-            let mut w = if live.overwrite_record {
-                SequenceWriter::create_overwrite(dir, &calibration)?
-            } else {
-                SequenceWriter::create(dir, &calibration)?
-            };
-            if let Some(c) = &color_calibration {
-                w.set_color_calibration(c.clone());
-            }
-            Some(w)
-        }
-        None => None,
-    };
+    let mut recorder = open_recorder(live, &calibration, color_calibration.as_ref())?;
     let undistort = DepthUndistorter::new(&calibration);
     let describe = source.describe();
     let sensor_hz = source.rate_hz();
@@ -148,92 +137,20 @@ pub fn run_live(
         let capture_ref = &capture;
         let mailbox_ref = &mailbox;
         scope.spawn(move || {
-            let mut last_no: Option<u64> = None;
-            loop {
-                if stop.load(Ordering::Relaxed)
-                    || live.max_duration.is_some_and(|d| started.elapsed() >= d)
-                {
-                    break;
-                }
-                let Some(frame) = source.next_frame() else {
-                    break;
-                };
-                let mut c = capture_ref.lock().unwrap_or_else(|p| p.into_inner());
-                c.captured += 1;
-                let limit_reached = live.max_frames.is_some_and(|m| c.captured >= m);
-                match frame {
-                    Ok(f) => {
-                        if let Some(prev) = last_no {
-                            c.sensor_gaps += f.frame_no.saturating_sub(prev + 1);
-                        }
-                        last_no = Some(f.frame_no);
-                        match &f.truth {
-                            Some(t) => c.truth.push((f.frame_no, *t)),
-                            None => c.all_have_truth = false,
-                        }
-                        if let Some(tx) = &record_tx
-                            && tx.try_send(f.clone()).is_err()
-                        {
-                            c.not_recorded += 1;
-                        }
-                        drop(c);
-                        mailbox_ref.put(f);
-                    }
-                    Err(e) => {
-                        c.unreadable += 1;
-                        let n = c.captured - 1;
-                        c.warnings.push(format!("sensor frame {n}: skipped: {e:#}"));
-                    }
-                }
-                if limit_reached {
-                    break;
-                }
-            }
-            mailbox_ref.close();
-            drop(record_tx);
+            capture_frames(
+                source.as_mut(),
+                live,
+                stop,
+                started,
+                capture_ref,
+                mailbox_ref,
+                record_tx,
+            )
         });
         // The recorder's side: every frame the capture handed it, in the sequence layout.
-        let record_handle = recorder.take().map(|mut w| {
-            scope.spawn(move || -> Result<usize> {
-                let mut stamps = String::from("frame;depth_s;color_s\n");
-                let mut written = 0usize;
-                let mut first: Option<Instant> = None;
-                for f in record_rx {
-                    let t0 = *first.get_or_insert(f.captured);
-                    let t = f.captured.duration_since(t0).as_secs_f64();
-                    w.write_frame(
-                        f.frame_no as usize,
-                        f.color.as_ref(),
-                        &f.depth,
-                        f.detections.as_ref(),
-                    )?;
-                    let _ = writeln!(
-                        stamps,
-                        "{};{t:.6};{}",
-                        f.frame_no,
-                        if f.color.is_some() {
-                            format!("{t:.6}")
-                        } else {
-                            String::new()
-                        }
-                    );
-                    written += 1;
-                }
-                let c = capture_ref.lock().unwrap_or_else(|p| p.into_inner());
-                let truth = if c.all_have_truth && !c.truth.is_empty() {
-                    Some(JointTrack::from_frames(c.truth.clone())?)
-                } else {
-                    None
-                };
-                drop(c);
-                if written == 0 {
-                    return Ok(0);
-                }
-                let dir = w.finish(truth.as_ref())?;
-                crate::io::atomic::write_bytes(&dir.join("timestamps.csv"), stamps.as_bytes())?;
-                Ok(written)
-            })
-        });
+        let record_handle = recorder
+            .take()
+            .map(|w| scope.spawn(move || record_frames(w, record_rx, capture_ref)));
         // The tracker's side: always the newest frame.
         let mut pose_tracker = detector.map(PoseTracker::new);
         let mut color_map: Option<ColorToDepth> = None;
@@ -248,28 +165,18 @@ pub fn run_live(
             let map = color_map.get_or_insert_with(|| {
                 ColorToDepth::new(&calibration, color_calibration.as_ref(), color_size)
             });
-            let detections = match (f.detections, &f.color, pose_tracker.as_mut()) {
-                (Some(d), _, _) => {
-                    detector_name = "the sensor's own".into();
-                    Some(d)
-                }
-                (None, Some(image), Some(pt)) => {
-                    detector_name = "built-in BlazePose".into();
-                    match pt.next(image) {
-                        Ok(found) => Some(Detections {
-                            layout: KeypointLayout::Body25,
-                            people: found.iter().map(|p| to_body25(&p.body)).collect(),
-                        }),
-                        Err(e) => {
-                            acc.summary
-                                .warnings
-                                .push(format!("frame {stem}: detector failed: {e:#}"));
-                            None
-                        }
-                    }
-                }
-                _ => None,
-            };
+            let detections = detect_frame(
+                f.detections,
+                f.color.as_ref(),
+                pose_tracker.as_mut(),
+                &mut detector_name,
+            )
+            .unwrap_or_else(|e| {
+                acc.summary
+                    .warnings
+                    .push(format!("frame {stem}: detector failed: {e:#}"));
+                None
+            });
             let detections = detections.map(|d| {
                 if map.is_registered() {
                     d
@@ -366,4 +273,152 @@ pub fn run_live(
         None
     };
     acc.finish(&tracker, tracking_s, truth.as_ref(), out_dir)
+}
+
+/// Creates the recording folder `--record` names, before any frame arrives (a folder that
+/// cannot be written is refused at the start, not after the run).
+fn open_recorder(
+    live: &LiveOptions,
+    calibration: &Calibration,
+    color_calibration: Option<&Calibration>,
+) -> Result<Option<SequenceWriter>> {
+    let Some(dir) = &live.record else {
+        return Ok(None);
+    };
+    let mut w = if live.overwrite_record {
+        SequenceWriter::create_overwrite(dir, calibration)?
+    } else {
+        SequenceWriter::create(dir, calibration)?
+    };
+    if let Some(c) = color_calibration {
+        w.set_color_calibration(c.clone());
+    }
+    Ok(Some(w))
+}
+
+/// The sensor's side: reads frames until the source ends or a limit or Ctrl-C stops it, and
+/// hands each to the tracker's mailbox (replacing one it has not taken) and to the recorder.
+/// note: it never waits for the tracker, so the sensor's driver never overflows.
+fn capture_frames(
+    source: &mut dyn LiveSource,
+    live: &LiveOptions,
+    stop: &AtomicBool,
+    started: Instant,
+    capture: &Mutex<Capture>,
+    mailbox: &Latest<LiveFrame>,
+    record_tx: Option<mpsc::SyncSender<LiveFrame>>,
+) {
+    let mut last_no: Option<u64> = None;
+    loop {
+        if stop.load(Ordering::Relaxed) || live.max_duration.is_some_and(|d| started.elapsed() >= d)
+        {
+            break;
+        }
+        let Some(frame) = source.next_frame() else {
+            break;
+        };
+        let mut c = capture.lock().unwrap_or_else(|p| p.into_inner());
+        c.captured += 1;
+        let limit_reached = live.max_frames.is_some_and(|m| c.captured >= m);
+        match frame {
+            Ok(f) => {
+                if let Some(prev) = last_no {
+                    c.sensor_gaps += f.frame_no.saturating_sub(prev + 1);
+                }
+                last_no = Some(f.frame_no);
+                match &f.truth {
+                    Some(t) => c.truth.push((f.frame_no, *t)),
+                    None => c.all_have_truth = false,
+                }
+                if let Some(tx) = &record_tx
+                    && tx.try_send(f.clone()).is_err()
+                {
+                    c.not_recorded += 1;
+                }
+                drop(c);
+                mailbox.put(f);
+            }
+            Err(e) => {
+                c.unreadable += 1;
+                let n = c.captured - 1;
+                c.warnings.push(format!("sensor frame {n}: skipped: {e:#}"));
+            }
+        }
+        if limit_reached {
+            break;
+        }
+    }
+    mailbox.close();
+    drop(record_tx);
+}
+
+/// The recorder's side: every frame the capture handed it, in the sequence layout, with the
+/// truth when every frame had one and the frames' timestamps. Returns how many it wrote.
+fn record_frames(
+    mut w: SequenceWriter,
+    frames: mpsc::Receiver<LiveFrame>,
+    capture: &Mutex<Capture>,
+) -> Result<usize> {
+    let mut stamps = String::from("frame;depth_s;color_s\n");
+    let mut written = 0usize;
+    let mut first: Option<Instant> = None;
+    for f in frames {
+        let t0 = *first.get_or_insert(f.captured);
+        let t = f.captured.duration_since(t0).as_secs_f64();
+        w.write_frame(
+            f.frame_no as usize,
+            f.color.as_ref(),
+            &f.depth,
+            f.detections.as_ref(),
+        )?;
+        let _ = writeln!(
+            stamps,
+            "{};{t:.6};{}",
+            f.frame_no,
+            if f.color.is_some() {
+                format!("{t:.6}")
+            } else {
+                String::new()
+            }
+        );
+        written += 1;
+    }
+    let c = capture.lock().unwrap_or_else(|p| p.into_inner());
+    let truth = if c.all_have_truth && !c.truth.is_empty() {
+        Some(JointTrack::from_frames(c.truth.clone())?)
+    } else {
+        None
+    };
+    drop(c);
+    if written == 0 {
+        return Ok(0);
+    }
+    let dir = w.finish(truth.as_ref())?;
+    crate::io::atomic::write_bytes(&dir.join("timestamps.csv"), stamps.as_bytes())?;
+    Ok(written)
+}
+
+/// One frame's detections: the sensor's own when it has them, else the built-in detector's on
+/// the colour image, else none. `name` says which, for the summary.
+fn detect_frame(
+    own: Option<Detections>,
+    color: Option<&RgbImage>,
+    detector: Option<&mut PoseTracker<'_>>,
+    name: &mut String,
+) -> Result<Option<Detections>> {
+    match (own, color, detector) {
+        (Some(d), _, _) => {
+            *name = "the sensor's own".into();
+            Ok(Some(d))
+        }
+        (None, Some(image), Some(pt)) => {
+            *name = "built-in BlazePose".into();
+            let found = pt.next(image)?;
+            Ok(Some(Detections {
+                layout: KeypointLayout::Body25,
+                people: found.iter().map(|p| to_body25(&p.body)).collect(),
+            }))
+        }
+        _ => Ok(None),
+    }
 }

@@ -30,14 +30,57 @@ impl Tracker {
         fresh: bool,
         rng: &mut ChaCha8Rng,
     ) -> Result<Solved> {
-        let k = self.calibration.intrinsics;
-        let (joints_2d, joints_3d) = (frame.joints_2d, frame.joints_3d);
         let obs = self.observation_for(frame, &centre)?;
         let box_px = viewport_box(&obs);
-        let mut evaluations = 0;
+        let mut seeds = self.seed_swarm(frame, &centre, runners_up, fresh, &obs, rng);
+        let bounds = self.bound_swarm(frame, &centre, seeds.root_spread_mm);
+        let spread = self.spread_swarm(seeds.root_spread_mm);
+        self.fill_swarm(&mut seeds.poses, &centre, &spread, rng);
+        let pso_options = self.swarm_options(frame, fresh);
+        let out = self.optimise(
+            &pso_options,
+            &bounds,
+            &centre,
+            &spread,
+            &seeds.poses,
+            &obs,
+            rng,
+        );
+        let evaluations = seeds.evaluations + out.evaluations;
+        let best = out.best.canonical();
+        let pose = best
+            .pose()
+            .expect("PSO keeps the quaternion away from zero");
+        let joints = self.scorer.joints(&pose);
+        let mut objective = Objective::new(self.scorer.as_mut(), self.options.weights);
+        let mut sc = [Score::default()];
+        objective.evaluate(&[pose], &obs, &mut sc);
+        Ok(Solved {
+            best,
+            pose,
+            joints,
+            score: sc[0],
+            obs,
+            box_px,
+            evaluations,
+        })
+    }
 
-        // Seeds: the previous solution, the last few, and the previous moved onto the detected
-        // root.
+    /// The swarm's chosen particles: the previous solution, the last few, the previous moved
+    /// onto the detected root and turned to the detected facing, and each arm refitted or
+    /// mirrored in depth.
+    fn seed_swarm(
+        &mut self,
+        frame: &FrameInput<'_>,
+        centre: &PoseVec,
+        runners_up: &[PoseVec],
+        fresh: bool,
+        obs: &Observation,
+        rng: &mut ChaCha8Rng,
+    ) -> Seeds {
+        let centre = *centre;
+        let joints_3d = frame.joints_3d;
+        let mut evaluations = 0;
         let mut seeds: Vec<PoseVec> = vec![centre];
         seeds.extend_from_slice(runners_up);
         if !fresh {
@@ -83,7 +126,7 @@ impl Tracker {
                 if !lifted {
                     continue;
                 }
-                let (fit, n) = self.refit_limb(&centre, limb, &obs, rng);
+                let (fit, n) = self.refit_limb(&centre, limb, obs, rng);
                 evaluations += n;
                 for &a in limb.angles() {
                     both.angles_mut()[a] = fit.angles()[a];
@@ -102,14 +145,31 @@ impl Tracker {
                 let pose = centre.pose().expect("canonical state");
                 let joints = self.scorer.joints(&pose);
                 for limb in Limb::ARMS {
-                    let (m, n) = self.mirror_arm(&centre, &joints, limb, &obs, rng);
+                    let (m, n) = self.mirror_arm(&centre, &joints, limb, obs, rng);
                     evaluations += n;
                     seeds.push(m);
                 }
             }
         }
+        Seeds {
+            poses: seeds,
+            root_spread_mm: root_spread,
+            evaluations,
+        }
+    }
+
+    /// The search space around `centre`: the root within the spread the seeds needed, the
+    /// angles within their limits, and a limb that has left the image held where it was.
+    fn bound_swarm(
+        &self,
+        frame: &FrameInput<'_>,
+        centre: &PoseVec,
+        root_spread: [f32; 3],
+    ) -> Bounds {
+        let k = self.calibration.intrinsics;
+        let joints_2d = frame.joints_2d;
         let bound = root_spread.map(|s| s.max(self.options.root_bound_mm));
-        let mut bounds = Bounds::around(&centre, bound, 3.0 * self.options.quat_spread);
+        let mut bounds = Bounds::around(centre, bound, 3.0 * self.options.quat_spread);
         // A limb that has left the image (its undetected end joints project outside it) has
         // nothing to fit: no depth, no detection. Left free, the swarm moves it at random, and
         // over frames it wanders off (a leg raised a metre outside the picture); held, it
@@ -124,15 +184,31 @@ impl Tracker {
                 bounds.hold_angle(a, centre.angles()[a]);
             }
         }
+        bounds
+    }
+
+    /// How far the random particles range from the centre in each dimension.
+    fn spread_swarm(&self, root_spread: [f32; 3]) -> PoseVec {
         let mut spread = PoseVec::splat(self.options.angle_spread_rad);
         *spread.root_mm_mut() = root_spread;
         spread.quat_xyzw_mut().fill(self.options.quat_spread);
+        spread
+    }
+
+    /// The rest of the swarm, up to the particle budget.
+    fn fill_swarm(
+        &self,
+        seeds: &mut Vec<PoseVec>,
+        centre: &PoseVec,
+        spread: &PoseVec,
+        rng: &mut ChaCha8Rng,
+    ) {
         // The rest of the swarm: the previous solution jittered a little everywhere and a lot
         // in one limb (or in the root), so each particle explores one part of the body while
         // the rest stays where it fits. Fully random particles in 36 dimensions are almost all
         // far worse than the previous solution, and 20 generations cannot bring them back.
         while seeds.len() < self.options.pso.particles {
-            let mut p = centre;
+            let mut p = *centre;
             for (x, s) in p.0.iter_mut().zip(&spread.0) {
                 *x += 0.15 * s * (2.0 * rng.random::<f32>() - 1.0);
             }
@@ -152,6 +228,12 @@ impl Tracker {
             }
             seeds.push(p);
         }
+    }
+
+    /// The frame's PSO settings: perturbations only of limbs with detections, twice the
+    /// generations for a fresh start.
+    fn swarm_options(&self, frame: &FrameInput<'_>, fresh: bool) -> PsoOptions {
+        let joints_2d = frame.joints_2d;
         let mut pso_options = self.options.pso;
         if self.options.perturb_seen_limbs_only {
             pso_options.perturb_limbs = Limb::ALL
@@ -163,25 +245,7 @@ impl Tracker {
             // A fresh start is far from converged: give it twice the generations.
             pso_options.generations *= 2;
         }
-        let out = self.optimise(&pso_options, &bounds, &centre, &spread, &seeds, &obs, rng);
-        evaluations += out.evaluations;
-        let best = out.best.canonical();
-        let pose = best
-            .pose()
-            .expect("PSO keeps the quaternion away from zero");
-        let joints = self.scorer.joints(&pose);
-        let mut objective = Objective::new(self.scorer.as_mut(), self.options.weights);
-        let mut sc = [Score::default()];
-        objective.evaluate(&[pose], &obs, &mut sc);
-        Ok(Solved {
-            best,
-            pose,
-            joints,
-            score: sc[0],
-            obs,
-            box_px,
-            evaluations,
-        })
+        pso_options
     }
 
     /// Whether `fresh` explains the frame better than `kept`: both scored by the full
@@ -323,6 +387,14 @@ impl Tracker {
             detected: joints_2d.iter().flatten().count(),
         })
     }
+}
+
+/// The particles chosen before the random ones, the root spread they call for (mm), and what
+/// choosing them cost in evaluations.
+struct Seeds {
+    poses: Vec<PoseVec>,
+    root_spread_mm: [f32; 3],
+    evaluations: usize,
 }
 
 /// The image area the observation's tile covers.
