@@ -1,0 +1,102 @@
+//! The committed fixtures (`fixtures/README.md`): each is what `pipeline/make-fixtures` makes
+//! with the tool itself, so a fixture edited by hand, or a generator that no longer writes the
+//! same bytes for the same seed, fails here; and the short sequence tracks with the committed
+//! model to a known accuracy.
+
+use std::path::{Path, PathBuf};
+
+mod common;
+use common::ok;
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("UTF-8 path")
+}
+
+/// Every file under `dir`, relative to it, sorted.
+fn files(dir: &Path) -> Vec<PathBuf> {
+    fn walk(root: &Path, dir: &Path, out: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(dir).expect("a folder") {
+            let p = e.expect("an entry").path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                out.push(p.strip_prefix(root).expect("inside").to_path_buf());
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(dir, dir, &mut out);
+    out.sort();
+    out
+}
+
+#[test]
+fn the_committed_fixtures_are_what_the_generator_makes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("sequence");
+    ok(&[
+        "synth",
+        "seq",
+        "--person",
+        "M1",
+        "--motion",
+        "walk",
+        "--frames",
+        "3",
+        "--seed",
+        "1",
+        "-o",
+        s(&seq),
+    ]);
+    let committed = fixtures().join("sequence");
+    let listed = files(&committed);
+    assert_eq!(files(&seq), listed, "the same files");
+    assert!(listed.len() >= 13, "{listed:?}");
+    for f in &listed {
+        let a = std::fs::read(committed.join(f)).unwrap();
+        let b = std::fs::read(seq.join(f)).unwrap();
+        assert!(
+            a == b,
+            "fixtures/sequence/{} differs from what synth seq writes",
+            f.display()
+        );
+    }
+    let model = tmp.path().join("m1-1200.tri");
+    ok(&["decimate", "builtin:M1", "--faces", "1200", "-o", s(&model)]);
+    let committed = std::fs::read(fixtures().join("models/m1-1200.tri")).unwrap();
+    assert!(
+        committed == std::fs::read(&model).unwrap(),
+        "fixtures/models/m1-1200.tri differs from what decimate writes"
+    );
+}
+
+/// Three frames from a standing start: the (re)initialisation and two tracked frames, every
+/// truth frame scored. 40 mm is the method's 2-4 cm band with room for a first frame's fit.
+#[test]
+fn the_fixture_sequence_tracks_with_the_fixture_model_within_40_mm() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let seq = fixtures().join("sequence");
+    let model = fixtures().join("models/m1-1200.tri");
+    ok(&[
+        "track",
+        s(&seq),
+        "--model",
+        s(&model),
+        "-o",
+        s(&run),
+        "--device",
+        "cpu",
+    ]);
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
+    let delta = summary["delta_mm"].as_f64().expect("delta_mm");
+    let coverage = summary["coverage"].as_f64().expect("coverage");
+    assert_eq!(summary["tracked"].as_u64(), Some(3), "{summary}");
+    assert!(coverage >= 1.0, "coverage {coverage}");
+    assert!(delta > 0.0 && delta <= 40.0, "Δ {delta:.1} mm");
+}
