@@ -19,7 +19,7 @@ use std::path::Path;
 use super::bvh::{BvhReport, cmu_name, run_poses};
 use crate::body::Skeleton;
 use crate::body::human::{Pose, PoseMap};
-use crate::io::joint_map::{AngleUnit, JointMap};
+use crate::io::joint_map::{AngleUnit, Group, JointMap, MappedJoint};
 use crate::io::tracker_csv::{self, PoseRow};
 
 /// The robot's joint angles at every frame.
@@ -166,184 +166,303 @@ const MOTION_WEIGHT: f64 = 0.05;
 /// in the map's group order, each against its parent link as the robot holds it (clamped), so
 /// a child joint takes up what a clamped parent could not do.
 pub fn map_poses(map: &JointMap, skeleton: &Skeleton, poses: &[Pose]) -> Result<RobotAngles> {
-    let find = |name: &str| -> Result<usize> {
-        skeleton
-            .joints()
-            .iter()
-            .position(|j| j.name == name || cmu_name(&j.name) == name)
-            .with_context(|| format!("the model's skeleton has no bone {name}"))
-    };
-    let pose_map = PoseMap::new(skeleton)?;
-    let rest_globals = skeleton.rest_globals();
-    let children = skeleton.children();
-    let c = map.robot_from_avatar;
-    let column = |name: &str| map.columns.iter().position(|n| n == name).expect("checked");
-    let mut groups: Vec<Resolved> = Vec::with_capacity(map.groups.len());
-    for g in &map.groups {
-        let (bone, parent) = (find(&g.bone)?, find(&g.parent)?);
-        let points = match g.points {
-            Some((axis, sign)) => {
-                let [child] = children[bone].as_slice() else {
-                    bail!(
-                        "group of bone {}: a pointing group's bone needs exactly one child bone to \
-                         point at, and it has {}",
-                        g.bone,
-                        children[bone].len()
-                    );
-                };
-                Some((unit(axis) * sign, *child))
-            }
-            None => None,
-        };
-        let mut order = [0usize; 3];
-        let mut used = [false; 3];
-        for (slot, j) in g.joints.iter().enumerate() {
-            order[slot] = j.axis;
-            used[j.axis] = true;
-        }
-        // The missing axes innermost, in cyclic order after the last given one.
-        let mut slot = g.joints.len();
-        let mut a = (g.joints[g.joints.len() - 1].axis + 1) % 3;
-        while slot < 3 {
-            if !used[a] {
-                order[slot] = a;
-                used[a] = true;
-                slot += 1;
-            }
-            a = (a + 1) % 3;
-        }
-        groups.push(Resolved {
-            bone,
-            parent,
-            parent_group: groups.iter().position(|o| o.bone == parent),
-            points,
-            order,
-            joints: g
-                .joints
-                .iter()
-                .map(|j| (column(&j.name), j.sign, j.limits))
-                .collect(),
-        });
-    }
-    let zero_of = |bone: usize| -> Matrix3<f64> {
-        map.zero
-            .get(cmu_name(&skeleton.joints()[bone].name))
-            .copied()
-            .unwrap_or_else(Matrix3::identity)
-    };
-    let zeros: Vec<(Matrix3<f64>, Matrix3<f64>)> = groups
-        .iter()
-        .map(|g| (zero_of(g.parent), zero_of(g.bone)))
-        .collect();
-    let fixed: Vec<(usize, f64)> = map
-        .fixed
-        .iter()
-        .map(|f| (column(&f.name), f.value_rad))
-        .collect();
-
+    let solver = Solver::new(map, skeleton)?;
     let mut globals = Vec::new();
     let mut frames = Vec::with_capacity(poses.len());
-    let mut clamped = vec![0usize; map.columns.len()];
-    // Each group's previous angles (before signs and clamping): the continuity reference.
-    let mut previous: Vec<[f64; 3]> = vec![[0.0; 3]; groups.len()];
-    let mut links: Vec<Matrix3<f64>> = vec![Matrix3::identity(); groups.len()];
+    let mut carry = Carry {
+        clamped: vec![0usize; map.columns.len()],
+        previous: vec![[0.0; 3]; solver.groups.len()],
+        links: vec![Matrix3::identity(); solver.groups.len()],
+    };
     for pose in poses {
-        pose_map.globals_into(skeleton, pose, &mut globals);
-        // The person's bone as a robot link (camera from link axes): turned since the rest
-        // pose, in the robot's axes, the robot's zero undone.
-        let person_link = |i: usize, zero: &Matrix3<f64>| {
-            rot3(&globals[i])
-                * rot3(&rest_globals[i]).transpose()
-                * c.transpose()
-                * zero.transpose()
-        };
-        let at = |i: usize| globals[i].column(3).xyz().cast::<f64>();
-        let mut row = vec![0.0f64; map.columns.len()];
-        for &(col, v) in &fixed {
-            row[col] = v;
-        }
-        for (gi, g) in groups.iter().enumerate() {
-            let parent_link = match g.parent_group {
-                Some(p) => links[p],
-                None => person_link(g.parent, &zeros[gi].0),
-            };
-            let prev = previous[gi];
-            // What the group aims at, in the camera frame: the bone's direction (pointing) or
-            // the person's link (turning).
-            enum Aim {
-                Along(Vector3<f64>, Vector3<f64>),
-                Turned(Matrix3<f64>),
-            }
-            let (aim, solutions): (Aim, Vec<[f64; 3]>) = match g.points {
-                Some((u, child)) => {
-                    let world = (at(child) - at(g.bone))
-                        .try_normalize(1e-9)
-                        .unwrap_or(parent_link * u);
-                    let t = parent_link.transpose() * world;
-                    let sols = if g.joints.len() == 1 {
-                        vec![[turn_towards(g.order[0], &u, &t, prev[0]), 0.0, 0.0]]
-                    } else {
-                        pointing_solutions([g.order[0], g.order[1]], &u, &t, [prev[0], prev[1]])
-                            .into_iter()
-                            .map(|[a, b]| [a, b, 0.0])
-                            .collect()
-                    };
-                    (Aim::Along(u, world), sols)
-                }
-                None => {
-                    let target = person_link(g.bone, &zeros[gi].1);
-                    let r = parent_link.transpose() * target;
-                    (Aim::Turned(target), euler_solutions(&r, g.order, prev[0]))
-                }
-            };
-            // Each solution as the robot would hold it (clamped), scored by how far the link
-            // then is from its aim plus a little for how far the joints move from the previous
-            // frame ([`MOTION_WEIGHT`]), so the solutions do not trade places on noise where the
-            // limits leave both short of the aim.
-            let held = |sol: &[f64; 3]| -> ([f64; 3], Matrix3<f64>, f64, [bool; 3]) {
-                let mut out = [0.0; 3];
-                let mut cut = [false; 3];
-                let mut link = parent_link;
-                for (n, &(_, sign, limits)) in g.joints.iter().enumerate() {
-                    let raw = sign * sol[n];
-                    let v = match limits {
-                        Some((lo, hi)) => raw.clamp(lo, hi),
-                        None => raw,
-                    };
-                    cut[n] = v != raw;
-                    out[n] = sign * v;
-                    link *= axis_rotation(g.order[n], sign * v);
-                }
-                let miss = match &aim {
-                    Aim::Along(u, world) => (link * u).dot(world).clamp(-1.0, 1.0).acos(),
-                    Aim::Turned(target) => (((link.transpose() * target).trace() - 1.0) / 2.0)
-                        .clamp(-1.0, 1.0)
-                        .acos(),
-                };
-                let motion: f64 = (0..g.joints.len())
-                    .map(|n| wrap(out[n] - prev[n]).abs())
-                    .sum();
-                (out, link, miss + MOTION_WEIGHT * motion, cut)
-            };
-            let (best, link, _, cut) = solutions
-                .iter()
-                .map(held)
-                .min_by(|a, b| a.2.total_cmp(&b.2))
-                .expect("at least one solution");
-            for (n, &(col, sign, _)) in g.joints.iter().enumerate() {
-                row[col] = sign * best[n];
-                clamped[col] += usize::from(cut[n]);
-            }
-            links[gi] = link;
-            previous[gi] = best;
-        }
-        frames.push(row);
+        solver.pose_map.globals_into(skeleton, pose, &mut globals);
+        frames.push(solver.map_frame(&globals, &mut carry));
     }
     Ok(RobotAngles {
         columns: map.columns.clone(),
         frames,
-        clamped,
+        clamped: carry.clamped,
     })
+}
+
+/// A map resolved on one skeleton: everything a frame's solve reads but does not change.
+struct Solver<'a> {
+    map: &'a JointMap,
+    pose_map: PoseMap,
+    rest_globals: Vec<Matrix4<f32>>,
+    groups: Vec<Resolved>,
+    /// Per group: the robot's zero of the parent bone and of the bone.
+    zeros: Vec<(Matrix3<f64>, Matrix3<f64>)>,
+    /// Output column and value (radians) of every fixed joint.
+    fixed: Vec<(usize, f64)>,
+}
+
+/// What one frame's solve hands the next.
+struct Carry {
+    /// Per column: frames clamped so far.
+    clamped: Vec<usize>,
+    /// Each group's previous angles (before signs and clamping): the continuity reference.
+    previous: Vec<[f64; 3]>,
+    /// Each group's link as the robot held it, for the groups whose parent it is.
+    links: Vec<Matrix3<f64>>,
+}
+
+/// The skeleton bone a map names, by the model's own name or its CMU name.
+fn find_bone(skeleton: &Skeleton, name: &str) -> Result<usize> {
+    skeleton
+        .joints()
+        .iter()
+        .position(|j| j.name == name || cmu_name(&j.name) == name)
+        .with_context(|| format!("the model's skeleton has no bone {name}"))
+}
+
+/// A joint's output column. note: the map's parser checked every name has one.
+fn column(map: &JointMap, name: &str) -> usize {
+    map.columns.iter().position(|n| n == name).expect("checked")
+}
+
+impl<'a> Solver<'a> {
+    fn new(map: &'a JointMap, skeleton: &Skeleton) -> Result<Self> {
+        let pose_map = PoseMap::new(skeleton)?;
+        let rest_globals = skeleton.rest_globals();
+        let children = skeleton.children();
+        let mut groups: Vec<Resolved> = Vec::with_capacity(map.groups.len());
+        for g in &map.groups {
+            let resolved = resolve_group(map, g, skeleton, &children, &groups)?;
+            groups.push(resolved);
+        }
+        let zero_of = |bone: usize| -> Matrix3<f64> {
+            map.zero
+                .get(cmu_name(&skeleton.joints()[bone].name))
+                .copied()
+                .unwrap_or_else(Matrix3::identity)
+        };
+        let zeros = groups
+            .iter()
+            .map(|g| (zero_of(g.parent), zero_of(g.bone)))
+            .collect();
+        let fixed = map
+            .fixed
+            .iter()
+            .map(|f| (column(map, &f.name), f.value_rad))
+            .collect();
+        Ok(Solver {
+            map,
+            pose_map,
+            rest_globals,
+            groups,
+            zeros,
+            fixed,
+        })
+    }
+
+    /// One frame's row of angles (radians, column order).
+    fn map_frame(&self, globals: &[Matrix4<f32>], carry: &mut Carry) -> Vec<f64> {
+        let posed = Posed {
+            globals,
+            rest_globals: &self.rest_globals,
+            c: self.map.robot_from_avatar,
+        };
+        let mut row = vec![0.0f64; self.map.columns.len()];
+        for &(col, v) in &self.fixed {
+            row[col] = v;
+        }
+        for (gi, g) in self.groups.iter().enumerate() {
+            let parent_link = match g.parent_group {
+                Some(p) => carry.links[p],
+                None => posed.person_link(g.parent, &self.zeros[gi].0),
+            };
+            let prev = carry.previous[gi];
+            let (aim, solutions) = aim_group(g, &posed, &parent_link, &self.zeros[gi].1, prev);
+            let best = solutions
+                .iter()
+                .map(|sol| hold(g, &aim, parent_link, prev, sol))
+                .min_by(|a, b| a.score.total_cmp(&b.score))
+                .expect("at least one solution");
+            for (n, &(col, sign, _)) in g.joints.iter().enumerate() {
+                row[col] = sign * best.angles[n];
+                carry.clamped[col] += usize::from(best.cut[n]);
+            }
+            carry.links[gi] = best.link;
+            carry.previous[gi] = best.angles;
+        }
+        row
+    }
+}
+
+/// A map's group on the skeleton: bones by index, the Euler order completed.
+fn resolve_group(
+    map: &JointMap,
+    g: &Group,
+    skeleton: &Skeleton,
+    children: &[Vec<usize>],
+    earlier: &[Resolved],
+) -> Result<Resolved> {
+    let (bone, parent) = (
+        find_bone(skeleton, &g.bone)?,
+        find_bone(skeleton, &g.parent)?,
+    );
+    let points = match g.points {
+        Some((axis, sign)) => {
+            let [child] = children[bone].as_slice() else {
+                bail!(
+                    "group of bone {}: a pointing group's bone needs exactly one child bone to \
+                     point at, and it has {}",
+                    g.bone,
+                    children[bone].len()
+                );
+            };
+            Some((unit(axis) * sign, *child))
+        }
+        None => None,
+    };
+    Ok(Resolved {
+        bone,
+        parent,
+        parent_group: earlier.iter().position(|o| o.bone == parent),
+        points,
+        order: euler_order(&g.joints),
+        joints: g
+            .joints
+            .iter()
+            .map(|j| (column(map, &j.name), j.sign, j.limits))
+            .collect(),
+    })
+}
+
+/// The group's axes outermost first, then the missing axes innermost, in cyclic order after
+/// the last given one.
+fn euler_order(joints: &[MappedJoint]) -> [usize; 3] {
+    let mut order = [0usize; 3];
+    let mut used = [false; 3];
+    for (slot, j) in joints.iter().enumerate() {
+        order[slot] = j.axis;
+        used[j.axis] = true;
+    }
+    let mut slot = joints.len();
+    let mut a = (joints[joints.len() - 1].axis + 1) % 3;
+    while slot < 3 {
+        if !used[a] {
+            order[slot] = a;
+            used[a] = true;
+            slot += 1;
+        }
+        a = (a + 1) % 3;
+    }
+    order
+}
+
+/// One frame's person: bone transforms posed and at rest, and the robot's axes.
+struct Posed<'a> {
+    globals: &'a [Matrix4<f32>],
+    rest_globals: &'a [Matrix4<f32>],
+    c: Matrix3<f64>,
+}
+
+impl Posed<'_> {
+    /// The person's bone as a robot link (camera from link axes): turned since the rest
+    /// pose, in the robot's axes, the robot's zero undone.
+    fn person_link(&self, i: usize, zero: &Matrix3<f64>) -> Matrix3<f64> {
+        rot3(&self.globals[i])
+            * rot3(&self.rest_globals[i]).transpose()
+            * self.c.transpose()
+            * zero.transpose()
+    }
+
+    fn at(&self, i: usize) -> Vector3<f64> {
+        self.globals[i].column(3).xyz().cast::<f64>()
+    }
+}
+
+/// What a group aims at, in the camera frame: the bone's direction (pointing) or the person's
+/// link (turning).
+enum Aim {
+    Along(Vector3<f64>, Vector3<f64>),
+    Turned(Matrix3<f64>),
+}
+
+/// The group's aim and the angle solutions that reach it from `parent_link`.
+fn aim_group(
+    g: &Resolved,
+    posed: &Posed,
+    parent_link: &Matrix3<f64>,
+    bone_zero: &Matrix3<f64>,
+    prev: [f64; 3],
+) -> (Aim, Vec<[f64; 3]>) {
+    let parent_link = *parent_link;
+    match g.points {
+        Some((u, child)) => {
+            let world = (posed.at(child) - posed.at(g.bone))
+                .try_normalize(1e-9)
+                .unwrap_or(parent_link * u);
+            let t = parent_link.transpose() * world;
+            let sols = if g.joints.len() == 1 {
+                vec![[turn_towards(g.order[0], &u, &t, prev[0]), 0.0, 0.0]]
+            } else {
+                pointing_solutions([g.order[0], g.order[1]], &u, &t, [prev[0], prev[1]])
+                    .into_iter()
+                    .map(|[a, b]| [a, b, 0.0])
+                    .collect()
+            };
+            (Aim::Along(u, world), sols)
+        }
+        None => {
+            let target = posed.person_link(g.bone, bone_zero);
+            let r = parent_link.transpose() * target;
+            (Aim::Turned(target), euler_solutions(&r, g.order, prev[0]))
+        }
+    }
+}
+
+/// A solution as the robot would hold it.
+struct Held {
+    /// The angles clamped (before signs).
+    angles: [f64; 3],
+    link: Matrix3<f64>,
+    score: f64,
+    /// Which joints the limits cut.
+    cut: [bool; 3],
+}
+
+/// A solution as the robot would hold it (clamped), scored by how far the link then is from
+/// its aim plus a little for how far the joints move from the previous frame
+/// ([`MOTION_WEIGHT`]). note: without the motion term the solutions trade places on noise
+/// where the limits leave both short of the aim.
+fn hold(
+    g: &Resolved,
+    aim: &Aim,
+    parent_link: Matrix3<f64>,
+    prev: [f64; 3],
+    sol: &[f64; 3],
+) -> Held {
+    let mut out = [0.0; 3];
+    let mut cut = [false; 3];
+    let mut link = parent_link;
+    for (n, &(_, sign, limits)) in g.joints.iter().enumerate() {
+        let raw = sign * sol[n];
+        let v = match limits {
+            Some((lo, hi)) => raw.clamp(lo, hi),
+            None => raw,
+        };
+        cut[n] = v != raw;
+        out[n] = sign * v;
+        link *= axis_rotation(g.order[n], sign * v);
+    }
+    let miss = match aim {
+        Aim::Along(u, world) => (link * u).dot(world).clamp(-1.0, 1.0).acos(),
+        Aim::Turned(target) => (((link.transpose() * target).trace() - 1.0) / 2.0)
+            .clamp(-1.0, 1.0)
+            .acos(),
+    };
+    let motion: f64 = (0..g.joints.len())
+        .map(|n| wrap(out[n] - prev[n]).abs())
+        .sum();
+    Held {
+        angles: out,
+        link,
+        score: miss + MOTION_WEIGHT * motion,
+        cut,
+    }
 }
 
 /// The CSV text: `frame;time_s;<joint>_<unit>...`, `;`-separated.
