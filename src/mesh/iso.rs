@@ -132,31 +132,22 @@ impl PlaneEdges {
 fn extract_slab(grid: &Grid, iso: f32, k0: usize, k1: usize) -> SlabMesh {
     let [nx, ny, _] = grid.dims;
     let plane = nx * ny;
-    let eps = grid.step_mm * 1e-4;
-    let nudged = |k: usize| -> Vec<f32> {
-        grid.values[k * plane..(k + 1) * plane]
-            .iter()
-            .map(|&x| {
-                let v = x - iso;
-                if v.abs() < eps { eps } else { v }
-            })
-            .collect()
+    let mut work = SlabWork {
+        grid,
+        k0,
+        out: SlabMesh {
+            positions: Vec::new(),
+            triangles: Vec::new(),
+            deferred: Vec::new(),
+            bottom: Vec::new(),
+            top: Vec::new(),
+        },
+        on_bottom: Vec::new(),
+        edges: [PlaneEdges::new(plane), PlaneEdges::new(plane)],
     };
-    let point = |i: usize, j: usize, k: usize| {
-        grid.origin + Vector3::new(i as f32, j as f32, k as f32) * grid.step_mm
-    };
-    let mut out = SlabMesh {
-        positions: Vec::new(),
-        triangles: Vec::new(),
-        deferred: Vec::new(),
-        bottom: Vec::new(),
-        top: Vec::new(),
-    };
-    let mut on_bottom: Vec<bool> = Vec::new();
-    let mut edges = [PlaneEdges::new(plane), PlaneEdges::new(plane)];
-    let mut lower = nudged(k0);
+    let mut lower = nudged_plane(grid, iso, k0);
     for k in k0..k1 {
-        let upper = nudged(k + 1);
+        let upper = nudged_plane(grid, iso, k + 1);
         for j in 0..ny - 1 {
             for i in 0..nx - 1 {
                 let s0 = j * nx + i;
@@ -174,109 +165,173 @@ fn extract_slab(grid: &Grid, iso: f32, k0: usize, k1: usize) -> SlabMesh {
                 if inside == 0 || inside == 8 {
                     continue;
                 }
-                let corner = |c: usize| (i + (c & 1), j + ((c >> 1) & 1), k + ((c >> 2) & 1));
                 for tet in &TETS {
-                    let tv = tet.map(|c| v[c]);
-                    let (mut ins, mut outs) = ([0usize; 4], [0usize; 4]);
-                    let (mut n_in, mut n_out) = (0, 0);
-                    for (q, &x) in tv.iter().enumerate() {
-                        if x < 0.0 {
-                            ins[n_in] = q;
-                            n_in += 1;
-                        } else {
-                            outs[n_out] = q;
-                            n_out += 1;
-                        }
-                    }
-                    if n_in == 0 || n_out == 0 {
-                        continue;
-                    }
-                    let (ins, outs) = (&ins[..n_in], &outs[..n_out]);
-                    // Direction from inside to outside: triangles must face along it.
-                    let centroid = |qs: &[usize]| {
-                        qs.iter().fold(Vector3::zeros(), |s, &q| {
-                            let (a, b, c) = corner(tet[q]);
-                            s + point(a, b, c).coords
-                        }) / qs.len() as f32
-                    };
-                    let outward = centroid(outs) - centroid(ins);
-                    let mut shared = false;
-                    let mut cut = |a: usize, b: usize| {
-                        let (ca, cb) = (tet[a], tet[b]);
-                        // Kuhn edges join a corner to one whose offset bits include its own.
-                        let (lo, d) = (ca.min(cb), ca ^ cb);
-                        let (li, lj, lk) = corner(lo);
-                        let buf = &mut edges[lk - k];
-                        let slot = ((lj * nx + li) * 7 + d - 1) as u32;
-                        let known = buf.vertex[slot as usize];
-                        let local = if known != 0 {
-                            known - 1
-                        } else {
-                            let (pa, pb) = (point(li, lj, lk), {
-                                let (hi, hj, hk) = corner(ca.max(cb));
-                                point(hi, hj, hk)
-                            });
-                            // As the first tet to meet the edge has it: from `a` towards `b`.
-                            let (from, to) = if ca == lo { (pa, pb) } else { (pb, pa) };
-                            let t = tv[a] / (tv[a] - tv[b]);
-                            out.positions.push(from + (to - from) * t);
-                            let local = (out.positions.len() - 1) as u32;
-                            buf.vertex[slot as usize] = local + 1;
-                            buf.written.push(slot);
-                            let bottom = lk == k0 && d & 4 == 0;
-                            if bottom {
-                                out.bottom.push((slot, local));
-                            }
-                            on_bottom.push(bottom);
-                            local
-                        };
-                        shared |= on_bottom[local as usize];
-                        local
-                    };
-                    let mut tris = [[0u32; 3]; 2];
-                    let count = if n_in == 1 || n_out == 1 {
-                        let (lone, others) = if n_in == 1 {
-                            (ins[0], outs)
-                        } else {
-                            (outs[0], ins)
-                        };
-                        tris[0] = [
-                            cut(lone, others[0]),
-                            cut(lone, others[1]),
-                            cut(lone, others[2]),
-                        ];
-                        1
-                    } else {
-                        // Two in, two out: the cut is a quad a0b0, a0b1, a1b1, a1b0.
-                        let (a0, a1, b0, b1) = (ins[0], ins[1], outs[0], outs[1]);
-                        let q = [cut(a0, b0), cut(a0, b1), cut(a1, b1), cut(a1, b0)];
-                        tris = [[q[0], q[1], q[2]], [q[0], q[2], q[3]]];
-                        2
-                    };
-                    for &t in &tris[..count] {
-                        if shared {
-                            out.deferred.push((out.triangles.len() as u32, outward));
-                            out.triangles.push(t);
-                        } else {
-                            out.triangles.push(orient(t, &out.positions, &outward));
-                        }
-                    }
+                    work.march_tet(Cube { i, j, k }, tet, tet.map(|c| v[c]));
                 }
             }
         }
         if k + 1 == k1 {
-            let top = &edges[1];
-            out.top = top
+            let top = &work.edges[1];
+            work.out.top = top
                 .written
                 .iter()
                 .map(|&s| (s, top.vertex[s as usize] - 1))
                 .collect();
         }
-        edges[0].clear();
-        edges.swap(0, 1);
+        work.edges[0].clear();
+        work.edges.swap(0, 1);
         lower = upper;
     }
-    out
+    work.out
+}
+
+/// Plane `k` of the field less `iso`. note: values within `eps` of zero are pushed to `+eps`
+/// so that no vertex lands exactly on a grid point (a zero-length edge cut).
+fn nudged_plane(grid: &Grid, iso: f32, k: usize) -> Vec<f32> {
+    let [nx, ny, _] = grid.dims;
+    let plane = nx * ny;
+    let eps = grid.step_mm * 1e-4;
+    grid.values[k * plane..(k + 1) * plane]
+        .iter()
+        .map(|&x| {
+            let v = x - iso;
+            if v.abs() < eps { eps } else { v }
+        })
+        .collect()
+}
+
+fn grid_point(grid: &Grid, i: usize, j: usize, k: usize) -> Point3<f32> {
+    grid.origin + Vector3::new(i as f32, j as f32, k as f32) * grid.step_mm
+}
+
+/// A grid cube by its lowest corner.
+#[derive(Clone, Copy)]
+struct Cube {
+    i: usize,
+    j: usize,
+    k: usize,
+}
+
+impl Cube {
+    /// The grid point of corner `c` (offset bits x, y, z).
+    fn corner(self, c: usize) -> (usize, usize, usize) {
+        (
+            self.i + (c & 1),
+            self.j + ((c >> 1) & 1),
+            self.k + ((c >> 2) & 1),
+        )
+    }
+}
+
+/// One slab's extraction in progress.
+struct SlabWork<'g> {
+    grid: &'g Grid,
+    k0: usize,
+    out: SlabMesh,
+    /// Per vertex: whether it lies on an edge in the slab's bottom plane.
+    on_bottom: Vec<bool>,
+    /// The vertices made on the current layer's lower and upper planes' edges.
+    edges: [PlaneEdges; 2],
+}
+
+impl SlabWork<'_> {
+    /// The surface's piece in one tetrahedron (`tv`: its corners' values): one triangle where
+    /// one corner is apart from the other three, two where the cut is a quad.
+    fn march_tet(&mut self, cube: Cube, tet: &[usize; 4], tv: [f32; 4]) {
+        let (mut ins, mut outs) = ([0usize; 4], [0usize; 4]);
+        let (mut n_in, mut n_out) = (0, 0);
+        for (q, &x) in tv.iter().enumerate() {
+            if x < 0.0 {
+                ins[n_in] = q;
+                n_in += 1;
+            } else {
+                outs[n_out] = q;
+                n_out += 1;
+            }
+        }
+        if n_in == 0 || n_out == 0 {
+            return;
+        }
+        let (ins, outs) = (&ins[..n_in], &outs[..n_out]);
+        // Direction from inside to outside: triangles must face along it.
+        let outward = self.centroid(cube, tet, outs) - self.centroid(cube, tet, ins);
+        let mut shared = false;
+        let mut cut = |a: usize, b: usize| {
+            let local = self.cut_edge(cube, tet, &tv, a, b);
+            shared |= self.on_bottom[local as usize];
+            local
+        };
+        let mut tris = [[0u32; 3]; 2];
+        let count = if n_in == 1 || n_out == 1 {
+            let (lone, others) = if n_in == 1 {
+                (ins[0], outs)
+            } else {
+                (outs[0], ins)
+            };
+            tris[0] = [
+                cut(lone, others[0]),
+                cut(lone, others[1]),
+                cut(lone, others[2]),
+            ];
+            1
+        } else {
+            // Two in, two out: the cut is a quad a0b0, a0b1, a1b1, a1b0.
+            let (a0, a1, b0, b1) = (ins[0], ins[1], outs[0], outs[1]);
+            let q = [cut(a0, b0), cut(a0, b1), cut(a1, b1), cut(a1, b0)];
+            tris = [[q[0], q[1], q[2]], [q[0], q[2], q[3]]];
+            2
+        };
+        let out = &mut self.out;
+        for &t in &tris[..count] {
+            if shared {
+                out.deferred.push((out.triangles.len() as u32, outward));
+                out.triangles.push(t);
+            } else {
+                out.triangles.push(orient(t, &out.positions, &outward));
+            }
+        }
+    }
+
+    /// The mean position of the tetrahedron's corners `qs`.
+    fn centroid(&self, cube: Cube, tet: &[usize; 4], qs: &[usize]) -> Vector3<f32> {
+        qs.iter().fold(Vector3::zeros(), |s, &q| {
+            let (a, b, c) = cube.corner(tet[q]);
+            s + grid_point(self.grid, a, b, c).coords
+        }) / qs.len() as f32
+    }
+
+    /// The vertex where the surface cuts the tetrahedron's edge `a`-`b`, made once per grid
+    /// edge and shared by every tetrahedron on it.
+    fn cut_edge(&mut self, cube: Cube, tet: &[usize; 4], tv: &[f32; 4], a: usize, b: usize) -> u32 {
+        let nx = self.grid.dims[0];
+        let (ca, cb) = (tet[a], tet[b]);
+        // Kuhn edges join a corner to one whose offset bits include its own.
+        let (lo, d) = (ca.min(cb), ca ^ cb);
+        let (li, lj, lk) = cube.corner(lo);
+        let buf = &mut self.edges[lk - cube.k];
+        let slot = ((lj * nx + li) * 7 + d - 1) as u32;
+        let known = buf.vertex[slot as usize];
+        if known != 0 {
+            return known - 1;
+        }
+        let (pa, pb) = (grid_point(self.grid, li, lj, lk), {
+            let (hi, hj, hk) = cube.corner(ca.max(cb));
+            grid_point(self.grid, hi, hj, hk)
+        });
+        // As the first tet to meet the edge has it: from `a` towards `b`.
+        let (from, to) = if ca == lo { (pa, pb) } else { (pb, pa) };
+        let t = tv[a] / (tv[a] - tv[b]);
+        self.out.positions.push(from + (to - from) * t);
+        let local = (self.out.positions.len() - 1) as u32;
+        buf.vertex[slot as usize] = local + 1;
+        buf.written.push(slot);
+        let bottom = lk == self.k0 && d & 4 == 0;
+        if bottom {
+            self.out.bottom.push((slot, local));
+        }
+        self.on_bottom.push(bottom);
+        local
+    }
 }
 
 /// `t` as is if it faces along `outward`, else reversed.
