@@ -52,55 +52,104 @@ pub fn escape(text: &str) -> String {
 /// The A(t) curves of `runs` (label, evaluation) on one plot, with axes, ticks, grid and a
 /// legend giving each run's label and Δ. One `<polyline>` per run, in order.
 pub fn accuracy_plot(runs: &[(&str, &Evaluation)]) -> String {
-    let plot_w = WIDTH - LEFT - RIGHT;
-    let plot_h = PLOT_H;
-    // The legend sits under the plot, one row per run, so it never hides a curve.
-    let legend_top = TOP + PLOT_H + BOTTOM;
-    let height = if runs.is_empty() {
-        legend_top
-    } else {
-        legend_top + runs.len() as f64 * LEGEND_ROW + 10.0
-    };
-    let max_t = f64::from(CURVE_MAX_MM);
-    let x = |t_mm: f64| LEFT + t_mm.clamp(0.0, max_t) / max_t * plot_w;
-    let y = |fraction: f64| TOP + (1.0 - fraction.clamp(0.0, 1.0)) * plot_h;
+    let p = Plot::new(runs.len());
     let mut s = String::new();
+    write_header(&mut s, &p);
+    write_grid(&mut s, &p);
+    write_ticks(&mut s, &p);
+    write_axes(&mut s, &p);
+    write_curves(&mut s, &p, runs);
+    write_legend(&mut s, &p, runs);
+    s.push_str("</svg>\n");
+    s
+}
+
+/// The plot's geometry (px) and its mapping from (t, fraction) to the page.
+struct Plot {
+    plot_w: f64,
+    plot_h: f64,
+    legend_top: f64,
+    height: f64,
+    max_t: f64,
+}
+
+impl Plot {
+    fn new(runs: usize) -> Plot {
+        let plot_w = WIDTH - LEFT - RIGHT;
+        let plot_h = PLOT_H;
+        // The legend sits under the plot, one row per run, so it never hides a curve.
+        let legend_top = TOP + PLOT_H + BOTTOM;
+        let height = if runs == 0 {
+            legend_top
+        } else {
+            legend_top + runs as f64 * LEGEND_ROW + 10.0
+        };
+        let max_t = f64::from(CURVE_MAX_MM);
+        Plot {
+            plot_w,
+            plot_h,
+            legend_top,
+            height,
+            max_t,
+        }
+    }
+
+    fn x(&self, t_mm: f64) -> f64 {
+        LEFT + t_mm.clamp(0.0, self.max_t) / self.max_t * self.plot_w
+    }
+
+    fn y(&self, fraction: f64) -> f64 {
+        TOP + (1.0 - fraction.clamp(0.0, 1.0)) * self.plot_h
+    }
+}
+
+/// The `<svg>` element, its white page and the title.
+fn write_header(s: &mut String, plot: &Plot) {
     let _ = writeln!(
         s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" viewBox="0 0 {WIDTH} {height}" font-family="sans-serif" font-size="12">"#
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" viewBox="0 0 {WIDTH} {height}" font-family="sans-serif" font-size="12">"#,
+        height = plot.height
     );
     let _ = writeln!(
         s,
-        r#"<rect x="0" y="0" width="{WIDTH}" height="{height}" fill="white"/>"#
+        r#"<rect x="0" y="0" width="{WIDTH}" height="{height}" fill="white"/>"#,
+        height = plot.height
     );
     let _ = writeln!(
         s,
         r#"<text x="{:.1}" y="24" text-anchor="middle" font-size="15">Joints within t mm of the ground truth</text>"#,
-        LEFT + plot_w / 2.0
+        LEFT + plot.plot_w / 2.0
     );
+}
 
-    // Grid and ticks.
+/// The grid lines at every tick.
+fn write_grid(s: &mut String, plot: &Plot) {
     s.push_str("<g stroke=\"#dddddd\" stroke-width=\"1\">\n");
     for t in (0..=CURVE_MAX_MM).step_by(X_TICK_MM as usize) {
-        let px = x(f64::from(t));
+        let px = plot.x(f64::from(t));
         let _ = writeln!(
             s,
             r#"<line x1="{px:.2}" y1="{TOP:.2}" x2="{px:.2}" y2="{:.2}"/>"#,
-            TOP + plot_h
+            TOP + plot.plot_h
         );
     }
     for p in (0..=100).step_by(Y_TICK_PERCENT as usize) {
-        let py = y(f64::from(p) / 100.0);
+        let py = plot.y(f64::from(p) / 100.0);
         let _ = writeln!(
             s,
             r#"<line x1="{LEFT:.2}" y1="{py:.2}" x2="{:.2}" y2="{py:.2}"/>"#,
-            LEFT + plot_w
+            LEFT + plot.plot_w
         );
     }
-    s.push_str("</g>\n<g fill=\"#333333\">\n");
+    s.push_str("</g>\n");
+}
+
+/// The tick marks and their labels on both axes.
+fn write_ticks(s: &mut String, plot: &Plot) {
+    s.push_str("<g fill=\"#333333\">\n");
     for t in (0..=CURVE_MAX_MM).step_by(X_TICK_MM as usize) {
-        let px = x(f64::from(t));
-        let base = TOP + plot_h;
+        let px = plot.x(f64::from(t));
+        let base = TOP + plot.plot_h;
         let _ = writeln!(
             s,
             r##"<line x1="{px:.2}" y1="{base:.2}" x2="{px:.2}" y2="{:.2}" stroke="#333333"/><text x="{px:.2}" y="{:.2}" text-anchor="middle">{t}</text>"##,
@@ -109,7 +158,7 @@ pub fn accuracy_plot(runs: &[(&str, &Evaluation)]) -> String {
         );
     }
     for p in (0..=100).step_by(Y_TICK_PERCENT as usize) {
-        let py = y(f64::from(p) / 100.0);
+        let py = plot.y(f64::from(p) / 100.0);
         let _ = writeln!(
             s,
             r##"<line x1="{:.2}" y1="{py:.2}" x2="{LEFT:.2}" y2="{py:.2}" stroke="#333333"/><text x="{:.2}" y="{:.2}" text-anchor="end">{p}</text>"##,
@@ -119,8 +168,11 @@ pub fn accuracy_plot(runs: &[(&str, &Evaluation)]) -> String {
         );
     }
     s.push_str("</g>\n");
+}
 
-    // Axes and their labels.
+/// The plot's frame and the axes' labels.
+fn write_axes(s: &mut String, plot: &Plot) {
+    let (plot_w, plot_h) = (plot.plot_w, plot.plot_h);
     let _ = writeln!(
         s,
         r##"<rect x="{LEFT:.2}" y="{TOP:.2}" width="{plot_w:.2}" height="{plot_h:.2}" fill="none" stroke="#333333"/>"##
@@ -128,21 +180,23 @@ pub fn accuracy_plot(runs: &[(&str, &Evaluation)]) -> String {
     let _ = writeln!(
         s,
         r#"<text x="{:.2}" y="{:.2}" text-anchor="middle">distance threshold t (mm)</text>"#,
-        LEFT + plot_w / 2.0,
-        legend_top - 16.0
+        LEFT + plot.plot_w / 2.0,
+        plot.legend_top - 16.0
     );
     let _ = writeln!(
         s,
         r#"<text transform="translate(20 {:.2}) rotate(-90)" text-anchor="middle">joints within t (%)</text>"#,
-        TOP + plot_h / 2.0
+        TOP + plot.plot_h / 2.0
     );
+}
 
-    // Curves.
+/// One A(t) polyline per run, its label as the tooltip.
+fn write_curves(s: &mut String, plot: &Plot, runs: &[(&str, &Evaluation)]) {
     for (i, (label, evaluation)) in runs.iter().enumerate() {
         let points = evaluation
             .curve
             .iter()
-            .map(|&(t, a)| format!("{:.2},{:.2}", x(f64::from(t)), y(a)))
+            .map(|&(t, a)| format!("{:.2},{:.2}", plot.x(f64::from(t)), plot.y(a)))
             .collect::<Vec<_>>()
             .join(" ");
         let _ = writeln!(
@@ -152,9 +206,12 @@ pub fn accuracy_plot(runs: &[(&str, &Evaluation)]) -> String {
             escape(label)
         );
     }
+}
 
+/// One legend row per run: its colour, label and Δ.
+fn write_legend(s: &mut String, plot: &Plot, runs: &[(&str, &Evaluation)]) {
     for (i, (label, evaluation)) in runs.iter().enumerate() {
-        let ry = legend_top + LEGEND_ROW * (i as f64 + 0.5);
+        let ry = plot.legend_top + LEGEND_ROW * (i as f64 + 0.5);
         let _ = writeln!(
             s,
             r#"<line x1="{LEFT:.2}" y1="{ry:.2}" x2="{:.2}" y2="{ry:.2}" stroke="{}" stroke-width="3"/><text x="{:.2}" y="{:.2}">{} (Δ = {:.1} mm)</text>"#,
@@ -166,6 +223,4 @@ pub fn accuracy_plot(runs: &[(&str, &Evaluation)]) -> String {
             evaluation.delta_mm
         );
     }
-    s.push_str("</svg>\n");
-    s
 }
