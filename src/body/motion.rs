@@ -10,7 +10,7 @@ use super::human::{self, DOFS, JOINT_NAMES, JOINT_PARENTS, Pose, PoseMap};
 use super::pose::{ANGLE_COUNT, ANGLE_LIMITS, ANGLE_NAMES};
 use crate::body::mocap::{BvhJoint, Channel, Motion};
 use anyhow::{Result, bail};
-use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Matrix4, Point3, Rotation3, UnitQuaternion, Vector3};
 
 /// A sequence of poses at a fixed rate.
 #[derive(Debug, Clone, PartialEq)]
@@ -82,6 +82,40 @@ fn rotation_of(m: &Matrix4<f32>) -> Matrix3<f32> {
 /// carried over joint by joint, fitted to each joint's degrees of freedom and limits.
 pub fn retarget(motion: &Motion, skeleton: &Skeleton) -> Result<(PoseSequence, RetargetReport)> {
     let map = PoseMap::new(skeleton)?;
+    let bvh_of = match_joints(motion)?;
+    if motion.frame_count() == 0 {
+        bail!("the BVH has no frames");
+    }
+    let source = Source {
+        motion,
+        bvh_of,
+        rest_bvh: motion.global_transforms(usize::MAX),
+    };
+    let root_scale = source.root_scale(skeleton.rest_positions()[map.root()])?;
+    let mut report = RetargetReport {
+        root_scale,
+        joint_map: source.joint_map(),
+        ..Default::default()
+    };
+    let mut clamped_count = [0usize; ANGLE_COUNT];
+    let mut poses = Vec::with_capacity(motion.frame_count());
+    for f in 0..motion.frame_count() {
+        let mut pose = source.fit_frame(f, root_scale);
+        clamp_counted(&mut pose, &mut clamped_count, &mut report);
+        poses.push(pose);
+    }
+    report.clamped_by_angle = clamped_by_angle(clamped_count);
+    Ok((
+        PoseSequence {
+            fps: motion.fps(),
+            poses,
+        },
+        report,
+    ))
+}
+
+/// The BVH joint of each tracker joint (`usize::MAX`: none, allowed for toes only).
+fn match_joints(motion: &Motion) -> Result<[usize; 21]> {
     let mut bvh_of = [usize::MAX; 21];
     let mut missing = Vec::new();
     for (j, name) in JOINT_NAMES.iter().enumerate() {
@@ -108,41 +142,51 @@ pub fn retarget(motion: &Motion, skeleton: &Skeleton) -> Result<(PoseSequence, R
                 .join(", ")
         );
     }
-    if motion.frame_count() == 0 {
-        bail!("the BVH has no frames");
+    Ok(bvh_of)
+}
+
+/// The BVH motion with its joints matched to the tracker's.
+struct Source<'a> {
+    motion: &'a Motion,
+    bvh_of: [usize; 21],
+    rest_bvh: Vec<Matrix4<f32>>,
+}
+
+impl Source<'_> {
+    /// The factor from the BVH's units to the skeleton's mm: the skeleton's pelvis height over
+    /// the BVH hip's height above its lowest rest point.
+    fn root_scale(&self, pelvis_rest: Point3<f32>) -> Result<f32> {
+        let hip_rest_y =
+            self.rest_bvh[self.bvh_of[0]][(1, 3)] - lowest_rest_point(self.motion, &self.rest_bvh);
+        if hip_rest_y <= 0.0 {
+            bail!("the BVH's hip is not above its feet in the rest pose");
+        }
+        Ok(pelvis_rest.y / hip_rest_y)
     }
-    let rest_bvh = motion.global_transforms(usize::MAX);
-    let hip_rest_y = rest_bvh[bvh_of[0]][(1, 3)] - lowest_rest_point(motion, &rest_bvh);
-    let pelvis_rest = skeleton.rest_positions()[map.root()];
-    if hip_rest_y <= 0.0 {
-        bail!("the BVH's hip is not above its feet in the rest pose");
-    }
-    let root_scale = pelvis_rest.y / hip_rest_y;
-    let mut report = RetargetReport {
-        root_scale,
-        joint_map: JOINT_NAMES
+
+    fn joint_map(&self) -> Vec<(String, String)> {
+        JOINT_NAMES
             .iter()
-            .zip(&bvh_of)
+            .zip(&self.bvh_of)
             .filter(|(_, b)| **b != usize::MAX)
-            .map(|(j, b)| (j.to_string(), motion.joints[*b].name.clone()))
-            .collect(),
-        ..Default::default()
-    };
-    let mut clamped_count = [0usize; ANGLE_COUNT];
-    let mut poses = Vec::with_capacity(motion.frame_count());
-    for f in 0..motion.frame_count() {
-        let g = motion.global_transforms(f);
+            .map(|(j, b)| (j.to_string(), self.motion.joints[*b].name.clone()))
+            .collect()
+    }
+
+    /// Frame `f` as a tracker pose, before the limits.
+    fn fit_frame(&self, f: usize, root_scale: f32) -> Pose {
+        let g = self.motion.global_transforms(f);
         // World orientation of each tracker joint: the BVH bone's rotation from its rest.
         let target = |j: usize| -> Matrix3<f32> {
-            let b = bvh_of[j];
+            let b = self.bvh_of[j];
             if b == usize::MAX {
-                return target_parent_fallback(j, &bvh_of, &g, &rest_bvh);
+                return target_parent_fallback(j, &self.bvh_of, &g, &self.rest_bvh);
             }
-            rotation_of(&g[b]) * rotation_of(&rest_bvh[b]).transpose()
+            rotation_of(&g[b]) * rotation_of(&self.rest_bvh[b]).transpose()
         };
         let root_rot = target(0);
         // BVH worlds stand on y = 0 (CMU's hip Yposition is its height above the floor).
-        let hip = g[bvh_of[0]];
+        let hip = g[self.bvh_of[0]];
         let root_mm = Vector3::new(hip[(0, 3)], hip[(1, 3)], hip[(2, 3)]) * root_scale;
         let mut pose = Pose::rest(
             root_mm,
@@ -164,22 +208,34 @@ pub fn retarget(motion: &Motion, skeleton: &Skeleton) -> Result<(PoseSequence, R
             }
             achieved[j] = achieved[parent] * local_rotation(j, &pose.angles);
         }
-        let before = pose.angles;
-        pose.clamp_to_limits();
-        // Report only real excursions, not the fit's rounding at a limit.
-        let mut n = 0;
-        for k in 0..ANGLE_COUNT {
-            if (before[k] - pose.angles[k]).abs() > 1e-3 {
-                clamped_count[k] += 1;
-                n += 1;
-            }
-        }
-        if n > 0 {
-            report.clamped_frames += 1;
-            report.clamped_angles += n;
-        }
-        poses.push(pose);
+        pose
     }
+}
+
+/// Clamps the pose to the limits, counting what moved per angle and in the report.
+fn clamp_counted(
+    pose: &mut Pose,
+    clamped_count: &mut [usize; ANGLE_COUNT],
+    report: &mut RetargetReport,
+) {
+    let before = pose.angles;
+    pose.clamp_to_limits();
+    // Report only real excursions, not the fit's rounding at a limit.
+    let mut n = 0;
+    for k in 0..ANGLE_COUNT {
+        if (before[k] - pose.angles[k]).abs() > 1e-3 {
+            clamped_count[k] += 1;
+            n += 1;
+        }
+    }
+    if n > 0 {
+        report.clamped_frames += 1;
+        report.clamped_angles += n;
+    }
+}
+
+/// The angles ever clamped, most often first (then by name).
+fn clamped_by_angle(clamped_count: [usize; ANGLE_COUNT]) -> Vec<(String, usize)> {
     let mut by: Vec<(String, usize)> = ANGLE_NAMES
         .iter()
         .zip(clamped_count)
@@ -187,14 +243,7 @@ pub fn retarget(motion: &Motion, skeleton: &Skeleton) -> Result<(PoseSequence, R
         .map(|(n, c)| (n.to_string(), c))
         .collect();
     by.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
-    report.clamped_by_angle = by;
-    Ok((
-        PoseSequence {
-            fps: motion.fps(),
-            poses,
-        },
-        report,
-    ))
+    by
 }
 
 /// A joint with no BVH counterpart (a toe) keeps its parent's orientation.
