@@ -118,7 +118,6 @@ impl Evaluation {
 /// (the run is of another sequence) or no joint can be scored, since Δ and A(t) would then be
 /// undefined.
 pub fn compare(run: &JointTrack, truth: &JointTrack) -> Result<Evaluation> {
-    let mut per_joint_mm: [Vec<f64>; 13] = Default::default();
     let frames_matched = truth
         .frames
         .iter()
@@ -129,61 +128,14 @@ pub fn compare(run: &JointTrack, truth: &JointTrack) -> Result<Evaluation> {
         .iter()
         .filter(|(f, _)| truth.get(*f).is_none())
         .count();
-    let mut joints_unknown_in_run = 0;
-    let mut joints_unknown_in_truth = 0;
-    let (mut held, mut reported, mut unscored) = (0usize, 0usize, 0usize);
-    // Per joint, the run's latest estimate at or before the truth frame being scored; before
-    // the run's first estimate of a joint, that first one.
-    let mut last: [Option<[f32; 3]>; 13] = std::array::from_fn(|j| {
-        run.frames
-            .iter()
-            .find_map(|(_, e)| e[j].map(|p| [p[0], p[1], p[2]]))
-    });
-    let mut next = 0;
-    for (frame, expected) in &truth.frames {
-        while let Some((f, e)) = run.frames.get(next)
-            && f <= frame
-        {
-            for (l, p) in last.iter_mut().zip(e) {
-                if let Some(p) = p {
-                    *l = Some([p[0], p[1], p[2]]);
-                }
-            }
-            next += 1;
-        }
-        let estimate = run.get(*frame);
-        for (j, (t, out)) in expected.iter().zip(&mut per_joint_mm).enumerate() {
-            let own = estimate.and_then(|e| e[j]);
-            if own.is_some() && t.is_none() {
-                joints_unknown_in_truth += 1;
-            }
-            let Some(t) = t else { continue };
-            let e = match own {
-                Some(p) => {
-                    reported += 1;
-                    [p[0], p[1], p[2]]
-                }
-                None => {
-                    if estimate.is_some() {
-                        joints_unknown_in_run += 1;
-                    }
-                    let Some(p) = last[j] else {
-                        unscored += 1;
-                        continue;
-                    };
-                    held += 1;
-                    p
-                }
-            };
-            // f64 so an exactly representable offset gives an exact distance.
-            let d = (0..3)
-                .map(|a| f64::from(e[a]) - f64::from(t[a]))
-                .map(|c| c * c)
-                .sum::<f64>()
-                .sqrt();
-            out.push(d);
-        }
-    }
+    let Scored {
+        mut per_joint_mm,
+        joints_unknown_in_run,
+        joints_unknown_in_truth,
+        held,
+        reported,
+        unscored,
+    } = score_frames(run, truth);
     let frames_missing_in_run = truth.frames.len() - frames_matched;
     if frames_matched == 0 {
         crate::bail_input!(
@@ -224,6 +176,85 @@ pub fn compare(run: &JointTrack, truth: &JointTrack) -> Result<Evaluation> {
         .map(|t| (t as f32, evaluation.accuracy_at(f64::from(t))))
         .collect();
     Ok(evaluation)
+}
+
+/// The distances of the run's joints (its own or held) to the truth's, per evaluation joint,
+/// and the counts of how each truth joint was scored.
+struct Scored {
+    per_joint_mm: [Vec<f64>; 13],
+    joints_unknown_in_run: usize,
+    joints_unknown_in_truth: usize,
+    /// Truth joints scored with the run's last estimate.
+    held: usize,
+    /// Truth joints scored with the run's own estimate of that frame.
+    reported: usize,
+    /// Truth joints the run never estimates.
+    unscored: usize,
+}
+
+/// Scores every truth frame in order, holding the run's last estimate where it lacks one.
+fn score_frames(run: &JointTrack, truth: &JointTrack) -> Scored {
+    let mut s = Scored {
+        per_joint_mm: Default::default(),
+        joints_unknown_in_run: 0,
+        joints_unknown_in_truth: 0,
+        held: 0,
+        reported: 0,
+        unscored: 0,
+    };
+    // Per joint, the run's latest estimate at or before the truth frame being scored; before
+    // the run's first estimate of a joint, that first one.
+    let mut last: [Option<[f32; 3]>; 13] = std::array::from_fn(|j| {
+        run.frames
+            .iter()
+            .find_map(|(_, e)| e[j].map(|p| [p[0], p[1], p[2]]))
+    });
+    let mut next = 0;
+    for (frame, expected) in &truth.frames {
+        while let Some((f, e)) = run.frames.get(next)
+            && f <= frame
+        {
+            for (l, p) in last.iter_mut().zip(e) {
+                if let Some(p) = p {
+                    *l = Some([p[0], p[1], p[2]]);
+                }
+            }
+            next += 1;
+        }
+        let estimate = run.get(*frame);
+        for (j, (t, out)) in expected.iter().zip(&mut s.per_joint_mm).enumerate() {
+            let own = estimate.and_then(|e| e[j]);
+            if own.is_some() && t.is_none() {
+                s.joints_unknown_in_truth += 1;
+            }
+            let Some(t) = t else { continue };
+            let e = match own {
+                Some(p) => {
+                    s.reported += 1;
+                    [p[0], p[1], p[2]]
+                }
+                None => {
+                    if estimate.is_some() {
+                        s.joints_unknown_in_run += 1;
+                    }
+                    let Some(p) = last[j] else {
+                        s.unscored += 1;
+                        continue;
+                    };
+                    s.held += 1;
+                    p
+                }
+            };
+            // f64 so an exactly representable offset gives an exact distance.
+            let d = (0..3)
+                .map(|a| f64::from(e[a]) - f64::from(t[a]))
+                .map(|c| c * c)
+                .sum::<f64>()
+                .sqrt();
+            out.push(d);
+        }
+    }
+    s
 }
 
 /// "frames A..B (N)" or "no frames", for the no-overlap error.
