@@ -250,6 +250,75 @@ struct PlacedTemplate {
     colors: Option<Vec<[f32; 3]>>,
 }
 
+/// Each stage's wall time, reported as it finishes (for the CLI's progress line).
+struct Laps<'p> {
+    timings: BTreeMap<String, f64>,
+    t: Instant,
+    progress: &'p dyn Fn(&str),
+}
+
+impl<'p> Laps<'p> {
+    fn start(progress: &'p dyn Fn(&str)) -> Self {
+        Laps {
+            timings: BTreeMap::new(),
+            t: Instant::now(),
+            progress,
+        }
+    }
+
+    fn lap(&mut self, name: &str) {
+        self.timings
+            .insert(name.to_string(), self.t.elapsed().as_secs_f64());
+        (self.progress)(name);
+        self.t = Instant::now();
+    }
+}
+
+/// The scan as the fit sees it.
+struct Scanned {
+    inspection: align::Inspection,
+    m: align::Measurements,
+    /// The scan's body triangles only: note: the fit must not be pulled onto floor or props.
+    body: Mesh,
+}
+
+/// The template placed on the scan, and what placing it fitted.
+struct Placement {
+    placed: PlacedTemplate,
+    fitted: Option<BTreeMap<String, f32>>,
+    shape_fit_mm: Option<f32>,
+    yaw_deg: f32,
+}
+
+/// The template's surface after the non-rigid stages, with the joints it carried along.
+struct Surface {
+    positions: Vec<Point3<f32>>,
+    triangles: Vec<[u32; 3]>,
+    weights: Vec<Weights>,
+    joints: [Point3<f32>; JOINTS],
+    colors: Option<Vec<[f32; 3]>>,
+}
+
+/// Which joint rules apply, and how strongly (see `joint_rules`).
+struct JointRules {
+    hip_rule: landmarks::HipOffsets,
+    knee_height: f32,
+    ankle_height: f32,
+    /// Whether the template's own family's rules apply (every template but MakeHuman's).
+    own: bool,
+    knee_prior: f32,
+    /// The weight of `landmarks`' section rules.
+    sections: f32,
+}
+
+/// The joints on the scan's landmarks, and the landmarks that were not found.
+struct PlacedJoints {
+    joints: [Point3<f32>; JOINTS],
+    thighless: Vec<&'static str>,
+    sectionless: Vec<&'static str>,
+    creaseless: Vec<&'static str>,
+}
+
 /// Rigs a scan (avatar frame: mm, +Y up, facing +Z, in a T-pose) with a template.
 pub fn rig(scan: &Mesh, template: &Template, options: &RigOptions) -> Result<Rigged> {
     rig_with_progress(scan, template, options, &|_| {})
@@ -263,16 +332,78 @@ pub fn rig_with_progress(
     progress: &dyn Fn(&str),
 ) -> Result<Rigged> {
     let t_all = Instant::now();
-    let mut timings = BTreeMap::new();
-    let mut lap = {
-        let mut t = Instant::now();
-        move |name: &str, timings: &mut BTreeMap<String, f64>| {
-            timings.insert(name.to_string(), t.elapsed().as_secs_f64());
-            progress(name);
-            t = Instant::now();
-        }
-    };
+    let mut laps = Laps::start(progress);
     scan.validate().context("the scan")?;
+    let scanned = measure_scan(scan)?;
+    laps.lap("measure");
+
+    let scan_index = TriangleIndex::new(&scanned.body.positions, &scanned.body.triangles);
+    let placement = place_template(template, options, &scanned, &scan_index, &mut laps)?;
+
+    let pulls = sample_pulls(&scanned.body, &scan_index, options.refine_spacing_mm);
+    let target = fit::ScanTarget {
+        index: &scan_index,
+        samples: &pulls,
+    };
+    laps.lap("scan index");
+    let surface = fit_surface(
+        placement.placed,
+        target,
+        scanned.m.height_mm,
+        options,
+        &mut laps,
+    )?;
+    let (joints, crotch_note) = transfer::hips_above_crotch(
+        &surface.joints,
+        scan,
+        &scanned.inspection.body_triangles,
+        scanned.m.height_mm,
+    );
+    let fit_index = TriangleIndex::new(&surface.positions, &surface.triangles);
+    let sample_points: Vec<Point3<f32>> = pulls.iter().map(|(p, _)| *p).collect();
+    let scan_to_fit = fit::distances_to(&fit_index, &sample_points);
+    let fit_to_scan = fit::distances_to(&scan_index, &surface.positions);
+    let rules = joint_rules(template, placement.shape_fit_mm, scan_to_fit.0);
+    let placed_joints = place_joints(&joints, scan, &scanned, &rules);
+    laps.lap("refine");
+    let worst_fit = scan_to_fit.0.max(fit_to_scan.0);
+    let warnings = rig_warnings(&scanned.inspection, crotch_note, &placed_joints, worst_fit);
+
+    let model = transfer_to_scan(scan, &surface, &placed_joints.joints, options)?;
+    laps.lap("transfer");
+    let mut timings = laps.timings;
+    timings.insert("total".into(), t_all.elapsed().as_secs_f64());
+
+    let mut fit_mesh = Mesh {
+        positions: surface.positions,
+        triangles: surface.triangles,
+        colors: surface.colors,
+        ..Mesh::default()
+    };
+    fit_mesh.compute_normals();
+    Ok(Rigged {
+        model,
+        joints: placed_joints.joints,
+        fit: fit_mesh,
+        report: Report {
+            template: template.name().to_string(),
+            measurements: scanned.m,
+            fitted: placement.fitted,
+            yaw_deg: placement.yaw_deg,
+            shape_fit_mm: placement.shape_fit_mm,
+            scan_to_fit_mm: scan_to_fit,
+            fit_to_scan_mm: fit_to_scan,
+            knee_prior: rules.knee_prior,
+            components: scanned.inspection.components.len(),
+            boundary_edges: scanned.inspection.boundary_edges,
+            warnings,
+            timings_s: timings,
+        },
+    })
+}
+
+/// Inspects and measures the scan, and keeps its body's triangles.
+fn measure_scan(scan: &Mesh) -> Result<Scanned> {
     let inspection = align::inspect(scan)?;
     let m = align::measure(scan, &inspection)?;
     let body = Mesh {
@@ -286,81 +417,151 @@ pub fn rig_with_progress(
             .collect(),
         ..Mesh::default()
     };
-    lap("measure", &mut timings);
+    Ok(Scanned {
+        inspection,
+        m,
+        body,
+    })
+}
 
-    let scan_index = TriangleIndex::new(&body.positions, &body.triangles);
-    // The template, fitted or scaled, in the scan's frame.
-    let mut fitted = None;
-    let mut shape_fit_mm = None;
-    let mut yaw_deg = 0.0;
-    let placed = match template {
+/// The template, fitted or scaled, in the scan's frame.
+fn place_template(
+    template: &Template,
+    options: &RigOptions,
+    scanned: &Scanned,
+    scan_index: &TriangleIndex,
+    laps: &mut Laps,
+) -> Result<Placement> {
+    match template {
         Template::Builtin { shape, style, .. } => {
-            let samples = sample_surface(&body, options.fit_spacing_mm);
-            let init = fit::initial_shape(shape, *style, &m)?;
-            let sf = fit::fit_shape(&samples, &init, *style, &m, options.shape_prior_mm2)?;
-            lap("shape fit", &mut timings);
-            let placed = sf.placed;
-            fitted = Some(shape_table(&placed.shape));
-            shape_fit_mm = Some(sf.mean_distance_mm);
-            yaw_deg = placed.yaw_rad.to_degrees();
-            let field = BodyField::new(&placed.shape, *style)?;
-            let built = field.build(&BuildOptions {
-                grid_mm: options.template_grid_mm,
-                triangles: Some(options.template_triangles),
-            })?;
-            let (tj, tw) = transfer::tracker_rig(&built)?;
-            let pos = built
-                .mesh
-                .positions
-                .iter()
-                .map(|p| placed.to_scan(p))
-                .collect();
-            lap("template mesh", &mut timings);
-            PlacedTemplate {
-                positions: pos,
-                triangles: built.mesh.triangles.clone(),
-                weights: tw,
-                joints: tj.map(|p| placed.to_scan(&p)),
-                colors: built.mesh.colors.clone(),
-            }
+            place_builtin(shape, *style, options, scanned, laps)
         }
         Template::MakeHuman { morph, start, .. } => {
-            let samples = sample_surface(&body, morph::SAMPLE_SPACING_MM);
-            let sf = morph::fit_sliders(morph, start, &samples, &scan_index, &m)?;
-            lap("slider fit", &mut timings);
-            fitted = Some(sf.table());
-            shape_fit_mm = Some(sf.mean_distance_mm);
-            let (tj, tw) = transfer::tracker_rig(&sf.model)?;
-            PlacedTemplate {
-                positions: sf.model.mesh.positions.clone(),
-                triangles: sf.model.mesh.triangles.clone(),
-                weights: tw,
-                joints: tj,
-                colors: sf.model.mesh.colors.clone(),
-            }
+            place_makehuman(morph, start, scanned, scan_index, laps)
         }
-        Template::Model { model, .. } => {
-            let (tj, tw) = transfer::tracker_rig(model)?;
-            let ti = align::inspect(&model.mesh).context("the template")?;
-            let tm = align::measure(&model.mesh, &ti).context("the template")?;
-            let scale = fit::AxisScale::between(&tm, &m);
-            let pos = model
-                .mesh
-                .positions
-                .iter()
-                .map(|p| scale.apply(p))
-                .collect();
-            lap("template scale", &mut timings);
-            PlacedTemplate {
-                positions: pos,
-                triangles: model.mesh.triangles.clone(),
-                weights: tw,
-                joints: tj.map(|p| scale.apply(&p)),
-                colors: model.mesh.colors.clone(),
-            }
-        }
-    };
+        Template::Model { model, .. } => place_model(model, &scanned.m, laps),
+    }
+}
 
+/// Fits the built-in body's measurements to the scan and builds its mesh there.
+fn place_builtin(
+    shape: &Shape,
+    style: Style,
+    options: &RigOptions,
+    scanned: &Scanned,
+    laps: &mut Laps,
+) -> Result<Placement> {
+    let m = &scanned.m;
+    let samples = sample_surface(&scanned.body, options.fit_spacing_mm);
+    let init = fit::initial_shape(shape, style, m)?;
+    let sf = fit::fit_shape(&samples, &init, style, m, options.shape_prior_mm2)?;
+    laps.lap("shape fit");
+    let placed = sf.placed;
+    let field = BodyField::new(&placed.shape, style)?;
+    let built = field.build(&BuildOptions {
+        grid_mm: options.template_grid_mm,
+        triangles: Some(options.template_triangles),
+    })?;
+    let (tj, tw) = transfer::tracker_rig(&built)?;
+    let pos = built
+        .mesh
+        .positions
+        .iter()
+        .map(|p| placed.to_scan(p))
+        .collect();
+    laps.lap("template mesh");
+    Ok(Placement {
+        placed: PlacedTemplate {
+            positions: pos,
+            triangles: built.mesh.triangles.clone(),
+            weights: tw,
+            joints: tj.map(|p| placed.to_scan(&p)),
+            colors: built.mesh.colors.clone(),
+        },
+        fitted: Some(shape_table(&placed.shape)),
+        shape_fit_mm: Some(sf.mean_distance_mm),
+        yaw_deg: placed.yaw_rad.to_degrees(),
+    })
+}
+
+/// Fits MakeHuman's macro sliders to the scan.
+fn place_makehuman(
+    morph: &Morph,
+    start: &Sliders,
+    scanned: &Scanned,
+    scan_index: &TriangleIndex,
+    laps: &mut Laps,
+) -> Result<Placement> {
+    let samples = sample_surface(&scanned.body, morph::SAMPLE_SPACING_MM);
+    let sf = morph::fit_sliders(morph, start, &samples, scan_index, &scanned.m)?;
+    laps.lap("slider fit");
+    let (tj, tw) = transfer::tracker_rig(&sf.model)?;
+    Ok(Placement {
+        placed: PlacedTemplate {
+            positions: sf.model.mesh.positions.clone(),
+            triangles: sf.model.mesh.triangles.clone(),
+            weights: tw,
+            joints: tj,
+            colors: sf.model.mesh.colors.clone(),
+        },
+        fitted: Some(sf.table()),
+        shape_fit_mm: Some(sf.mean_distance_mm),
+        yaw_deg: 0.0,
+    })
+}
+
+/// Scales a template file onto the scan, axis by axis, from both bodies' measurements.
+fn place_model(model: &Model, m: &align::Measurements, laps: &mut Laps) -> Result<Placement> {
+    let (tj, tw) = transfer::tracker_rig(model)?;
+    let ti = align::inspect(&model.mesh).context("the template")?;
+    let tm = align::measure(&model.mesh, &ti).context("the template")?;
+    let scale = fit::AxisScale::between(&tm, m);
+    let pos = model
+        .mesh
+        .positions
+        .iter()
+        .map(|p| scale.apply(p))
+        .collect();
+    laps.lap("template scale");
+    Ok(Placement {
+        placed: PlacedTemplate {
+            positions: pos,
+            triangles: model.mesh.triangles.clone(),
+            weights: tw,
+            joints: tj.map(|p| scale.apply(&p)),
+            colors: model.mesh.colors.clone(),
+        },
+        fitted: None,
+        shape_fit_mm: None,
+        yaw_deg: 0.0,
+    })
+}
+
+/// Samples of the scan's body with the normals of their closest triangles (the refinement's
+/// pulls).
+fn sample_pulls(
+    body: &Mesh,
+    scan_index: &TriangleIndex,
+    spacing_mm: f32,
+) -> Vec<(Point3<f32>, Vector3<f32>)> {
+    sample_surface(body, spacing_mm)
+        .par_iter()
+        .filter_map(|s| {
+            let hit = scan_index.closest(s)?;
+            Some((*s, scan_index.normal(hit.triangle)))
+        })
+        .collect()
+}
+
+/// The non-rigid refinement onto the scan: embedded deformation, then per-vertex refinement,
+/// the joints carried along.
+fn fit_surface(
+    placed: PlacedTemplate,
+    target: fit::ScanTarget,
+    height_mm: f32,
+    options: &RigOptions,
+    laps: &mut Laps,
+) -> Result<Surface> {
     let PlacedTemplate {
         mut positions,
         triangles,
@@ -368,20 +569,6 @@ pub fn rig_with_progress(
         joints,
         colors,
     } = placed;
-
-    // Non-rigid refinement onto the scan.
-    let pulls: Vec<(Point3<f32>, Vector3<f32>)> = sample_surface(&body, options.refine_spacing_mm)
-        .par_iter()
-        .filter_map(|s| {
-            let hit = scan_index.closest(s)?;
-            Some((*s, scan_index.normal(hit.triangle)))
-        })
-        .collect();
-    let target = fit::ScanTarget {
-        index: &scan_index,
-        samples: &pulls,
-    };
-    lap("scan index", &mut timings);
     let (placed_positions, placed_joints) = (positions.clone(), joints);
     let joints = fit::embed(
         &mut positions,
@@ -389,10 +576,10 @@ pub fn rig_with_progress(
         &weights,
         &joints,
         target,
-        m.height_mm,
+        height_mm,
         &options.embed,
     )?;
-    lap("embedded deformation", &mut timings);
+    laps.lap("embedded deformation");
     let adjacency = transfer::vertex_adjacency(positions.len(), &triangles);
     let before = positions.clone();
     fit::refine(
@@ -408,34 +595,38 @@ pub fn rig_with_progress(
         &placed_joints,
         &placed_positions,
         &positions,
-        m.height_mm,
+        height_mm,
     );
-    let (joints, crotch_note) =
-        transfer::hips_above_crotch(&joints, scan, &inspection.body_triangles, m.height_mm);
-    let fit_index = TriangleIndex::new(&positions, &triangles);
-    let sample_points: Vec<Point3<f32>> = pulls.iter().map(|(p, _)| *p).collect();
-    let scan_to_fit = fit::distances_to(&fit_index, &sample_points);
-    let fit_to_scan = fit::distances_to(&scan_index, &positions);
-    // The template's knee, ankle, wrist and hip rules hold where its surface explains the
-    // scan; elsewhere knees go to the legs' narrowing (`landmarks::KNEE_FROM_NARROWING`), ankles
-    // to the population's height (`transfer::ANKLE_HEIGHT_ACROSS`), wrists to the scan's wrist
-    // creases, hips to their thighs' centres and the crotch, and shoulders, wrists, ankles,
-    // elbows and the neck to the scan's sections (`landmarks`). The spine is the definition
-    // every family shares.
-    // The MakeHuman template's joints are the tracker's definitions (the import moves them
-    // there, `docs/makehuman.md`), so a scan it does not explain gets those definitions'
-    // rules; every other template gets the rules fitted to bodies' own joints (the spec's),
-    // and those only where the fit says the body is of another family: they move joints by
-    // definition (the neck 0.0235 of the height above the shoulders, not the built-in 0.010),
-    // so a noisy scan of the template's own family must not get them.
+    Ok(Surface {
+        positions,
+        triangles,
+        weights,
+        joints,
+        colors,
+    })
+}
+
+/// The template's knee, ankle, wrist and hip rules hold where its surface explains the scan;
+/// elsewhere knees go to the legs' narrowing (`landmarks::KNEE_FROM_NARROWING`), ankles to the
+/// population's height (`transfer::ANKLE_HEIGHT_ACROSS`), wrists to the scan's wrist creases,
+/// hips to their thighs' centres and the crotch, and shoulders, wrists, ankles, elbows and the
+/// neck to the scan's sections (`landmarks`). The spine is the definition every family shares.
+///
+/// The MakeHuman template's joints are the tracker's definitions (the import moves them there,
+/// `docs/makehuman.md`), so a scan it does not explain gets those definitions' rules; every
+/// other template gets the rules fitted to bodies' own joints (the spec's), and those only where
+/// the fit says the body is of another family: they move joints by definition (the neck 0.0235
+/// of the height above the shoulders, not the built-in 0.010), so a noisy scan of the
+/// template's own family must not get them.
+fn joint_rules(template: &Template, shape_fit_mm: Option<f32>, scan_to_fit_mm: f32) -> JointRules {
     let own = !matches!(template, Template::MakeHuman { .. });
     let knee_prior = if own {
         match shape_fit_mm {
             Some(sf) => transfer::family_weight_from_shape_fit(sf),
-            None => transfer::family_weight(scan_to_fit.0),
+            None => transfer::family_weight(scan_to_fit_mm),
         }
     } else {
-        transfer::knee_prior_weight(scan_to_fit.0)
+        transfer::knee_prior_weight(scan_to_fit_mm)
     };
     let (hip_rule, knee_height, ankle_height, sections) = if own {
         (
@@ -452,129 +643,145 @@ pub fn rig_with_progress(
             0.0,
         )
     };
+    JointRules {
+        hip_rule,
+        knee_height,
+        ankle_height,
+        own,
+        knee_prior,
+        sections,
+    }
+}
+
+/// Moves the joints onto the scan's landmarks by `rules`.
+fn place_joints(
+    joints: &[Point3<f32>; JOINTS],
+    scan: &Mesh,
+    scanned: &Scanned,
+    rules: &JointRules,
+) -> PlacedJoints {
+    let m = &scanned.m;
+    let body_triangles = &scanned.inspection.body_triangles;
+    let knee_prior = rules.knee_prior;
     let crotch_y = (joints[human::joint_index("l_hip")].y + joints[human::joint_index("r_hip")].y)
         / 2.0
         - transfer::HIP_ABOVE_CROTCH * m.height_mm;
     let (joints, thighless) = landmarks::hips_from_thighs(
-        &joints,
+        joints,
         scan,
-        &inspection.body_triangles,
+        body_triangles,
         crotch_y,
         m.height_mm,
-        &hip_rule,
+        &rules.hip_rule,
         knee_prior,
     );
-    let joints =
-        transfer::ankles_to_height(&joints, m.floor_y_mm, m.height_mm, ankle_height, knee_prior);
-    let joints = if own {
+    let joints = transfer::ankles_to_height(
+        &joints,
+        m.floor_y_mm,
+        m.height_mm,
+        rules.ankle_height,
+        knee_prior,
+    );
+    let joints = if rules.own {
         landmarks::knees_from_narrowing(
             &joints,
             scan,
-            &inspection.body_triangles,
+            body_triangles,
             m.floor_y_mm,
             m.height_mm,
             knee_prior,
         )
     } else {
-        transfer::knees_to_height(&joints, m.floor_y_mm, m.height_mm, knee_height, knee_prior)
+        transfer::knees_to_height(
+            &joints,
+            m.floor_y_mm,
+            m.height_mm,
+            rules.knee_height,
+            knee_prior,
+        )
     };
-    let (joints, creaseless) = landmarks::wrists_at_crease(
-        &joints,
-        scan,
-        &inspection.body_triangles,
-        m.height_mm,
-        knee_prior,
-    );
-    let (mut joints, sectionless) = landmarks::limbs_from_sections(
-        &joints,
-        scan,
-        &inspection.body_triangles,
-        m.height_mm,
-        sections,
-    );
+    let (joints, creaseless) =
+        landmarks::wrists_at_crease(&joints, scan, body_triangles, m.height_mm, knee_prior);
+    let (mut joints, sectionless) =
+        landmarks::limbs_from_sections(&joints, scan, body_triangles, m.height_mm, rules.sections);
     human::place_spine(&mut joints, m.floor_y_mm, m.height_mm);
     landmarks::place_elbows(
         &mut joints,
         scan,
-        &inspection.body_triangles,
+        body_triangles,
         m.height_mm,
-        sections,
+        rules.sections,
     );
     landmarks::place_neck(
         &mut joints,
         scan,
-        &inspection.body_triangles,
+        body_triangles,
         m.height_mm,
-        sections,
+        rules.sections,
     );
-    lap("refine", &mut timings);
+    PlacedJoints {
+        joints,
+        thighless,
+        sectionless,
+        creaseless,
+    }
+}
+
+/// The inspection's warnings, then the landmarks not found and a poor fit.
+fn rig_warnings(
+    inspection: &align::Inspection,
+    crotch_note: Option<String>,
+    placed: &PlacedJoints,
+    worst_fit: f32,
+) -> Vec<String> {
     let mut warnings = inspection.warnings.clone();
     warnings.extend(crotch_note);
-    for side in thighless {
+    for side in &placed.thighless {
         warnings.push(format!(
             "no {side} thigh found below the crotch: its hip stays where the fit put it"
         ));
     }
-    for joint in sectionless {
+    for joint in &placed.sectionless {
         warnings.push(format!(
             "no section of the scan found around the {joint} (a hole?): it stays where the fit \
              put it"
         ));
     }
-    for side in creaseless {
+    for side in &placed.creaseless {
         warnings.push(format!(
             "no wrist crease found on the {side} arm (a hole, or the hand missing?): its wrist \
              stays where the fit put it"
         ));
     }
-    let worst_fit = scan_to_fit.0.max(fit_to_scan.0);
     if worst_fit > POOR_FIT_MM {
         warnings.push(format!(
             "the fitted template stays {worst_fit:.1} mm from the scan on average (people fit \
              within about 1.5 mm): expect a poor rig; is this one person in a T-pose?"
         ));
     }
+    warnings
+}
 
+/// The scan with the tracker skeleton at `joints` and the fitted template's weights carried
+/// over.
+fn transfer_to_scan(
+    scan: &Mesh,
+    surface: &Surface,
+    joints: &[Point3<f32>; JOINTS],
+    options: &RigOptions,
+) -> Result<Model> {
     let dense = transfer::transfer_weights(
         scan,
-        &positions,
-        &triangles,
-        &weights,
+        &surface.positions,
+        &surface.triangles,
+        &surface.weights,
         options.smoothing_passes,
     )?;
-    let skeleton = skeleton_from_positions(&joints);
+    let skeleton = skeleton_from_positions(joints);
     let model = Model {
         mesh: scan.clone(),
         rig: Some(Rig::from_rest(skeleton, transfer::to_skin(&dense))),
     };
     model.validate().context("the rigged scan")?;
-    lap("transfer", &mut timings);
-    timings.insert("total".into(), t_all.elapsed().as_secs_f64());
-
-    let mut fit_mesh = Mesh {
-        positions,
-        triangles,
-        colors,
-        ..Mesh::default()
-    };
-    fit_mesh.compute_normals();
-    Ok(Rigged {
-        model,
-        joints,
-        fit: fit_mesh,
-        report: Report {
-            template: template.name().to_string(),
-            measurements: m,
-            fitted,
-            yaw_deg,
-            shape_fit_mm,
-            scan_to_fit_mm: scan_to_fit,
-            fit_to_scan_mm: fit_to_scan,
-            knee_prior,
-            components: inspection.components.len(),
-            boundary_edges: inspection.boundary_edges,
-            warnings,
-            timings_s: timings,
-        },
-    })
+    Ok(model)
 }
