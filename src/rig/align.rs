@@ -243,10 +243,72 @@ pub fn hull_perimeter(points: &[Point2<f32>]) -> f32 {
     (0..n).map(|i| (hull[(i + 1) % n] - hull[i]).norm()).sum()
 }
 
+/// The scan's body points and their bounding box.
+struct BodyPoints {
+    /// The body's vertices, then samples of its surface (see `body_points`).
+    pts: Vec<Point3<f32>>,
+    lo: Point3<f32>,
+    hi: Point3<f32>,
+    /// The height, `hi.y - lo.y`.
+    h: f32,
+}
+
+impl BodyPoints {
+    /// A height as a fraction of the body's, from the floor.
+    fn frac(&self, y: f32) -> f32 {
+        (y - self.lo.y) / self.h
+    }
+}
+
+/// The centre line and width from the hips' section.
+struct HipSection {
+    cx: f32,
+    cz: f32,
+    width: f32,
+}
+
 /// Measures the scan and checks that it stands in the avatar frame (mm, +Y up, facing +Z) in a
 /// T-pose; the error says what is wrong.
 pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
     let use_tri = &inspection.body_triangles;
+    let body = body_points(mesh, use_tri);
+    let (lo, hi, h) = (body.lo, body.hi, body.h);
+    check_upright_t_pose(&body)?;
+    check_hands_level(&body)?;
+    let hips = hip_section(mesh, use_tri, &body)?;
+    check_arms_level(&body, hips.cx)?;
+    check_legs_apart(&body, hips.cx)?;
+    check_facing(&body, hips.cz)?;
+
+    let floor = lo.y;
+    let ctx = SliceContext {
+        mesh,
+        use_tri,
+        floor,
+        h,
+        cx: hips.cx,
+        cz: hips.cz,
+    };
+    Ok(Measurements {
+        floor_y_mm: floor,
+        height_mm: h,
+        arm_span_mm: hi.x - lo.x,
+        centre_x_mm: hips.cx,
+        centre_z_mm: hips.cz,
+        hip_width_mm: hips.width,
+        chest_girth_mm: ctx.girth(CHEST),
+        waist_girth_mm: ctx.girth(WAIST),
+        belly_girth_mm: ctx.girth(BELLY),
+        neck_girth_mm: ctx.girth(NECK),
+        thigh_girth_mm: ctx.girth(THIGH),
+        calf_girth_mm: ctx.girth(CALF),
+        upper_arm_girth_mm: ctx.girth(UPPER_ARM),
+        forearm_girth_mm: ctx.girth(FOREARM),
+    })
+}
+
+/// The vertices of the chosen triangles, their bounding box, and samples of their surface.
+fn body_points(mesh: &Mesh, use_tri: &[bool]) -> BodyPoints {
     let mut used = vec![false; mesh.positions.len()];
     for (t, &k) in mesh.triangles.iter().zip(use_tri) {
         if k {
@@ -285,13 +347,18 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
             (0.006 * h).max(1.0),
         ));
     }
+    BodyPoints { pts, lo, hi, h }
+}
+
+/// A person's height along +Y, arms out along X.
+fn check_upright_t_pose(body: &BodyPoints) -> Result<()> {
+    let (lo, hi, h) = (body.lo, body.hi, body.h);
     if !(800.0..=2500.0).contains(&h) {
         crate::bail_input!(
             "the scan is {h:.0} mm tall along +Y; a person of 0.8-2.5 m is expected, in \
              millimetres, +Y up (the avatar frame that `avatar scan` writes)"
         );
     }
-    let floor = lo.y;
     let span_x = hi.x - lo.x;
     let span_z = hi.z - lo.z;
     if span_x < 0.75 * h {
@@ -306,13 +373,18 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
              held out to the sides span about the height); are the arms down?"
         );
     }
-    let frac = |y: f32| (y - floor) / h;
-    // Hands at the sides at shoulder height.
+    Ok(())
+}
+
+/// Hands at the sides at shoulder height.
+fn check_hands_level(body: &BodyPoints) -> Result<()> {
+    let (lo, hi, h) = (body.lo, body.hi, body.h);
     for (side, sign, edge) in [("left", 1.0f32, hi.x), ("right", -1.0, lo.x)] {
-        let tip: Vec<f32> = pts
+        let tip: Vec<f32> = body
+            .pts
             .iter()
             .filter(|p| sign * (p.x - edge) > -0.03 * h)
-            .map(|p| frac(p.y))
+            .map(|p| body.frac(p.y))
             .collect();
         let y = tip.iter().sum::<f32>() / tip.len().max(1) as f32;
         if !(0.66..=0.95).contains(&y) {
@@ -328,9 +400,13 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
             );
         }
     }
+    Ok(())
+}
 
-    // The centre line from the hips' section.
-    let hips_y = floor + HIPS_Y * h;
+/// The centre line and width from the hips' section.
+fn hip_section(mesh: &Mesh, use_tri: &[bool], body: &BodyPoints) -> Result<HipSection> {
+    let (lo, hi, h) = (body.lo, body.hi, body.h);
+    let hips_y = lo.y + HIPS_Y * h;
     let hips: Vec<Point3<f32>> = cut(mesh, use_tri, 1, hips_y)
         .into_iter()
         .filter(|p| (p.x - (lo.x + hi.x) / 2.0).abs() < 0.2 * h)
@@ -345,18 +421,25 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
         hz0 = hz0.min(p.z);
         hz1 = hz1.max(p.z);
     }
-    let cx = (hx0 + hx1) / 2.0;
-    let cz = (hz0 + hz1) / 2.0;
+    Ok(HipSection {
+        cx: (hx0 + hx1) / 2.0,
+        cz: (hz0 + hz1) / 2.0,
+        width: hx1 - hx0,
+    })
+}
 
-    // Arms level: the mean height of each arm between a fifth and two fifths of the height out.
+/// Arms level: the mean height of each arm between a fifth and two fifths of the height out.
+fn check_arms_level(body: &BodyPoints, cx: f32) -> Result<()> {
+    let h = body.h;
     for (side, sign) in [("left", 1.0f32), ("right", -1.0)] {
-        let band: Vec<f32> = pts
+        let band: Vec<f32> = body
+            .pts
             .iter()
             .filter(|p| {
                 let x = sign * (p.x - cx);
-                (0.2 * h..0.4 * h).contains(&x) && frac(p.y) > 0.45
+                (0.2 * h..0.4 * h).contains(&x) && body.frac(p.y) > 0.45
             })
-            .map(|p| frac(p.y))
+            .map(|p| body.frac(p.y))
             .collect();
         if band.is_empty() {
             crate::bail_input!(
@@ -373,10 +456,16 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
             );
         }
     }
-    // Legs apart below the knees.
-    let shins: Vec<&Point3<f32>> = pts
+    Ok(())
+}
+
+/// Legs apart below the knees.
+fn check_legs_apart(body: &BodyPoints, cx: f32) -> Result<()> {
+    let h = body.h;
+    let shins: Vec<&Point3<f32>> = body
+        .pts
         .iter()
-        .filter(|p| (0.12..0.30).contains(&frac(p.y)))
+        .filter(|p| (0.12..0.30).contains(&body.frac(p.y)))
         .collect();
     let between = shins
         .iter()
@@ -388,10 +477,15 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
              needs the feet apart"
         );
     }
-    // Facing: the feet point forwards.
-    let feet: Vec<f32> = pts
+    Ok(())
+}
+
+/// Facing: the feet point forwards.
+fn check_facing(body: &BodyPoints, cz: f32) -> Result<()> {
+    let feet: Vec<f32> = body
+        .pts
         .iter()
-        .filter(|p| frac(p.y) < 0.03)
+        .filter(|p| body.frac(p.y) < 0.03)
         .map(|p| p.z - cz)
         .collect();
     let toes = feet.iter().sum::<f32>() / feet.len().max(1) as f32;
@@ -401,32 +495,7 @@ pub fn measure(mesh: &Mesh, inspection: &Inspection) -> Result<Measurements> {
              facing +Z: turn it 180 degrees about Y"
         );
     }
-
-    let ctx = SliceContext {
-        mesh,
-        use_tri,
-        floor,
-        h,
-        cx,
-        cz,
-    };
-    let hip_width = hx1 - hx0;
-    Ok(Measurements {
-        floor_y_mm: floor,
-        height_mm: h,
-        arm_span_mm: span_x,
-        centre_x_mm: cx,
-        centre_z_mm: cz,
-        hip_width_mm: hip_width,
-        chest_girth_mm: ctx.girth(CHEST),
-        waist_girth_mm: ctx.girth(WAIST),
-        belly_girth_mm: ctx.girth(BELLY),
-        neck_girth_mm: ctx.girth(NECK),
-        thigh_girth_mm: ctx.girth(THIGH),
-        calf_girth_mm: ctx.girth(CALF),
-        upper_arm_girth_mm: ctx.girth(UPPER_ARM),
-        forearm_girth_mm: ctx.girth(FOREARM),
-    })
+    Ok(())
 }
 
 /// Height (fraction) of the hips' section that defines the centre line and the hip width.
