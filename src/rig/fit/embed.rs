@@ -170,6 +170,15 @@ pub(super) fn deform(
     Point3::from(out.cast::<f32>())
 }
 
+/// What every pass of `embed` fits against: the template at rest and its graph.
+struct Embedding<'a> {
+    rest: &'a [Point3<f32>],
+    triangles: &'a [[u32; 3]],
+    weights: &'a [Weights],
+    nodes: &'a [Point3<f32>; NODES],
+    options: &'a EmbedOptions,
+}
+
 /// Deforms the template with one affine map per skeleton joint, blended by its skin weights
 /// (embedded deformation, Sumner et al. 2007, with the skeleton as the deformation graph), fitted
 /// to the scan by iterated closest points both ways: the bones stretch, thicken and bend to the
@@ -187,12 +196,51 @@ pub fn embed(
     let (scan, samples) = (target.index, target.samples);
     let rest: Vec<Point3<f32>> = vertices.to_vec();
     let nodes = *joints;
+    let fit = Embedding {
+        rest: &rest,
+        triangles,
+        weights,
+        nodes: &nodes,
+        options,
+    };
+    let mut x = identity_maps();
+    let edges = graph_edges();
+    let bone_mm = 0.1 * height_mm as f64;
+    for &(alpha, beta) in &options.schedule {
+        let normals = vertex_normals(vertices, triangles);
+        let current: &[Point3<f32>] = vertices;
+        let forward = sum_forward(&fit, current, &normals, scan);
+        let backward = sum_backward(&fit, current, samples);
+        let mut sys = forward.merge(backward);
+        let data = sys.weight.max(1.0);
+        add_edge_rows(&mut sys, &nodes, &edges, beta * data / edges.len() as f64);
+        add_identity_rows(
+            &mut sys,
+            alpha * data * bone_mm * bone_mm / (9 * NODES) as f64,
+        );
+        x = solve_maps(sys)?;
+        vertices
+            .par_iter_mut()
+            .zip(&rest)
+            .zip(weights)
+            .for_each(|((v, r), w)| *v = deform(r, w, &nodes, &x));
+    }
+    Ok(moved_joints(&nodes, &x))
+}
+
+/// Every joint's affine map the identity, its translation zero.
+fn identity_maps() -> Vec<f64> {
     let mut x = vec![0.0f64; UNKNOWNS];
     for j in 0..NODES {
         for r in 0..3 {
             x[NODE * j + 3 * r + r] = 1.0;
         }
     }
+    x
+}
+
+/// The skeleton's bones, both ways.
+fn graph_edges() -> Vec<(usize, usize)> {
     let mut edges: Vec<(usize, usize)> = Vec::new();
     for (k, p) in JOINT_PARENTS.iter().enumerate() {
         if let Some(p) = *p {
@@ -200,110 +248,133 @@ pub fn embed(
             edges.push((k, p));
         }
     }
-    let bone_mm = 0.1 * height_mm as f64;
-    for &(alpha, beta) in &options.schedule {
-        let normals = vertex_normals(vertices, triangles);
-        let current: &[Point3<f32>] = vertices;
-        // Template vertices to their closest scan points.
-        let forward = sum_in_order(current, |acc, i, v| {
-            let Some(hit) = scan.closest(v) else {
-                return;
-            };
-            let n = scan.normal(hit.triangle);
-            if hit.distance > options.max_distance_mm || n.dot(&normals[i]) < options.min_normal_cos
-            {
-                return;
-            }
-            let mut coeffs = Vec::with_capacity(64);
-            let target = hit.point.coords.cast::<f64>();
-            let n64 = n.cast::<f64>();
-            let c = vertex_row(&rest[i], &weights[i], &nodes, &n64, 1.0, &mut coeffs);
-            acc.add(&coeffs, n64.dot(&target) - c, 1.0);
-            for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
-                coeffs.clear();
-                let c = vertex_row(&rest[i], &weights[i], &nodes, &axis, 1.0, &mut coeffs);
-                acc.add(&coeffs, axis.dot(&target) - c, options.point_weight);
-            }
-        });
-        // Scan samples to their closest template points.
-        let index = TriangleIndex::new(current, triangles);
-        let backward = sum_in_order(samples, |acc, _, (s, ns)| {
-            let Some(hit) = index.closest(s) else {
-                return;
-            };
-            if hit.distance > options.max_distance_mm
-                || index.normal(hit.triangle).dot(ns) < options.min_normal_cos
-            {
-                return;
-            }
-            let tri = triangles[hit.triangle];
-            let target = s.coords.cast::<f64>();
-            let mut dirs = vec![(ns.cast::<f64>(), 1.0)];
-            for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
-                dirs.push((axis, options.point_weight));
-            }
-            let mut coeffs = Vec::with_capacity(192);
-            for (dir, w) in dirs {
-                coeffs.clear();
-                let mut c = 0.0;
-                for (k, &vi) in tri.iter().enumerate() {
-                    let vi = vi as usize;
-                    c += vertex_row(
-                        &rest[vi],
-                        &weights[vi],
-                        &nodes,
-                        &dir,
-                        hit.bary[k] as f64,
-                        &mut coeffs,
-                    );
-                }
-                acc.add(&coeffs, dir.dot(&target) - c, w);
-            }
-        });
-        let mut sys = forward.merge(backward);
-        let data = sys.weight.max(1.0);
-        // Neighbouring joints agree on where they go.
-        let wb = beta * data / edges.len() as f64;
-        for &(j, k) in &edges {
-            let d = (nodes[k] - nodes[j]).cast::<f64>();
-            for r in 0..3 {
-                let mut coeffs: Vec<(usize, f64)> =
-                    (0..3).map(|c| (NODE * j + 3 * r + c, d[c])).collect();
-                coeffs.push((NODE * j + 9 + r, 1.0));
-                coeffs.push((NODE * k + 9 + r, -1.0));
-                sys.add(&coeffs, d[r], wb);
-            }
-        }
-        // Each map stays near the identity (in bone-length units).
-        let wa = alpha * data * bone_mm * bone_mm / (9 * NODES) as f64;
-        for j in 0..NODES {
-            for r in 0..3 {
-                for c in 0..3 {
-                    sys.add(
-                        &[(NODE * j + 3 * r + c, 1.0)],
-                        if r == c { 1.0 } else { 0.0 },
-                        wa,
-                    );
-                }
-            }
-        }
-        let a = DMatrix::from_row_slice(UNKNOWNS, UNKNOWNS, &sys.ata);
-        let b = DVector::from_vec(sys.atb);
-        let Some(ch) = a.cholesky() else {
-            bail!("the template's deformation is under-determined (too little scan overlap)");
+    edges
+}
+
+/// Template vertices to their closest scan points.
+fn sum_forward(
+    fit: &Embedding,
+    current: &[Point3<f32>],
+    normals: &[Vector3<f32>],
+    scan: &TriangleIndex,
+) -> Normal {
+    let (rest, weights, nodes, options) = (fit.rest, fit.weights, fit.nodes, fit.options);
+    sum_in_order(current, |acc, i, v| {
+        let Some(hit) = scan.closest(v) else {
+            return;
         };
-        x = ch.solve(&b).iter().copied().collect();
-        vertices
-            .par_iter_mut()
-            .zip(&rest)
-            .zip(weights)
-            .for_each(|((v, r), w)| *v = deform(r, w, &nodes, &x));
+        let n = scan.normal(hit.triangle);
+        if hit.distance > options.max_distance_mm || n.dot(&normals[i]) < options.min_normal_cos {
+            return;
+        }
+        let mut coeffs = Vec::with_capacity(64);
+        let target = hit.point.coords.cast::<f64>();
+        let n64 = n.cast::<f64>();
+        let c = vertex_row(&rest[i], &weights[i], nodes, &n64, 1.0, &mut coeffs);
+        acc.add(&coeffs, n64.dot(&target) - c, 1.0);
+        for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
+            coeffs.clear();
+            let c = vertex_row(&rest[i], &weights[i], nodes, &axis, 1.0, &mut coeffs);
+            acc.add(&coeffs, axis.dot(&target) - c, options.point_weight);
+        }
+    })
+}
+
+/// Scan samples to their closest template points.
+fn sum_backward(
+    fit: &Embedding,
+    current: &[Point3<f32>],
+    samples: &[(Point3<f32>, Vector3<f32>)],
+) -> Normal {
+    let (rest, triangles, weights, nodes, options) =
+        (fit.rest, fit.triangles, fit.weights, fit.nodes, fit.options);
+    let index = TriangleIndex::new(current, triangles);
+    sum_in_order(samples, |acc, _, (s, ns)| {
+        let Some(hit) = index.closest(s) else {
+            return;
+        };
+        if hit.distance > options.max_distance_mm
+            || index.normal(hit.triangle).dot(ns) < options.min_normal_cos
+        {
+            return;
+        }
+        let tri = triangles[hit.triangle];
+        let target = s.coords.cast::<f64>();
+        let mut dirs = vec![(ns.cast::<f64>(), 1.0)];
+        for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
+            dirs.push((axis, options.point_weight));
+        }
+        let mut coeffs = Vec::with_capacity(192);
+        for (dir, w) in dirs {
+            coeffs.clear();
+            let mut c = 0.0;
+            for (k, &vi) in tri.iter().enumerate() {
+                let vi = vi as usize;
+                c += vertex_row(
+                    &rest[vi],
+                    &weights[vi],
+                    nodes,
+                    &dir,
+                    hit.bary[k] as f64,
+                    &mut coeffs,
+                );
+            }
+            acc.add(&coeffs, dir.dot(&target) - c, w);
+        }
+    })
+}
+
+/// Neighbouring joints agree on where they go.
+fn add_edge_rows(
+    sys: &mut Normal,
+    nodes: &[Point3<f32>; NODES],
+    edges: &[(usize, usize)],
+    wb: f64,
+) {
+    for &(j, k) in edges {
+        let d = (nodes[k] - nodes[j]).cast::<f64>();
+        for r in 0..3 {
+            let mut coeffs: Vec<(usize, f64)> =
+                (0..3).map(|c| (NODE * j + 3 * r + c, d[c])).collect();
+            coeffs.push((NODE * j + 9 + r, 1.0));
+            coeffs.push((NODE * k + 9 + r, -1.0));
+            sys.add(&coeffs, d[r], wb);
+        }
     }
-    let mut moved = nodes;
+}
+
+/// Each map stays near the identity (in bone-length units).
+fn add_identity_rows(sys: &mut Normal, wa: f64) {
+    for j in 0..NODES {
+        for r in 0..3 {
+            for c in 0..3 {
+                sys.add(
+                    &[(NODE * j + 3 * r + c, 1.0)],
+                    if r == c { 1.0 } else { 0.0 },
+                    wa,
+                );
+            }
+        }
+    }
+}
+
+/// The maps that solve the normal equations.
+fn solve_maps(sys: Normal) -> Result<Vec<f64>> {
+    let a = DMatrix::from_row_slice(UNKNOWNS, UNKNOWNS, &sys.ata);
+    let b = DVector::from_vec(sys.atb);
+    let Some(ch) = a.cholesky() else {
+        bail!("the template's deformation is under-determined (too little scan overlap)");
+    };
+    Ok(ch.solve(&b).iter().copied().collect())
+}
+
+/// The joints moved by their own maps' translations.
+fn moved_joints(nodes: &[Point3<f32>; NODES], x: &[f64]) -> [Point3<f32>; NODES] {
+    let mut moved = *nodes;
     for j in 0..NODES {
         for r in 0..3 {
             moved[j][r] += x[NODE * j + 9 + r] as f32;
         }
     }
-    Ok(moved)
+    moved
 }
