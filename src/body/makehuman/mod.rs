@@ -359,42 +359,12 @@ fn shape_to_model(
     bone_weights: &BoneWeights,
     joint_set: JointSet,
 ) -> Result<Model> {
-    // Joints: each tracker joint at its bones' head cubes, after the targets moved them.
-    let mut joints_a = [Point3::origin(); 21];
-    for (k, (joint, names)) in JOINT_BONES.iter().enumerate() {
-        let mut sum = Vector3::zeros();
-        for name in names.iter() {
-            let Some(b) = bones.iter().find(|b| b.name == *name) else {
-                bail!("the rig has no bone {name:?} (for the tracker joint {joint})");
-            };
-            let Some(cube) = &b.head_cube else {
-                bail!("bone {name:?} is not placed by a joint cube");
-            };
-            sum += base.centroid(cube, positions)?.coords;
-        }
-        joints_a[k] = Point3::from(sum / names.len() as f32);
-    }
-
-    // The skin: the `body` group, its vertices renumbered in file order.
-    let Some(body) = base.group("body") else {
-        bail!("base.obj has no `body` group");
-    };
-    let mut new_index = vec![u32::MAX; positions.len()];
-    let mut used: Vec<u32> = body.faces.iter().flatten().copied().collect();
-    used.sort_unstable();
-    used.dedup();
-    for (k, &i) in used.iter().enumerate() {
-        new_index[i as usize] = k as u32;
-    }
-    let mut mesh = Mesh {
-        positions: used.iter().map(|&i| positions[i as usize]).collect(),
-        ..Mesh::default()
-    };
-    for f in &body.faces {
-        let f: Vec<u32> = f.iter().map(|&i| new_index[i as usize]).collect();
-        triangulate(&mesh.positions, &f, &mut mesh.triangles);
-    }
-
+    let mut joints_a = joints_at_head_cubes(base, positions, bones)?;
+    let BodySkin {
+        mut mesh,
+        new_index,
+        vertices,
+    } = extract_body_skin(base, positions)?;
     let skin_height = {
         let (lo, hi) = mesh
             .positions
@@ -407,43 +377,8 @@ fn shape_to_model(
     if joint_set == JointSet::Tracker {
         torso_definitions(&mut joints_a, skin_height);
     }
-
-    // Frame: MakeHuman's is already ours in direction (+Y up, facing +Z, +X the subject's left);
-    // check it, then scale to mm and put the feet on y = 0, the pelvis at x = z = 0.
-    check_orientation(&joints_a)?;
-    let min_y = mesh
-        .positions
-        .iter()
-        .map(|p| p.y)
-        .fold(f32::INFINITY, f32::min);
-    let origin = Vector3::new(joints_a[0].x, min_y, joints_a[0].z);
-    let to_mm = |p: &Point3<f32>| Point3::from((p.coords - origin) * MM_PER_UNIT);
-    for p in &mut mesh.positions {
-        *p = to_mm(p);
-    }
-    let joints_a = joints_a.map(|p| to_mm(&p));
-    if mesh.signed_volume() < 0.0 {
-        for t in &mut mesh.triangles {
-            t.swap(1, 2);
-        }
-    }
-
-    // Weights: each bone's weights summed into the tracker joint that moves it.
-    let joint_of = tracker_joint_of_bones(bones)?;
-    let mut lists: Vec<Vec<(usize, f32)>> = vec![Vec::new(); used.len()];
-    for (bone, list) in bone_weights {
-        let Some(b) = bones.iter().position(|x| &x.name == bone) else {
-            bail!("the weights name bone {bone:?}, which the rig lacks");
-        };
-        for &(v, w) in list {
-            if let Some(&k) = new_index.get(v as usize)
-                && k != u32::MAX
-            {
-                lists[k as usize].push((joint_of[b], w));
-            }
-        }
-    }
-    let skin = SkinWeights::from_lists(&lists, 0);
+    let joints_a = move_to_avatar_frame(&mut mesh, &joints_a)?;
+    let skin = tracker_skin_weights(bones, bone_weights, &new_index, vertices)?;
 
     // A-pose to T-pose: skin the mesh with the A-pose rig to the T-pose, then rest the rig there.
     let (globals, mut joints_t) = t_pose_globals(&joints_a);
@@ -470,6 +405,116 @@ fn shape_to_model(
     };
     model.validate().context("the built MakeHuman model")?;
     Ok(model)
+}
+
+/// The `body` group as a mesh of its own, and where its vertices came from.
+struct BodySkin {
+    mesh: Mesh,
+    /// The base mesh's vertex index to the skin's, `u32::MAX` for none.
+    new_index: Vec<u32>,
+    /// How many vertices the skin has.
+    vertices: usize,
+}
+
+/// Each tracker joint at its bones' head cubes, after the targets moved them.
+fn joints_at_head_cubes(
+    base: &BaseMesh,
+    positions: &[Point3<f32>],
+    bones: &[Bone],
+) -> Result<[Point3<f32>; 21]> {
+    let mut joints_a = [Point3::origin(); 21];
+    for (k, (joint, names)) in JOINT_BONES.iter().enumerate() {
+        let mut sum = Vector3::zeros();
+        for name in names.iter() {
+            let Some(b) = bones.iter().find(|b| b.name == *name) else {
+                bail!("the rig has no bone {name:?} (for the tracker joint {joint})");
+            };
+            let Some(cube) = &b.head_cube else {
+                bail!("bone {name:?} is not placed by a joint cube");
+            };
+            sum += base.centroid(cube, positions)?.coords;
+        }
+        joints_a[k] = Point3::from(sum / names.len() as f32);
+    }
+    Ok(joints_a)
+}
+
+/// The skin: the `body` group, its vertices renumbered in file order.
+fn extract_body_skin(base: &BaseMesh, positions: &[Point3<f32>]) -> Result<BodySkin> {
+    let Some(body) = base.group("body") else {
+        bail!("base.obj has no `body` group");
+    };
+    let mut new_index = vec![u32::MAX; positions.len()];
+    let mut used: Vec<u32> = body.faces.iter().flatten().copied().collect();
+    used.sort_unstable();
+    used.dedup();
+    for (k, &i) in used.iter().enumerate() {
+        new_index[i as usize] = k as u32;
+    }
+    let mut mesh = Mesh {
+        positions: used.iter().map(|&i| positions[i as usize]).collect(),
+        ..Mesh::default()
+    };
+    for f in &body.faces {
+        let f: Vec<u32> = f.iter().map(|&i| new_index[i as usize]).collect();
+        triangulate(&mesh.positions, &f, &mut mesh.triangles);
+    }
+    Ok(BodySkin {
+        mesh,
+        new_index,
+        vertices: used.len(),
+    })
+}
+
+/// MakeHuman's frame is already ours in direction (+Y up, facing +Z, +X the subject's left):
+/// checks it, then scales to mm and puts the feet on y = 0, the pelvis at x = z = 0, the
+/// triangles facing out. Returns the joints moved with the mesh.
+fn move_to_avatar_frame(
+    mesh: &mut Mesh,
+    joints_a: &[Point3<f32>; 21],
+) -> Result<[Point3<f32>; 21]> {
+    check_orientation(joints_a)?;
+    let min_y = mesh
+        .positions
+        .iter()
+        .map(|p| p.y)
+        .fold(f32::INFINITY, f32::min);
+    let origin = Vector3::new(joints_a[0].x, min_y, joints_a[0].z);
+    let to_mm = |p: &Point3<f32>| Point3::from((p.coords - origin) * MM_PER_UNIT);
+    for p in &mut mesh.positions {
+        *p = to_mm(p);
+    }
+    let joints_a = joints_a.map(|p| to_mm(&p));
+    if mesh.signed_volume() < 0.0 {
+        for t in &mut mesh.triangles {
+            t.swap(1, 2);
+        }
+    }
+    Ok(joints_a)
+}
+
+/// Each bone's weights summed into the tracker joint that moves it.
+fn tracker_skin_weights(
+    bones: &[Bone],
+    bone_weights: &BoneWeights,
+    new_index: &[u32],
+    vertices: usize,
+) -> Result<SkinWeights> {
+    let joint_of = tracker_joint_of_bones(bones)?;
+    let mut lists: Vec<Vec<(usize, f32)>> = vec![Vec::new(); vertices];
+    for (bone, list) in bone_weights {
+        let Some(b) = bones.iter().position(|x| &x.name == bone) else {
+            bail!("the weights name bone {bone:?}, which the rig lacks");
+        };
+        for &(v, w) in list {
+            if let Some(&k) = new_index.get(v as usize)
+                && k != u32::MAX
+            {
+                lists[k as usize].push((joint_of[b], w));
+            }
+        }
+    }
+    Ok(SkinWeights::from_lists(&lists, 0))
 }
 
 /// How far the hip joints move towards the midline and forwards (fractions of the height) from
