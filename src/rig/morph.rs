@@ -191,120 +191,181 @@ impl Pair {
     }
 }
 
+/// What `polish` fits: the body, and the scan it is fitted to.
+struct PolishProblem<'a> {
+    morph: &'a Morph,
+    samples: &'a [Point3<f32>],
+    scan: &'a TriangleIndex<'a>,
+    m: &'a Measurements,
+}
+
+/// The sliders, their cost and the Levenberg-Marquardt damping, as `polish` goes.
+struct PolishState {
+    x: [f32; P],
+    cost: f32,
+    lambda: f64,
+}
+
 /// Nelder-Mead gets near the sliders but crawls at the end; the body's vertices are smooth
 /// (multilinear) in the sliders, so Gauss-Newton on point-to-plane residuals with correspondences
 /// refreshed every iteration finishes the job in a few steps (Huber-weighted, Levenberg-Marquardt
 /// damping, forward-difference Jacobian).
 fn polish(
     morph: &Morph,
-    mut x: [f32; P],
+    x: [f32; P],
     samples: &[Point3<f32>],
     scan: &TriangleIndex,
     m: &Measurements,
 ) -> Result<[f32; P]> {
-    let mut cost = {
+    let problem = PolishProblem {
+        morph,
+        samples,
+        scan,
+        m,
+    };
+    let cost = {
         let (model, _) = place(morph, &x, m)?;
         two_way(&model, samples, scan)
     };
-    let mut lambda = 1e-3f64;
+    let mut state = PolishState {
+        x,
+        cost,
+        lambda: 1e-3f64,
+    };
     for _ in 0..POLISH_ITERATIONS {
-        let (model, _) = place(morph, &x, m)?;
+        let (model, _) = place(morph, &state.x, m)?;
         let v0 = &model.mesh.positions;
-        let body = TriangleIndex::new(v0, &model.mesh.triangles);
-        let mut pairs: Vec<Pair> = samples
-            .par_iter()
-            .filter_map(|s| {
-                let hit = body.closest(s)?;
-                Some(Pair::SampleOnBody {
-                    sample: *s,
-                    vertices: body.triangle(hit.triangle),
-                    bary: hit.bary,
-                    normal: body.normal(hit.triangle),
-                })
-            })
-            .collect();
-        pairs.extend(
-            (0..v0.len())
-                .into_par_iter()
-                .step_by(VERTEX_STEP)
-                .filter_map(|i| {
-                    let hit = scan.closest(&v0[i])?;
-                    Some(Pair::VertexOnScan {
-                        vertex: i as u32,
-                        point: hit.point,
-                        normal: scan.normal(hit.triangle),
-                    })
-                })
-                .collect::<Vec<_>>(),
-        );
+        let pairs = pair_up(&problem, &model);
         let r0: Vec<f32> = pairs.iter().map(|p| p.residual(v0)).collect();
-        // One forward (or, at an upper bound, backward) difference per parameter.
-        let columns: Vec<Vec<f32>> = (0..P)
-            .into_par_iter()
-            .map(|k| -> Result<Vec<f32>> {
-                let mut xk = x;
-                let up = xk[k] + STEP[k] <= UPPER[k];
-                let h = if up { STEP[k] } else { -STEP[k] };
-                xk[k] += h;
-                let (mk, _) = place(morph, &xk, m)?;
-                let vk = &mk.mesh.positions;
-                Ok(pairs
-                    .iter()
-                    .zip(&r0)
-                    .map(|(p, r)| (p.residual(vk) - r) / h)
-                    .collect())
-            })
-            .collect::<Result<_>>()?;
-        let mut jtj = nalgebra::SMatrix::<f64, P, P>::zeros();
-        let mut jtr = nalgebra::SVector::<f64, P>::zeros();
-        // The two sets are averaged separately, as in the objective.
-        let samples_n = pairs
-            .iter()
-            .filter(|p| matches!(p, Pair::SampleOnBody { .. }))
-            .count()
-            .max(1) as f64;
-        let vertices_n = (pairs.len() as f64 - samples_n).max(1.0);
-        for (i, (p, r)) in pairs.iter().zip(&r0).enumerate() {
-            let set = if matches!(p, Pair::SampleOnBody { .. }) {
-                samples_n
-            } else {
-                vertices_n
-            };
-            let w = (HUBER_MM / r.abs().max(1e-6)).min(1.0) as f64 / set;
-            let g: [f64; P] = std::array::from_fn(|k| columns[k][i] as f64);
-            for a in 0..P {
-                jtr[a] += w * g[a] * *r as f64;
-                for b in 0..P {
-                    jtj[(a, b)] += w * g[a] * g[b];
-                }
-            }
-        }
-        let mut improved = false;
-        for _ in 0..4 {
-            let mut a = jtj;
-            for k in 0..P {
-                a[(k, k)] += lambda * jtj[(k, k)].max(1e-9);
-            }
-            let Some(delta) = a.lu().solve(&(-jtr)) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let candidate = clamp(&std::array::from_fn(|k| x[k] + delta[k] as f32));
-            let (mc, _) = place(morph, &candidate, m)?;
-            let c = two_way(&mc, samples, scan);
-            if c < cost {
-                (x, cost) = (candidate, c);
-                lambda = (lambda / 3.0).max(1e-7);
-                improved = true;
-                break;
-            }
-            lambda *= 8.0;
-        }
-        if !improved {
+        let columns = jacobian_columns(&problem, &state.x, &pairs, &r0)?;
+        let (jtj, jtr) = normal_equations(&pairs, &r0, &columns);
+        if !try_damped_steps(&problem, &mut state, &jtj, &jtr)? {
             break;
         }
     }
-    Ok(x)
+    Ok(state.x)
+}
+
+/// Scan samples on their closest body points, then every `VERTEX_STEP`th body vertex on its
+/// closest scan point.
+fn pair_up(problem: &PolishProblem, model: &Model) -> Vec<Pair> {
+    let (samples, scan) = (problem.samples, problem.scan);
+    let v0 = &model.mesh.positions;
+    let body = TriangleIndex::new(v0, &model.mesh.triangles);
+    let mut pairs: Vec<Pair> = samples
+        .par_iter()
+        .filter_map(|s| {
+            let hit = body.closest(s)?;
+            Some(Pair::SampleOnBody {
+                sample: *s,
+                vertices: body.triangle(hit.triangle),
+                bary: hit.bary,
+                normal: body.normal(hit.triangle),
+            })
+        })
+        .collect();
+    pairs.extend(
+        (0..v0.len())
+            .into_par_iter()
+            .step_by(VERTEX_STEP)
+            .filter_map(|i| {
+                let hit = scan.closest(&v0[i])?;
+                Some(Pair::VertexOnScan {
+                    vertex: i as u32,
+                    point: hit.point,
+                    normal: scan.normal(hit.triangle),
+                })
+            })
+            .collect::<Vec<_>>(),
+    );
+    pairs
+}
+
+/// One forward (or, at an upper bound, backward) difference per parameter.
+fn jacobian_columns(
+    problem: &PolishProblem,
+    x: &[f32; P],
+    pairs: &[Pair],
+    r0: &[f32],
+) -> Result<Vec<Vec<f32>>> {
+    (0..P)
+        .into_par_iter()
+        .map(|k| -> Result<Vec<f32>> {
+            let mut xk = *x;
+            let up = xk[k] + STEP[k] <= UPPER[k];
+            let h = if up { STEP[k] } else { -STEP[k] };
+            xk[k] += h;
+            let (mk, _) = place(problem.morph, &xk, problem.m)?;
+            let vk = &mk.mesh.positions;
+            Ok(pairs
+                .iter()
+                .zip(r0)
+                .map(|(p, r)| (p.residual(vk) - r) / h)
+                .collect())
+        })
+        .collect::<Result<_>>()
+}
+
+/// The Huber-weighted normal equations; note: the two sets are averaged separately, as in the
+/// objective.
+fn normal_equations(
+    pairs: &[Pair],
+    r0: &[f32],
+    columns: &[Vec<f32>],
+) -> (nalgebra::SMatrix<f64, P, P>, nalgebra::SVector<f64, P>) {
+    let mut jtj = nalgebra::SMatrix::<f64, P, P>::zeros();
+    let mut jtr = nalgebra::SVector::<f64, P>::zeros();
+    let samples_n = pairs
+        .iter()
+        .filter(|p| matches!(p, Pair::SampleOnBody { .. }))
+        .count()
+        .max(1) as f64;
+    let vertices_n = (pairs.len() as f64 - samples_n).max(1.0);
+    for (i, (p, r)) in pairs.iter().zip(r0).enumerate() {
+        let set = if matches!(p, Pair::SampleOnBody { .. }) {
+            samples_n
+        } else {
+            vertices_n
+        };
+        let w = (HUBER_MM / r.abs().max(1e-6)).min(1.0) as f64 / set;
+        let g: [f64; P] = std::array::from_fn(|k| columns[k][i] as f64);
+        for a in 0..P {
+            jtr[a] += w * g[a] * *r as f64;
+            for b in 0..P {
+                jtj[(a, b)] += w * g[a] * g[b];
+            }
+        }
+    }
+    (jtj, jtr)
+}
+
+/// Up to four damped steps, taking the first that lowers the cost; false when none did.
+fn try_damped_steps(
+    problem: &PolishProblem,
+    state: &mut PolishState,
+    jtj: &nalgebra::SMatrix<f64, P, P>,
+    jtr: &nalgebra::SVector<f64, P>,
+) -> Result<bool> {
+    for _ in 0..4 {
+        let mut a = *jtj;
+        for k in 0..P {
+            a[(k, k)] += state.lambda * jtj[(k, k)].max(1e-9);
+        }
+        let Some(delta) = a.lu().solve(&(-jtr)) else {
+            state.lambda *= 10.0;
+            continue;
+        };
+        let candidate = clamp(&std::array::from_fn(|k| state.x[k] + delta[k] as f32));
+        let (mc, _) = place(problem.morph, &candidate, problem.m)?;
+        let c = two_way(&mc, problem.samples, problem.scan);
+        if c < state.cost {
+            (state.x, state.cost) = (candidate, c);
+            state.lambda = (state.lambda / 3.0).max(1e-7);
+            return Ok(true);
+        }
+        state.lambda *= 8.0;
+    }
+    Ok(false)
 }
 
 fn sliders_of(x: &[f32; P]) -> Sliders {
