@@ -83,6 +83,29 @@ impl Prior {
     }
 }
 
+/// What `levenberg_marquardt` fits: the scan's points, the parameters it may move, the prior.
+struct LmProblem<'a> {
+    points: &'a [Point3<f32>],
+    active: &'a [usize],
+    style: Style,
+    prior: &'a Prior,
+}
+
+impl LmProblem<'_> {
+    /// The Huber cost of the residuals plus the prior's.
+    fn total(&self, r: &[f32], v: &[f64; P]) -> f64 {
+        huber_cost(r) + self.prior.cost(v, self.points.len())
+    }
+}
+
+/// The parameters, their residuals and cost, and the damping, as the fit goes.
+struct LmState {
+    v: [f64; P],
+    r: Vec<f32>,
+    cost: f64,
+    mu: f64,
+}
+
 /// Levenberg-Marquardt with IRLS (Huber) weights and forward-difference Jacobians over the
 /// `active` parameters, plus the prior's quadratic terms.
 pub(super) fn levenberg_marquardt(
@@ -95,105 +118,150 @@ pub(super) fn levenberg_marquardt(
 ) -> Result<([f64; P], f64, usize)> {
     let mut v = start;
     clamp_vec(&mut v);
-    let Some(mut r) = residuals(points, &v, style) else {
+    let Some(r) = residuals(points, &v, style) else {
         bail!("the starting shape is not a valid body");
     };
-    let n = points.len();
-    let m = active.len();
-    let total = |r: &[f32], v: &[f64; P]| huber_cost(r) + prior.cost(v, n);
-    let mut cost = total(&r, &v);
-    let mut mu = 1e-3;
+    let problem = LmProblem {
+        points,
+        active,
+        style,
+        prior,
+    };
+    let cost = problem.total(&r, &v);
+    let mut state = LmState {
+        v,
+        r,
+        cost,
+        mu: 1e-3,
+    };
     let mut iterations = 0;
-    let wp = prior.weight_mm2 * n as f64;
     for _ in 0..max_iterations {
         iterations += 1;
-        let w: Vec<f64> = r
-            .iter()
-            .map(|&x| {
-                let a = x.abs();
-                if a <= HUBER_MM {
-                    1.0
-                } else {
-                    (HUBER_MM / a) as f64
-                }
-            })
-            .collect();
-        let columns: Vec<Option<Vec<f32>>> = active
-            .par_iter()
-            .map(|&k| {
-                let mut vk = v;
-                let step = 0.1 * UNIT[k];
-                // Step inwards at an upper bound so the difference stays inside the box.
-                vk[k] = if v[k] + step > UPPER[k] {
-                    v[k] - step
-                } else {
-                    v[k] + step
-                };
-                let rk = residuals(points, &vk, style)?;
-                let dk = ((vk[k] - v[k]) / UNIT[k]) as f32;
-                Some(rk.iter().zip(&r).map(|(a, b)| (a - b) / dk).collect())
-            })
-            .collect();
-        let mut jac = DMatrix::<f64>::zeros(n, m);
-        for (c, col) in columns.iter().enumerate() {
-            if let Some(col) = col {
-                for i in 0..n {
-                    jac[(i, c)] = col[i] as f64;
-                }
-            }
-        }
-        let mut jtw = jac.transpose();
-        for i in 0..n {
-            for c in 0..m {
-                jtw[(c, i)] *= w[i];
-            }
-        }
-        let mut a = &jtw * &jac;
-        let rv = DVector::from_iterator(n, r.iter().map(|&x| x as f64));
-        let mut g = &jtw * rv;
-        // The prior in the optimiser's units: residual excess / sigma, slope UNIT / sigma.
-        for (c, &k) in active.iter().enumerate() {
-            let e = prior.excess(k, v[k]);
-            if e != 0.0 {
-                let slope = UNIT[k] / prior.sigma[k];
-                a[(c, c)] += wp * slope * slope;
-                g[c] += wp * slope * e;
-            }
-        }
-        let mut improved = false;
-        for _ in 0..8 {
-            let mut damped = a.clone();
-            for c in 0..m {
-                damped[(c, c)] += mu * a[(c, c)].max(1e-9) + 1e-9;
-            }
-            let Some(delta) = damped.cholesky().map(|ch| ch.solve(&(-&g))) else {
-                mu *= 10.0;
-                continue;
-            };
-            let mut cand = v;
-            for (c, &k) in active.iter().enumerate() {
-                cand[k] += delta[c] * UNIT[k];
-            }
-            clamp_vec(&mut cand);
-            if let Some(rc) = residuals(points, &cand, style) {
-                let cc = total(&rc, &cand);
-                if cc < cost {
-                    let gain = (cost - cc) / cost.max(1e-12);
-                    v = cand;
-                    r = rc;
-                    cost = cc;
-                    mu = (mu / 3.0).max(1e-7);
-                    improved = gain > 1e-6;
-                    break;
-                }
-            }
-            mu *= 4.0;
-        }
-        if !improved {
+        let w = huber_weights(&state.r);
+        let jac = jacobian(&problem, &state.v, &state.r);
+        let (a, g) = weighted_normal_equations(&problem, &state, &jac, &w);
+        if !try_damped_steps(&problem, &mut state, &a, &g) {
             break;
         }
     }
-    Ok((v, cost, iterations))
+    Ok((state.v, state.cost, iterations))
+}
+
+/// The IRLS weights: 1 within `HUBER_MM`, falling as its inverse beyond.
+fn huber_weights(r: &[f32]) -> Vec<f64> {
+    r.iter()
+        .map(|&x| {
+            let a = x.abs();
+            if a <= HUBER_MM {
+                1.0
+            } else {
+                (HUBER_MM / a) as f64
+            }
+        })
+        .collect()
+}
+
+/// Forward differences of the residuals over the active parameters, in `UNIT`s (a column stays
+/// zero where the stepped shape is not a valid body).
+fn jacobian(problem: &LmProblem, v: &[f64; P], r: &[f32]) -> DMatrix<f64> {
+    let (points, style) = (problem.points, problem.style);
+    let (n, m) = (points.len(), problem.active.len());
+    let columns: Vec<Option<Vec<f32>>> = problem
+        .active
+        .par_iter()
+        .map(|&k| {
+            let mut vk = *v;
+            let step = 0.1 * UNIT[k];
+            // Step inwards at an upper bound so the difference stays inside the box.
+            vk[k] = if v[k] + step > UPPER[k] {
+                v[k] - step
+            } else {
+                v[k] + step
+            };
+            let rk = residuals(points, &vk, style)?;
+            let dk = ((vk[k] - v[k]) / UNIT[k]) as f32;
+            Some(rk.iter().zip(r).map(|(a, b)| (a - b) / dk).collect())
+        })
+        .collect();
+    let mut jac = DMatrix::<f64>::zeros(n, m);
+    for (c, col) in columns.iter().enumerate() {
+        if let Some(col) = col {
+            for i in 0..n {
+                jac[(i, c)] = col[i] as f64;
+            }
+        }
+    }
+    jac
+}
+
+/// `J^T W J` and `J^T W r`, with the prior in the optimiser's units: residual excess / sigma,
+/// slope UNIT / sigma.
+fn weighted_normal_equations(
+    problem: &LmProblem,
+    state: &LmState,
+    jac: &DMatrix<f64>,
+    w: &[f64],
+) -> (DMatrix<f64>, DVector<f64>) {
+    let (n, m) = (problem.points.len(), problem.active.len());
+    let prior = problem.prior;
+    let wp = prior.weight_mm2 * n as f64;
+    let mut jtw = jac.transpose();
+    for i in 0..n {
+        for c in 0..m {
+            jtw[(c, i)] *= w[i];
+        }
+    }
+    let mut a = &jtw * jac;
+    let rv = DVector::from_iterator(n, state.r.iter().map(|&x| x as f64));
+    let mut g = &jtw * rv;
+    for (c, &k) in problem.active.iter().enumerate() {
+        let e = prior.excess(k, state.v[k]);
+        if e != 0.0 {
+            let slope = UNIT[k] / prior.sigma[k];
+            a[(c, c)] += wp * slope * slope;
+            g[c] += wp * slope * e;
+        }
+    }
+    (a, g)
+}
+
+/// Up to eight damped steps, taking the first that lowers the cost; false when none did or
+/// the gain was negligible.
+fn try_damped_steps(
+    problem: &LmProblem,
+    state: &mut LmState,
+    a: &DMatrix<f64>,
+    g: &DVector<f64>,
+) -> bool {
+    let m = problem.active.len();
+    for _ in 0..8 {
+        let mut damped = a.clone();
+        for c in 0..m {
+            damped[(c, c)] += state.mu * a[(c, c)].max(1e-9) + 1e-9;
+        }
+        let Some(delta) = damped.cholesky().map(|ch| ch.solve(&(-g))) else {
+            state.mu *= 10.0;
+            continue;
+        };
+        let mut cand = state.v;
+        for (c, &k) in problem.active.iter().enumerate() {
+            cand[k] += delta[c] * UNIT[k];
+        }
+        clamp_vec(&mut cand);
+        if let Some(rc) = residuals(problem.points, &cand, problem.style) {
+            let cc = problem.total(&rc, &cand);
+            if cc < state.cost {
+                let gain = (state.cost - cc) / state.cost.max(1e-12);
+                state.v = cand;
+                state.r = rc;
+                state.cost = cc;
+                state.mu = (state.mu / 3.0).max(1e-7);
+                return gain > 1e-6;
+            }
+        }
+        state.mu *= 4.0;
+    }
+    false
 }
 
 /// The shape prior: measured girths and hip width may move 8% and 5% freely, the height 5 mm;
