@@ -19,7 +19,7 @@ use crate::mesh::{Aabb, Mesh};
 use crate::render::BatchRenderer;
 use crate::render::snapshot::{self, Snapshot};
 use anyhow::{Context, Result, anyhow};
-use nalgebra::Matrix4;
+use nalgebra::{Matrix4, Point3};
 use report::{Figure, Report, Section};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -223,6 +223,54 @@ pub fn run(
     }
 }
 
+/// Joints by name, as `groundTruthJoints.csv` lists them.
+type NamedJoints = Vec<(String, Point3<f32>)>;
+
+/// The filmed body's surface and joints moved into the scan's avatar frame, where the scan's
+/// mesh is: the truth the scan is scored against.
+fn truth_in_avatar_frame(
+    folder: &ScanFolder,
+    r: &crate::scan::ScanReport,
+) -> Result<(Mesh, NamedJoints)> {
+    let camera_from_avatar = Matrix4::from_row_slice(&r.avatar_to_view0_camera);
+    let avatar_from_camera = camera_from_avatar
+        .try_inverse()
+        .ok_or_else(|| anyhow!("the scan's avatar-to-camera transform is singular"))?;
+    let truth_path = folder
+        .ground_truth_ply()
+        .ok_or_else(|| anyhow!("{}: no groundTruth.ply", folder.dir.display()))?;
+    let mut truth = crate::io::model::load(&truth_path)?.mesh;
+    transform(&mut truth, &avatar_from_camera);
+    let truth_joints = folder
+        .ground_truth_joints()?
+        .unwrap_or_default()
+        .into_iter()
+        .map(|(n, p)| (n, avatar_from_camera.transform_point(&p)))
+        .collect();
+    Ok((truth, truth_joints))
+}
+
+/// The true surface (grey) beside the scan, from the front and the left, in one frame.
+fn scan_figures(truth: &Mesh, mesh: &Mesh) -> Result<Vec<Figure>> {
+    let frame = union_bounds(&[mesh, truth])?;
+    let mut figures = Vec::new();
+    for (yaw, side) in [(0.0, "front"), (90.0, "left side")] {
+        let shot = Snapshot {
+            yaw_deg: yaw,
+            ..Snapshot::default()
+        };
+        figures.push(Figure::png(
+            &snapshot::snapshot(truth, &frame, &Snapshot { grey: true, ..shot })?,
+            &format!("true surface, {side}"),
+        )?);
+        figures.push(Figure::png(
+            &snapshot::snapshot(mesh, &frame, &shot)?,
+            &format!("avatar scan, {side}"),
+        )?);
+    }
+    Ok(figures)
+}
+
 /// Refuses a folder with files in it, unless asked to overwrite or it is an earlier demo's
 /// (it has a report.html): running the README's command twice just runs it again. Returns
 /// whether earlier files will be replaced.
@@ -350,21 +398,7 @@ impl Demo<'_> {
             &self.layout.scan_ply().with_extension("scan.json"),
             json.as_bytes(),
         )?;
-        let camera_from_avatar = Matrix4::from_row_slice(&r.avatar_to_view0_camera);
-        let avatar_from_camera = camera_from_avatar
-            .try_inverse()
-            .ok_or_else(|| anyhow!("the scan's avatar-to-camera transform is singular"))?;
-        let truth_path = folder
-            .ground_truth_ply()
-            .ok_or_else(|| anyhow!("{}: no groundTruth.ply", folder.dir.display()))?;
-        let mut truth = crate::io::model::load(&truth_path)?.mesh;
-        transform(&mut truth, &avatar_from_camera);
-        let truth_joints = folder
-            .ground_truth_joints()?
-            .unwrap_or_default()
-            .into_iter()
-            .map(|(n, p)| (n, avatar_from_camera.transform_point(&p)))
-            .collect();
+        let (truth, truth_joints) = truth_in_avatar_frame(&folder, &r)?;
 
         // Chamfer distance both ways, on points spread evenly over each surface.
         let (to_truth, to_scan) = rayon::join(
@@ -374,22 +408,7 @@ impl Demo<'_> {
         let (a_mean, a_p95) = summary(to_truth);
         let (b_mean, b_p95) = summary(to_scan);
         let watertight = mesh.topology().is_watertight_manifold();
-        let frame = union_bounds(&[&mesh, &truth])?;
-        let mut figures = Vec::new();
-        for (yaw, side) in [(0.0, "front"), (90.0, "left side")] {
-            let shot = Snapshot {
-                yaw_deg: yaw,
-                ..Snapshot::default()
-            };
-            figures.push(Figure::png(
-                &snapshot::snapshot(&truth, &frame, &Snapshot { grey: true, ..shot })?,
-                &format!("true surface, {side}"),
-            )?);
-            figures.push(Figure::png(
-                &snapshot::snapshot(&mesh, &frame, &shot)?,
-                &format!("avatar scan, {side}"),
-            )?);
-        }
+        let figures = scan_figures(&truth, &mesh)?;
         let mut rows = vec![
             vec![
                 "scan to true surface (mm)".into(),

@@ -131,15 +131,8 @@ fn exp(x: &[f64]) -> Isometry3<f64> {
     )
 }
 
-/// Gauss-Newton over the stances of views 1.. (view 0 is the reference), started from the
-/// edges chained outwards from view 0; views no edge reaches stay `None`.
-fn optimise(views: usize, edges: &[&Edge]) -> Vec<Option<Isometry3<f64>>> {
-    let mut x: Vec<Option<Isometry3<f64>>> = vec![None; views];
-    if views == 0 {
-        return x;
-    }
-    x[0] = Some(Isometry3::identity());
-    // Breadth-first: each edge from a placed view places the other.
+/// Starting stances: breadth-first, each edge from a placed view places the other.
+fn chain_from_view0(x: &mut [Option<Isometry3<f64>>], edges: &[&Edge]) {
     let mut changed = true;
     while changed {
         changed = false;
@@ -158,6 +151,71 @@ fn optimise(views: usize, edges: &[&Edge]) -> Vec<Option<Isometry3<f64>>> {
             }
         }
     }
+}
+
+/// One Gauss-Newton step's normal equations (H, g) over the unknown stances (`slots`: each
+/// view's place among them, none for view 0 and views no edge reaches).
+fn normal_equations(
+    x: &[Option<Isometry3<f64>>],
+    slots: &[Option<usize>],
+    unknowns: usize,
+    edges: &[&Edge],
+) -> (DMatrix<f64>, DVector<f64>) {
+    let mut h = DMatrix::<f64>::zeros(unknowns, unknowns);
+    let mut g = DVector::<f64>::zeros(unknowns);
+    for e in edges {
+        let (Some(xa), Some(xb)) = (x[e.a], x[e.b]) else {
+            continue;
+        };
+        let r0 = residual(&xa, &xb, e);
+        // note: numerical Jacobians (a handful of views): each column is the residual's
+        // change under a small left increment of one stance.
+        let mut blocks: Vec<(usize, nalgebra::Matrix6<f64>)> = Vec::new();
+        for (view, is_b) in [(e.a, false), (e.b, true)] {
+            let Some(slot) = slots[view] else { continue };
+            let mut jac = Matrix6::<f64>::zeros();
+            for c in 0..6 {
+                let mut dx = [0.0; 6];
+                let eps = if c < 3 { 1e-6 } else { 1e-3 };
+                dx[c] = eps;
+                let moved = exp(&dx) * if is_b { xb } else { xa };
+                let r = if is_b {
+                    residual(&xa, &moved, e)
+                } else {
+                    residual(&moved, &xb, e)
+                };
+                jac.set_column(c, &((r - r0) / eps));
+            }
+            blocks.push((slot, jac));
+        }
+        for &(si, ref ji) in &blocks {
+            let jt_omega = ji.transpose() * e.information;
+            let gi = jt_omega * r0;
+            for c in 0..6 {
+                g[6 * si + c] += gi[c];
+            }
+            for &(sj, ref jj) in &blocks {
+                let hij = jt_omega * jj;
+                for r in 0..6 {
+                    for c in 0..6 {
+                        h[(6 * si + r, 6 * sj + c)] += hij[(r, c)];
+                    }
+                }
+            }
+        }
+    }
+    (h, g)
+}
+
+/// Gauss-Newton over the stances of views 1.. (view 0 is the reference), started from the
+/// edges chained outwards from view 0; views no edge reaches stay `None`.
+fn optimise(views: usize, edges: &[&Edge]) -> Vec<Option<Isometry3<f64>>> {
+    let mut x: Vec<Option<Isometry3<f64>>> = vec![None; views];
+    if views == 0 {
+        return x;
+    }
+    x[0] = Some(Isometry3::identity());
+    chain_from_view0(&mut x, edges);
     // Unknowns: 6 per placed view other than view 0.
     let slots: Vec<Option<usize>> = {
         let mut next = 0;
@@ -175,49 +233,7 @@ fn optimise(views: usize, edges: &[&Edge]) -> Vec<Option<Isometry3<f64>>> {
         return x;
     }
     for _ in 0..20 {
-        let mut h = DMatrix::<f64>::zeros(unknowns, unknowns);
-        let mut g = DVector::<f64>::zeros(unknowns);
-        for e in edges {
-            let (Some(xa), Some(xb)) = (x[e.a], x[e.b]) else {
-                continue;
-            };
-            let r0 = residual(&xa, &xb, e);
-            // note: numerical Jacobians (a handful of views): each column is the residual's
-            // change under a small left increment of one stance.
-            let mut blocks: Vec<(usize, nalgebra::Matrix6<f64>)> = Vec::new();
-            for (view, is_b) in [(e.a, false), (e.b, true)] {
-                let Some(slot) = slots[view] else { continue };
-                let mut jac = Matrix6::<f64>::zeros();
-                for c in 0..6 {
-                    let mut dx = [0.0; 6];
-                    let eps = if c < 3 { 1e-6 } else { 1e-3 };
-                    dx[c] = eps;
-                    let moved = exp(&dx) * if is_b { xb } else { xa };
-                    let r = if is_b {
-                        residual(&xa, &moved, e)
-                    } else {
-                        residual(&moved, &xb, e)
-                    };
-                    jac.set_column(c, &((r - r0) / eps));
-                }
-                blocks.push((slot, jac));
-            }
-            for &(si, ref ji) in &blocks {
-                let jt_omega = ji.transpose() * e.information;
-                let gi = jt_omega * r0;
-                for c in 0..6 {
-                    g[6 * si + c] += gi[c];
-                }
-                for &(sj, ref jj) in &blocks {
-                    let hij = jt_omega * jj;
-                    for r in 0..6 {
-                        for c in 0..6 {
-                            h[(6 * si + r, 6 * sj + c)] += hij[(r, c)];
-                        }
-                    }
-                }
-            }
-        }
+        let (mut h, g) = normal_equations(&x, &slots, unknowns, edges);
         // A touch of damping keeps an edge-poor view (one edge only) well posed.
         for i in 0..unknowns {
             h[(i, i)] += 1e-9 * h[(i, i)].abs() + 1e-12;

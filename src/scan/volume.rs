@@ -54,28 +54,10 @@ pub(super) fn fuse_registered(
         if integrated > 0 {
             progress(&format!("refining view {vi}"));
             let polish = polish_view(vi, cam, subjects, &volume, k, options);
-            let rep = &mut reports[vi];
-            rep.icp_rms_mm = polish.rms_mm;
-            rep.inlier_fraction = polish.inlier_fraction;
-            rep.converged = polish.converged;
-            // A refinement that does not converge (a view turned far from those before it
-            // shares little with them) leaves the pose graph's stance where the loop vouches
-            // for it (two pairs held); a view only one pair placed must fit what came before.
-            match polish.refined {
-                Some(refined) if polish.converged => {
-                    if is_polish(&(refined * polish.initial), &centre) {
-                        camera_from_model[vi] = Some(refined);
-                    }
-                }
-                _ if held_pairs[vi] >= 2 => {}
-                _ => {
-                    rep.fused = false;
-                    rep.problem = format!(
-                        "only one pair placed it, and it does not fit the surface of the views \
-                         before it (RMS {:.1} mm, {:.0}% of its points matched)",
-                        polish.rms_mm,
-                        polish.inlier_fraction * 100.0
-                    );
+            match judge_polish(&polish, held_pairs[vi], &centre, &mut reports[vi]) {
+                Judged::Moved(refined) => camera_from_model[vi] = Some(refined),
+                Judged::Kept => {}
+                Judged::Dropped => {
                     camera_from_model[vi] = None;
                     continue;
                 }
@@ -129,6 +111,51 @@ pub(super) fn fuse_registered(
         .map(|c| c.unwrap_or_else(Matrix4::identity))
         .collect();
     Ok((volume, reports, cams))
+}
+
+/// What a view's polish against the views fused before it decides.
+enum Judged {
+    /// The refined camera_from_model replaces the graph's.
+    Moved(Matrix4<f32>),
+    /// The graph's stance stays.
+    Kept,
+    /// The view is left out of the fusion (its report says why).
+    Dropped,
+}
+
+/// Records the polish in the view's report and judges it. A refinement that does not converge
+/// (a view turned far from those before it shares little with them) leaves the pose graph's
+/// stance where the loop vouches for it (two pairs held); a view only one pair placed must
+/// fit what came before.
+fn judge_polish(
+    polish: &Polish,
+    held_pairs: usize,
+    centre: &Point3<f32>,
+    rep: &mut ViewReport,
+) -> Judged {
+    rep.icp_rms_mm = polish.rms_mm;
+    rep.inlier_fraction = polish.inlier_fraction;
+    rep.converged = polish.converged;
+    match polish.refined {
+        Some(refined) if polish.converged => {
+            if is_polish(&(refined * polish.initial), centre) {
+                Judged::Moved(refined)
+            } else {
+                Judged::Kept
+            }
+        }
+        _ if held_pairs >= 2 => Judged::Kept,
+        _ => {
+            rep.fused = false;
+            rep.problem = format!(
+                "only one pair placed it, and it does not fit the surface of the views before \
+                 it (RMS {:.1} mm, {:.0}% of its points matched)",
+                polish.rms_mm,
+                polish.inlier_fraction * 100.0
+            );
+            Judged::Dropped
+        }
+    }
 }
 
 /// Every view's report before fusion: a view the pose graph could not place is not fused, and

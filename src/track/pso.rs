@@ -128,20 +128,7 @@ pub fn minimise<R: Rng, F: FnMut(&[PoseVec], &mut [f32])>(
 ) -> Outcome {
     let n = opts.particles.max(1);
     let chi = opts.constriction();
-    let mut x: Vec<PoseVec> = Vec::with_capacity(n);
-    for s in seeds.iter().take(n) {
-        let mut s = *s;
-        bounds.clamp(&mut s);
-        x.push(s);
-    }
-    while x.len() < n {
-        let mut s = *centre;
-        for d in 0..POSE_LEN {
-            s.0[d] += spread.0[d] * (2.0 * rng.random::<f32>() - 1.0);
-        }
-        bounds.clamp(&mut s);
-        x.push(s);
-    }
+    let mut x = initial_particles(n, bounds, centre, spread, seeds, rng);
     let mut v: Vec<PoseVec> = vec![PoseVec::ZERO; n];
     let mut scores = vec![0.0f32; n];
     eval(&x, &mut scores);
@@ -217,6 +204,33 @@ pub fn minimise<R: Rng, F: FnMut(&[PoseVec], &mut [f32])>(
         score: p_score[g],
         evaluations,
     }
+}
+
+/// The first `n` particles: the seeds, then random states `centre +- spread`, all inside the
+/// bounds.
+fn initial_particles<R: Rng>(
+    n: usize,
+    bounds: &Bounds,
+    centre: &PoseVec,
+    spread: &PoseVec,
+    seeds: &[PoseVec],
+    rng: &mut R,
+) -> Vec<PoseVec> {
+    let mut x: Vec<PoseVec> = Vec::with_capacity(n);
+    for s in seeds.iter().take(n) {
+        let mut s = *s;
+        bounds.clamp(&mut s);
+        x.push(s);
+    }
+    while x.len() < n {
+        let mut s = *centre;
+        for d in 0..POSE_LEN {
+            s.0[d] += spread.0[d] * (2.0 * rng.random::<f32>() - 1.0);
+        }
+        bounds.clamp(&mut s);
+        x.push(s);
+    }
+    x
 }
 
 fn argmin(v: &[f32]) -> usize {

@@ -321,39 +321,7 @@ impl Work {
             })
             .collect();
 
-        // Boundary and non-manifold edges (a < b, a face, its face count), in index order.
-        let special: Vec<(usize, usize, u32, usize)> = (0..n)
-            .into_par_iter()
-            .fold(
-                || (Vec::new(), Vec::new()),
-                |(mut found, mut pairs): (Vec<_>, Vec<(u32, u32)>), a| {
-                    // (other vertex, face) for every edge of a, grouped by the other vertex.
-                    pairs.clear();
-                    for &f in faces(a) {
-                        for &b in &tris[f as usize] {
-                            if b as usize > a {
-                                pairs.push((b, f));
-                            }
-                        }
-                    }
-                    pairs.sort_unstable();
-                    let mut i = 0;
-                    while i < pairs.len() {
-                        let b = pairs[i].0;
-                        let k = pairs[i..].iter().take_while(|p| p.0 == b).count();
-                        if k != 2 {
-                            found.push((a, b as usize, pairs[i].1, k));
-                        }
-                        i += k;
-                    }
-                    (found, pairs)
-                },
-            )
-            .map(|(found, _)| found)
-            .reduce(Vec::new, |mut x, mut y| {
-                x.append(&mut y);
-                x
-            });
+        let special = special_edges(n, &faces, tris);
         let mut stats = EdgeStats::default();
         for (a, b, f, count) in special {
             if count >= 3 {
@@ -830,6 +798,46 @@ impl Work {
     fn current(&self, e: Entry) -> bool {
         self.stamp[e.a() as usize] <= e.time() && self.stamp[e.b() as usize] <= e.time()
     }
+}
+
+/// The boundary and non-manifold edges (a < b, a face of the edge, its face count), in index
+/// order: the edges the loop must not collapse freely.
+fn special_edges<'a, F>(n: usize, faces: &F, tris: &[[u32; 3]]) -> Vec<(usize, usize, u32, usize)>
+where
+    F: Fn(usize) -> &'a [u32] + Sync,
+{
+    (0..n)
+        .into_par_iter()
+        .fold(
+            || (Vec::new(), Vec::new()),
+            |(mut found, mut pairs): (Vec<_>, Vec<(u32, u32)>), a| {
+                // (other vertex, face) for every edge of a, grouped by the other vertex.
+                pairs.clear();
+                for &f in faces(a) {
+                    for &b in &tris[f as usize] {
+                        if b as usize > a {
+                            pairs.push((b, f));
+                        }
+                    }
+                }
+                pairs.sort_unstable();
+                let mut i = 0;
+                while i < pairs.len() {
+                    let b = pairs[i].0;
+                    let k = pairs[i..].iter().take_while(|p| p.0 == b).count();
+                    if k != 2 {
+                        found.push((a, b as usize, pairs[i].1, k));
+                    }
+                    i += k;
+                }
+                (found, pairs)
+            },
+        )
+        .map(|(found, _)| found)
+        .reduce(Vec::new, |mut x, mut y| {
+            x.append(&mut y);
+            x
+        })
 }
 
 #[cfg(test)]
