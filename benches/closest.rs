@@ -11,6 +11,8 @@
 //! writes the triangles, the points and the distances as little-endian f32/u32 for outside
 //! comparison).
 
+mod common;
+
 use avatar::mesh::Mesh;
 use avatar::mesh::closest::TriangleIndex;
 use nalgebra::Point3;
@@ -48,13 +50,7 @@ fn subdivide(m: &Mesh) -> Mesh {
 
 /// Points within `offset_mm` of the surface on either side, seeded.
 fn queries(m: &Mesh, n: usize, offset_mm: f32) -> Vec<Point3<f32>> {
-    let mut s = 0x2545_f491_4f6c_dd1du64;
-    let mut next = move || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 11) as f32 / (1u64 << 53) as f32
-    };
+    let mut next = common::uniform();
     (0..n)
         .map(|_| {
             let t = m.triangles

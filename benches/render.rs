@@ -4,6 +4,8 @@
 //!
 //! `cargo bench --bench render` (or `-- --seconds 3` for steadier figures).
 
+mod common;
+
 use avatar::body::Model;
 use avatar::body::builtin::{BodyField, Preset, Style};
 use avatar::body::human::Pose;
@@ -18,13 +20,7 @@ const BATCH: usize = 64;
 
 /// Seeded poses facing the camera at 2.5 m, angles within a third of their ranges.
 fn poses(n: usize) -> Vec<Pose> {
-    let mut s = 0x2545_f491_4f6c_dd1du64;
-    let mut next = move || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 11) as f32 / (1u64 << 53) as f32
-    };
+    let mut next = common::uniform();
     (0..n)
         .map(|_| {
             let q = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI)
