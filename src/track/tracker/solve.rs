@@ -195,7 +195,11 @@ impl Tracker {
         spread
     }
 
-    /// The rest of the swarm, up to the particle budget.
+    /// The rest of the swarm, up to the particle budget: the previous solution jittered a
+    /// little everywhere and a lot in one limb (or in the root), so each particle explores one
+    /// part of the body while the rest stays where it fits.
+    /// note: fully random particles in 36 dimensions are almost all far worse than the
+    /// previous solution, and 20 generations cannot bring them back.
     fn fill_swarm(
         &self,
         seeds: &mut Vec<PoseVec>,
@@ -203,10 +207,6 @@ impl Tracker {
         spread: &PoseVec,
         rng: &mut ChaCha8Rng,
     ) {
-        // The rest of the swarm: the previous solution jittered a little everywhere and a lot
-        // in one limb (or in the root), so each particle explores one part of the body while
-        // the rest stays where it fits. Fully random particles in 36 dimensions are almost all
-        // far worse than the previous solution, and 20 generations cannot bring them back.
         while seeds.len() < self.options.pso.particles {
             let mut p = *centre;
             for (x, s) in p.0.iter_mut().zip(&spread.0) {
