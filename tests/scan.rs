@@ -110,7 +110,7 @@ fn view_depth_at(
         }
     }
     append(&mut scene, &room);
-    let cw = camera.camera_from_world();
+    let cw = camera.camera_from_world().to_homogeneous();
     for p in &mut scene.positions {
         *p = cw.transform_point(p);
     }
@@ -128,7 +128,7 @@ fn view_depth_at(
 /// into the object's world frame (turn axis at the origin) through view 0's camera.
 fn distance_to_object(mesh: &Mesh, report: &scan::ScanReport) -> (f32, f32) {
     let a2c = nalgebra::Matrix4::from_row_slice(&report.avatar_to_view0_camera);
-    let w_from_c = camera().camera_from_world().try_inverse().unwrap();
+    let w_from_c = camera().camera_from_world().inverse().to_homogeneous();
     let mut d: Vec<f32> = mesh
         .positions
         .iter()
@@ -197,7 +197,7 @@ fn floor_and_subject_are_found() {
         .collect();
     let floor = segment::fit_floor(&pts).unwrap();
     // The true floor in the camera frame: world y = 0.
-    let cw = camera().camera_from_world();
+    let cw = camera().camera_from_world().to_homogeneous();
     let true_up = cw.transform_vector(&Vector3::y());
     assert!(
         floor.normal.angle(&true_up).to_degrees() < 0.5,
@@ -230,7 +230,7 @@ fn tsdf_raycast_reproduces_the_integrated_depth() {
     let calib = Calibration::default();
     let k = calib.intrinsics;
     let depth = view_depth(&camera(), 0.0, &calib);
-    let cw = camera().camera_from_world();
+    let cw = camera().camera_from_world().to_homogeneous();
     let mut vol = Tsdf::new(
         Point3::new(-400.0, -20.0, -400.0),
         Point3::new(400.0, 900.0, 400.0),
@@ -277,7 +277,7 @@ fn tsdf_raycast_reproduces_the_integrated_depth() {
 fn lazy_raycast_and_owned_extraction_match_the_plain_ones() {
     let calib = Calibration::default();
     let k = calib.intrinsics;
-    let cw = camera().camera_from_world();
+    let cw = camera().camera_from_world().to_homogeneous();
     let mut vol = Tsdf::new(
         Point3::new(-400.0, -20.0, -400.0),
         Point3::new(400.0, 900.0, 400.0),
@@ -490,7 +490,7 @@ fn one_view_still_gives_a_closed_surface() {
     let calib = Calibration::default();
     let k = calib.intrinsics;
     let depth = view_depth(&camera(), 0.0, &calib);
-    let cw = camera().camera_from_world();
+    let cw = camera().camera_from_world().to_homogeneous();
     let mut vol = Tsdf::new(
         Point3::new(-400.0, -20.0, -400.0),
         Point3::new(400.0, 900.0, 400.0),
@@ -546,7 +546,7 @@ fn bad_scans_fail_clearly() {
         avatar::io::sequence::ScanWriter::create(&dir.path().join("empty"), &calib).unwrap();
     let k: Intrinsics = calib.intrinsics;
     let mut floor_only = DepthFrame::zeros(640, 480);
-    let cw = camera().camera_from_world();
+    let cw = camera().camera_from_world().to_homogeneous();
     let wc = cw.try_inverse().unwrap();
     for v in 0..480u32 {
         for u in 0..640u32 {
@@ -946,7 +946,7 @@ fn stage_times() {
     use std::time::Instant;
     let calib = Calibration::default();
     let k = calib.intrinsics;
-    let cw = camera().camera_from_world();
+    let cw = camera().camera_from_world().to_homogeneous();
     let depth = view_depth(&camera(), 0.0, &calib);
     let mut vol = Tsdf::new(
         Point3::new(-1000.0, -30.0, -300.0),

@@ -122,8 +122,8 @@ mod scenes {
             distance_mm: report.distance_mm,
             pitch_deg: report.pitch_deg,
         };
-        let c_from_w = cam.camera_from_world();
-        let w_from_c = c_from_w.try_inverse().unwrap();
+        let c_from_w = cam.camera_from_world().to_homogeneous();
+        let w_from_c = cam.camera_from_world().inverse().to_homogeneous();
         let gt = io::ply::read(&out.join("groundTruth.ply")).unwrap();
         let index = TriangleIndex::of_mesh(&gt);
         let k = calib.intrinsics;

@@ -11,7 +11,9 @@ use crate::mesh::Mesh;
 use crate::render::{Headlight, Material, RgbdTile, View, render_rgbd, vertex_normals};
 use anyhow::Result;
 use image::RgbImage;
-use nalgebra::{Matrix3, Matrix4, Point3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    IsometryMatrix3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 
 /// Where the camera stands: on the +Z side of the person, looking back at them (towards -Z),
 /// tilted down by `pitch_deg`.
@@ -34,8 +36,9 @@ impl CameraPlacement {
         }
     }
 
-    /// Maps world points (mm) into the OpenCV camera frame.
-    pub fn camera_from_world(&self) -> Matrix4<f32> {
+    /// Maps world points (mm) into the OpenCV camera frame. A rotation matrix, not a
+    /// quaternion: the rendered frames stay bit for bit those of the matrix it was built from.
+    pub fn camera_from_world(&self) -> IsometryMatrix3<f32> {
         let t = self.pitch_deg.to_radians();
         let forward = Vector3::new(0.0, -t.sin(), -t.cos());
         let right = Vector3::x();
@@ -43,18 +46,17 @@ impl CameraPlacement {
         let world_from_camera = Matrix3::from_columns(&[right, down, forward]);
         let r = world_from_camera.transpose();
         let eye = Vector3::new(0.0, self.height_mm, self.distance_mm);
-        let mut m = Matrix4::identity();
-        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&(-r * eye));
-        m
+        IsometryMatrix3::from_parts(
+            Translation3::from(-r * eye),
+            Rotation3::from_matrix_unchecked(r),
+        )
     }
 }
 
 /// A pose given in the world frame, expressed in the camera frame (what `PoseMap` and the
 /// renderer take).
-pub fn pose_in_camera(camera_from_world: &Matrix4<f32>, world: &Pose) -> Pose {
-    let r: Matrix3<f32> = camera_from_world.fixed_view::<3, 3>(0, 0).into_owned();
-    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+pub fn pose_in_camera(camera_from_world: &IsometryMatrix3<f32>, world: &Pose) -> Pose {
+    let q = UnitQuaternion::from_rotation_matrix(&camera_from_world.rotation);
     Pose {
         root_mm: camera_from_world
             .transform_point(&Point3::from(world.root_mm))
@@ -238,7 +240,7 @@ impl Room {
 /// Everything needed to film one body in one room: reused across frames.
 pub struct Studio {
     pub calibration: Calibration,
-    pub camera_from_world: Matrix4<f32>,
+    pub camera_from_world: IsometryMatrix3<f32>,
     view: View,
     room_cam: Mesh,
     model: Model,
