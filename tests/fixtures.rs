@@ -65,6 +65,33 @@ fn the_committed_fixtures_are_what_the_generator_makes() {
             f.display()
         );
     }
+    let scan = tmp.path().join("scan");
+    ok(&[
+        "synth",
+        "scan",
+        "--person",
+        "M1",
+        "--frames",
+        "1",
+        "--clean",
+        "--seed",
+        "1",
+        "-o",
+        s(&scan),
+    ]);
+    let committed = fixtures().join("scan");
+    let listed = files(&committed);
+    assert_eq!(files(&scan), listed, "the same files");
+    assert!(listed.len() >= 13, "{listed:?}");
+    for f in &listed {
+        let a = std::fs::read(committed.join(f)).unwrap();
+        let b = std::fs::read(scan.join(f)).unwrap();
+        assert!(
+            a == b,
+            "fixtures/scan/{} differs from what synth scan writes",
+            f.display()
+        );
+    }
     let model = tmp.path().join("m1-1200.tri");
     ok(&["decimate", "builtin:M1", "--faces", "1200", "-o", s(&model)]);
     let committed = std::fs::read(fixtures().join("models/m1-1200.tri")).unwrap();
@@ -99,4 +126,41 @@ fn the_fixture_sequence_tracks_with_the_fixture_model_within_40_mm() {
     assert_eq!(summary["tracked"].as_u64(), Some(3), "{summary}");
     assert!(coverage >= 1.0, "coverage {coverage}");
     assert!(delta > 0.0 && delta <= 40.0, "Δ {delta:.1} mm");
+}
+
+/// The four views fuse into one closed surface on the true body: its vertices, carried into
+/// view 0's camera by the scan's own report, lie on average within 3 mm of the true surface (the
+/// 5 mm voxels' half-width; noise-free depth leaves only registration and extraction error).
+#[test]
+fn the_fixture_scan_closes_into_a_surface_within_3_mm_of_the_truth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("m1.ply");
+    let said = ok(&["scan", s(&fixtures().join("scan")), "-o", s(&out)]);
+    assert!(
+        said.contains("watertight") && !said.contains("NOT"),
+        "{said}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(tmp.path().join("m1.scan.json")).unwrap()).unwrap();
+    let m: Vec<f32> = report["avatar_to_view0_camera"]
+        .as_array()
+        .expect("the scan's frame")
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
+    let view0_from_avatar = nalgebra::Matrix4::from_row_slice(&m);
+    let ours = avatar::io::ply::read(&out).unwrap();
+    let truth = avatar::io::ply::read(&fixtures().join("scan/groundTruth.ply")).unwrap();
+    let placed: Vec<_> = ours
+        .positions
+        .iter()
+        .map(|p| view0_from_avatar.transform_point(p))
+        .collect();
+    let d = avatar::mesh::closest::TriangleIndex::of_mesh(&truth).distances(&placed);
+    let mean = d.iter().sum::<f32>() / d.len() as f32;
+    println!(
+        "fixture scan: {} vertices, mean distance to the truth {mean:.2} mm",
+        d.len()
+    );
+    assert!(mean > 0.0 && mean <= 3.0, "mean {mean:.2} mm");
 }
