@@ -152,6 +152,40 @@ pub fn translation(x: f32, y: f32, z: f32) -> Matrix4<f32> {
     Matrix4::new_translation(&nalgebra::Vector3::new(x, y, z))
 }
 
+/// The skeleton's joint names and their CMU/MotionBuilder names: BVH files, joint maps and robot
+/// retargeting all speak the CMU names, so the table lives with the skeleton they all share.
+pub const CMU_NAMES: [(&str, &str); 21] = [
+    ("pelvis", "Hips"),
+    ("spine", "Spine"),
+    ("chest", "Spine1"),
+    ("neck", "Neck"),
+    ("head", "Head"),
+    ("l_collar", "LeftShoulder"),
+    ("l_shoulder", "LeftArm"),
+    ("l_elbow", "LeftForeArm"),
+    ("l_wrist", "LeftHand"),
+    ("r_collar", "RightShoulder"),
+    ("r_shoulder", "RightArm"),
+    ("r_elbow", "RightForeArm"),
+    ("r_wrist", "RightHand"),
+    ("l_hip", "LeftUpLeg"),
+    ("l_knee", "LeftLeg"),
+    ("l_ankle", "LeftFoot"),
+    ("l_toe", "LeftToeBase"),
+    ("r_hip", "RightUpLeg"),
+    ("r_knee", "RightLeg"),
+    ("r_ankle", "RightFoot"),
+    ("r_toe", "RightToeBase"),
+];
+
+/// The CMU name of a tracker joint (the name itself when it is not one of the 21).
+pub fn cmu_name(tracker: &str) -> &str {
+    CMU_NAMES
+        .iter()
+        .find(|(t, _)| *t == tracker)
+        .map_or(tracker, |(_, c)| c)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -42,6 +42,19 @@ pub struct Args {
     pub faces: usize,
 }
 
+/// Quadric edge collapse of the unrigged surface, for `--faces`.
+fn decimate_to(mesh: crate::mesh::Mesh, triangles: usize) -> Result<crate::mesh::Mesh> {
+    let options = crate::decimate::Options {
+        target: crate::decimate::Target::Triangles(triangles),
+        ..Default::default()
+    };
+    Ok(
+        crate::decimate::simplify(&crate::body::Model::unrigged(mesh), &options)?
+            .0
+            .mesh,
+    )
+}
+
 pub fn run(args: &Args) -> Result<()> {
     crate::io::model::ModelFormat::from_path(&args.output)?;
     let folder = ScanFolder::open(&args.scan)?;
@@ -49,7 +62,10 @@ pub fn run(args: &Args) -> Result<()> {
         voxel_mm: args.voxel,
         truncation_mm: args.truncation,
         turn_deg: args.turn,
-        max_triangles: (args.faces > 0).then_some(args.faces),
+        simplify: (args.faces > 0).then_some(scan::Simplify {
+            max_triangles: args.faces,
+            simplify: decimate_to,
+        }),
         allow_missing_views: args.allow_missing_views,
         pose_arms: args.pose_arms,
         ..ScanOptions::default()

@@ -12,40 +12,8 @@ use crate::body::Skeleton;
 use crate::body::human::Pose;
 use crate::body::mocap::Motion;
 use crate::body::motion::{PoseSequence, to_bvh};
+pub use crate::body::skeleton::cmu_name;
 use crate::io::tracker_csv::{self, PoseRow};
-
-/// The tracker's joint names and their CMU/MotionBuilder names.
-pub const CMU_NAMES: [(&str, &str); 21] = [
-    ("pelvis", "Hips"),
-    ("spine", "Spine"),
-    ("chest", "Spine1"),
-    ("neck", "Neck"),
-    ("head", "Head"),
-    ("l_collar", "LeftShoulder"),
-    ("l_shoulder", "LeftArm"),
-    ("l_elbow", "LeftForeArm"),
-    ("l_wrist", "LeftHand"),
-    ("r_collar", "RightShoulder"),
-    ("r_shoulder", "RightArm"),
-    ("r_elbow", "RightForeArm"),
-    ("r_wrist", "RightHand"),
-    ("l_hip", "LeftUpLeg"),
-    ("l_knee", "LeftLeg"),
-    ("l_ankle", "LeftFoot"),
-    ("l_toe", "LeftToeBase"),
-    ("r_hip", "RightUpLeg"),
-    ("r_knee", "RightLeg"),
-    ("r_ankle", "RightFoot"),
-    ("r_toe", "RightToeBase"),
-];
-
-/// The CMU name of a tracker joint (the name itself when it is not one of the 21).
-pub fn cmu_name(tracker: &str) -> &str {
-    CMU_NAMES
-        .iter()
-        .find(|(t, _)| *t == tracker)
-        .map_or(tracker, |(_, c)| c)
-}
 
 /// The file's world from the tracker's camera frame: half a turn about X.
 pub fn world_from_camera() -> Matrix4<f32> {

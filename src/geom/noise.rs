@@ -4,8 +4,8 @@
 //! the sensor axis), 1 mm quantisation, and missing readings where the structured-light sensor
 //! loses them: along depth discontinuities and on surfaces seen at grazing angles.
 
+use crate::geom::DepthFrame;
 use crate::geom::Intrinsics;
-use crate::io::depth::DepthFrame;
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 

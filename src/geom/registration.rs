@@ -8,7 +8,7 @@ use image::RgbImage;
 use nalgebra::{Matrix3, Matrix4, Point2, Point3, Vector3};
 
 use super::camera::{Calibration, Intrinsics};
-use crate::io::depth::DepthFrame;
+use crate::geom::DepthFrame;
 
 /// OpenCV's five-coefficient model (k1 k2 p1 p2 k3) on normalised image coordinates.
 pub fn distort(x: f64, y: f64, k: &[f64; 5]) -> (f64, f64) {

@@ -197,7 +197,7 @@ fn parse_turns(s: &str) -> Result<Matrix3<f64>> {
 
 /// A bone name of the file as the CMU name, accepting the tracker's names too.
 fn bone_name(name: &str) -> Result<String> {
-    use crate::export::bvh::CMU_NAMES;
+    use crate::body::skeleton::CMU_NAMES;
     if let Some((_, cmu)) = CMU_NAMES.iter().find(|(t, c)| *c == name || *t == name) {
         return Ok(cmu.to_string());
     }

@@ -44,14 +44,24 @@ pub struct ScanOptions {
     /// The pairwise registration of neighbouring views.
     pub pair_icp: IcpCriteria,
     pub surface: surface::SurfaceOptions,
-    /// Simplify the extracted surface to at most this many triangles (quadric edge collapse).
-    pub max_triangles: Option<usize>,
+    /// Simplify the extracted surface to a triangle budget before it is coloured.
+    pub simplify: Option<Simplify>,
     /// A view that does not register is left out with a warning instead of failing the scan.
     pub allow_missing_views: bool,
     /// Pose each view's arms against the views before it (`arms`) and fuse them through that
     /// pose. Off by default: on scans whose arms held still it found small spurious poses that
     /// cost more than they gave (turn errors of 10 degrees: Chamfer up to 3.0 mm against 1.4).
     pub pose_arms: bool,
+}
+
+/// A triangle budget for the extracted surface and the simplifier that meets it. The scan stage
+/// names no simplifier itself (stages do not call each other): whoever combines the stages passes
+/// one, as `avatar scan --faces` passes quadric edge collapse. It runs before colouring, so the
+/// colours are sampled at the vertices that are kept.
+#[derive(Debug, Clone, Copy)]
+pub struct Simplify {
+    pub max_triangles: usize,
+    pub simplify: fn(Mesh, usize) -> Result<Mesh>,
 }
 
 impl Default for ScanOptions {
@@ -68,7 +78,7 @@ impl Default for ScanOptions {
                 ..IcpCriteria::default()
             },
             surface: surface::SurfaceOptions::default(),
-            max_triangles: None,
+            simplify: None,
             allow_missing_views: false,
             pose_arms: false,
         }
@@ -259,16 +269,13 @@ fn extract_mesh(
         bail!("the fused volume holds no surface");
     }
     timings.insert("surface".into(), t.elapsed().as_secs_f64());
-    if let Some(n) = options.max_triangles.filter(|&n| n < mesh.triangle_count()) {
+    if let Some(budget) = options
+        .simplify
+        .filter(|b| b.max_triangles < mesh.triangle_count())
+    {
         progress("simplifying");
         let t = Instant::now();
-        let opts = crate::decimate::Options {
-            target: crate::decimate::Target::Triangles(n),
-            ..Default::default()
-        };
-        mesh = crate::decimate::simplify(&crate::body::Model::unrigged(mesh), &opts)?
-            .0
-            .mesh;
+        mesh = (budget.simplify)(mesh, budget.max_triangles)?;
         timings.insert("simplify".into(), t.elapsed().as_secs_f64());
     }
     Ok(mesh)

@@ -2,11 +2,11 @@
 //! hypotheses' tile and classified, and the detected joints in 2D and lifted to 3D.
 
 use crate::body::pose::{EVAL_JOINTS, EvalJoint};
+use crate::geom::plane::Plane;
 use crate::geom::{Calibration, Intrinsics};
 use crate::io::depth::DepthFrame;
 use crate::io::openpose::{Detections, KeypointLayout, Person};
 use crate::render::{View, Viewport};
-use crate::scan::segment::Plane;
 use anyhow::Result;
 use nalgebra::{Point2, Point3, Vector2};
 

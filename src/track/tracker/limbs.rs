@@ -2,9 +2,9 @@
 //! undetected joints, the relaxed pose), the tracker's constants, and small state helpers.
 
 use crate::body::pose::{ANGLE_COUNT, Limb};
+use crate::geom::plane::{Plane, fit_floor};
 use crate::geom::{Calibration, Intrinsics};
 use crate::io::depth::DepthFrame;
-use crate::scan::segment::{Plane, fit_floor};
 use nalgebra::Point2;
 
 /// How near the image border (px) a limb's base joint must be for the limb to have left the
