@@ -590,12 +590,7 @@ impl GpuRenderer {
             .flat_map(|[d, c]| d.to_le_bytes().into_iter().chain(c.to_le_bytes()))
             .collect();
         if self.observed_pixels < depth.len() as u32 || self.observed.size() < bytes.len() as u64 {
-            self.observed = buffer(
-                &self.ctx.device,
-                "observed",
-                bytes.len() as u64,
-                wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
-            );
+            self.observed = observed_buffer(&self.ctx.device, bytes.len() as u64);
             self.observed_pixels = depth.len() as u32;
             if let Some(a) = &mut self.atlas {
                 a.score_group = None;
