@@ -57,6 +57,25 @@ pub struct TileSums {
     pub rendered: u32,
 }
 
+impl TileSums {
+    /// One record as `score.wgsl` writes it: six little-endian words, f32 or u32 in the
+    /// fields' order.
+    ///
+    /// note: the shader sums in f32 (no f64 in WGSL); they widen here to the CPU's type.
+    fn from_record(r: &[u8]) -> TileSums {
+        let word =
+            |k: usize| u32::from_le_bytes([r[4 * k], r[4 * k + 1], r[4 * k + 2], r[4 * k + 3]]);
+        TileSums {
+            matched_mm: f32::from_bits(word(0)) as f64,
+            matched: word(1),
+            rendered_only: word(2),
+            floor_mm: f32::from_bits(word(3)) as f64,
+            observed_only: word(4),
+            rendered: word(5),
+        }
+    }
+}
+
 /// Where the time of the batches went (seconds, summed over batches), measured on the host:
 /// upload (forward kinematics and buffer writes), render (encoding and submitting both passes),
 /// overlap (the caller's host work while the GPU runs, `score_batch_overlapped`), wait (until
@@ -75,6 +94,36 @@ pub struct GpuTimings {
     pub gpu_render_s: f64,
     pub gpu_score_s: f64,
     pub gpu_timed: bool,
+}
+
+impl GpuTimings {
+    /// Adds one batch of `n` hypotheses, from the instants that bound its stages: start,
+    /// uploaded, submitted, the caller's work done, the GPU done, read back.
+    fn add_batch(&mut self, n: usize, [t0, t1, t2, t2b, t3, t4]: [Instant; 6]) {
+        self.batches += 1;
+        self.hypotheses += n as u64;
+        self.upload_s += (t1 - t0).as_secs_f64();
+        self.render_s += (t2 - t1).as_secs_f64();
+        self.overlap_s += (t2b - t2).as_secs_f64();
+        self.wait_s += (t3 - t2b).as_secs_f64();
+        self.readback_s += (t4 - t3).as_secs_f64();
+    }
+
+    /// Adds the GPU's own times of a batch: `ticks` holds the four resolved timestamps
+    /// (render begin/end, score begin/end, u64 each), `period_s` the seconds of a tick.
+    ///
+    /// note: saturating, so that a pair out of order (a timestamp not written, or reset) adds
+    /// nothing rather than a wrapped, huge time.
+    fn add_pass_times(&mut self, ticks: &[u8], period_s: f64) {
+        let tick = |k: usize| {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(&ticks[8 * k..8 * k + 8]);
+            u64::from_le_bytes(b)
+        };
+        self.gpu_timed = true;
+        self.gpu_render_s += tick(1).saturating_sub(tick(0)) as f64 * period_s;
+        self.gpu_score_s += tick(3).saturating_sub(tick(2)) as f64 * period_s;
+    }
 }
 
 /// The atlas the hypotheses render into, sized for a tile and a batch.
@@ -126,6 +175,32 @@ pub struct GpuRenderer {
     timings: GpuTimings,
     /// Timestamp queries (render begin/end, score begin/end) and where they resolve to.
     queries: Option<(wgpu::QuerySet, wgpu::Buffer)>,
+}
+
+/// The sizes `score_batch_overlapped` relies on: the observed tile's, and one record and one
+/// joint set per pose.
+///
+/// # Panics
+/// If a length does not match: a caller's bug, not the user's data.
+fn check_batch_sizes(
+    poses: &[Pose],
+    observed: &ObservedTile,
+    sums: &[TileSums],
+    joints: &[EvalJoints],
+) {
+    let px = observed.view.pixels();
+    assert_eq!(
+        observed.depth_mm.len(),
+        px,
+        "observed depth size != tile pixels"
+    );
+    assert_eq!(
+        observed.class.len(),
+        px,
+        "observed classes size != tile pixels"
+    );
+    assert_eq!(sums.len(), poses.len(), "one record per pose");
+    assert_eq!(joints.len(), poses.len(), "one joint set per pose");
 }
 
 impl std::fmt::Debug for GpuRenderer {
@@ -418,155 +493,133 @@ impl GpuRenderer {
         joints: &mut [EvalJoints],
         while_rendering: &mut dyn FnMut(std::ops::Range<usize>, &[EvalJoints]),
     ) -> Result<()> {
-        let ObservedTile {
-            view,
-            depth_mm: observed_depth_mm,
-            class: observed_class,
-            clamp_mm,
-        } = *observed;
-        let px = view.pixels();
-        assert_eq!(
-            observed_depth_mm.len(),
-            px,
-            "observed depth size != tile pixels"
-        );
-        assert_eq!(
-            observed_class.len(),
-            px,
-            "observed classes size != tile pixels"
-        );
-        assert_eq!(sums.len(), poses.len(), "one record per pose");
-        assert_eq!(joints.len(), poses.len(), "one joint set per pose");
+        check_batch_sizes(poses, observed, sums, joints);
         if poses.is_empty() {
             return Ok(());
         }
-        self.upload_observation(observed_depth_mm, observed_class);
-        let limit = self.batch_limit(view) as usize;
+        self.upload_observation(observed.depth_mm, observed.class);
+        let limit = self.batch_limit(observed.view) as usize;
         let mut done = 0;
         for chunk in poses.chunks(limit) {
-            let n = chunk.len() as u32;
-            let t0 = Instant::now();
-            self.prepare(n, view);
-            self.upload_bones(chunk, Some(&mut joints[done..done + chunk.len()]));
-            self.upload_tile(view);
-            let atlas = self.atlas.as_ref().expect("atlas prepared");
-            let columns = atlas.columns;
-            let p = [
-                view.tile_w(),
-                view.tile_h(),
-                columns,
-                n,
-                clamp_mm.to_bits(),
-                0,
-                0,
-                0,
-            ];
-            let pbytes: Vec<u8> = p.iter().flat_map(|x| x.to_le_bytes()).collect();
-            self.ctx.queue.write_buffer(&self.params, 0, &pbytes);
-            if self.atlas.as_ref().is_some_and(|a| a.score_group.is_none()) {
-                let group = self.score_group();
-                if let Some(a) = &mut self.atlas {
-                    a.score_group = Some(group);
-                }
-            }
-            let t1 = Instant::now();
-            let mut encoder =
-                self.ctx
-                    .device
-                    .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                        label: Some("score"),
-                    });
-            self.encode_draw(&mut encoder, n, view, true);
-            {
-                let atlas = self.atlas.as_ref().expect("atlas prepared");
-                let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("score"),
-                    timestamp_writes: self.queries.as_ref().map(|(q, _)| {
-                        wgpu::ComputePassTimestampWrites {
-                            query_set: q,
-                            beginning_of_pass_write_index: Some(2),
-                            end_of_pass_write_index: Some(3),
-                        }
-                    }),
-                });
-                pass.set_pipeline(&self.score);
-                pass.set_bind_group(0, atlas.score_group.as_ref(), &[]);
-                pass.dispatch_workgroups(n, 1, 1);
-            }
-            let records = n as u64 * SUMS_BYTES;
-            encoder.copy_buffer_to_buffer(&self.sums, 0, &self.readback, 0, records);
-            let mut bytes = records;
-            if let Some((q, resolved)) = &self.queries {
-                // The four timestamps ride back behind the records.
-                encoder.resolve_query_set(q, 0..4, resolved, 0);
-                encoder.copy_buffer_to_buffer(resolved, 0, &self.readback, records, 32);
-                bytes += 32;
-            }
-            self.ctx.queue.submit([encoder.finish()]);
-            let t2 = Instant::now();
             let range = done..done + chunk.len();
-            while_rendering(range.clone(), &joints[range]);
+            let t0 = Instant::now();
+            self.stage_chunk(chunk, &mut joints[range.clone()], observed);
+            let t1 = Instant::now();
+            let bytes = self.submit_scoring(chunk.len() as u32, observed.view);
+            let t2 = Instant::now();
+            while_rendering(range.clone(), &joints[range.clone()]);
             let t2b = Instant::now();
-            let slice = self.readback.slice(..bytes);
-            let (tx, rx) = std::sync::mpsc::channel();
-            slice.map_async(wgpu::MapMode::Read, move |r| {
-                let _ = tx.send(r);
-            });
-            self.ctx
-                .device
-                .poll(wgpu::PollType::wait_indefinitely())
-                .map_err(|e| anyhow!("GPU wait failed: {e}"))?;
-            rx.recv()
-                .map_err(|_| anyhow!("GPU readback was dropped"))?
-                .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
+            wait_mapped(&self.ctx, self.readback.slice(..bytes))?;
             let t3 = Instant::now();
-            {
-                let data = slice
-                    .get_mapped_range()
-                    .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
-                for (i, s) in sums[done..done + chunk.len()].iter_mut().enumerate() {
-                    let r = &data[i * SUMS_BYTES as usize..(i + 1) * SUMS_BYTES as usize];
-                    let word = |k: usize| {
-                        u32::from_le_bytes([r[4 * k], r[4 * k + 1], r[4 * k + 2], r[4 * k + 3]])
-                    };
-                    *s = TileSums {
-                        matched_mm: f32::from_bits(word(0)) as f64,
-                        matched: word(1),
-                        rendered_only: word(2),
-                        floor_mm: f32::from_bits(word(3)) as f64,
-                        observed_only: word(4),
-                        rendered: word(5),
-                    };
-                }
-            }
-            if self.queries.is_some() {
-                let data = slice
-                    .get_mapped_range()
-                    .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
-                let o = records as usize;
-                let tick = |k: usize| {
-                    let mut b = [0u8; 8];
-                    b.copy_from_slice(&data[o + 8 * k..o + 8 * k + 8]);
-                    u64::from_le_bytes(b)
-                };
-                let period_s = self.ctx.queue.get_timestamp_period() as f64 * 1e-9;
-                let t = &mut self.timings;
-                t.gpu_timed = true;
-                t.gpu_render_s += tick(1).saturating_sub(tick(0)) as f64 * period_s;
-                t.gpu_score_s += tick(3).saturating_sub(tick(2)) as f64 * period_s;
-            }
-            self.readback.unmap();
+            self.read_records(&mut sums[range.clone()], bytes)?;
             let t4 = Instant::now();
-            let t = &mut self.timings;
-            t.batches += 1;
-            t.hypotheses += n as u64;
-            t.upload_s += (t1 - t0).as_secs_f64();
-            t.render_s += (t2 - t1).as_secs_f64();
-            t.overlap_s += (t2b - t2).as_secs_f64();
-            t.wait_s += (t3 - t2b).as_secs_f64();
-            t.readback_s += (t4 - t3).as_secs_f64();
-            done += chunk.len();
+            self.timings
+                .add_batch(chunk.len(), [t0, t1, t2, t2b, t3, t4]);
+            done = range.end;
         }
+        Ok(())
+    }
+
+    /// Everything a chunk's passes read: the atlas and buffers grown to fit, the bones (and
+    /// the chunk's evaluation joints into `joints`), the tile's projection, the scoring
+    /// parameters, and the scoring bind group.
+    ///
+    /// note: the bind group is made again only where `prepare` or `upload_observation` replaced
+    /// a buffer or the atlas it names; otherwise the previous chunk's serves.
+    fn stage_chunk(&mut self, chunk: &[Pose], joints: &mut [EvalJoints], observed: &ObservedTile) {
+        let (view, n) = (observed.view, chunk.len() as u32);
+        self.prepare(n, view);
+        self.upload_bones(chunk, Some(joints));
+        self.upload_tile(view);
+        let atlas = self.atlas.as_ref().expect("atlas prepared");
+        let p = [
+            view.tile_w(),
+            view.tile_h(),
+            atlas.columns,
+            n,
+            observed.clamp_mm.to_bits(),
+            0,
+            0,
+            0,
+        ];
+        let pbytes: Vec<u8> = p.iter().flat_map(|x| x.to_le_bytes()).collect();
+        self.ctx.queue.write_buffer(&self.params, 0, &pbytes);
+        if self.atlas.as_ref().is_some_and(|a| a.score_group.is_none()) {
+            let group = self.score_group();
+            if let Some(a) = &mut self.atlas {
+                a.score_group = Some(group);
+            }
+        }
+    }
+
+    /// Encodes and submits a chunk of `n` staged hypotheses: the render pass, the scoring pass,
+    /// and the copy of the records (and of the pass times, where timed) into the readback
+    /// buffer. Returns how many bytes of it to read back.
+    ///
+    /// note: one submission, and no wait, so that the caller's host work overlaps the GPU's.
+    fn submit_scoring(&self, n: u32, view: &View) -> u64 {
+        let mut encoder = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("score"),
+            });
+        self.encode_draw(&mut encoder, n, view, true);
+        self.encode_score(&mut encoder, n);
+        let records = n as u64 * SUMS_BYTES;
+        encoder.copy_buffer_to_buffer(&self.sums, 0, &self.readback, 0, records);
+        let mut bytes = records;
+        if let Some((q, resolved)) = &self.queries {
+            // The four timestamps ride back behind the records.
+            encoder.resolve_query_set(q, 0..4, resolved, 0);
+            encoder.copy_buffer_to_buffer(resolved, 0, &self.readback, records, 32);
+            bytes += 32;
+        }
+        self.ctx.queue.submit([encoder.finish()]);
+        bytes
+    }
+
+    /// Records the scoring pass of `n` rendered tiles into `encoder`: one workgroup per tile.
+    fn encode_score(&self, encoder: &mut wgpu::CommandEncoder, n: u32) {
+        let atlas = self.atlas.as_ref().expect("atlas prepared");
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("score"),
+            timestamp_writes: self.queries.as_ref().map(|(q, _)| {
+                wgpu::ComputePassTimestampWrites {
+                    query_set: q,
+                    beginning_of_pass_write_index: Some(2),
+                    end_of_pass_write_index: Some(3),
+                }
+            }),
+        });
+        pass.set_pipeline(&self.score);
+        pass.set_bind_group(0, atlas.score_group.as_ref(), &[]);
+        pass.dispatch_workgroups(n, 1, 1);
+    }
+
+    /// Copies the chunk's records out of the mapped readback buffer (its first `bytes`) into
+    /// `sums`, adds the pass times where timed, and unmaps the buffer.
+    ///
+    /// note: the records and the pass times share one mapping, so that one wait serves both.
+    fn read_records(&mut self, sums: &mut [TileSums], bytes: u64) -> Result<()> {
+        let slice = self.readback.slice(..bytes);
+        {
+            let data = slice
+                .get_mapped_range()
+                .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
+            for (s, r) in sums.iter_mut().zip(data.chunks_exact(SUMS_BYTES as usize)) {
+                *s = TileSums::from_record(r);
+            }
+        }
+        if self.queries.is_some() {
+            let data = slice
+                .get_mapped_range()
+                .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
+            let period_s = self.ctx.queue.get_timestamp_period() as f64 * 1e-9;
+            let times = &data[sums.len() * SUMS_BYTES as usize..];
+            self.timings.add_pass_times(times, period_s);
+        }
+        self.readback.unmap();
         Ok(())
     }
 

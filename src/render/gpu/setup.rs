@@ -431,9 +431,12 @@ pub(super) fn record_buffers(device: &wgpu::Device, capacity: u32) -> (wgpu::Buf
     )
 }
 
-/// Maps a buffer the GPU wrote and copies it out.
-pub(super) fn read_buffer(ctx: &GpuContext, b: &wgpu::Buffer) -> Result<Vec<u8>> {
-    let slice = b.slice(..);
+/// Maps `slice` for reading and waits until it is mapped, that is until the GPU finished the
+/// work that writes it.
+///
+/// note: apart from the copy out, so that the scoring can wait only after the caller's
+/// overlapped work and read the records in place.
+pub(super) fn wait_mapped(ctx: &GpuContext, slice: wgpu::BufferSlice) -> Result<()> {
     let (tx, rx) = std::sync::mpsc::channel();
     slice.map_async(wgpu::MapMode::Read, move |r| {
         let _ = tx.send(r);
@@ -444,6 +447,13 @@ pub(super) fn read_buffer(ctx: &GpuContext, b: &wgpu::Buffer) -> Result<Vec<u8>>
     rx.recv()
         .map_err(|_| anyhow!("GPU readback was dropped"))?
         .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
+    Ok(())
+}
+
+/// Maps a buffer the GPU wrote and copies it out.
+pub(super) fn read_buffer(ctx: &GpuContext, b: &wgpu::Buffer) -> Result<Vec<u8>> {
+    let slice = b.slice(..);
+    wait_mapped(ctx, slice)?;
     let out = slice
         .get_mapped_range()
         .map_err(|e| anyhow!("GPU readback failed: {e}"))?
