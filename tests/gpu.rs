@@ -12,7 +12,7 @@ use avatar::body::motion::Procedural;
 use avatar::body::pose::ANGLE_LIMITS;
 use avatar::body::skinning::Blend;
 use avatar::io::sequence::Sequence;
-use avatar::render::gpu::{GpuContext, GpuRenderer};
+use avatar::render::gpu::{GpuContext, GpuRenderer, quiet_headless_probe};
 use avatar::render::{BatchRenderer, EvalJoints};
 use avatar::track::objective::{CpuScorer, DepthScorer, DepthSums};
 use avatar::track::observation::DepthTarget;
@@ -22,9 +22,19 @@ use common::tracking::Filming;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
+use std::sync::Once;
 
 /// The GPU, or None (with a message) where none exists; on CI a missing adapter fails.
+///
+/// note: the first call keeps this process's probes as quiet as the binary's
+/// ([`quiet_headless_probe`]): without it, Mesa prints its XDG_RUNTIME_DIR error on a machine
+/// without a display at every probe, and the test output reads as if something failed.
 fn gpu() -> Option<GpuContext> {
+    static QUIET: Once = Once::new();
+    // SAFETY: every test here probes the GPU only after this call, and `Once` holds back the
+    // others until the variable is set, so no thread is in the loader's or Mesa's `getenv`;
+    // the other threads read the environment through std alone, which locks it against this.
+    QUIET.call_once(|| unsafe { quiet_headless_probe() });
     match GpuContext::new() {
         Ok(ctx) => {
             println!("GPU: {}", ctx.describe());
