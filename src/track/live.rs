@@ -90,6 +90,16 @@ struct Capture {
     warnings: Vec<String>,
 }
 
+impl Capture {
+    /// A capture before its first frame: `all_have_truth` holds until a frame comes without.
+    fn new() -> Self {
+        Capture {
+            all_have_truth: true,
+            ..Capture::default()
+        }
+    }
+}
+
 /// Tracks `source` until it ends, `stop` is set (Ctrl-C), or a limit in `live` is reached;
 /// writes `poses.csv`, `joints.csv`, `summary.json` into `out_dir` as a recorded run does.
 #[allow(clippy::too_many_arguments)]
@@ -105,37 +115,22 @@ pub fn run_live(
 ) -> Result<RunSummary> {
     let calibration = source.calibration().clone();
     let color_calibration = source.color_calibration().cloned();
-    let mut tracker = Tracker::new(model, calibration.clone(), options.clone())?;
+    let tracker = Tracker::new(model, calibration.clone(), options.clone())?;
     std::fs::create_dir_all(out_dir)
         .with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
-    let mut recorder = open_recorder(live, &calibration, color_calibration.as_ref())?;
-    let undistort = DepthUndistorter::new(&calibration);
+    let recorder = open_recorder(live, &calibration, color_calibration.as_ref())?;
     let describe = source.describe();
     let sensor_hz = source.rate_hz();
     let mailbox: Latest<LiveFrame> = Latest::default();
-    let capture = Mutex::new(Capture {
-        all_have_truth: true,
-        ..Capture::default()
-    });
+    let capture = Mutex::new(Capture::new());
     let (record_tx, record_rx) = mpsc::sync_channel::<LiveFrame>(RECORD_QUEUE);
     let record_tx = recorder.is_some().then_some(record_tx);
-    let mut acc = Accumulator::new(RunSummary::start(
-        describe.clone(),
-        model,
-        &tracker,
-        options,
-        0,
-        Vec::new(),
-    ));
-    let mut latencies_ms: Vec<f64> = Vec::new();
-    let mut tracking_s = 0.0;
-    let mut detector_name = String::new();
+    let summary = RunSummary::start(describe.clone(), model, &tracker, options, 0, Vec::new());
+    let mut session = Session::new(tracker, summary, calibration, color_calibration, detector);
     let started = Instant::now();
-    let mut record_result: Result<Option<usize>> = Ok(None);
-    std::thread::scope(|scope| -> Result<()> {
+    let record_result = std::thread::scope(|scope| {
         // The sensor's side: never waits for the tracker.
-        let capture_ref = &capture;
-        let mailbox_ref = &mailbox;
+        let (capture_ref, mailbox_ref) = (&capture, &mailbox);
         scope.spawn(move || {
             capture_frames(
                 source.as_mut(),
@@ -148,131 +143,233 @@ pub fn run_live(
             )
         });
         // The recorder's side: every frame the capture handed it, in the sequence layout.
-        let record_handle = recorder
-            .take()
-            .map(|w| scope.spawn(move || record_frames(w, record_rx, capture_ref)));
+        let record_handle =
+            recorder.map(|w| scope.spawn(move || record_frames(w, record_rx, capture_ref)));
         // The tracker's side: always the newest frame.
-        let mut pose_tracker = detector.map(PoseTracker::new);
-        let mut color_map: Option<ColorToDepth> = None;
-        while let Some(f) = mailbox.take() {
-            let stem = format!("{:06}", f.frame_no);
-            let depth = match &undistort {
-                Some(u) => u.apply(f.depth),
-                None => f.depth,
-            };
-            let t0 = Instant::now();
-            let color_size = f.color.as_ref().map(|c| c.dimensions());
-            let map = color_map.get_or_insert_with(|| {
-                ColorToDepth::new(&calibration, color_calibration.as_ref(), color_size)
-            });
-            let detections = detect_frame(
-                f.detections,
-                f.color.as_ref(),
-                pose_tracker.as_mut(),
-                &mut detector_name,
-            )
-            .unwrap_or_else(|e| {
-                acc.summary
-                    .warnings
-                    .push(format!("frame {stem}: detector failed: {e:#}"));
-                None
-            });
-            let detections = detections.map(|d| {
-                if map.is_registered() {
-                    d
-                } else {
-                    into_depth_pixels(map, d, &depth)
-                }
-            });
-            let estimate = tracker.track(
-                &depth,
-                detections.as_ref(),
-                map.detection_scale(),
-                f.frame_no,
-            );
-            tracking_s += t0.elapsed().as_secs_f64();
-            acc.add(f.frame_no, &stem, estimate);
-            let latency = f.captured.elapsed().as_secs_f64() * 1e3;
-            latencies_ms.push(latency);
-            let captured = capture.lock().unwrap_or_else(|p| p.into_inner()).captured;
-            progress(&LiveProgress {
-                captured,
-                tracked: acc.summary.tracked,
-                dropped: mailbox.replaced(),
-                tracked_fps: fps(acc.summary.tracked, started.elapsed().as_secs_f64()),
-                latency_ms: latency,
-            });
-        }
-        if let Some(h) = record_handle {
-            record_result = match h.join() {
-                Ok(r) => r.map(Some),
-                Err(_) => Err(anyhow::anyhow!("the recorder thread failed")),
-            };
-        }
-        Ok(())
-    })?;
+        session.follow(&mailbox, &capture, started, progress);
+        join_recorder(record_handle)
+    });
     let wall_s = started.elapsed().as_secs_f64();
     let c = capture.into_inner().unwrap_or_else(|p| p.into_inner());
     if c.captured == 0 {
         bail!("{describe}: the sensor delivered no frame");
     }
-    let recorded = match record_result {
-        Ok(r) => r.unwrap_or(0),
-        Err(e) => {
-            acc.summary.warnings.push(format!(
-                "the recording {} was not written: {e:#}",
-                live.record.as_deref().unwrap_or(Path::new("")).display()
-            ));
-            0
+    session.count_recorded(record_result, live);
+    session.fold_capture(&c);
+    let stats = session.live_stats(&c, describe, sensor_hz, mailbox.replaced(), wall_s, live);
+    session.finish(c, stats, out_dir)
+}
+
+/// The tracker's side of a live run: the tracker and what every frame adds to the summary,
+/// kept together so the run's driver reads as its threads and its steps.
+struct Session<'d> {
+    tracker: Tracker,
+    acc: Accumulator,
+    calibration: Calibration,
+    color_calibration: Option<Calibration>,
+    undistort: Option<DepthUndistorter>,
+    /// Made at the first frame: an unregistered sensor's mapping needs the colour image's size.
+    color_map: Option<ColorToDepth>,
+    pose_tracker: Option<PoseTracker<'d>>,
+    /// Which detector found the last frame's joints (empty before any did).
+    detector_name: String,
+    latencies_ms: Vec<f64>,
+    tracking_s: f64,
+    /// Frames the recorder wrote (0 without `--record`, or when the recording failed).
+    recorded: usize,
+}
+
+impl<'d> Session<'d> {
+    fn new(
+        tracker: Tracker,
+        summary: RunSummary,
+        calibration: Calibration,
+        color_calibration: Option<Calibration>,
+        detector: Option<&'d BlazePose>,
+    ) -> Self {
+        Session {
+            tracker,
+            acc: Accumulator::new(summary),
+            undistort: DepthUndistorter::new(&calibration),
+            calibration,
+            color_calibration,
+            color_map: None,
+            pose_tracker: detector.map(PoseTracker::new),
+            detector_name: String::new(),
+            latencies_ms: Vec::new(),
+            tracking_s: 0.0,
+            recorded: 0,
         }
-    };
-    latencies_ms.sort_by(f64::total_cmp);
-    let pct = |q: f64| {
-        latencies_ms
-            .get(((latencies_ms.len() as f64 - 1.0) * q).round() as usize)
-            .copied()
-            .unwrap_or(0.0)
-    };
-    acc.summary.frames = c.captured;
-    acc.summary.failed_reads += c.unreadable;
-    acc.summary.warnings.extend(c.warnings.iter().cloned());
-    if c.not_recorded > 0 {
-        acc.summary.warnings.push(format!(
-            "{} frames left out of the recording: the disk fell behind the sensor",
-            c.not_recorded
-        ));
     }
-    acc.summary.live = Some(LiveStats {
-        source: describe,
-        sensor_hz,
-        captured: c.captured,
-        sensor_gaps: c.sensor_gaps,
-        dropped: mailbox.replaced(),
-        unreadable: c.unreadable,
-        detector: if detector_name.is_empty() {
-            "none".into()
+
+    /// Tracks the newest frame whenever the tracker is free until the capture closes the
+    /// mailbox, telling `progress` after each one.
+    fn follow(
+        &mut self,
+        mailbox: &Latest<LiveFrame>,
+        capture: &Mutex<Capture>,
+        started: Instant,
+        progress: &(dyn Fn(&LiveProgress) + Sync),
+    ) {
+        while let Some(f) = mailbox.take() {
+            let latency_ms = self.track_frame(f);
+            let captured = capture.lock().unwrap_or_else(|p| p.into_inner()).captured;
+            progress(&LiveProgress {
+                captured,
+                tracked: self.acc.summary.tracked,
+                dropped: mailbox.replaced(),
+                tracked_fps: fps(self.acc.summary.tracked, started.elapsed().as_secs_f64()),
+                latency_ms,
+            });
+        }
+    }
+
+    /// One frame through the tracker: depth undistorted, joints detected and carried into the
+    /// depth camera, the pose added to the run. Returns the frame's latency (ms), from its
+    /// arrival to its pose.
+    fn track_frame(&mut self, f: LiveFrame) -> f64 {
+        let stem = format!("{:06}", f.frame_no);
+        let depth = match &self.undistort {
+            Some(u) => u.apply(f.depth),
+            None => f.depth,
+        };
+        let t0 = Instant::now();
+        let color_size = f.color.as_ref().map(|c| c.dimensions());
+        let (calibration, color_calibration) = (&self.calibration, &self.color_calibration);
+        let map = self.color_map.get_or_insert_with(|| {
+            ColorToDepth::new(calibration, color_calibration.as_ref(), color_size)
+        });
+        let detections = detect_frame(
+            f.detections,
+            f.color.as_ref(),
+            self.pose_tracker.as_mut(),
+            &mut self.detector_name,
+        )
+        .unwrap_or_else(|e| {
+            self.acc
+                .summary
+                .warnings
+                .push(format!("frame {stem}: detector failed: {e:#}"));
+            None
+        });
+        let detections = detections.map(|d| {
+            if map.is_registered() {
+                d
+            } else {
+                into_depth_pixels(map, d, &depth)
+            }
+        });
+        let estimate = self.tracker.track(
+            &depth,
+            detections.as_ref(),
+            map.detection_scale(),
+            f.frame_no,
+        );
+        self.tracking_s += t0.elapsed().as_secs_f64();
+        self.acc.add(f.frame_no, &stem, estimate);
+        let latency = f.captured.elapsed().as_secs_f64() * 1e3;
+        self.latencies_ms.push(latency);
+        latency
+    }
+
+    /// How many frames the recorder wrote; a recording that failed is a warning, not the
+    /// run's failure (the poses are still good).
+    fn count_recorded(&mut self, record_result: Result<Option<usize>>, live: &LiveOptions) {
+        self.recorded = match record_result {
+            Ok(r) => r.unwrap_or(0),
+            Err(e) => {
+                self.acc.summary.warnings.push(format!(
+                    "the recording {} was not written: {e:#}",
+                    live.record.as_deref().unwrap_or(Path::new("")).display()
+                ));
+                0
+            }
+        };
+    }
+
+    /// The capture's counts and warnings into the summary: frames are what the sensor
+    /// delivered, not what the tracker took.
+    fn fold_capture(&mut self, c: &Capture) {
+        let summary = &mut self.acc.summary;
+        summary.frames = c.captured;
+        summary.failed_reads += c.unreadable;
+        summary.warnings.extend(c.warnings.iter().cloned());
+        if c.not_recorded > 0 {
+            summary.warnings.push(format!(
+                "{} frames left out of the recording: the disk fell behind the sensor",
+                c.not_recorded
+            ));
+        }
+    }
+
+    /// How the run kept up with its sensor and what it recorded (`live` in `summary.json`).
+    fn live_stats(
+        &mut self,
+        c: &Capture,
+        source: String,
+        sensor_hz: f64,
+        dropped: u64,
+        wall_s: f64,
+        live: &LiveOptions,
+    ) -> LiveStats {
+        self.latencies_ms.sort_by(f64::total_cmp);
+        let latencies_ms = &self.latencies_ms;
+        let pct = |q: f64| {
+            latencies_ms
+                .get(((latencies_ms.len() as f64 - 1.0) * q).round() as usize)
+                .copied()
+                .unwrap_or(0.0)
+        };
+        LiveStats {
+            source,
+            sensor_hz,
+            captured: c.captured,
+            sensor_gaps: c.sensor_gaps,
+            dropped,
+            unreadable: c.unreadable,
+            detector: if self.detector_name.is_empty() {
+                "none".into()
+            } else {
+                std::mem::take(&mut self.detector_name)
+            },
+            recorded: self.recorded,
+            not_recorded: c.not_recorded,
+            record_dir: live
+                .record
+                .as_ref()
+                .filter(|_| self.recorded > 0)
+                .map(|d| d.display().to_string()),
+            wall_s,
+            tracked_fps: fps(self.acc.summary.tracked, wall_s),
+            latency_mean_ms: latencies_ms.iter().sum::<f64>() / latencies_ms.len().max(1) as f64,
+            latency_p95_ms: pct(0.95),
+            latency_max_ms: latencies_ms.last().copied().unwrap_or(0.0),
+        }
+    }
+
+    /// The outputs, scored against the truth when every captured frame came with one (the
+    /// simulation).
+    fn finish(mut self, c: Capture, stats: LiveStats, out_dir: &Path) -> Result<RunSummary> {
+        self.acc.summary.live = Some(stats);
+        let truth = if c.all_have_truth && !c.truth.is_empty() {
+            Some(JointTrack::from_frames(c.truth)?)
         } else {
-            detector_name
-        },
-        recorded,
-        not_recorded: c.not_recorded,
-        record_dir: live
-            .record
-            .as_ref()
-            .filter(|_| recorded > 0)
-            .map(|d| d.display().to_string()),
-        wall_s,
-        tracked_fps: fps(acc.summary.tracked, wall_s),
-        latency_mean_ms: latencies_ms.iter().sum::<f64>() / latencies_ms.len().max(1) as f64,
-        latency_p95_ms: pct(0.95),
-        latency_max_ms: latencies_ms.last().copied().unwrap_or(0.0),
-    });
-    let truth = if c.all_have_truth && !c.truth.is_empty() {
-        Some(JointTrack::from_frames(c.truth)?)
-    } else {
-        None
-    };
-    acc.finish(&tracker, tracking_s, truth.as_ref(), out_dir)
+            None
+        };
+        self.acc
+            .finish(&self.tracker, self.tracking_s, truth.as_ref(), out_dir)
+    }
+}
+
+/// Waits for the recorder to write its last frame: how many it wrote (`None` without one).
+fn join_recorder(
+    handle: Option<std::thread::ScopedJoinHandle<'_, Result<usize>>>,
+) -> Result<Option<usize>> {
+    match handle.map(|h| h.join()) {
+        None => Ok(None),
+        Some(Ok(r)) => r.map(Some),
+        Some(Err(_)) => Err(anyhow::anyhow!("the recorder thread failed")),
+    }
 }
 
 /// Creates the recording folder `--record` names, before any frame arrives (a folder that
