@@ -344,7 +344,7 @@ impl<'a> Objective<'a> {
 mod tests {
     use super::*;
     use crate::body::builtin::{BodyField, Preset, Style};
-    use crate::geom::Calibration;
+    use crate::geom::{Calibration, Intrinsics};
     use crate::models::{BuildBody, BuildOptions};
     use crate::render::{View, Viewport};
     use crate::track::observation::PixelBox;
@@ -428,28 +428,34 @@ mod tests {
         assert_eq!(joint_terms(&joints, &none), (0.0, 0.0));
     }
 
-    #[test]
-    fn the_true_pose_scores_zero_and_an_arm_lowered_20_degrees_costs_its_joints_chords() {
-        // M1 meshed coarsely (20 mm): a body to render, fast to build.
-        let model = BodyField::new(&Preset::M1.shape(), Style::Smooth)
+    /// M1 meshed coarsely (20 mm): a body to render, fast to build.
+    fn coarse_m1() -> Model {
+        BodyField::new(&Preset::M1.shape(), Style::Smooth)
             .unwrap()
             .build(&BuildOptions {
                 grid_mm: 20.0,
                 triangles: None,
             })
-            .unwrap();
-        let mut scorer = CpuScorer::new(&model, Blend::Linear).unwrap();
-        let calib = Calibration::default();
-        let k = calib.intrinsics;
+            .unwrap()
+    }
+
+    /// The rest pose 3 m in front of the camera and facing it, and the same pose with its left
+    /// shoulder pitched 20 degrees: a change whose joint costs follow in closed form.
+    fn facing_and_arm_lowered() -> (Pose, Pose) {
         let facing = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI);
         let truth = Pose::rest(Vector3::new(0.0, 0.0, 3000.0), facing);
         let mut lowered = truth;
         lowered.angles[10] += 20f32.to_radians(); // l_shoulder_pitch
+        (truth, lowered)
+    }
 
-        // The observation: the true pose's depth in a 64x64 tile around the body (subject where
-        // the body shows, background elsewhere) and its own joints as the detections.
+    /// What a perfect sensor sees of `truth`: its depth in a 64x64 tile around the body
+    /// (subject where the body shows, background elsewhere) and its own joints as the
+    /// detections, so every term is zero at `truth`.
+    fn observe(scorer: &mut CpuScorer, calib: &Calibration, truth: &Pose) -> Observation {
+        let k = calib.intrinsics;
         let mut verts = Vec::new();
-        scorer.posed_vertices(&truth, &mut verts);
+        scorer.posed_vertices(truth, &mut verts);
         let b = PixelBox::of(
             verts
                 .iter()
@@ -462,13 +468,13 @@ mod tests {
             (b.max.0 as f64, b.max.1 as f64),
             0.1 * b.height() as f64,
         );
-        let view = View::zoomed(&calib, viewport, 64, 64)
+        let view = View::zoomed(calib, viewport, 64, 64)
             .unwrap()
             .with_backface_culling(true);
         let mut depth_mm = vec![0.0; view.pixels()];
         scorer
             .renderer_mut()
-            .render_depth_batch(&[truth], &view, &mut depth_mm);
+            .render_depth_batch(&[*truth], &view, &mut depth_mm);
         let class: Vec<PixelClass> = depth_mm
             .iter()
             .map(|&d| {
@@ -480,8 +486,8 @@ mod tests {
             })
             .collect();
         let subject_pixels = class.iter().filter(|c| **c == PixelClass::Subject).count() as u32;
-        let joints = scorer.joints(&truth);
-        let obs = Observation {
+        let joints = scorer.joints(truth);
+        Observation {
             intrinsics: k,
             joints_2d_px: joints.map(|p| k.project(&p)),
             joints_3d_mm: joints.map(Some),
@@ -492,11 +498,14 @@ mod tests {
                 subject_pixels,
             },
             detected: 13,
-        };
+        }
+    }
 
-        // Lowering the arm turns the elbow and wrist about the shoulder in the image plane
-        // (the avatar's Z is the optical axis): each moves a chord 2 r sin(10 degrees), r its
-        // distance from the shoulder across that axis, and fx / z times that in pixels.
+    /// E_J3D (mm) and E_J2D (px) of the lowered arm against the true `joints`. Lowering the
+    /// arm turns the elbow and wrist about the shoulder in the image plane (the avatar's Z is
+    /// the optical axis): each moves a chord 2 r sin(10 degrees), r its distance from the
+    /// shoulder across that axis, and fx / z times that in pixels.
+    fn arm_chord_costs(joints: &EvalJoints, k: &Intrinsics) -> (f32, f32) {
         let (shoulder, elbow, wrist) = (4, 5, 6);
         let chord = |j: usize| {
             let d = joints[j] - joints[shoulder];
@@ -508,6 +517,17 @@ mod tests {
         let px = |j: usize| k.fx as f32 * chord(j) / joints[j].z;
         let want_2d =
             (JOINT_WEIGHTS[elbow] * px(elbow) + JOINT_WEIGHTS[wrist] * px(wrist)) / total_weight;
+        (want_3d, want_2d)
+    }
+
+    #[test]
+    fn the_true_pose_scores_zero_and_an_arm_lowered_20_degrees_costs_its_joints_chords() {
+        let model = coarse_m1();
+        let mut scorer = CpuScorer::new(&model, Blend::Linear).unwrap();
+        let calib = Calibration::default();
+        let (truth, lowered) = facing_and_arm_lowered();
+        let obs = observe(&mut scorer, &calib, &truth);
+        let (want_3d, want_2d) = arm_chord_costs(&scorer.joints(&truth), &calib.intrinsics);
 
         let mut objective = Objective::new(&mut scorer, Weights::default());
         let mut out = [Score::default(); 2];
