@@ -11,7 +11,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use image::RgbImage;
 use openni2::{
     Device, Frame, ImageRegistrationMode, OniDepthPixel, OniRGB888Pixel, PixelFormat, SensorType,
-    Status,
+    Status, Stream, VideoMode,
 };
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -83,27 +83,42 @@ impl OpenNi2Source {
     }
 }
 
+/// The capture thread: opens the device, tells `open` what it found (or why it could not),
+/// then hands over frames until `open`'s side hangs up.
 fn capture(
     uri: &str,
     info: &mpsc::SyncSender<Result<Opened>>,
     tx: &mpsc::SyncSender<Result<Grabbed>>,
 ) {
-    let setup = || -> Result<_> {
-        openni2::init().map_err(|s| status("cannot start OpenNI2", s))?;
-        let device = if uri.is_empty() {
-            Device::open_default()
-                .map_err(|s| status("no device found (plug one in, or name an .oni file)", s))?
-        } else {
-            Device::open_uri(uri).map_err(|s| status(&format!("cannot open {uri:?}"), s))?
-        };
-        Ok(device)
-    };
-    let mut device = match setup() {
+    let device = match open_device(uri) {
         Ok(d) => d,
         Err(e) => {
             let _ = info.send(Err(e));
             return;
         }
+    };
+    let (streams, opened) = match Streams::start(&device, uri) {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = info.send(Err(e));
+            return;
+        }
+    };
+    if info.send(Ok(opened)).is_err() {
+        return;
+    }
+    while tx.send(streams.grab()).is_ok() {}
+}
+
+/// Starts OpenNI2 and opens the device `uri` names (the first one when empty), set up before
+/// any stream borrows it: depth and colour paired where the device can, a recording played once.
+fn open_device(uri: &str) -> Result<Device> {
+    openni2::init().map_err(|s| status("cannot start OpenNI2", s))?;
+    let mut device = if uri.is_empty() {
+        Device::open_default()
+            .map_err(|s| status("no device found (plug one in, or name an .oni file)", s))?
+    } else {
+        Device::open_uri(uri).map_err(|s| status(&format!("cannot open {uri:?}"), s))?
     };
     // Depth and colour frames of one moment, where the device can pair them.
     let _ = device.enable_color_depth_sync(true);
@@ -111,47 +126,120 @@ fn capture(
         // A recording plays once; its end ends the run.
         let _ = device.set_playback_repeat_enabled(false);
     }
-    let depth = match device.create_stream(SensorType::DEPTH) {
-        Ok(s) => s,
-        Err(s) => {
-            let _ = info.send(Err(status("the device has no depth sensor", s)));
-            return;
+    Ok(device)
+}
+
+/// A started device's streams, and the depth unit they deliver.
+struct Streams<'d> {
+    depth: Stream<'d>,
+    color: Option<Stream<'d>>,
+    unit_mm: f32,
+}
+
+impl<'d> Streams<'d> {
+    /// Creates the depth stream (and colour where the device has it, registered to it where
+    /// the device can), reads the camera off them and starts them; what the device said about
+    /// itself comes back with them for `open`.
+    fn start(device: &'d Device, uri: &str) -> Result<(Streams<'d>, Opened)> {
+        let depth = device
+            .create_stream(SensorType::DEPTH)
+            .map_err(|s| status("the device has no depth sensor", s))?;
+        let color = device.create_stream(SensorType::COLOR).ok();
+        let registered = color.is_some()
+            && device.is_image_registration_mode_supported(ImageRegistrationMode::DEPTH_TO_COLOR)
+            && device.set_image_registration(true).is_ok();
+        let mode = depth
+            .get_video_mode()
+            .map_err(|s| status("the depth stream has no mode", s))?;
+        let unit_mm = depth_unit_mm(mode.pixel_format)?;
+        // Registered depth is in the colour camera's geometry.
+        let camera = match (&color, registered) {
+            (Some(c), true) => c,
+            _ => &depth,
+        };
+        let (calibration, nominal) = calibration_of(camera, &mode)?;
+        let name = device
+            .info()
+            .map(|i| format!("{} {}", i.vendor, i.name).trim().to_string())
+            .unwrap_or_default();
+        depth.start().map_err(|s| status("cannot start depth", s))?;
+        if let Some(c) = &color {
+            c.start().map_err(|s| status("cannot start colour", s))?;
         }
-    };
-    let color = device.create_stream(SensorType::COLOR).ok();
-    let registered = color.is_some()
-        && device.is_image_registration_mode_supported(ImageRegistrationMode::DEPTH_TO_COLOR)
-        && device.set_image_registration(true).is_ok();
-    let mode = match depth.get_video_mode() {
-        Ok(m) => m,
-        Err(s) => {
-            let _ = info.send(Err(status("the depth stream has no mode", s)));
-            return;
+        let opened = Opened {
+            describe: describe_device(&name, uri, &mode, color.is_some(), registered, nominal),
+            calibration,
+            fps: mode.fps.max(1) as f64,
+        };
+        let streams = Streams {
+            depth,
+            color,
+            unit_mm,
+        };
+        Ok((streams, opened))
+    }
+
+    /// The next depth frame in millimetres and, where the colour stream is RGB, its colour
+    /// image (blocking until the device delivers).
+    fn grab(&self) -> Result<Grabbed> {
+        let f: Frame<OniDepthPixel> = self
+            .depth
+            .read_frame()
+            .map_err(|s| status("reading depth", s))?;
+        let (fw, fh) = (f.width() as u32, f.height() as u32);
+        let mm = f
+            .pixels()
+            .iter()
+            .map(|&d| d as f32 * self.unit_mm)
+            .collect();
+        let depth = DepthFrame::new(fw, fh, mm)?;
+        Ok(Grabbed {
+            index: f.index() as u64,
+            depth,
+            color: self.grab_color()?,
+        })
+    }
+
+    /// The colour frame paired with the depth just read; `None` without a colour stream or
+    /// where it is not RGB888 (other pixel formats, YUV or JPEG, are not read).
+    fn grab_color(&self) -> Result<Option<RgbImage>> {
+        let Some(c) = &self.color else {
+            return Ok(None);
+        };
+        match c.get_video_mode() {
+            Ok(m) if matches!(m.pixel_format, PixelFormat::RGB888) => {
+                let cf: Frame<OniRGB888Pixel> =
+                    c.read_frame().map_err(|s| status("reading colour", s))?;
+                let bytes = cf.pixels().iter().flat_map(|p| [p.r, p.g, p.b]).collect();
+                Ok(RgbImage::from_raw(
+                    cf.width() as u32,
+                    cf.height() as u32,
+                    bytes,
+                ))
+            }
+            _ => Ok(None),
         }
-    };
-    let unit_mm = match mode.pixel_format {
-        PixelFormat::DEPTH_1_MM => 1.0f32,
-        PixelFormat::DEPTH_100_UM => 0.1,
-        other => {
-            let _ = info.send(Err(anyhow!(
-                "--live openni2: depth in {other:?}, not millimetres or 100 um (the driver's raw shift formats are not read)"
-            )));
-            return;
-        }
-    };
-    // Registered depth is in the colour camera's geometry.
-    let fov = |s: &openni2::Stream| (s.get_horizontal_fov(), s.get_vertical_fov());
-    let (hfov, vfov) = match (&color, registered) {
-        (Some(c), true) => fov(c),
-        _ => fov(&depth),
-    };
-    let (w, h) = (
-        mode.resolution_x.max(0) as u32,
-        mode.resolution_y.max(0) as u32,
-    );
-    // A driver without the property (OpenNI2's Dummy device) gets PrimeSense's nominal
-    // depth camera, and the description says so.
-    let (hfov, vfov, nominal) = match (hfov, vfov) {
+    }
+}
+
+/// Millimetres per depth unit of the stream's format: only the two metric formats are read,
+/// so every depth frame is in millimetres whatever the driver.
+fn depth_unit_mm(format: PixelFormat) -> Result<f32> {
+    match format {
+        PixelFormat::DEPTH_1_MM => Ok(1.0),
+        PixelFormat::DEPTH_100_UM => Ok(0.1),
+        other => bail!(
+            "--live openni2: depth in {other:?}, not millimetres or 100 um (the driver's raw shift formats are not read)"
+        ),
+    }
+}
+
+/// The depth camera's pinhole from `camera`'s fields of view at the depth mode's size, and
+/// whether it is PrimeSense's nominal one: a driver without the property (OpenNI2's Dummy
+/// device) gets that, and the description says so.
+fn calibration_of(camera: &Stream<'_>, mode: &VideoMode) -> Result<(Calibration, bool)> {
+    let (w, h) = mode_size(mode);
+    let (hfov, vfov, nominal) = match (camera.get_horizontal_fov(), camera.get_vertical_fov()) {
         (Ok(hf), Ok(vf)) => (hf as f64, vf as f64, false),
         _ => (
             NOMINAL_HFOV_DEG.to_radians(),
@@ -159,86 +247,50 @@ fn capture(
             true,
         ),
     };
-    let calibration = intrinsics_from_fov(w, h, hfov, vfov).map(Calibration::new);
-    let calibration = match calibration {
-        Ok(c) => c,
-        Err(e) => {
-            let _ = info.send(Err(e));
-            return;
+    let calibration = intrinsics_from_fov(w, h, hfov, vfov).map(Calibration::new)?;
+    Ok((calibration, nominal))
+}
+
+/// The mode's resolution in pixels (a driver's negative value read as 0, which the
+/// intrinsics then refuse).
+fn mode_size(mode: &VideoMode) -> (u32, u32) {
+    (
+        mode.resolution_x.max(0) as u32,
+        mode.resolution_y.max(0) as u32,
+    )
+}
+
+/// The device as messages and `summary.json` name it: vendor and model, the URI, the depth
+/// mode, how colour relates to depth, and whether the camera is a guess.
+fn describe_device(
+    name: &str,
+    uri: &str,
+    mode: &VideoMode,
+    has_color: bool,
+    registered: bool,
+    nominal: bool,
+) -> String {
+    let (w, h) = mode_size(mode);
+    format!(
+        "OpenNI2 {}{} ({w}x{h} at {} fps, {}{})",
+        if name.is_empty() { "device" } else { name },
+        if uri.is_empty() {
+            String::new()
+        } else {
+            format!(" {uri}")
+        },
+        mode.fps,
+        match (has_color, registered) {
+            (false, _) => "no colour",
+            (true, true) => "depth registered to colour by the device",
+            (true, false) => "colour not registered to depth by the device: taken as one camera",
+        },
+        if nominal {
+            "; no field of view reported: PrimeSense's nominal 58 x 45 degrees"
+        } else {
+            ""
         }
-    };
-    let name = device
-        .info()
-        .map(|i| format!("{} {}", i.vendor, i.name).trim().to_string())
-        .unwrap_or_default();
-    let started = depth
-        .start()
-        .map_err(|s| status("cannot start depth", s))
-        .and_then(|_| match &color {
-            Some(c) => c.start().map_err(|s| status("cannot start colour", s)),
-            None => Ok(()),
-        });
-    if let Err(e) = started {
-        let _ = info.send(Err(e));
-        return;
-    }
-    let opened = Opened {
-        describe: format!(
-            "OpenNI2 {}{} ({w}x{h} at {} fps, {}{})",
-            if name.is_empty() { "device" } else { &name },
-            if uri.is_empty() {
-                String::new()
-            } else {
-                format!(" {uri}")
-            },
-            mode.fps,
-            match (&color, registered) {
-                (None, _) => "no colour",
-                (Some(_), true) => "depth registered to colour by the device",
-                (Some(_), false) =>
-                    "colour not registered to depth by the device: taken as one camera",
-            },
-            if nominal {
-                "; no field of view reported: PrimeSense's nominal 58 x 45 degrees"
-            } else {
-                ""
-            }
-        ),
-        calibration,
-        fps: mode.fps.max(1) as f64,
-    };
-    if info.send(Ok(opened)).is_err() {
-        return;
-    }
-    loop {
-        let grabbed = (|| -> Result<Grabbed> {
-            let f: Frame<OniDepthPixel> =
-                depth.read_frame().map_err(|s| status("reading depth", s))?;
-            let (fw, fh) = (f.width() as u32, f.height() as u32);
-            let mm = f.pixels().iter().map(|&d| d as f32 * unit_mm).collect();
-            let depth = DepthFrame::new(fw, fh, mm)?;
-            let color = match &color {
-                Some(c) => match c.get_video_mode() {
-                    Ok(m) if matches!(m.pixel_format, PixelFormat::RGB888) => {
-                        let cf: Frame<OniRGB888Pixel> =
-                            c.read_frame().map_err(|s| status("reading colour", s))?;
-                        let bytes = cf.pixels().iter().flat_map(|p| [p.r, p.g, p.b]).collect();
-                        RgbImage::from_raw(cf.width() as u32, cf.height() as u32, bytes)
-                    }
-                    _ => None,
-                },
-                None => None,
-            };
-            Ok(Grabbed {
-                index: f.index() as u64,
-                depth,
-                color,
-            })
-        })();
-        if tx.send(grabbed).is_err() {
-            return;
-        }
-    }
+    )
 }
 
 impl LiveSource for OpenNi2Source {
