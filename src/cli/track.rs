@@ -460,7 +460,7 @@ fn run_live(
         Some(s) => crate::bail_input!("--duration {s}: expected a number of seconds above 0"),
         None => None,
     };
-    let source = crate::live::open(spec)?;
+    let source = crate::track::live::open_source(spec)?;
     let detector = if source.detects() {
         None
     } else {

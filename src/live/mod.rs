@@ -1,7 +1,8 @@
 //! Live RGBD input: a sensor delivering frames on its own clock. Sensors come through their
 //! vendors' libraries behind cargo features (`openni2`, `freenect`), so a default build needs
-//! no system library; the simulated sensor (the renderer playing a motion out in real time)
-//! stands in for hardware in the tests.
+//! no system library; the simulated sensor (`synth::live`, the renderer playing a motion out
+//! in real time) stands in for hardware in the tests. This module reads devices and files
+//! only, so it sits under the stages and `synth` can implement its trait.
 
 #[cfg(feature = "freenect")]
 pub mod freenect;
@@ -9,7 +10,6 @@ pub mod mailbox;
 #[cfg(feature = "openni2")]
 pub mod openni2;
 pub mod replay;
-pub mod sim;
 
 use crate::error::InputResult;
 use anyhow::Result;
@@ -59,13 +59,12 @@ pub trait LiveSource: Send {
     fn next_frame(&mut self) -> Option<Result<LiveFrame>>;
 }
 
-/// `--live SPEC`: `sim[:key=value,...]`, `openni2[:URI]`, `kinect[:INDEX]`.
+/// `--live SPEC` for a device or a recording: `openni2[:URI]`, `kinect[:INDEX]`. The simulated
+/// sensor (`sim[:key=value,...]`) is `synth`'s, opened by `track::live::open_source` before
+/// it asks here; an unknown kind's message still lists it, as the user's choices.
 pub fn open(spec: &str) -> Result<Box<dyn LiveSource>> {
     let (kind, rest) = spec.split_once(':').unwrap_or((spec, ""));
     match kind {
-        "sim" => Ok(Box::new(sim::SimSource::new(
-            &sim::SimSpec::parse(rest).bad_input()?,
-        )?)),
         // A recording is replayed through the Rust reader, with or without the library.
         "openni2" if rest.to_ascii_lowercase().ends_with(".oni") => {
             let path = std::path::Path::new(rest);

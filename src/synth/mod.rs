@@ -2,6 +2,7 @@
 //! moving, through a Kinect-like sensor and a simulated 2D detector.
 
 pub mod detector;
+pub mod live;
 pub mod scan;
 pub mod scene;
 pub mod seq;

@@ -10,6 +10,7 @@ use super::tracker::Tracker;
 use crate::body::Model;
 use crate::detect::blazepose::{BlazePose, PoseTracker};
 use crate::detect::body25::to_body25;
+use crate::error::InputResult;
 use crate::geom::Calibration;
 use crate::geom::registration::{ColorToDepth, DepthUndistorter};
 use crate::io::ground_truth::{JointSet, JointTrack};
@@ -17,6 +18,7 @@ use crate::io::openpose::{Detections, KeypointLayout};
 use crate::io::sequence::SequenceWriter;
 use crate::live::mailbox::Latest;
 use crate::live::{LiveFrame, LiveSource};
+use crate::synth::live::{SimSource, SimSpec};
 use anyhow::{Context, Result, bail};
 use image::RgbImage;
 use serde::Serialize;
@@ -25,6 +27,18 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Mutex, mpsc};
 use std::time::{Duration, Instant};
+
+/// `--live SPEC`: the simulated sensor (`sim[:key=value,...]`, filmed by `synth`) or a device
+/// or recording `live::open` reads (`openni2[:URI]`, `kinect[:INDEX]`). The choice is made
+/// here, above both, so neither the sensors nor the generators import the other's layer.
+pub fn open_source(spec: &str) -> Result<Box<dyn LiveSource>> {
+    match spec.split_once(':').unwrap_or((spec, "")) {
+        ("sim", rest) => Ok(Box::new(SimSource::new(
+            &SimSpec::parse(rest).bad_input()?,
+        )?)),
+        _ => crate::live::open(spec),
+    }
+}
 
 /// Frames the recorder may fall behind by before frames go unrecorded (each ~1.5 MB).
 const RECORD_QUEUE: usize = 64;

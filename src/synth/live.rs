@@ -1,15 +1,16 @@
-//! A simulated sensor: `synth seq`'s person, room and sensor model played out on the wall
-//! clock, frame `i` delivered at `i / fps` seconds after the first. It stands in for hardware
-//! wherever a test needs a live source: frames arrive at the sensor's rate whether or not the
-//! tracker keeps up, and the truth comes with each one.
+//! A simulated live sensor: `synth seq`'s person, room and sensor model played out on the
+//! wall clock, frame `i` delivered at `i / fps` seconds after the first. It stands in for
+//! hardware wherever a test needs a live source: frames arrive at the sensor's rate whether or
+//! not the tracker keeps up, and the truth comes with each one. It lives with the generators
+//! it films through, as one more `live::LiveSource`, so the sensors in `live` need no stage.
 
 use anyhow::{Context, Result, bail};
 use std::time::{Duration, Instant};
 
-use super::{LiveFrame, LiveSource};
+use super::scene::StudioScratch;
+use super::seq::{Filming, MotionSource, SeqOptions, motion_poses};
 use crate::geom::Calibration;
-use crate::synth::scene::StudioScratch;
-use crate::synth::seq::{Filming, MotionSource, SeqOptions, motion_poses};
+use crate::live::{LiveFrame, LiveSource};
 
 /// `--live sim:person=M1,motion=walk,frames=300,fps=30,seed=1,unregistered,furnished,detections=none`.
 #[derive(Debug, Clone, PartialEq)]
@@ -89,14 +90,14 @@ pub struct SimSource {
 
 impl SimSource {
     pub fn new(spec: &SimSpec) -> Result<SimSource> {
-        let model = crate::synth::person_model(&spec.person)?;
+        let model = super::person_model(&spec.person)?;
         let options = SeqOptions {
             frames: Some(spec.frames),
             fps: spec.fps,
             seed: spec.seed,
             color_camera: spec
                 .unregistered
-                .then(crate::synth::scene::unregistered_color_camera),
+                .then(super::scene::unregistered_color_camera),
             furnished: spec.furnished,
             ..SeqOptions::default()
         };
