@@ -233,7 +233,10 @@ fn track_on_the_gpu_gives_the_cpus_poses() {
                 s.scorer
             );
             assert_eq!(s.gpu.is_some(), device == Device::Gpu);
-            let delta = s.delta_mm.unwrap();
+            let to_score = s.to_score.as_ref().unwrap();
+            let delta = avatar::eval::compare(&to_score.run, &to_score.truth)
+                .unwrap()
+                .delta_mm;
             all.push((device, seed, delta));
             mean[d] += delta / 2.0;
         }

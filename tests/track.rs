@@ -215,7 +215,13 @@ fn hybrid_tracks_a_walk_within_45_mm_and_beats_joints_only() {
     );
     assert!(dh <= 45.0, "hybrid Δ {dh:.1} mm");
     assert!(dh < 0.8 * dj, "hybrid {dh:.1} mm vs joints only {dj:.1} mm");
-    assert_eq!(s.delta_mm.map(|d| (d - dh).abs() < 1e-3), Some(true));
+    // The summary is scored by whoever combines tracking with `eval`, as `avatar track` does.
+    assert_eq!(s.delta_mm, None);
+    let to_score = s.to_score.as_ref().unwrap();
+    let d = avatar::eval::compare(&to_score.run, &to_score.truth)
+        .unwrap()
+        .delta_mm;
+    assert!((d - dh).abs() < 1e-3, "{d} vs {dh}");
 }
 
 #[test]

@@ -3,7 +3,7 @@
 use crate::body::skinning::Blend;
 use crate::error::InputResult;
 use crate::io::sequence::Sequence;
-use crate::track::run::{RunOptions, RunSummary, run as run_sequence};
+use crate::track::run::{RunOptions, RunSummary, TruthScore, run as run_sequence};
 use crate::track::{Device, InvalidOption, ObservationOptions, PsoOptions, TrackOptions, Weights};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -20,7 +20,7 @@ const ABLATIONS: &str = "The plain method, for comparison";
 
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Writes OUT/poses.csv (the 36-D pose per frame), OUT/joints.csv (the 13 evaluation joints,\ncamera frame, mm), OUT/summary.json (frames, fps, budget, failures; and the mean joint error\nwhen SEQ has groundTruth.csv) and, with --log, OUT/log/NNNNNN.svg per frame.\n\nThe first frame, and any frame after the track is lost, starts from the detections: no manual\ninitialisation. Frames without detections are tracked on depth alone (until the subject has\nwalked out of the picture: those frames are left untracked); a frame that fails to read is\nreported and skipped.\n\nExamples:\n  avatar synth seq --person M1 --motion walk --frames 120 -o seq/m1\n  avatar track --model builtin:M1 seq/m1 -o runs/m1\n  avatar track --model person.tri seq/m1 -o runs/m1-joints --w-depth 0     (joints only)\n  avatar eval runs/m1/joints.csv seq/m1/groundTruth.csv"
+    after_help = "Writes OUT/poses.csv (the 36-D pose per frame), OUT/joints.csv (the 13 evaluation joints,\ncamera frame, mm), OUT/summary.json (frames, fps, budget, failures; and the mean joint error\nwhen SEQ has groundTruth.csv) and, with --log, OUT/log/NNNNNN.svg per frame.\nWhile it runs, OUT/track.journal holds every frame tracked so far (removed at the end): a run\nstopped at any point continues with --resume.\n\nThe first frame, and any frame after the track is lost, starts from the detections: no manual\ninitialisation. Frames without detections are tracked on depth alone (until the subject has\nwalked out of the picture: those frames are left untracked); a frame that fails to read is\nreported and skipped.\n\nExamples:\n  avatar synth seq --person M1 --motion walk --frames 120 -o seq/m1\n  avatar track --model builtin:M1 seq/m1 -o runs/m1\n  avatar track --model person.tri seq/m1 -o runs/m1-joints --w-depth 0     (joints only)\n  avatar eval runs/m1/joints.csv seq/m1/groundTruth.csv"
 )]
 pub struct Args {
     /// The RGBD sequence folder (depth/, color/, dnnOut/, *.calib); not with --live.
@@ -66,6 +66,10 @@ pub struct Args {
     /// Output folder.
     #[arg(help_heading = OUTPUT, short, long)]
     pub output: PathBuf,
+    /// Continue a stopped run (killed, out of power) from the last frame it wrote into OUT,
+    /// with the same SEQ, model and options; the outputs are those of a run never stopped.
+    #[arg(help_heading = OUTPUT, long)]
+    pub resume: bool,
     /// PSO particles per generation.
     #[arg(long, default_value_t = PsoOptions::default().particles, help_heading = OPTIMISER)]
     pub particles: usize,
@@ -248,6 +252,11 @@ pub fn run(args: &Args) -> Result<()> {
         );
     }
     if let Some(spec) = &args.live {
+        if args.resume {
+            crate::bail_input!(
+                "--resume continues a recorded sequence's run; a live sensor's frames cannot be had again (record them with --record DIR, then track DIR)"
+            );
+        }
         return run_live(args, spec, &model, &options);
     }
     let sequence = args
@@ -270,8 +279,9 @@ pub fn run(args: &Args) -> Result<()> {
         log: args.log,
         log_every: args.log_every,
         max_frames: args.frames,
+        resume: args.resume,
     };
-    let summary = run_sequence(
+    let mut summary = run_sequence(
         &seq,
         &model,
         &options,
@@ -283,6 +293,7 @@ pub fn run(args: &Args) -> Result<()> {
         },
     )
     .with_context(|| format!("tracking {}", sequence.display()))?;
+    summary.score(&args.output, against_truth)?;
     pb.finish_and_clear();
     print_summary(&summary);
     println!("wrote {}", args.output.display());
@@ -394,6 +405,20 @@ fn detections_dir(args: &Args, seq: &Sequence, sequence: &Path) -> Result<Option
     Ok(args.joints.clone())
 }
 
+/// A run's joints against the truth, as its summary reports them: the tracker and `eval` are
+/// stages side by side, so they meet here.
+fn against_truth(
+    run: &crate::io::ground_truth::JointTrack,
+    truth: &crate::io::ground_truth::JointTrack,
+) -> Option<TruthScore> {
+    let ev = crate::eval::compare(run, truth).ok()?;
+    Some(TruthScore {
+        delta_mm: ev.delta_mm,
+        accuracy_at_100mm: ev.accuracy_at(100.0),
+        coverage: ev.coverage,
+    })
+}
+
 /// The run's outcome in a few lines: frames, scorer, GPU timings, and Δ where there is truth.
 fn print_summary(summary: &RunSummary) {
     for w in &summary.warnings {
@@ -489,7 +514,7 @@ fn run_live(
         max_frames: args.frames,
         max_duration,
     };
-    let summary = crate::track::live::run_live(
+    let mut summary = crate::track::live::run_live(
         source,
         model,
         options,
@@ -505,6 +530,7 @@ fn run_live(
             pb.tick();
         },
     )?;
+    summary.score(&args.output, against_truth)?;
     pb.finish_and_clear();
     for w in &summary.warnings {
         eprintln!("warning: {w}");

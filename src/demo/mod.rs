@@ -634,7 +634,7 @@ impl Demo<'_> {
             log_every: every,
             ..RunOptions::default()
         };
-        let s = {
+        let mut s = {
             let step = self.step();
             run(
                 &seq,
@@ -645,6 +645,15 @@ impl Demo<'_> {
                 &|done, total, _| step(done, total),
             )?
         };
+        // The summary's Δ, as `avatar track` scores it: the tracker leaves that to `eval`.
+        s.score(&self.layout.track_dir(), |run, truth| {
+            let ev = crate::eval::compare(run, truth).ok()?;
+            Some(crate::track::run::TruthScore {
+                delta_mm: ev.delta_mm,
+                accuracy_at_100mm: ev.accuracy_at(100.0),
+                coverage: ev.coverage,
+            })
+        })?;
         for w in &s.warnings {
             self.report.warn(&format!("track: {w}"));
         }

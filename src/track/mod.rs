@@ -6,6 +6,7 @@
 
 pub mod gpu;
 pub mod init;
+pub mod journal;
 pub mod live;
 pub mod log;
 pub mod objective;

@@ -1,6 +1,8 @@
 //! A whole recorded sequence through the tracker: frames read ahead on a second thread, a bad
-//! frame reported and skipped, results written atomically at the end, and a summary.
+//! frame reported and skipped, every frame journalled as it is tracked (so a stopped run can be
+//! resumed: `journal`), results written atomically at the end, and a summary.
 
+use super::journal::{self, Entry, Header, Journal, Outcome, Tracked};
 use super::log::frame_svg;
 use super::options::TrackOptions;
 use super::tracker::{FrameEstimate, Tracker};
@@ -29,6 +31,9 @@ pub struct RunOptions {
     pub log_every: usize,
     /// Track at most this many frames (from the first).
     pub max_frames: Option<usize>,
+    /// Continue the run whose journal is in the output folder from its last written frame,
+    /// instead of starting afresh (`--resume`).
+    pub resume: bool,
 }
 
 /// What a run did: written as `OUT/summary.json` and printed.
@@ -76,6 +81,35 @@ pub struct RunSummary {
     pub gpu: Option<crate::render::gpu::GpuTimings>,
     /// A live run's sensor, frame drops and latency (`avatar track --live`).
     pub live: Option<super::live::LiveStats>,
+    /// The frames a resumed run found already tracked in its journal (the rest were tracked by
+    /// the last resume); absent for a run never stopped. Only the timings (`tracking_s`, `fps`,
+    /// `gpu`) differ from an unbroken run's: `tracking_s` sums every part's frames, `gpu` is
+    /// the last part's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub resumed_at: Option<usize>,
+    /// The run's joints and the ground truth they are to be scored against, when the input had
+    /// any: Δ is the `eval` stage's, beside this one, so whoever combines the two fills
+    /// `delta_mm`, `accuracy_at_100mm` and `coverage` ([`RunSummary::score`]).
+    #[serde(skip)]
+    pub to_score: Option<ToScore>,
+}
+
+/// A run's joints and the truth of the same frames (never seen by the tracker).
+#[derive(Debug, Clone)]
+pub struct ToScore {
+    pub run: JointTrack,
+    pub truth: JointTrack,
+}
+
+/// A run against ground truth, as its summary reports it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthScore {
+    /// Mean joint error over every truth frame.
+    pub delta_mm: f64,
+    /// The share of joints within 100 mm.
+    pub accuracy_at_100mm: f64,
+    /// The share of the truth's joint positions the run reported itself.
+    pub coverage: f64,
 }
 
 impl RunSummary {
@@ -121,7 +155,35 @@ impl RunSummary {
             warnings,
             gpu: None,
             live: None,
+            resumed_at: None,
+            to_score: None,
         }
+    }
+
+    /// Fills Δ through `compare` (the run's joints, the truth: `None` when they cannot be
+    /// compared) and rewrites `summary.json` in `out_dir`, when the run had ground truth.
+    pub fn score(
+        &mut self,
+        out_dir: &Path,
+        compare: impl FnOnce(&JointTrack, &JointTrack) -> Option<TruthScore>,
+    ) -> Result<()> {
+        let Some(s) = self
+            .to_score
+            .as_ref()
+            .and_then(|t| compare(&t.run, &t.truth))
+        else {
+            return Ok(());
+        };
+        self.delta_mm = Some(s.delta_mm);
+        self.accuracy_at_100mm = Some(s.accuracy_at_100mm);
+        self.coverage = Some(s.coverage);
+        self.write(out_dir)
+    }
+
+    /// `summary.json` in `out_dir`.
+    pub fn write(&self, out_dir: &Path) -> Result<()> {
+        let json = serde_json::to_string_pretty(self)?;
+        crate::io::atomic::write_bytes(&out_dir.join("summary.json"), json.as_bytes())
     }
 }
 
@@ -145,10 +207,10 @@ impl Accumulator {
 
     /// A frame whose depth could not be read.
     pub fn unreadable(&mut self, stem: &str, e: &anyhow::Error) {
-        self.summary.failed_reads += 1;
         self.summary
             .warnings
             .push(format!("frame {stem}: skipped: {e:#}"));
+        self.count(&Outcome::Unreadable);
     }
 
     /// One frame's outcome; the estimate back for the caller's log.
@@ -158,44 +220,73 @@ impl Accumulator {
         stem: &str,
         estimate: Result<Option<FrameEstimate>>,
     ) -> Option<FrameEstimate> {
-        let summary = &mut self.summary;
+        self.take(frame_no, stem, estimate).1
+    }
+
+    /// [`Accumulator::add`], with the outcome as the journal keeps it.
+    fn take(
+        &mut self,
+        frame_no: u64,
+        stem: &str,
+        estimate: Result<Option<FrameEstimate>>,
+    ) -> (Outcome, Option<FrameEstimate>) {
         match estimate {
             Ok(Some(e)) => {
-                summary.tracked += 1;
-                summary.without_detections += (e.detected == 0) as usize;
-                summary.initialisations += e.initialised as usize;
-                summary.losses += e.lost as usize;
-                if e.initialised {
-                    summary.initialised_frames.push(frame_no);
-                }
-                if e.lost {
-                    summary.lost_frames.push(frame_no);
-                }
-                if e.unswapped.iter().any(|&u| u) {
-                    summary.unswapped_frames.push(frame_no);
-                }
-                self.evaluations += e.evaluations;
-                self.rows.push(PoseRow {
-                    frame: frame_no,
-                    values: e.pose.to_vector(),
-                });
-                self.joints.push((frame_no, e.joints.map(Some)));
-                Some(e)
+                let outcome = Outcome::Tracked(Tracked::of(frame_no, &e));
+                self.count(&outcome);
+                (outcome, Some(e))
             }
             Ok(None) => {
-                summary.untracked += 1;
-                summary.without_detections += 1;
-                None
+                self.count(&Outcome::Untracked);
+                (Outcome::Untracked, None)
             }
             Err(e) => {
                 self.unreadable(stem, &e);
-                None
+                (Outcome::Unreadable, None)
             }
         }
     }
 
-    /// Scores against `truth` (never seen by the tracker) and writes `poses.csv`,
-    /// `joints.csv` and `summary.json`.
+    /// A frame the journal holds, as though it had been tracked now.
+    fn replay(&mut self, entry: &Entry) {
+        self.summary.warnings.extend(entry.warnings.iter().cloned());
+        self.count(&entry.outcome);
+    }
+
+    fn count(&mut self, outcome: &Outcome) {
+        let summary = &mut self.summary;
+        match outcome {
+            Outcome::Tracked(t) => {
+                summary.tracked += 1;
+                summary.without_detections += t.without_detections as usize;
+                summary.initialisations += t.initialised as usize;
+                summary.losses += t.lost as usize;
+                if t.initialised {
+                    summary.initialised_frames.push(t.frame);
+                }
+                if t.lost {
+                    summary.lost_frames.push(t.frame);
+                }
+                if t.unswapped {
+                    summary.unswapped_frames.push(t.frame);
+                }
+                self.evaluations += t.evaluations;
+                self.rows.push(PoseRow {
+                    frame: t.frame,
+                    values: t.pose,
+                });
+                self.joints.push((t.frame, t.joints.map(Some)));
+            }
+            Outcome::Untracked => {
+                summary.untracked += 1;
+                summary.without_detections += 1;
+            }
+            Outcome::Unreadable => summary.failed_reads += 1,
+        }
+    }
+
+    /// Writes `poses.csv`, `joints.csv` and `summary.json`, and keeps `truth` (never seen by
+    /// the tracker) beside the run's joints for the caller to score ([`RunSummary::score`]).
     pub fn finish(
         mut self,
         tracker: &Tracker,
@@ -210,18 +301,17 @@ impl Accumulator {
         summary.gpu = tracker.scorer().gpu_timings();
         summary.evaluations_per_frame = self.evaluations as f64 / summary.tracked.max(1) as f64;
         let track = JointTrack::from_frames(self.joints)?;
-        if let Some(truth) = truth
-            && !track.frames.is_empty()
-            && let Ok(ev) = crate::eval::compare(&track, truth)
-        {
-            summary.delta_mm = Some(ev.delta_mm);
-            summary.accuracy_at_100mm = Some(ev.accuracy_at(100.0));
-            summary.coverage = Some(ev.coverage);
-        }
         tracker_csv::write_poses(&out_dir.join("poses.csv"), &self.rows)?;
         ground_truth::write(&out_dir.join("joints.csv"), &track)?;
-        let json = serde_json::to_string_pretty(&self.summary)?;
-        crate::io::atomic::write_bytes(&out_dir.join("summary.json"), json.as_bytes())?;
+        self.summary.write(out_dir)?;
+        if let Some(truth) = truth
+            && !track.frames.is_empty()
+        {
+            self.summary.to_score = Some(ToScore {
+                run: track,
+                truth: truth.clone(),
+            });
+        }
         Ok(self.summary)
     }
 }
@@ -235,7 +325,8 @@ struct Input {
 }
 
 /// Tracks `seq` with `model`, writing `poses.csv`, `joints.csv`, `summary.json` (and the logs)
-/// into `out_dir`. `progress(done, total, fps)` is called after every frame.
+/// into `out_dir`; with `run_options.resume`, continues the run whose journal `out_dir` holds.
+/// `progress(done, total, fps)` is called after every frame.
 pub fn run(
     seq: &Sequence,
     model: &Model,
@@ -263,56 +354,94 @@ pub fn run(
         total,
         seq.warnings().to_vec(),
     ));
-    let (tx, rx) = mpsc::sync_channel::<Input>(4);
     let mut tracking = 0.0f64;
+    let header = Header::new(
+        seq,
+        model,
+        options,
+        tracker.scorer().name(),
+        run_options,
+        total,
+    );
+    let journal_path = out_dir.join(journal::FILE);
+    let (mut journal, first) = if run_options.resume {
+        let (journal, done) = Journal::resume(&journal_path, &header)?;
+        for entry in &done {
+            acc.replay(entry);
+            tracking += entry.tracking_s;
+        }
+        if let Some(last) = done.last() {
+            tracker.restore(last.state.clone());
+        }
+        acc.summary.resumed_at = Some(done.len());
+        (journal, done.len())
+    } else {
+        (Journal::create(&journal_path, &header)?, 0)
+    };
+    let (tx, rx) = mpsc::sync_channel::<Input>(4);
     std::thread::scope(|scope| -> Result<()> {
-        scope.spawn(|| read_ahead(seq, &detection_paths, tx));
+        scope.spawn(|| read_ahead(seq, &detection_paths, first, tx));
         for input in rx {
             let frame_no: u64 = input.stem.parse().unwrap_or(input.index as u64);
-            let depth = match input.depth {
-                Ok(d) => d,
+            let warned = acc.summary.warnings.len();
+            let mut tracking_s = 0.0;
+            let outcome = match input.depth {
                 Err(e) => {
                     acc.unreadable(&input.stem, &e);
-                    progress(input.index + 1, total, fps(input.index + 1, tracking));
-                    continue;
+                    Outcome::Unreadable
+                }
+                Ok(depth) => {
+                    let detections = match input.detections {
+                        Some(Ok(d)) if !color_map.is_registered() => {
+                            Some(into_depth_pixels(&color_map, d, &depth))
+                        }
+                        Some(Ok(d)) => Some(d),
+                        Some(Err(e)) => {
+                            acc.summary
+                                .warnings
+                                .push(format!("frame {}: detections ignored: {e:#}", input.stem));
+                            None
+                        }
+                        None => None,
+                    };
+                    let t0 = Instant::now();
+                    let estimate =
+                        tracker.track(&depth, detections.as_ref(), color_scale, frame_no);
+                    tracking_s = t0.elapsed().as_secs_f64();
+                    tracking += tracking_s;
+                    let (outcome, estimate) = acc.take(frame_no, &input.stem, estimate);
+                    if let Some(e) = estimate
+                        && run_options.log
+                        && input.index % run_options.log_every.max(1) == 0
+                    {
+                        let truth = seq.ground_truth().and_then(|t| t.get(frame_no));
+                        write_log(
+                            &log_dir,
+                            &input.stem,
+                            &e,
+                            input.color.as_deref().map(|p| (p, &color_map, &depth)),
+                            truth,
+                            &k,
+                            &mut acc.summary.warnings,
+                        );
+                    }
+                    outcome
                 }
             };
-            let detections = match input.detections {
-                Some(Ok(d)) if !color_map.is_registered() => {
-                    Some(into_depth_pixels(&color_map, d, &depth))
-                }
-                Some(Ok(d)) => Some(d),
-                Some(Err(e)) => {
-                    acc.summary
-                        .warnings
-                        .push(format!("frame {}: detections ignored: {e:#}", input.stem));
-                    None
-                }
-                None => None,
-            };
-            let t0 = Instant::now();
-            let estimate = tracker.track(&depth, detections.as_ref(), color_scale, frame_no);
-            tracking += t0.elapsed().as_secs_f64();
-            if let Some(e) = acc.add(frame_no, &input.stem, estimate)
-                && run_options.log
-                && input.index % run_options.log_every.max(1) == 0
-            {
-                let truth = seq.ground_truth().and_then(|t| t.get(frame_no));
-                write_log(
-                    &log_dir,
-                    &input.stem,
-                    &e,
-                    input.color.as_deref().map(|p| (p, &color_map, &depth)),
-                    truth,
-                    &k,
-                    &mut acc.summary.warnings,
-                );
-            }
+            journal.append(&Entry {
+                index: input.index,
+                outcome,
+                warnings: acc.summary.warnings[warned..].to_vec(),
+                tracking_s,
+                state: tracker.carried(),
+            })?;
             progress(input.index + 1, total, fps(input.index + 1, tracking));
         }
         Ok(())
     })?;
-    acc.finish(&tracker, tracking, seq.ground_truth(), out_dir)
+    let summary = acc.finish(&tracker, tracking, seq.ground_truth(), out_dir)?;
+    journal.remove()?;
+    Ok(summary)
 }
 
 /// The output folder, and its `log/` folder when the run writes logs (returned either way).
@@ -346,11 +475,17 @@ fn detection_paths(
         .collect())
 }
 
-/// Reads the frames ahead of the tracker, in order, until the tracker stops taking them: each
-/// frame's depth (checked against the calibration's size, undistorted when depth.calib says
-/// so), detections and colour path. A frame that fails to read is sent as its error.
-fn read_ahead(seq: &Sequence, detection_paths: &[Option<PathBuf>], tx: mpsc::SyncSender<Input>) {
-    for (i, detection_path) in detection_paths.iter().enumerate() {
+/// Reads the frames ahead of the tracker, in order from `first`, until the tracker stops taking
+/// them: each frame's depth (checked against the calibration's size, undistorted when
+/// depth.calib says so), detections and colour path. A frame that fails to read is sent as its
+/// error.
+fn read_ahead(
+    seq: &Sequence,
+    detection_paths: &[Option<PathBuf>],
+    first: usize,
+    tx: mpsc::SyncSender<Input>,
+) {
+    for (i, detection_path) in detection_paths.iter().enumerate().skip(first) {
         let input = Input {
             index: i,
             stem: seq.stems()[i].clone(),

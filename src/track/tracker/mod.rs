@@ -53,6 +53,19 @@ pub struct FrameEstimate {
     pub unswapped: [bool; 2],
 }
 
+/// The tracker's state between two frames ([`Tracker::carried`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Carried {
+    pub floor: Option<Plane>,
+    pub floor_tried: bool,
+    pub previous: Option<PoseVec>,
+    /// Oldest first.
+    pub history: Vec<PoseVec>,
+    pub lost: bool,
+    pub misses: usize,
+    pub swap_runs: [usize; 2],
+}
+
 /// Tracks one person through a sequence of frames, one call per frame.
 pub struct Tracker {
     scorer: Box<dyn DepthScorer>,
@@ -120,6 +133,33 @@ impl Tracker {
             swap_runs: [0; 2],
             vertices: Vec::new(),
         })
+    }
+
+    /// Everything the next frame's estimate depends on besides that frame (each frame's swarm
+    /// is seeded from the frame number, so no random state is carried): what a resumed run
+    /// restores to continue exactly where a killed one stopped.
+    pub(crate) fn carried(&self) -> Carried {
+        Carried {
+            floor: self.floor,
+            floor_tried: self.floor_tried,
+            previous: self.previous,
+            history: self.history.iter().copied().collect(),
+            lost: self.lost,
+            misses: self.misses,
+            swap_runs: self.swap_runs,
+        }
+    }
+
+    /// Puts back what [`Tracker::carried`] took, as though this tracker had tracked the frames
+    /// before.
+    pub(crate) fn restore(&mut self, c: Carried) {
+        self.floor = c.floor;
+        self.floor_tried = c.floor_tried;
+        self.previous = c.previous;
+        self.history = c.history.into_iter().collect();
+        self.lost = c.lost;
+        self.misses = c.misses;
+        self.swap_runs = c.swap_runs;
     }
 
     pub fn options(&self) -> &TrackOptions {
