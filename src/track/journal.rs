@@ -2,8 +2,11 @@
 //! (killed, out of power) can be resumed (`avatar track --resume`) with the same result as a
 //! run never stopped.
 //!
-//! One line per frame, appended and synced to disk as soon as the frame is tracked: what the
-//! outputs need from it (the pose and joints, the summary's counts and warnings) and the
+//! One line per frame, handed to the system as soon as the frame is tracked (a killed process
+//! loses nothing written) and synced to the disk once [`SYNC_EVERY`] has passed since the last
+//! sync (a power cut loses at most that much; a sync every frame, 8-50 ms each on a loaded
+//! machine, would cost a fast GPU run a large share of its frame time). A line holds what the
+//! outputs need from the frame (the pose and joints, the summary's counts and warnings) and the
 //! tracker's whole state after it (`Tracker::carried`). The state rides in the frame's own line
 //! rather than in a checkpoint file beside it, so the two can never disagree: the last intact
 //! line is both the last frame written and the state to continue from. Each line ends in a
@@ -29,9 +32,13 @@ use std::fmt::Write as _;
 use std::fs::{File, OpenOptions};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 /// The journal's name in the output folder.
 pub const FILE: &str = "track.journal";
+
+/// The longest a journalled frame waits to reach the disk.
+pub const SYNC_EVERY: Duration = Duration::from_secs(1);
 
 /// Bumped whenever a line's meaning changes, so an old journal is refused rather than misread.
 const FORMAT: u32 = 1;
@@ -206,6 +213,7 @@ pub(crate) struct Entry {
 pub(crate) struct Journal {
     path: PathBuf,
     file: File,
+    synced: Instant,
 }
 
 impl Journal {
@@ -267,16 +275,24 @@ impl Journal {
         Ok(Journal {
             path: path.to_path_buf(),
             file,
+            synced: Instant::now(),
         })
     }
 
-    /// Appends one frame's line and waits until it is on the disk.
+    /// Appends one frame's line (one unbuffered write), and syncs the journal to the disk when
+    /// the last sync is [`SYNC_EVERY`] old.
     pub(crate) fn append(&mut self, entry: &Entry) -> Result<()> {
         let line = seal(&serde_json::to_string(&Line::from(entry))?);
         self.file
             .write_all(line.as_bytes())
-            .and_then(|()| self.file.sync_data())
-            .with_context(|| format!("cannot write {}", self.path.display()))
+            .with_context(|| format!("cannot write {}", self.path.display()))?;
+        if self.synced.elapsed() >= SYNC_EVERY {
+            self.file
+                .sync_data()
+                .with_context(|| format!("cannot sync {}", self.path.display()))?;
+            self.synced = Instant::now();
+        }
+        Ok(())
     }
 
     /// The run is complete and its outputs written: the journal goes.
