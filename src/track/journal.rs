@@ -160,7 +160,7 @@ impl Header {
 /// How one frame ended, as the run's outputs and summary count it.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) enum Outcome {
-    Tracked(Tracked),
+    Tracked(Box<Tracked>),
     /// No detection and nothing to carry over.
     Untracked,
     /// The frame's depth could not be read.
@@ -502,7 +502,7 @@ impl Line {
         let outcome = match (self.outcome.as_str(), self.tracked) {
             ("tracked", Some(t)) => {
                 let j = floats_of(&t.joints, 39)?;
-                Outcome::Tracked(Tracked {
+                Outcome::Tracked(Box::new(Tracked {
                     frame: t.frame,
                     pose: pose_of(&t.pose)?.0,
                     joints: std::array::from_fn(|i| {
@@ -513,7 +513,7 @@ impl Line {
                     lost: t.lost,
                     unswapped: t.unswapped,
                     evaluations: t.evaluations,
-                })
+                }))
             }
             ("untracked", None) => Outcome::Untracked,
             ("unreadable", None) => Outcome::Unreadable,
@@ -578,7 +578,7 @@ mod tests {
             outcome: if index == 1 {
                 Outcome::Unreadable
             } else {
-                Outcome::Tracked(Tracked {
+                Outcome::Tracked(Box::new(Tracked {
                     frame: 10 + index as u64,
                     pose: pose.0,
                     joints: std::array::from_fn(|i| Point3::new(i as f32, 1.0 / 3.0, -0.0)),
@@ -587,7 +587,7 @@ mod tests {
                     lost: false,
                     unswapped: true,
                     evaluations: 1234,
-                })
+                }))
             },
             warnings: vec![format!("frame {index}: a \"quoted\"\tword")],
             tracking_s: 0.25,

@@ -232,7 +232,7 @@ impl Accumulator {
     ) -> (Outcome, Option<FrameEstimate>) {
         match estimate {
             Ok(Some(e)) => {
-                let outcome = Outcome::Tracked(Tracked::of(frame_no, &e));
+                let outcome = Outcome::Tracked(Box::new(Tracked::of(frame_no, &e)));
                 self.count(&outcome);
                 (outcome, Some(e))
             }
