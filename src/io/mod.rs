@@ -21,3 +21,9 @@ pub mod sequence;
 pub mod tracker_csv;
 pub mod tri;
 pub mod tum;
+
+/// What the recording readers read from: a file, or bytes already in memory (a fuzzer's input, a
+/// test's), behind one type so both take the same code path and give the same messages.
+pub trait Source: std::io::Read + std::io::Seek + Send {}
+
+impl<T: std::io::Read + std::io::Seek + Send> Source for T {}

@@ -4,6 +4,7 @@
 mod common;
 
 mod binary_models;
+mod fuzz_regressions;
 mod glb_obj;
 mod sequence;
 mod text_formats;

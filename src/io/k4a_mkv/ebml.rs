@@ -96,7 +96,7 @@ pub(super) fn text(b: &[u8]) -> String {
 /// The file, read through a buffer with its length known, so that every element is checked
 /// against the bytes that are there before anything is allocated for it.
 pub(super) struct Src {
-    pub(super) file: BufReader<File>,
+    pub(super) file: BufReader<Box<dyn crate::io::Source>>,
     pub(super) pos: u64,
     pub(super) len: u64,
     pub(super) path: PathBuf,
@@ -109,12 +109,17 @@ impl Src {
             .metadata()
             .with_context(|| format!("cannot read {}", path.display()))?
             .len();
-        Ok(Src {
-            file: BufReader::with_capacity(1 << 16, file),
+        Ok(Src::from_source(Box::new(file), len, path))
+    }
+
+    /// `len` bytes from `source`, named `path` in messages.
+    pub(super) fn from_source(source: Box<dyn crate::io::Source>, len: u64, path: &Path) -> Src {
+        Src {
+            file: BufReader::with_capacity(1 << 16, source),
             pos: 0,
             len,
             path: path.to_path_buf(),
-        })
+        }
     }
 
     pub(super) fn read_at(&mut self, at: u64, buf: &mut [u8]) -> Result<()> {

@@ -184,8 +184,21 @@ pub struct K4aRecording {
 
 /// Opens a recording: header, tracks, calibration and clocks; frames are read by `next_frame`.
 pub fn open(path: &Path) -> Result<K4aRecording> {
-    let mut src = Src::open(path)?;
-    let p = path.display().to_string();
+    open_src(Src::open(path)?)
+}
+
+/// A recording held in memory, named `name` in messages: the same reading as [`open`]'s.
+pub fn from_bytes(bytes: Vec<u8>, name: &Path) -> Result<K4aRecording> {
+    let len = bytes.len() as u64;
+    open_src(Src::from_source(
+        Box::new(std::io::Cursor::new(bytes)),
+        len,
+        name,
+    ))
+}
+
+fn open_src(mut src: Src) -> Result<K4aRecording> {
+    let p = src.path.display().to_string();
     let layout = read_layout(&mut src)?;
     let mut warnings = Vec::new();
     let truncated = check_truncation(&layout, &src, &p, &mut warnings);

@@ -125,9 +125,19 @@ pub fn open(path: &Path) -> Result<OniRecording> {
         .metadata()
         .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?
         .len();
+    open_source(Box::new(f), len, path)
+}
+
+/// A recording held in memory, named `name` in messages: the same reading as [`open`]'s.
+pub fn from_bytes(bytes: Vec<u8>, name: &Path) -> Result<OniRecording> {
+    let len = bytes.len() as u64;
+    open_source(Box::new(std::io::Cursor::new(bytes)), len, name)
+}
+
+fn open_source(source: Box<dyn crate::io::Source>, len: u64, path: &Path) -> Result<OniRecording> {
     let mut file = OniFile {
         path: path.to_path_buf(),
-        file: BufReader::with_capacity(1 << 16, f),
+        file: BufReader::with_capacity(1 << 16, source),
         len,
         pos: 0,
     };

@@ -66,7 +66,7 @@ impl FrameRef {
 /// The file, read with every position and length checked against its size.
 pub(super) struct OniFile {
     pub(super) path: PathBuf,
-    pub(super) file: BufReader<File>,
+    pub(super) file: BufReader<Box<dyn crate::io::Source>>,
     pub(super) len: u64,
     /// Where the reader stands, so short forward moves keep the buffer.
     pub(super) pos: u64,

@@ -23,7 +23,7 @@ pub(super) struct ChunkLoc {
 /// The file, read with every position and length checked against its size.
 pub(super) struct BagFile {
     pub(super) path: PathBuf,
-    pub(super) file: BufReader<File>,
+    pub(super) file: BufReader<Box<dyn crate::io::Source>>,
     pub(super) len: u64,
 }
 
@@ -55,9 +55,18 @@ impl BagFile {
             .metadata()
             .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?
             .len();
+        BagFile::from_source(Box::new(file), len, path)
+    }
+
+    /// `len` bytes from `source`, named `path` in messages, once its magic line says it is a bag.
+    pub(super) fn from_source(
+        source: Box<dyn crate::io::Source>,
+        len: u64,
+        path: &Path,
+    ) -> Result<BagFile> {
         let mut bag = BagFile {
             path: path.to_path_buf(),
-            file: BufReader::new(file),
+            file: BufReader::new(source),
             len,
         };
         if len < MAGIC.len() as u64

@@ -203,7 +203,20 @@ impl Scan {
 /// Opens a RealSense `.bag`: its index read, every chunk passed over once for the frames' time
 /// stamps and the calibration, depth frames paired with colour frames.
 pub fn open(path: &Path) -> Result<RealSenseBag> {
-    let mut bag = BagFile::open(path)?;
+    open_bag(BagFile::open(path)?)
+}
+
+/// A bag held in memory, named `name` in messages: the same reading as [`open`]'s.
+pub fn from_bytes(bytes: Vec<u8>, name: &Path) -> Result<RealSenseBag> {
+    let len = bytes.len() as u64;
+    open_bag(BagFile::from_source(
+        Box::new(std::io::Cursor::new(bytes)),
+        len,
+        name,
+    )?)
+}
+
+fn open_bag(mut bag: BagFile) -> Result<RealSenseBag> {
     let header = bag.read_bag_header()?;
     let (connections, chunk_pos) = bag.read_index(&header)?;
     let chunks = bag.read_chunk_locations(&chunk_pos, &header)?;
