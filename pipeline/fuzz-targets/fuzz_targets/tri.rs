@@ -1,0 +1,7 @@
+#![no_main]
+
+//! `.tri` rigged models.
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    let _ = avatar::io::tri::parse(data);
+});
