@@ -53,13 +53,12 @@ impl<T> InputResult<T> for anyhow::Result<T> {
     }
 }
 
-/// Whether anything in `e`'s chain says the input is at fault: a [`BadInput`] mark, a typed
-/// input error of a stage, or a file that is not there or may not be read.
+/// Whether anything in `e`'s chain says the input is at fault: a [`BadInput`] mark, or a file
+/// that is not there or may not be read. The stages' typed refusals (`DecimateError`,
+/// `InvalidOption`) are bad input too; `cli::exit_code`, above the stages, adds them.
 pub fn is_bad_input(e: &anyhow::Error) -> bool {
     e.chain().any(|c| {
         c.is::<BadInput>()
-            || c.is::<crate::decimate::DecimateError>()
-            || c.is::<crate::track::options::InvalidOption>()
             || c.downcast_ref::<std::io::Error>().is_some_and(|io| {
                 matches!(
                     io.kind(),
@@ -67,15 +66,6 @@ pub fn is_bad_input(e: &anyhow::Error) -> bool {
                 )
             })
     })
-}
-
-/// The exit status for a command that failed with `e`.
-pub fn exit_code(e: &anyhow::Error) -> i32 {
-    if is_bad_input(e) {
-        EXIT_BAD_INPUT
-    } else {
-        EXIT_FAILURE
-    }
 }
 
 #[cfg(test)]
@@ -90,8 +80,8 @@ mod tests {
         let before = format!("{:#}", plain().unwrap_err());
         let marked = plain().bad_input().context("reading the scan").unwrap_err();
         assert_eq!(format!("{marked:#}"), format!("reading the scan: {before}"));
-        assert_eq!(exit_code(&marked), EXIT_BAD_INPUT);
-        assert_eq!(exit_code(&plain().unwrap_err()), EXIT_FAILURE);
+        assert!(is_bad_input(&marked));
+        assert!(!is_bad_input(&plain().unwrap_err()));
     }
 
     #[test]
@@ -99,6 +89,6 @@ mod tests {
         let e = std::fs::read("/nonexistent/avatar/input.ply")
             .context("input.ply")
             .unwrap_err();
-        assert_eq!(exit_code(&e), EXIT_BAD_INPUT);
+        assert!(is_bad_input(&e));
     }
 }

@@ -12,6 +12,6 @@ fn main() {
     let cli = avatar::cli::Cli::parse();
     if let Err(e) = avatar::cli::run(cli) {
         eprintln!("error: {e:#}");
-        std::process::exit(avatar::error::exit_code(&e));
+        std::process::exit(avatar::cli::exit_code(&e));
     }
 }

@@ -72,6 +72,20 @@ pub enum Command {
     Export(export::Args),
 }
 
+/// The exit status for a command that failed with `e`: [`crate::error::EXIT_BAD_INPUT`] when the
+/// input is at fault (a marked error, a missing file, or a stage's typed refusal of its input or
+/// options), else [`crate::error::EXIT_FAILURE`].
+pub fn exit_code(e: &anyhow::Error) -> i32 {
+    let refused = e.chain().any(|c| {
+        c.is::<crate::decimate::DecimateError>() || c.is::<crate::track::options::InvalidOption>()
+    });
+    if refused || crate::error::is_bad_input(e) {
+        crate::error::EXIT_BAD_INPUT
+    } else {
+        crate::error::EXIT_FAILURE
+    }
+}
+
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     if let Some(n) = cli.threads {

@@ -19,11 +19,7 @@ pub(super) fn fuse_registered(
     let model_from_camera0 = camera0_from_model
         .try_inverse()
         .context("degenerate model frame")?;
-    let mut held_pairs = vec![0usize; views.len()];
-    for p in graph.residuals.iter().filter(|p| !p.dropped) {
-        held_pairs[p.a] += 1;
-        held_pairs[p.b] += 1;
-    }
+    let held_pairs = held_pair_counts(graph, views.len());
     let mut camera_from_model: Vec<Option<Matrix4<f32>>> = graph
         .view_from_0
         .iter()
@@ -91,17 +87,13 @@ pub(super) fn fuse_registered(
         }
         progress(&format!("integrating view {vi}"));
         let arm_warp = arms::ArmWarp::new(&arm_rig, &poses);
-        let warp = |x: &Point3<f32>| arm_warp.apply(x);
-        volume.integrate_warped(
+        integrate_view(
+            &mut volume,
+            &views[vi],
             &subjects.surface_depth[vi],
-            &views[vi].fused.depth,
             k,
             &cam,
-            if arm_warp.is_empty() {
-                None
-            } else {
-                Some(&warp)
-            },
+            &arm_warp,
         );
         integrated += 1;
     }
@@ -111,6 +103,42 @@ pub(super) fn fuse_registered(
         .map(|c| c.unwrap_or_else(Matrix4::identity))
         .collect();
     Ok((volume, reports, cams))
+}
+
+/// How many of the pose graph's pairs that were kept each view is in: a polish that moves a view
+/// held by no pair has nothing to be checked against.
+fn held_pair_counts(graph: &posegraph::Solved, views: usize) -> Vec<usize> {
+    let mut held = vec![0usize; views];
+    for p in graph.residuals.iter().filter(|p| !p.dropped) {
+        held[p.a] += 1;
+        held[p.b] += 1;
+    }
+    held
+}
+
+/// One view's subject integrated into the volume through its camera; where its arms were posed,
+/// each voxel is looked up through the warp of the first stance into this view's arm poses, so
+/// the arms land where the first view's are rather than beside them.
+fn integrate_view(
+    volume: &mut tsdf::Tsdf,
+    view: &View,
+    surface_depth: &DepthFrame,
+    k: &Intrinsics,
+    camera_from_model: &Matrix4<f32>,
+    arm_warp: &arms::ArmWarp,
+) {
+    let warp = |x: &Point3<f32>| arm_warp.apply(x);
+    volume.integrate_warped(
+        surface_depth,
+        &view.fused.depth,
+        k,
+        camera_from_model,
+        if arm_warp.is_empty() {
+            None
+        } else {
+            Some(&warp)
+        },
+    );
 }
 
 /// What a view's polish against the views fused before it decides.

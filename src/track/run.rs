@@ -340,7 +340,6 @@ pub fn run(
     let total = run_options
         .max_frames
         .map_or(seq.len(), |m| m.min(seq.len()));
-    let k = seq.calibration().intrinsics;
     // A registered sensor's detections only scale (the tracker does it); an unregistered one's
     // are carried into the depth camera here, each at the depth the frame reads there.
     let color_map = seq.color_to_depth();
@@ -363,85 +362,135 @@ pub fn run(
         run_options,
         total,
     );
-    let journal_path = out_dir.join(journal::FILE);
-    let (mut journal, first) = if run_options.resume {
-        let (journal, done) = Journal::resume(&journal_path, &header)?;
-        for entry in &done {
-            acc.replay(entry);
-            tracking += entry.tracking_s;
-        }
-        if let Some(last) = done.last() {
-            tracker.restore(last.state.clone());
-        }
-        acc.summary.resumed_at = Some(done.len());
-        (journal, done.len())
-    } else {
-        (Journal::create(&journal_path, &header)?, 0)
+    let (mut journal, first) = open_journal(
+        &out_dir.join(journal::FILE),
+        &header,
+        run_options.resume,
+        &mut acc,
+        &mut tracker,
+        &mut tracking,
+    )?;
+    let frames = Frames {
+        seq,
+        run_options,
+        color_map: &color_map,
+        color_scale,
+        log_dir: &log_dir,
     };
     let (tx, rx) = mpsc::sync_channel::<Input>(4);
     std::thread::scope(|scope| -> Result<()> {
         scope.spawn(|| read_ahead(seq, &detection_paths, first, tx));
         for input in rx {
-            let frame_no: u64 = input.stem.parse().unwrap_or(input.index as u64);
-            let warned = acc.summary.warnings.len();
-            let mut tracking_s = 0.0;
-            let outcome = match input.depth {
-                Err(e) => {
-                    acc.unreadable(&input.stem, &e);
-                    Outcome::Unreadable
-                }
-                Ok(depth) => {
-                    let detections = match input.detections {
-                        Some(Ok(d)) if !color_map.is_registered() => {
-                            Some(into_depth_pixels(&color_map, d, &depth))
-                        }
-                        Some(Ok(d)) => Some(d),
-                        Some(Err(e)) => {
-                            acc.summary
-                                .warnings
-                                .push(format!("frame {}: detections ignored: {e:#}", input.stem));
-                            None
-                        }
-                        None => None,
-                    };
-                    let t0 = Instant::now();
-                    let estimate =
-                        tracker.track(&depth, detections.as_ref(), color_scale, frame_no);
-                    tracking_s = t0.elapsed().as_secs_f64();
-                    tracking += tracking_s;
-                    let (outcome, estimate) = acc.take(frame_no, &input.stem, estimate);
-                    if let Some(e) = estimate
-                        && run_options.log
-                        && input.index % run_options.log_every.max(1) == 0
-                    {
-                        let truth = seq.ground_truth().and_then(|t| t.get(frame_no));
-                        write_log(
-                            &log_dir,
-                            &input.stem,
-                            &e,
-                            input.color.as_deref().map(|p| (p, &color_map, &depth)),
-                            truth,
-                            &k,
-                            &mut acc.summary.warnings,
-                        );
-                    }
-                    outcome
-                }
-            };
+            let (index, warned) = (input.index, acc.summary.warnings.len());
+            let (outcome, tracking_s) = frames.track_input(input, &mut tracker, &mut acc);
+            tracking += tracking_s;
             journal.append(&Entry {
-                index: input.index,
+                index,
                 outcome,
                 warnings: acc.summary.warnings[warned..].to_vec(),
                 tracking_s,
                 state: tracker.carried(),
             })?;
-            progress(input.index + 1, total, fps(input.index + 1, tracking));
+            progress(index + 1, total, fps(index + 1, tracking));
         }
         Ok(())
     })?;
     let summary = acc.finish(&tracker, tracking, seq.ground_truth(), out_dir)?;
     journal.remove()?;
     Ok(summary)
+}
+
+/// The journal the run appends to: a fresh one, or with `resume` the one already in the output
+/// folder, its frames replayed into the accumulator (and their tracking time into `tracking`)
+/// and the tracker put in the state it had after the last of them. Returns it and the first
+/// frame still to track.
+fn open_journal(
+    path: &Path,
+    header: &Header,
+    resume: bool,
+    acc: &mut Accumulator,
+    tracker: &mut Tracker,
+    tracking: &mut f64,
+) -> Result<(Journal, usize)> {
+    if !resume {
+        return Ok((Journal::create(path, header)?, 0));
+    }
+    let (journal, done) = Journal::resume(path, header)?;
+    for entry in &done {
+        acc.replay(entry);
+        *tracking += entry.tracking_s;
+    }
+    if let Some(last) = done.last() {
+        tracker.restore(last.state.clone());
+    }
+    acc.summary.resumed_at = Some(done.len());
+    Ok((journal, done.len()))
+}
+
+/// What every frame of a recorded run is tracked with: the sequence, its colour-to-depth map
+/// and where the logs go.
+struct Frames<'a> {
+    seq: &'a Sequence,
+    run_options: &'a RunOptions,
+    color_map: &'a ColorToDepth,
+    color_scale: (f32, f32),
+    log_dir: &'a Path,
+}
+
+impl Frames<'_> {
+    /// One read-ahead frame through the tracker: an unreadable one counted and skipped, its
+    /// detections carried into the depth camera (an unregistered sensor's) or set aside with a
+    /// warning when they do not read, the estimate taken and logged. Returns the outcome and the
+    /// seconds the tracker took.
+    fn track_input(
+        &self,
+        input: Input,
+        tracker: &mut Tracker,
+        acc: &mut Accumulator,
+    ) -> (Outcome, f64) {
+        let frame_no: u64 = input.stem.parse().unwrap_or(input.index as u64);
+        let depth = match input.depth {
+            Err(e) => {
+                acc.unreadable(&input.stem, &e);
+                return (Outcome::Unreadable, 0.0);
+            }
+            Ok(depth) => depth,
+        };
+        let detections = match input.detections {
+            Some(Ok(d)) if !self.color_map.is_registered() => {
+                Some(into_depth_pixels(self.color_map, d, &depth))
+            }
+            Some(Ok(d)) => Some(d),
+            Some(Err(e)) => {
+                acc.summary
+                    .warnings
+                    .push(format!("frame {}: detections ignored: {e:#}", input.stem));
+                None
+            }
+            None => None,
+        };
+        let t0 = Instant::now();
+        let estimate = tracker.track(&depth, detections.as_ref(), self.color_scale, frame_no);
+        let tracking_s = t0.elapsed().as_secs_f64();
+        let (outcome, estimate) = acc.take(frame_no, &input.stem, estimate);
+        let options = self.run_options;
+        if let Some(e) = estimate
+            && options.log
+            && input.index.is_multiple_of(options.log_every.max(1))
+        {
+            let truth = self.seq.ground_truth().and_then(|t| t.get(frame_no));
+            write_log(
+                self.log_dir,
+                &input.stem,
+                &e,
+                input.color.as_deref().map(|p| (p, self.color_map, &depth)),
+                truth,
+                &self.seq.calibration().intrinsics,
+                &mut acc.summary.warnings,
+            );
+        }
+        (outcome, tracking_s)
+    }
 }
 
 /// The output folder, and its `log/` folder when the run writes logs (returned either way).
