@@ -34,6 +34,23 @@ fn files(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
+/// The folder `made` holds the same files as `fixtures/<committed>`, byte for byte.
+fn assert_same_files(made: &Path, committed: &str, generator: &str) {
+    let dir = fixtures().join(committed);
+    let listed = files(&dir);
+    assert_eq!(files(made), listed, "the same files");
+    assert!(listed.len() >= 13, "{listed:?}");
+    for f in &listed {
+        let a = std::fs::read(dir.join(f)).unwrap();
+        let b = std::fs::read(made.join(f)).unwrap();
+        assert!(
+            a == b,
+            "fixtures/{committed}/{} differs from what {generator} writes",
+            f.display()
+        );
+    }
+}
+
 #[test]
 fn the_committed_fixtures_are_what_the_generator_makes() {
     let tmp = tempfile::tempdir().unwrap();
@@ -52,19 +69,7 @@ fn the_committed_fixtures_are_what_the_generator_makes() {
         "-o",
         s(&seq),
     ]);
-    let committed = fixtures().join("sequence");
-    let listed = files(&committed);
-    assert_eq!(files(&seq), listed, "the same files");
-    assert!(listed.len() >= 13, "{listed:?}");
-    for f in &listed {
-        let a = std::fs::read(committed.join(f)).unwrap();
-        let b = std::fs::read(seq.join(f)).unwrap();
-        assert!(
-            a == b,
-            "fixtures/sequence/{} differs from what synth seq writes",
-            f.display()
-        );
-    }
+    assert_same_files(&seq, "sequence", "synth seq");
     let scan = tmp.path().join("scan");
     ok(&[
         "synth",
@@ -79,19 +84,7 @@ fn the_committed_fixtures_are_what_the_generator_makes() {
         "-o",
         s(&scan),
     ]);
-    let committed = fixtures().join("scan");
-    let listed = files(&committed);
-    assert_eq!(files(&scan), listed, "the same files");
-    assert!(listed.len() >= 13, "{listed:?}");
-    for f in &listed {
-        let a = std::fs::read(committed.join(f)).unwrap();
-        let b = std::fs::read(scan.join(f)).unwrap();
-        assert!(
-            a == b,
-            "fixtures/scan/{} differs from what synth scan writes",
-            f.display()
-        );
-    }
+    assert_same_files(&scan, "scan", "synth scan");
     let model = tmp.path().join("m1-1200.tri");
     ok(&["decimate", "builtin:M1", "--faces", "1200", "-o", s(&model)]);
     let committed = std::fs::read(fixtures().join("models/m1-1200.tri")).unwrap();

@@ -130,9 +130,13 @@ fn open_device(uri: &str) -> Result<Device> {
 }
 
 /// A started device's streams, and the depth unit they deliver.
+///
+/// note: colour is declared first so it is dropped (stopped and destroyed) before depth, the
+/// order the streams were made in reversed: the Dummy driver's frame thread crashes when depth
+/// goes first while the two are synced.
 struct Streams<'d> {
-    depth: Stream<'d>,
     color: Option<Stream<'d>>,
+    depth: Stream<'d>,
     unit_mm: f32,
 }
 
@@ -172,8 +176,8 @@ impl<'d> Streams<'d> {
             fps: mode.fps.max(1) as f64,
         };
         let streams = Streams {
-            depth,
             color,
+            depth,
             unit_mm,
         };
         Ok((streams, opened))
