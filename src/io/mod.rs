@@ -27,3 +27,10 @@ pub mod tum;
 pub trait Source: std::io::Read + std::io::Seek + Send {}
 
 impl<T: std::io::Read + std::io::Seek + Send> Source for T {}
+
+/// Bytes in memory as a [`Source`], with their length (what a file's metadata gives the path
+/// readers).
+pub(crate) fn in_memory(bytes: Vec<u8>) -> (Box<dyn Source>, u64) {
+    let len = bytes.len() as u64;
+    (Box::new(std::io::Cursor::new(bytes)), len)
+}

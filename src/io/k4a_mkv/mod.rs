@@ -189,12 +189,8 @@ pub fn open(path: &Path) -> Result<K4aRecording> {
 
 /// A recording held in memory, named `name` in messages: the same reading as [`open`]'s.
 pub fn from_bytes(bytes: Vec<u8>, name: &Path) -> Result<K4aRecording> {
-    let len = bytes.len() as u64;
-    open_src(Src::from_source(
-        Box::new(std::io::Cursor::new(bytes)),
-        len,
-        name,
-    ))
+    let (source, len) = crate::io::in_memory(bytes);
+    open_src(Src::from_source(source, len, name))
 }
 
 fn open_src(mut src: Src) -> Result<K4aRecording> {

@@ -130,8 +130,8 @@ pub fn open(path: &Path) -> Result<OniRecording> {
 
 /// A recording held in memory, named `name` in messages: the same reading as [`open`]'s.
 pub fn from_bytes(bytes: Vec<u8>, name: &Path) -> Result<OniRecording> {
-    let len = bytes.len() as u64;
-    open_source(Box::new(std::io::Cursor::new(bytes)), len, name)
+    let (source, len) = crate::io::in_memory(bytes);
+    open_source(source, len, name)
 }
 
 fn open_source(source: Box<dyn crate::io::Source>, len: u64, path: &Path) -> Result<OniRecording> {

@@ -208,12 +208,8 @@ pub fn open(path: &Path) -> Result<RealSenseBag> {
 
 /// A bag held in memory, named `name` in messages: the same reading as [`open`]'s.
 pub fn from_bytes(bytes: Vec<u8>, name: &Path) -> Result<RealSenseBag> {
-    let len = bytes.len() as u64;
-    open_bag(BagFile::from_source(
-        Box::new(std::io::Cursor::new(bytes)),
-        len,
-        name,
-    )?)
+    let (source, len) = crate::io::in_memory(bytes);
+    open_bag(BagFile::from_source(source, len, name)?)
 }
 
 fn open_bag(mut bag: BagFile) -> Result<RealSenseBag> {
