@@ -740,6 +740,59 @@ fn a_frame_with_the_arms_detections_swapped_is_put_back() {
 }
 
 #[test]
+fn a_wrong_pose_forced_mid_walk_is_left_within_ten_frames() {
+    // The soak run's hook (`--force-wrong-pose`): before frame 12 the track is replaced by the
+    // body turned a quarter and moved 400 mm sideways. The loss test and the re-initialisation
+    // must bring it back to the walk's own accuracy within 10 frames, and the summary says
+    // where it was forced.
+    let seq = Sequence::open(&walk().1).unwrap();
+    let truth = seq.ground_truth().unwrap();
+    let (_, small) = bodies();
+    let dir = tempfile::tempdir().unwrap();
+    let run_options = RunOptions {
+        max_frames: Some(30),
+        wrong_pose_at: vec![12],
+        ..RunOptions::default()
+    };
+    let out = dir.path().join("out");
+    let s = run(
+        &seq,
+        small,
+        &fast_options(),
+        &run_options,
+        &out,
+        &|_, _, _| {},
+    )
+    .unwrap();
+    assert_eq!(s.forced_wrong_pose_frames, vec![12]);
+    assert_eq!(s.tracked, 30);
+    let joints = avatar::io::ground_truth::read(&out.join("joints.csv")).unwrap();
+    let error = |f: u64| {
+        let (est, t) = (joints.get(f).unwrap(), truth.get(f).unwrap());
+        let d: Vec<f32> = est
+            .iter()
+            .zip(t)
+            .filter_map(|(e, t)| Some((e.as_ref()? - t.as_ref()?).norm()))
+            .collect();
+        d.iter().sum::<f32>() / d.len() as f32
+    };
+    let before = (4u64..12).map(error).fold(0.0f32, f32::max);
+    let after: Vec<f32> = (12u64..30).map(error).collect();
+    eprintln!("worst error before {before:.0} mm; from the forced frame on {after:.0?}");
+    // The forced frame itself ends far off (150 mm here: its swarm starts from the wrong pose).
+    let back = after
+        .iter()
+        .position(|&e| e < 60.0)
+        .expect("never recovered");
+    assert!(back <= 10, "back within 60 mm only {back} frames after");
+    let settled = after[back..].iter().fold(0.0f32, |a, &b| a.max(b));
+    assert!(
+        settled < before.max(40.0) + 30.0,
+        "after recovering, up to {settled:.0} mm (before: {before:.0})"
+    );
+}
+
+#[test]
 fn an_arm_reaching_to_the_camera_starts_in_front_of_the_body() {
     // A frame of M1 with the right forearm bent towards the camera (the wrist 180 mm in front
     // of its shoulder) and its detected wrist on the silhouette's edge, where the window under

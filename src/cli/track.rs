@@ -17,6 +17,7 @@ const OPTIMISER: &str = "Optimiser";
 const DEVICE: &str = "Device";
 const OUTPUT: &str = "Output";
 const ABLATIONS: &str = "The plain method, for comparison";
+const TESTING: &str = "Testing";
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -109,6 +110,11 @@ pub struct Args {
     /// best pose.
     #[arg(help_heading = OPTIMISER, long)]
     pub perturb_in_place: bool,
+    /// Before each of these frames (places in the sequence, 0 first: 120,4000), replace the
+    /// track by a wrong pose, the body turned a quarter and moved 400 mm sideways, to measure
+    /// how soon the tracker recovers (`pipeline/soak`); the summary lists where it was forced.
+    #[arg(help_heading = TESTING, long, value_name = "FRAMES", value_delimiter = ',')]
+    pub force_wrong_pose: Vec<usize>,
     /// Where hypotheses are rendered and scored: cpu, gpu (wgpu: Vulkan, or GL), or auto (a
     /// hardware GPU when one is found, else the CPU).
     #[arg(help_heading = DEVICE, long, default_value = "auto", value_parser = parse_device)]
@@ -252,6 +258,11 @@ pub fn run(args: &Args) -> Result<()> {
         );
     }
     if let Some(spec) = &args.live {
+        if !args.force_wrong_pose.is_empty() {
+            crate::bail_input!(
+                "--force-wrong-pose is for recorded sequences (the soak run); a live run cannot be repeated to compare"
+            );
+        }
         if args.resume {
             crate::bail_input!(
                 "--resume continues a recorded sequence's run; a live sensor's frames cannot be had again (record them with --record DIR, then track DIR)"
@@ -280,6 +291,7 @@ pub fn run(args: &Args) -> Result<()> {
         log_every: args.log_every,
         max_frames: args.frames,
         resume: args.resume,
+        wrong_pose_at: args.force_wrong_pose.clone(),
     };
     let mut summary = run_sequence(
         &seq,
@@ -425,7 +437,7 @@ fn print_summary(summary: &RunSummary) {
         eprintln!("warning: {w}");
     }
     println!(
-        "tracked {} of {} frames at {:.2} fps ({} x {} PSO, {} tile, {} triangles); {} without detections, {} unreadable, {} (re)initialisations, {} with limbs' sides put back",
+        "tracked {} of {} frames at {:.2} fps ({} x {} PSO, {} tile, {} triangles); {} without detections, {} unreadable, {} missing, {} (re)initialisations, {} with limbs' sides put back",
         summary.tracked,
         summary.frames,
         summary.fps,
@@ -435,6 +447,7 @@ fn print_summary(summary: &RunSummary) {
         summary.model_triangles,
         summary.without_detections,
         summary.failed_reads,
+        summary.missing_frames,
         summary.initialisations,
         summary.unswapped_frames.len()
     );

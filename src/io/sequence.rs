@@ -47,6 +47,9 @@ pub struct Sequence {
     color_paths: Vec<Option<PathBuf>>,
     detection_paths: Vec<Option<PathBuf>>,
     ground_truth: Option<JointTrack>,
+    /// Per frame, how many frame numbers are missing between it and the one before (a depth
+    /// file lost or never written), when the frames are numbered one by one.
+    missing_before: Vec<u64>,
     warnings: Vec<String>,
     frame_size: OnceLock<(u32, u32)>,
 }
@@ -151,6 +154,27 @@ fn sort_stems(stems: &mut [String]) {
     }
 }
 
+/// Per stem (sorted), the frame numbers skipped since the one before: zeros unless every stem
+/// is a number and most steps are 1 (frames numbered one by one, so a larger step is a lost
+/// frame, not timestamps or every n-th frame kept).
+fn numbering_gaps(stems: &[String]) -> Vec<u64> {
+    let none = vec![0; stems.len()];
+    let Some(numbers) = stems
+        .iter()
+        .map(|s| s.parse::<u64>().ok())
+        .collect::<Option<Vec<u64>>>()
+    else {
+        return none;
+    };
+    let steps: Vec<u64> = numbers.windows(2).map(|w| w[1] - w[0]).collect();
+    if steps.is_empty() || 2 * steps.iter().filter(|&&d| d == 1).count() <= steps.len() {
+        return none;
+    }
+    std::iter::once(0)
+        .chain(steps.iter().map(|d| d.saturating_sub(1)))
+        .collect()
+}
+
 impl Sequence {
     /// Opens a recording folder with its own calibration (`depth.calib`/`color.calib`, or the
     /// default sensor, with a warning).
@@ -229,6 +253,15 @@ impl Sequence {
         }
 
         let mut warnings = Vec::new();
+        let missing_before = numbering_gaps(&stems);
+        let missing: u64 = missing_before.iter().sum();
+        if let Some(i) = missing_before.iter().position(|&m| m > 0) {
+            warnings.push(format!(
+                "{missing} frame(s) are missing from the numbering (no depth file), the first \
+                 just before {}: the track carries over them",
+                depth_paths[i].display()
+            ));
+        }
         for (what, left) in [("colour", &color_files), ("detection", &detection_files)] {
             if let Some(first) = left.values().next() {
                 warnings.push(format!(
@@ -264,6 +297,7 @@ impl Sequence {
             color_paths,
             detection_paths,
             ground_truth,
+            missing_before,
             warnings,
             frame_size: OnceLock::new(),
         })
@@ -339,6 +373,14 @@ impl Sequence {
     /// Frame stems in frame order.
     pub fn stems(&self) -> &[String] {
         &self.stems
+    }
+
+    /// Frame numbers missing from the numbering before frame `end` (a gap between two depth
+    /// files: a dropped or lost frame), when the frames are numbered one by one.
+    pub fn missing_frames_before(&self, end: usize) -> u64 {
+        self.missing_before[..end.min(self.missing_before.len())]
+            .iter()
+            .sum()
     }
 
     /// Things the user should be told: default calibration used, colour and depth not
@@ -864,6 +906,24 @@ fn check_joint_names(joints: &[(String, Point3<f32>)]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gaps_in_a_one_by_one_numbering_are_lost_frames() {
+        let stems = |n: &[&str]| n.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let gaps = numbering_gaps(&stems(&["000000", "000001", "000004", "000005", "000006"]));
+        assert_eq!(gaps, vec![0, 0, 2, 0, 0]);
+        // Timestamps, every 3rd frame kept, names: no gaps to speak of.
+        assert_eq!(
+            numbering_gaps(&stems(&["100", "133", "166", "200"])),
+            vec![0; 4]
+        );
+        assert_eq!(
+            numbering_gaps(&stems(&["0", "3", "6", "9", "10"])),
+            vec![0; 5]
+        );
+        assert_eq!(numbering_gaps(&stems(&["a", "b"])), vec![0; 2]);
+        assert_eq!(numbering_gaps(&stems(&["7"])), vec![0]);
+    }
 
     #[test]
     fn openpose_file_names_name_their_frame() {

@@ -63,6 +63,9 @@ pub(crate) struct Header {
     joints: Option<String>,
     /// Every how many frames a log is written, when one is.
     log_every: Option<usize>,
+    /// The frames a wrong pose is forced at (`--force-wrong-pose`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    wrong_pose_at: Vec<usize>,
 }
 
 impl Header {
@@ -92,6 +95,7 @@ impl Header {
             frames,
             joints: run.joints_dir.as_deref().map(canonical),
             log_every: run.log.then_some(run.log_every.max(1)),
+            wrong_pose_at: run.wrong_pose_at.clone(),
         }
     }
 
@@ -153,6 +157,13 @@ impl Header {
                 &self.log_every,
             );
         }
+        if was.wrong_pose_at != self.wrong_pose_at {
+            return differs(
+                "it forced wrong poses at other frames (--force-wrong-pose)",
+                &was.wrong_pose_at,
+                &self.wrong_pose_at,
+            );
+        }
         None
     }
 }
@@ -205,6 +216,8 @@ pub(crate) struct Entry {
     pub warnings: Vec<String>,
     /// Seconds spent tracking it (for the summary's fps over the whole run).
     pub tracking_s: f64,
+    /// A wrong pose was forced on the tracker before it (`--force-wrong-pose`).
+    pub forced_wrong_pose: bool,
     /// The tracker's state after it.
     pub state: Carried,
 }
@@ -429,6 +442,8 @@ struct Line {
     tracked: Option<TrackedLine>,
     warnings: Vec<String>,
     tracking_s: f64,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    forced_wrong_pose: bool,
     state: StateLine,
 }
 
@@ -482,6 +497,7 @@ impl From<&Entry> for Line {
             tracked,
             warnings: e.warnings.clone(),
             tracking_s: e.tracking_s,
+            forced_wrong_pose: e.forced_wrong_pose,
             state: StateLine {
                 floor: s
                     .floor
@@ -535,6 +551,7 @@ impl Line {
             outcome,
             warnings: self.warnings,
             tracking_s: self.tracking_s,
+            forced_wrong_pose: self.forced_wrong_pose,
             state: Carried {
                 floor,
                 floor_tried: s.floor_tried,
@@ -568,6 +585,7 @@ mod tests {
             frames: 5,
             joints: None,
             log_every: None,
+            wrong_pose_at: Vec::new(),
         }
     }
 
@@ -591,6 +609,7 @@ mod tests {
             },
             warnings: vec![format!("frame {index}: a \"quoted\"\tword")],
             tracking_s: 0.25,
+            forced_wrong_pose: index == 2,
             state: Carried {
                 floor: Some(Plane {
                     normal: Vector3::new(0.0, -1.0, f32::MIN_POSITIVE),
@@ -669,6 +688,12 @@ mod tests {
         assert!(crate::error::is_bad_input(&e));
         let msg = format!("{e:#}");
         assert!(msg.contains(FILE) && msg.contains("another model"), "{msg}");
+        let forced = Header {
+            wrong_pose_at: vec![3],
+            ..header()
+        };
+        let e = Journal::resume(&path, &forced).err().unwrap();
+        assert!(format!("{e:#}").contains("--force-wrong-pose"), "{e:#}");
         let e = Journal::resume(&dir.path().join("none"), &header())
             .err()
             .unwrap();

@@ -34,6 +34,10 @@ pub struct RunOptions {
     /// Continue the run whose journal is in the output folder from its last written frame,
     /// instead of starting afresh (`--resume`).
     pub resume: bool,
+    /// Frames (places in the sequence, 0 first) before which the tracker's solution is
+    /// replaced by a wrong one ([`Tracker::force_wrong_pose`]): the soak run's measure of
+    /// recovery (`--force-wrong-pose`).
+    pub wrong_pose_at: Vec<usize>,
 }
 
 /// What a run did: written as `OUT/summary.json` and printed.
@@ -46,6 +50,9 @@ pub struct RunSummary {
     pub tracked: usize,
     /// Frames whose files could not be read (skipped, each named in `warnings`).
     pub failed_reads: usize,
+    /// Frame numbers missing between the depth files (lost frames: a gap in the numbering);
+    /// not in `frames`, but scored against the truth like any untracked frame.
+    pub missing_frames: u64,
     /// Frames with no usable detection (tracked on depth alone).
     pub without_detections: usize,
     /// Frames that could not be tracked at all (no detection and nothing to carry over).
@@ -58,6 +65,10 @@ pub struct RunSummary {
     pub lost_frames: Vec<u64>,
     /// Frames whose detections had an arm or leg pair put back to its own sides.
     pub unswapped_frames: Vec<u64>,
+    /// Places in the sequence (0 first) where a wrong pose was forced (`--force-wrong-pose`;
+    /// only there when asked for).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub forced_wrong_pose_frames: Vec<u64>,
     pub particles: usize,
     pub generations: usize,
     pub tile: String,
@@ -129,6 +140,7 @@ impl RunSummary {
             frames,
             tracked: 0,
             failed_reads: 0,
+            missing_frames: 0,
             without_detections: 0,
             untracked: 0,
             initialisations: 0,
@@ -136,6 +148,7 @@ impl RunSummary {
             initialised_frames: Vec::new(),
             lost_frames: Vec::new(),
             unswapped_frames: Vec::new(),
+            forced_wrong_pose_frames: Vec::new(),
             particles: options.pso.particles,
             generations: options.pso.generations,
             tile: format!(
@@ -250,7 +263,14 @@ impl Accumulator {
     /// A frame the journal holds, as though it had been tracked now.
     fn replay(&mut self, entry: &Entry) {
         self.summary.warnings.extend(entry.warnings.iter().cloned());
+        if entry.forced_wrong_pose {
+            self.forced_wrong_pose(entry.index);
+        }
         self.count(&entry.outcome);
+    }
+
+    fn forced_wrong_pose(&mut self, index: usize) {
+        self.summary.forced_wrong_pose_frames.push(index as u64);
     }
 
     fn count(&mut self, outcome: &Outcome) {
@@ -353,6 +373,7 @@ pub fn run(
         total,
         seq.warnings().to_vec(),
     ));
+    acc.summary.missing_frames = seq.missing_frames_before(total);
     let mut tracking = 0.0f64;
     let header = Header::new(
         seq,
@@ -382,6 +403,11 @@ pub fn run(
         scope.spawn(|| read_ahead(seq, &detection_paths, first, tx));
         for input in rx {
             let (index, warned) = (input.index, acc.summary.warnings.len());
+            let forced_wrong_pose =
+                run_options.wrong_pose_at.contains(&index) && tracker.force_wrong_pose();
+            if forced_wrong_pose {
+                acc.forced_wrong_pose(index);
+            }
             let (outcome, tracking_s) = frames.track_input(input, &mut tracker, &mut acc);
             tracking += tracking_s;
             journal.append(&Entry {
@@ -389,6 +415,7 @@ pub fn run(
                 outcome,
                 warnings: acc.summary.warnings[warned..].to_vec(),
                 tracking_s,
+                forced_wrong_pose,
                 state: tracker.carried(),
             })?;
             progress(index + 1, total, fps(index + 1, tracking));

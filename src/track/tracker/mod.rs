@@ -31,6 +31,10 @@ mod start;
 use limbs::*;
 pub use limbs::{INIT_DEPTH_ALPHA, UNSWAP_MAX_FRAMES, estimate_floor, unseen_limbs};
 
+/// How far [`Tracker::force_wrong_pose`] moves the body sideways: about a shoulder width, so
+/// the wrong solution still overlaps the person and the depth term alone cannot tell.
+pub const WRONG_POSE_SHIFT_MM: f32 = 400.0;
+
 /// What the tracker made of one frame.
 #[derive(Debug, Clone)]
 pub struct FrameEstimate {
@@ -177,6 +181,34 @@ impl Tracker {
         self.lost = self.previous.is_some();
         self.misses = 0;
         self.swap_runs = [0; 2];
+    }
+
+    /// Replaces the current solution by a wrong one, the body turned a quarter about the
+    /// camera's vertical and moved `WRONG_POSE_SHIFT_MM` sideways, as a track gone astray
+    /// would leave it: the soak run (`pipeline/soak`) forces it at chosen frames to measure how
+    /// soon the loss test and re-initialisation bring the track back. The history is set to it
+    /// too, so nothing remembers the right pose. Returns false when there is no solution to
+    /// corrupt (the track is already lost or was never started).
+    pub fn force_wrong_pose(&mut self) -> bool {
+        let Some(mut wrong) = self
+            .previous
+            .and_then(|p| p.pose())
+            .map(|p| PoseVec::from(&p))
+        else {
+            return false;
+        };
+        let q = wrong.quat_xyzw();
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]));
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f32::consts::FRAC_PI_2);
+        wrong.set_orientation(&(turn * q));
+        wrong.root_mm_mut()[0] += WRONG_POSE_SHIFT_MM;
+        let wrong = wrong.canonical();
+        self.previous = Some(wrong);
+        self.history = VecDeque::from([wrong]);
+        self.lost = false;
+        self.misses = 0;
+        self.swap_runs = [0; 2];
+        true
     }
 
     /// Forgets the track: the next frame starts from its detections.
