@@ -40,8 +40,13 @@ impl<T: RealField + Copy> DualQuat<T> {
 #[derive(Debug, Default, Clone)]
 pub struct Skinner {
     matrices: Vec<Matrix4<f32>>,
+    /// The top three rows of each of `matrices` (the fourth is 0 0 0 1), for linear blend.
+    affine: Vec<Affine>,
     duals: Vec<DualQuat>,
 }
+
+/// A bone's skinning transform as three rows of four.
+type Affine = [[f32; 4]; 3];
 
 impl Skinner {
     pub fn new() -> Self {
@@ -64,9 +69,12 @@ impl Skinner {
         let influences = rig.skin.joints.iter().zip(&rig.skin.weights);
         match blend {
             Blend::Linear => {
-                for (v, (js, ws)) in rest.iter().zip(influences) {
-                    out.push(self.linear(js, ws).transform_point(v));
-                }
+                let bones = &self.affine;
+                out.extend(
+                    rest.iter()
+                        .zip(influences)
+                        .map(|(v, (js, ws))| linear_point(bones, js, ws, v)),
+                );
             }
             Blend::DualQuaternion => {
                 for (v, (js, ws)) in rest.iter().zip(influences) {
@@ -105,6 +113,14 @@ impl Skinner {
         self.matrices.clear();
         self.matrices
             .extend(globals.iter().zip(&rig.inverse_bind).map(|(g, ib)| g * ib));
+        if blend == Blend::Linear {
+            self.affine.clear();
+            self.affine.extend(
+                self.matrices
+                    .iter()
+                    .map(|m| std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))),
+            );
+        }
         if blend == Blend::DualQuaternion {
             self.duals.clear();
             self.duals
@@ -121,6 +137,40 @@ impl Skinner {
             }
         }
         m
+    }
+}
+
+/// A rest position skinned by linear blend: `Skinner::linear(js, ws).transform_point(v)`
+/// without the fourth row, which an affine blend fills with 0 0 0 and the weights' sum. It is
+/// the same arithmetic operation for operation (the blend row by row, the product column by
+/// column as nalgebra's, the division by the weights' sum), so the same bits; about a third of
+/// the tracker's time went to skinning hypotheses through the 4x4 product.
+#[inline(always)]
+fn linear_point(
+    bones: &[Affine],
+    js: &[u16; MAX_INFLUENCES],
+    ws: &[f32; MAX_INFLUENCES],
+    v: &Point3<f32>,
+) -> Point3<f32> {
+    let mut m = [[0.0f32; 4]; 3];
+    let mut sum = 0.0f32;
+    for k in 0..MAX_INFLUENCES {
+        let w = ws[k];
+        if w > 0.0 {
+            let b = &bones[js[k] as usize];
+            for (row, bone_row) in m.iter_mut().zip(b) {
+                for (x, b) in row.iter_mut().zip(bone_row) {
+                    *x += b * w;
+                }
+            }
+            sum += w;
+        }
+    }
+    let p = m.map(|r| r[0] * v.x + r[1] * v.y + r[2] * v.z + r[3]);
+    if sum != 0.0 {
+        Point3::new(p[0] / sum, p[1] / sum, p[2] / sum)
+    } else {
+        Point3::new(p[0], p[1], p[2])
     }
 }
 
@@ -227,6 +277,39 @@ impl Blended {
 mod tests {
     use super::*;
     use crate::body::human::{Pose, PoseMap};
+
+    #[test]
+    fn linear_blend_of_points_is_the_blended_matrix_bit_for_bit() {
+        let body = crate::models::by_name("M1").unwrap();
+        let rig = body.rig.as_ref().unwrap();
+        let map = PoseMap::new(&rig.skeleton).unwrap();
+        let mut pose = Pose::rest(
+            Vector3::new(-35.0, 120.0, 2800.0),
+            UnitQuaternion::from_euler_angles(0.1, -0.7, 0.2),
+        );
+        for (i, a) in pose.angles.iter_mut().enumerate() {
+            *a = 0.8 * ((i as f32) * 1.7).sin();
+        }
+        let mut globals = Vec::new();
+        map.globals_into(&rig.skeleton, &pose, &mut globals);
+        let mut skinner = Skinner::new();
+        let mut posed = Vec::new();
+        skinner.skin(
+            rig,
+            &body.mesh.positions,
+            &globals,
+            Blend::Linear,
+            &mut posed,
+        );
+        let influences = rig.skin.joints.iter().zip(&rig.skin.weights);
+        for ((v, (js, ws)), p) in body.mesh.positions.iter().zip(influences).zip(&posed) {
+            let m = skinner.linear(js, ws).transform_point(v);
+            assert_eq!(
+                [m.x, m.y, m.z].map(f32::to_bits),
+                [p.x, p.y, p.z].map(f32::to_bits)
+            );
+        }
+    }
 
     #[test]
     fn posed_bones_blend_as_the_skinner_does() {
