@@ -54,6 +54,28 @@ fn journal_lines(out: &Path) -> usize {
         .unwrap_or(0)
 }
 
+/// Runs `avatar ARGS` and kills it (SIGKILL: nothing runs after it) once `frames` frames are
+/// journalled in `out`.
+fn kill_after(args: &[&str], out: &Path, frames: usize) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_avatar"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let began = Instant::now();
+    while journal_lines(out) < 1 + frames {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before it could be killed"
+        );
+        assert!(began.elapsed() < Duration::from_secs(120));
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
 fn summary(out: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
 }
@@ -72,23 +94,7 @@ fn a_killed_run_resumes_to_the_unbroken_runs_outputs() {
     // Killed (SIGKILL: nothing runs after it) once a few frames are journalled.
     let stopped = dir.path().join("stopped");
     let stopped_s = stopped.to_str().unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_avatar"))
-        .args(track_args(model_s, seq, stopped_s))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let began = Instant::now();
-    while journal_lines(&stopped) < 1 + 4 {
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "the run ended before it could be killed"
-        );
-        assert!(began.elapsed() < Duration::from_secs(120));
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    child.kill().unwrap();
-    child.wait().unwrap();
+    kill_after(&track_args(model_s, seq, stopped_s), &stopped, 4);
     let done = journal_lines(&stopped) - 1;
     assert!(done < FRAMES, "killed after the last frame");
     assert!(!stopped.join("poses.csv").exists());
@@ -155,4 +161,36 @@ fn a_killed_run_resumes_to_the_unbroken_runs_outputs() {
     }
     assert_eq!(a, b);
     assert!(!stopped.join("track.journal").exists());
+}
+
+#[test]
+fn a_resume_takes_the_detections_the_stopped_run_made() {
+    // Without detections in the sequence, the built-in detector writes them into OUT/dnnOut/
+    // before the first frame is tracked. Here they are put there as such a run leaves them (the
+    // run reading them through --joints, the folder its journal then names) and the run is
+    // killed; the resume, with no detector to be found (--models: an empty folder), must take
+    // them instead of detecting again.
+    let (dir, seq, model) = inputs();
+    let out = dir.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::rename(seq.join("dnnOut"), out.join("dnnOut")).unwrap();
+    let no_models = dir.path().join("no-models");
+    std::fs::create_dir_all(&no_models).unwrap();
+    let joints = out.join("dnnOut");
+    let (seq, model, out_s) = (
+        seq.to_str().unwrap(),
+        model.to_str().unwrap(),
+        out.to_str().unwrap(),
+    );
+    let mut args = track_args(model, seq, out_s);
+    args.extend(["--joints", joints.to_str().unwrap()]);
+    kill_after(&args, &out, 3);
+    let mut args = track_args(model, seq, out_s);
+    args.extend(["--resume", "--models", no_models.to_str().unwrap()]);
+    let stdout = common::ok(&args);
+    assert!(
+        stdout.contains(&format!("tracked {FRAMES} of {FRAMES} frames")),
+        "{stdout}"
+    );
+    assert!(summary(&out)["resumed_at"].as_u64().unwrap() >= 3);
 }

@@ -392,6 +392,21 @@ fn detections_dir(args: &Args, seq: &Sequence, sequence: &Path) -> Result<Option
                 sequence.display()
             );
         }
+        // A stopped run's tracking began only once its detections were all written: resuming,
+        // they are taken as they are instead of detected again.
+        let made = args.output.join("dnnOut");
+        if args.resume
+            && !args.save_detections
+            && made.is_dir()
+            && args.output.join(crate::track::journal::FILE).is_file()
+        {
+            eprintln!(
+                "{}: resuming with the detections the stopped run made in {}",
+                sequence.display(),
+                made.display()
+            );
+            return Ok(Some(made));
+        }
         let detector = super::detect::load_detector(args.models.as_deref()).with_context(|| {
             format!(
                 "{}: no 2D joint detections for its frames ({missing}), which the tracker starts \

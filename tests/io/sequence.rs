@@ -614,6 +614,23 @@ fn a_bad_frame_errors_and_the_iterator_goes_on() {
 }
 
 #[test]
+fn frames_lost_from_a_one_by_one_numbering_are_counted_with_a_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    for stem in ["000000", "000001", "000004", "000005", "000006"] {
+        write_png_depth(root, stem, 8, 6);
+    }
+    calib::write(&root.join("depth.calib"), &small_calibration(8, 6)).unwrap();
+    let seq = Sequence::open(root).unwrap();
+    assert_eq!(seq.len(), 5);
+    assert_eq!(seq.missing_frames_before(2), 0);
+    assert_eq!(seq.missing_frames_before(3), 2);
+    assert_eq!(seq.missing_frames_before(99), 2);
+    assert_eq!(seq.warnings().len(), 1, "{:?}", seq.warnings());
+    assert_mentions(&seq.warnings()[0], &["2 frame(s)", "missing", "000004.png"]);
+}
+
+#[test]
 fn default_calibration_is_used_with_a_warning() {
     let dir = tempfile::tempdir().unwrap();
     write_png_depth(dir.path(), "0", 640, 480);
