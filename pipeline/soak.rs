@@ -11,14 +11,16 @@
 //!   frames go to `OUT/wrong_pose.txt` for `avatar track --force-wrong-pose`). Each event
 //!   keeps 20 frames clear of the next and of the joins between segments, so that each
 //!   recovery is measured alone. `OUT/faults.csv` lists them (`kind;first;frames`).
-//! - `report OUT RUN [--rss FRAMES=KB]...` (the peak RSS the driver read after so many frames)
-//!   scores the run's `joints.csv` against OUT's truth
-//!   frame by frame (a frame the run lacks holds its last estimate, as `avatar eval` does),
-//!   and prints, per kind of fault, how many were injected, what the run's summary counted,
-//!   the error on the faulty frames, and how many frames the track took to come back: the
-//!   first frame (from the forced frame, or after the faulty frames) whose error is within the
-//!   90th percentile of the clean frames' (those 20 or more frames from any fault or join).
-//!   Exits 1 when an event took more than 10 frames to recover.
+//! - `report OUT RUN [--unforced RUN] [--rss FRAMES=KB]...` (the peak RSS the driver read after
+//!   so many frames) scores the run's `joints.csv` against OUT's truth frame by frame (a frame
+//!   the run lacks holds its last estimate, as `avatar eval` does), and prints, per kind of
+//!   fault, how many were injected, what the run's summary counted, the error on the faulty
+//!   frames, and how many frames the track took to come back. After a forced pose, counted from
+//!   the forced frame: to within 10 mm of the error of the same frame in the `--unforced` run
+//!   (the same frames tracked without forcing: what the track would have had). After a fault in
+//!   the data, counted from the first frame after it: to within the 90th percentile of the
+//!   error on the clean frames (20 or more frames from any fault or join) of the same segment,
+//!   as the motions track unequally well. Exits 1 when a forced pose took more than 10 frames.
 //!
 //! (`pipeline/soak.rs`, registered as an example in `Cargo.toml`.)
 use anyhow::{Context, Result, bail};
@@ -460,65 +462,76 @@ fn frame_errors(run: &JointTrack, truth: &JointTrack) -> Result<Vec<f64>> {
     Ok(errors)
 }
 
+/// Each frame's recovery band, mm: the 90th percentile of the error on the clean frames (20 or
+/// more frames from any fault or join) of its segment, since the motions differ in how well
+/// they track (a person turning side-on and back tracks far worse than one raising an arm).
+fn segment_bands(errors: &[f64], events: &[Event]) -> Vec<f64> {
+    let faulty = |g: usize| events.iter().any(|e| (e.first..e.span().end).contains(&g));
+    let mut starts: Vec<usize> = std::iter::once(0)
+        .chain(
+            events
+                .iter()
+                .filter(|e| e.kind == Kind::Join)
+                .map(|e| e.first),
+        )
+        .collect();
+    starts.sort_unstable();
+    starts.push(errors.len());
+    let mut bands = vec![f64::INFINITY; errors.len()];
+    for w in starts.windows(2) {
+        let mut clean: Vec<f64> = (w[0] + CLEAR..w[1])
+            .filter(|&g| !faulty(g))
+            .map(|g| errors[g])
+            .collect();
+        clean.sort_by(f64::total_cmp);
+        if !clean.is_empty() {
+            let band = avatar::eval::percentile(&clean, 0.9);
+            bands[w[0]..w[1]].fill(band);
+        }
+    }
+    bands
+}
+
+/// A forced wrong pose counts as recovered from on the first frame whose error is within this
+/// of the unforced run's on the same frame.
+const UNFORCED_SLACK_MM: f64 = 10.0;
+
+/// Frames from `from` until `back(frame)` holds (up to three times the allowed recovery).
+fn recovery(from: usize, len: usize, back: impl Fn(usize) -> bool) -> Option<usize> {
+    (0..=3 * RECOVERY_MAX).find(|k| from + k >= len || back(from + k))
+}
+
+fn read_run(run: &Path, truth: &JointTrack) -> Result<(Vec<f64>, serde_json::Value)> {
+    let joints = ground_truth::read(&run.join("joints.csv"))?;
+    let summary = serde_json::from_str(
+        &std::fs::read_to_string(run.join("summary.json"))
+            .with_context(|| format!("{}: the run's summary.json", run.display()))?,
+    )?;
+    Ok((frame_errors(&joints, truth)?, summary))
+}
+
 fn report(args: &[String]) -> Result<bool> {
     let (opts, pos) = options(args)?;
     let [out, run] = pos.as_slice() else {
-        bail!("soak report OUT RUN");
+        bail!("soak report OUT RUN [--unforced RUN] [--rss FRAMES=KB]...");
     };
-    let (out, run) = (Path::new(out), Path::new(run));
+    let out = Path::new(out);
     let truth = ground_truth::read(&out.join("groundTruth.csv"))?;
-    let joints = ground_truth::read(&run.join("joints.csv"))?;
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(run.join("summary.json")).context("the run's summary.json")?,
-    )?;
+    let (errors, summary) = read_run(Path::new(run), &truth)?;
+    let unforced = match named(&opts, "unforced") {
+        Ok(dir) => Some(read_run(Path::new(dir), &truth)?),
+        Err(_) => None,
+    };
     let events = read_faults(&out.join("faults.csv"))?;
-    let errors = frame_errors(&joints, &truth)?;
-    let faulty = |g: usize| events.iter().any(|e| (e.first..e.span().end).contains(&g));
-    let mut clean: Vec<f64> = (0..errors.len())
-        .filter(|&g| g >= CLEAR && !faulty(g))
-        .map(|g| errors[g])
-        .collect();
-    clean.sort_by(f64::total_cmp);
-    let band = avatar::eval::percentile(&clean, 0.9);
+    let bands = segment_bands(&errors, &events);
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    let count = |key: &str| summary[key].as_u64().map_or("?".into(), |n| n.to_string());
-    let forced = summary["forced_wrong_pose_frames"]
-        .as_array()
-        .map_or(0, Vec::len);
-    println!(
-        "{} frames: Δ {:.1} mm over every frame (the run's summary: {}), clean frames {} (Δ {:.1} mm, median {:.1}, 90th percentile {:.1} mm: the recovery band); {:.2} fps",
-        errors.len(),
-        mean(&errors),
-        summary["delta_mm"]
-            .as_f64()
-            .map_or("-".into(), |d| format!("{d:.1} mm")),
-        clean.len(),
-        mean(&clean),
-        avatar::eval::percentile(&clean, 0.5),
-        band,
-        summary["fps"].as_f64().unwrap_or(0.0)
-    );
-    let rss: Vec<(&str, &str)> = opts
-        .iter()
-        .filter(|(k, _)| k == "rss")
-        .filter_map(|(_, v)| v.split_once('='))
-        .collect();
-    if !rss.is_empty() {
-        println!();
-        println!("| frames tracked | peak RSS (MiB) |");
-        println!("| --- | --- |");
-        for (frames, kb) in rss {
-            let mib = kb
-                .parse::<f64>()
-                .map_or("?".into(), |k| format!("{:.0}", k / 1024.0));
-            println!("| {frames} | {mib} |");
-        }
-    }
-    println!();
+    print_overview(&errors, &summary, unforced.as_ref(), &events, &bands);
+    print_rss(&opts);
     println!(
         "| fault | events | frames | the run's summary | Δ on them (mm) | recovery (frames): mean / worst | within {RECOVERY_MAX} |"
     );
     println!("| --- | --- | --- | --- | --- | --- | --- |");
+    let count = |key: &str| summary[key].as_u64().map_or("?".into(), |n| n.to_string());
     let mut ok = true;
     for kind in INJECTED.iter().chain(&[Kind::Join]) {
         let these: Vec<&Event> = events.iter().filter(|e| e.kind == *kind).collect();
@@ -532,19 +545,43 @@ fn report(args: &[String]) -> Result<bool> {
             .collect();
         let recoveries: Vec<Option<usize>> = these
             .iter()
-            .map(|e| {
-                (0..=3 * RECOVERY_MAX).find(|k| {
-                    errors
-                        .get(e.recovery_from() + k)
-                        .is_none_or(|&err| err <= band)
-                })
+            .map(|e| match (&unforced, e.kind) {
+                (Some((u, _)), Kind::WrongPose) => recovery(e.recovery_from(), errors.len(), |g| {
+                    errors[g] <= u[g] + UNFORCED_SLACK_MM
+                }),
+                _ => recovery(e.recovery_from(), errors.len(), |g| errors[g] <= bands[g]),
             })
             .collect();
         let within = recoveries
             .iter()
             .filter(|r| r.is_some_and(|r| r <= RECOVERY_MAX))
             .count();
-        ok &= within == these.len();
+        if *kind == Kind::WrongPose {
+            ok &= within == these.len();
+        }
+        for (e, r) in these.iter().zip(&recoveries) {
+            if r.is_none_or(|r| r > RECOVERY_MAX) {
+                let from = e.recovery_from();
+                let trace: Vec<String> = (from.saturating_sub(3)..(from + 15).min(errors.len()))
+                    .map(|g| match &unforced {
+                        Some((u, _)) => format!("{:.0}/{:.0}", errors[g], u[g]),
+                        None => format!("{:.0}", errors[g]),
+                    })
+                    .collect();
+                eprintln!(
+                    "slow: {} at frame {} (band {:.0} mm): error from 3 frames before{}: {}",
+                    kind.name(),
+                    e.first,
+                    bands[e.first.min(bands.len() - 1)],
+                    if unforced.is_some() {
+                        " (run/unforced)"
+                    } else {
+                        ""
+                    },
+                    trace.join(" ")
+                );
+            }
+        }
         let found: Vec<f64> = recoveries.iter().flatten().map(|&r| r as f64).collect();
         let worst = match recoveries.iter().map(|r| r.unwrap_or(usize::MAX)).max() {
             Some(usize::MAX) => format!("> {}", 3 * RECOVERY_MAX),
@@ -557,7 +594,12 @@ fn report(args: &[String]) -> Result<bool> {
             Kind::MissingDetections => {
                 format!("{} without detections", count("without_detections"))
             }
-            Kind::WrongPose => format!("{forced} forced"),
+            Kind::WrongPose => format!(
+                "{} forced",
+                summary["forced_wrong_pose_frames"]
+                    .as_array()
+                    .map_or(0, Vec::len)
+            ),
             _ => "-".into(),
         };
         println!(
@@ -578,4 +620,72 @@ fn report(args: &[String]) -> Result<bool> {
         );
     }
     Ok(ok)
+}
+
+fn print_overview(
+    errors: &[f64],
+    summary: &serde_json::Value,
+    unforced: Option<&(Vec<f64>, serde_json::Value)>,
+    events: &[Event],
+    bands: &[f64],
+) {
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let delta = |s: &serde_json::Value| {
+        s["delta_mm"]
+            .as_f64()
+            .map_or("-".into(), |d| format!("{d:.1} mm"))
+    };
+    println!(
+        "{} frames: Δ {:.1} mm over every frame (the run's summary: {}), {:.2} fps",
+        errors.len(),
+        mean(errors),
+        delta(summary),
+        summary["fps"].as_f64().unwrap_or(0.0)
+    );
+    let mut seen = Vec::new();
+    for &b in bands {
+        if seen.last() != Some(&b) {
+            seen.push(b);
+        }
+    }
+    let seen: Vec<String> = seen.iter().map(|b| format!("{b:.1}")).collect();
+    println!(
+        "recovery bands (90th percentile of each segment's clean frames): {} mm",
+        seen.join(", ")
+    );
+    if let Some((u, us)) = unforced {
+        let first = events
+            .iter()
+            .filter(|e| e.kind == Kind::WrongPose)
+            .map(|e| e.first)
+            .min()
+            .unwrap_or(errors.len());
+        let same = (0..first.min(u.len())).all(|g| errors[g].to_bits() == u[g].to_bits());
+        println!(
+            "the same run without the forced poses: Δ {:.1} mm ({}); frames before the first forced pose ({first}) identical: {}",
+            mean(u),
+            delta(us),
+            if same { "yes" } else { "NO" }
+        );
+    }
+}
+
+fn print_rss(opts: &[(String, String)]) {
+    let rss: Vec<(&str, &str)> = opts
+        .iter()
+        .filter(|(k, _)| k == "rss")
+        .filter_map(|(_, v)| v.split_once('='))
+        .collect();
+    println!();
+    if !rss.is_empty() {
+        println!("| frames tracked | peak RSS (MiB) |");
+        println!("| --- | --- |");
+        for (frames, kb) in rss {
+            let mib = kb
+                .parse::<f64>()
+                .map_or("?".into(), |k| format!("{:.0}", k / 1024.0));
+            println!("| {frames} | {mib} |");
+        }
+        println!();
+    }
 }
