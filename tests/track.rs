@@ -704,22 +704,11 @@ fn a_frame_with_the_arms_detections_swapped_is_put_back() {
     }
     let seq = Sequence::open(&seq_path).unwrap();
     let truth = seq.ground_truth().unwrap();
-    let (_, small) = bodies();
     let run_options = RunOptions {
         max_frames: Some(24),
         ..RunOptions::default()
     };
-    let out = dir.path().join("out");
-    let s = run(
-        &seq,
-        small,
-        &fast_options(),
-        &run_options,
-        &out,
-        &|_, _, _| {},
-    )
-    .unwrap();
-    let joints = avatar::io::ground_truth::read(&out.join("joints.csv")).unwrap();
+    let (s, joints) = run_small(&seq, &run_options, &dir.path().join("out"));
     // The worst wrist error (mm) over the swapped frames and the one after.
     let worst = (20u64..23)
         .flat_map(|f| {
@@ -739,6 +728,22 @@ fn a_frame_with_the_arms_detections_swapped_is_put_back() {
     assert!(worst < 100.0, "worst wrist {worst:.0} mm");
 }
 
+/// `seq` tracked with the small model at the fast budget into `out`: the summary and the joints
+/// it wrote.
+fn run_small(
+    seq: &Sequence,
+    run_options: &RunOptions,
+    out: &Path,
+) -> (
+    avatar::track::run::RunSummary,
+    avatar::io::ground_truth::JointTrack,
+) {
+    let (_, small) = bodies();
+    let s = run(seq, small, &fast_options(), run_options, out, &|_, _, _| {}).unwrap();
+    let joints = avatar::io::ground_truth::read(&out.join("joints.csv")).unwrap();
+    (s, joints)
+}
+
 #[test]
 fn a_wrong_pose_forced_mid_walk_is_left_within_ten_frames() {
     // The soak run's hook (`--force-wrong-pose`): before frame 12 the track is replaced by the
@@ -747,26 +752,15 @@ fn a_wrong_pose_forced_mid_walk_is_left_within_ten_frames() {
     // where it was forced.
     let seq = Sequence::open(&walk().1).unwrap();
     let truth = seq.ground_truth().unwrap();
-    let (_, small) = bodies();
     let dir = tempfile::tempdir().unwrap();
     let run_options = RunOptions {
         max_frames: Some(30),
         wrong_pose_at: vec![12],
         ..RunOptions::default()
     };
-    let out = dir.path().join("out");
-    let s = run(
-        &seq,
-        small,
-        &fast_options(),
-        &run_options,
-        &out,
-        &|_, _, _| {},
-    )
-    .unwrap();
+    let (s, joints) = run_small(&seq, &run_options, &dir.path().join("out"));
     assert_eq!(s.forced_wrong_pose_frames, vec![12]);
     assert_eq!(s.tracked, 30);
-    let joints = avatar::io::ground_truth::read(&out.join("joints.csv")).unwrap();
     let error = |f: u64| {
         let (est, t) = (joints.get(f).unwrap(), truth.get(f).unwrap());
         let d: Vec<f32> = est

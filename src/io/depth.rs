@@ -11,6 +11,15 @@ use std::path::Path;
 /// 256 MiB of f32: compressed EXRs can be tiny, so the header is checked before decoding.
 pub const MAX_EXR_SAMPLES: u64 = 1 << 26;
 
+/// Largest depth PNG we agree to decode, in pixels: 8 megapixels, over twice the largest depth
+/// camera's (structured-light scanners reach 5 MP; time-of-flight and stereo sensors 1 MP), so
+/// a header that declares more is not taken on trust (as 16-bit and as f32 it would be 48 MiB).
+pub const MAX_DEPTH_PNG_PIXELS: u64 = 1 << 23;
+
+/// Most bytes deflate can expand one byte of its stream into (a 258-byte match in 2 bits): a
+/// PNG whose declared rows need more than this times its size cannot hold them.
+const DEFLATE_MAX_RATIO: u64 = 1032;
+
 /// What the depth readers fill (defined in `geom`, below both the readers and the stages).
 pub use crate::geom::DepthFrame;
 
@@ -48,6 +57,23 @@ pub fn parse_png(bytes: &[u8], depth_unit_mm: f64) -> Result<DepthFrame> {
         bail!(
             "depth PNG must be 16-bit single-channel, found {}",
             describe(color)
+        );
+    }
+    let (w, h) = decoder.dimensions();
+    let pixels = u64::from(w) * u64::from(h);
+    if pixels > MAX_DEPTH_PNG_PIXELS {
+        bail!(
+            "depth PNG of {w}x{h} pixels: more than any depth camera gives ({} megapixels at most)",
+            MAX_DEPTH_PNG_PIXELS >> 20
+        );
+    }
+    // Each row is a filter byte and two bytes a pixel, all inside the deflate stream.
+    let rows_bytes = u64::from(h) * (1 + 2 * u64::from(w));
+    if rows_bytes > DEFLATE_MAX_RATIO * bytes.len() as u64 {
+        bail!(
+            "depth PNG declares {w}x{h} pixels ({rows_bytes} bytes of rows), more than its {} \
+             bytes could hold compressed: truncated or corrupt",
+            bytes.len()
         );
     }
     let img = DynamicImage::from_decoder(decoder).context("corrupt or truncated PNG")?;

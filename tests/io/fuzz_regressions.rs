@@ -66,3 +66,32 @@ fn recordings_read_from_memory_as_from_their_files() {
         assert_eq!(a, replay(from_bytes.as_mut()), "{name}");
     }
 }
+
+#[test]
+fn a_depth_png_declaring_more_pixels_than_a_depth_camera_gives_is_refused_before_decoding() {
+    // pipeline/fuzz, depth_png: a 64 KiB file declaring 640x65367 16-bit pixels made the
+    // decoder allocate 84 MB for rows the file cannot hold.
+    let bytes = std::fs::read(fixture("fuzz/depth_png/oom-640x65367.png")).unwrap();
+    let e = format!(
+        "{:#}",
+        avatar::io::depth::parse_png(&bytes, 1.0).unwrap_err()
+    );
+    assert!(e.contains("640x65367") && e.contains("depth camera"), "{e}");
+}
+
+#[test]
+fn a_depth_png_cut_short_of_its_declared_rows_is_refused_before_decoding() {
+    // A real 1000x1000 frame (2 MB of rows) cut to its first 500 bytes: deflate expands at most
+    // 1032-fold, so those cannot hold the rows its header declares.
+    let frame = avatar::geom::DepthFrame::new(1000, 1000, vec![1500.0; 1_000_000]).unwrap();
+    let bytes = avatar::io::depth::png_bytes(&frame, 1.0).unwrap();
+    assert!(avatar::io::depth::parse_png(&bytes, 1.0).is_ok());
+    let e = format!(
+        "{:#}",
+        avatar::io::depth::parse_png(&bytes[..500], 1.0).unwrap_err()
+    );
+    assert!(
+        e.contains("1000x1000") && e.contains("truncated or corrupt"),
+        "{e}"
+    );
+}
