@@ -295,12 +295,39 @@ pub fn write_exr(path: &Path, frame: &DepthFrame) -> Result<()> {
     atomic::write_bytes(path, &bytes)
 }
 
+/// Largest colour image we agree to decode, in pixels: 16 megapixels, above the largest RGBD
+/// colour camera's (the Azure Kinect's 4096x3072), so a header that declares more is not taken
+/// on trust (as 8-bit RGB it would be 48 MiB).
+pub const MAX_COLOR_PIXELS: u64 = 1 << 24;
+
 /// Decodes a colour PNG or JPEG (format from the content) into 8-bit RGB.
 pub fn parse_color(bytes: &[u8]) -> Result<RgbImage> {
-    let img = ImageReader::new(Cursor::new(bytes))
+    use image::ImageDecoder;
+    let reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
-        .context("cannot read image")?
-        .decode()
+        .context("cannot read image")?;
+    let png = reader.format() == Some(ImageFormat::Png);
+    let decoder = reader
+        .into_decoder()
+        .context("corrupt, truncated or unsupported colour image")?;
+    let (w, h) = decoder.dimensions();
+    if u64::from(w) * u64::from(h) > MAX_COLOR_PIXELS {
+        bail!(
+            "colour image of {w}x{h} pixels: more than any RGBD camera gives ({} megapixels at \
+             most)",
+            MAX_COLOR_PIXELS >> 20
+        );
+    }
+    // A PNG's rows (a filter byte each, then the pixels) are all inside its deflate stream.
+    let rows_bytes = decoder.total_bytes() + u64::from(h);
+    if png && rows_bytes > DEFLATE_MAX_RATIO * bytes.len() as u64 {
+        bail!(
+            "colour PNG declares {w}x{h} pixels ({rows_bytes} bytes of rows), more than its {} \
+             bytes could hold compressed: truncated or corrupt",
+            bytes.len()
+        );
+    }
+    let img = DynamicImage::from_decoder(decoder)
         .context("corrupt, truncated or unsupported colour image")?;
     Ok(img.to_rgb8())
 }

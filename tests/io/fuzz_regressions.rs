@@ -77,6 +77,9 @@ fn a_depth_png_declaring_more_pixels_than_a_depth_camera_gives_is_refused_before
         avatar::io::depth::parse_png(&bytes, 1.0).unwrap_err()
     );
     assert!(e.contains("640x65367") && e.contains("depth camera"), "{e}");
+    // The same bytes through the colour reader (the target feeds both), which allocated alike.
+    let e = format!("{:#}", avatar::io::depth::parse_color(&bytes).unwrap_err());
+    assert!(e.contains("640x65367") && e.contains("RGBD camera"), "{e}");
 }
 
 #[test]
@@ -89,6 +92,14 @@ fn a_depth_png_cut_short_of_its_declared_rows_is_refused_before_decoding() {
     let e = format!(
         "{:#}",
         avatar::io::depth::parse_png(&bytes[..500], 1.0).unwrap_err()
+    );
+    assert!(
+        e.contains("1000x1000") && e.contains("truncated or corrupt"),
+        "{e}"
+    );
+    let e = format!(
+        "{:#}",
+        avatar::io::depth::parse_color(&bytes[..500]).unwrap_err()
     );
     assert!(
         e.contains("1000x1000") && e.contains("truncated or corrupt"),
