@@ -322,7 +322,7 @@ pub fn parse_color(bytes: &[u8]) -> Result<RgbImage> {
     let rows_bytes = decoder.total_bytes() + u64::from(h);
     if png && rows_bytes > DEFLATE_MAX_RATIO * bytes.len() as u64 {
         bail!(
-            "colour PNG declares {w}x{h} pixels ({rows_bytes} bytes of rows), more than its {} \
+            "PNG declares {w}x{h} pixels ({rows_bytes} bytes of rows), more than its {} \
              bytes could hold compressed: truncated or corrupt",
             bytes.len()
         );
