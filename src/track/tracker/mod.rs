@@ -187,8 +187,9 @@ impl Tracker {
     /// camera's vertical and moved `WRONG_POSE_SHIFT_MM` sideways, as a track gone astray
     /// would leave it: the soak run (`pipeline/soak`) forces it at chosen frames to measure how
     /// soon the loss test and re-initialisation bring the track back. The history is set to it
-    /// too, so nothing remembers the right pose. Returns false when there is no solution to
-    /// corrupt (the track is already lost or was never started).
+    /// too, so nothing remembers the right pose, and a pending loss is cleared, so the loss test
+    /// must find the wrong pose by itself. Returns false when there is no solution to corrupt
+    /// (the track never started, or was forgotten when the subject walked out).
     pub fn force_wrong_pose(&mut self) -> bool {
         let Some(mut wrong) = self
             .previous
