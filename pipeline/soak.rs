@@ -25,7 +25,7 @@
 //! (`pipeline/soak.rs`, registered as an example in `Cargo.toml`.)
 use anyhow::{Context, Result, bail};
 use avatar::io::depth::{self, DepthFrame};
-use avatar::io::ground_truth::{self, JointSet, JointTrack};
+use avatar::io::ground_truth::{self, JointTrack};
 use avatar::io::openpose;
 use avatar::io::sequence::Sequence;
 use rand::{Rng, SeedableRng};
@@ -438,30 +438,6 @@ fn read_faults(path: &Path) -> Result<Vec<Event>> {
         .collect()
 }
 
-/// Per truth frame (numbered 0, 1, ...), the run's mean joint error, mm: a frame it lacks
-/// holds its last estimate (its first, before it starts).
-fn frame_errors(run: &JointTrack, truth: &JointTrack) -> Result<Vec<f64>> {
-    let first = run.frames.first().context("the run has no frames")?.1;
-    let mut held: JointSet = first;
-    let mut errors = Vec::with_capacity(truth.frames.len());
-    for (f, t) in &truth.frames {
-        if let Some(r) = run.get(*f) {
-            for (h, j) in held.iter_mut().zip(r) {
-                if j.is_some() {
-                    *h = *j;
-                }
-            }
-        }
-        let d: Vec<f64> = held
-            .iter()
-            .zip(t)
-            .filter_map(|(r, t)| Some(f64::from((r.as_ref()? - t.as_ref()?).norm())))
-            .collect();
-        errors.push(d.iter().sum::<f64>() / d.len().max(1) as f64);
-    }
-    Ok(errors)
-}
-
 /// Each frame's recovery band, mm: the 90th percentile of the error on the clean frames (20 or
 /// more frames from any fault or join) of its segment, since the motions differ in how well
 /// they track (a person turning side-on and back tracks far worse than one raising an arm).
@@ -507,7 +483,11 @@ fn read_run(run: &Path, truth: &JointTrack) -> Result<(Vec<f64>, serde_json::Val
         &std::fs::read_to_string(run.join("summary.json"))
             .with_context(|| format!("{}: the run's summary.json", run.display()))?,
     )?;
-    Ok((frame_errors(&joints, truth)?, summary))
+    // A frame the run lacks holds its last estimate, as Δ does.
+    let errors = avatar::eval::compare(&joints, truth)?
+        .per_frame_mm()
+        .to_vec();
+    Ok((errors, summary))
 }
 
 fn report(args: &[String]) -> Result<bool> {

@@ -221,6 +221,17 @@ fn a_dropped_frame_counts_as_the_last_estimate() {
     let want = 13.0 * (held(1.0) + held(2.0)) / 130.0;
     assert!((e.delta_mm - want).abs() < 1e-9, "{} vs {want}", e.delta_mm);
     assert!((e.coverage - 0.8).abs() < 1e-12);
+    // Per frame: nothing off where the run reported, the held estimate's error on 4 and 5.
+    let per_frame = e.per_frame_mm();
+    assert_eq!(per_frame.len(), 10);
+    for (f, &d) in per_frame.iter().enumerate() {
+        let want = match f {
+            4 => held(1.0),
+            5 => held(2.0),
+            _ => 0.0,
+        };
+        assert!((d - want).abs() < 1e-9, "frame {f}: {d} vs {want}");
+    }
 }
 
 #[test]

@@ -40,13 +40,8 @@ impl<T: RealField + Copy> DualQuat<T> {
 #[derive(Debug, Default, Clone)]
 pub struct Skinner {
     matrices: Vec<Matrix4<f32>>,
-    /// The top three rows of each of `matrices` (the fourth is 0 0 0 1), for linear blend.
-    affine: Vec<Affine>,
     duals: Vec<DualQuat>,
 }
-
-/// A bone's skinning transform as three rows of four.
-type Affine = [[f32; 4]; 3];
 
 impl Skinner {
     pub fn new() -> Self {
@@ -69,7 +64,7 @@ impl Skinner {
         let influences = rig.skin.joints.iter().zip(&rig.skin.weights);
         match blend {
             Blend::Linear => {
-                let bones = &self.affine;
+                let bones = &self.matrices;
                 out.extend(
                     rest.iter()
                         .zip(influences)
@@ -113,14 +108,6 @@ impl Skinner {
         self.matrices.clear();
         self.matrices
             .extend(globals.iter().zip(&rig.inverse_bind).map(|(g, ib)| g * ib));
-        if blend == Blend::Linear {
-            self.affine.clear();
-            self.affine.extend(
-                self.matrices
-                    .iter()
-                    .map(|m| std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))),
-            );
-        }
         if blend == Blend::DualQuaternion {
             self.duals.clear();
             self.duals
@@ -143,11 +130,11 @@ impl Skinner {
 /// A rest position skinned by linear blend: `Skinner::linear(js, ws).transform_point(v)`
 /// without the fourth row, which an affine blend fills with 0 0 0 and the weights' sum. It is
 /// the same arithmetic operation for operation (the blend row by row, the product column by
-/// column as nalgebra's, the division by the weights' sum), so the same bits; about a third of
-/// the tracker's time went to skinning hypotheses through the 4x4 product.
+/// column as nalgebra's, the division by the weights' sum), so the same bits, without the
+/// fourth row's work on every vertex of every hypothesis the tracker renders.
 #[inline(always)]
 fn linear_point(
-    bones: &[Affine],
+    bones: &[Matrix4<f32>],
     js: &[u16; MAX_INFLUENCES],
     ws: &[f32; MAX_INFLUENCES],
     v: &Point3<f32>,
@@ -158,9 +145,9 @@ fn linear_point(
         let w = ws[k];
         if w > 0.0 {
             let b = &bones[js[k] as usize];
-            for (row, bone_row) in m.iter_mut().zip(b) {
-                for (x, b) in row.iter_mut().zip(bone_row) {
-                    *x += b * w;
+            for (r, row) in m.iter_mut().enumerate() {
+                for (c, x) in row.iter_mut().enumerate() {
+                    *x += b[(r, c)] * w;
                 }
             }
             sum += w;

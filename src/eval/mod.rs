@@ -75,6 +75,9 @@ pub struct Evaluation {
     /// Every distance (mm), ascending, so [`Evaluation::accuracy_at`] answers any threshold.
     #[serde(skip)]
     sorted_mm: Vec<f64>,
+    /// Per truth frame, in order, the mean of its scored distances (mm; NaN where none was).
+    #[serde(skip)]
+    per_frame_mm: Vec<f64>,
 }
 
 impl Evaluation {
@@ -95,6 +98,12 @@ impl Evaluation {
     /// Every distance (mm), ascending.
     pub fn distances_mm(&self) -> &[f64] {
         &self.sorted_mm
+    }
+
+    /// Per truth frame, in order, the mean joint error (mm) as Δ scores it (held estimates
+    /// included; NaN for a frame with no joint scored): a run's error over time.
+    pub fn per_frame_mm(&self) -> &[f64] {
+        &self.per_frame_mm
     }
 
     /// One line for a run summary: Δ and A(t) at the headline thresholds, e.g.
@@ -130,6 +139,7 @@ pub fn compare(run: &JointTrack, truth: &JointTrack) -> Result<Evaluation> {
         .count();
     let Scored {
         mut per_joint_mm,
+        per_frame_mm,
         joints_unknown_in_run,
         joints_unknown_in_truth,
         held,
@@ -171,6 +181,7 @@ pub fn compare(run: &JointTrack, truth: &JointTrack) -> Result<Evaluation> {
         per_joint,
         curve: Vec::new(),
         sorted_mm,
+        per_frame_mm,
     };
     evaluation.curve = (0..=CURVE_MAX_MM)
         .map(|t| (t as f32, evaluation.accuracy_at(f64::from(t))))
@@ -182,6 +193,8 @@ pub fn compare(run: &JointTrack, truth: &JointTrack) -> Result<Evaluation> {
 /// and the counts of how each truth joint was scored.
 struct Scored {
     per_joint_mm: [Vec<f64>; 13],
+    /// Per truth frame, the mean of its distances.
+    per_frame_mm: Vec<f64>,
     joints_unknown_in_run: usize,
     joints_unknown_in_truth: usize,
     /// Truth joints scored with the run's last estimate.
@@ -196,6 +209,7 @@ struct Scored {
 fn score_frames(run: &JointTrack, truth: &JointTrack) -> Scored {
     let mut s = Scored {
         per_joint_mm: Default::default(),
+        per_frame_mm: Vec::with_capacity(truth.frames.len()),
         joints_unknown_in_run: 0,
         joints_unknown_in_truth: 0,
         held: 0,
@@ -222,6 +236,7 @@ fn score_frames(run: &JointTrack, truth: &JointTrack) -> Scored {
             next += 1;
         }
         let estimate = run.get(*frame);
+        let (mut frame_sum, mut frame_n) = (0.0, 0usize);
         for (j, (t, out)) in expected.iter().zip(&mut s.per_joint_mm).enumerate() {
             let own = estimate.and_then(|e| e[j]);
             if own.is_some() && t.is_none() {
@@ -252,7 +267,14 @@ fn score_frames(run: &JointTrack, truth: &JointTrack) -> Scored {
                 .sum::<f64>()
                 .sqrt();
             out.push(d);
+            frame_sum += d;
+            frame_n += 1;
         }
+        s.per_frame_mm.push(if frame_n > 0 {
+            frame_sum / frame_n as f64
+        } else {
+            f64::NAN
+        });
     }
     s
 }

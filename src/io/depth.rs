@@ -45,6 +45,40 @@ fn describe(c: ColorType) -> String {
     format!("{kind} ({c:?})")
 }
 
+/// What an image header may declare before anything is allocated for it.
+struct SizeLimit {
+    /// "depth PNG", "colour image": what the errors call the file.
+    image: &'static str,
+    /// The kind of camera whose largest frames `max_pixels` is above.
+    camera: &'static str,
+    max_pixels: u64,
+}
+
+impl SizeLimit {
+    /// Refuses a header declaring more than `max_pixels`, or, for a PNG of `len` bytes, rows
+    /// (a filter byte each, then the pixels, all inside its deflate stream) that those bytes
+    /// could not hold compressed.
+    fn check(&self, decoder: &impl image::ImageDecoder, len: usize, png: bool) -> Result<()> {
+        let (w, h) = decoder.dimensions();
+        if u64::from(w) * u64::from(h) > self.max_pixels {
+            bail!(
+                "{} of {w}x{h} pixels: more than any {} gives ({} megapixels at most)",
+                self.image,
+                self.camera,
+                self.max_pixels >> 20
+            );
+        }
+        let rows_bytes = decoder.total_bytes() + u64::from(h);
+        if png && rows_bytes > DEFLATE_MAX_RATIO * len as u64 {
+            bail!(
+                "PNG declares {w}x{h} pixels ({rows_bytes} bytes of rows), more than its {len} \
+                 bytes could hold compressed: truncated or corrupt"
+            );
+        }
+        Ok(())
+    }
+}
+
 /// Decodes a 16-bit single-channel PNG; counts times `depth_unit_mm` give millimetres.
 pub fn parse_png(bytes: &[u8], depth_unit_mm: f64) -> Result<DepthFrame> {
     use image::ImageDecoder;
@@ -59,23 +93,12 @@ pub fn parse_png(bytes: &[u8], depth_unit_mm: f64) -> Result<DepthFrame> {
             describe(color)
         );
     }
-    let (w, h) = decoder.dimensions();
-    let pixels = u64::from(w) * u64::from(h);
-    if pixels > MAX_DEPTH_PNG_PIXELS {
-        bail!(
-            "depth PNG of {w}x{h} pixels: more than any depth camera gives ({} megapixels at most)",
-            MAX_DEPTH_PNG_PIXELS >> 20
-        );
-    }
-    // Each row is a filter byte and two bytes a pixel, all inside the deflate stream.
-    let rows_bytes = u64::from(h) * (1 + 2 * u64::from(w));
-    if rows_bytes > DEFLATE_MAX_RATIO * bytes.len() as u64 {
-        bail!(
-            "depth PNG declares {w}x{h} pixels ({rows_bytes} bytes of rows), more than its {} \
-             bytes could hold compressed: truncated or corrupt",
-            bytes.len()
-        );
-    }
+    let limit = SizeLimit {
+        image: "depth PNG",
+        camera: "depth camera",
+        max_pixels: MAX_DEPTH_PNG_PIXELS,
+    };
+    limit.check(&decoder, bytes.len(), true)?;
     let img = DynamicImage::from_decoder(decoder).context("corrupt or truncated PNG")?;
     let DynamicImage::ImageLuma16(img) = img else {
         bail!(
@@ -302,7 +325,6 @@ pub const MAX_COLOR_PIXELS: u64 = 1 << 24;
 
 /// Decodes a colour PNG or JPEG (format from the content) into 8-bit RGB.
 pub fn parse_color(bytes: &[u8]) -> Result<RgbImage> {
-    use image::ImageDecoder;
     let reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .context("cannot read image")?;
@@ -310,23 +332,12 @@ pub fn parse_color(bytes: &[u8]) -> Result<RgbImage> {
     let decoder = reader
         .into_decoder()
         .context("corrupt, truncated or unsupported colour image")?;
-    let (w, h) = decoder.dimensions();
-    if u64::from(w) * u64::from(h) > MAX_COLOR_PIXELS {
-        bail!(
-            "colour image of {w}x{h} pixels: more than any RGBD camera gives ({} megapixels at \
-             most)",
-            MAX_COLOR_PIXELS >> 20
-        );
-    }
-    // A PNG's rows (a filter byte each, then the pixels) are all inside its deflate stream.
-    let rows_bytes = decoder.total_bytes() + u64::from(h);
-    if png && rows_bytes > DEFLATE_MAX_RATIO * bytes.len() as u64 {
-        bail!(
-            "PNG declares {w}x{h} pixels ({rows_bytes} bytes of rows), more than its {} \
-             bytes could hold compressed: truncated or corrupt",
-            bytes.len()
-        );
-    }
+    let limit = SizeLimit {
+        image: "colour image",
+        camera: "RGBD camera",
+        max_pixels: MAX_COLOR_PIXELS,
+    };
+    limit.check(&decoder, bytes.len(), png)?;
     let img = DynamicImage::from_decoder(decoder)
         .context("corrupt, truncated or unsupported colour image")?;
     Ok(img.to_rgb8())
