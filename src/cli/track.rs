@@ -161,6 +161,11 @@ pub struct Args {
     /// of keeping it only when it explains the frame better than the continued track.
     #[arg(help_heading = ABLATIONS, long)]
     pub reinit_always: bool,
+    /// Judge a track lost by its joints against the detections alone (the plain method)
+    /// instead of also by its depth term rising far above its level of the last second, which
+    /// catches a body turned or shifted whose joints still fit the image.
+    #[arg(help_heading = ABLATIONS, long)]
+    pub no_depth_loss: bool,
     /// (Re)initialise from the image-led joints fit alone (the plain method) instead of also
     /// fitting with the lifted 3D joints weighted up and starting from the better of the two.
     #[arg(help_heading = ABLATIONS, long)]
@@ -354,6 +359,11 @@ fn track_options(args: &Args) -> Result<TrackOptions> {
         perturb_seen_limbs_only: args.perturb_seen_only,
         reinit_keeps_track: !args.reinit_from_detections,
         reinit_competes: !args.reinit_always,
+        depth_loss_ratio: if args.no_depth_loss {
+            0.0
+        } else {
+            TrackOptions::default().depth_loss_ratio
+        },
         init_depth_fit: !args.no_init_depth_fit,
         mirror_arms: !args.no_mirror_arms,
         swapped_start: !args.no_swapped_start,

@@ -469,6 +469,10 @@ struct StateLine {
     lost: bool,
     misses: usize,
     swap_runs: [usize; 2],
+    /// The E_D level's frames (hex floats, oldest first); absent in journals written before
+    /// the depth half of the loss test.
+    #[serde(default)]
+    depth_fits: String,
 }
 
 impl From<&Entry> for Line {
@@ -508,6 +512,7 @@ impl From<&Entry> for Line {
                 lost: s.lost,
                 misses: s.misses,
                 swap_runs: s.swap_runs,
+                depth_fits: hex_floats(s.depth_fits.iter().copied()),
             },
         }
     }
@@ -564,6 +569,7 @@ impl Line {
                 lost: s.lost,
                 misses: s.misses,
                 swap_runs: s.swap_runs,
+                depth_fits: floats_of(&s.depth_fits, s.depth_fits.len() / 8)?,
             },
         })
     }
@@ -621,6 +627,7 @@ mod tests {
                 lost: index == 2,
                 misses: 1,
                 swap_runs: [0, 3],
+                depth_fits: vec![21.5, f32::MAX, 0.1],
             },
         }
     }

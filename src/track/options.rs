@@ -30,6 +30,15 @@ pub struct TrackOptions {
     pub loss_fraction: f32,
     /// Consecutive frames that must fail the loss test before the track counts as lost.
     pub loss_frames: usize,
+    /// A solution whose E_D exceeds this multiple of the track's recent E_D (the median over
+    /// the last [`DEPTH_BASELINE_FRAMES`](super::tracker::DEPTH_BASELINE_FRAMES) frames that
+    /// passed) fails the loss test too (0: the joints alone decide). A body turned or shifted
+    /// so that its joints still fit the 2D detections explains the depth far worse: a quarter
+    /// turn forced on the soak's walk kept E_J2D under the joints' bar for 25 frames while E_D
+    /// stayed at 2.1-4.7 times its level before; the clean frames of the same runs stayed
+    /// under 1.7 times it except for single frames and the turns where the track had already
+    /// gone astray (1.6-2.1). Fitted on the soak's own synthetic frames.
+    pub depth_loss_ratio: f32,
     /// Budget of the joints-only fit that (re)initialises from the detections.
     pub init_particles: usize,
     pub init_generations: usize,
@@ -113,6 +122,7 @@ impl Default for TrackOptions {
             root_bound_mm: 400.0,
             loss_fraction: 0.05,
             loss_frames: 3,
+            depth_loss_ratio: 2.0,
             init_particles: 128,
             init_generations: 60,
             initial_pose: None,
@@ -186,6 +196,13 @@ impl TrackOptions {
                 "the depth and joint weights are both 0: nothing to optimise".into(),
             );
         }
+        let r = self.depth_loss_ratio;
+        if !(r == 0.0 || r.is_finite() && r > 1.0) {
+            return bad(
+                "depth_loss_ratio",
+                format!("must be 0 (off) or a finite number > 1 (got {r})"),
+            );
+        }
         let t = &self.observation;
         if !(8..=MAX_TILE).contains(&t.tile_w) || !(8..=MAX_TILE).contains(&t.tile_h) {
             return bad(
@@ -246,5 +263,6 @@ mod tests {
             "weights.w_depth"
         );
         assert_eq!(field(|o| o.observation.tile_w = 4), "observation.tile");
+        assert_eq!(field(|o| o.depth_loss_ratio = 0.5), "depth_loss_ratio");
     }
 }

@@ -25,14 +25,17 @@ use std::collections::VecDeque;
 use super::options::TrackOptions;
 
 mod limbs;
+mod loss;
 mod solve;
 mod start;
 
 use limbs::*;
 pub use limbs::{INIT_DEPTH_ALPHA, UNSWAP_MAX_FRAMES, estimate_floor, unseen_limbs};
+use loss::DepthLevel;
+pub use loss::{DEPTH_BASELINE_FRAMES, DEPTH_BASELINE_MIN};
 
 /// How far [`Tracker::force_wrong_pose`] moves the body sideways: about a shoulder width, so
-/// the wrong solution still overlaps the person and the depth term alone cannot tell.
+/// the wrong solution still overlaps the person, as a track gone astray does.
 pub const WRONG_POSE_SHIFT_MM: f32 = 400.0;
 
 /// What the tracker made of one frame.
@@ -68,6 +71,8 @@ pub(crate) struct Carried {
     pub lost: bool,
     pub misses: usize,
     pub swap_runs: [usize; 2],
+    /// The E_D level's frames (`DepthLevel`), oldest first.
+    pub depth_fits: Vec<f32>,
 }
 
 /// Tracks one person through a sequence of frames, one call per frame.
@@ -84,6 +89,7 @@ pub struct Tracker {
     misses: usize,
     /// Frames in a row whose arms' and legs' detections came crossed.
     swap_runs: [usize; 2],
+    depth_level: DepthLevel,
     vertices: Vec<Point3<f32>>,
 }
 
@@ -135,6 +141,7 @@ impl Tracker {
             lost: false,
             misses: 0,
             swap_runs: [0; 2],
+            depth_level: DepthLevel::default(),
             vertices: Vec::new(),
         })
     }
@@ -151,6 +158,7 @@ impl Tracker {
             lost: self.lost,
             misses: self.misses,
             swap_runs: self.swap_runs,
+            depth_fits: self.depth_level.frames(),
         }
     }
 
@@ -164,6 +172,7 @@ impl Tracker {
         self.lost = c.lost;
         self.misses = c.misses;
         self.swap_runs = c.swap_runs;
+        self.depth_level = DepthLevel::from_frames(c.depth_fits);
     }
 
     pub fn options(&self) -> &TrackOptions {
@@ -181,6 +190,7 @@ impl Tracker {
         self.lost = self.previous.is_some();
         self.misses = 0;
         self.swap_runs = [0; 2];
+        self.depth_level.clear();
     }
 
     /// Replaces the current solution by a wrong one, the body turned a quarter about the
@@ -219,6 +229,7 @@ impl Tracker {
         self.lost = false;
         self.misses = 0;
         self.swap_runs = [0; 2];
+        self.depth_level.clear();
     }
 
     /// Estimates the pose in one frame. `detections` are in colour pixels; `color_scale` maps
@@ -497,8 +508,9 @@ impl Tracker {
     }
 
     /// The loss test and the bookkeeping of the track after a frame's solve: the joints
-    /// disagreeing with many confident detections by a large share of the person's height is a
-    /// miss, and a run of misses (one bad frame of detections, a left-right swap, is not) a loss.
+    /// disagreeing with many confident detections by a large share of the person's height, or
+    /// the model explaining the depth far worse than it did over the last second, is a miss,
+    /// and a run of misses (one bad frame of detections, a left-right swap, is not) a loss.
     fn conclude(
         &mut self,
         solved: Solved,
@@ -518,11 +530,23 @@ impl Tracker {
         let height = PixelBox::of(seen.joints_2d.iter().flatten().map(|p| (p.x, p.y)))
             .map(|b| b.height())
             .unwrap_or(0.0);
-        let miss = seen.detected >= 6 && height > 20.0 && j2d > self.options.loss_fraction * height;
+        if initialised {
+            self.depth_level.clear();
+        }
+        let judged = seen.detected >= 6 && height > 20.0;
+        let joints_miss = j2d > self.options.loss_fraction * height;
+        let depth_miss = self
+            .depth_level
+            .exceeded_by(score.depth_mm, self.options.depth_loss_ratio);
+        let miss = judged && (joints_miss || depth_miss);
         self.misses = if miss { self.misses + 1 } else { 0 };
         let lost = self.misses >= self.options.loss_frames.max(1);
         if lost {
             self.misses = 0;
+            // The next frame restarts: whichever pose it keeps sets a new level.
+            self.depth_level.clear();
+        } else if !miss {
+            self.depth_level.record(score.depth_mm);
         }
         self.lost = lost;
         self.previous = Some(best);

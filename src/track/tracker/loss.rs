@@ -1,0 +1,94 @@
+//! The depth half of the loss test: the level of E_D the track has held, against which a frame
+//! whose model explains the depth far worse counts as a miss.
+
+use std::collections::VecDeque;
+
+/// How many of the last frames that passed the loss test set the level: a second at 30 fps,
+/// long against the single bad frames the run of misses forgives and short against a motion's
+/// slow changes of how much of the body the camera sees.
+pub const DEPTH_BASELINE_FRAMES: usize = 30;
+
+/// The fewest such frames a level is trusted from.
+pub const DEPTH_BASELINE_MIN: usize = 10;
+
+/// E_D (mm) of the last frames that passed the loss test since the track (re)started, oldest
+/// first. Frames that failed it stay out, so a wrong pose cannot raise the level it is judged
+/// by; a restart clears it, so whichever pose the restart keeps sets a new one.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct DepthLevel(VecDeque<f32>);
+
+impl DepthLevel {
+    pub fn from_frames(depth_mm: Vec<f32>) -> DepthLevel {
+        DepthLevel(depth_mm.into())
+    }
+
+    pub fn frames(&self) -> Vec<f32> {
+        self.0.iter().copied().collect()
+    }
+
+    /// Whether `depth_mm` exceeds `ratio` times the level (the median of the frames kept);
+    /// never while fewer than [`DEPTH_BASELINE_MIN`] frames set it, nor with `ratio` 0 (off).
+    pub fn exceeded_by(&self, depth_mm: f32, ratio: f32) -> bool {
+        if ratio <= 0.0 || self.0.len() < DEPTH_BASELINE_MIN {
+            return false;
+        }
+        let mut level: Vec<f32> = self.0.iter().copied().collect();
+        level.sort_by(f32::total_cmp);
+        depth_mm > ratio * level[level.len() / 2]
+    }
+
+    /// Adds a frame that passed the loss test (a frame without a depth term, 0, says nothing).
+    pub fn record(&mut self, depth_mm: f32) {
+        if depth_mm > 0.0 && depth_mm.is_finite() {
+            self.0.push_back(depth_mm);
+            while self.0.len() > DEPTH_BASELINE_FRAMES {
+                self.0.pop_front();
+            }
+        }
+    }
+
+    pub fn clear(&mut self) {
+        self.0.clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_level_is_trusted_only_from_ten_frames_on() {
+        let mut level = DepthLevel::default();
+        for _ in 0..DEPTH_BASELINE_MIN - 1 {
+            level.record(20.0);
+        }
+        assert!(!level.exceeded_by(1000.0, 2.0));
+        level.record(20.0);
+        assert!(level.exceeded_by(40.5, 2.0));
+        assert!(!level.exceeded_by(39.5, 2.0));
+        assert!(!level.exceeded_by(1000.0, 0.0), "ratio 0 switches it off");
+    }
+
+    #[test]
+    fn the_level_is_the_median_of_the_last_second() {
+        let mut level = DepthLevel::default();
+        // A spike among the frames moves the median by nothing.
+        for i in 0..20 {
+            level.record(if i == 7 { 500.0 } else { 20.0 });
+        }
+        assert!(level.exceeded_by(41.0, 2.0));
+        // Thirty frames at 30 mm push the 20s out entirely.
+        for _ in 0..DEPTH_BASELINE_FRAMES {
+            level.record(30.0);
+        }
+        assert_eq!(level.frames().len(), DEPTH_BASELINE_FRAMES);
+        assert!(!level.exceeded_by(59.0, 2.0));
+        assert!(level.exceeded_by(61.0, 2.0));
+        // Frames without a depth term are not recorded.
+        level.record(0.0);
+        level.record(f32::NAN);
+        assert_eq!(level.frames(), vec![30.0; DEPTH_BASELINE_FRAMES]);
+        level.clear();
+        assert!(!level.exceeded_by(1000.0, 2.0));
+    }
+}
