@@ -231,10 +231,12 @@ fn make(args: &[String]) -> Result<()> {
     }
     write_truth(&out, &segs, &sources)?;
     write_faults(&out, &events, &joins)?;
+    // `--force-wrong-pose` takes places among the frames the sequence has, and a missing depth
+    // file is no frame: each one before a forced pose moves its place one back.
     let wrong: Vec<String> = events
         .iter()
         .filter(|e| e.kind == Kind::WrongPose)
-        .map(|e| e.first.to_string())
+        .map(|e| (e.first - missing_before(&events, e.first)).to_string())
         .collect();
     std::fs::write(out.join("wrong_pose.txt"), wrong.join(",") + "\n")?;
     println!(
@@ -407,6 +409,15 @@ fn write_truth(out: &Path, segs: &[Sequence], sources: &[Source]) -> Result<()> 
     )
 }
 
+/// Frames before `frame` whose depth file the faults removed.
+fn missing_before(events: &[Event], frame: usize) -> usize {
+    events
+        .iter()
+        .filter(|e| e.kind == Kind::MissingDepth && e.first < frame)
+        .map(|e| e.frames.min(frame - e.first))
+        .sum()
+}
+
 fn write_faults(out: &Path, events: &[Event], joins: &[Event]) -> Result<()> {
     let mut all: Vec<&Event> = events.iter().chain(joins).collect();
     all.sort_by_key(|e| e.first);
@@ -503,6 +514,22 @@ fn report(args: &[String]) -> Result<bool> {
         Err(_) => None,
     };
     let events = read_faults(&out.join("faults.csv"))?;
+    // The run forces its wrong poses by place; the faults list frames.
+    let forced: Vec<u64> = summary["forced_wrong_pose_frames"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|v| v.as_u64()).collect())
+        .unwrap_or_default();
+    let places: Vec<u64> = events
+        .iter()
+        .filter(|e| e.kind == Kind::WrongPose)
+        .map(|e| (e.first - missing_before(&events, e.first)) as u64)
+        .collect();
+    if !forced.is_empty() && forced != places {
+        bail!(
+            "{run}: the run forced its wrong poses at places {forced:?}, not where faults.csv puts \
+             them ({places:?}: its frames less the missing depth files before each)"
+        );
+    }
     let bands = segment_bands(&errors, &events);
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     print_overview(&errors, &summary, unforced.as_ref(), &events, &bands);
