@@ -80,12 +80,7 @@ fn best_of_3<T>(mut f: impl FnMut() -> T) -> (f64, T) {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let flag = |name: &str| {
-        args.iter()
-            .position(|a| a == name)
-            .and_then(|i| args.get(i + 1))
-    };
+    let flag = common::flag;
     let path = flag("--mesh").map_or_else(
         || {
             std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -130,7 +125,7 @@ fn main() {
             p.coords.iter().for_each(|x| put(x.to_bits()));
         }
         distances.iter().for_each(|d| put(d.to_bits()));
-        std::fs::write(out, bytes).expect("the dump");
+        std::fs::write(&out, bytes).expect("the dump");
         println!("wrote {out}");
     }
 }

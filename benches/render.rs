@@ -82,11 +82,7 @@ fn load_average() -> String {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let seconds = args
-        .iter()
-        .position(|a| a == "--seconds")
-        .and_then(|i| args.get(i + 1))
+    let seconds = common::flag("--seconds")
         .and_then(|s| s.parse::<f64>().ok())
         .unwrap_or(1.0);
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());

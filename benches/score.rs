@@ -18,7 +18,7 @@ use avatar::geom::camera::Calibration;
 use avatar::models::{BuildBody, BuildOptions};
 use avatar::render::{BatchRenderer, DepthTile, View, Viewport};
 use avatar::track::objective::{CpuScorer, DepthScorer, DepthSums};
-use avatar::track::observation::{DepthTarget, PixelClass};
+use avatar::track::observation::DepthTarget;
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use std::time::Instant;
 
@@ -39,11 +39,7 @@ fn cpu_seconds() -> f64 {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let seconds = args
-        .iter()
-        .position(|a| a == "--seconds")
-        .and_then(|i| args.get(i + 1))
+    let seconds = common::flag("--seconds")
         .and_then(|s| s.parse::<f64>().ok())
         .unwrap_or(2.0);
     let model = BodyField::new(&Preset::M1.shape(), Style::Smooth)
@@ -103,22 +99,7 @@ fn main() {
             .with_backface_culling(true);
         let mut observed = vec![0.0f32; view.pixels()];
         renderer.render_depth_batch(&[truth], &view, &mut observed);
-        let class: Vec<PixelClass> = observed
-            .iter()
-            .map(|&d| {
-                if d > 0.0 {
-                    PixelClass::Subject
-                } else {
-                    PixelClass::Background
-                }
-            })
-            .collect();
-        let target = DepthTarget {
-            view,
-            subject_pixels: class.iter().filter(|c| **c == PixelClass::Subject).count() as u32,
-            depth_mm: observed,
-            class,
-        };
+        let target = DepthTarget::of_body_alone(view, observed);
         let mut scorer = CpuScorer::new(&model, Blend::Linear).expect("a scorer");
         let mut sums = vec![DepthSums::default(); BATCH];
         let mut joints = vec![[Point3::origin(); 13]; BATCH];

@@ -11,3 +11,9 @@ pub fn uniform() -> impl FnMut() -> f32 {
         (s >> 11) as f32 / (1u64 << 53) as f32
     }
 }
+
+/// The word after `name` on the command line (`--seconds 3`), if any.
+pub fn flag(name: &str) -> Option<String> {
+    let mut args = std::env::args().skip_while(|a| a != name);
+    args.next().and(args.next())
+}

@@ -475,28 +475,12 @@ mod tests {
         scorer
             .renderer_mut()
             .render_depth_batch(&[*truth], &view, &mut depth_mm);
-        let class: Vec<PixelClass> = depth_mm
-            .iter()
-            .map(|&d| {
-                if d > 0.0 {
-                    PixelClass::Subject
-                } else {
-                    PixelClass::Background
-                }
-            })
-            .collect();
-        let subject_pixels = class.iter().filter(|c| **c == PixelClass::Subject).count() as u32;
         let joints = scorer.joints(truth);
         Observation {
             intrinsics: k,
             joints_2d_px: joints.map(|p| k.project(&p)),
             joints_3d_mm: joints.map(Some),
-            target: DepthTarget {
-                view,
-                depth_mm,
-                class,
-                subject_pixels,
-            },
+            target: DepthTarget::of_body_alone(view, depth_mm),
             detected: 13,
         }
     }

@@ -34,6 +34,31 @@ pub struct DepthTarget {
     pub subject_pixels: u32,
 }
 
+impl DepthTarget {
+    /// What a perfect sensor sees of a body alone in an empty room, from its rendered depth
+    /// (`depth_mm`, 0 where it does not show): subject where it shows, background elsewhere. The
+    /// body's own pose then scores E_D 0: a known answer for tests and benchmarks of scorers.
+    pub fn of_body_alone(view: View, depth_mm: Vec<f32>) -> DepthTarget {
+        let class: Vec<PixelClass> = depth_mm
+            .iter()
+            .map(|&d| {
+                if d > 0.0 {
+                    PixelClass::Subject
+                } else {
+                    PixelClass::Background
+                }
+            })
+            .collect();
+        let subject_pixels = class.iter().filter(|c| **c == PixelClass::Subject).count() as u32;
+        DepthTarget {
+            view,
+            depth_mm,
+            class,
+            subject_pixels,
+        }
+    }
+}
+
 /// How the observation is made from a frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObservationOptions {
