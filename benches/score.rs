@@ -2,8 +2,8 @@
 //! the rasteriser into a zoomed tile with back faces culled, the comparison with the observed
 //! tile), on one core: the inner loop that sets the tracker's speed (issue 34). The body is M1
 //! decimated to 2000 triangles, the tracker's model size; the observation is the body itself
-//! in a 64x64 tile (the default) and in smaller ones; the hypotheses are the pose jittered as a swarm spreads
-//! it. Prints µs a hypothesis from the process's CPU time (steady on a shared machine: other
+//! in a 64x64 tile (the default) and in smaller ones; the hypotheses are the pose jittered as a
+//! swarm spreads it. Prints µs a hypothesis from the process's CPU time (steady on a shared machine: other
 //! load slows the wall clock, not the work).
 //!
 //! `cargo bench --bench score` (or `-- --seconds 5` for steadier figures).
@@ -16,9 +16,9 @@ use avatar::body::pose::ANGLE_LIMITS;
 use avatar::body::skinning::Blend;
 use avatar::geom::camera::Calibration;
 use avatar::models::{BuildBody, BuildOptions};
-use avatar::render::{BatchRenderer, DepthTile, View, Viewport};
+use avatar::render::{View, Viewport};
 use avatar::track::objective::{CpuScorer, DepthScorer, DepthSums};
-use avatar::track::observation::DepthTarget;
+use avatar::track::observation::{DepthTarget, PixelBox};
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use std::time::Instant;
 
@@ -78,29 +78,32 @@ fn main() {
     println!("| tile | µs a hypothesis (CPU time) | hypotheses/s |");
     println!("| --- | ---: | ---: |");
     for (w, h) in [(64u32, 64u32), (48, 48), (32, 32)] {
-        let mut renderer = BatchRenderer::new(&model)
-            .expect("a rigged body")
-            .with_blend(Blend::Linear);
-        let full = View::full(&calib).expect("default calibration");
-        let mut tile = DepthTile::new();
-        renderer.render_depth(&truth, &full, &mut tile);
-        let (mut lo, mut hi) = ((f64::MAX, f64::MAX), (f64::MIN, f64::MIN));
-        for y in 0..tile.height() {
-            for x in 0..tile.width() {
-                if tile.at(x, y) > 0.0 {
-                    lo = (lo.0.min(x as f64), lo.1.min(y as f64));
-                    hi = (hi.0.max(x as f64), hi.1.max(y as f64));
-                }
-            }
-        }
-        let viewport = Viewport::enclosing(lo, hi, 20.0).with_aspect(w, h);
+        // The body's box in the image, with a margin, in a tile of this size (as the tracker's
+        // box B), and what a perfect sensor sees of it there.
+        let mut scorer = CpuScorer::new(&model, Blend::Linear).expect("a scorer");
+        let mut verts = Vec::new();
+        scorer.posed_vertices(&truth, &mut verts);
+        let b = PixelBox::of(
+            verts
+                .iter()
+                .filter_map(|p| calib.intrinsics.project(p))
+                .map(|q| (q.x, q.y)),
+        )
+        .expect("the body in view");
+        let viewport = Viewport::enclosing(
+            (b.min.0 as f64, b.min.1 as f64),
+            (b.max.0 as f64, b.max.1 as f64),
+            20.0,
+        )
+        .with_aspect(w, h);
         let view = View::zoomed(&calib, viewport, w, h)
             .expect("a valid view")
             .with_backface_culling(true);
         let mut observed = vec![0.0f32; view.pixels()];
-        renderer.render_depth_batch(&[truth], &view, &mut observed);
+        scorer
+            .renderer_mut()
+            .render_depth_batch(&[truth], &view, &mut observed);
         let target = DepthTarget::of_body_alone(view, observed);
-        let mut scorer = CpuScorer::new(&model, Blend::Linear).expect("a scorer");
         let mut sums = vec![DepthSums::default(); BATCH];
         let mut joints = vec![[Point3::origin(); 13]; BATCH];
         let (n, cpu) = one.install(|| {

@@ -231,12 +231,9 @@ fn make(args: &[String]) -> Result<()> {
     }
     write_truth(&out, &segs, &sources)?;
     write_faults(&out, &events, &joins)?;
-    // `--force-wrong-pose` takes places among the frames the sequence has, and a missing depth
-    // file is no frame: each one before a forced pose moves its place one back.
-    let wrong: Vec<String> = events
+    let wrong: Vec<String> = forced_places(&events)
         .iter()
-        .filter(|e| e.kind == Kind::WrongPose)
-        .map(|e| (e.first - missing_before(&events, e.first)).to_string())
+        .map(|p| p.to_string())
         .collect();
     std::fs::write(out.join("wrong_pose.txt"), wrong.join(",") + "\n")?;
     println!(
@@ -409,13 +406,22 @@ fn write_truth(out: &Path, segs: &[Sequence], sources: &[Source]) -> Result<()> 
     )
 }
 
-/// Frames before `frame` whose depth file the faults removed.
-fn missing_before(events: &[Event], frame: usize) -> usize {
+/// Where `--force-wrong-pose` must force each wrong pose: it takes places among the frames the
+/// sequence has, and a missing depth file is no frame, so each one before a forced pose moves
+/// its place one back from its frame number.
+fn forced_places(events: &[Event]) -> Vec<usize> {
+    let missing_before = |frame: usize| -> usize {
+        events
+            .iter()
+            .filter(|e| e.kind == Kind::MissingDepth && e.first < frame)
+            .map(|e| e.frames.min(frame - e.first))
+            .sum()
+    };
     events
         .iter()
-        .filter(|e| e.kind == Kind::MissingDepth && e.first < frame)
-        .map(|e| e.frames.min(frame - e.first))
-        .sum()
+        .filter(|e| e.kind == Kind::WrongPose)
+        .map(|e| e.first - missing_before(e.first))
+        .collect()
 }
 
 fn write_faults(out: &Path, events: &[Event], joins: &[Event]) -> Result<()> {
@@ -519,11 +525,7 @@ fn report(args: &[String]) -> Result<bool> {
         .as_array()
         .map(|a| a.iter().filter_map(|v| v.as_u64()).collect())
         .unwrap_or_default();
-    let places: Vec<u64> = events
-        .iter()
-        .filter(|e| e.kind == Kind::WrongPose)
-        .map(|e| (e.first - missing_before(&events, e.first)) as u64)
-        .collect();
+    let places: Vec<u64> = forced_places(&events).iter().map(|&p| p as u64).collect();
     if !forced.is_empty() && forced != places {
         bail!(
             "{run}: the run forced its wrong poses at places {forced:?}, not where faults.csv puts \

@@ -530,9 +530,6 @@ impl Tracker {
         let height = PixelBox::of(seen.joints_2d.iter().flatten().map(|p| (p.x, p.y)))
             .map(|b| b.height())
             .unwrap_or(0.0);
-        if initialised {
-            self.depth_level.clear();
-        }
         let judged = seen.detected >= 6 && height > 20.0;
         let joints_miss = j2d > self.options.loss_fraction * height;
         let depth_miss = self
