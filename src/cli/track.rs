@@ -149,6 +149,11 @@ pub struct Args {
     /// the other way.
     #[arg(help_heading = ABLATIONS, long)]
     pub no_facing_cue: bool,
+    /// Start without a root guess when a side-on person's shoulders and hips give no
+    /// left-right vector (the plain method; after a loss the lost solution's facing is kept)
+    /// instead of facing the person the way a clear face-and-feet cue says.
+    #[arg(help_heading = ABLATIONS, long)]
+    pub no_side_on_start: bool,
     /// Fit limbs without a detected joint to nothing in a (re)initialisation (the plain
     /// method, for comparison) instead of starting them in the relaxed standing pose.
     #[arg(help_heading = ABLATIONS, long)]
@@ -355,6 +360,7 @@ fn track_options(args: &Args) -> Result<TrackOptions> {
         foreshortened_start: !args.no_foreshortened_start,
         drop_out_of_view: !args.track_out_of_view,
         facing_cue: !args.no_facing_cue,
+        side_on_start: !args.no_side_on_start,
         rest_undetected_limbs: !args.no_rest_undetected,
         perturb_seen_limbs_only: args.perturb_seen_only,
         reinit_keeps_track: !args.reinit_from_detections,

@@ -63,10 +63,20 @@ pub fn guess_root(
         left
     };
     let x = left.normalize();
+    Some(placed(joints, rest, x, y))
+}
+
+/// The root whose +X (the subject's left) and +Y (up) are `x` and `y` (orthonormal), with the
+/// pelvis where every seen joint, less its rest offset turned into the camera frame, puts it.
+fn placed(
+    joints: &[Option<Point3<f32>>; 13],
+    rest: &RestBody,
+    x: Vector3<f32>,
+    y: Vector3<f32>,
+) -> RootGuess {
     let z = x.cross(&y);
     let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
     let orientation = UnitQuaternion::from_rotation_matrix(&r);
-    // Pelvis: every seen joint votes with its rest offset turned into the camera frame.
     let mut sum = Vector3::zeros();
     let mut n = 0.0;
     for (j, off) in joints.iter().zip(&rest.joints_from_pelvis) {
@@ -75,10 +85,44 @@ pub fn guess_root(
             n += 1.0;
         }
     }
-    Some(RootGuess {
+    RootGuess {
         pelvis_mm: sum / n,
         orientation,
-    })
+    }
+}
+
+/// The root of a person seen side-on whose shoulders and hips give no left-right vector (one
+/// of each pair hidden, or both lifted onto the near side's surface, where [`guess_root`]
+/// gives up): facing along a clear facing cue ([`facing_cue`](super::observation::facing_cue),
+/// image-plane direction), square to the camera's ray, up from the hips to the neck (`upright`,
+/// the floor's normal or the camera's up, where the torso gives no vertical). Without
+/// it a re-initialisation inherits the lost solution's facing, the very thing that went wrong.
+/// `None` without a clear cue or a vertical.
+pub fn side_on_root(
+    joints: &[Option<Point3<f32>>; 13],
+    rest: &RestBody,
+    cue: Vector2<f32>,
+    upright: Vector3<f32>,
+) -> Option<RootGuess> {
+    if cue.norm() < SIDE_ON_CUE || joints.iter().flatten().count() == 0 {
+        return None;
+    }
+    let torso = match (
+        mean(&[joints[NECK], joints[L_SHOULDER], joints[R_SHOULDER]]),
+        mean(&[joints[L_HIP], joints[R_HIP]]),
+    ) {
+        (Some(top), Some(bottom)) => Some(top - bottom).filter(|v| v.norm() >= 150.0),
+        _ => None,
+    };
+    let y = torso.unwrap_or(upright).normalize();
+    // The camera's +X and +Y run along the image's; the ray's part is unknown and left out.
+    let forward = Vector3::new(cue.x, cue.y, 0.0);
+    let forward = forward - y * forward.dot(&y);
+    if forward.norm() < 1e-3 {
+        return None;
+    }
+    let x = y.cross(&forward.normalize());
+    Some(placed(joints, rest, x, y))
 }
 
 /// The largest cosine of the torso's turn from the image plane that foreshortening may set.
@@ -256,6 +300,39 @@ mod tests {
         let a = guess_root(&joints, &rest, true).unwrap().orientation;
         let b = guess_root(&joints, &rest, false).unwrap().orientation;
         assert!(a.angle_to(&b) < 1e-4);
+    }
+
+    #[test]
+    fn a_side_on_person_without_a_left_right_pair_faces_along_the_cue() {
+        let rest = test_rest();
+        // Side-on, facing image +x: avatar +X (left) = camera +Z, +Y = camera -Y, +Z = camera
+        // +X; the far (left) shoulder and hip are hidden, so no pair gives a left-right vector.
+        let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+            Matrix3::from_columns(&[Vector3::z(), -Vector3::y(), Vector3::x()]),
+        ));
+        let pelvis = Vector3::new(-150.0, 100.0, 2800.0);
+        let mut joints: [Option<Point3<f32>>; 13] =
+            std::array::from_fn(|i| Some(Point3::from(pelvis + q * rest.joints_from_pelvis[i])));
+        for j in [L_SHOULDER, L_HIP] {
+            joints[j] = None;
+        }
+        assert!(guess_root(&joints, &rest, true).is_none());
+        let up = -Vector3::y();
+        let g = side_on_root(&joints, &rest, Vector2::new(0.9, 0.1), up).unwrap();
+        assert!(g.orientation.angle_to(&q).to_degrees() < 0.1);
+        assert!((g.pelvis_mm - pelvis).norm() < 1.0, "{}", g.pelvis_mm);
+        // The other way round the guess turns with the cue.
+        let g = side_on_root(&joints, &rest, Vector2::new(-0.9, 0.0), up).unwrap();
+        let forward = g.orientation * Vector3::z();
+        assert!((forward + Vector3::x()).norm() < 1e-4, "{forward}");
+        // With the hips unseen too, up comes from `upright`, the torso leaning 10 degrees.
+        joints[R_HIP] = None;
+        let lean = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 10f32.to_radians());
+        let g = side_on_root(&joints, &rest, Vector2::new(0.9, 0.0), lean * up).unwrap();
+        assert!(((g.orientation * Vector3::y()) - lean * up).norm() < 1e-4);
+        // A weak cue (facing the camera or away) or nothing seen: no guess.
+        assert!(side_on_root(&joints, &rest, Vector2::new(0.3, 0.0), up).is_none());
+        assert!(side_on_root(&[None; 13], &rest, Vector2::new(0.9, 0.0), up).is_none());
     }
 
     #[test]

@@ -65,6 +65,10 @@ pub struct TrackOptions {
     /// Turn a side-on root guess half round when the face and feet detections (nose ahead of
     /// the ears, toes ahead of the heels) say it faces the other way.
     pub facing_cue: bool,
+    /// When a fresh start's shoulders and hips give no left-right vector (side-on, the far
+    /// ones hidden or lifted onto the near side), face the root guess along a clear facing cue
+    /// instead of having none, which leaves a re-initialisation with the lost solution's facing.
+    pub side_on_start: bool,
     /// In a (re)initialisation, keep limbs without a detected joint in the relaxed standing
     /// pose instead of fitting them to nothing.
     pub rest_undetected_limbs: bool,
@@ -134,6 +138,7 @@ impl Default for TrackOptions {
             foreshortened_start: true,
             drop_out_of_view: true,
             facing_cue: true,
+            side_on_start: true,
             rest_undetected_limbs: true,
             perturb_seen_limbs_only: false,
             reinit_keeps_track: true,

@@ -1,7 +1,7 @@
 //! The per-frame tracker: observation, PSO over the hybrid objective, loss detection and
 //! automatic (re-)initialisation from the detections.
 
-use super::init::{RestBody, RootGuess, face_by_cue, guess_root};
+use super::init::{RestBody, RootGuess, face_by_cue, guess_root, side_on_root};
 use super::objective::{CpuScorer, DepthScorer, Score, joint_terms};
 use super::observation::{
     LIMB_TWINS, Observation, PixelBox, drop_hidden_arm_joints, facing_cue, lift_joints,
@@ -268,8 +268,11 @@ impl Tracker {
         // The image's foreshortening of the torso sets how far a fresh start is turned; while
         // tracking, the guess only seeds the swarm and keeps the lifted reading.
         let fresh_start = self.previous.is_none() || self.lost;
+        let upright = self.floor.map_or(-Vector3::y(), |f| f.normal);
         let guesser = RootGuesser {
             rest: self.rest,
+            upright,
+            side_on: self.options.side_on_start && fresh_start,
             foreshortening: self.options.foreshortened_start && fresh_start,
             cue_from: seen.picked.filter(|_| self.options.facing_cue),
             color_scale,
@@ -598,6 +601,10 @@ struct SeenJoints<'d> {
 /// feet where the options ask for it.
 struct RootGuesser<'d> {
     rest: RestBody,
+    /// Where a side-on guess without a vertical of its own puts up (camera frame).
+    upright: Vector3<f32>,
+    /// A fresh start may face the guess by the cue alone (`TrackOptions::side_on_start`).
+    side_on: bool,
     foreshortening: bool,
     cue_from: Option<(&'d Detections, &'d Person)>,
     color_scale: (f32, f32),
@@ -608,9 +615,9 @@ struct RootGuesser<'d> {
 impl RootGuesser<'_> {
     fn guess(&self, lifted: &[Option<Point3<f32>>; 13]) -> Option<RootGuess> {
         let k = &self.intrinsics;
-        guess_root(lifted, &self.rest, self.foreshortening).map(|g| {
-            let cue = self.cue_from.and_then(|(d, p)| {
-                let px_per_mm = k.fx as f32 / g.pelvis_mm.z.max(1.0);
+        let cue_at = |z_mm: f32| {
+            self.cue_from.and_then(|(d, p)| {
+                let px_per_mm = k.fx as f32 / z_mm.max(1.0);
                 facing_cue(
                     p,
                     d.layout,
@@ -618,11 +625,20 @@ impl RootGuesser<'_> {
                     self.min_confidence,
                     px_per_mm,
                 )
-            });
-            match cue {
-                Some(c) => face_by_cue(g, c, k),
-                None => g,
+            })
+        };
+        let Some(g) = guess_root(lifted, &self.rest, self.foreshortening) else {
+            if !self.side_on {
+                return None;
             }
+            let mut z: Vec<f32> = lifted.iter().flatten().map(|p| p.z).collect();
+            z.sort_by(f32::total_cmp);
+            let z_mm = *z.get(z.len() / 2)?;
+            return side_on_root(lifted, &self.rest, cue_at(z_mm)?, self.upright);
+        };
+        Some(match cue_at(g.pelvis_mm.z) {
+            Some(c) => face_by_cue(g, c, k),
+            None => g,
         })
     }
 }
