@@ -171,6 +171,11 @@ pub struct Args {
     /// catches a body turned or shifted whose joints still fit the image.
     #[arg(help_heading = ABLATIONS, long)]
     pub no_depth_loss: bool,
+    /// Judge the depth term by its far rises alone (the plain method) instead of also by a
+    /// smaller rise that holds for a few frames, which catches a wrong pose the swarm half
+    /// corrected (a pelvis left turned, the spine twisted back to fit the shoulders).
+    #[arg(help_heading = ABLATIONS, long)]
+    pub no_depth_drift: bool,
     /// (Re)initialise from the image-led joints fit alone (the plain method) instead of also
     /// fitting with the lifted 3D joints weighted up and starting from the better of the two.
     #[arg(help_heading = ABLATIONS, long)]
@@ -369,6 +374,11 @@ fn track_options(args: &Args) -> Result<TrackOptions> {
             0.0
         } else {
             TrackOptions::default().depth_loss_ratio
+        },
+        depth_drift_ratio: if args.no_depth_loss || args.no_depth_drift {
+            0.0
+        } else {
+            TrackOptions::default().depth_drift_ratio
         },
         init_depth_fit: !args.no_init_depth_fit,
         mirror_arms: !args.no_mirror_arms,

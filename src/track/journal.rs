@@ -473,6 +473,9 @@ struct StateLine {
     /// the depth half of the loss test.
     #[serde(default)]
     depth_fits: String,
+    /// Frames in a row E_D stayed raised (absent before the drift test: 0).
+    #[serde(default)]
+    depth_raised: usize,
 }
 
 impl From<&Entry> for Line {
@@ -513,6 +516,7 @@ impl From<&Entry> for Line {
                 misses: s.misses,
                 swap_runs: s.swap_runs,
                 depth_fits: hex_floats(s.depth_fits.iter().copied()),
+                depth_raised: s.depth_raised,
             },
         }
     }
@@ -570,6 +574,7 @@ impl Line {
                 misses: s.misses,
                 swap_runs: s.swap_runs,
                 depth_fits: floats_of(&s.depth_fits, s.depth_fits.len() / 8)?,
+                depth_raised: s.depth_raised,
             },
         })
     }
@@ -628,6 +633,7 @@ mod tests {
                 misses: 1,
                 swap_runs: [0, 3],
                 depth_fits: vec![21.5, f32::MAX, 0.1],
+                depth_raised: 2,
             },
         }
     }

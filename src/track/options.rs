@@ -39,6 +39,14 @@ pub struct TrackOptions {
     /// under 1.7 times it except for single frames and the turns where the track had already
     /// gone astray (1.6-2.1). Fitted on the soak's own synthetic frames.
     pub depth_loss_ratio: f32,
+    /// A smaller rise that holds: E_D above this many times its level for
+    /// [`DEPTH_DRIFT_FRAMES`](super::tracker::DEPTH_DRIFT_FRAMES) frames in a row fails the
+    /// loss test too (0: off). A wrong pose the swarm half corrects (the soak's squat: the
+    /// pelvis left 55 degrees turned, the spine twisted back to fit the shoulders, the legs
+    /// 60-100 mm off) sits at 1.8-2.05 times the level for 20 frames, under the bar above for
+    /// all but single frames. Fitted on the soak's own synthetic frames; it never fires on
+    /// the validation sequences (their outputs unchanged).
+    pub depth_drift_ratio: f32,
     /// Budget of the joints-only fit that (re)initialises from the detections.
     pub init_particles: usize,
     pub init_generations: usize,
@@ -127,6 +135,7 @@ impl Default for TrackOptions {
             loss_fraction: 0.05,
             loss_frames: 3,
             depth_loss_ratio: 2.0,
+            depth_drift_ratio: 1.5,
             init_particles: 128,
             init_generations: 60,
             initial_pose: None,
@@ -208,6 +217,13 @@ impl TrackOptions {
                 format!("must be 0 (off) or a finite number > 1 (got {r})"),
             );
         }
+        let r = self.depth_drift_ratio;
+        if !(r == 0.0 || r.is_finite() && r > 1.0) {
+            return bad(
+                "depth_drift_ratio",
+                format!("must be 0 (off) or a finite number > 1 (got {r})"),
+            );
+        }
         let t = &self.observation;
         if !(8..=MAX_TILE).contains(&t.tile_w) || !(8..=MAX_TILE).contains(&t.tile_h) {
             return bad(
@@ -269,5 +285,6 @@ mod tests {
         );
         assert_eq!(field(|o| o.observation.tile_w = 4), "observation.tile");
         assert_eq!(field(|o| o.depth_loss_ratio = 0.5), "depth_loss_ratio");
+        assert_eq!(field(|o| o.depth_drift_ratio = f32::NAN), "depth_drift_ratio");
     }
 }

@@ -11,6 +11,12 @@ pub const DEPTH_BASELINE_FRAMES: usize = 30;
 /// The fewest such frames a level is trusted from.
 pub const DEPTH_BASELINE_MIN: usize = 10;
 
+/// Frames in a row E_D must stay above `TrackOptions::depth_drift_ratio` times its level to
+/// fail the loss test: a tenth of a second, longer than the single frames a clean track's
+/// depth term jumps for (one frame of sensor noise, a limb passing behind another), and
+/// with the loss test's run of misses after it, a restart within 6 frames of the rise.
+pub const DEPTH_DRIFT_FRAMES: usize = 3;
+
 /// E_D (mm) of the last frames that passed the loss test since the track (re)started, oldest
 /// first. Frames that failed it stay out, so a wrong pose cannot raise the level it is judged
 /// by; a restart clears it, so whichever pose the restart keeps sets a new one.

@@ -32,7 +32,7 @@ mod start;
 use limbs::*;
 pub use limbs::{INIT_DEPTH_ALPHA, UNSWAP_MAX_FRAMES, estimate_floor, unseen_limbs};
 use loss::DepthLevel;
-pub use loss::{DEPTH_BASELINE_FRAMES, DEPTH_BASELINE_MIN};
+pub use loss::{DEPTH_BASELINE_FRAMES, DEPTH_BASELINE_MIN, DEPTH_DRIFT_FRAMES};
 
 /// How far [`Tracker::force_wrong_pose`] moves the body sideways: about a shoulder width, so
 /// the wrong solution still overlaps the person, as a track gone astray does.
@@ -73,6 +73,7 @@ pub(crate) struct Carried {
     pub swap_runs: [usize; 2],
     /// The E_D level's frames (`DepthLevel`), oldest first.
     pub depth_fits: Vec<f32>,
+    pub depth_raised: usize,
 }
 
 /// Tracks one person through a sequence of frames, one call per frame.
@@ -90,6 +91,8 @@ pub struct Tracker {
     /// Frames in a row whose arms' and legs' detections came crossed.
     swap_runs: [usize; 2],
     depth_level: DepthLevel,
+    /// Frames in a row whose E_D rose above `TrackOptions::depth_drift_ratio` times the level.
+    depth_raised: usize,
     vertices: Vec<Point3<f32>>,
 }
 
@@ -142,6 +145,7 @@ impl Tracker {
             misses: 0,
             swap_runs: [0; 2],
             depth_level: DepthLevel::default(),
+            depth_raised: 0,
             vertices: Vec::new(),
         })
     }
@@ -159,6 +163,7 @@ impl Tracker {
             misses: self.misses,
             swap_runs: self.swap_runs,
             depth_fits: self.depth_level.frames(),
+            depth_raised: self.depth_raised,
         }
     }
 
@@ -173,6 +178,7 @@ impl Tracker {
         self.misses = c.misses;
         self.swap_runs = c.swap_runs;
         self.depth_level = DepthLevel::from_frames(c.depth_fits);
+        self.depth_raised = c.depth_raised;
     }
 
     pub fn options(&self) -> &TrackOptions {
@@ -191,6 +197,7 @@ impl Tracker {
         self.misses = 0;
         self.swap_runs = [0; 2];
         self.depth_level.clear();
+        self.depth_raised = 0;
     }
 
     /// Replaces the current solution by a wrong one, the body turned a quarter about the
@@ -219,6 +226,7 @@ impl Tracker {
         self.lost = false;
         self.misses = 0;
         self.swap_runs = [0; 2];
+        self.depth_raised = 0;
         true
     }
 
@@ -230,6 +238,7 @@ impl Tracker {
         self.misses = 0;
         self.swap_runs = [0; 2];
         self.depth_level.clear();
+        self.depth_raised = 0;
     }
 
     /// Estimates the pose in one frame. `detections` are in colour pixels; `color_scale` maps
@@ -512,7 +521,8 @@ impl Tracker {
 
     /// The loss test and the bookkeeping of the track after a frame's solve: the joints
     /// disagreeing with many confident detections by a large share of the person's height, or
-    /// the model explaining the depth far worse than it did over the last second, is a miss,
+    /// the model explaining the depth far worse than it did over the last second (or somewhat
+    /// worse for a few frames in a row), is a miss,
     /// and a run of misses (one bad frame of detections, a left-right swap, is not) a loss.
     fn conclude(
         &mut self,
@@ -535,9 +545,14 @@ impl Tracker {
             .unwrap_or(0.0);
         let judged = seen.detected >= 6 && height > 20.0;
         let joints_miss = j2d > self.options.loss_fraction * height;
+        let raised = self
+            .depth_level
+            .exceeded_by(score.depth_mm, self.options.depth_drift_ratio);
+        self.depth_raised = if raised { self.depth_raised + 1 } else { 0 };
         let depth_miss = self
             .depth_level
-            .exceeded_by(score.depth_mm, self.options.depth_loss_ratio);
+            .exceeded_by(score.depth_mm, self.options.depth_loss_ratio)
+            || self.depth_raised >= DEPTH_DRIFT_FRAMES;
         let miss = judged && (joints_miss || depth_miss);
         self.misses = if miss { self.misses + 1 } else { 0 };
         let lost = self.misses >= self.options.loss_frames.max(1);
@@ -545,6 +560,7 @@ impl Tracker {
             self.misses = 0;
             // The next frame restarts: whichever pose it keeps sets a new level.
             self.depth_level.clear();
+            self.depth_raised = 0;
         } else if !miss {
             self.depth_level.record(score.depth_mm);
         }
