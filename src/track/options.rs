@@ -285,6 +285,9 @@ mod tests {
         );
         assert_eq!(field(|o| o.observation.tile_w = 4), "observation.tile");
         assert_eq!(field(|o| o.depth_loss_ratio = 0.5), "depth_loss_ratio");
-        assert_eq!(field(|o| o.depth_drift_ratio = f32::NAN), "depth_drift_ratio");
+        assert_eq!(
+            field(|o| o.depth_drift_ratio = f32::NAN),
+            "depth_drift_ratio"
+        );
     }
 }

@@ -18,43 +18,73 @@ pub const DEPTH_BASELINE_MIN: usize = 10;
 pub const DEPTH_DRIFT_FRAMES: usize = 3;
 
 /// E_D (mm) of the last frames that passed the loss test since the track (re)started, oldest
-/// first. Frames that failed it stay out, so a wrong pose cannot raise the level it is judged
-/// by; a restart clears it, so whichever pose the restart keeps sets a new one.
+/// first, and how many frames in a row E_D has stayed raised. Frames that failed the test stay
+/// out, so a wrong pose cannot raise the level it is judged by; a restart clears it, so
+/// whichever pose the restart keeps sets a new one.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub(crate) struct DepthLevel(VecDeque<f32>);
+pub(crate) struct DepthLevel {
+    frames: VecDeque<f32>,
+    raised: usize,
+}
 
 impl DepthLevel {
-    pub fn from_frames(depth_mm: Vec<f32>) -> DepthLevel {
-        DepthLevel(depth_mm.into())
+    pub fn from_frames(depth_mm: Vec<f32>, raised: usize) -> DepthLevel {
+        DepthLevel {
+            frames: depth_mm.into(),
+            raised,
+        }
     }
 
     pub fn frames(&self) -> Vec<f32> {
-        self.0.iter().copied().collect()
+        self.frames.iter().copied().collect()
+    }
+
+    /// Frames in a row whose E_D exceeded the drift ratio (`judge`).
+    pub fn raised(&self) -> usize {
+        self.raised
     }
 
     /// Whether `depth_mm` exceeds `ratio` times the level (the median of the frames kept);
     /// never while fewer than [`DEPTH_BASELINE_MIN`] frames set it, nor with `ratio` 0 (off).
     pub fn exceeded_by(&self, depth_mm: f32, ratio: f32) -> bool {
-        if ratio <= 0.0 || self.0.len() < DEPTH_BASELINE_MIN {
+        if ratio <= 0.0 || self.frames.len() < DEPTH_BASELINE_MIN {
             return false;
         }
-        let mut level: Vec<f32> = self.0.iter().copied().collect();
+        let mut level: Vec<f32> = self.frames.iter().copied().collect();
         level.sort_by(f32::total_cmp);
         depth_mm > ratio * level[level.len() / 2]
+    }
+
+    /// The depth half of the loss test on one frame: a miss when E_D exceeds `loss_ratio`
+    /// times the level, or `drift_ratio` times it for the [`DEPTH_DRIFT_FRAMES`]-th frame in a
+    /// row (the run is counted here, so call it once a frame).
+    pub fn judge(&mut self, depth_mm: f32, loss_ratio: f32, drift_ratio: f32) -> bool {
+        self.raised = if self.exceeded_by(depth_mm, drift_ratio) {
+            self.raised + 1
+        } else {
+            0
+        };
+        self.exceeded_by(depth_mm, loss_ratio) || self.raised >= DEPTH_DRIFT_FRAMES
     }
 
     /// Adds a frame that passed the loss test (a frame without a depth term, 0, says nothing).
     pub fn record(&mut self, depth_mm: f32) {
         if depth_mm > 0.0 && depth_mm.is_finite() {
-            self.0.push_back(depth_mm);
-            while self.0.len() > DEPTH_BASELINE_FRAMES {
-                self.0.pop_front();
+            self.frames.push_back(depth_mm);
+            while self.frames.len() > DEPTH_BASELINE_FRAMES {
+                self.frames.pop_front();
             }
         }
     }
 
+    /// Forgets a rise in progress, keeping the level.
+    pub fn forget_rise(&mut self) {
+        self.raised = 0;
+    }
+
     pub fn clear(&mut self) {
-        self.0.clear();
+        self.frames.clear();
+        self.raised = 0;
     }
 }
 
@@ -96,5 +126,30 @@ mod tests {
         assert_eq!(level.frames(), vec![30.0; DEPTH_BASELINE_FRAMES]);
         level.clear();
         assert!(!level.exceeded_by(1000.0, 2.0));
+    }
+
+    #[test]
+    fn a_smaller_rise_fails_only_when_it_holds() {
+        let mut level = DepthLevel::default();
+        for _ in 0..DEPTH_BASELINE_MIN {
+            level.record(20.0);
+        }
+        // 1.6 times the level: a miss on the third frame in a row, and on each one after.
+        let misses: Vec<bool> = (0..5).map(|_| level.judge(32.0, 2.0, 1.5)).collect();
+        assert_eq!(misses, [false, false, true, true, true]);
+        assert_eq!(level.raised(), 5);
+        // A frame back near the level ends the run.
+        assert!(!level.judge(21.0, 2.0, 1.5));
+        assert!(!level.judge(32.0, 2.0, 1.5));
+        assert!(!level.judge(32.0, 2.0, 1.5));
+        level.forget_rise();
+        assert!(!level.judge(32.0, 2.0, 1.5));
+        // Twice the level fails at once; a drift ratio of 0 never counts.
+        assert!(level.judge(41.0, 2.0, 1.5));
+        let mut off = DepthLevel::from_frames(vec![20.0; DEPTH_BASELINE_MIN], 0);
+        assert!((0..10).all(|_| !off.judge(39.0, 2.0, 0.0)));
+        assert_eq!(off.raised(), 0);
+        off.clear();
+        assert_eq!((off.frames().len(), off.raised()), (0, 0));
     }
 }

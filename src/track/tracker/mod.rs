@@ -71,7 +71,7 @@ pub(crate) struct Carried {
     pub lost: bool,
     pub misses: usize,
     pub swap_runs: [usize; 2],
-    /// The E_D level's frames (`DepthLevel`), oldest first.
+    /// The E_D level's frames (`DepthLevel`), oldest first, and its run of raised frames.
     pub depth_fits: Vec<f32>,
     pub depth_raised: usize,
 }
@@ -91,8 +91,6 @@ pub struct Tracker {
     /// Frames in a row whose arms' and legs' detections came crossed.
     swap_runs: [usize; 2],
     depth_level: DepthLevel,
-    /// Frames in a row whose E_D rose above `TrackOptions::depth_drift_ratio` times the level.
-    depth_raised: usize,
     vertices: Vec<Point3<f32>>,
 }
 
@@ -145,7 +143,6 @@ impl Tracker {
             misses: 0,
             swap_runs: [0; 2],
             depth_level: DepthLevel::default(),
-            depth_raised: 0,
             vertices: Vec::new(),
         })
     }
@@ -163,7 +160,7 @@ impl Tracker {
             misses: self.misses,
             swap_runs: self.swap_runs,
             depth_fits: self.depth_level.frames(),
-            depth_raised: self.depth_raised,
+            depth_raised: self.depth_level.raised(),
         }
     }
 
@@ -177,8 +174,7 @@ impl Tracker {
         self.lost = c.lost;
         self.misses = c.misses;
         self.swap_runs = c.swap_runs;
-        self.depth_level = DepthLevel::from_frames(c.depth_fits);
-        self.depth_raised = c.depth_raised;
+        self.depth_level = DepthLevel::from_frames(c.depth_fits, c.depth_raised);
     }
 
     pub fn options(&self) -> &TrackOptions {
@@ -197,7 +193,6 @@ impl Tracker {
         self.misses = 0;
         self.swap_runs = [0; 2];
         self.depth_level.clear();
-        self.depth_raised = 0;
     }
 
     /// Replaces the current solution by a wrong one, the body turned a quarter about the
@@ -226,7 +221,7 @@ impl Tracker {
         self.lost = false;
         self.misses = 0;
         self.swap_runs = [0; 2];
-        self.depth_raised = 0;
+        self.depth_level.forget_rise();
         true
     }
 
@@ -238,7 +233,6 @@ impl Tracker {
         self.misses = 0;
         self.swap_runs = [0; 2];
         self.depth_level.clear();
-        self.depth_raised = 0;
     }
 
     /// Estimates the pose in one frame. `detections` are in colour pixels; `color_scale` maps
@@ -545,14 +539,11 @@ impl Tracker {
             .unwrap_or(0.0);
         let judged = seen.detected >= 6 && height > 20.0;
         let joints_miss = j2d > self.options.loss_fraction * height;
-        let raised = self
-            .depth_level
-            .exceeded_by(score.depth_mm, self.options.depth_drift_ratio);
-        self.depth_raised = if raised { self.depth_raised + 1 } else { 0 };
-        let depth_miss = self
-            .depth_level
-            .exceeded_by(score.depth_mm, self.options.depth_loss_ratio)
-            || self.depth_raised >= DEPTH_DRIFT_FRAMES;
+        let depth_miss = self.depth_level.judge(
+            score.depth_mm,
+            self.options.depth_loss_ratio,
+            self.options.depth_drift_ratio,
+        );
         let miss = judged && (joints_miss || depth_miss);
         self.misses = if miss { self.misses + 1 } else { 0 };
         let lost = self.misses >= self.options.loss_frames.max(1);
@@ -560,7 +551,6 @@ impl Tracker {
             self.misses = 0;
             // The next frame restarts: whichever pose it keeps sets a new level.
             self.depth_level.clear();
-            self.depth_raised = 0;
         } else if !miss {
             self.depth_level.record(score.depth_mm);
         }
