@@ -220,9 +220,12 @@ fn track_on_the_gpu_gives_the_cpus_poses() {
                 // The mirrored arms' and the swapped start's either-or choices turn the
                 // scorers' last-bit differences into different tracks (measured with them: the
                 // means of two seeds 0.2 mm apart, single seeds 3.2-3.5): the scorers are
-                // compared here, not those choices.
+                // compared here, not those choices. So does the depth drift bar, whose
+                // restarts fire on one device's track and not the other's (seed 1: 8.3 mm on
+                // the CPU, 12.4 on lavapipe).
                 mirror_arms: false,
                 swapped_start: false,
+                depth_drift_ratio: 0.0,
                 ..TrackOptions::default()
             };
             let out = dir.path().join(format!("{device:?}-{seed}"));
