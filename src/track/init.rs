@@ -49,13 +49,7 @@ pub fn guess_root(
     if pairs == 0 || left.norm() < 50.0 {
         return None;
     }
-    let top = mean(&[joints[NECK], joints[L_SHOULDER], joints[R_SHOULDER]])?;
-    let bottom = mean(&[joints[L_HIP], joints[R_HIP]])?;
-    let up = top - bottom;
-    if up.norm() < 150.0 {
-        return None;
-    }
-    let y = up.normalize();
+    let y = torso_up(joints)?;
     let left = left - y * left.dot(&y);
     let left = if foreshortening {
         foreshortened_left(left, &y, joints, rest).unwrap_or(left)
@@ -64,6 +58,15 @@ pub fn guess_root(
     };
     let x = left.normalize();
     Some(placed(joints, rest, x, y))
+}
+
+/// The unit vector from the hips' mean to the mean of the neck and shoulders: the torso's up.
+/// `None` without a joint at either end or with them under 150 mm apart.
+fn torso_up(joints: &[Option<Point3<f32>>; 13]) -> Option<Vector3<f32>> {
+    let top = mean(&[joints[NECK], joints[L_SHOULDER], joints[R_SHOULDER]])?;
+    let bottom = mean(&[joints[L_HIP], joints[R_HIP]])?;
+    let up = top - bottom;
+    (up.norm() >= 150.0).then(|| up.normalize())
 }
 
 /// The root whose +X (the subject's left) and +Y (up) are `x` and `y` (orthonormal), with the
@@ -107,14 +110,7 @@ pub fn side_on_root(
     if cue.norm() < SIDE_ON_CUE || joints.iter().flatten().count() == 0 {
         return None;
     }
-    let torso = match (
-        mean(&[joints[NECK], joints[L_SHOULDER], joints[R_SHOULDER]]),
-        mean(&[joints[L_HIP], joints[R_HIP]]),
-    ) {
-        (Some(top), Some(bottom)) => Some(top - bottom).filter(|v| v.norm() >= 150.0),
-        _ => None,
-    };
-    let y = torso.unwrap_or(upright).normalize();
+    let y = torso_up(joints).unwrap_or_else(|| upright.normalize());
     // The camera's +X and +Y run along the image's; the ray's part is unknown and left out.
     let forward = Vector3::new(cue.x, cue.y, 0.0);
     let forward = forward - y * forward.dot(&y);

@@ -46,25 +46,33 @@ impl DepthLevel {
 
     /// Whether `depth_mm` exceeds `ratio` times the level (the median of the frames kept);
     /// never while fewer than [`DEPTH_BASELINE_MIN`] frames set it, nor with `ratio` 0 (off).
+    /// The tests' view of the level; the tracker asks [`DepthLevel::judge`].
+    #[cfg(test)]
     pub fn exceeded_by(&self, depth_mm: f32, ratio: f32) -> bool {
-        if ratio <= 0.0 || self.frames.len() < DEPTH_BASELINE_MIN {
-            return false;
+        self.level()
+            .is_some_and(|level| ratio > 0.0 && depth_mm > ratio * level)
+    }
+
+    /// The median of the frames kept, once at least [`DEPTH_BASELINE_MIN`] set it.
+    fn level(&self) -> Option<f32> {
+        if self.frames.len() < DEPTH_BASELINE_MIN {
+            return None;
         }
         let mut level: Vec<f32> = self.frames.iter().copied().collect();
         level.sort_by(f32::total_cmp);
-        depth_mm > ratio * level[level.len() / 2]
+        Some(level[level.len() / 2])
     }
 
     /// The depth half of the loss test on one frame: a miss when E_D exceeds `loss_ratio`
     /// times the level, or `drift_ratio` times it for the [`DEPTH_DRIFT_FRAMES`]-th frame in a
     /// row (the run is counted here, so call it once a frame).
     pub fn judge(&mut self, depth_mm: f32, loss_ratio: f32, drift_ratio: f32) -> bool {
-        self.raised = if self.exceeded_by(depth_mm, drift_ratio) {
-            self.raised + 1
-        } else {
-            0
-        };
-        self.exceeded_by(depth_mm, loss_ratio) || self.raised >= DEPTH_DRIFT_FRAMES
+        let over = |ratio: f32, level: f32| ratio > 0.0 && depth_mm > ratio * level;
+        let (far, raised) = self.level().map_or((false, false), |l| {
+            (over(loss_ratio, l), over(drift_ratio, l))
+        });
+        self.raised = if raised { self.raised + 1 } else { 0 };
+        far || self.raised >= DEPTH_DRIFT_FRAMES
     }
 
     /// Adds a frame that passed the loss test (a frame without a depth term, 0, says nothing).
